@@ -1,0 +1,81 @@
+"""Exact limits of SISO transfer functions: dc gain (s -> 0), high-frequency gain (s -> inf).
+
+The paper writes X0 = lim_{s->0} X(s) and X_inf = lim_{s->inf} X(s) (Theorem 1).  A pole at
+the origin is an infinite dc gain, returned as ``±inf``, never as a large finite number:
+the count of zero roots in numerator and denominator decides, as in the limit itself.
+"""
+
+from __future__ import annotations
+
+import math
+
+import control
+import numpy as np
+
+from .errors import LoopError
+
+__all__ = ["poly", "dc_gain", "hf_gain", "relative_degree", "origin_poles"]
+
+_RTOL = 1e-12
+
+
+def poly(sys: control.TransferFunction) -> tuple[np.ndarray, np.ndarray]:
+    """Numerator and denominator of a SISO transfer function, leading zeros removed."""
+    num = np.trim_zeros(np.atleast_1d(np.asarray(sys.num[0][0], dtype=float)), "f")
+    den = np.trim_zeros(np.atleast_1d(np.asarray(sys.den[0][0], dtype=float)), "f")
+    if num.size == 0:
+        num = np.zeros(1)
+    return num, den
+
+
+def _trailing_zeros(c: np.ndarray) -> int:
+    scale = np.max(np.abs(c)) if c.size else 0.0
+    if scale == 0.0:
+        return 0
+    k = 0
+    for value in c[::-1]:
+        if abs(value) > _RTOL * scale:
+            break
+        k += 1
+    return k
+
+
+def origin_poles(sys: control.TransferFunction) -> int:
+    """Net number of poles at s = 0 (negative for zeros at the origin)."""
+    num, den = poly(sys)
+    if not np.any(num):
+        return 0
+    return _trailing_zeros(den) - _trailing_zeros(num)
+
+
+def dc_gain(sys: control.TransferFunction) -> float:
+    """lim_{s->0} sys(s): finite, 0, or ±inf for a net pole at the origin."""
+    num, den = poly(sys)
+    if not np.any(num):
+        return 0.0
+    kn, kd = _trailing_zeros(num), _trailing_zeros(den)
+    lead_n, lead_d = num[len(num) - 1 - kn], den[len(den) - 1 - kd]
+    if kn > kd:
+        return 0.0
+    if kn < kd:
+        return math.copysign(math.inf, lead_n / lead_d)
+    return float(lead_n / lead_d)
+
+
+def relative_degree(sys: control.TransferFunction) -> int:
+    """deg(den) - deg(num); negative means improper."""
+    num, den = poly(sys)
+    if not np.any(num):
+        return 10**6  # the zero function is as proper as it gets
+    return (len(den) - 1) - (len(num) - 1)
+
+
+def hf_gain(sys: control.TransferFunction, name: str = "system") -> float:
+    """lim_{s->inf} sys(s): the direct feedthrough. Improper systems are an error."""
+    num, den = poly(sys)
+    rd = relative_degree(sys)
+    if rd < 0:
+        raise LoopError(f"{name} is improper (relative degree {rd}): its limit at s->inf is infinite")
+    if rd > 0:
+        return 0.0
+    return float(num[0] / den[0])
