@@ -1,0 +1,162 @@
+"""Assumption 1 (Eq. 7): the LMI that certifies global asymptotic stability of Figs. 1 and 5.
+
+With (A, B, C, D) a realization of H(s) of Eq. (6), look for M = M^T > 0 and a scalar N > 0:
+
+    [ A^T M + M A      M B + C^T N     ]
+    [ B^T M + N C      N D + D^T N - 2N ]  < 0.                          (7)
+
+The LMI is homogeneous in (M, N), so we normalise trace(M) + N = 1 and maximise a margin t
+with  LMI <= -t I,  M >= t I,  N >= t : the assumption holds iff t* > 0. Solvers report
+small violations as success, so the returned certificate is checked again with numpy
+eigenvalues, independently of the solver. Plants with poles in the open right half plane
+make (7) infeasible (Remark 2).
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass
+
+import control
+import cvxpy as cp
+import numpy as np
+
+from .errors import NiteError
+from .loop import DOBLoop
+
+__all__ = ["LMIResult", "assumption1", "lmi_matrix", "frequency_check"]
+
+_SOLVERS = ("CLARABEL", "SCS")
+
+
+@dataclass(frozen=True)
+class LMIResult:
+    """Outcome of the Assumption 1 test.
+
+    ``verdict`` is ``"strict"`` (Eq. 7 holds with a positive margin), ``"marginal"`` (it
+    holds as a non-strict inequality only: the supremum of the margin is 0, which happens
+    when H(0) = 1 because the loop integrates, so Re H(jw) -> 1 as w -> 0), or
+    ``"infeasible"``. ``feasible`` is True for the first two: the paper's claim for Eq. (3)
+    is of the marginal kind. Both checks are independent of the solver's status: numpy
+    eigenvalues of the certificate and the frequency-domain form of Eq. (7) by the KYP
+    lemma, sup_w Re H(jw) < 1 (with D = 0).
+    """
+
+    verdict: str
+    margin: float             # solver's optimal t (LMI <= -t I)
+    M: np.ndarray | None
+    N: float | None
+    solver: str
+    status: str
+    max_eig: float | None     # largest eigenvalue of the LMI matrix at (M, N), numpy
+    min_eig_M: float | None   # smallest eigenvalue of M, numpy
+    fdi_max: float            # sup_w Re H(jw), on a dense log grid plus w = 0
+    fdi_at: float             # the frequency (rad/s) where it is attained
+    reason: str               # one line saying why, for reports
+
+    @property
+    def feasible(self) -> bool:
+        return self.verdict in ("strict", "marginal")
+
+    @property
+    def strict(self) -> bool:
+        return self.verdict == "strict"
+
+    def __bool__(self):
+        return self.feasible
+
+
+def lmi_matrix(A, B, C, D, M, N):
+    """The matrix of Eq. (7) for numeric A, B, C, D, M, N (numpy)."""
+    top = np.hstack([A.T @ M + M @ A, M @ B + C.T * N])
+    bot = np.hstack([B.T @ M + N * C, N * D + D.T * N - 2 * N * np.eye(D.shape[0])])
+    return np.vstack([top, bot])
+
+
+def _balanced(sys: control.StateSpace):
+    """Diagonal similarity that balances A (scipy's matrix_balance), for conditioning."""
+    from scipy.linalg import matrix_balance
+
+    A = np.asarray(sys.A, dtype=float)
+    _, T = matrix_balance(A, permute=False, separate=False)
+    Ti = np.linalg.inv(T)
+    return Ti @ A @ T, Ti @ np.asarray(sys.B, float), np.asarray(sys.C, float) @ T, np.asarray(
+        sys.D, float)
+
+
+def frequency_check(H: control.StateSpace, n: int = 4000):
+    """sup_w Re H(jw) over w = 0 and a log grid spanning the system's poles (KYP form of Eq. 7)."""
+    poles = np.abs(np.linalg.eigvals(np.asarray(H.A, float)))
+    poles = poles[poles > 0]
+    lo = max(poles.min() if poles.size else 1.0, 1e-12) * 1e-4
+    hi = (poles.max() if poles.size else 1.0) * 1e4
+    w = np.concatenate([[0.0], np.logspace(np.log10(lo), np.log10(hi), n)])
+    resp = np.asarray(control.frequency_response(H, w[1:]).complex).ravel()
+    re = np.concatenate([[float(np.real(control.dcgain(H)))], resp.real])
+    i = int(np.argmax(re))
+    return float(re[i]), float(w[i])
+
+
+def assumption1(loop: DOBLoop | control.StateSpace, solver: str | None = None,
+                tol: float = 1e-7) -> LMIResult:
+    """Test Assumption 1 (Eq. 7) for ``loop`` (a :class:`DOBLoop`, or H(s) in state space).
+
+    Solves  max t  s.t.  LMI(M, N) <= -t I,  M >= mu I,  N >= mu,  trace(M) + N = 1  with
+    cvxpy (Clarabel, then SCS), then verifies the returned (M, N) with numpy and the
+    frequency-domain inequality. ``tol`` separates "strict" (t > tol) from "marginal"
+    (|t| <= tol with the frequency inequality holding to 1 + tol).
+    """
+    H = loop.H if isinstance(loop, DOBLoop) else loop
+    A, B, C, D = _balanced(H)
+    n, m = A.shape[0], B.shape[1]
+    if n == 0:
+        raise NiteError("H(s) has no states: Assumption 1 is a condition on D alone")
+    fdi_max, fdi_at = frequency_check(H)
+    mu = 1e-4 / n
+    M = cp.Variable((n, n), symmetric=True)
+    N = cp.Variable()
+    t = cp.Variable()
+    L = cp.bmat([[A.T @ M + M @ A, M @ B + C.T * N],
+                 [B.T @ M + N * C, N * (D + D.T) - 2 * N * np.eye(m)]])
+    L = 0.5 * (L + L.T)
+    cons = [L << -t * np.eye(n + m), M >> mu * np.eye(n), N >= mu, cp.trace(M) + N == 1]
+    prob = cp.Problem(cp.Maximize(t), cons)
+    tried = [solver] if solver else [s for s in _SOLVERS if s in cp.installed_solvers()]
+    if not tried:
+        raise NiteError("no SDP solver installed: install clarabel or scs (pip install clarabel)")
+    last_err, name = None, tried[0]
+    for name in tried:
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                prob.solve(solver=name)
+        except (cp.SolverError, ValueError) as exc:  # try the next solver
+            last_err = exc
+            continue
+        if prob.status in ("optimal", "optimal_inaccurate"):
+            break
+    else:
+        return LMIResult("infeasible", float("nan"), None, None, ",".join(tried),
+                         str(prob.status), None, None, fdi_max, fdi_at,
+                         f"no solver could solve the LMI ({last_err or prob.status})")
+    margin = float(t.value)
+    Mv = 0.5 * (M.value + M.value.T)
+    Nv = float(N.value)
+    max_eig = float(np.max(np.linalg.eigvalsh(lmi_matrix(A, B, C, D, Mv, Nv))))
+    min_eig_M = float(np.min(np.linalg.eigvalsh(Mv)))
+    certificate = min_eig_M > 0.5 * mu and Nv > 0.5 * mu
+    if certificate and margin > tol and max_eig < -0.5 * tol and fdi_max < 1:
+        verdict = "strict"
+        reason = (f"strict: verified certificate, margin {margin:.3g}, "
+                  f"sup Re H(jw) = {fdi_max:.4g} < 1")
+    elif certificate and margin >= -tol and max_eig <= tol and fdi_max <= 1 + tol:
+        verdict = "marginal"
+        reason = (f"marginal: holds only as a non-strict LMI (margin {margin:.2g}); "
+                  f"sup Re H(jw) = {fdi_max:.6g} at w = {fdi_at:.3g} rad/s")
+    else:
+        verdict = "infeasible"
+        reason = (f"infeasible: best margin {margin:.3g}; sup Re H(jw) = {fdi_max:.4g} > 1 "
+                  f"at w = {fdi_at:.3g} rad/s")
+    keep = verdict != "infeasible"
+    return LMIResult(verdict, margin, Mv if keep else None, Nv if keep else None, name,
+                     prob.status, max_eig, min_eig_M, fdi_max, fdi_at, reason)

@@ -1,0 +1,177 @@
+"""Theorem 1 (Eqs. 10-11), Corollary 1 (Eqs. 12-13) and Assumption 2 (Eq. 9).
+
+For constant r and d inside the linear region (Assumption 2), the averaged loop of Fig. 5
+settles at
+
+    e_ss = r / (1 + C0 Pn0) + (u_ss - h(u_ss; kappa)) / (C0 + W0)          (10)
+
+where u_ss solves Eq. (11), written here in the normalised form of Eq. (A.19),
+
+    (u_ss - h(u_ss)) / G + h(u_ss) = u_ss^0,   G = C0 P0 + W0 P0,
+    u_ss^0 = lim_{s->0} [C / (C P + W P)] r - d                            (9)
+
+whose left side is strictly increasing when G > 0. When P has a pole at the origin
+G is infinite and the equation is h(u_ss) = -d (Corollary 1, Eq. 13); an integrator in C
+likewise gives h(u_ss) = u_ss^0 and removes the NITE term (guideline 1). All limits are
+taken exactly (:mod:`nite.gains`), so ``inf`` is a real infinity, never 1e12.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+
+import numpy as np
+from scipy.optimize import elementwise
+
+from .averaging import NOISE_KINDS, smoothed_saturation
+from .errors import AssumptionError, NiteError
+from .gains import dc_gain
+from .loop import DOBLoop
+
+__all__ = ["SteadyState", "LoopGains", "loop_gains", "assumption2", "theorem1"]
+
+
+@dataclass(frozen=True)
+class LoopGains:
+    """The dc limits Theorem 1 needs, each taken exactly from the transfer functions."""
+
+    G: float                 # C0 P0 + W0 P0
+    ref_to_u: float          # lim C / (C P + W P)   (Eq. 9)
+    C0_plus_W0: float
+    C0_Pn0: float
+    corollary: bool          # P has a pole at the origin (Corollary 1)
+
+
+def loop_gains(loop: DOBLoop) -> LoopGains:
+    """Compute the gains of Eqs. (9)-(11) for ``loop``."""
+    CP_WP = (loop.C + loop.W) * loop.P
+    return LoopGains(
+        G=dc_gain(CP_WP),
+        ref_to_u=dc_gain(loop.C / CP_WP),
+        C0_plus_W0=dc_gain(loop.C + loop.W),
+        C0_Pn0=dc_gain(loop.C * loop.Pn),
+        corollary=loop.integrating_plant,
+    )
+
+
+@dataclass(frozen=True)
+class SteadyState:
+    """Steady state of the averaged loop (Fig. 5), broadcast over the inputs r, d, sigma."""
+
+    r: np.ndarray
+    d: np.ndarray
+    sigma: np.ndarray
+    kappa: np.ndarray          # (C_inf + W_inf) sigma
+    u_ss_noise_free: np.ndarray  # Eq. (9): u_ss without noise
+    assumption2: np.ndarray    # alpha < u_ss_noise_free < beta
+    u_bar: np.ndarray          # averaged steady control, solution of Eq. (11) / (13)
+    v_bar: np.ndarray          # h(u_bar; kappa), the mean saturated control
+    linear_error: np.ndarray   # r / (1 + C0 Pn0)
+    nite: np.ndarray           # (u_bar - h(u_bar)) / (C0 + W0): the noise-induced term
+    e_ss: np.ndarray           # linear_error + nite, Eq. (10)
+    noise: str
+    corollary: bool
+
+    def as_dict(self) -> dict:
+        """Plain Python values (scalars where the inputs were scalars)."""
+        out = {}
+        for f in fields(self):
+            val = getattr(self, f.name)
+            if isinstance(val, (np.ndarray, np.generic)):
+                val = np.asarray(val)
+                val = val.item() if val.ndim == 0 else val.tolist()
+            out[f.name] = val
+        return out
+
+
+def _as_array(name, value):
+    arr = np.asarray(value, dtype=float)
+    if not np.all(np.isfinite(arr)):
+        raise NiteError(f"{name} must be finite, got {value!r}")
+    return arr
+
+
+def assumption2(loop: DOBLoop, r, d):
+    """Assumption 2 (Eq. 9): the noise-free steady control is inside (alpha, beta).
+
+    Returns ``(holds, u_ss)`` broadcast over r and d.
+    """
+    gains = loop_gains(loop)
+    r, d = _as_array("r", r), _as_array("d", d)
+    u_ss = _ref_term(gains.ref_to_u, r) - d
+    return (loop.alpha < u_ss) & (u_ss < loop.beta), u_ss
+
+
+def _ref_term(gain, r):
+    # lim C/(CP+WP) * r, with 0 * r = 0 even when the limit is 0 and r is large
+    return np.where(r == 0, 0.0, gain * r) if math.isfinite(gain) else np.full_like(r, np.nan)
+
+
+def theorem1(loop: DOBLoop, r=1.0, d=0.0, sigma=0.0, noise: str = "gaussian",
+             strict: bool = True) -> SteadyState:
+    """Steady-state error of the averaged loop, Theorem 1 (Eqs. 10-11) / Corollary 1 (12-13).
+
+    ``r``, ``d`` and ``sigma`` broadcast against each other, so a whole curve of Fig. 9
+    (over d) or Fig. 10 (over sigma) is one call. ``noise`` is ``"gaussian"`` (the paper's
+    Eq. 4) or ``"uniform"`` (same std, closed form of :func:`nite.averaging.h_uniform`).
+
+    With ``strict`` (the default) a point violating Assumption 2 is an error that names it;
+    otherwise such points are NaN and flagged in ``assumption2``.
+
+    >>> from nite.paper import eq3
+    >>> round(float(theorem1(eq3(), r=1, d=0.4, sigma=0.04).nite), 4)   # paper, p. 3929
+    -0.4506
+    """
+    if noise not in NOISE_KINDS:
+        raise NiteError(f"unknown noise kind {noise!r}: choose one of {', '.join(NOISE_KINDS)}")
+    gains = loop_gains(loop)
+    r, d, sigma = np.broadcast_arrays(_as_array("r", r), _as_array("d", d),
+                                      _as_array("sigma", sigma))
+    if np.any(sigma < 0):
+        raise NiteError(f"sigma_n must be >= 0 (a standard deviation), got min {sigma.min():g}")
+    if not gains.corollary and not gains.G > 0:
+        raise AssumptionError(
+            f"C0 P0 + W0 P0 = {gains.G:g} <= 0: the solution of Eq. (11) need not be unique "
+            "(Appendix, Eq. A.19); Theorem 1 does not apply to this loop"
+        )
+    if gains.C0_plus_W0 == 0:
+        raise AssumptionError("C0 + W0 = 0: the NITE term of Eq. (10) is undefined")
+    if gains.C0_Pn0 == -1:
+        raise AssumptionError("1 + C0 Pn0 = 0: the linear term of Eq. (10) is undefined")
+
+    alpha, beta = loop.alpha, loop.beta
+    u0 = (np.zeros_like(r) if gains.corollary else _ref_term(gains.ref_to_u, r)) - d
+    ok = (alpha < u0) & (u0 < beta)
+    if strict and not np.all(ok):
+        i = np.flatnonzero(~ok.ravel())[0]
+        raise AssumptionError(
+            f"Assumption 2 (Eq. 9) fails at r={r.ravel()[i]:g}, d={d.ravel()[i]:g}: the "
+            f"noise-free steady-state control u_ss = {u0.ravel()[i]:g} is not inside the "
+            f"linear region ({alpha:g}, {beta:g}); reduce |d| or r, or pass strict=False"
+        )
+    kappa = loop.noise_gain * sigma
+    G = gains.G
+    infinite_G = gains.corollary or math.isinf(G)
+
+    def f(u, u0_, kappa_):
+        hu = smoothed_saturation(u, alpha, beta, kappa_, noise)
+        return hu - u0_ if infinite_G else (u - hu) / G + hu - u0_
+
+    span = (beta - alpha) + 40.0 * kappa + 1.0
+    u0_safe = np.where(ok, u0, 0.5 * (alpha + beta))
+    res = elementwise.find_root(f, (alpha - span, beta + span), args=(u0_safe, kappa),
+                                tolerances=dict(xatol=1e-13, xrtol=4e-16, fatol=0, frtol=0))
+    u_bar = np.where(ok, res.x, np.nan)
+    v_bar = smoothed_saturation(np.where(ok, u_bar, 0.0), alpha, beta, kappa, noise)
+    v_bar = np.where(ok, v_bar, np.nan)
+    C0Pn0 = gains.C0_Pn0
+    linear = r / (1.0 + C0Pn0) if math.isfinite(C0Pn0) else np.zeros_like(r)
+    nite_term = ((u_bar - v_bar) / gains.C0_plus_W0 if math.isfinite(gains.C0_plus_W0)
+                 else np.where(ok, 0.0, np.nan))
+    linear = np.where(ok, linear, np.nan)
+    return SteadyState(
+        r=r, d=d, sigma=sigma, kappa=kappa, u_ss_noise_free=u0, assumption2=ok, u_bar=u_bar,
+        v_bar=v_bar, linear_error=linear, nite=nite_term, e_ss=linear + nite_term, noise=noise,
+        corollary=gains.corollary,
+    )
