@@ -4,8 +4,15 @@ A reproduction of G. Na, N. H. Jo, Y. Eun, J. Franklin Inst. 356 (2019) 3922-394
 """
 
 from .averaging import dh_du, h_expectation, h_gaussian, h_uniform, sat, smoothed_saturation
-from .errors import (AssumptionError, DivergenceError, ExpressionError, LoopError, NiteError,
-                     NiteWarning, SimulationError)
+from .errors import (
+                     AssumptionError,
+                     DivergenceError,
+                     ExpressionError,
+                     LoopError,
+                     NiteError,
+                     NiteWarning,
+                     SimulationError,
+)
 from .expr import parse_tf
 from .loop import DOBLoop
 from .realization import HallSensor, LoopRealization

@@ -8,7 +8,6 @@ the GIL, so blocks run in parallel on threads. See :mod:`nite.realization` for t
 import math
 
 import numba
-import numpy as np
 
 from ._hfun import nonlin_scalar
 

@@ -99,9 +99,11 @@ def h_expectation(u, alpha, beta, noise, gain: float = 1.0):
         b = hi if np.isfinite(hi) else max(kinks[-1], noise.ppf(1 - 1e-14)) + 10 * noise.std()
         pts = [a] + [k for k in kinks if a < k < b] + [b]
         total = 0.0
-        for x0, x1 in zip(pts[:-1], pts[1:]):
-            val, _ = integrate.quad(lambda x: np.clip(ui - gain * x, alpha, beta) * noise.pdf(x),
-                                    x0, x1, epsabs=1e-13, epsrel=1e-12, limit=200)
+        def integrand(x, ui=ui):
+            return np.clip(ui - gain * x, alpha, beta) * noise.pdf(x)
+
+        for x0, x1 in zip(pts[:-1], pts[1:], strict=True):
+            val, _ = integrate.quad(integrand, x0, x1, epsabs=1e-13, epsrel=1e-12, limit=200)
             total += val
         # mass outside [a, b] (infinite support) sits at the saturation limits
         tail_lo, tail_hi = noise.cdf(a), noise.sf(b)

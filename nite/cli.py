@@ -11,8 +11,6 @@ import math
 import sys
 import warnings
 
-import numpy as np
-
 from .errors import NiteError
 from .loop import DOBLoop
 from .simulate import simulate
@@ -125,7 +123,7 @@ def _human(cmd, out) -> str:
         f"  stochastic loop (Fig. 1): {out['mean_error']:.6g}"
         + (f" +- {1.96 * se:.2g} (95%)" if se is not None else ""),
         f"  averaged loop (Fig. 5):   {out['averaged_error']:.6g}",
-        f"  Theorem 1 prediction:     " + (f"{pred:.6g}" if pred is not None
+        "  Theorem 1 prediction:     " + (f"{pred:.6g}" if pred is not None
                                            else "n/a (Assumption 2 fails)"),
     ])
 

@@ -86,7 +86,8 @@ def _eval(node: ast.AST, expr: str):
         if isinstance(right, float):
             return left * (1.0 / right)
         if not any(right.num[0][0]):
-            raise ExpressionError(f"division by an expression that is zero{_where(expr, node.right)}")
+            raise ExpressionError(
+                f"division by an expression that is zero{_where(expr, node.right)}")
         if isinstance(left, float):
             left = control.tf([left], [1.0])
         return left / right

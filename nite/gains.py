@@ -75,7 +75,8 @@ def hf_gain(sys: control.TransferFunction, name: str = "system") -> float:
     num, den = poly(sys)
     rd = relative_degree(sys)
     if rd < 0:
-        raise LoopError(f"{name} is improper (relative degree {rd}): its limit at s->inf is infinite")
+        raise LoopError(
+            f"{name} is improper (relative degree {rd}): its limit at s->inf is infinite")
     if rd > 0:
         return 0.0
     return float(num[0] / den[0])

@@ -24,6 +24,9 @@ BLDC_SAMPLE_RATE = 30_000.0
 BLDC_D_TIME = 5.0
 
 
+_HALL_24 = HallSensor(24)
+
+
 def eq3(C="4", Q="1/(0.1*s+1)**2", name="Eq. 3") -> DOBLoop:
     """Eq. (3): P = 2/(s(s+3)), Pn = 1/(s(s+4)), C = 4, Q = 1/(0.1s+1)^2, limits -1, 1.
 
@@ -69,7 +72,7 @@ def eq16(variant: str = "p", plant: str | None = None) -> DOBLoop:
 
 
 def bldc_testbed(variant: str = "p", plant: str | None = None, fs: float = BLDC_SAMPLE_RATE,
-                 sensor: HallSensor | None = HallSensor(24)) -> LoopRealization:
+                 sensor: HallSensor | None = _HALL_24) -> LoopRealization:
     """The testbed as run: Eq. (16) with the controller discretized by Tustin at ``fs``
     (30 kHz, TMS320F28335) and speed measured by counting ticks between Hall edges.
 
@@ -134,7 +137,7 @@ def mimo_eq18_23(pi: bool = False, a0: float = 1.0, a1: float = 2.0,
     Dur = np.zeros((2, 2))
     Dus = np.zeros((2, 2))
     gains = (2.0, 4.0)
-    for ch, (y, g) in enumerate(zip((Y1, Y2), gains)):
+    for ch, (y, g) in enumerate(zip((Y1, Y2), gains, strict=True)):
         Cu[ch, y] -= g          # uc = g (r - y - n)
         Dur[ch, ch] = g
         Dus[ch, ch] -= g

@@ -121,7 +121,7 @@ class LoopRealization:
         sigma = np.broadcast_to(np.asarray(sigma, dtype=float), (self.ny,))
         return np.sqrt((self.Dus**2) @ (sigma**2))
 
-    def discretize(self, dt: float) -> "LoopRealization":
+    def discretize(self, dt: float) -> LoopRealization:
         """Zero-order-hold discretization of the continuous linear part (matrix exponential).
 
         v, r, d and n are held over each step, so the update is exact for them.

@@ -25,7 +25,7 @@ from .errors import DivergenceError, NiteWarning, SimulationError
 from .loop import DOBLoop
 from .realization import LoopRealization
 
-__all__ = ["simulate", "SimulationResult", "piecewise", "NOISE_MODELS"]
+__all__ = ["simulate", "SimulationResult", "piecewise", "noise_stream", "NOISE_MODELS"]
 
 NOISE_MODELS = ("gaussian", "uniform", "none")
 BLOCK = 64
@@ -55,6 +55,16 @@ def piecewise(value, width: int, name: str, t_step: float | None = None):
     if not (np.all(np.isfinite(times)) and np.all(np.isfinite(vals))):
         raise SimulationError(f"{name} has a non-finite time or value: {value!r}")
     return times, vals
+
+
+def noise_stream(seed: int, realization: int) -> np.random.Generator:
+    """The random stream of realization ``realization``: PCG64(SeedSequence(seed, (i,))).
+
+    Noise step k of output j is draw ``k * ny + j`` of this stream (standard normal for
+    Gaussian noise, U(0, 1) for uniform), scaled to the requested std.
+    """
+    return np.random.Generator(np.random.PCG64(np.random.SeedSequence(
+        int(seed), spawn_key=(int(realization),))))
 
 
 @dataclass
@@ -239,8 +249,7 @@ def simulate(system, t_final: float, dt: float | None = None, *, r=1.0, d=0.0,
         rec_v = np.zeros((nrec if nk else 0, nv, nk))
         ysum = np.zeros((nrec, ny))
         ysq = np.zeros((nrec, ny))
-        gens = [np.random.Generator(np.random.PCG64(np.random.SeedSequence(
-            seed, spawn_key=(first + b,)))) for b in range(width)] if noise_code else []
+        gens = [noise_stream(seed, first + b) for b in range(width)] if noise_code else []
         rows_max = chunk // noise_hold + 1
         raw = np.empty((width, rows_max, ny))
         buf = np.zeros((rows_max, ny, width))

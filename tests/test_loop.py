@@ -1,0 +1,72 @@
+import numpy as np
+import pytest
+
+from nite import paper
+from nite.errors import ExpressionError, LoopError, NiteWarning
+from nite.loop import DOBLoop
+
+
+@pytest.mark.parametrize("make, kappa_per_sigma", [
+    (paper.eq3, 104.0),      # C_inf = 4, W_inf = 100 (digest, Eq. 3)
+    (paper.eq3_q3, 4.0),     # guideline 2: W strictly proper, kappa = C_inf sigma (Fig. 12)
+    (paper.eq17, 33.4),      # C_inf = 8.4, W_inf = 25 (Section 6)
+])
+def test_kappa_per_sigma(make, kappa_per_sigma):
+    loop = make()
+    assert loop.kappa(1.0) == pytest.approx(kappa_per_sigma, rel=1e-12)
+    R = loop.realization()
+    assert R.kappa(1.0)[0] == pytest.approx(kappa_per_sigma, rel=1e-12)
+
+
+def test_eq3_gains(loop3):
+    assert loop3.P0 == np.inf and loop3.Pn0 == np.inf
+    assert loop3.C0 == 4.0 and loop3.W0 == 0.0
+    assert loop3.W_inf == pytest.approx(100.0, rel=1e-12)
+    assert paper.eq3_pi().C0 == np.inf
+
+
+def test_mimo_kappa():
+    R = paper.mimo_eq18_23()
+    np.testing.assert_allclose(R.kappa([1.0, 1.0]), [102.0, 104.0], rtol=1e-12)
+
+
+BASE = dict(P="2/(s*(s+3))", Pn="1/(s*(s+4))", C="4", Q="1/(0.1*s+1)**2", alpha=-1, beta=1)
+
+
+@pytest.mark.parametrize("change, error, fragment", [
+    (dict(alpha=1, beta=-1), LoopError, "alpha < beta"),
+    (dict(alpha=1, beta=1), LoopError, "alpha < beta"),
+    (dict(beta=float("inf")), LoopError, "finite"),
+    (dict(Q="2/(0.1*s+1)**2"), LoopError, "unit dc gain"),
+    (dict(Q="1/(0.1*s+1)"), LoopError, "relative degree >= 2"),
+    (dict(P="s/(s+1)"), LoopError, "strictly proper"),
+    (dict(C="s**2/(s+1)"), LoopError, "improper"),
+    (dict(C="nan"), ExpressionError, "unknown name"),
+    (dict(P="2/(s*(s+3e400))"), ExpressionError, "non-finite"),
+    (dict(P="2/(s*(s+3)"), ExpressionError, "cannot parse"),
+])
+def test_bad_loops_are_named(change, error, fragment):
+    with pytest.raises(error, match=fragment):
+        DOBLoop(**{**BASE, **change})
+
+
+def test_relative_degree_mismatch_warns():
+    with pytest.warns(NiteWarning, match="relative degree"):
+        DOBLoop(**{**BASE, "P": "2/(s*(s+3)*(s+5))", "Q": "1/(0.1*s+1)**3"})
+
+
+def test_realization_matches_transfer_functions(loop3):
+    """u/n of the realization is -(C + W); y/v is P, at a few frequencies."""
+    import control
+
+    R = loop3.realization()
+    sys = control.ss(R.A, np.hstack([R.Bv, R.Bs]), np.vstack([R.Cu, R.Cy]),
+                     np.vstack([np.hstack([np.zeros((1, 1)), R.Dus]), np.zeros((1, 2))]))
+    for w in (0.3, 3.0, 30.0):
+        s = 1j * w
+        G = sys(s)
+        # open loop in v (no saturation feedback): y = P v, u = Q v - (C + W) P v
+        np.testing.assert_allclose(G[1, 0], loop3.P(s), rtol=1e-9)
+        np.testing.assert_allclose(G[0, 0], loop3.Q(s) - (loop3.C(s) + loop3.W(s)) * loop3.P(s),
+                                   rtol=1e-9)
+        np.testing.assert_allclose(G[0, 1], -(loop3.C(s) + loop3.W(s)), rtol=1e-9)

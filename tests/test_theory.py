@@ -1,0 +1,97 @@
+import numpy as np
+import pytest
+
+from nite import paper
+from nite.averaging import h_gaussian
+from nite.errors import AssumptionError, NiteError
+from nite.loop import DOBLoop
+from nite.theory import assumption2, theorem1
+
+
+def test_eq3_nite_is_paper_value(loop3):
+    """With d = 0.4 and sigma_n = 0.04 the NITE is -0.4506 (paper, p. 3929, Fig. 9 text)."""
+    ss = theorem1(loop3, r=1.0, d=0.4, sigma=0.04)
+    assert float(ss.nite) == pytest.approx(-0.4506, abs=5e-5)
+    assert float(ss.linear_error) == 0.0        # Pn has a pole at the origin (Corollary 1)
+    assert float(ss.v_bar) == pytest.approx(-0.4, abs=1e-12)   # Eq. (13): h(u_ss) = -d
+
+
+def test_eq17_nite_is_paper_value(loop17):
+    """d = 1.5, sigma_n = 0.1 gives -0.3059 (paper, Section 6, Fig. 19 text)."""
+    assert float(theorem1(loop17, r=1.0, d=1.5, sigma=0.1).e_ss) == pytest.approx(
+        -0.3059, abs=5e-5)
+
+
+def test_integral_action_removes_nite():
+    """Guideline 1: C0 = inf, so the NITE term of Eq. (10) vanishes (Fig. 11)."""
+    ss = theorem1(paper.eq3_pi(), r=1.0, d=np.linspace(-0.9, 0.9, 7), sigma=0.04)
+    np.testing.assert_array_equal(ss.e_ss, 0.0)
+
+
+def test_guideline2_reduces_nite(loop3):
+    ss2 = theorem1(loop3, 1.0, 0.4, 0.04)
+    ss3 = theorem1(paper.eq3_q3(), 1.0, 0.4, 0.04)
+    assert abs(float(ss3.e_ss)) < 0.05 * abs(float(ss2.e_ss))
+
+
+def test_uniform_noise_gives_larger_nite(loop3):
+    """Fig. 4: zero-mean uniform noise of the same std gives a larger NITE than Gaussian."""
+    g = theorem1(loop3, 1.0, 0.4, 0.04, noise="gaussian").nite
+    u = theorem1(loop3, 1.0, 0.4, 0.04, noise="uniform").nite
+    assert u < g < 0
+
+
+def test_no_noise_no_nite(loop3):
+    assert float(theorem1(loop3, 1.0, 0.4, 0.0).e_ss) == pytest.approx(0.0, abs=1e-12)
+
+
+def test_vectorised_over_d_and_sigma(loop3):
+    d = np.linspace(-0.95, 0.95, 50)
+    s = np.linspace(0, 0.06, 40)
+    ss = theorem1(loop3, 1.0, d[:, None], s[None, :])
+    assert ss.e_ss.shape == (50, 40)
+    for i, j in [(3, 7), (25, 39), (49, 20)]:
+        one = theorem1(loop3, 1.0, d[i], s[j])
+        assert ss.e_ss[i, j] == pytest.approx(float(one.e_ss), abs=1e-12)
+    # NITE grows with |d| and with sigma (Figs. 9, 10)
+    assert np.all(np.diff(np.abs(ss.e_ss[25:, -1])) > 0)
+    assert np.all(np.diff(np.abs(ss.e_ss[40, :])) >= 0)
+
+
+def test_general_eq11_path_solves_eq11():
+    """A plant without an integrator: u_ss solves Eq. (11) itself, not only (A.19)."""
+    loop = DOBLoop("2/((s+1)*(s+3))", "1/((s+1)*(s+4))", "4", "1/(0.1*s+1)**2", -1, 1)
+    r, d, sig = 1.0, 0.4, 0.04
+    ss = theorem1(loop, r, d, sig)
+    assert not ss.corollary
+    C0, P0, W0 = loop.C0, loop.P0, loop.W0
+    hu = h_gaussian(ss.u_bar, -1, 1, loop.kappa(sig))
+    rhs = C0 * r + (1 - C0 * P0 - W0 * P0) * hu - (C0 * P0 + W0 * P0) * d
+    assert float(ss.u_bar) == pytest.approx(float(rhs), abs=1e-10)
+    assert float(ss.linear_error) == pytest.approx(1 / (1 + C0 * loop.Pn0), rel=1e-12)
+
+
+def test_assumption2_violation_names_the_point(loop3):
+    with pytest.raises(AssumptionError, match=r"u_ss = -1.2 .*\(-1, 1\)"):
+        theorem1(loop3, 1.0, 1.2, 0.04)
+    ss = theorem1(loop3, 1.0, np.array([0.4, 1.2]), 0.04, strict=False)
+    assert np.isnan(ss.e_ss[1]) and np.isfinite(ss.e_ss[0])
+    ok, u = assumption2(loop3, 1.0, np.array([0.4, 1.2]))
+    assert ok.tolist() == [True, False] and u.tolist() == [-0.4, -1.2]
+
+
+def test_nonpositive_G_is_an_error():
+    loop = DOBLoop("-2/((s+1)*(s+3))", "-1/((s+1)*(s+4))", "4", "1/(0.1*s+1)**2", -1, 1)
+    with pytest.raises(AssumptionError, match="C0 P0 \\+ W0 P0 = .* <= 0"):
+        theorem1(loop, 1.0, 0.1, 0.01)
+
+
+@pytest.mark.parametrize("kw, fragment", [
+    (dict(sigma=-0.1), "sigma_n must be >= 0"),
+    (dict(sigma=np.nan), "finite"),
+    (dict(d=np.inf), "finite"),
+    (dict(noise="laplace"), "unknown noise kind"),
+])
+def test_bad_inputs(loop3, kw, fragment):
+    with pytest.raises(NiteError, match=fragment):
+        theorem1(loop3, **{"r": 1.0, "d": 0.4, "sigma": 0.04, **kw})
