@@ -16,7 +16,7 @@ from .errors import (
 from .expr import parse_tf
 from .loop import DOBLoop
 from .realization import HallSensor, LoopRealization
-from .simulate import SimulationResult, simulate
+from .simulation import SimulationResult, simulate
 from .stability import LMIResult, assumption1
 from .theory import SteadyState, assumption2, theorem1
 

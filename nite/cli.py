@@ -13,7 +13,7 @@ import warnings
 
 from .errors import NiteError
 from .loop import DOBLoop
-from .simulate import simulate
+from .simulation import simulate
 from .theory import assumption2, theorem1
 
 __all__ = ["main", "build_parser"]

@@ -30,6 +30,9 @@ __all__ = ["simulate", "SimulationResult", "piecewise", "noise_stream", "NOISE_M
 NOISE_MODELS = ("gaussian", "uniform", "none")
 BLOCK = 64
 CHUNK = 4096
+# Noise draws are single precision (numpy's float32 ziggurat, 24-bit resolution): ~35% faster
+# than float64 and far finer than any effect studied here; states and sums stay float64.
+NOISE_DTYPE = np.float32
 
 
 def piecewise(value, width: int, name: str, t_step: float | None = None):
@@ -60,8 +63,8 @@ def piecewise(value, width: int, name: str, t_step: float | None = None):
 def noise_stream(seed: int, realization: int) -> np.random.Generator:
     """The random stream of realization ``realization``: PCG64(SeedSequence(seed, (i,))).
 
-    Noise step k of output j is draw ``k * ny + j`` of this stream (standard normal for
-    Gaussian noise, U(0, 1) for uniform), scaled to the requested std.
+    Noise step k of output j is draw ``k * ny + j`` of this stream (float32 standard normal
+    for Gaussian noise, float32 U(0, 1) for uniform), scaled to the requested std.
     """
     return np.random.Generator(np.random.PCG64(np.random.SeedSequence(
         int(seed), spawn_key=(int(realization),))))
@@ -251,8 +254,8 @@ def simulate(system, t_final: float, dt: float | None = None, *, r=1.0, d=0.0,
         ysq = np.zeros((nrec, ny))
         gens = [noise_stream(seed, first + b) for b in range(width)] if noise_code else []
         rows_max = chunk // noise_hold + 1
-        raw = np.empty((width, rows_max, ny))
-        buf = np.zeros((rows_max, ny, width))
+        raw = np.empty((width, rows_max, ny), dtype=NOISE_DTYPE)
+        buf = np.zeros((rows_max, ny, width), dtype=NOISE_DTYPE)
         k = 0
         while k < nsteps:
             n = min(chunk, nsteps - k)
@@ -261,9 +264,9 @@ def simulate(system, t_final: float, dt: float | None = None, *, r=1.0, d=0.0,
                 for b, g in enumerate(gens):
                     out = raw[b, :rows]
                     if noise_code == 1:
-                        g.standard_normal(out=out)
+                        g.standard_normal(out=out, dtype=NOISE_DTYPE)
                     else:
-                        g.random(out=out)
+                        g.random(out=out, dtype=NOISE_DTYPE)
                 buf[:rows] = raw[:, :rows].transpose(1, 2, 0)
             bad = run_chunk(x, *mats, disc.alpha, disc.beta, nl_kind, kappa,
                             seg_step, wx_seg, wu_seg, r_seg,

@@ -4,8 +4,8 @@ import pytest
 from nite import paper
 from nite.errors import DivergenceError, NiteWarning, SimulationError
 from nite.loop import DOBLoop
-from nite.simulate import noise_stream, simulate
-from nite.simulate_ref import python_control_response
+from nite.python_control_ref import python_control_response
+from nite.simulation import noise_stream, simulate
 from nite.theory import theorem1
 
 STABLE = dict(P="2/((s+1)*(s+3))", Pn="1/((s+1)*(s+4))", C="4", Q="1/(0.1*s+1)**2",
