@@ -23,7 +23,7 @@ def run_chunk(x, A, Bv, Bs, Cu, Dus, Cy, alpha, beta, nl_kind, kappa,
               seg_step, wx_seg, wu_seg, r_seg,
               noise, noise_code, sigma, hold,
               sensor_reads, hall_edges, hall, dt,
-              k0, nsteps, win_start, acc, nvalid,
+              k0, nsteps, win_start, win_end, acc, nvalid,
               rec_every, rec_y, rec_u, rec_v, ysum, ysq, work):
     """Advance ``x`` (nx, B) by ``nsteps`` steps starting at global step ``k0``.
 
@@ -115,7 +115,7 @@ def run_chunk(x, A, Bv, Bs, Cu, Dus, Cy, alpha, beta, nl_kind, kappa,
                 for b in range(B):
                     vb[c, b] = nonlin_scalar(nl_kind, ub[c, b], lo, hi, kap)
         # bookkeeping at time t_k, before the update
-        if k >= win_start:
+        if win_start <= k < win_end:
             for j in range(ny):
                 rj = r_seg[seg, j]
                 for b in range(B):

@@ -143,6 +143,32 @@ class LoopRealization:
         Bv, Br, Bdd, Bs = np.split(Bd, cuts, axis=1)
         return replace(self, A=Ad, Bv=Bv, Br=Br, Bd=Bdd, Bs=Bs, dt=float(dt))
 
+    def equilibrium(self, r, d, dt: float | None = None) -> np.ndarray:
+        """The noise-free operating point with y = r and the actuator in its linear region.
+
+        Solves for (x, v) in  x = A x + Bv v + Br r + Bd d + Bs Cs x  (discrete; 0 = ... for a
+        continuous realization), v = Cu x + Dur r + Dus Cs x,  Cy x = r  by least squares
+        (minimum norm where integrators leave directions free). Returns the state of the
+        realization discretized at ``dt`` (or of this one, if already discrete), ready as
+        ``simulate(..., x0=...)``.
+        """
+        R = self if self.dt is not None or dt is None else self.discretize(dt)
+        nx, nv, ny = R.nx, R.nv, R.ny
+        r = np.broadcast_to(np.asarray(r, float), (ny,))
+        d = np.broadcast_to(np.asarray(d, float), (nv,))
+        Ax = R.A + R.Bs @ R.Cs - (np.eye(nx) if R.dt is not None else 0.0)
+        M = np.block([[Ax, R.Bv], [R.Cu + R.Dus @ R.Cs, -np.eye(nv)], [R.Cy, np.zeros((ny, nv))]])
+        rhs = np.concatenate([-(R.Br @ r + R.Bd @ d), -R.Dur @ r, r])
+        sol, *_ = np.linalg.lstsq(M, rhs, rcond=None)
+        if np.max(np.abs(M @ sol - rhs)) > 1e-6 * max(1.0, np.max(np.abs(rhs))):
+            raise LoopError("no operating point with y = r for this r and d (the loop cannot "
+                            "hold the output at the reference)")
+        x, v = sol[:nx], sol[nx:]
+        if np.any(v < self.alpha - 1e-9) or np.any(v > self.beta + 1e-9):
+            raise LoopError(f"the operating point needs v = {v} outside the limits "
+                            f"[{self.alpha}, {self.beta}]")
+        return x
+
     def fastest_pole(self) -> float:
         """|lambda|_max of the continuous A (rad/s), for the dt check; discrete: log-mapped."""
         eig = np.linalg.eigvals(self.A)

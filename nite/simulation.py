@@ -161,6 +161,8 @@ def simulate(system, t_final: float, dt: float | None = None, *, r=1.0, d=0.0,
         ``keep`` runs (default: min(runs, 8)); ``y_mean`` covers all runs.
     noise_hold : hold each noise sample for this many steps (1 = white at the step rate).
     threads : worker threads (default: all cores).
+    x0 : initial state of the (discretized) realization, default zeros; an operating point
+        comes from :meth:`LoopRealization.equilibrium`.
     """
     cont, disc, dt = _realization(system, dt)
     if not (np.isfinite(t_final) and t_final > 0):
@@ -246,6 +248,7 @@ def simulate(system, t_final: float, dt: float | None = None, *, r=1.0, d=0.0,
         acc = np.zeros((ny, width))
         work = np.empty((2 * ny + 2 * nv + nx, width))
         hall = np.zeros((3, ny, width))
+        hall[2] = (disc.Cy @ x_init)[:, None]   # the sensor's last reading: the initial speed
         nk = min(keep - first, width) if first < keep else 0
         rec_y = np.zeros((nrec if nk else 0, ny, nk))
         rec_u = np.zeros((nrec if nk else 0, nv, nk))
@@ -272,7 +275,7 @@ def simulate(system, t_final: float, dt: float | None = None, *, r=1.0, d=0.0,
                             seg_step, wx_seg, wu_seg, r_seg,
                             buf, noise_code, sig, noise_hold,
                             sensor_reads, hall_edges, hall, dt,
-                            k, n, win_start if win_start < win_end else nsteps, acc, width,
+                            k, n, win_start, win_end, acc, width,
                             record_every, rec_y, rec_u, rec_v, ysum, ysq, work)
             if bad >= 0:
                 return ("diverged", bad)
@@ -294,10 +297,6 @@ def simulate(system, t_final: float, dt: float | None = None, *, r=1.0, d=0.0,
                 "the loop is unstable for these inputs (check Assumption 1, the limits and "
                 "the disturbance), or dt is too coarse"
             )
-    # the window sum runs to the end of the horizon; trim when the window ends earlier
-    if win_end < nsteps:
-        raise SimulationError("a window ending before t_final is not supported yet; "
-                              "shorten t_final instead")
     error = np.concatenate([o[0].T for o in outs], axis=0) / (win_end - win_start)
     rec = [o for o in outs if o[1].shape[2]]
     y = np.concatenate([o[1] for o in rec], axis=2).transpose(2, 1, 0) if rec else np.zeros(

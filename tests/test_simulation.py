@@ -135,3 +135,38 @@ def test_bad_simulation_inputs(loop3, kw, fragment):
     args = {"t_final": 10.0, "dt": 1e-3, **kw}
     with pytest.raises(SimulationError, match=fragment):
         simulate(loop3, args.pop("t_final"), args.pop("dt"), **args)
+
+
+def test_averaged_trajectory_follows_the_ensemble_mean(loop3):
+    """Fig. 7: the averaged loop's y is "almost identical" to the stochastic loop's.
+
+    Compared with the mean over 64 runs at every recorded time after the transient: within
+    4 ensemble standard errors plus the O(dt) averaging bias allowance (4 dt).
+    """
+    kw = dict(d=0.4, d_time=20, sigma=0.04, record_every=100)
+    avg = simulate(loop3, 60, 2.5e-4, averaged=True, **kw)
+    mc = simulate(loop3, 60, 2.5e-4, runs=64, seed=4, keep=0, **kw)
+    late = avg.t > 5
+    dev = np.abs(avg.y[0, 0, late] - mc.y_mean[0, late])
+    assert np.all(dev < 4 * mc.y_std[0, late] / np.sqrt(64) + 4 * 2.5e-4 + 2e-3)
+
+
+def test_window_can_end_before_the_horizon(loop3):
+    full = simulate(loop3, 60, 1e-3, d=0.4, d_time=20, sigma=0.0, window=(10, 20))
+    # before the disturbance: tracking up to the start-up transient's tail (1e-6 at 10 s)
+    assert abs(full.mean_error[0]) < 1e-4
+    assert full.window == (10.0, 20.0)
+
+
+def test_bldc_starts_at_its_operating_point():
+    """From the equilibrium the ideal sensor holds 2000 rpm exactly; under the 7 V load
+    (v_ss = 7 V, inside the limits) the Hall quantization leaves a small NITE only."""
+    ideal = paper.bldc_testbed("p", sensor=None)
+    res = simulate(ideal, 0.5, r=2000.0, d=0.0, x0=ideal.equilibrium(2000.0, 0.0),
+                   window=(0.0, 0.5))
+    assert abs(res.mean_error[0]) < 1e-3
+    hall = paper.bldc_testbed("p")
+    res = simulate(hall, 3.0, r=2000.0, d=-7.0, x0=hall.equilibrium(2000.0, -7.0),
+                   window=(1.0, 3.0), record_every=30)
+    assert 0 < res.mean_error[0] < 30                   # y below r: NITE toward the upper limit
+    assert np.max(np.abs(res.y[0, 0] - 2000)) < 60      # quantization, no start-up transient
