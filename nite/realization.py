@@ -164,9 +164,10 @@ class LoopRealization:
             raise LoopError("no operating point with y = r for this r and d (the loop cannot "
                             "hold the output at the reference)")
         x, v = sol[:nx], sol[nx:]
-        if np.any(v < self.alpha - 1e-9) or np.any(v > self.beta + 1e-9):
-            raise LoopError(f"the operating point needs v = {v} outside the limits "
-                            f"[{self.alpha}, {self.beta}]")
+        slack = 1e-6 * np.maximum(1.0, self.beta - self.alpha)
+        if np.any(v < self.alpha - slack) or np.any(v > self.beta + slack):
+            raise LoopError(f"the operating point needs v = {np.round(v, 6).tolist()} outside "
+                            f"the limits {self.alpha.tolist()} .. {self.beta.tolist()}")
         return x
 
     def fastest_pole(self) -> float:

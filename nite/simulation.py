@@ -64,7 +64,8 @@ def noise_stream(seed: int, realization: int) -> np.random.Generator:
     """The random stream of realization ``realization``: PCG64(SeedSequence(seed, (i,))).
 
     Noise step k of output j is draw ``k * ny + j`` of this stream (float32 standard normal
-    for Gaussian noise, float32 U(0, 1) for uniform), scaled to the requested std.
+    for Gaussian noise, float32 U(0, 1) for uniform), scaled to the requested std. With a
+    Hall sensor the stream first gives the initial edge phase of each output (float64).
     """
     return np.random.Generator(np.random.PCG64(np.random.SeedSequence(
         int(seed), spawn_key=(int(realization),))))
@@ -255,7 +256,10 @@ def simulate(system, t_final: float, dt: float | None = None, *, r=1.0, d=0.0,
         rec_v = np.zeros((nrec if nk else 0, nv, nk))
         ysum = np.zeros((nrec, ny))
         ysq = np.zeros((nrec, ny))
-        gens = [noise_stream(seed, first + b) for b in range(width)] if noise_code else []
+        gens = ([noise_stream(seed, first + b) for b in range(width)]
+                if noise_code or hall_edges else [])
+        if hall_edges:  # the rotor's Hall phase at t = 0 is unknown: uniform, per run
+            hall[0] = np.array([g.random(ny) for g in gens]).T
         rows_max = chunk // noise_hold + 1
         raw = np.empty((width, rows_max, ny), dtype=NOISE_DTYPE)
         buf = np.zeros((rows_max, ny, width), dtype=NOISE_DTYPE)

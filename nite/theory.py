@@ -120,7 +120,7 @@ def theorem1(loop: DOBLoop, r=1.0, d=0.0, sigma=0.0, noise: str = "gaussian",
     otherwise such points are NaN and flagged in ``assumption2``.
 
     >>> from nite.paper import eq3
-    >>> round(float(theorem1(eq3(), r=1, d=0.4, sigma=0.04).nite), 4)   # paper, p. 3929
+    >>> round(float(theorem1(eq3(), r=1, d=0.4, sigma=0.04).nite), 4)   # paper, p. 3931
     -0.4506
     """
     if noise not in NOISE_KINDS:

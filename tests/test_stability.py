@@ -6,7 +6,7 @@ from nite.stability import assumption1, lmi_matrix
 
 
 def test_eq3_satisfies_assumption1_marginally(loop3):
-    """The paper: Eq. (3) satisfies Assumption 1 "with appropriate M and N" (p. 3929).
+    """The paper: Eq. (3) satisfies Assumption 1 "with appropriate M and N" (p. 3931).
 
     It does so as a non-strict LMI: P integrates, H(0) = 1, so sup Re H(jw) = 1 at w = 0.
     """

@@ -9,7 +9,7 @@ from nite.theory import assumption2, theorem1
 
 
 def test_eq3_nite_is_paper_value(loop3):
-    """With d = 0.4 and sigma_n = 0.04 the NITE is -0.4506 (paper, p. 3929, Fig. 9 text)."""
+    """With d = 0.4 and sigma_n = 0.04 the NITE is -0.4506 (paper, p. 3931, text on Fig. 9)."""
     ss = theorem1(loop3, r=1.0, d=0.4, sigma=0.04)
     assert float(ss.nite) == pytest.approx(-0.4506, abs=5e-5)
     assert float(ss.linear_error) == 0.0        # Pn has a pole at the origin (Corollary 1)
