@@ -1,32 +1,38 @@
 """nite: noise-induced tracking error in DOB loops with saturating actuators.
 
 A reproduction of G. Na, N. H. Jo, Y. Eun, J. Franklin Inst. 356 (2019) 3922-3947.
+
+The public names below are imported on first use (PEP 562), so that light tools such as
+``python -m nite.build params`` start without loading numba, python-control or cvxpy.
 """
 
-from .averaging import dh_du, h_expectation, h_gaussian, h_uniform, sat, smoothed_saturation
-from .errors import (
-                     AssumptionError,
-                     DivergenceError,
-                     ExpressionError,
-                     LoopError,
-                     NiteError,
-                     NiteWarning,
-                     SimulationError,
-)
-from .expr import parse_tf
-from .loop import DOBLoop
-from .realization import HallSensor, LoopRealization
-from .simulation import SimulationResult, simulate
-from .stability import LMIResult, assumption1
-from .theory import SteadyState, assumption2, theorem1
+from importlib import import_module
 
 __version__ = "0.1.0"
 
-__all__ = [
-    "DOBLoop", "LoopRealization", "HallSensor", "parse_tf",
-    "sat", "h_gaussian", "h_uniform", "h_expectation", "smoothed_saturation", "dh_du",
-    "theorem1", "assumption2", "SteadyState", "assumption1", "LMIResult",
-    "simulate", "SimulationResult",
-    "NiteError", "ExpressionError", "LoopError", "AssumptionError", "SimulationError",
-    "DivergenceError", "NiteWarning",
-]
+_EXPORTS = {
+    "DOBLoop": "loop", "LoopRealization": "realization", "HallSensor": "realization",
+    "parse_tf": "expr",
+    "sat": "averaging", "h_gaussian": "averaging", "h_uniform": "averaging",
+    "h_expectation": "averaging", "smoothed_saturation": "averaging", "dh_du": "averaging",
+    "theorem1": "theory", "assumption2": "theory", "SteadyState": "theory",
+    "assumption1": "stability", "LMIResult": "stability",
+    "simulate": "simulation", "SimulationResult": "simulation",
+    "NiteError": "errors", "ExpressionError": "errors", "LoopError": "errors",
+    "AssumptionError": "errors", "SimulationError": "errors", "DivergenceError": "errors",
+    "NiteWarning": "errors",
+}
+
+__all__ = list(_EXPORTS)
+
+
+def __getattr__(name):
+    if name in _EXPORTS:
+        value = getattr(import_module(f".{_EXPORTS[name]}", __name__), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module 'nite' has no attribute {name!r}")
+
+
+def __dir__():
+    return sorted(list(globals()) + __all__)

@@ -34,9 +34,10 @@ def ensure_kernel(jupyter_dir: Path = JUPYTER_DIR) -> str:
     """Write the ``nite-venv`` kernelspec for this interpreter and put it first on the path."""
     kdir = jupyter_dir / "kernels" / KERNEL_NAME
     kdir.mkdir(parents=True, exist_ok=True)
-    spec = {"argv": [sys.executable, "-m", "ipykernel_launcher", "-f", "{connection_file}"],
+    spec = {"argv": [sys.executable, "-m", "ipykernel_launcher", "-f", "{connection_file}",
+                     "--IPKernelApp.log_level=ERROR"],
             "display_name": "nite (project venv)", "language": "python",
-            "env": {"MPLBACKEND": "Agg", "PYTHONHASHSEED": "0"}}
+            "env": {"PYTHONHASHSEED": "0"}}
     path = kdir / "kernel.json"
     text = json.dumps(spec, indent=1)
     if not path.exists() or path.read_text() != text:

@@ -166,8 +166,10 @@ def run_checks(results_dir=None, reference_dir=None, notebooks_dir=None) -> list
         for c in ref.get("checks", []):
             src = c["source"]
             src_text = src if isinstance(src, str) else json.dumps(src)
-            base = dict(notebook=nb, name=c["name"], kind=c["kind"], source=src_text,
-                        note=c.get("note", ""))
+            note = c.get("note", "")
+            if c.get("expect") == "fail":
+                note = f"not reproduced: {c['why']}"
+            base = dict(notebook=nb, name=c["name"], kind=c["kind"], source=src_text, note=note)
             if rec is None or c["name"] not in rec["results"]:
                 rows.append(Check(**base, ours=None, reference="", tolerance="",
                                   difference=None, verdict="missing"))

@@ -18,7 +18,7 @@ import numpy as np
 from . import paths
 from .errors import NiteError
 
-__all__ = ["Results", "save_figure", "git_state", "load_results"]
+__all__ = ["Results", "save_figure", "show_figure", "git_state", "load_results"]
 
 
 def git_state(root: Path = paths.ROOT) -> dict:
@@ -117,3 +117,29 @@ def save_figure(fig, name: str, figures_dir=None) -> list[Path]:
         fig.savefig(p, dpi=110 if ext == "png" else None, bbox_inches="tight")
         out.append(p)
     return out
+
+
+def _caption_of(fig) -> str:
+    sup = getattr(fig, "_suptitle", None)
+    if sup is not None and sup.get_text():
+        return sup.get_text()
+    for ax in fig.axes:
+        if ax.get_title():
+            return ax.get_title()
+    return ""
+
+
+def show_figure(fig, name: str, figures_dir=None, caption: str | None = None):
+    """Save ``fig`` (PNG and SVG), show it in the notebook, and print its caption as text.
+
+    The caption is a Markdown line under the figure, so the report's HTML and PDF carry it
+    as text (a title drawn inside a PNG is not searchable).
+    """
+    import matplotlib.pyplot as plt
+    from IPython.display import Markdown, display
+
+    save_figure(fig, name, figures_dir)
+    text = caption if caption is not None else _caption_of(fig)
+    display(fig)
+    plt.close(fig)
+    display(Markdown(f'<p class="nite-caption">{text} <code>[{name}]</code></p>'))

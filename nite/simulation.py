@@ -260,6 +260,10 @@ def simulate(system, t_final: float, dt: float | None = None, *, r=1.0, d=0.0,
                 if noise_code or hall_edges else [])
         if hall_edges:  # the rotor's Hall phase at t = 0 is unknown: uniform, per run
             hall[0] = np.array([g.random(ny) for g in gens]).T
+            # ticks since the last edge, consistent with that phase at the initial speed
+            edges_per_step = np.abs(hall[2]) * hall_edges / 60.0 * dt
+            hall[1] = np.where(edges_per_step > 0, np.floor(hall[0] / np.where(
+                edges_per_step > 0, edges_per_step, 1.0)), 0.0)
         rows_max = chunk // noise_hold + 1
         raw = np.empty((width, rows_max, ny), dtype=NOISE_DTYPE)
         buf = np.zeros((rows_max, ny, width), dtype=NOISE_DTYPE)

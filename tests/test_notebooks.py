@@ -1,0 +1,99 @@
+"""Every notebook runs (quick mode, through papermill on the project's kernel) and records
+every result its reference file checks; notebooks are committed stripped; the report
+renders with every figure and the summary."""
+
+import json
+from concurrent.futures import ProcessPoolExecutor
+
+import pytest
+
+from nite import paths
+from nite.reference import load_reference
+
+NOTEBOOKS = sorted(p.stem for p in paths.NOTEBOOKS.glob("[0-9]*.ipynb"))
+
+
+def _run(args):
+    from nite.build import execute
+
+    nb, out = args
+    execute(nb, {"quick": True}, out_dir=f"{out}/executed", results_dir=f"{out}/results",
+            figures_dir=f"{out}/figures")
+    return nb
+
+
+@pytest.fixture(scope="session")
+def quick_build(tmp_path_factory):
+    out = tmp_path_factory.mktemp("quick")
+    with ProcessPoolExecutor(max_workers=2) as pool:
+        list(pool.map(_run, [(nb, str(out)) for nb in NOTEBOOKS]))
+    return out
+
+
+def test_there_are_seven_sections_in_reading_order():
+    assert NOTEBOOKS[:7] == ["01_motivation", "02_averaging", "03_theorem", "04_guidelines",
+                             "05_bldc", "06_unstable", "07_mimo"]
+
+
+@pytest.mark.parametrize("nb", NOTEBOOKS)
+def test_notebook_is_stripped_and_parameterised(nb):
+    data = json.loads((paths.NOTEBOOKS / f"{nb}.ipynb").read_text())
+    code = [c for c in data["cells"] if c["cell_type"] == "code"]
+    assert all(not c.get("outputs") and not c.get("execution_count") for c in code), \
+        f"{nb} is committed with outputs: strip them"
+    tagged = [c for c in code if "parameters" in c.get("metadata", {}).get("tags", [])]
+    assert len(tagged) == 1
+    src = "".join(tagged[0]["source"])
+    for knob in ("quick", "results_dir", "figures_dir"):
+        assert f"{knob} =" in src
+
+
+@pytest.mark.parametrize("nb", NOTEBOOKS)
+def test_notebook_runs_and_records_every_referenced_result(quick_build, nb):
+    rec = json.loads((quick_build / "results" / f"{nb}.json").read_text())
+    assert rec["notebook"] == nb and rec["params"]["quick"] is True
+    assert rec["runtime_s"] > 0 and rec["commit"] is not None
+    refs = load_reference().get(nb, {"checks": []})
+    names = {c["name"] for c in refs["checks"]}
+    for c in refs["checks"]:
+        for key in ("value", "less_than", "greater_than"):
+            if isinstance(c.get(key), str):
+                names.add(c[key])
+    missing = names - set(rec["results"])
+    assert not missing, f"{nb} does not record {sorted(missing)}"
+
+
+def test_every_figure_is_saved(quick_build):
+    figs = {p.stem for p in (quick_build / "figures").glob("*.png")}
+    expected = {f"fig{n:02d}" for n in (2, 3, 4, 6, 7, 9, 10, 11, 12, 13, 14, 15, 16, 17, 18,
+                                         21, 22, 23)} | {"fig19_20", "lmi_frequency"}
+    assert expected <= figs
+    assert all((quick_build / "figures" / f"{f}.svg").exists() for f in expected)
+
+
+def test_report_has_every_figure_and_the_summary(quick_build, tmp_path):
+    from pypdf import PdfReader
+
+    from nite.report import render
+
+    html, pdf = render(tmp_path / "r.html", tmp_path / "r.pdf",
+                       executed_dir=quick_build / "executed", results_dir=quick_build / "results")
+    text = html.read_text()
+    assert "Reproduction summary" in text and "<table class=\"nite-summary\">" in text
+    assert "Provenance" in text
+    import re
+
+    external = re.findall(
+        r'<(?:script|link|img|iframe)[^>]+(?:src|href)=["\']?(?:https?:)?//', text)
+    assert not external, f"the report loads external resources: {external[:3]}"   # offline
+    assert "MathJax" in text
+    figs = sorted(p.stem for p in (quick_build / "figures").glob("*.png"))
+    for f in figs:
+        assert f"[{f}]" in text, f"caption of {f} missing from the HTML"
+    assert text.count("<img") >= len(figs)
+    assert "n/a" in text                                   # quick mode = non-default params
+    reader = PdfReader(str(pdf))
+    assert len(reader.pages) >= 1
+    pdf_text = " ".join(page.extract_text() for page in reader.pages)
+    for caption in ("Fig. 2", "Fig. 3", "Fig. 9", "Fig. 13", "Fig. 22", "Reproduction summary"):
+        assert caption in pdf_text
