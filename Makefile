@@ -56,7 +56,8 @@ lint: $(STAMP)
 build/params/%.txt: FORCE | $(STAMP)
 	@$(BIN)/python -m nite.build params $* "$(PARAMS_$*)"
 
-build/executed/%.ipynb: notebooks/%.ipynb build/params/%.txt data/reference/%.json $(NITE_SRC) $(STAMP)
+.SECONDEXPANSION:
+build/executed/%.ipynb: notebooks/%.ipynb build/params/%.txt $$(wildcard data/reference/$$*.json) $(NITE_SRC) $(STAMP)
 	@$(BIN)/python -m nite.build execute $*
 
 reports/report.html: $(EXECUTED) $(REFERENCE) $(TEMPLATE) $(NITE_SRC) | chromium

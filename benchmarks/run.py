@@ -6,6 +6,9 @@
    against the bound set by the random-number generator and the loop's arithmetic,
    both measured here; compile time reported apart.
 3. The Theorem 1 curves: 10 000 (d, sigma) points, against a scalar brentq loop.
+4. The validation sweep (Monte Carlo points of Fig. 9) through nite.sweep, on local
+   processes and on a dask.distributed LocalCluster, against the same points run one after
+   another in this process.
 
 Writes reports/bench.json and prints a table. Timings are wall-clock medians.
 """
@@ -170,6 +173,39 @@ def bench_theorem(npts=100):
             "scalar_brentq_s_extrapolated": t_sc, "speedup": t_sc / t_vec}
 
 
+def bench_sweep(npoints=12, runs=64):
+    from dask.distributed import Client, LocalCluster
+
+    from nite.sweep import monte_carlo_point, sweep
+
+    loop = paper.eq3()
+    pts = [dict(system=loop, d=dv, sigma=0.04, runs=runs, seed=i, t_final=110.0, d_time=50.0,
+                window_start=70.0, dt=1e-3) for i, dv in enumerate(np.linspace(-0.8, 0.8, npoints))]
+    monte_carlo_point(**{**pts[0], "runs": 1, "t_final": 80.0})   # warm this process
+    t0 = time.perf_counter()
+    serial = [monte_carlo_point(**p) for p in pts]
+    t_serial = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    local = sweep(monte_carlo_point, pts)
+    t_local = time.perf_counter() - t0
+    with LocalCluster(n_workers=os.cpu_count() or 1, threads_per_worker=1, processes=True,
+                      dashboard_address=None) as cluster, Client(cluster) as client:
+        sweep(monte_carlo_point, pts[:2], scheduler=client)          # warm the workers
+        t0 = time.perf_counter()
+        on_dask = sweep(monte_carlo_point, pts, scheduler=client)
+        t_dask = time.perf_counter() - t0
+    assert [o["mean_error"] for o in local] == [o["mean_error"] for o in serial]
+    assert [o["mean_error"] for o in on_dask] == [o["mean_error"] for o in serial]
+    steps = sum(o["realization_steps"] for o in serial)
+    return {"points": npoints, "runs_per_point": runs, "realization_steps": steps,
+            "serial_s": t_serial, "local_processes_s": t_local, "dask_local_cluster_s": t_dask,
+            "local_speedup": t_serial / t_local, "dask_speedup": t_serial / t_dask,
+            "points_per_s_local": npoints / t_local, "points_per_s_dask": npoints / t_dask,
+            "realization_steps_per_s_local": steps / t_local,
+            "note": "local processes include pool start-up (workers import nite and load the "
+                    "numba cache); the Dask workers are warmed first"}
+
+
 def main():
     out = {
         "machine": {"python": sys.version.split()[0], "platform": platform.platform(),
@@ -179,6 +215,7 @@ def main():
     out["single_realization"] = bench_single()
     out["monte_carlo"] = bench_monte_carlo()
     out["theorem_curves"] = bench_theorem()
+    out["sweep"] = bench_sweep()
     BENCH_JSON.parent.mkdir(parents=True, exist_ok=True)
     BENCH_JSON.write_text(json.dumps(out, indent=2))
     s, m, t = out["single_realization"], out["monte_carlo"], out["theorem_curves"]
@@ -194,6 +231,11 @@ def main():
           f"with an empty numba cache, {m['first_call_s_warm_cache']:.1f} s warm)")
     print(f"3. Theorem 1, {t['points']} points: {t['seconds']*1e3:.1f} ms (goal <= 50 ms), "
           f"{t['speedup']:.0f}x a scalar brentq loop")
+    w = out["sweep"]
+    print(f"4. sweep of {w['points']} Monte Carlo points x {w['runs_per_point']} runs: serial "
+          f"{w['serial_s']:.2f} s, local processes {w['local_processes_s']:.2f} s "
+          f"({w['local_speedup']:.2f}x), Dask LocalCluster {w['dask_local_cluster_s']:.2f} s "
+          f"({w['dask_speedup']:.2f}x)")
     print(f"written: {BENCH_JSON}")
 
 

@@ -57,9 +57,10 @@ def parse_params(notebook: str, text: str, notebooks_dir=None) -> dict:
         if "=" not in item:
             raise NiteError(f"parameter {item!r} must be NAME=VALUE, e.g. sigma=0.06")
         name, raw = item.split("=", 1)
-        if name not in defaults:
+        if name not in defaults or name.isupper():
+            valid = sorted(k for k in defaults if not k.isupper())
             raise NiteError(f"{notebook} has no parameter {name!r}; valid parameters: "
-                            f"{', '.join(sorted(defaults))}")
+                            f"{', '.join(valid)}")
         try:
             value = ast.literal_eval(raw)
         except (ValueError, SyntaxError):
@@ -104,6 +105,7 @@ def execute(notebook: str, params: dict | None = None, out_dir: Path | None = No
     if figures_dir is not None:
         p["figures_dir"] = str(figures_dir)
     kernel = ensure_kernel()
+    os.environ["NITE_BATCH"] = "1"   # the kernel inherits it: no interactive widgets in batch
     t0 = time.perf_counter()
     try:
         pm.execute_notebook(str(src), str(tmp), parameters=p, kernel_name=kernel,

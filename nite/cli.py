@@ -44,6 +44,8 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
     a = sub.add_parser("analyze", help="Theorem 1: predicted steady-state error and NITE")
     _loop_args(a)
+    a.add_argument("--lmi", action="store_true",
+                   help="also test Assumption 1 (the LMI of Eq. 7) for global stability")
     sm = sub.add_parser("simulate", help="Monte Carlo of Fig. 1 and the averaged Fig. 5")
     _loop_args(sm)
     sm.add_argument("--t-final", type=float, default=150.0, help="horizon in s (default 150)")
@@ -72,17 +74,34 @@ def _num(x):
 
 
 def cmd_analyze(ns) -> dict:
+    from .guidelines import assess
+
     _check_sigma(ns.sigma)
     loop = _loop(ns)
     ss = theorem1(loop, r=ns.r, d=ns.d, sigma=ns.sigma, noise=ns.noise)
-    return {
+    a = assess(loop, ns.r, ns.d, ns.sigma, ns.noise, lmi=ns.lmi)
+    out = {
         "kappa": _num(ss.kappa), "noise_gain": _num(loop.noise_gain),
         "u_ss": _num(ss.u_bar), "v_ss": _num(ss.v_bar),
         "u_ss_noise_free": _num(ss.u_ss_noise_free),
         "e_ss": _num(ss.e_ss), "nite": _num(ss.nite), "linear_error": _num(ss.linear_error),
         "assumption2": bool(ss.assumption2), "corollary1": ss.corollary, "noise": ns.noise,
         "gains": {k: _num(getattr(loop, k)) for k in ("P0", "Pn0", "C0", "W0", "C_inf", "W_inf")},
+        "suffers_nite": a.suffers_nite, "verdict": a.verdict,
+        "guidelines": {
+            "integral_action": {"applies": a.integral_applies, "e_ss": _num(a.integral_e_ss),
+                                "effect": "C0 = inf: the NITE term of Eq. (10) vanishes",
+                                "note": a.integral_note},
+            "strictly_proper_w": {"applies": a.proper_w_applies, "kappa": _num(a.proper_w_kappa),
+                                  "e_ss": _num(a.proper_w_e_ss),
+                                  "effect": "W_inf = 0: kappa falls to C_inf sigma",
+                                  "note": a.proper_w_note},
+        },
     }
+    if a.lmi is not None:
+        out["assumption1"] = {k: (_num(v) if isinstance(v, float) else v)
+                              for k, v in a.lmi.items()}
+    return out
 
 
 def cmd_simulate(ns) -> dict:
@@ -108,13 +127,27 @@ def cmd_simulate(ns) -> dict:
 
 def _human(cmd, out) -> str:
     if cmd == "analyze":
-        return "\n".join([
+        g = out["guidelines"]
+        lines = [
             f"kappa = (C_inf + W_inf) sigma = {out['kappa']:.6g}   ({out['noise']} noise)",
             f"noise-free steady control u_ss = {out['u_ss_noise_free']:.6g}  (Assumption 2 holds)",
             f"averaged steady control u_ss = {out['u_ss']:.6g},  h(u_ss) = {out['v_ss']:.6g}",
             f"steady-state error e_ss = {out['e_ss']:.6g}"
             f"  = linear {out['linear_error']:.6g} + NITE {out['nite']:.6g}   (Eq. 10)",
-        ])
+            f"does this loop suffer NITE? {out['verdict']}",
+            "guideline 1, integral action in C: "
+            + ((g["integral_action"]["note"] or
+                f"predicted e_ss = {g['integral_action']['e_ss']:.4g} (the NITE term vanishes)")
+               if g["integral_action"]["applies"] else "already applied (C has an integrator)"),
+            "guideline 2, strictly proper W = Q/Pn: "
+            + ((g["strictly_proper_w"]["note"] or
+                f"kappa falls to C_inf sigma = {g['strictly_proper_w']['kappa']:.4g}, predicted "
+                f"e_ss = {g['strictly_proper_w']['e_ss']:.4g}")
+               if g["strictly_proper_w"]["applies"] else "already applied (W_inf = 0)"),
+        ]
+        if "assumption1" in out:
+            lines.append(f"Assumption 1 (LMI, Eq. 7): {out['assumption1']['reason']}")
+        return "\n".join(lines)
     se = out["stderr"]
     pred = out["predicted_error"]
     return "\n".join([

@@ -8,7 +8,7 @@ from __future__ import annotations
 import matplotlib.pyplot as plt
 import numpy as np
 
-__all__ = ["response_panels", "add_ensemble", "style"]
+__all__ = ["response_panels", "add_ensemble", "add_monte_carlo", "style"]
 
 
 def style():
@@ -63,3 +63,13 @@ def add_ensemble(ax, res, output=0, color="C1", label=None):
     se = res.y_std[output] / np.sqrt(max(res.runs, 1))
     ax.plot(res.t, m, color=color, lw=1.2, label=label or f"mean of {res.runs} runs")
     ax.fill_between(res.t, m - 2 * se, m + 2 * se, color=color, alpha=0.3, lw=0)
+
+
+def add_monte_carlo(ax, outs, x: str, channel: int = 0, color="k", label=None):
+    """Monte Carlo points of a sweep (:func:`nite.sweep.monte_carlo_point` outputs) as
+    error bars (mean and 95% interval) at their ``x`` value ("d" or "sigma")."""
+    xs = [o[x] for o in outs]
+    ms = [o["mean_error"][channel] for o in outs]
+    cis = [o["ci95"][channel] for o in outs]
+    ax.errorbar(xs, ms, yerr=cis, fmt="o", ms=3.5, color=color, capsize=2, lw=1,
+                label=label, zorder=5)

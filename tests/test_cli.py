@@ -75,3 +75,15 @@ def test_console_script_runs():
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
     assert json.loads(proc.stdout)["e_ss"] == pytest.approx(0.0, abs=1e-12)
+
+
+def test_analyze_reports_guidelines_and_lmi(capsys):
+    code, out, _ = run(capsys, "analyze", *LOOP, "--d", "0.4", "--sigma", "0.04", "--lmi",
+                       "--json")
+    data = json.loads(out)
+    assert code == 0 and data["suffers_nite"] is True
+    assert data["guidelines"]["integral_action"]["e_ss"] == 0.0
+    assert data["guidelines"]["strictly_proper_w"]["kappa"] == pytest.approx(0.16)
+    assert data["assumption1"]["verdict"] == "marginal"
+    code, out, _ = run(capsys, "analyze", *LOOP, "--d", "0.4", "--sigma", "0.04")
+    assert "does this loop suffer NITE? yes" in out and "guideline 2" in out

@@ -30,9 +30,9 @@ def quick_build(tmp_path_factory):
     return out
 
 
-def test_there_are_seven_sections_in_reading_order():
-    assert NOTEBOOKS[:7] == ["01_motivation", "02_averaging", "03_theorem", "04_guidelines",
-                             "05_bldc", "06_unstable", "07_mimo"]
+def test_there_are_eight_sections_in_reading_order():
+    assert NOTEBOOKS == ["01_motivation", "02_averaging", "03_theorem", "04_guidelines",
+                         "05_bldc", "06_unstable", "07_mimo", "08_your_loop"]
 
 
 @pytest.mark.parametrize("nb", NOTEBOOKS)
@@ -66,7 +66,10 @@ def test_notebook_runs_and_records_every_referenced_result(quick_build, nb):
 def test_every_figure_is_saved(quick_build):
     figs = {p.stem for p in (quick_build / "figures").glob("*.png")}
     expected = {f"fig{n:02d}" for n in (2, 3, 4, 6, 7, 9, 10, 11, 12, 13, 14, 15, 16, 17, 18,
-                                         21, 22, 23)} | {"fig19_20", "lmi_frequency"}
+                                         21, 22, 23)} | {"fig19_20", "lmi_frequency",
+                                                          "averaging_bandwidth",
+                                                          "your_loop_theory",
+                                                          "your_loop_simulated"}
     assert expected <= figs
     assert all((quick_build / "figures" / f"{f}.svg").exists() for f in expected)
 
