@@ -18,6 +18,20 @@ _SQRT3 = math.sqrt(3.0)
 _DIVERGED = 1e12
 
 
+@numba.njit(nogil=True, cache=True, inline="always", fastmath={"contract", "arcp", "nsz"})
+def _accumulate(out, i, coeffs, block):
+    """out[i, :] += sum_l coeffs[l] * block[l, :], skipping zero coefficients.
+
+    The realization index is the inner loop, so it vectorises across the block.
+    """
+    B = out.shape[1]
+    for l in range(coeffs.shape[0]):
+        a = coeffs[l]
+        if a != 0.0:
+            for b in range(B):
+                out[i, b] += a * block[l, b]
+
+
 @numba.njit(nogil=True, cache=True, fastmath={"contract", "arcp", "nsz"}, error_model="numpy")
 def run_chunk(x, A, Bv, Bs, Cu, Dus, Cy, alpha, beta, nl_kind, kappa,
               seg_step, wx_seg, wu_seg, r_seg,
@@ -55,11 +69,7 @@ def run_chunk(x, A, Bv, Bs, Cu, Dus, Cy, alpha, beta, nl_kind, kappa,
         for j in range(ny):
             for b in range(B):
                 yb[j, b] = 0.0
-            for i in range(nx):
-                c = Cy[j, i]
-                if c != 0.0:
-                    for b in range(B):
-                        yb[j, b] += c * x[i, b]
+            _accumulate(yb, j, Cy[j], x)
         # what the controller receives: s = sensor(y) + n, or n alone
         row = kk // hold
         for j in range(ny):
@@ -97,16 +107,8 @@ def run_chunk(x, A, Bv, Bs, Cu, Dus, Cy, alpha, beta, nl_kind, kappa,
             w0 = wu_seg[seg, c]
             for b in range(B):
                 ub[c, b] = w0
-            for i in range(nx):
-                a = Cu[c, i]
-                if a != 0.0:
-                    for b in range(B):
-                        ub[c, b] += a * x[i, b]
-            for j in range(ny):
-                a = Dus[c, j]
-                if a != 0.0:
-                    for b in range(B):
-                        ub[c, b] += a * sb[j, b]
+            _accumulate(ub, c, Cu[c], x)
+            _accumulate(ub, c, Dus[c], sb)
             lo, hi, kap = alpha[c], beta[c], kappa[c]
             if nl_kind == 0:
                 for b in range(B):
@@ -143,21 +145,9 @@ def run_chunk(x, A, Bv, Bs, Cu, Dus, Cy, alpha, beta, nl_kind, kappa,
             w0 = wx_seg[seg, i]
             for b in range(B):
                 xn[i, b] = w0
-            for l in range(nx):
-                a = A[i, l]
-                if a != 0.0:
-                    for b in range(B):
-                        xn[i, b] += a * x[l, b]
-            for c in range(nv):
-                a = Bv[i, c]
-                if a != 0.0:
-                    for b in range(B):
-                        xn[i, b] += a * vb[c, b]
-            for j in range(ny):
-                a = Bs[i, j]
-                if a != 0.0:
-                    for b in range(B):
-                        xn[i, b] += a * sb[j, b]
+            _accumulate(xn, i, A[i], x)
+            _accumulate(xn, i, Bv[i], vb)
+            _accumulate(xn, i, Bs[i], sb)
         bad = False
         for i in range(nx):
             for b in range(B):
