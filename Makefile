@@ -80,7 +80,7 @@ section: $(STAMP) chromium
 
 lab: $(STAMP)
 	@$(BIN)/python -c "from nite.build import ensure_kernel; ensure_kernel()"
-	JUPYTER_PATH=$(CURDIR)/build/jupyter $(BIN)/jupyter lab notebooks/
+	JUPYTER_PATH=$(CURDIR)/build/jupyter $(BIN)/jupyter lab notebooks/ $(if $(filter 0,$(shell id -u)),--allow-root)
 
 clean:
 	rm -rf build .pytest_cache .ruff_cache

@@ -172,7 +172,7 @@ def run_checks(results_dir=None, reference_dir=None, notebooks_dir=None) -> list
             base = dict(notebook=nb, name=c["name"], kind=c["kind"], source=src_text, note=note)
             if rec is None or c["name"] not in rec["results"]:
                 rows.append(Check(**base, ours=None, reference="", tolerance="",
-                                  difference=None, verdict="missing"))
+                                  difference=None, verdict="n/a" if changed else "missing"))
                 continue
             ours = rec["results"][c["name"]]["value"]
             try:

@@ -44,12 +44,12 @@ class LMIResult:
 
     verdict: str
     margin: float             # solver's optimal t (LMI <= -t I)
-    M: np.ndarray | None
+    M: np.ndarray | None      # in the coordinates of the H given (loop.H), not the solver's
     N: float | None
     solver: str
     status: str
-    max_eig: float | None     # largest eigenvalue of the LMI matrix at (M, N), numpy
-    min_eig_M: float | None   # smallest eigenvalue of M, numpy
+    max_eig: float | None     # largest eigenvalue of the LMI matrix, numpy (solver coordinates)
+    min_eig_M: float | None   # smallest eigenvalue of M, numpy (solver coordinates)
     fdi_max: float            # sup_w Re H(jw), on a dense log grid plus w = 0
     fdi_at: float             # the frequency (rad/s) where it is attained
     reason: str               # one line saying why, for reports
@@ -74,14 +74,15 @@ def lmi_matrix(A, B, C, D, M, N):
 
 
 def _balanced(sys: control.StateSpace):
-    """Diagonal similarity that balances A (scipy's matrix_balance), for conditioning."""
+    """Diagonal similarity x = T x_b that balances A (scipy's matrix_balance), for the
+    solver's conditioning. Returns the balanced (A, B, C, D) and T."""
     from scipy.linalg import matrix_balance
 
     A = np.asarray(sys.A, dtype=float)
     _, T = matrix_balance(A, permute=False, separate=False)
     Ti = np.linalg.inv(T)
-    return Ti @ A @ T, Ti @ np.asarray(sys.B, float), np.asarray(sys.C, float) @ T, np.asarray(
-        sys.D, float)
+    return (Ti @ A @ T, Ti @ np.asarray(sys.B, float), np.asarray(sys.C, float) @ T,
+            np.asarray(sys.D, float), T)
 
 
 def frequency_check(H: control.StateSpace, n: int = 4000):
@@ -107,7 +108,7 @@ def assumption1(loop: DOBLoop | control.StateSpace, solver: str | None = None,
     (|t| <= tol with the frequency inequality holding to 1 + tol).
     """
     H = loop.H if isinstance(loop, DOBLoop) else loop
-    A, B, C, D = _balanced(H)
+    A, B, C, D, T = _balanced(H)
     n, m = A.shape[0], B.shape[1]
     if n == 0:
         raise NiteError("H(s) has no states: Assumption 1 is a condition on D alone")
@@ -158,5 +159,8 @@ def assumption1(loop: DOBLoop | control.StateSpace, solver: str | None = None,
         reason = (f"infeasible: best margin {margin:.3g}; sup Re H(jw) = {fdi_max:.4g} > 1 "
                   f"at w = {fdi_at:.3g} rad/s")
     keep = verdict != "infeasible"
-    return LMIResult(verdict, margin, Mv if keep else None, Nv if keep else None, name,
+    # the certificate in the coordinates of H as given: V = x_b' M_b x_b, x_b = T^-1 x
+    Ti = np.linalg.inv(T)
+    M_h = Ti.T @ Mv @ Ti
+    return LMIResult(verdict, margin, M_h if keep else None, Nv if keep else None, name,
                      prob.status, max_eig, min_eig_M, fdi_max, fdi_at, reason)

@@ -64,6 +64,8 @@ def test_comparisons(tmp_path, check, values, verdict):
 
 def test_non_default_parameters_make_checks_not_applicable(tmp_path):
     assert verdicts(tmp_path, [PAPER], {"e": 0.0}, params={"x": 2, "quick": False}) == ["n/a"]
+    # a result a non-default run does not produce is n/a too, not missing
+    assert verdicts(tmp_path, [PAPER], {}, params={"x": 2, "quick": False}) == ["n/a"]
 
 
 def test_expected_failure_is_reported_and_a_pass_is_drift(tmp_path):

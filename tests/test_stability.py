@@ -31,9 +31,9 @@ def test_stable_plant_is_strictly_feasible_and_certificate_checks():
     res = assumption1(loop)
     assert res.verdict == "strict" and res.margin > 1e-5
     assert res.fdi_max < 0.82       # Re H(jw) <= H(0) = 0.8125
-    from nite.stability import _balanced
-
-    A, B, C, D = _balanced(loop.H)
+    # the certificate checks in loop.H's own coordinates, independently of the solver
+    H = loop.H
+    A, B, C, D = (np.asarray(m, float) for m in (H.A, H.B, H.C, H.D))
     assert np.max(np.linalg.eigvalsh(lmi_matrix(A, B, C, D, res.M, res.N))) < 0
     assert np.min(np.linalg.eigvalsh(res.M)) > 0
 
