@@ -243,16 +243,57 @@ def accept(results_dir=None, reference_dir=None, notebooks_dir=None) -> list[str
     return changes
 
 
+def selftest(results_dir=None, reference_dir=None, notebooks_dir=None) -> list[str]:
+    """Show on the real recorded results that the check can fail: in a temporary copy,
+    perturb each ``paper`` value result to 10 tolerances away and require a failure, and
+    require the untouched copy to pass. Returns one line per perturbation."""
+    import shutil
+    import tempfile
+
+    src = Path(results_dir) if results_dir else paths.RESULTS
+    base = [r for r in run_checks(src, reference_dir, notebooks_dir)]
+    if any(r.verdict in ("fail", "missing") for r in base):
+        raise NiteError("selftest needs passing results first: run `make report` and `make check`")
+    refs = load_reference(reference_dir)
+    lines = []
+    for nb, ref in refs.items():
+        for c in ref["checks"]:
+            if c["kind"] != "paper" or not isinstance(c.get("value"), (int, float)):
+                continue
+            tol = c.get("abs", 0.0) + c.get("rel", 0.0) * abs(c["value"])
+            with tempfile.TemporaryDirectory() as tmp:
+                shutil.copytree(src, tmp, dirs_exist_ok=True)
+                p = Path(tmp) / f"{nb}.json"
+                data = json.loads(p.read_text())
+                if c["name"] not in data["results"]:
+                    continue
+                data["results"][c["name"]]["value"] = c["value"] + 10 * max(tol, 1e-12)
+                p.write_text(json.dumps(data))
+                rows = run_checks(tmp, reference_dir, notebooks_dir)
+                hit = [r for r in rows if r.notebook == nb and r.name == c["name"]
+                       and r.kind == "paper"]
+                if not hit or hit[0].verdict != "fail":
+                    raise NiteError(f"selftest: perturbing {nb}.{c['name']} by 10 tolerances "
+                                    "did not fail the check")
+                lines.append(f"{nb}.{c['name']}: +10 x {tol:.3g} -> fail (as it must)")
+    return lines
+
+
 def main(argv=None) -> int:
     import argparse
 
     ap = argparse.ArgumentParser(prog="python -m nite.reference",
                                  description="Compare recorded results with data/reference.")
-    ap.add_argument("action", choices=("check", "accept"))
+    ap.add_argument("action", choices=("check", "accept", "selftest"))
     ap.add_argument("--results", default=None, help="results folder (default reports/results)")
     ap.add_argument("--reference", default=None, help="reference folder (default data/reference)")
     ns = ap.parse_args(argv)
     try:
+        if ns.action == "selftest":
+            lines = selftest(ns.results, ns.reference)
+            print("\n".join(lines) + f"\nselftest: the check failed on all {len(lines)} "
+                  "perturbed paper values and passed on the recorded results")
+            return 0
         if ns.action == "accept":
             changes = accept(ns.results, ns.reference)
             print("\n".join(changes) if changes else "accept: every regression entry already "

@@ -101,3 +101,14 @@ def test_project_reference_files_are_valid():
     paper = [c for r in refs.values() for c in r["checks"] if c["kind"] == "paper"]
     assert any(c.get("value") == -0.4506 for c in paper)
     assert any(c.get("value") == -0.3059 for c in paper)
+
+
+def test_selftest_perturbs_paper_values(tmp_path):
+    from nite.reference import selftest
+
+    ref, res, nbs = write(tmp_path, [PAPER], {"e": -0.4506})
+    lines = selftest(res, ref, nbs)
+    assert lines == ["00_demo.e: +10 x 5e-05 -> fail (as it must)"]
+    ref, res, nbs = write(tmp_path, [PAPER], {"e": -0.47})
+    with pytest.raises(NiteError, match="needs passing results"):
+        selftest(res, ref, nbs)
