@@ -12,7 +12,6 @@ error of Fig. 1 at one point, with its 95% interval, and the Theorem 1 predictio
 from __future__ import annotations
 
 import os
-import time
 from concurrent.futures import ProcessPoolExecutor
 from contextlib import contextmanager
 
@@ -20,14 +19,7 @@ import numpy as np
 
 from .errors import NiteError
 
-__all__ = ["sweep", "monte_carlo_point", "grid", "max_deviation", "SweepStats"]
-
-
-class SweepStats(dict):
-    """Timing of the last sweep: points, seconds, backend (filled in by :func:`sweep`)."""
-
-
-last = SweepStats()
+__all__ = ["sweep", "monte_carlo_point", "grid", "max_deviation"]
 
 
 def grid(**axes) -> list[dict]:
@@ -66,12 +58,8 @@ def sweep(task, points, *, scheduler=None, workers: int | None = None) -> list:
     points = list(points)
     if not callable(task):
         raise NiteError("sweep needs a callable task")
-    t0 = time.perf_counter()
-    with _executor(scheduler, workers) as (ex, backend):
-        out = list(ex.map(_call, [task] * len(points), points))
-    last.clear()
-    last.update(points=len(points), seconds=time.perf_counter() - t0, backend=backend)
-    return out
+    with _executor(scheduler, workers) as (ex, _backend):
+        return list(ex.map(_call, [task] * len(points), points))
 
 
 def _call(task, point):
