@@ -83,7 +83,7 @@ lab: $(STAMP)
 	JUPYTER_PATH=$(CURDIR)/build/jupyter $(BIN)/jupyter lab notebooks/ $(if $(filter 0,$(shell id -u)),--allow-root)
 
 clean:
-	rm -rf build .pytest_cache .ruff_cache
+	rm -rf build .pytest_cache .ruff_cache reports/figures reports/results
 	find . -name __pycache__ -not -path './$(VENV)/*' -prune -exec rm -rf {} +
 
 FORCE:

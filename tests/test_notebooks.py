@@ -66,7 +66,7 @@ def test_notebook_runs_and_records_every_referenced_result(quick_build, nb):
 def test_every_figure_is_saved(quick_build):
     figs = {p.stem for p in (quick_build / "figures").glob("*.png")}
     expected = {f"fig{n:02d}" for n in (2, 3, 4, 6, 7, 9, 10, 11, 12, 13, 14, 15, 16, 17, 18,
-                                         21, 22, 23)} | {"fig19_20", "lmi_frequency",
+                                         19, 20, 21, 22, 23)} | {"lmi_frequency",
                                                           "averaging_bandwidth",
                                                           "your_loop_theory",
                                                           "your_loop_simulated"}
