@@ -33,7 +33,7 @@ from nite import paper
 from nite.averaging import h_gaussian
 from nite.paths import BENCH_JSON
 from nite.python_control_ref import python_control_response
-from nite.simulation import NOISE_DTYPE, noise_stream, simulate
+from nite.simulation import NOISE_DTYPE, draw_noise, noise_stream, simulate
 from nite.theory import theorem1
 
 
@@ -104,9 +104,7 @@ def rng_rate(threads, seconds=1.0):
         buf = np.empty((4097, 1, 64), dtype=NOISE_DTYPE)
         t_end = time.perf_counter() + seconds
         while time.perf_counter() < t_end:
-            for b, g in enumerate(gens):
-                g.standard_normal(out=raw[b, :4096], dtype=NOISE_DTYPE)
-            buf[:] = raw.transpose(1, 2, 0)
+            draw_noise(gens, 1, raw, buf, 4096)      # exactly what the simulator does
             count[i] += 64 * 4096
 
     ts = [threading.Thread(target=work, args=(i,)) for i in range(threads)]

@@ -14,7 +14,7 @@ import warnings
 from .errors import NiteError
 from .loop import DOBLoop
 from .simulation import simulate
-from .theory import assumption2, theorem1
+from .theory import theorem1
 
 __all__ = ["main", "build_parser"]
 
@@ -78,8 +78,8 @@ def cmd_analyze(ns) -> dict:
 
     _check_sigma(ns.sigma)
     loop = _loop(ns)
-    ss = theorem1(loop, r=ns.r, d=ns.d, sigma=ns.sigma, noise=ns.noise)
     a = assess(loop, ns.r, ns.d, ns.sigma, ns.noise, lmi=ns.lmi)
+    ss = a.steady
     out = {
         "kappa": _num(ss.kappa), "noise_gain": _num(loop.noise_gain),
         "u_ss": _num(ss.u_bar), "v_ss": _num(ss.v_bar),
@@ -113,9 +113,8 @@ def cmd_simulate(ns) -> dict:
                   window=ns.window, keep=0)
     res = simulate(loop, ns.t_final, ns.dt, runs=ns.runs, seed=ns.seed, **common)
     avg = simulate(loop, ns.t_final, ns.dt, averaged=True, **common)
-    ok, _ = assumption2(loop, ns.r, ns.d)
-    predicted = (float(theorem1(loop, ns.r, ns.d, ns.sigma, ns.noise).e_ss) if bool(ok)
-                 else None)
+    ss = theorem1(loop, ns.r, ns.d, ns.sigma, ns.noise, strict=False)
+    predicted = float(ss.e_ss) if bool(ss.assumption2) else None
     return {
         "mean_error": _num(res.mean_error[0]), "stderr": _num(res.stderr[0]),
         "averaged_error": _num(avg.mean_error[0]), "predicted_error": predicted,

@@ -21,7 +21,7 @@ import numpy as np
 from .errors import AssumptionError
 from .gains import relative_degree
 from .loop import DOBLoop
-from .theory import theorem1
+from .theory import SteadyState, theorem1
 
 __all__ = ["with_integral_action", "with_strictly_proper_w", "assess", "Assessment"]
 
@@ -64,6 +64,7 @@ class Assessment:
     lmi: dict | None = None
     integral_note: str = ""      # why guideline 1 has no prediction, if it has none
     proper_w_note: str = ""
+    steady: SteadyState | None = None   # Theorem 1's full result for the loop as given
 
     def as_dict(self):
         return asdict(self)
@@ -107,4 +108,4 @@ def assess(loop: DOBLoop, r=1.0, d=0.0, sigma=0.0, noise="gaussian", lmi: bool =
         verdict=verdict, integral_applies=integral_applies, integral_e_ss=integral_e,
         proper_w_applies=proper_applies, proper_w_kappa=float(loop.C_inf * sigma),
         proper_w_e_ss=proper_e, lmi=lmi_out, integral_note=integral_note,
-        proper_w_note=proper_note)
+        proper_w_note=proper_note, steady=base)

@@ -234,7 +234,7 @@ class DOBLoop:
     def describe(self) -> dict:
         """The loop's derived quantities, as plain numbers (for reports and the CLI)."""
         return {
-            "P": str(self.P).split("\n\n")[-1].strip(), "name": self.name,
+            "name": self.name,
             "alpha": self.alpha, "beta": self.beta,
             "P0": self.P0, "Pn0": self.Pn0, "C0": self.C0, "W0": self.W0,
             "C_inf": self.C_inf, "W_inf": self.W_inf, "noise_gain": self.noise_gain,

@@ -46,17 +46,6 @@ class AveragedSteadyState:
     residual: float
 
 
-def _linear_solution(R, r, d):
-    """Noise-free steady state with every actuator in its linear region (v = u)."""
-    nx, nv = R.nx, R.nv
-    M = np.block([[R.A, R.Bv], [R.Cu, -np.eye(nv)]])
-    rhs = np.concatenate([-(R.Br @ r + R.Bd @ d), -R.Dur @ r])
-    sol, *_ = np.linalg.lstsq(M, rhs, rcond=None)
-    if np.max(np.abs(M @ sol - rhs)) > 1e-8 * max(1.0, np.max(np.abs(rhs))):
-        raise NiteError("the loop has no noise-free equilibrium for this r and d")
-    return sol[:nx], sol[nx:]
-
-
 def averaged_steady_state(system, r, d, sigma, noise: str = "gaussian",
                           steps: int = 12) -> AveragedSteadyState:
     """Steady state of the averaged loop of ``system`` (a DOBLoop or a continuous
@@ -73,7 +62,7 @@ def averaged_steady_state(system, r, d, sigma, noise: str = "gaussian",
     r = np.broadcast_to(np.asarray(r, float), (ny,)).copy()
     d = np.broadcast_to(np.asarray(d, float), (nv,)).copy()
     kappa = R.kappa(sigma)
-    x0, u0 = _linear_solution(R, r, d)
+    x0, u0 = R.linear_steady_state(r, d)
     if np.any(u0 <= R.alpha) or np.any(u0 >= R.beta):
         c = int(np.flatnonzero((u0 <= R.alpha) | (u0 >= R.beta))[0])
         raise AssumptionError(

@@ -143,27 +143,40 @@ class LoopRealization:
         Bv, Br, Bdd, Bs = np.split(Bd, cuts, axis=1)
         return replace(self, A=Ad, Bv=Bv, Br=Br, Bd=Bdd, Bs=Bs, dt=float(dt))
 
-    def equilibrium(self, r, d, dt: float | None = None) -> np.ndarray:
-        """The noise-free operating point with y = r and the actuator in its linear region.
+    def linear_steady_state(self, r, d, track: bool = False):
+        """The noise-free steady state with every actuator in its linear region (v = u).
 
         Solves for (x, v) in  x = A x + Bv v + Br r + Bd d + Bs Cs x  (discrete; 0 = ... for a
-        continuous realization), v = Cu x + Dur r + Dus Cs x,  Cy x = r  by least squares
-        (minimum norm where integrators leave directions free). Returns the state of the
-        realization discretized at ``dt`` (or of this one, if already discrete), ready as
+        continuous realization) and  v = Cu x + Dur r + Dus Cs x  by least squares (minimum
+        norm where integrators leave directions free); with ``track`` also  Cy x = r.
+        Returns (x, v).
+        """
+        nx, nv, ny = self.nx, self.nv, self.ny
+        r = np.broadcast_to(np.asarray(r, float), (ny,))
+        d = np.broadcast_to(np.asarray(d, float), (nv,))
+        Ax = self.A + self.Bs @ self.Cs - (np.eye(nx) if self.dt is not None else 0.0)
+        rows = [[Ax, self.Bv], [self.Cu + self.Dus @ self.Cs, -np.eye(nv)]]
+        rhs = [-(self.Br @ r + self.Bd @ d), -self.Dur @ r]
+        if track:
+            rows.append([self.Cy, np.zeros((ny, nv))])
+            rhs.append(r)
+        M, rhs = np.block(rows), np.concatenate(rhs)
+        sol, *_ = np.linalg.lstsq(M, rhs, rcond=None)
+        if np.max(np.abs(M @ sol - rhs)) > (1e-6 if track else 1e-8) * max(1.0, np.max(
+                np.abs(rhs))):
+            raise LoopError("no operating point with y = r for this r and d (the loop cannot "
+                            "hold the output at the reference)" if track else
+                            "the loop has no noise-free equilibrium for this r and d")
+        return sol[:nx], sol[nx:]
+
+    def equilibrium(self, r, d, dt: float | None = None) -> np.ndarray:
+        """The noise-free operating point with y = r and the actuator in its linear region
+        (:meth:`linear_steady_state` with ``track``). Returns the state of the realization
+        discretized at ``dt`` (or of this one, if already discrete), ready as
         ``simulate(..., x0=...)``.
         """
         R = self if self.dt is not None or dt is None else self.discretize(dt)
-        nx, nv, ny = R.nx, R.nv, R.ny
-        r = np.broadcast_to(np.asarray(r, float), (ny,))
-        d = np.broadcast_to(np.asarray(d, float), (nv,))
-        Ax = R.A + R.Bs @ R.Cs - (np.eye(nx) if R.dt is not None else 0.0)
-        M = np.block([[Ax, R.Bv], [R.Cu + R.Dus @ R.Cs, -np.eye(nv)], [R.Cy, np.zeros((ny, nv))]])
-        rhs = np.concatenate([-(R.Br @ r + R.Bd @ d), -R.Dur @ r, r])
-        sol, *_ = np.linalg.lstsq(M, rhs, rcond=None)
-        if np.max(np.abs(M @ sol - rhs)) > 1e-6 * max(1.0, np.max(np.abs(rhs))):
-            raise LoopError("no operating point with y = r for this r and d (the loop cannot "
-                            "hold the output at the reference)")
-        x, v = sol[:nx], sol[nx:]
+        x, v = R.linear_steady_state(r, d, track=True)
         slack = 1e-6 * np.maximum(1.0, self.beta - self.alpha)
         if np.any(v < self.alpha - slack) or np.any(v > self.beta + slack):
             raise LoopError(f"the operating point needs v = {np.round(v, 6).tolist()} outside "

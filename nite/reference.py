@@ -32,7 +32,7 @@ from . import paths
 from .errors import NiteError
 from .results import git_state, load_results
 
-__all__ = ["Check", "load_reference", "run_checks", "format_table", "accept",
+__all__ = ["Check", "load_reference", "run_checks", "format_table", "format_value", "accept",
            "notebook_defaults", "non_default_params", "main"]
 
 KINDS = ("paper", "claim", "theory", "regression")
@@ -147,6 +147,11 @@ def _compare(c: dict, values: dict):
         return ours < ref, f"< {text}", "bound", ours - ref
     ref, text = other(c["greater_than"])
     return ours > ref, f"> {text}", "bound", ours - ref
+
+
+def format_value(x) -> str:
+    """How a recorded value is shown in tables (6 significant digits for floats)."""
+    return _fmt(x)
 
 
 def _fmt(x):

@@ -31,6 +31,7 @@ import nbformat
 
 from . import paths
 from .errors import NiteError
+from .reference import format_value as _fmt
 from .reference import non_default_params, run_checks
 from .results import git_state, load_results
 
@@ -51,12 +52,6 @@ def _mathjax_js() -> str:
     if not path.exists():
         raise NiteError(f"MathJax file not found at {path}: reinstall django-static-mathjax")
     return path.read_text(encoding="utf-8")
-
-
-def _fmt(x):
-    if isinstance(x, float):
-        return f"{x:.6g}"
-    return "" if x is None else str(x)
 
 
 def _summary_html(checks, results, executed: dict, notebooks_dir) -> str:
@@ -132,8 +127,8 @@ def _version(pkg):
 
 
 def render_html(executed_dir=None, results_dir=None, notebooks_dir=None,
-                reference_dir=None) -> str:
-    """The report's HTML as a string."""
+                reference_dir=None):
+    """The report's HTML as a string, and the checks it summarises."""
     from nbconvert import HTMLExporter
 
     executed_dir = Path(executed_dir or paths.BUILD / "executed")
@@ -158,7 +153,7 @@ def render_html(executed_dir=None, results_dir=None, notebooks_dir=None,
     exporter.exclude_input_prompt = True
     exporter.exclude_output_prompt = True
     body, _ = exporter.from_notebook_node(combined, resources={"nite_mathjax": _mathjax_js()})
-    return body
+    return body, checks
 
 
 def find_chromium() -> str:
@@ -186,12 +181,12 @@ def print_pdf(html_path: Path, pdf_path: Path, timeout=180):
                         f"{proc.stderr.strip().splitlines()[-1] if proc.stderr.strip() else ''}")
 
 
-def render(html_out=None, pdf_out=None, pdf: bool = True, **kw) -> tuple[Path, Path | None]:
-    """Write the HTML (and PDF) report atomically; return their paths."""
+def render(html_out=None, pdf_out=None, pdf: bool = True, **kw):
+    """Write the HTML (and PDF) report atomically; return their paths and the checks."""
     html_out = Path(html_out or paths.REPORTS / "report.html")
     pdf_out = Path(pdf_out or paths.REPORTS / "report.pdf") if pdf else None
     html_out.parent.mkdir(parents=True, exist_ok=True)
-    body = render_html(**kw)
+    body, checks = render_html(**kw)
     tmp_html = html_out.with_name(f".{html_out.name}.tmp.html")
     tmp_html.write_text(body, encoding="utf-8")
     tmp_pdf = None
@@ -207,7 +202,7 @@ def render(html_out=None, pdf_out=None, pdf: bool = True, **kw) -> tuple[Path, P
     tmp_html.replace(html_out)
     if tmp_pdf is not None:
         tmp_pdf.replace(pdf_out)
-    return html_out, pdf_out
+    return html_out, pdf_out, checks
 
 
 def main(argv=None) -> int:
@@ -222,14 +217,13 @@ def main(argv=None) -> int:
     ns = ap.parse_args(argv)
     t0 = time.perf_counter()
     try:
-        h, p = render(ns.html, ns.pdf, pdf=not ns.no_pdf, executed_dir=ns.executed,
-                      results_dir=ns.results)
+        h, p, checks = render(ns.html, ns.pdf, pdf=not ns.no_pdf, executed_dir=ns.executed,
+                              results_dir=ns.results)
     except NiteError as exc:
         print(f"report: error: {exc}", file=sys.stderr)
         return 1
     print(f"report: wrote {h}" + (f" and {p}" if p else "")
           + f" in {time.perf_counter() - t0:.1f} s")
-    checks = run_checks(ns.results)
     bad = [c for c in checks if c.verdict in ("fail", "missing")]
     if bad:
         print(f"report: {len(bad)} checks failed; `make check` lists them", file=sys.stderr)

@@ -25,7 +25,8 @@ from .errors import DivergenceError, NiteWarning, SimulationError
 from .loop import DOBLoop
 from .realization import LoopRealization
 
-__all__ = ["simulate", "SimulationResult", "piecewise", "noise_stream", "NOISE_MODELS"]
+__all__ = ["simulate", "SimulationResult", "piecewise", "noise_stream", "draw_noise",
+           "NOISE_MODELS"]
 
 NOISE_MODELS = ("gaussian", "uniform", "none")
 BLOCK = 64
@@ -58,6 +59,19 @@ def piecewise(value, width: int, name: str, t_step: float | None = None):
     if not (np.all(np.isfinite(times)) and np.all(np.isfinite(vals))):
         raise SimulationError(f"{name} has a non-finite time or value: {value!r}")
     return times, vals
+
+
+def draw_noise(gens, noise_code: int, raw: np.ndarray, buf: np.ndarray, rows: int):
+    """Fill ``buf[:rows]`` (rows, ny, block) with the next raw draws of each realization's
+    stream: standard normal (``noise_code`` 1) or U(0, 1) (2), drawn per realization into
+    ``raw`` (block, rows, ny) and transposed so the kernel reads realizations innermost."""
+    for b, g in enumerate(gens):
+        out = raw[b, :rows]
+        if noise_code == 1:
+            g.standard_normal(out=out, dtype=NOISE_DTYPE)
+        else:
+            g.random(out=out, dtype=NOISE_DTYPE)
+    buf[:rows] = raw[:, :rows].transpose(1, 2, 0)
 
 
 def noise_stream(seed: int, realization: int) -> np.random.Generator:
@@ -272,13 +286,7 @@ def simulate(system, t_final: float, dt: float | None = None, *, r=1.0, d=0.0,
             n = min(chunk, nsteps - k)
             rows = (k + n - 1) // noise_hold - k // noise_hold + 1
             if noise_code:
-                for b, g in enumerate(gens):
-                    out = raw[b, :rows]
-                    if noise_code == 1:
-                        g.standard_normal(out=out, dtype=NOISE_DTYPE)
-                    else:
-                        g.random(out=out, dtype=NOISE_DTYPE)
-                buf[:rows] = raw[:, :rows].transpose(1, 2, 0)
+                draw_noise(gens, noise_code, raw, buf, rows)
             bad = run_chunk(x, *mats, disc.alpha, disc.beta, nl_kind, kappa,
                             seg_step, wx_seg, wu_seg, r_seg,
                             buf, noise_code, sig, noise_hold,

@@ -34,7 +34,7 @@ def grid(**axes) -> list[dict]:
 def _executor(scheduler, workers):
     if scheduler is None:
         with ProcessPoolExecutor(max_workers=workers or os.cpu_count() or 1) as ex:
-            yield ex, "processes"
+            yield ex
         return
     try:
         from dask.distributed import Client
@@ -43,7 +43,7 @@ def _executor(scheduler, workers):
                         "pip install 'dask[distributed]'") from None
     client = scheduler if isinstance(scheduler, Client) else Client(scheduler, timeout="30s")
     try:
-        yield client.get_executor(pure=False), f"dask {client.scheduler.address}"
+        yield client.get_executor(pure=False)
     finally:
         if client is not scheduler:
             client.close()
@@ -58,7 +58,7 @@ def sweep(task, points, *, scheduler=None, workers: int | None = None) -> list:
     points = list(points)
     if not callable(task):
         raise NiteError("sweep needs a callable task")
-    with _executor(scheduler, workers) as (ex, _backend):
+    with _executor(scheduler, workers) as ex:
         return list(ex.map(_call, [task] * len(points), points))
 
 

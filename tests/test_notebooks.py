@@ -79,7 +79,7 @@ def test_report_has_every_figure_and_the_summary(quick_build, tmp_path):
 
     from nite.report import render
 
-    html, pdf = render(tmp_path / "r.html", tmp_path / "r.pdf",
+    html, pdf, _ = render(tmp_path / "r.html", tmp_path / "r.pdf",
                        executed_dir=quick_build / "executed", results_dir=quick_build / "results")
     text = html.read_text()
     assert "Reproduction summary" in text and "<table class=\"nite-summary\">" in text
