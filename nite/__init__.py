@@ -18,7 +18,8 @@ _EXPORTS = {
     "theorem1": "theory", "assumption2": "theory", "SteadyState": "theory",
     "assumption1": "stability", "LMIResult": "stability",
     "simulate": "simulation", "SimulationResult": "simulation",
-    "NiteError": "errors", "ExpressionError": "errors", "LoopError": "errors",
+    "NiteError": "errors", "NiteTypeError": "errors", "ExpressionError": "errors",
+    "LoopError": "errors",
     "AssumptionError": "errors", "SimulationError": "errors", "DivergenceError": "errors",
     "NiteWarning": "errors",
 }

@@ -7,6 +7,7 @@ and exit status 2.
 
 __all__ = [
     "NiteError",
+    "NiteTypeError",
     "ExpressionError",
     "LoopError",
     "AssumptionError",
@@ -18,6 +19,11 @@ __all__ = [
 
 class NiteError(ValueError):
     """Base class of every error nite raises on purpose."""
+
+
+class NiteTypeError(NiteError, TypeError):
+    """An argument of the wrong type (a string where a number belongs, a fraction where a
+    whole number does). Also a ``TypeError``, so ``except TypeError`` catches it."""
 
 
 class ExpressionError(NiteError):

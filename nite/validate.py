@@ -1,0 +1,163 @@
+"""One layer of argument checking, shared by the library, the command line and the notebooks.
+
+Every public entry point (``simulate``, ``theorem1``, ``DOBLoop``, the CLI, a notebook's
+parameters cell as set by ``make section``) checks what it is given through these functions,
+so a rule is written once and its message is the same everywhere. Each message names the
+argument, says what was wrong, and says how to fix it, in one line; a value is never echoed
+back at length (:func:`show`).
+
+Errors are :class:`~nite.errors.NiteError` (a ``ValueError``) for a bad value and
+:class:`~nite.errors.NiteTypeError` (also a ``TypeError``) for a value of the wrong type.
+"""
+
+from __future__ import annotations
+
+import math
+import numbers
+
+import numpy as np
+
+from .errors import NiteError, NiteTypeError
+
+__all__ = ["show", "integer", "number", "choice", "flag", "finite_array", "like_default"]
+
+_SHOW_MAX = 60
+
+
+def show(value, limit: int = _SHOW_MAX) -> str:
+    """``repr(value)``, cut to ``limit`` characters: messages never echo kilobytes back."""
+    try:
+        text = repr(value)
+    except Exception:  # pragma: no cover - a repr that raises
+        text = f"<{type(value).__name__}>"
+    if len(text) > limit:
+        text = f"{text[:limit - 15]}... ({len(text)} chars)"
+    return text
+
+
+def _is_bool(value) -> bool:
+    return isinstance(value, (bool, np.bool_))
+
+
+def integer(name: str, value, *, minimum: int | None = None, maximum: int | None = None,
+            fix: str = "") -> int:
+    """A whole number (``int`` or numpy integer; never a bool, never a fraction silently
+    truncated). Returns a Python ``int``.
+
+    Raises
+    ------
+    NiteTypeError
+        ``value`` is not an integer (``3.5``, ``"3"``, ``True``).
+    NiteError
+        ``value`` is below ``minimum`` or above ``maximum``.
+    """
+    hint = f"; {fix}" if fix else ""
+    if _is_bool(value) or not isinstance(value, numbers.Integral):
+        if isinstance(value, numbers.Real) and not _is_bool(value) and math.isfinite(value) \
+                and float(value).is_integer():
+            value = int(value)       # 64.0 is 64; 64.5 is refused below
+        else:
+            raise NiteTypeError(f"{name} must be a whole number, got {show(value)}{hint}")
+    value = int(value)
+    if minimum is not None and value < minimum:
+        raise NiteError(f"{name} must be >= {minimum}, got {value}{hint}")
+    if maximum is not None and value > maximum:
+        raise NiteError(f"{name} must be <= {maximum}, got {value}{hint}")
+    return value
+
+
+def number(name: str, value, *, minimum: float | None = None, maximum: float | None = None,
+           positive: bool = False, finite: bool = True, fix: str = "") -> float:
+    """A real number (int, float or numpy scalar; never a bool or a string). Returns ``float``.
+
+    ``positive`` requires ``value > 0``; ``minimum``/``maximum`` are inclusive bounds.
+
+    Raises
+    ------
+    NiteTypeError
+        ``value`` is not a real number.
+    NiteError
+        ``value`` is NaN or infinite (with ``finite``), or out of its bounds.
+    """
+    hint = f"; {fix}" if fix else ""
+    if _is_bool(value) or not isinstance(value, numbers.Real):
+        if isinstance(value, np.ndarray) and value.ndim == 0 and not _is_bool(value.item()):
+            value = value.item()
+        else:
+            raise NiteTypeError(f"{name} must be a number, got {show(value)}{hint}")
+    value = float(value)
+    if math.isnan(value) or (finite and math.isinf(value)):
+        raise NiteError(f"{name} must be a finite number, got {value!r}{hint}")
+    if positive and not value > 0:
+        raise NiteError(f"{name} must be > 0, got {value:g}{hint}")
+    if minimum is not None and value < minimum:
+        raise NiteError(f"{name} must be >= {minimum:g}, got {value:g}{hint}")
+    if maximum is not None and value > maximum:
+        raise NiteError(f"{name} must be <= {maximum:g}, got {value:g}{hint}")
+    return value
+
+
+def flag(name: str, value) -> bool:
+    """A True/False switch (``bool`` or numpy bool; ``1`` or ``"yes"`` are refused)."""
+    if not _is_bool(value):
+        raise NiteTypeError(f"{name} must be True or False, got {show(value)}")
+    return bool(value)
+
+
+def choice(name: str, value, options) -> str:
+    """One of ``options`` (strings); the message lists them."""
+    options = tuple(options)
+    if not isinstance(value, str) or value not in options:
+        raise NiteError(f"{name} must be one of {', '.join(options)}; got {show(value)}")
+    return value
+
+
+def finite_array(name: str, value, shape: tuple | None = None, fix: str = "") -> np.ndarray:
+    """A float array with only finite entries, optionally of a given ``shape``."""
+    hint = f"; {fix}" if fix else ""
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise NiteTypeError(f"{name} must be numbers, got {show(value)}{hint}") from None
+    if shape is not None and arr.shape != tuple(shape):
+        raise NiteError(f"{name} must have shape {tuple(shape)}, got {arr.shape}{hint}")
+    if not np.all(np.isfinite(arr)):
+        raise NiteError(f"{name} must be finite (no NaN or inf){hint}")
+    return arr
+
+
+def like_default(name: str, value, default):
+    """Check ``value`` against the type of ``default`` (a notebook parameter's default).
+
+    * a bool default takes only True/False; an int default only whole numbers; a float
+      default any real number (not a bool), finite;
+    * a str default takes a str; a list default a list whose items are each like the
+      default's first item (or anything, when the default list is empty);
+    * a ``None`` default takes None or a str (an optional address or expression).
+
+    Returns the value, with an int promoted to float where the default is a float.
+    """
+    if _is_bool(default):
+        return flag(name, value)
+    if isinstance(default, numbers.Integral):
+        return integer(name, value)
+    if isinstance(default, numbers.Real):
+        return number(name, value)
+    if isinstance(default, str):
+        if not isinstance(value, str):
+            raise NiteTypeError(f"{name} must be a string (quote it: {name}='...'), "
+                                f"got {show(value)}")
+        return value
+    if isinstance(default, (list, tuple)):
+        if not isinstance(value, (list, tuple)):
+            raise NiteTypeError(f"{name} must be a list like {show(list(default))}, "
+                                f"got {show(value)}")
+        if default:
+            return [like_default(f"{name}[{i}]", v, default[0]) for i, v in enumerate(value)]
+        return list(value)
+    if default is None:
+        if value is not None and not isinstance(value, str):
+            raise NiteTypeError(f"{name} must be a string or None, got {show(value)}")
+        return value
+    raise NiteTypeError(f"{name} has a default of type {type(default).__name__}, which cannot "
+                        "be set from outside")
