@@ -7,11 +7,11 @@ JOBS    ?= $(shell nproc 2>/dev/null || echo 2)
 
 NOTEBOOKS := $(sort $(basename $(notdir $(wildcard notebooks/[0-9]*.ipynb))))
 EXECUTED  := $(NOTEBOOKS:%=build/executed/%.ipynb)
-NITE_SRC  := $(wildcard nite/*.py)
-TEMPLATE  := $(wildcard nite/templates/nite_report/*)
+NITE_SRC  := $(wildcard nite/*.py nite/pipeline/*.py)
+TEMPLATE  := $(wildcard nite/pipeline/templates/nite_report/*)
 REFERENCE := $(wildcard data/reference/*.json)
 
-.PHONY: help install test bench lint clean report check accept section lab chromium FORCE
+.PHONY: help install test test-oldest bench lint clean report check accept section lab course chromium FORCE
 
 help:
 	@echo "make report   - run the notebooks that changed (in parallel), write reports/report.html and .pdf"
@@ -54,23 +54,23 @@ lint: $(STAMP)
 # (default: none), so a notebook re-executes exactly when its notebook, the nite sources,
 # its reference data or its parameters changed.
 build/params/%.txt: FORCE | $(STAMP)
-	@$(BIN)/python -m nite.build params $* "$(PARAMS_$*)"
+	@$(BIN)/python -m nite.pipeline.build params $* "$(PARAMS_$*)"
 
 .SECONDEXPANSION:
 build/executed/%.ipynb: notebooks/%.ipynb build/params/%.txt $$(wildcard data/reference/$$*.json) $(NITE_SRC) $(STAMP)
-	@$(BIN)/python -m nite.build execute $*
+	@$(BIN)/python -m nite.pipeline.build execute $*
 
 reports/report.html: $(EXECUTED) $(REFERENCE) $(TEMPLATE) $(NITE_SRC) | chromium
-	@$(BIN)/python -m nite.report
+	@$(BIN)/python -m nite.pipeline.report
 
 report: $(STAMP) chromium
 	@$(MAKE) --no-print-directory -j$(JOBS) reports/report.html
 
 check: $(STAMP)
-	@$(BIN)/python -m nite.reference check
+	@$(BIN)/python -m nite.pipeline.reference check
 
 accept: $(STAMP)
-	@$(BIN)/python -m nite.reference accept
+	@$(BIN)/python -m nite.pipeline.reference accept
 
 section: $(STAMP) chromium
 	@test -n "$(NB)" || { echo "make section: give NB=<notebook>, one of: $(NOTEBOOKS)" >&2; exit 2; }
@@ -78,8 +78,16 @@ section: $(STAMP) chromium
 	@$(MAKE) --no-print-directory -j$(JOBS) reports/report.html PARAMS_$(NB)="$(PARAMS)"
 	@echo "section $(NB) ran with: $(PARAMS) (its checks show n/a; plain 'make report' restores the defaults)"
 
+# the course kit: student notebooks (solutions removed), instructor pages, a session plan
+course: $(STAMP)
+	@$(BIN)/python -m nite.pipeline.course
+
+# the library tests on the oldest versions pyproject declares, in a separate environment
+test-oldest:
+	@bash .ci/test-oldest
+
 lab: $(STAMP)
-	@$(BIN)/python -c "from nite.build import ensure_kernel; ensure_kernel()"
+	@$(BIN)/python -c "from nite.pipeline.build import ensure_kernel; ensure_kernel()"
 	JUPYTER_PATH=$(CURDIR)/build/jupyter $(BIN)/jupyter lab notebooks/ $(if $(filter 0,$(shell id -u)),--allow-root)
 
 clean:

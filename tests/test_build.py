@@ -3,7 +3,7 @@ import sys
 
 import pytest
 
-from nite.build import KERNEL_NAME, ensure_kernel, execute, parse_params
+from nite.pipeline.build import KERNEL_NAME, ensure_kernel, execute, parse_params
 from nite.errors import NiteError
 
 

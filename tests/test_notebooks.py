@@ -7,14 +7,14 @@ from concurrent.futures import ProcessPoolExecutor
 
 import pytest
 
-from nite import paths
-from nite.reference import load_reference
+from nite.pipeline import paths
+from nite.pipeline.reference import load_reference
 
 NOTEBOOKS = sorted(p.stem for p in paths.NOTEBOOKS.glob("[0-9]*.ipynb"))
 
 
 def _run(args):
-    from nite.build import execute
+    from nite.pipeline.build import execute
 
     nb, out = args
     execute(nb, {"quick": True}, out_dir=f"{out}/executed", results_dir=f"{out}/results",
@@ -77,7 +77,7 @@ def test_every_figure_is_saved(quick_build):
 def test_report_has_every_figure_and_the_summary(quick_build, tmp_path):
     from pypdf import PdfReader
 
-    from nite.report import render
+    from nite.pipeline.report import render
 
     html, pdf, _ = render(tmp_path / "r.html", tmp_path / "r.pdf",
                        executed_dir=quick_build / "executed", results_dir=quick_build / "results")

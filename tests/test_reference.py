@@ -3,7 +3,7 @@ import json
 import pytest
 
 from nite.errors import NiteError
-from nite.reference import accept, load_reference, main, run_checks
+from nite.pipeline.reference import accept, load_reference, main, run_checks
 
 NB = "00_demo"
 
@@ -104,7 +104,7 @@ def test_project_reference_files_are_valid():
 
 
 def test_selftest_perturbs_paper_values(tmp_path):
-    from nite.reference import selftest
+    from nite.pipeline.reference import selftest
 
     ref, res, nbs = write(tmp_path, [PAPER], {"e": -0.4506})
     lines = selftest(res, ref, nbs)

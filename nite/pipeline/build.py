@@ -20,14 +20,14 @@ import sys
 import time
 from pathlib import Path
 
+from ..errors import NiteError
 from . import paths
-from .errors import NiteError
-from .reference import notebook_defaults
+from .parameters import notebook_defaults
 
 __all__ = ["KERNEL_NAME", "ensure_kernel", "parse_params", "write_params", "execute", "main"]
 
 KERNEL_NAME = "nite-venv"
-JUPYTER_DIR = paths.BUILD / "jupyter"
+JUPYTER_DIR = paths.JUPYTER
 
 
 def ensure_kernel(jupyter_dir: Path = JUPYTER_DIR) -> str:
@@ -75,7 +75,7 @@ def parse_params(notebook: str, text: str, notebooks_dir=None) -> dict:
     return out
 
 
-def write_params(notebook: str, text: str, params_dir: Path = paths.BUILD / "params") -> Path:
+def write_params(notebook: str, text: str, params_dir: Path = paths.PARAMS) -> Path:
     """Store the parameters (validated), touching the file only when they change."""
     params = parse_params(notebook, text)
     params_dir.mkdir(parents=True, exist_ok=True)
@@ -95,7 +95,7 @@ def execute(notebook: str, params: dict | None = None, out_dir: Path | None = No
     if not src.exists():
         valid = sorted(p.stem for p in Path(notebooks_dir or paths.NOTEBOOKS).glob("*.ipynb"))
         raise NiteError(f"no notebook {notebook!r}; valid: {', '.join(valid)}")
-    out_dir = Path(out_dir or paths.BUILD / "executed")
+    out_dir = Path(out_dir or paths.EXECUTED)
     out_dir.mkdir(parents=True, exist_ok=True)
     final = out_dir / f"{notebook}.ipynb"
     tmp = out_dir / f".{notebook}.running.ipynb"
@@ -143,7 +143,7 @@ def main(argv=None) -> int:
             write_params(ns.notebook, ns.params)
             return 0
         params = {}
-        pf = Path(ns.params_file) if ns.params_file else paths.BUILD / "params" / \
+        pf = Path(ns.params_file) if ns.params_file else paths.PARAMS / \
             f"{ns.notebook}.txt"
         if pf.exists():
             params = json.loads(pf.read_text() or "{}")

@@ -21,24 +21,22 @@ notebook run with parameters other than its defaults makes its checks "n/a".
 
 from __future__ import annotations
 
-import ast
 import json
 import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from ..errors import NiteError
 from . import paths
-from .errors import NiteError
+from .parameters import non_default_params
 from .results import git_state, load_results
 
 __all__ = ["Check", "load_reference", "run_checks", "format_table", "format_value", "accept",
-           "notebook_defaults", "non_default_params", "main"]
+           "main"]
 
 KINDS = ("paper", "claim", "theory", "regression")
 COMPARISONS = ("value", "equals", "less_than", "greater_than", "abs_below")
-# parameters that say where to write, not what to compute
-IGNORED_PARAMS = ("results_dir", "figures_dir")
 
 
 @dataclass
@@ -75,41 +73,6 @@ def load_reference(reference_dir=None) -> dict[str, dict]:
             if not c.get("source"):
                 raise NiteError(f"{where}: every reference needs a source")
         out[p.stem] = data
-    return out
-
-
-def notebook_defaults(notebook: str, notebooks_dir=None) -> dict:
-    """The defaults of a notebook's ``parameters`` cell (literal values only)."""
-    path = Path(notebooks_dir or paths.NOTEBOOKS) / f"{notebook}.ipynb"
-    nb = json.loads(path.read_text())
-    for cell in nb["cells"]:
-        if "parameters" in cell.get("metadata", {}).get("tags", []):
-            src = "".join(cell["source"])
-            tree = ast.parse(src)
-            out = {}
-            for node in tree.body:
-                if isinstance(node, ast.Assign) and len(node.targets) == 1 and isinstance(
-                        node.targets[0], ast.Name):
-                    try:
-                        out[node.targets[0].id] = ast.literal_eval(node.value)
-                    except ValueError:
-                        out[node.targets[0].id] = ast.unparse(node.value)
-            return out
-    raise NiteError(f"{path} has no cell tagged 'parameters'")
-
-
-def non_default_params(notebook: str, params: dict, notebooks_dir=None) -> dict:
-    """{name: (ran with, default)} for every parameter that differs from the default."""
-    try:
-        defaults = notebook_defaults(notebook, notebooks_dir)
-    except (OSError, NiteError):
-        return {}
-    out = {}
-    for k, v in params.items():
-        if k in IGNORED_PARAMS:
-            continue
-        if k in defaults and defaults[k] != v:
-            out[k] = (v, defaults[k])
     return out
 
 
@@ -168,6 +131,8 @@ def run_checks(results_dir=None, reference_dir=None, notebooks_dir=None) -> list
     for nb, ref in refs.items():
         rec = results.get(nb)
         changed = non_default_params(nb, rec["params"], notebooks_dir) if rec else {}
+        if rec and rec["params"].get("quick"):
+            changed = {"quick": (True, False)}
         for c in ref.get("checks", []):
             src = c["source"]
             src_text = src if isinstance(src, str) else json.dumps(src)

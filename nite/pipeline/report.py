@@ -29,15 +29,15 @@ from pathlib import Path
 
 import nbformat
 
+from ..errors import NiteError
 from . import paths
-from .errors import NiteError
 from .reference import format_value as _fmt
-from .reference import non_default_params, run_checks
+from .parameters import non_default_params
+from .reference import run_checks
 from .results import git_state, load_results
 
 __all__ = ["render", "render_html", "print_pdf", "find_chromium", "main"]
 
-TEMPLATES = Path(__file__).parent / "templates"
 PACKAGES = ("numpy", "scipy", "control", "cvxpy", "clarabel", "numba", "matplotlib",
             "papermill", "nbconvert")
 VERDICT_CLASS = {"pass": "v-pass", "fail": "v-fail", "missing": "v-missing", "n/a": "v-na",
@@ -131,7 +131,7 @@ def render_html(executed_dir=None, results_dir=None, notebooks_dir=None,
     """The report's HTML as a string, and the checks it summarises."""
     from nbconvert import HTMLExporter
 
-    executed_dir = Path(executed_dir or paths.BUILD / "executed")
+    executed_dir = Path(executed_dir or paths.EXECUTED)
     files = sorted(executed_dir.glob("[0-9]*.ipynb"))
     if not files:
         raise NiteError(f"no executed notebooks in {executed_dir}: run `make report`")
@@ -149,7 +149,7 @@ def render_html(executed_dir=None, results_dir=None, notebooks_dir=None,
             combined.cells.append(cell)
     combined.metadata["title"] = "nite — Na, Jo & Eun (2019) reproduced"
     exporter = HTMLExporter(template_name="nite_report",
-                            extra_template_basedirs=[str(TEMPLATES)])
+                            extra_template_basedirs=[str(paths.TEMPLATES)])
     exporter.exclude_input_prompt = True
     exporter.exclude_output_prompt = True
     body, _ = exporter.from_notebook_node(combined, resources={"nite_mathjax": _mathjax_js()})
@@ -183,8 +183,8 @@ def print_pdf(html_path: Path, pdf_path: Path, timeout=180):
 
 def render(html_out=None, pdf_out=None, pdf: bool = True, **kw):
     """Write the HTML (and PDF) report atomically; return their paths and the checks."""
-    html_out = Path(html_out or paths.REPORTS / "report.html")
-    pdf_out = Path(pdf_out or paths.REPORTS / "report.pdf") if pdf else None
+    html_out = Path(html_out or paths.REPORT_HTML)
+    pdf_out = Path(pdf_out or paths.REPORT_PDF) if pdf else None
     html_out.parent.mkdir(parents=True, exist_ok=True)
     body, checks = render_html(**kw)
     tmp_html = html_out.with_name(f".{html_out.name}.tmp.html")

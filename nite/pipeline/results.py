@@ -15,8 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ..errors import NiteError
 from . import paths
-from .errors import NiteError
 
 __all__ = ["Results", "save_figure", "show_figure", "git_state", "load_results"]
 
@@ -66,7 +66,7 @@ class Results:
     def for_notebook(cls, notebook: str, namespace: dict) -> Results:
         """Results whose params are the notebook's ``parameters`` cell names, read from
         ``namespace`` (pass ``globals()``), with the folders it names."""
-        from .reference import notebook_defaults
+        from .parameters import notebook_defaults
 
         names = notebook_defaults(notebook)
         params = {k: namespace[k] for k in names if k in namespace}
@@ -85,7 +85,7 @@ class Results:
 
     def save(self) -> Path:
         """Write the JSON (atomically) and return its path."""
-        from . import __version__
+        from .. import __version__
 
         self.dir.mkdir(parents=True, exist_ok=True)
         out = {
