@@ -3,7 +3,7 @@
 A reproduction of G. Na, N. H. Jo, Y. Eun, J. Franklin Inst. 356 (2019) 3922-3947.
 
 The public names below are imported on first use (PEP 562), so that light tools such as
-``python -m nite.build params`` start without loading numba, python-control or cvxpy.
+``python -m nite.pipeline.build params`` start without loading numba, python-control or cvxpy.
 """
 
 from importlib import import_module

@@ -3,31 +3,12 @@ every result its reference file checks; notebooks are committed stripped; the re
 renders with every figure and the summary."""
 
 import json
-from concurrent.futures import ProcessPoolExecutor
-
 import pytest
 
 from nite.pipeline import paths
 from nite.pipeline.reference import load_reference
 
 NOTEBOOKS = sorted(p.stem for p in paths.NOTEBOOKS.glob("[0-9]*.ipynb"))
-
-
-def _run(args):
-    from nite.pipeline.build import execute
-
-    nb, out = args
-    execute(nb, {"quick": True}, out_dir=f"{out}/executed", results_dir=f"{out}/results",
-            figures_dir=f"{out}/figures")
-    return nb
-
-
-@pytest.fixture(scope="session")
-def quick_build(tmp_path_factory):
-    out = tmp_path_factory.mktemp("quick")
-    with ProcessPoolExecutor(max_workers=2) as pool:
-        list(pool.map(_run, [(nb, str(out)) for nb in NOTEBOOKS]))
-    return out
 
 
 def test_there_are_eight_sections_in_reading_order():
