@@ -14,11 +14,9 @@ h(u; kappa) = E_n[sat_alpha^beta(u - (C_inf + W_inf) n)], kappa = (C_inf + W_inf
 
 from __future__ import annotations
 
-import numba
 import numpy as np
-from scipy import integrate
+from scipy.special import erfc
 
-from . import _hfun
 from .errors import NiteError
 
 __all__ = ["sat", "h_gaussian", "h_uniform", "h_expectation", "smoothed_saturation",
@@ -26,11 +24,51 @@ __all__ = ["sat", "h_gaussian", "h_uniform", "h_expectation", "smoothed_saturati
 
 NOISE_KINDS = ("gaussian", "uniform")
 
-_SIG = ["float64(float64, float64, float64, float64)"]
-_h_gauss = numba.vectorize(_SIG, cache=True)(_hfun.h_gauss_scalar.py_func)
-_h_unif = numba.vectorize(_SIG, cache=True)(_hfun.h_unif_scalar.py_func)
-_dh_gauss = numba.vectorize(_SIG, cache=True)(_hfun.dh_gauss_scalar.py_func)
-_dh_unif = numba.vectorize(_SIG, cache=True)(_hfun.dh_unif_scalar.py_func)
+# numpy versions of the scalar kernels in nite._hfun (same formulas, same branch points):
+# the theory needs no numba, which only the simulator's kernel compiles.
+_SQRT2 = np.sqrt(2.0)
+_INV_SQRT2PI = 1.0 / np.sqrt(2.0 * np.pi)
+_SQRT3 = np.sqrt(3.0)
+
+
+def _ramp_gauss(m, kappa):
+    """E[(m + kappa Z)^+], Z ~ N(0, 1): m Phi(m/kappa) + kappa phi(m/kappa) (kappa > 0)."""
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        z = m / kappa
+        val = m * 0.5 * erfc(-z / _SQRT2) + kappa * _INV_SQRT2PI * np.exp(-0.5 * z * z)
+    return np.where(m > 38.0 * kappa, m, np.where(m < -38.0 * kappa, 0.0, val))
+
+
+def _ramp_unif(m, a):
+    """E[(m + a U)^+], U ~ U(-1, 1) (a > 0)."""
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        val = (m + a) * (m + a) / (4.0 * a)
+    return np.where(m >= a, m, np.where(m <= -a, 0.0, val))
+
+
+def _smoothed(u, alpha, beta, kappa, ramp, scale):
+    u, alpha, beta, kappa = np.broadcast_arrays(u, alpha, beta, kappa)
+    k = np.where(kappa > 0, kappa * scale, 1.0)
+    low = alpha + ramp(u - alpha, k) - ramp(u - beta, k)
+    high = beta - ramp(beta - u, k) + ramp(alpha - u, k)
+    out = np.where(u <= 0.5 * (alpha + beta), low, high)
+    out = np.where(kappa > 0, out, np.clip(u, alpha, beta))
+    return out[()] if out.ndim == 0 else out
+
+
+def _dh(u, alpha, beta, kappa, kind):
+    u, alpha, beta, kappa = np.broadcast_arrays(u, alpha, beta, kappa)
+    inside = ((alpha < u) & (u < beta)).astype(float)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        if kind == "gaussian":
+            k = _SQRT2 * np.where(kappa > 0, kappa, 1.0)
+            val = 0.5 * (erfc((alpha - u) / k) - erfc((beta - u) / k))
+        else:
+            a = _SQRT3 * np.where(kappa > 0, kappa, 1.0)
+            lo, hi = np.maximum(u - a, alpha), np.minimum(u + a, beta)
+            val = np.maximum(hi - lo, 0.0) / (2.0 * a)
+    out = np.where(kappa > 0, val, inside)
+    return out[()] if out.ndim == 0 else out
 
 
 def _check(alpha, beta, kappa):
@@ -53,13 +91,13 @@ def sat(u, alpha, beta):
 def h_gaussian(u, alpha, beta, kappa):
     """h_alpha^beta(u; kappa) for Gaussian noise, Eq. (4). Vectorised; sat at kappa = 0."""
     alpha, beta, kappa = _check(alpha, beta, kappa)
-    return _h_gauss(np.asarray(u, dtype=float), alpha, beta, kappa)
+    return _smoothed(np.asarray(u, dtype=float), alpha, beta, kappa, _ramp_gauss, 1.0)
 
 
 def h_uniform(u, alpha, beta, kappa):
     """h for zero-mean uniform noise of std kappa/(C_inf+W_inf) (closed form, see module)."""
     alpha, beta, kappa = _check(alpha, beta, kappa)
-    return _h_unif(np.asarray(u, dtype=float), alpha, beta, kappa)
+    return _smoothed(np.asarray(u, dtype=float), alpha, beta, kappa, _ramp_unif, _SQRT3)
 
 
 def smoothed_saturation(u, alpha, beta, kappa, noise: str = "gaussian"):
@@ -74,10 +112,9 @@ def smoothed_saturation(u, alpha, beta, kappa, noise: str = "gaussian"):
 def dh_du(u, alpha, beta, kappa, noise: str = "gaussian"):
     """d h / d u: the probability that u - c n lies in the linear region (alpha, beta)."""
     alpha, beta, kappa = _check(alpha, beta, kappa)
-    fn = {"gaussian": _dh_gauss, "uniform": _dh_unif}.get(noise)
-    if fn is None:
+    if noise not in NOISE_KINDS:
         raise NiteError(f"unknown noise kind {noise!r}: choose one of {', '.join(NOISE_KINDS)}")
-    return fn(np.asarray(u, dtype=float), alpha, beta, kappa)
+    return _dh(np.asarray(u, dtype=float), alpha, beta, kappa, noise)
 
 
 def h_expectation(u, alpha, beta, noise, gain: float = 1.0):
@@ -86,6 +123,8 @@ def h_expectation(u, alpha, beta, noise, gain: float = 1.0):
     Integrated numerically over the noise's support with the saturation's kinks given to
     the quadrature as break points. With ``gain = C_inf + W_inf`` this is h(u; kappa).
     """
+    from scipy import integrate
+
     u = np.atleast_1d(np.asarray(u, dtype=float))
     out = np.empty_like(u)
     lo, hi = noise.support()

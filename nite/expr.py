@@ -1,110 +1,382 @@
-"""A safe parser for transfer-function expressions such as ``"2/(s*(s+3))"``.
+"""A safe, bounded parser for transfer-function expressions such as ``"2/(s*(s+3))"``.
 
-The expression is parsed by :func:`ast.parse` and walked node by node; only
-numbers, the variable ``s``, ``+ - * / **`` and parentheses are accepted.
-Nothing is ever passed to :func:`eval`.
+The expression is parsed by :func:`ast.parse` and walked node by node; only numbers, the
+variable ``s``, ``+ - * / **`` and parentheses are accepted, and nothing is ever passed to
+:func:`eval`. Its value is a :class:`Rational`: a numerator and a denominator polynomial
+held as numpy arrays, so that parsing and Theorem 1 need neither python-control nor numba
+(``nite analyze`` starts fast). :meth:`Rational.tf` builds the python-control object when a
+realization is wanted.
+
+Bounds, checked before anything is built, so a hostile expression costs bounded time and
+memory: at most :data:`MAX_LENGTH` characters, :data:`MAX_NODES` syntax nodes, numeric
+literals of at most :data:`MAX_LITERAL` characters, whole exponents 0 .. :data:`MAX_POWER`,
+and a degree after expansion of at most :data:`MAX_DEGREE` (checked before each product is
+expanded). The walk is iterative, so deep nesting cannot exhaust the Python stack.
 """
 
 from __future__ import annotations
 
 import ast
 import math
+import numbers
 
-import control
+import numpy as np
 
 from .errors import ExpressionError
+from .validate import show
 
-__all__ = ["parse_tf", "as_tf"]
+__all__ = ["Rational", "parse_rational", "as_rational", "parse_tf", "as_tf",
+           "MAX_LENGTH", "MAX_NODES", "MAX_LITERAL", "MAX_POWER", "MAX_DEGREE"]
 
-_MAX_POWER = 32
-_S = control.tf("s")
+MAX_LENGTH = 2000     # characters of source
+MAX_NODES = 1000      # syntax-tree nodes
+MAX_LITERAL = 40      # characters of one numeric literal
+MAX_POWER = 32        # largest whole exponent
+MAX_DEGREE = 64       # degree of numerator or denominator after expansion
+
+# A coefficient produced by + or - that is below this fraction of the operands' largest
+# coefficient is round-off of a cancellation (0.1 + 0.2 - 0.3) and is set to exactly 0.
+_CANCEL_RTOL = 1e-14
+
+
+def _trim(c) -> np.ndarray:
+    c = np.trim_zeros(np.atleast_1d(np.asarray(c, dtype=float)), "f")
+    return c if c.size else np.zeros(1)
+
+
+class Rational:
+    """A SISO rational function num(s)/den(s); coefficients highest power first (numpy).
+
+    Arithmetic with numbers and other :class:`Rational` never cancels common factors: a
+    cancellation is information (an unstable one is a hidden mode, :mod:`nite.local`), so
+    it is kept until a realization is made minimal. Calling it evaluates it at ``s``.
+    """
+
+    __slots__ = ("num", "den")
+
+    def __init__(self, num, den=(1.0,)):
+        num, den = _trim(num), _trim(den)
+        if not np.any(den):
+            raise ExpressionError("a transfer function needs a nonzero denominator")
+        if not (np.all(np.isfinite(num)) and np.all(np.isfinite(den))):
+            raise ExpressionError("a coefficient overflowed to infinity after expansion: "
+                                  "use smaller numbers or rescale s")
+        self.num, self.den = num, den
+
+    # ---- structure ---------------------------------------------------------------
+    @property
+    def is_zero(self) -> bool:
+        return not np.any(self.num)
+
+    @property
+    def degree(self) -> int:
+        """max(deg num, deg den)."""
+        return max(self.num.size, self.den.size) - 1
+
+    @property
+    def relative_degree(self) -> int:
+        """deg(den) - deg(num); negative means improper (the zero function: 10**6)."""
+        if self.is_zero:
+            return 10**6
+        return (self.den.size - 1) - (self.num.size - 1)
+
+    def zeros(self) -> np.ndarray:
+        return np.roots(self.num) if self.num.size > 1 else np.zeros(0, complex)
+
+    def poles(self) -> np.ndarray:
+        return np.roots(self.den) if self.den.size > 1 else np.zeros(0, complex)
+
+    def __call__(self, s):
+        s = np.asarray(s)
+        return np.polyval(self.num, s) / np.polyval(self.den, s)
+
+    def text(self, digits: int = 6) -> str:
+        """The function as a readable string in s, e.g. ``(4 s + 1) / (s)``."""
+        def poly(c):
+            n = c.size - 1
+            out = ""
+            for k, a in enumerate(c):
+                if a == 0:
+                    continue
+                p = n - k
+                mag = f"{abs(a):.{digits}g}"
+                power = "" if p == 0 else ("s" if p == 1 else f"s^{p}")
+                body = power if (mag == "1" and power) else (f"{mag} {power}".strip())
+                sign = "-" if a < 0 else "+"
+                out += (("-" if sign == "-" else "") + body) if not out else f" {sign} {body}"
+            return out or "0"
+
+        num, den = poly(self.num), poly(self.den)
+        if den == "1":
+            return num
+        wrap = (lambda t: t if (" " not in t.strip("-")) else f"({t})")
+        return f"{wrap(num)} / {wrap(den)}"
+
+    def __repr__(self):
+        return f"Rational({self.text()})"
+
+    # ---- arithmetic ----------------------------------------------------------------
+    @staticmethod
+    def _lift(other) -> Rational:
+        if isinstance(other, Rational):
+            return other
+        if isinstance(other, numbers.Real) and not isinstance(other, bool):
+            return Rational([float(other)])
+        return NotImplemented
+
+    @staticmethod
+    def _checked_degree(*degrees, limit=None):
+        # products of whole loops (C + W) P ... may exceed one block's MAX_DEGREE; the
+        # parser bounds each expression to MAX_DEGREE after every operation (_apply)
+        d = max(degrees)
+        if d > (limit if limit is not None else 8 * MAX_DEGREE):
+            raise ExpressionError(f"the expression expands to degree {d}, above the limit "
+                                  f"{MAX_DEGREE}: simplify it or lower the exponents")
+
+    @staticmethod
+    def _add_poly(a, b):
+        n = max(a.size, b.size)
+        a2 = np.concatenate([np.zeros(n - a.size), a])
+        b2 = np.concatenate([np.zeros(n - b.size), b])
+        out = a2 + b2
+        scale = max(np.max(np.abs(a2)), np.max(np.abs(b2)))
+        out[np.abs(out) <= _CANCEL_RTOL * scale] = 0.0
+        return out
+
+    def __add__(self, other):
+        other = self._lift(other)
+        if other is NotImplemented:
+            return other
+        if np.array_equal(self.den, other.den):
+            return Rational(self._add_poly(self.num, other.num), self.den)
+        self._checked_degree(self.num.size + other.den.size - 2,
+                             other.num.size + self.den.size - 2,
+                             self.den.size + other.den.size - 2)
+        num = self._add_poly(np.polymul(self.num, other.den), np.polymul(other.num, self.den))
+        return Rational(num, np.polymul(self.den, other.den))
+
+    __radd__ = __add__
+
+    def __neg__(self):
+        return Rational(-self.num, self.den)
+
+    def __pos__(self):
+        return self
+
+    def __sub__(self, other):
+        other = self._lift(other)
+        if other is NotImplemented:
+            return other
+        return self + (-other)
+
+    def __rsub__(self, other):
+        other = self._lift(other)
+        if other is NotImplemented:
+            return other
+        return other + (-self)
+
+    def __mul__(self, other):
+        other = self._lift(other)
+        if other is NotImplemented:
+            return other
+        self._checked_degree(self.num.size + other.num.size - 2,
+                             self.den.size + other.den.size - 2)
+        return Rational(np.polymul(self.num, other.num), np.polymul(self.den, other.den))
+
+    __rmul__ = __mul__
+
+    def __truediv__(self, other):
+        other = self._lift(other)
+        if other is NotImplemented:
+            return other
+        if other.is_zero:
+            raise ExpressionError("division by an expression that is zero")
+        return self * Rational(other.den, other.num)
+
+    def __rtruediv__(self, other):
+        other = self._lift(other)
+        if other is NotImplemented:
+            return other
+        return other / self
+
+    def __pow__(self, n):
+        if isinstance(n, bool) or not isinstance(n, numbers.Integral) or not 0 <= n <= MAX_POWER:
+            raise ExpressionError(f"an exponent must be a whole number from 0 to {MAX_POWER}")
+        n = int(n)
+        self._checked_degree(n * (self.num.size - 1), n * (self.den.size - 1), limit=MAX_DEGREE)
+        out = Rational([1.0])
+        for _ in range(n):
+            out = out * self
+        return out
+
+    # ---- python-control ------------------------------------------------------------
+    def tf(self):
+        """The python-control TransferFunction (imports python-control)."""
+        import control
+
+        return control.tf(self.num.copy(), self.den.copy())
+
+    @classmethod
+    def from_control(cls, sys, name: str = "transfer function") -> Rational:
+        """From a SISO continuous python-control TransferFunction or StateSpace."""
+        import control
+
+        if isinstance(sys, control.StateSpace):
+            if sys.ninputs != 1 or sys.noutputs != 1:
+                raise ExpressionError(f"{name} must be SISO, got {sys.noutputs}x{sys.ninputs}")
+            if not sys.isctime():
+                raise ExpressionError(f"{name} must be a continuous-time system (dt=0)")
+            sys = control.ss2tf(sys)
+        if sys.ninputs != 1 or sys.noutputs != 1:
+            raise ExpressionError(f"{name} must be SISO, got {sys.noutputs}x{sys.ninputs}")
+        if not sys.isctime():
+            raise ExpressionError(f"{name} must be a continuous-time system (dt=0)")
+        num = np.asarray(sys.num[0][0], dtype=float)
+        den = np.asarray(sys.den[0][0], dtype=float)
+        if not (np.all(np.isfinite(num)) and np.all(np.isfinite(den))):
+            raise ExpressionError(f"{name} has a non-finite coefficient")
+        if max(num.size, den.size) - 1 > MAX_DEGREE:
+            raise ExpressionError(f"{name} has degree above the limit {MAX_DEGREE}")
+        return cls(num, den)
+
+
+_S = Rational([1.0, 0.0])
 
 
 def _where(expr: str, node: ast.AST) -> str:
     col = getattr(node, "col_offset", None)
-    if col is None:
-        return ""
+    if col is None or len(expr) > 80:
+        return f" at column {col + 1}" if col is not None else ""
     return f" at column {col + 1}:\n    {expr}\n    {' ' * col}^"
 
 
-def _number(value, expr: str, node: ast.AST) -> float:
+def _literal(node: ast.Constant, expr: str) -> float:
+    value = node.value
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise ExpressionError(
-            f"only numbers and the variable s are allowed, got {value!r}{_where(expr, node)}"
-        )
-    if not math.isfinite(value):
-        raise ExpressionError(f"non-finite number {value!r}{_where(expr, node)}")
-    return float(value)
+            f"only numbers and the variable s are allowed, got {show(value)}{_where(expr, node)}")
+    src = ast.get_source_segment(expr, node) or ""
+    if len(src) > MAX_LITERAL:
+        raise ExpressionError(f"a number of {len(src)} characters (limit {MAX_LITERAL}): "
+                              f"write it in e-notation, e.g. 1.5e30{_where(expr, node)}")
+    try:
+        out = float(value)
+    except OverflowError:
+        out = math.inf
+    if not math.isfinite(out):
+        raise ExpressionError(f"non-finite number {src or show(value)}: it overflows a "
+                              f"double{_where(expr, node)}")
+    if out == 0.0 and any(ch in "123456789" for ch in src.split("e")[0].split("E")[0]):
+        raise ExpressionError(f"the number {src} underflows to 0 in double precision: "
+                              f"rescale the expression{_where(expr, node)}")
+    return out
 
 
-def _eval(node: ast.AST, expr: str):
-    """Evaluate one node to a float or a control.TransferFunction."""
-    if isinstance(node, ast.Expression):
-        return _eval(node.body, expr)
-    if isinstance(node, ast.Constant):
-        return _number(node.value, expr, node)
-    if isinstance(node, ast.Name):
-        if node.id != "s":
-            raise ExpressionError(
-                f"unknown name {node.id!r}: the only variable is s{_where(expr, node)}"
-            )
-        return _S
-    if isinstance(node, ast.UnaryOp) and isinstance(node.op, (ast.UAdd, ast.USub)):
-        val = _eval(node.operand, expr)
-        return -val if isinstance(node.op, ast.USub) else val
-    if isinstance(node, ast.BinOp):
-        if isinstance(node.op, ast.BitXor):
+_ALLOWED = (ast.Expression, ast.Constant, ast.Name, ast.UnaryOp, ast.BinOp, ast.Load,
+            ast.UAdd, ast.USub, ast.Add, ast.Sub, ast.Mult, ast.Div, ast.Pow)
+
+
+def _check_tree(tree: ast.AST, expr: str):
+    nodes = 0
+    for node in ast.walk(tree):          # breadth-first and iterative
+        nodes += 1
+        if nodes > MAX_NODES:
+            raise ExpressionError(f"the expression has more than {MAX_NODES} terms and "
+                                  "operators: simplify or factor it")
+        if isinstance(node, ast.BinOp) and isinstance(node.op, ast.BitXor):
             raise ExpressionError(f"'^' is not a power here: write s**2{_where(expr, node)}")
-        if not isinstance(node.op, (ast.Add, ast.Sub, ast.Mult, ast.Div, ast.Pow)):
-            raise ExpressionError(
-                f"operator {type(node.op).__name__} is not allowed: use + - * / ** only"
-                f"{_where(expr, node)}"
-            )
-        left = _eval(node.left, expr)
-        right = _eval(node.right, expr)
-        if isinstance(node.op, ast.Pow):
-            if not isinstance(right, float) or right != int(right) or not 0 <= right <= _MAX_POWER:
-                raise ExpressionError(
-                    f"an exponent must be a whole number from 0 to {_MAX_POWER}"
-                    f"{_where(expr, node.right)}"
-                )
-            n = int(right)
-            if isinstance(left, float):
-                return left**n
-            out = control.tf([1.0], [1.0])
-            for _ in range(n):
-                out = out * left
-            return out
-        if isinstance(node.op, ast.Div) and isinstance(right, float) and right == 0.0:
-            raise ExpressionError(f"division by zero{_where(expr, node.right)}")
-        if isinstance(node.op, ast.Add):
-            return left + right
-        if isinstance(node.op, ast.Sub):
-            return left - right
-        if isinstance(node.op, ast.Mult):
-            return left * right
-        if isinstance(right, float):
-            return left * (1.0 / right)
-        if not any(right.num[0][0]):
-            raise ExpressionError(
-                f"division by an expression that is zero{_where(expr, node.right)}")
-        if isinstance(left, float):
-            left = control.tf([left], [1.0])
-        return left / right
-    raise ExpressionError(
-        f"{type(node).__name__} is not allowed: use numbers, s, + - * / ** and parentheses"
-        f"{_where(expr, node)}"
-    )
+        if isinstance(node, ast.Name) and node.id != "s":
+            raise ExpressionError(f"unknown name {show(node.id, 30)}: the only variable is s"
+                                  f"{_where(expr, node)}")
+        if isinstance(node, (ast.BinOp, ast.UnaryOp)) and not isinstance(node.op, _ALLOWED):
+            raise ExpressionError(f"operator {type(node.op).__name__} is not allowed: use "
+                                  f"+ - * / ** only{_where(expr, node)}")
+        if not isinstance(node, _ALLOWED):
+            raise ExpressionError(f"{type(node).__name__} is not allowed: use numbers, s, "
+                                  f"+ - * / ** and parentheses{_where(expr, node)}")
 
 
-def parse_tf(expr: str) -> control.TransferFunction:
-    """Parse a rational expression in ``s`` into a SISO transfer function.
+def _apply(node: ast.AST, vals: list, expr: str):
+    """Value of ``node`` given the values of its operands (floats or Rationals)."""
+    if isinstance(node, ast.UnaryOp):
+        (val,) = vals
+        return -val if isinstance(node.op, ast.USub) else val
+    left, right = vals
+    op = node.op
+    try:
+        if isinstance(op, ast.Pow):
+            if isinstance(right, Rational) or right != int(right) or not 0 <= right <= MAX_POWER:
+                raise ExpressionError(f"an exponent must be a whole number from 0 to "
+                                      f"{MAX_POWER}{_where(expr, node.right)}")
+            out = left ** int(right)
+        elif isinstance(op, ast.Div):
+            if (isinstance(right, float) and right == 0.0) or \
+                    (isinstance(right, Rational) and right.is_zero):
+                raise ExpressionError(f"division by zero (the divisor is identically 0)"
+                                      f"{_where(expr, node.right)}")
+            out = left / right
+        elif isinstance(op, (ast.Add, ast.Sub)):
+            out = left + right if isinstance(op, ast.Add) else left - right
+            if isinstance(out, float) and abs(out) <= _CANCEL_RTOL * max(abs(left), abs(right)):
+                out = 0.0        # round-off of a cancellation, as in Rational._add_poly
+        else:
+            out = left * right
+    except OverflowError:
+        out = math.inf
+    except ExpressionError as exc:
+        msg = str(exc)
+        raise ExpressionError(msg if " at column" in msg else msg + _where(expr, node)) from None
+    if isinstance(out, Rational) and out.degree > MAX_DEGREE:
+        raise ExpressionError(f"the expression expands to degree {out.degree}, above the limit "
+                              f"{MAX_DEGREE}: simplify it{_where(expr, node)}")
+    if isinstance(out, float) and not math.isfinite(out):
+        raise ExpressionError(f"a non-finite number after arithmetic{_where(expr, node)}: "
+                              "use smaller numbers")
+    return out
 
-    >>> parse_tf("2/(s*(s+3))")  # the plant P(s) of Eq. (3)
-    TransferFunction(array([2.]), array([1., 3., 0.]))
+
+def _evaluate(tree: ast.Expression, expr: str):
+    """Post-order walk with an explicit stack (no recursion)."""
+    stack = [(tree.body, False)]
+    values: list = []
+    while stack:
+        node, ready = stack.pop()
+        if isinstance(node, ast.Constant):
+            values.append(_literal(node, expr))
+        elif isinstance(node, ast.Name):
+            values.append(_S)
+        elif not ready:
+            stack.append((node, True))
+            children = [node.operand] if isinstance(node, ast.UnaryOp) else [node.left,
+                                                                              node.right]
+            for child in reversed(children):
+                stack.append((child, False))
+        else:
+            k = 1 if isinstance(node, ast.UnaryOp) else 2
+            operands = values[-k:]
+            del values[-k:]
+            values.append(_apply(node, operands, expr))
+    (value,) = values
+    return value
+
+
+def parse_rational(expr: str) -> Rational:
+    """Parse a rational expression in ``s`` into a :class:`Rational` (no python-control).
+
+    Raises
+    ------
+    ExpressionError
+        The text is not a rational function of s, is too large (see the module's bounds),
+        or has a number that over- or underflows.
+
+    >>> parse_rational("2/(s*(s+3))").den   # the plant P(s) of Eq. (3)
+    array([1., 3., 0.])
     """
     if not isinstance(expr, str):
         raise ExpressionError(f"expected a string expression in s, got {type(expr).__name__}")
+    if len(expr) > MAX_LENGTH:
+        raise ExpressionError(f"the expression has {len(expr)} characters (limit {MAX_LENGTH})"
+                              ": simplify or factor it")
     text = expr.strip()
     if not text:
         raise ExpressionError("empty expression: give a rational function of s, e.g. 2/(s*(s+3))")
@@ -112,49 +384,65 @@ def parse_tf(expr: str) -> control.TransferFunction:
         tree = ast.parse(text, mode="eval")
     except SyntaxError as exc:
         col = (exc.offset or 1) - 1
-        hint = (
-            " (multiplication must be explicit: write 2*s, not 2s)"
-            if "decimal literal" in str(exc.msg)
-            else ""
-        )
-        raise ExpressionError(
-            f"cannot parse {text!r}: {exc.msg}{hint} at column {col + 1}:\n    {text}\n"
-            f"    {' ' * col}^"
-        ) from None
-    value = _eval(tree, text)
+        hint = (" (multiplication must be explicit: write 2*s, not 2s)"
+                if "decimal literal" in str(exc.msg) else "")
+        where = (f" at column {col + 1}:\n    {text}\n    {' ' * col}^" if len(text) <= 80
+                 else f" at column {col + 1}")
+        raise ExpressionError(f"cannot parse {show(text)}: {exc.msg}{hint}{where}") from None
+    except (ValueError, RecursionError, MemoryError) as exc:   # e.g. int digit limits
+        raise ExpressionError(f"cannot parse the expression ({type(exc).__name__}): "
+                              "simplify it") from None
+    _check_tree(tree, text)
+    value = _evaluate(tree, text)
     if isinstance(value, float):
-        value = control.tf([value], [1.0])
-    num, den = value.num[0][0], value.den[0][0]
-    if not (all(math.isfinite(c) for c in num) and all(math.isfinite(c) for c in den)):
-        raise ExpressionError(f"{text!r} has a non-finite coefficient after expansion")
-    if not any(den):
-        raise ExpressionError(f"{text!r} has a zero denominator")
+        value = Rational([value])
     return value
 
 
-def as_tf(obj, name: str = "transfer function") -> control.TransferFunction:
-    """Accept a string, a number, or a python-control SISO system; return a TransferFunction."""
+def as_rational(obj, name: str = "transfer function") -> Rational:
+    """Accept an expression string, a real number (numpy scalars too), a :class:`Rational`
+    or a python-control SISO ``TransferFunction``/``StateSpace``; return a :class:`Rational`.
+
+    Raises
+    ------
+    ExpressionError
+        ``obj`` is malformed, non-finite, not SISO or not continuous-time.
+    NiteTypeError
+        ``obj`` is of a type that cannot be a transfer function.
+    """
+    if isinstance(obj, Rational):
+        return obj
     if isinstance(obj, str):
         try:
-            return parse_tf(obj)
+            return parse_rational(obj)
         except ExpressionError as exc:
             raise ExpressionError(f"{name}: {exc}") from None
-    if isinstance(obj, (int, float)) and not isinstance(obj, bool):
-        if not math.isfinite(obj):
-            raise ExpressionError(f"{name}: non-finite gain {obj!r}")
-        return control.tf([float(obj)], [1.0])
-    if isinstance(obj, control.StateSpace):
-        obj = control.ss2tf(obj)
-    if isinstance(obj, control.TransferFunction):
-        if obj.ninputs != 1 or obj.noutputs != 1:
-            raise ExpressionError(f"{name} must be SISO, got {obj.noutputs}x{obj.ninputs}")
-        if not obj.isctime():
-            raise ExpressionError(f"{name} must be a continuous-time system (dt=0)")
-        coeffs = list(obj.num[0][0]) + list(obj.den[0][0])
-        if not all(math.isfinite(float(c)) for c in coeffs):
-            raise ExpressionError(f"{name} has a non-finite coefficient: {obj}")
-        return obj
-    raise ExpressionError(
-        f"{name}: expected an expression string like '2/(s*(s+3))' or a control.TransferFunction,"
-        f" got {type(obj).__name__}"
-    )
+    if isinstance(obj, np.ndarray) and obj.ndim == 0:
+        obj = obj.item()
+    if isinstance(obj, numbers.Real) and not isinstance(obj, (bool, np.bool_)):
+        value = float(obj)
+        if not math.isfinite(value):
+            raise ExpressionError(f"{name}: non-finite gain {show(obj)}")
+        return Rational([value])
+    mod = type(obj).__module__ or ""
+    if mod.startswith("control"):
+        return Rational.from_control(obj, name)
+    from .errors import NiteTypeError
+
+    raise NiteTypeError(
+        f"{name}: expected an expression string like '2/(s*(s+3))', a number or a "
+        f"python-control TransferFunction/StateSpace, got {type(obj).__name__}")
+
+
+def parse_tf(expr: str):
+    """Parse a rational expression in ``s`` into a python-control SISO TransferFunction.
+
+    >>> parse_tf("2/(s*(s+3))")  # the plant P(s) of Eq. (3)
+    TransferFunction(array([2.]), array([1., 3., 0.]))
+    """
+    return parse_rational(expr).tf()
+
+
+def as_tf(obj, name: str = "transfer function"):
+    """:func:`as_rational`, returned as a python-control TransferFunction."""
+    return as_rational(obj, name).tf()

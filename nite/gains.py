@@ -3,13 +3,15 @@
 The paper writes X0 = lim_{s->0} X(s) and X_inf = lim_{s->inf} X(s) (Theorem 1).  A pole at
 the origin is an infinite dc gain, returned as ``±inf``, never as a large finite number:
 the count of zero roots in numerator and denominator decides, as in the limit itself.
+
+Every function takes a :class:`nite.expr.Rational` (numpy polynomials, no python-control
+needed) or a python-control SISO ``TransferFunction``.
 """
 
 from __future__ import annotations
 
 import math
 
-import control
 import numpy as np
 
 from .errors import LoopError
@@ -19,10 +21,13 @@ __all__ = ["poly", "dc_gain", "hf_gain", "relative_degree", "origin_poles"]
 _RTOL = 1e-12
 
 
-def poly(sys: control.TransferFunction) -> tuple[np.ndarray, np.ndarray]:
+def poly(sys) -> tuple[np.ndarray, np.ndarray]:
     """Numerator and denominator of a SISO transfer function, leading zeros removed."""
-    num = np.trim_zeros(np.atleast_1d(np.asarray(sys.num[0][0], dtype=float)), "f")
-    den = np.trim_zeros(np.atleast_1d(np.asarray(sys.den[0][0], dtype=float)), "f")
+    num, den = sys.num, sys.den
+    if not isinstance(num, np.ndarray):        # python-control: num[0][0]
+        num, den = num[0][0], den[0][0]
+    num = np.trim_zeros(np.atleast_1d(np.asarray(num, dtype=float)), "f")
+    den = np.trim_zeros(np.atleast_1d(np.asarray(den, dtype=float)), "f")
     if num.size == 0:
         num = np.zeros(1)
     return num, den
@@ -40,7 +45,7 @@ def _trailing_zeros(c: np.ndarray) -> int:
     return k
 
 
-def origin_poles(sys: control.TransferFunction) -> int:
+def origin_poles(sys) -> int:
     """Net number of poles at s = 0 (negative for zeros at the origin)."""
     num, den = poly(sys)
     if not np.any(num):
@@ -48,7 +53,7 @@ def origin_poles(sys: control.TransferFunction) -> int:
     return _trailing_zeros(den) - _trailing_zeros(num)
 
 
-def dc_gain(sys: control.TransferFunction) -> float:
+def dc_gain(sys) -> float:
     """lim_{s->0} sys(s): finite, 0, or ±inf for a net pole at the origin."""
     num, den = poly(sys)
     if not np.any(num):
@@ -62,7 +67,7 @@ def dc_gain(sys: control.TransferFunction) -> float:
     return float(lead_n / lead_d)
 
 
-def relative_degree(sys: control.TransferFunction) -> int:
+def relative_degree(sys) -> int:
     """deg(den) - deg(num); negative means improper."""
     num, den = poly(sys)
     if not np.any(num):
@@ -70,7 +75,7 @@ def relative_degree(sys: control.TransferFunction) -> int:
     return (len(den) - 1) - (len(num) - 1)
 
 
-def hf_gain(sys: control.TransferFunction, name: str = "system") -> float:
+def hf_gain(sys, name: str = "system") -> float:
     """lim_{s->inf} sys(s): the direct feedthrough. Improper systems are an error."""
     num, den = poly(sys)
     rd = relative_degree(sys)

@@ -12,83 +12,150 @@ from __future__ import annotations
 
 import math
 import warnings
-from dataclasses import dataclass
 from functools import cached_property
 
-import control
 import numpy as np
 
-from .errors import LoopError, NiteWarning
-from .expr import as_tf
+from .errors import LoopError, NiteError, NiteTypeError, NiteWarning
+from .expr import Rational, as_rational
 from .gains import dc_gain, hf_gain, origin_poles, relative_degree
-from .realization import HallSensor, LoopRealization
+from .validate import number, show
 
 __all__ = ["DOBLoop"]
+
+# (paper's name, engineer's name, label in messages)
+_BLOCKS = (("P", "plant", "plant P"), ("Pn", "nominal", "nominal plant Pn"),
+           ("C", "controller", "controller C"), ("Q", "filter", "Q-filter Q"))
 
 
 def _ss(sys, name, inputs, outputs, dt=None):
     """A named state-space block for python-control's interconnect."""
+    import control
+
     sys = control.ss(sys) if dt is None else sys
     return control.ss(sys.A, sys.B, sys.C, sys.D, dt if dt is not None else 0,
                       inputs=inputs, outputs=outputs, name=name)
 
 
 def _sum(inputs, output, name):
+    import control
+
     return control.summing_junction(inputs=inputs, output=output, name=name)
 
 
-@dataclass(frozen=True, eq=False)
+def _pick(paper_value, engineer_value, paper_name, engineer_name):
+    if paper_value is not None and engineer_value is not None:
+        raise LoopError(f"give {paper_name} or {engineer_name}, not both (they are the same "
+                        "block)")
+    value = engineer_value if engineer_value is not None else paper_value
+    if value is None:
+        raise LoopError(f"missing {engineer_name} (the paper's {paper_name}): "
+                        f"pass {engineer_name}=... e.g. '2/(s*(s+3))'")
+    return value
+
+
 class DOBLoop:
     """A disturbance-observer loop with a saturating actuator (Fig. 1).
 
     Parameters
     ----------
-    P, Pn, C, Q : str, float or control.TransferFunction
-        Plant, nominal plant, outer-loop controller and Q-filter. Strings are parsed safely
-        (``"2/(s*(s+3))"``). Q must have unit dc gain and a relative degree at least that of
-        Pn, so that W = Q/Pn is proper (Section 1).
-    alpha, beta : float
-        Saturation limits, alpha < beta (Eq. 1).
+    plant, nominal, controller, filter : str, number, Rational, or python-control system
+        Plant P, nominal plant Pn, outer-loop controller C and Q-filter Q, each a SISO
+        continuous transfer function: an expression in s (parsed safely, ``"2/(s*(s+3))"``),
+        a real number (numpy scalars too), or a python-control ``TransferFunction`` /
+        ``StateSpace``. Q must have unit dc gain and a relative degree at least that of Pn,
+        so that W = Q/Pn is proper (Section 1).
+    limits : (float, float)
+        Saturation limits (alpha, beta), alpha < beta (Eq. 1).
+    P, Pn, C, Q, alpha, beta :
+        The paper's names for the same arguments (the positional order is
+        ``DOBLoop(P, Pn, C, Q, alpha, beta)``); give each block under one name only.
     name : str
         A label for reports.
+
+    Raises
+    ------
+    LoopError
+        A block or the limits cannot make the paper's loop (improper, zero, Q(0) != 1, ...).
+    ExpressionError
+        An expression does not parse.
+    NiteTypeError
+        An argument is of the wrong type.
+
+    Notes
+    -----
+    ``loop.P`` (etc.) are python-control ``TransferFunction`` objects, built on first use;
+    ``loop.blocks`` holds the same functions as numpy :class:`~nite.expr.Rational`, which is
+    all that Theorem 1 needs (no python-control import).
     """
 
-    P: object
-    Pn: object
-    C: object
-    Q: object
-    alpha: float
-    beta: float
-    name: str = "loop"
-
-    def __post_init__(self):
-        for key, label in (("P", "plant P"), ("Pn", "nominal plant Pn"),
-                           ("C", "controller C"), ("Q", "Q-filter Q")):
-            object.__setattr__(self, key, as_tf(getattr(self, key), label))
-        for key in ("alpha", "beta"):
-            value = getattr(self, key)
+    def __init__(self, P=None, Pn=None, C=None, Q=None, alpha=None, beta=None,
+                 name: str = "loop", *, plant=None, nominal=None, controller=None,
+                 filter=None, limits=None):  # noqa: A002 - the CLI's and engineer's word
+        given = {"plant": plant, "nominal": nominal, "controller": controller, "filter": filter}
+        paper_args = {"P": P, "Pn": Pn, "C": C, "Q": Q}
+        blocks = {}
+        for key, eng, label in _BLOCKS:
+            value = _pick(paper_args[key], given[eng], key, eng)
+            blocks[key] = as_rational(value, label)
+        if limits is not None:
+            if alpha is not None or beta is not None:
+                raise LoopError("give limits=(alpha, beta) or alpha and beta, not both")
+            if isinstance(limits, (str, bytes)) or not hasattr(limits, "__len__") \
+                    or len(limits) != 2:
+                raise NiteTypeError(f"limits must be a pair (alpha, beta), got {show(limits)}")
+            alpha, beta = limits
+        if alpha is None or beta is None:
+            raise LoopError("missing saturation limits: pass limits=(alpha, beta), "
+                            "e.g. limits=(-1, 1)")
+        lims = []
+        for key, value in (("alpha", alpha), ("beta", beta)):
             try:
-                value = float(value)
-            except (TypeError, ValueError):
-                raise LoopError(f"limit {key} must be a number, got {value!r}") from None
-            if not math.isfinite(value):
-                raise LoopError(f"limit {key} must be finite, got {value!r}")
-            object.__setattr__(self, key, value)
+                lims.append(number(f"limit {key}", value))
+            except NiteTypeError:
+                raise
+            except NiteError as exc:
+                raise LoopError(str(exc)) from None
+        if not isinstance(name, str):
+            raise NiteTypeError(f"name must be a string, got {show(name)}")
+        object.__setattr__(self, "blocks", blocks)
+        object.__setattr__(self, "alpha", lims[0])
+        object.__setattr__(self, "beta", lims[1])
+        object.__setattr__(self, "name", name)
+        self._check()
+
+    def __setattr__(self, key, value):
+        raise AttributeError(f"DOBLoop is immutable: build a new one instead of setting {key}")
+
+    def __repr__(self):
+        b = self.blocks
+        return (f"DOBLoop(plant={b['P'].text()!r}, nominal={b['Pn'].text()!r}, "
+                f"controller={b['C'].text()!r}, filter={b['Q'].text()!r}, "
+                f"limits=({self.alpha:g}, {self.beta:g}), name={self.name!r})")
+
+    def _check(self):
+        b = self.blocks
         if not self.alpha < self.beta:
             raise LoopError(
                 f"saturation limits need alpha < beta, got alpha={self.alpha:g}, "
                 f"beta={self.beta:g}: swap them or widen the range"
             )
-        rp, rpn, rq = relative_degree(self.P), relative_degree(self.Pn), relative_degree(self.Q)
+        if b["P"].is_zero:
+            raise LoopError("the plant P is identically zero (after cancellation): the input "
+                            "cannot move the output; check the expression")
+        if b["Pn"].is_zero:
+            raise LoopError("the nominal plant Pn is identically zero: W = Q/Pn is undefined; "
+                            "give the model of the plant")
+        rp, rpn, rq = relative_degree(b["P"]), relative_degree(b["Pn"]), relative_degree(b["Q"])
         if rp < 1:
             raise LoopError(f"the plant P must be strictly proper (relative degree {rp}); "
                             "otherwise the loop has an algebraic loop through the sensor")
         if rpn < 1:
             raise LoopError(f"the nominal plant Pn must be strictly proper (relative degree {rpn})")
-        if relative_degree(self.C) < 0:
+        if relative_degree(b["C"]) < 0:
             raise LoopError(f"the controller C is improper (relative degree "
-                            f"{relative_degree(self.C)}): add poles or remove zeros")
-        q0 = dc_gain(self.Q)
+                            f"{relative_degree(b['C'])}): add poles or remove zeros")
+        q0 = dc_gain(b["Q"])
         if not (math.isfinite(q0) and abs(q0 - 1.0) <= 1e-9):
             raise LoopError(
                 f"Q must have unit dc gain (a0 = c0 in Section 1), but Q(0) = {q0:g}: "
@@ -105,40 +172,80 @@ class DOBLoop:
                 "relative degree of P (Section 2)", NiteWarning, stacklevel=3,
             )
 
+    # ---- the blocks as python-control objects (built on first use) --------------------
+    @cached_property
+    def P(self):
+        """The plant P(s), a python-control TransferFunction."""
+        return self.blocks["P"].tf()
+
+    @cached_property
+    def Pn(self):
+        """The nominal plant Pn(s), a python-control TransferFunction."""
+        return self.blocks["Pn"].tf()
+
+    @cached_property
+    def C(self):
+        """The outer controller C(s), a python-control TransferFunction."""
+        return self.blocks["C"].tf()
+
+    @cached_property
+    def Q(self):
+        """The Q-filter Q(s), a python-control TransferFunction."""
+        return self.blocks["Q"].tf()
+
+    # engineer's names for the same objects
+    plant = property(lambda self: self.P, doc="Alias of :attr:`P`.")
+    nominal = property(lambda self: self.Pn, doc="Alias of :attr:`Pn`.")
+    controller = property(lambda self: self.C, doc="Alias of :attr:`C`.")
+    filter = property(lambda self: self.Q, doc="Alias of :attr:`Q`.")
+    limits = property(lambda self: (self.alpha, self.beta), doc="(alpha, beta).")
+
+    def text(self) -> dict:
+        """P, Pn, C, Q and W = Q/Pn as readable strings in s (for reports)."""
+        out = {k: v.text() for k, v in self.blocks.items()}
+        out["W"] = self.W_rational.text()
+        return out
+
     # ---- transfer functions and gains ---------------------------------------------------
     @cached_property
-    def W(self) -> control.TransferFunction:
-        """W(s) = Q(s) / Pn(s) (Fig. 5), with common factors cancelled."""
-        W = self.Q / self.Pn
-        return control.minreal(W, verbose=False)
+    def W_rational(self) -> Rational:
+        """W(s) = Q(s) / Pn(s) as numpy polynomials, common factors NOT cancelled."""
+        return self.blocks["Q"] / self.blocks["Pn"]
+
+    @cached_property
+    def W(self):
+        """W(s) = Q(s) / Pn(s) (Fig. 5), with common factors cancelled (python-control)."""
+        import control
+
+        return control.minreal(self.W_rational.tf(), verbose=False)
 
     @cached_property
     def P0(self) -> float:
         """dc gain of P (±inf for an integrating plant)."""
-        return dc_gain(self.P)
+        return dc_gain(self.blocks["P"])
 
     @cached_property
     def Pn0(self) -> float:
-        return dc_gain(self.Pn)
+        return dc_gain(self.blocks["Pn"])
 
     @cached_property
     def C0(self) -> float:
         """dc gain of C (inf with integral action: design guideline 1)."""
-        return dc_gain(self.C)
+        return dc_gain(self.blocks["C"])
 
     @cached_property
     def W0(self) -> float:
-        return dc_gain(self.W)
+        return dc_gain(self.W_rational)
 
     @cached_property
     def C_inf(self) -> float:
         """High-frequency gain of C (its direct feedthrough)."""
-        return hf_gain(self.C, "C")
+        return hf_gain(self.blocks["C"], "C")
 
     @cached_property
     def W_inf(self) -> float:
         """High-frequency gain of W = Q/Pn (0 when W is strictly proper: guideline 2)."""
-        return hf_gain(self.W, "W = Q/Pn")
+        return hf_gain(self.W_rational, "W = Q/Pn")
 
     @property
     def noise_gain(self) -> float:
@@ -152,26 +259,40 @@ class DOBLoop:
     @property
     def integrating_plant(self) -> bool:
         """P has a pole at the origin (Corollary 1 applies)."""
-        return origin_poles(self.P) > 0
+        return origin_poles(self.blocks["P"]) > 0
 
     @cached_property
-    def loop_gain(self) -> control.TransferFunction:
+    def loop_gain(self):
         """L(s) = C P + W P - Q, so that H = L / (1 + L)."""
+        import control
+
         return control.minreal((self.C + self.W) * self.P - self.Q, verbose=False)
 
     @cached_property
-    def H(self) -> control.StateSpace:
+    def H(self):
         """Sector form of Fig. 8, Eq. (6): H = (CP + WP - Q) / (1 + CP + WP - Q), minimal."""
+        import control
+
         H = control.minreal(control.feedback(self.loop_gain, 1), verbose=False)
         return control.ss(H)
 
     # ---- realizations ------------------------------------------------------------------
-    def realization(self) -> LoopRealization:
+    def realization(self):
         """Continuous realization of Fig. 1, inputs [v, r, d, n], outputs [u, y].
 
         Built with python-control's interconnect from the blocks P, C, W, Q; the plant
         output stays inside the linear part, the noise enters as an input (``Cs = 0``).
+        Computed once: every call returns the same (frozen) :class:`LoopRealization`.
         """
+        cached = self.__dict__.get("_realization")
+        if cached is None:
+            cached = self._build_realization()
+            self.__dict__["_realization"] = cached
+        return cached
+
+    def _build_realization(self):
+        import control
+
         blocks = [
             _ss(self.P, "P", "vp", "y"),
             _ss(self.C, "C", "e", "uc"),
@@ -186,7 +307,7 @@ class DOBLoop:
                                    check_unused=False)
         return self._to_realization(sys, sensor_reads_state=False, dt=None, sensor=None)
 
-    def sampled(self, fs: float, sensor: HallSensor | None = None) -> LoopRealization:
+    def sampled(self, fs: float, sensor=None):
         """Sampled-data realization: plant by zero-order hold, controller by Tustin at ``fs``.
 
         This is how the BLDC testbed runs the controller (Tustin at 30 kHz, Section 5).
@@ -194,9 +315,10 @@ class DOBLoop:
         the DOB is fed the previous step's saturated control v_{k-1} (one-sample delay).
         The sensor reads the plant output; with a :class:`HallSensor` it quantizes it.
         """
-        if not (np.isfinite(fs) and fs > 0):
-            raise LoopError(f"sample rate fs must be positive and finite, got {fs!r}")
-        dt = 1.0 / float(fs)
+        import control
+
+        fs = number("sample rate fs", fs, positive=True)
+        dt = 1.0 / fs
         Pd = control.c2d(control.ss(self.P), dt, method="zoh")
         Cd = control.c2d(control.ss(self.C), dt, method="tustin")
         Wd = control.c2d(control.ss(self.W), dt, method="tustin")
@@ -216,20 +338,25 @@ class DOBLoop:
                                    check_unused=False)
         return self._to_realization(sys, sensor_reads_state=True, dt=dt, sensor=sensor)
 
-    def _to_realization(self, sys, sensor_reads_state, dt, sensor) -> LoopRealization:
+    def _to_realization(self, sys, sensor_reads_state, dt, sensor):
+        from .realization import LoopRealization
+
         A, B, Cm, D = (np.asarray(m, dtype=float) for m in (sys.A, sys.B, sys.C, sys.D))
         if abs(D[0, 0]) > 1e-12:
             raise LoopError("u depends directly on v (algebraic loop): Q must be strictly proper")
         if np.any(np.abs(D[1]) > 1e-12):
             raise LoopError("the plant output has a direct feedthrough: P must be strictly proper")
         Cy = Cm[1:2]
-        return LoopRealization(
+        R = LoopRealization(
             A=A, Bv=B[:, 0:1], Br=B[:, 1:2], Bd=B[:, 2:3], Bs=B[:, 3:4],
             Cu=Cm[0:1], Dur=D[0:1, 1:2], Dus=D[0:1, 3:4], Cy=Cy,
             Cs=Cy if sensor_reads_state else np.zeros_like(Cy),
             alpha=[self.alpha], beta=[self.beta], dt=dt, sensor=sensor,
             names={"loop": self.name},
         )
+        for key in ("A", "Bv", "Br", "Bd", "Bs", "Cu", "Dur", "Dus", "Cy", "Cs", "alpha", "beta"):
+            getattr(R, key).flags.writeable = False     # shared (cached): nobody may edit it
+        return R
 
     def describe(self) -> dict:
         """The loop's derived quantities, as plain numbers (for reports and the CLI)."""

@@ -22,14 +22,14 @@ import math
 from dataclasses import dataclass, fields
 
 import numpy as np
-from scipy.optimize import elementwise
 
 from .averaging import NOISE_KINDS, smoothed_saturation
-from .errors import AssumptionError, NiteError
+from .errors import AssumptionError, NiteError, NiteTypeError
 from .gains import dc_gain
 from .loop import DOBLoop
+from .validate import choice, finite_array, flag
 
-__all__ = ["SteadyState", "LoopGains", "loop_gains", "assumption2", "theorem1"]
+__all__ = ["SteadyState", "LoopGains", "loop_gains", "assumption2", "theorem1", "d_range"]
 
 
 @dataclass(frozen=True)
@@ -43,14 +43,24 @@ class LoopGains:
     corollary: bool          # P has a pole at the origin (Corollary 1)
 
 
+def _check_loop(loop):
+    if not isinstance(loop, DOBLoop):
+        raise NiteTypeError(f"loop must be a nite.DOBLoop, got {type(loop).__name__}: build "
+                            "one with DOBLoop(plant=..., nominal=..., controller=..., "
+                            "filter=..., limits=(alpha, beta))")
+    return loop
+
+
 def loop_gains(loop: DOBLoop) -> LoopGains:
-    """Compute the gains of Eqs. (9)-(11) for ``loop``."""
-    CP_WP = (loop.C + loop.W) * loop.P
+    """Compute the gains of Eqs. (9)-(11) for ``loop`` (numpy polynomials, exact limits)."""
+    b = _check_loop(loop).blocks
+    C, P, Pn, W = b["C"], b["P"], b["Pn"], loop.W_rational
+    CP_WP = (C + W) * P
     return LoopGains(
         G=dc_gain(CP_WP),
-        ref_to_u=dc_gain(loop.C / CP_WP),
-        C0_plus_W0=dc_gain(loop.C + loop.W),
-        C0_Pn0=dc_gain(loop.C * loop.Pn),
+        ref_to_u=dc_gain(C / CP_WP) if not CP_WP.is_zero else math.inf,
+        C0_plus_W0=dc_gain(C + W),
+        C0_Pn0=dc_gain(C * Pn),
         corollary=loop.integrating_plant,
     )
 
@@ -86,10 +96,20 @@ class SteadyState:
 
 
 def _as_array(name, value):
-    arr = np.asarray(value, dtype=float)
-    if not np.all(np.isfinite(arr)):
-        raise NiteError(f"{name} must be finite, got {value!r}")
-    return arr
+    return finite_array(name, value)
+
+
+def d_range(loop: DOBLoop, r=1.0) -> tuple[float, float]:
+    """The open interval of constant d for which Assumption 2 (Eq. 9) holds at ``r``.
+
+    u_ss = lim C/(CP+WP) r - d must lie in (alpha, beta), so d lies in
+    (lim C/(CP+WP) r - beta, lim C/(CP+WP) r - alpha); with an integrating plant
+    (Corollary 1) u_ss = -d.
+    """
+    gains = loop_gains(loop)
+    r = float(finite_array("r", r))
+    ref = 0.0 if gains.corollary else float(_ref_term(gains.ref_to_u, np.asarray(r)))
+    return ref - loop.beta, ref - loop.alpha
 
 
 def assumption2(loop: DOBLoop, r, d):
@@ -99,7 +119,7 @@ def assumption2(loop: DOBLoop, r, d):
     """
     gains = loop_gains(loop)
     r, d = _as_array("r", r), _as_array("d", d)
-    u_ss = _ref_term(gains.ref_to_u, r) - d
+    u_ss = (np.zeros_like(r) if gains.corollary else _ref_term(gains.ref_to_u, r)) - d
     return (loop.alpha < u_ss) & (u_ss < loop.beta), u_ss
 
 
@@ -123,8 +143,10 @@ def theorem1(loop: DOBLoop, r=1.0, d=0.0, sigma=0.0, noise: str = "gaussian",
     >>> round(float(theorem1(eq3(), r=1, d=0.4, sigma=0.04).nite), 4)   # paper, p. 3931
     -0.4506
     """
-    if noise not in NOISE_KINDS:
-        raise NiteError(f"unknown noise kind {noise!r}: choose one of {', '.join(NOISE_KINDS)}")
+    from scipy.optimize import elementwise
+
+    noise = choice("noise", noise, NOISE_KINDS)
+    strict = flag("strict", strict)
     gains = loop_gains(loop)
     r, d, sigma = np.broadcast_arrays(_as_array("r", r), _as_array("d", d),
                                       _as_array("sigma", sigma))

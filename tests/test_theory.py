@@ -3,9 +3,9 @@ import pytest
 
 from nite import paper
 from nite.averaging import h_gaussian
-from nite.errors import AssumptionError, NiteError
+from nite.errors import AssumptionError, NiteError, NiteTypeError
 from nite.loop import DOBLoop
-from nite.theory import assumption2, theorem1
+from nite.theory import assumption2, d_range, theorem1
 
 
 def test_eq3_nite_is_paper_value(loop3):
@@ -90,8 +90,27 @@ def test_nonpositive_G_is_an_error():
     (dict(sigma=-0.1), "sigma_n must be >= 0"),
     (dict(sigma=np.nan), "finite"),
     (dict(d=np.inf), "finite"),
-    (dict(noise="laplace"), "unknown noise kind"),
+    (dict(noise="laplace"), "noise must be one of gaussian, uniform"),
+    (dict(d="abc"), "d must be numbers"),
+    (dict(strict=1), "strict must be True or False"),
 ])
 def test_bad_inputs(loop3, kw, fragment):
     with pytest.raises(NiteError, match=fragment):
         theorem1(loop3, **{"r": 1.0, "d": 0.4, "sigma": 0.04, **kw})
+
+
+@pytest.mark.parametrize("bad", ["abc", 3, None, paper.eq3().realization()])
+def test_theorem1_refuses_a_non_loop_with_a_type_error(bad):
+    with pytest.raises(NiteTypeError, match="loop must be a nite.DOBLoop"):
+        theorem1(bad, 1.0, 0.4, 0.04)
+
+
+def test_d_range_is_where_assumption2_holds(loop3):
+    lo, hi = d_range(loop3, 1.0)
+    assert (lo, hi) == (-1.0, 1.0)            # integrating P: u_ss = -d (Corollary 1)
+    ok, _ = assumption2(loop3, 1.0, np.array([lo + 1e-9, hi - 1e-9, lo - 1e-9, hi + 1e-9]))
+    assert ok.tolist() == [True, True, False, False]
+    stable = DOBLoop("2/((s+1)*(s+3))", "1/((s+1)*(s+4))", "4", "1/(0.1*s+1)**2", -1, 1)
+    lo, hi = d_range(stable, 0.5)
+    ok, u = assumption2(stable, 0.5, np.array([lo + 1e-9, hi - 1e-9, lo - 1e-6, hi + 1e-6]))
+    assert ok.tolist() == [True, True, False, False]
