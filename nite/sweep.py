@@ -1,80 +1,470 @@
 """One sweep function for grids of parameters and seeds: local processes or a Dask cluster.
 
 ``sweep(task, points)`` calls ``task(**point)`` for every point and returns the results in
-order. By default it runs on a local process pool; given ``scheduler`` (an address such as
-``"tcp://10.0.0.5:8786"``, or a ``dask.distributed.Client``) it runs on that cluster, through
-the cluster's ``concurrent.futures`` executor: the same ``executor.map`` either way.
+the order of ``points``. By default it runs on a local process pool; given ``scheduler`` (an
+address such as ``"tcp://10.0.0.5:8786"``, a ``dask.distributed.Client``, or a cluster
+object) it runs on that Dask cluster. A worker lost mid-sweep costs time, not results: Dask
+recomputes its tasks elsewhere, and since every point is seeded the result is identical,
+bit for bit, to the local one.
+
+Progress and interruption
+-------------------------
+``progress=True`` draws a tqdm bar on stderr (points done of points). With
+``NITE_BATCH=1`` (the report build) the bar is off: the executed notebooks are part of the
+report, and a bar's timings would make a rerun's output differ.
+
+A sweep interrupted by SIGINT (Ctrl-C, a notebook's "interrupt kernel") or SIGTERM leaves no
+worker processes behind. Locally, the pending points are cancelled and every worker process
+is terminated (then killed if it lingers) before the signal takes its usual effect
+(``KeyboardInterrupt``; SIGTERM's previous handler, by default termination). Workers ignore
+SIGINT, so a Ctrl-C sent to the whole terminal group is handled once, by the parent; on
+Linux they also die with the parent if it is killed outright (``PR_SET_PDEATHSIG``). On Dask
+the sweep's futures are cancelled and a client the sweep opened is closed; the cluster's
+workers are the cluster's and stay (a task already running finishes on its thread, its
+result discarded).
 
 :func:`monte_carlo_point` is the task the validation sweeps use: the mean steady-state
-error of Fig. 1 at one point, with its 95% interval, and the Theorem 1 prediction.
+error of Fig. 1 at one point, with its 95% interval, and the averaged-loop (Theorem 1)
+prediction.
 """
 
 from __future__ import annotations
 
+import inspect
+import itertools
 import os
-from concurrent.futures import ProcessPoolExecutor
-from contextlib import contextmanager
+import pickle
+import re
+import signal
+import sys
+import threading
+import uuid
+from collections.abc import Iterable, Mapping
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from contextlib import contextmanager, nullcontext
 
 import numpy as np
 
-from .errors import NiteError
+from . import validate
+from .errors import NiteError, NiteTypeError
+from .stats import ci95_halfwidth
 
-__all__ = ["sweep", "monte_carlo_point", "grid", "max_deviation"]
+__all__ = ["sweep", "monte_carlo_point", "grid", "max_deviation", "progress_enabled"]
 
+#: a sweep of more points than this is refused (a runaway generator, not a study)
+MAX_POINTS = 1_000_000
+#: at most this many local worker processes
+MAX_WORKERS = 256
+#: seconds to wait for a Dask scheduler to answer
+CONNECT_TIMEOUT_S = 30
+#: seconds a terminated local worker gets to exit before it is killed
+_GRACE_S = 5.0
+
+_ADDRESS = re.compile(
+    r"(?:(?:tcp|tls|ws|wss|ucx)://)?(?:\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9][A-Za-z0-9.\-]*):\d{1,5}"
+    r"|inproc://[A-Za-z0-9.\-/]+")
+
+
+# --- the grid of points ------------------------------------------------------------------
 
 def grid(**axes) -> list[dict]:
-    """The Cartesian product of named axes as a list of dicts (last axis fastest)."""
+    """The Cartesian product of named axes, as a list of dicts (last axis fastest).
+
+    Parameters
+    ----------
+    **axes : sequences (lists, tuples, 1-D arrays) or single values
+        ``grid(d=[0.1, 0.4], sigma=[0.01, 0.02])`` gives four points. A single value is
+        an axis of one point. numpy scalars become Python numbers.
+
+    Returns
+    -------
+    list of dict
+        One dict per point, keys in the order of ``axes``.
+
+    Raises
+    ------
+    NiteError
+        An axis is empty or has more than one dimension, or the product has more than
+        ``MAX_POINTS`` points.
+    """
+    values = []
+    for name, axis in axes.items():
+        if isinstance(axis, np.ndarray):
+            if axis.ndim > 1:
+                raise NiteError(f"grid axis {name} must be one-dimensional, got shape "
+                                f"{axis.shape}; flatten it or give one axis per dimension")
+            axis = axis.tolist()
+        elif isinstance(axis, (str, bytes, Mapping)) or not isinstance(axis, Iterable):
+            axis = [axis]
+        axis = [a.item() if isinstance(a, np.generic) else a for a in axis]
+        if not axis:
+            raise NiteError(f"grid axis {name} is empty; give it at least one value")
+        values.append(axis)
+    if int(np.prod([len(a) for a in values], dtype=float)) > MAX_POINTS:
+        raise NiteError(f"the grid has more than {MAX_POINTS} points; sweep fewer values")
     keys = list(axes)
-    mesh = np.meshgrid(*[np.asarray(axes[k]) for k in keys], indexing="ij")
-    return [{k: m.ravel()[i].item() for k, m in zip(keys, mesh, strict=True)}
-            for i in range(mesh[0].size)]
+    return [dict(zip(keys, combo, strict=True)) for combo in itertools.product(*values)]
 
 
-@contextmanager
-def _executor(scheduler, workers):
-    if scheduler is None:
-        with ProcessPoolExecutor(max_workers=workers or os.cpu_count() or 1) as ex:
-            yield ex
-        return
-    try:
-        from dask.distributed import Client
-    except ImportError:  # pragma: no cover
-        raise NiteError("a Dask scheduler was given but dask.distributed is not installed: "
-                        "pip install 'dask[distributed]'") from None
-    client = scheduler if isinstance(scheduler, Client) else Client(scheduler, timeout="30s")
-    try:
-        yield client.get_executor(pure=False)
-    finally:
-        if client is not scheduler:
-            client.close()
+# --- the sweep ---------------------------------------------------------------------------
+
+def progress_enabled(progress) -> bool:
+    """Whether ``sweep(..., progress=progress)`` draws a bar: ``progress`` is True and the
+    build is not a batch build (``NITE_BATCH=1``, where output must be reproducible)."""
+    return validate.flag("progress", progress) and os.environ.get("NITE_BATCH") != "1"
 
 
-def sweep(task, points, *, scheduler=None, workers: int | None = None) -> list:
+def sweep(task, points, *, scheduler=None, workers: int | None = None,
+          progress: bool = False) -> list:
     """Run ``task(**p)`` for each ``p`` in ``points``; results in the order of ``points``.
 
-    ``task`` must be a module-level (picklable) function. ``scheduler`` None means local
-    processes (``workers`` of them, default all cores).
+    Parameters
+    ----------
+    task : callable
+        For the local pool, a module-level (picklable) function; Dask also takes closures.
+        A task may carry a ``check_point(**p)`` attribute that raises a NiteError for a bad
+        point (:func:`monte_carlo_point` does): every point is checked in this process
+        before any worker starts.
+    points : iterable of dict
+        Keyword arguments, one dict per call (e.g. from :func:`grid`).
+    scheduler : None, str, dask.distributed.Client, or a Dask cluster
+        None runs on local processes. A scheduler address (``"tcp://host:8786"``) or a
+        cluster (``LocalCluster``, anything with ``scheduler_address``) gets a client of
+        its own, closed at the end; a Client is used as it is and left open.
+    workers : int, optional
+        Local processes (default: the cores this process may use, at most one per point).
+        Local pool only: a Dask cluster is sized by its own workers.
+    progress : bool
+        Draw a progress bar on stderr, except in a batch build (:func:`progress_enabled`).
+
+    Returns
+    -------
+    list
+        ``[task(**p) for p in points]``, computed in parallel.
+
+    Raises
+    ------
+    NiteTypeError
+        ``points`` is not an iterable of dicts, a point does not fit ``task``'s signature,
+        ``task`` cannot be sent to local workers, or a keyword has the wrong type.
+    NiteError
+        A point fails ``task.check_point`` (the message names its index), ``workers`` is
+        given with a Dask scheduler, the scheduler address is malformed or unreachable, or
+        dask.distributed is not installed.
+    Exception
+        The first error a task raised (the other points are cancelled).
+    KeyboardInterrupt
+        On SIGINT, after the workers are stopped (see the module notes).
     """
-    points = list(points)
     if not callable(task):
-        raise NiteError("sweep needs a callable task")
-    with _executor(scheduler, workers) as ex:
-        return list(ex.map(_call, [task] * len(points), points))
+        raise NiteTypeError(f"sweep needs a callable task, got {validate.show(task)}")
+    points = _points(task, points)
+    show_bar = progress_enabled(progress)
+    if scheduler is not None and workers is not None:
+        raise NiteError("workers applies to the local pool only; size a Dask cluster with its "
+                        "own workers (or drop scheduler)")
+    if scheduler is None and workers is not None:
+        workers = validate.integer("workers", workers, minimum=1, maximum=MAX_WORKERS)
+    if not points:
+        return []
+    with _sigterm_raises(), _bar(show_bar, len(points), getattr(task, "__name__", "sweep")) as bar:
+        if scheduler is None:
+            return _run_local(task, points, workers, bar)
+        return _run_dask(task, points, scheduler, bar)
+
+
+def _points(task, points) -> list[dict]:
+    if isinstance(points, (str, bytes, Mapping)) or not isinstance(points, Iterable):
+        raise NiteTypeError(f"points must be a list of dicts of keyword arguments (e.g. from "
+                            f"nite.sweep.grid), got {validate.show(points)}")
+    points = list(itertools.islice(points, MAX_POINTS + 1))
+    if len(points) > MAX_POINTS:
+        raise NiteError(f"more than {MAX_POINTS} points; sweep fewer")
+    try:
+        signature = inspect.signature(task)
+    except (TypeError, ValueError):     # some builtins have none
+        signature = None
+    check = getattr(task, "check_point", None)
+    for i, p in enumerate(points):
+        if not isinstance(p, Mapping) or not all(isinstance(k, str) for k in p):
+            raise NiteTypeError(f"points[{i}] must be a dict of keyword arguments, got "
+                                f"{validate.show(p)}")
+        if signature is not None:
+            try:
+                signature.bind(**p)
+            except TypeError as exc:
+                raise NiteTypeError(f"points[{i}] does not fit {_name(task)}: {exc}") from None
+        if callable(check):
+            try:
+                check(**p)
+            except NiteError as exc:
+                raise type(exc)(f"points[{i}]: {exc}") from None
+    return [dict(p) for p in points]
+
+
+def _name(task) -> str:
+    return getattr(task, "__qualname__", None) or type(task).__name__
 
 
 def _call(task, point):
     return task(**point)
 
 
+@contextmanager
+def _bar(show: bool, total: int, desc: str):
+    if not show:
+        yield None
+        return
+    try:
+        from tqdm import tqdm
+    except ImportError:  # pragma: no cover - tqdm comes with the notebooks' extra
+        raise NiteError("progress=True needs tqdm: pip install tqdm (or pass "
+                        "progress=False)") from None
+    bar = tqdm(total=total, desc=desc, unit="point", file=sys.stderr, disable=False,
+               dynamic_ncols=True)
+    try:
+        yield bar
+    finally:
+        bar.close()
+
+
+class _Terminated(BaseException):
+    """SIGTERM arrived during a sweep; raised in the main thread so the cleanup runs.
+    A BaseException, so ``except Exception`` in a task's caller cannot swallow it."""
+
+
+@contextmanager
+def _sigterm_raises():
+    """During the sweep, SIGTERM raises :class:`_Terminated` (so the pool is stopped on the
+    way out); afterwards it gets what it would have got: the previous handler, or the
+    default action (the process ends by the signal). Only in the main thread, and only
+    where SIGTERM is not ignored."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.getsignal(signal.SIGTERM)
+    if previous is None or previous == signal.SIG_IGN:
+        yield
+        return
+
+    def handler(signum, frame):
+        raise _Terminated(signum)
+
+    signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+    except _Terminated:
+        signal.signal(signal.SIGTERM, previous)
+        if callable(previous):
+            previous(signal.SIGTERM, None)
+        else:
+            signal.raise_signal(signal.SIGTERM)
+        raise SystemExit(128 + signal.SIGTERM) from None   # a handler that did not exit
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+@contextmanager
+def _signals_held():
+    """Hold SIGINT and SIGTERM while workers are being stopped (delivered right after)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+
+
+# --- local processes ---------------------------------------------------------------------
+
+def _default_workers() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # pragma: no cover - not Linux
+        return os.cpu_count() or 1
+
+
+def _worker_init(parent: int) -> None:
+    """In each local worker: the parent alone handles Ctrl-C; SIGTERM ends the worker; the
+    worker dies with its parent (Linux), so a parent killed outright leaves no orphan."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    if sys.platform.startswith("linux"):
+        try:
+            import ctypes
+            ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGKILL))  # PR_SET_PDEATHSIG
+        except (OSError, AttributeError):  # pragma: no cover - no prctl
+            pass
+    if os.getppid() != parent:      # the parent died before the line above took effect
+        os._exit(1)
+
+
+def _run_local(task, points, workers, bar) -> list:
+    try:
+        pickle.dumps(task)
+    except (pickle.PicklingError, AttributeError, TypeError):
+        raise NiteTypeError(f"task {_name(task)} cannot be sent to worker processes: make it "
+                            "a module-level function (closures and lambdas run on Dask "
+                            "only)") from None
+    n = min(workers or _default_workers(), len(points))
+    pool = ProcessPoolExecutor(max_workers=n, initializer=_worker_init,
+                               initargs=(os.getpid(),))
+    try:
+        futures = [pool.submit(_call, task, p) for p in points]
+        pending = set(futures)
+        while pending:
+            done, pending = wait(pending, timeout=0.5, return_when=FIRST_COMPLETED)
+            for f in done:
+                f.result()            # the first error a task raised, now
+            if bar is not None and done:
+                bar.update(len(done))
+        results = [f.result() for f in futures]
+    except BaseException:
+        _stop_pool(pool)
+        raise
+    pool.shutdown(wait=True)
+    return results
+
+
+def _stop_pool(pool: ProcessPoolExecutor) -> None:
+    """Cancel what has not started, terminate the workers (kill any that linger), reap."""
+    with _signals_held():
+        procs = list((getattr(pool, "_processes", None) or {}).values())
+        pool.shutdown(wait=False, cancel_futures=True)
+        for p in procs:
+            if p.is_alive():
+                p.terminate()
+        for p in procs:
+            p.join(_GRACE_S)
+            if p.is_alive():  # pragma: no cover - SIGTERM is not blocked in workers
+                p.kill()
+                p.join(_GRACE_S)
+
+
+# --- Dask --------------------------------------------------------------------------------
+
+@contextmanager
+def _dask_client(scheduler):
+    try:
+        from dask.distributed import Client
+    except ImportError:  # pragma: no cover
+        raise NiteError("a Dask scheduler was given but dask.distributed is not installed: "
+                        "pip install 'dask[distributed]' (or leave scheduler=None)") from None
+    if isinstance(scheduler, Client):
+        with nullcontext(scheduler) as client:
+            yield client
+        return
+    address = getattr(scheduler, "scheduler_address", scheduler)
+    if not isinstance(address, str) or len(address) > 300 or not _ADDRESS.fullmatch(address):
+        raise NiteError(f"scheduler must be a Dask scheduler address like "
+                        f"'tcp://127.0.0.1:8786' (or a Client, or None), got "
+                        f"{validate.show(scheduler)}")
+    try:
+        client = Client(address, timeout=f"{CONNECT_TIMEOUT_S}s", set_as_default=False)
+    except (OSError, TimeoutError) as exc:
+        raise NiteError(f"no Dask scheduler answered at {address} within {CONNECT_TIMEOUT_S} s "
+                        f"({type(exc).__name__}); start one (dask scheduler) or fix the "
+                        "address") from None
+    try:
+        yield client
+    finally:
+        with _signals_held():
+            client.close()
+
+
+def _run_dask(task, points, scheduler, bar) -> list:
+    from dask.distributed import as_completed
+
+    with _dask_client(scheduler) as client:
+        token = uuid.uuid4().hex[:8]
+        keys = [f"sweep-{getattr(task, '__name__', 'task')}-{token}-{i}"
+                for i in range(len(points))]
+        futures = client.map(_call, [task] * len(points), points, key=keys)
+        try:
+            for f in as_completed(futures):
+                if f.status == "error":
+                    f.result()        # the first error a task raised, now
+                if bar is not None:
+                    bar.update(1)
+            return client.gather(futures)
+        except BaseException:
+            with _signals_held():
+                client.cancel(futures)
+            raise
+
+
+# --- the validation sweeps' task ---------------------------------------------------------
+
+def _check_monte_carlo(system, r, d, sigma, noise, runs, seed, t_final, d_time, window_start,
+                       dt, noise_hold) -> None:
+    from .loop import DOBLoop
+    from .noise import noise_kind
+    from .realization import LoopRealization
+
+    if not isinstance(system, (DOBLoop, LoopRealization)):
+        raise NiteTypeError(f"system must be a DOBLoop or a continuous LoopRealization, got "
+                            f"{validate.show(system)}")
+    validate.finite_array("r", r)
+    validate.finite_array("d", d)
+    if np.any(validate.finite_array("sigma", sigma) < 0):
+        raise NiteError("sigma must be >= 0 (a noise standard deviation)")
+    noise_kind(noise)
+    validate.integer("runs", runs, minimum=1)
+    validate.integer("seed", seed, minimum=0)
+    t_final = validate.number("t_final", t_final, positive=True)
+    if d_time is not None:
+        validate.number("d_time", d_time, minimum=0.0)
+    window_start = validate.number("window_start", window_start, minimum=0.0)
+    if window_start >= t_final:
+        raise NiteError(f"window_start must be < t_final = {t_final:g}, got {window_start:g}")
+    validate.number("dt", dt, positive=True)
+    validate.integer("noise_hold", noise_hold, minimum=1)
+
+
 def monte_carlo_point(system, *, r=1.0, d=0.0, sigma=0.0, noise="gaussian", runs=64,
                       seed=0, t_final=110.0, d_time=50.0, window_start=70.0, dt=1e-3,
                       noise_hold=1) -> dict:
     """Mean of r - y over [window_start, t_final] across ``runs`` seeded realizations of
-    Fig. 1, with its 95% interval, next to the averaged-loop prediction.
+    Fig. 1, with its 95% interval, next to the averaged-loop prediction (Theorem 1,
+    Eqs. 11-13; per channel for a MIMO loop).
 
-    ``system`` is a DOBLoop or a continuous LoopRealization. Runs single-threaded: the
-    sweep parallelises across points.
+    Runs single-threaded (``simulate(..., threads=1, keep=0)``): the sweep parallelises
+    across points. The result depends only on the arguments (``seed`` fixes every noise
+    stream), so it is the same on any worker.
+
+    Parameters
+    ----------
+    system : DOBLoop or LoopRealization
+        The loop (a continuous realization with additive noise).
+    r, d : float or array
+        Reference, and the input disturbance stepped in at ``d_time``.
+    sigma : float or array
+        Noise standard deviation per measured output (>= 0).
+    noise : {"gaussian", "uniform", "none"}
+    runs, seed : int
+        Realizations (>= 1) and the seed of their streams (>= 0).
+    t_final, d_time, window_start, dt : float
+        Horizon, disturbance time, start of the averaging window, step (s).
+    noise_hold : int
+        Steps each noise sample is held (1 = white at the step rate).
+
+    Returns
+    -------
+    dict
+        The arguments (but ``system``), ``predicted`` (list, per channel), ``mean_error``
+        and ``ci95`` (lists: mean of r - y and its 95% half-width), ``diverged`` (False, or
+        the divergence message with NaN estimates), ``realization_steps``, ``seconds``.
+
+    Raises
+    ------
+    NiteError, NiteTypeError
+        A bad argument (checked before any simulation), or the averaged loop has no steady
+        state (``AssumptionError``).
     """
+    _check_monte_carlo(system, r, d, sigma, noise, runs, seed, t_final, d_time, window_start,
+                       dt, noise_hold)
     from .errors import DivergenceError
     from .mimo import averaged_steady_state
     from .simulation import simulate
@@ -91,23 +481,57 @@ def monte_carlo_point(system, *, r=1.0, d=0.0, sigma=0.0, noise="gaussian", runs
         nan = [float("nan")] * len(pred.error)
         return {**out, "mean_error": nan, "ci95": nan, "diverged": str(exc),
                 "realization_steps": 0, "seconds": 0.0}
-    half = 1.959963984540054 * res.stderr
-    return {**out, "mean_error": res.mean_error.tolist(), "ci95": half.tolist(),
-            "realization_steps": res.info["realization_steps"], "seconds": res.seconds}
+    return {**out, "mean_error": np.asarray(res.mean_error, float).tolist(),
+            "ci95": ci95_halfwidth(res.stderr).tolist(),
+            "realization_steps": int(res.info["realization_steps"]),
+            "seconds": float(res.seconds)}
+
+
+def _check_monte_carlo_point(*args, **kwargs) -> None:
+    bound = inspect.signature(monte_carlo_point).bind(*args, **kwargs)
+    bound.apply_defaults()
+    _check_monte_carlo(**bound.arguments)
+
+
+monte_carlo_point.check_point = _check_monte_carlo_point
 
 
 def max_deviation(outs, channel: int = 0) -> dict:
     """The largest |simulated - predicted| over a sweep's points, where, and in units of
-    the point's 95% half-width (points that diverged are skipped and counted)."""
+    the point's 95% half-width; points that diverged are skipped and counted.
+
+    Parameters
+    ----------
+    outs : list of dict
+        :func:`monte_carlo_point` results.
+    channel : int
+        The output channel compared (0 for a SISO loop).
+
+    Returns
+    -------
+    dict
+        ``max_abs`` (NaN when no point could be compared), ``at`` (the point's d, sigma
+        and noise_hold, or None), ``in_ci95_units``, ``diverged`` (count).
+
+    Raises
+    ------
+    NiteError
+        ``channel`` is not a channel of the results.
+    """
+    channel = validate.integer("channel", channel, minimum=0)
     best, where, ratio = -1.0, None, float("nan")
     diverged = 0
     for o in outs:
         if o.get("diverged"):
             diverged += 1
             continue
+        if channel >= len(o["mean_error"]):
+            raise NiteError(f"channel must be < {len(o['mean_error'])} (the loop's outputs), "
+                            f"got {channel}")
         dev = abs(o["mean_error"][channel] - o["predicted"][channel])
         if dev > best:
             best, where = dev, {k: o[k] for k in ("d", "sigma", "noise_hold")}
             ci = o["ci95"][channel]
             ratio = dev / ci if ci > 0 else float("inf")
-    return {"max_abs": best, "at": where, "in_ci95_units": ratio, "diverged": diverged}
+    return {"max_abs": best if where is not None else float("nan"), "at": where,
+            "in_ci95_units": ratio, "diverged": diverged}
