@@ -7,11 +7,23 @@ JOBS    ?= $(shell nproc 2>/dev/null || echo 2)
 
 NOTEBOOKS := $(sort $(basename $(notdir $(wildcard notebooks/[0-9]*.ipynb))))
 EXECUTED  := $(NOTEBOOKS:%=build/executed/%.ipynb)
-NITE_SRC  := $(wildcard nite/*.py nite/pipeline/*.py)
-TEMPLATE  := $(wildcard nite/pipeline/templates/nite_report/*)
-REFERENCE := $(wildcard data/reference/*.json)
+# what an executed notebook depends on: the science (nite/*.py, the numba kernel's sources
+# among them) and the pipeline modules a notebook imports -- not the reference data, the
+# report or its template (editing those re-renders, it never re-executes)
+SCIENCE     := $(wildcard nite/*.py)
+NB_PIPELINE := $(wildcard $(addprefix nite/pipeline/,__init__.py paths.py parameters.py results.py))
+REPORT_SRC  := $(wildcard nite/pipeline/report.py nite/pipeline/reference.py \
+                 nite/pipeline/templates/*/* nite/pipeline/templates/*)
+REFERENCE   := $(wildcard data/reference/*.json data/reference/*/*.json)
 
-.PHONY: help install test test-oldest bench lint clean report check accept section lab course chromium FORCE
+# What a user types is data. make expands a command-line variable wherever it is referenced
+# and when it exports it to a recipe's environment (the default for command-line variables),
+# and passes it on to sub-makes: NB and PARAMS are never referenced but through $(value ...)
+# (their raw text, unexpanded), never exported under their own names, and not passed on.
+unexport NB PARAMS
+MAKEOVERRIDES :=
+
+.PHONY: help install test test-oldest bench lint clean report check accept section lab course chromium
 
 help:
 	@echo "make report   - run the notebooks that changed (in parallel), write reports/report.html and .pdf"
@@ -32,13 +44,14 @@ $(STAMP): pyproject.toml
 
 install: $(STAMP)
 
-# Chromium prints the PDF; Debian's package, installed when missing (needs root).
+# Chromium prints the PDF: Debian's package, installed when missing and run as root;
+# otherwise nothing happens here and the report says in one line that it skipped the PDF.
 chromium:
-	@command -v chromium >/dev/null 2>&1 || { \
-	  if [ "$$(id -u)" = 0 ]; then \
-	    echo "installing Debian's chromium (for the PDF report)"; \
-	    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends chromium >/dev/null; \
-	  else echo "make: chromium is needed for the PDF: sudo apt-get install chromium" >&2; exit 1; fi; }
+	@if ! command -v chromium >/dev/null 2>&1 && [ "$$(id -u)" = 0 ]; then \
+	  echo "installing Debian's chromium (for the PDF report)"; \
+	  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends chromium >/dev/null \
+	    || echo "make: could not install chromium; the report will skip the PDF" >&2; \
+	fi
 
 test: $(STAMP) chromium
 	$(BIN)/python -m pytest
@@ -50,33 +63,35 @@ lint: $(STAMP)
 	$(BIN)/ruff check nite tests benchmarks
 
 # ---- the report ------------------------------------------------------------------------
-# Each notebook's parameters live in build/params/NB.txt, rewritten only when they change
-# (default: none), so a notebook re-executes exactly when its notebook, the nite sources,
-# its reference data or its parameters changed.
-build/params/%.txt: FORCE | $(STAMP)
-	@$(BIN)/python -m nite.pipeline.build params $* "$(PARAMS_$*)"
-
-.SECONDEXPANSION:
-build/executed/%.ipynb: notebooks/%.ipynb build/params/%.txt $$(wildcard data/reference/$$*.json) $(NITE_SRC) $(STAMP)
-	@$(BIN)/python -m nite.pipeline.build execute $*
-
-reports/report.html: $(EXECUTED) $(REFERENCE) $(TEMPLATE) $(NITE_SRC) | chromium
-	@$(BIN)/python -m nite.pipeline.report
+# `make report` and `make section` run nite.pipeline.build's driver: it takes the build lock
+# (a second build waits), cleans what an interrupted build left, writes each notebook's
+# parameters to build/params/NB.json (rewritten only when they change) and runs the rules
+# below in a clean environment; SIGINT/SIGTERM stop the build and its kernels.
+DRIVER = $(BIN)/python -m nite.pipeline.build
 
 report: $(STAMP) chromium
-	@$(MAKE) --no-print-directory -j$(JOBS) reports/report.html
+	@$(DRIVER) report -j$(JOBS) BIN=$(BIN) STAMP=$(STAMP)
+
+# NB and PARAMS reach the driver as data: the raw text, in the environment
+section: export NITE_NB = $(value NB)
+section: export NITE_PARAMS = $(value PARAMS)
+section: $(STAMP) chromium
+	@$(DRIVER) section -j$(JOBS) BIN=$(BIN) STAMP=$(STAMP)
+
+build/params/%.json:
+	@mkdir -p build/params && echo '{}' > $@
+
+build/executed/%.ipynb: notebooks/%.ipynb build/params/%.json $(SCIENCE) $(NB_PIPELINE) $(STAMP)
+	@$(BIN)/python -m nite.pipeline.build execute $*
+
+reports/report.html: $(EXECUTED) $(REFERENCE) $(REPORT_SRC) $(NB_PIPELINE)
+	@$(BIN)/python -m nite.pipeline.report
 
 check: $(STAMP)
 	@$(BIN)/python -m nite.pipeline.reference check
 
 accept: $(STAMP)
 	@$(BIN)/python -m nite.pipeline.reference accept
-
-section: $(STAMP) chromium
-	@test -n "$(NB)" || { echo "make section: give NB=<notebook>, one of: $(NOTEBOOKS)" >&2; exit 2; }
-	@test -f notebooks/$(NB).ipynb || { echo "make section: no notebook $(NB); one of: $(NOTEBOOKS)" >&2; exit 2; }
-	@$(MAKE) --no-print-directory -j$(JOBS) reports/report.html PARAMS_$(NB)="$(PARAMS)"
-	@echo "section $(NB) ran with: $(PARAMS) (its checks show n/a; plain 'make report' restores the defaults)"
 
 # the course kit: student notebooks (solutions removed), instructor pages, a session plan
 course: $(STAMP)
@@ -94,7 +109,6 @@ clean:
 	rm -rf build .pytest_cache .ruff_cache reports/figures reports/results
 	find . -name __pycache__ -not -path './$(VENV)/*' -prune -exec rm -rf {} +
 
-FORCE:
 
 # parameter files are state, not intermediates: keep them
-.SECONDARY: $(NOTEBOOKS:%=build/params/%.txt)
+.SECONDARY: $(NOTEBOOKS:%=build/params/%.json)

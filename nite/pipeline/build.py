@@ -1,33 +1,84 @@
-"""Executing the notebooks: papermill on the project's own kernel, one notebook at a time.
+"""Executing the notebooks: papermill on the project's own kernel, staged, locked, timed.
 
-``python -m nite.build execute NB`` runs ``notebooks/NB.ipynb`` into ``build/executed/NB.ipynb``
-(written to a temporary file and moved into place only on success), with the parameters
-stored in ``build/params/NB.txt`` by ``python -m nite.build params NB "a=1 b=2"``; that file
-changes only when the parameters do, so make re-executes exactly what changed.
+``make report`` and ``make section`` call this module's driver (``python -m
+nite.pipeline.build report|section``), which
+
+1. takes the build lock (:data:`~nite.pipeline.paths.LOCK`, ``fcntl.flock``): a second build
+   in the same checkout waits, saying for whom; the kernel releases the lock when the
+   holder dies, however it dies, so a lock is never stale;
+2. removes what an interrupted build left (temporary files, ``.running`` notebooks, staging
+   folders) and finishes a promotion a crash cut short, and says so;
+3. writes each notebook's parameters to ``build/params/<nb>.json`` (touched only when they
+   change: make re-executes exactly what changed) — for ``section`` the ``NB`` and
+   ``PARAMS`` make passed as data in the environment (``NITE_NB``, ``NITE_PARAMS``), checked
+   by :func:`nite.pipeline.parameters.parse_params`;
+4. runs ``make reports/report.html`` in a clean environment (no command-line variables
+   reach it) in its own process group, and on SIGINT/SIGTERM stops it, the notebooks'
+   kernels and their workers, and cleans up.
+
+``python -m nite.pipeline.build execute NB`` (what make runs per notebook) executes
+``notebooks/NB.ipynb`` with papermill; the notebook writes its figures and results into
+``build/staging/NB/``, and only when it has succeeded are they promoted, file by file with
+atomic renames, into ``reports/figures``, ``reports/results`` and ``build/executed``. A
+failed notebook leaves those folders exactly as they were (its partial run goes to
+``build/failed/NB/``). The executed notebook carries the time split of its run in
+``metadata.nite.phases`` (see :func:`phases`).
 
 The kernel is always this interpreter: a kernelspec ``nite-venv`` pointing at
 ``sys.executable`` is written under ``build/jupyter`` and put first on ``JUPYTER_PATH``, so
-whatever kernels the machine has registered, the notebooks run on the project's environment.
+whatever kernels the machine has registered, the notebooks run on the project's environment
+(and import this checkout's ``nite``).
 """
 
 from __future__ import annotations
 
-import ast
+import contextlib
+import datetime as _dt
+import errno
+import hashlib
 import json
 import os
-import shlex
+import shutil
+import signal
+import subprocess
 import sys
 import time
 from pathlib import Path
 
 from ..errors import NiteError
 from . import paths
-from .parameters import notebook_defaults
+from .parameters import check_params, parse_params
 
-__all__ = ["KERNEL_NAME", "ensure_kernel", "parse_params", "write_params", "execute", "main"]
+__all__ = ["KERNEL_NAME", "ensure_kernel", "parse_params", "write_params", "execute",
+           "build_lock", "clean_debris", "phases", "digest", "main"]
 
 KERNEL_NAME = "nite-venv"
 JUPYTER_DIR = paths.JUPYTER
+PROMOTE_PLAN = "PROMOTE.json"
+
+
+class Interrupted(KeyboardInterrupt):
+    """SIGTERM or SIGINT arrived: stop, clean up, keep the last good outputs."""
+
+
+def _on_signal(signum, frame):
+    raise Interrupted(signal.Signals(signum).name)
+
+
+@contextlib.contextmanager
+def _signals_interrupt():
+    """Within the block, SIGTERM (like SIGINT) raises :class:`Interrupted`."""
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
 
 
 def ensure_kernel(jupyter_dir: Path = JUPYTER_DIR) -> str:
@@ -41,118 +92,483 @@ def ensure_kernel(jupyter_dir: Path = JUPYTER_DIR) -> str:
     path = kdir / "kernel.json"
     text = json.dumps(spec, indent=1)
     if not path.exists() or path.read_text() != text:
-        path.write_text(text)
+        _write_atomic(path, text)
     os.environ["JUPYTER_PATH"] = os.pathsep.join(
         [str(jupyter_dir)] + [p for p in os.environ.get("JUPYTER_PATH", "").split(os.pathsep)
                               if p and p != str(jupyter_dir)])
     return KERNEL_NAME
 
 
-def parse_params(notebook: str, text: str, notebooks_dir=None) -> dict:
-    """``"sigma=0.06 d=0.5"`` -> {"sigma": 0.06, "d": 0.5}, names checked against the
-    notebook's ``parameters`` cell (an unknown name lists the valid ones)."""
-    defaults = notebook_defaults(notebook, notebooks_dir)
-    out = {}
-    for item in shlex.split(text or ""):
-        if "=" not in item:
-            raise NiteError(f"parameter {item!r} must be NAME=VALUE, e.g. sigma=0.06")
-        name, raw = item.split("=", 1)
-        if name not in defaults or name.isupper():
-            valid = sorted(k for k in defaults if not k.isupper())
-            raise NiteError(f"{notebook} has no parameter {name!r}; valid parameters: "
-                            f"{', '.join(valid)}")
-        try:
-            value = ast.literal_eval(raw)
-        except (ValueError, SyntaxError):
-            value = raw
-        dv = defaults[name]
-        if isinstance(dv, bool) and not isinstance(value, bool):
-            raise NiteError(f"{notebook}: {name} is True or False, got {raw!r}")
-        if isinstance(dv, (int, float)) and not isinstance(dv, bool) and not isinstance(
-                value, (int, float)):
-            raise NiteError(f"{notebook}: {name} is a number, got {raw!r}")
-        out[name] = value
-    return out
+def _write_atomic(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(text, encoding="utf-8")
+    tmp.replace(path)
 
 
-def write_params(notebook: str, text: str, params_dir: Path = paths.PARAMS) -> Path:
-    """Store the parameters (validated), touching the file only when they change."""
-    params = parse_params(notebook, text)
+def write_params(notebook: str, text_or_params, params_dir: Path = paths.PARAMS) -> Path:
+    """Store ``notebook``'s parameters (PARAMS text or a dict, checked) in
+    ``params_dir/<notebook>.json``, touching the file only when they change."""
+    paths.check_notebook(notebook)
+    if isinstance(text_or_params, dict):
+        params = check_params(notebook, text_or_params)
+    else:
+        params = parse_params(notebook, text_or_params or "")
+    params_dir = paths.output_dir(params_dir, "parameters folder")
     params_dir.mkdir(parents=True, exist_ok=True)
-    path = params_dir / f"{notebook}.txt"
+    path = params_dir / f"{notebook}.json"
     body = json.dumps(params, sort_keys=True)
     if not path.exists() or path.read_text() != body:
-        path.write_text(body)
+        _write_atomic(path, body)
     return path
 
 
+# ---- moving files into place --------------------------------------------------------------
+
+def _move(src: Path, dest: Path) -> None:
+    """Rename ``src`` to ``dest`` atomically (a copy next to ``dest`` first when they lie on
+    different file systems)."""
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        os.replace(src, dest)
+    except OSError as exc:
+        if exc.errno != errno.EXDEV:
+            raise
+        tmp = dest.with_name(f".{dest.name}.{os.getpid()}.tmp")
+        shutil.copy2(src, tmp)
+        os.replace(tmp, dest)
+        src.unlink()
+
+
+def _promote(stage: Path, plan: list[tuple[Path, Path]]) -> None:
+    """Move every staged file to its place. The plan is written first (atomically), so a
+    crash half-way is finished by :func:`clean_debris` on the next run: every staged file
+    was complete before the first rename, so rolling forward is always safe. The executed
+    notebook (make's target) is the last file moved."""
+    _write_atomic(stage / PROMOTE_PLAN, json.dumps([[str(s), str(d)] for s, d in plan]))
+    _finish_promotion(stage)
+
+
+def _finish_promotion(stage: Path) -> int:
+    plan = json.loads((stage / PROMOTE_PLAN).read_text())
+    moved = 0
+    for src, dest in plan:
+        if Path(src).exists():
+            _move(Path(src), Path(dest))
+            moved += 1
+    shutil.rmtree(stage, ignore_errors=True)
+    return moved
+
+
+def _staged_plan(stage: Path, executed: Path, results: Path, figures: Path):
+    plan = []
+    for sub, dest in (("figures", figures), ("results", results)):
+        for f in sorted((stage / sub).glob("*")):
+            if f.is_file() and not f.name.endswith(".tmp"):
+                plan.append((f, dest / f.name))
+    plan.append((stage / executed.name, executed))
+    return plan
+
+
+# ---- the lock and the debris -----------------------------------------------------------
+
+@contextlib.contextmanager
+def build_lock(lock: Path = paths.LOCK, wait: bool = True):
+    """Hold the build lock for the block (``fcntl.flock``; released by the kernel when this
+    process ends, so it is never stale). A second build waits, saying which process it
+    waits for; with ``wait=False`` it raises instead.
+
+    Raises
+    ------
+    NiteError
+        ``wait=False`` and another build holds the lock.
+    """
+    import fcntl
+
+    lock.parent.mkdir(parents=True, exist_ok=True)
+    fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.pread(fd, 32, 0).decode(errors="replace").strip() or "?"
+            if not wait:
+                raise NiteError(f"another build (pid {holder}) is running in this checkout: "
+                                "wait for it to finish") from None
+            print(f"build: waiting for another build (pid {holder}) to finish",
+                  file=sys.stderr, flush=True)
+            fcntl.flock(fd, fcntl.LOCK_EX)
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, str(os.getpid()).encode(), 0)
+        yield
+    finally:
+        os.close(fd)
+
+
+def _debris() -> list[Path]:
+    found = []
+    for d, patterns in ((paths.EXECUTED, (".*.running.ipynb", ".*.tmp")),
+                        (paths.REPORTS, (".*.tmp*", "*.tmp")),
+                        (paths.FIGURES, (".*.tmp", "*.tmp")),
+                        (paths.RESULTS, (".*.tmp", "*.tmp")),
+                        (paths.PARAMS, (".*.tmp",))):
+        if d.is_dir():
+            for pat in patterns:
+                found += [p for p in d.glob(pat) if p.is_file()]
+    return sorted(set(found))
+
+
+def clean_debris(say=print) -> list[str]:
+    """Remove what an interrupted build left behind, finishing a cut-short promotion; call
+    it holding the lock. Returns (and says) what it did."""
+    done = []
+    if paths.STAGING.is_dir():
+        for stage in sorted(p for p in paths.STAGING.iterdir() if p.is_dir()):
+            if (stage / PROMOTE_PLAN).exists():
+                n = _finish_promotion(stage)
+                done.append(f"finished promoting {stage.name} ({n} files)")
+            else:
+                shutil.rmtree(stage, ignore_errors=True)
+                done.append(f"removed the unfinished run {stage.relative_to(paths.ROOT)}")
+    for p in _debris():
+        p.unlink(missing_ok=True)
+        done.append(f"removed {p.relative_to(paths.ROOT)}")
+    if done:
+        say("build: an interrupted build left debris: " + "; ".join(done))
+    return done
+
+
+# ---- the time split ----------------------------------------------------------------------
+
+def _epoch(iso) -> float | None:
+    if not iso:
+        return None
+    t = _dt.datetime.fromisoformat(str(iso).replace("Z", "+00:00"))
+    if t.tzinfo is None:                  # papermill writes UTC without a zone
+        t = t.replace(tzinfo=_dt.timezone.utc)
+    return t.timestamp()
+
+
+def _process_start() -> float:
+    """When this process started (Linux: /proc; elsewhere: when this module was imported)."""
+    try:
+        ticks = int(Path("/proc/self/stat").read_text().rsplit(")", 1)[1].split()[19])
+        btime = next(int(line.split()[1]) for line in Path("/proc/stat").read_text().splitlines()
+                     if line.startswith("btime"))
+        return btime + ticks / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, IndexError, StopIteration):
+        return _IMPORTED
+
+
+_IMPORTED = time.time()
+
+
+def phases(nb, t_start: float, t_call: float, t_done: float) -> dict:
+    """Where one notebook's execution spent its time, in seconds.
+
+    * ``startup``: the build process, from its start to calling papermill (Python and the
+      imports of papermill/nbformat);
+    * ``kernel``: papermill's call to the first cell starting (kernel launch and handshake);
+    * ``imports``: the first code cell after the parameters (the notebook's imports and
+      setup; numba loads or compiles the kernel on first use, which lands in whichever cell
+      calls the simulator first);
+    * ``cells``: every other cell; ``top_cells`` the slowest five, by index, with their
+      first line;
+    * ``shutdown``: the last cell's end to papermill returning (kernel shutdown, writing);
+    * ``total``: process start to done.
+
+    Papermill's per-cell ``metadata.papermill.start_time``/``duration`` are the source.
+    """
+    meta = [(i, c, c.metadata.get("papermill", {})) for i, c in enumerate(nb.cells)
+            if c.cell_type == "code"]
+    starts = [_epoch(m.get("start_time")) for _, _, m in meta]
+    ends = [_epoch(m.get("end_time")) for _, _, m in meta]
+    first = next((s for s in starts if s is not None), None)
+    last = next((e for e in reversed(ends) if e is not None), None)
+    setup = next((i for i, c, _ in meta if not ({"parameters", "injected-parameters"}
+                                                  & set(c.metadata.get("tags", [])))), None)
+    imports = cellsum = 0.0
+    timed = []
+    for i, c, m in meta:
+        dur = float(m.get("duration") or 0.0)
+        if i == setup:
+            imports += dur
+        else:
+            cellsum += dur
+        src = c.source.strip().splitlines()
+        timed.append((dur, i, src[0][:60] if src else ""))
+    out = {
+        "startup": round(t_call - t_start, 3),
+        "kernel": round((first - t_call) if first else 0.0, 3),
+        "imports": round(imports, 3),
+        "cells": round(cellsum, 3),
+        "shutdown": round((t_done - last) if last else 0.0, 3),
+        "total": round(t_done - t_start, 3),
+        "top_cells": [{"cell": i, "seconds": round(d, 3), "first_line": line}
+                      for d, i, line in sorted(timed, reverse=True)[:5]],
+    }
+    return out
+
+
+# ---- executing one notebook ----------------------------------------------------------------
+
+def _children(pid: int) -> list[int]:
+    """The direct children of ``pid`` (Linux /proc; empty elsewhere)."""
+    out = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            out.append(int(stat.parent.name))
+    return out
+
+
+def _stop_kernels() -> None:
+    """Stop the kernels this process started, with their workers: jupyter starts each
+    kernel in its own session, so its process group is the kernel and what it spawned."""
+    for child in _children(os.getpid()):
+        with contextlib.suppress(OSError):
+            os.killpg(child, signal.SIGTERM)
+    deadline = time.monotonic() + 5
+    while time.monotonic() < deadline and _children(os.getpid()):
+        time.sleep(0.1)
+        with contextlib.suppress(ChildProcessError):
+            while os.waitpid(-1, os.WNOHANG)[0]:
+                pass
+    for child in _children(os.getpid()):
+        with contextlib.suppress(OSError):
+            os.killpg(child, signal.SIGKILL)
+
+
+def _rel(path: Path, start: Path) -> str:
+    """``path`` relative to ``start`` when both lie in the checkout (a recorded path then
+    does not depend on where the checkout is), else absolute."""
+    root = paths.ROOT.resolve()
+    if root in path.resolve().parents and root in start.resolve().parents:
+        return os.path.relpath(path.resolve(), start.resolve())
+    return str(path.resolve())
+
+
 def execute(notebook: str, params: dict | None = None, out_dir: Path | None = None,
-            results_dir=None, figures_dir=None, notebooks_dir=None, timeout=1800) -> Path:
-    """Execute one notebook with papermill; raise NiteError naming the cell that failed."""
+            results_dir=None, figures_dir=None, notebooks_dir=None, timeout=1800,
+            quick: bool = False) -> Path:
+    """Execute one notebook with papermill, staged: outputs reach their folders only if it
+    succeeds.
+
+    Parameters
+    ----------
+    notebook : str
+        Its name (``"03_theorem"``).
+    params : dict, optional
+        Science parameters, checked against the parameters cell
+        (:func:`~nite.pipeline.parameters.check_params`); ``quick`` may be given here too.
+    out_dir, results_dir, figures_dir : path, optional
+        Where the executed notebook, its results JSON and its figures go (default
+        ``build/executed``, ``reports/results``, ``reports/figures``).
+    notebooks_dir : path, optional
+        Where the notebook is (default ``notebooks/``).
+    timeout : float
+        Seconds a cell may run.
+    quick : bool
+        The notebook's short test run.
+
+    Returns
+    -------
+    Path
+        The executed notebook.
+
+    Raises
+    ------
+    NiteError
+        Unknown notebook, bad parameters, or the notebook failed (naming the cell); the
+        output folders are then as they were.
+    Interrupted
+        SIGINT or SIGTERM; kernels stopped, staging removed, outputs as they were.
+    """
+    import nbformat
     import papermill as pm
 
-    src = Path(notebooks_dir or paths.NOTEBOOKS) / f"{notebook}.ipynb"
+    nb_dir = Path(notebooks_dir or paths.NOTEBOOKS)
+    src = paths.notebook_path(notebook, nb_dir)
     if not src.exists():
-        valid = sorted(p.stem for p in Path(notebooks_dir or paths.NOTEBOOKS).glob("*.ipynb"))
-        raise NiteError(f"no notebook {notebook!r}; valid: {', '.join(valid)}")
-    out_dir = Path(out_dir or paths.EXECUTED)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    final = out_dir / f"{notebook}.ipynb"
-    tmp = out_dir / f".{notebook}.running.ipynb"
+        paths.check_notebook(notebook, nb_dir)          # raises, listing the valid names
     p = dict(params or {})
-    if results_dir is not None:
-        p["results_dir"] = str(results_dir)
-    if figures_dir is not None:
-        p["figures_dir"] = str(figures_dir)
+    quick = bool(p.pop("quick", quick))
+    run = check_params(notebook, p, nb_dir)
+    executed = Path(out_dir or paths.EXECUTED) / f"{notebook}.ipynb"
+    results = Path(results_dir or paths.RESULTS)
+    figures = Path(figures_dir or paths.FIGURES)
+    stage = (paths.STAGING if out_dir is None else executed.parent / ".staging") / notebook
+    shutil.rmtree(stage, ignore_errors=True)
+    for sub in ("results", "figures"):
+        (stage / sub).mkdir(parents=True)
+    run["results_dir"] = _rel(stage / "results", src.parent)
+    run["figures_dir"] = _rel(stage / "figures", src.parent)
+    if quick:
+        run["quick"] = True
+    staged_nb = stage / executed.name
     kernel = ensure_kernel()
     os.environ["NITE_BATCH"] = "1"   # the kernel inherits it: no interactive widgets in batch
-    t0 = time.perf_counter()
+    os.environ["NITE_ROOT"] = str(paths.ROOT)
+    os.environ["PYTHONPATH"] = os.pathsep.join(       # the kernel imports this checkout's nite
+        [str(paths.PACKAGE.parents[1])] + [q for q in os.environ.get("PYTHONPATH", "").split(
+            os.pathsep) if q and q != str(paths.PACKAGE.parents[1])])
+    t_start, t_call = _process_start(), time.time()
     try:
-        pm.execute_notebook(str(src), str(tmp), parameters=p, kernel_name=kernel,
-                            cwd=str(src.parent), progress_bar=False, log_output=False,
-                            execution_timeout=timeout)
-    except pm.PapermillExecutionError as exc:
-        failed = out_dir.parent / "failed" / f"{notebook}.ipynb"
-        failed.parent.mkdir(parents=True, exist_ok=True)
-        if tmp.exists():
-            tmp.replace(failed)
-        raise NiteError(
-            f"notebook {notebook} failed in cell {exc.cell_index} (In [{exc.exec_count}]): "
-            f"{exc.ename}: {exc.evalue}  -- the partial run is in {failed}; the last good "
-            "report is untouched") from None
-    tmp.replace(final)
-    print(f"executed {notebook} in {time.perf_counter() - t0:.1f} s", file=sys.stderr)
-    return final
+        with _signals_interrupt():
+            pm.execute_notebook(str(src), str(staged_nb), parameters=run, kernel_name=kernel,
+                                cwd=str(src.parent), progress_bar=False, log_output=False,
+                                execution_timeout=timeout)
+    except Interrupted:
+        _stop_kernels()
+        shutil.rmtree(stage, ignore_errors=True)
+        raise
+    except Exception as exc:
+        _stop_kernels()
+        failed = paths.FAILED / notebook if out_dir is None else \
+            executed.parent.parent / "failed" / notebook
+        shutil.rmtree(failed, ignore_errors=True)
+        if stage.exists():
+            _move(stage, failed)
+        if isinstance(exc, pm.PapermillExecutionError):
+            where = (f"failed in cell {exc.cell_index} (In [{exc.exec_count}]): "
+                     f"{exc.ename}: {str(exc.evalue)[:300]}")
+        else:
+            where = f"could not run: {type(exc).__name__}: {str(exc)[:300]}"
+        raise NiteError(f"notebook {notebook} {where}  -- the partial run is in {failed}; "
+                        "the last good outputs are untouched") from None
+    t_done = time.time()
+    nb = nbformat.read(staged_nb, as_version=4)
+    nb.metadata.setdefault("nite", {})["phases"] = phases(nb, t_start, t_call, t_done)
+    nbformat.write(nb, staged_nb)
+    with _signals_interrupt():
+        _promote(stage, _staged_plan(stage, executed, results, figures))
+    print(f"executed {notebook} in {t_done - t_call:.1f} s", file=sys.stderr)
+    return executed
+
+
+# ---- the driver: make report / make section -----------------------------------------------
+
+def _clean_env() -> dict:
+    """The environment without make's command-line variables (``MAKEFLAGS`` carries them
+    into sub-makes) and without NB/PARAMS."""
+    drop = {"MAKEFLAGS", "MFLAGS", "MAKEOVERRIDES", "MAKELEVEL", "MAKE_TERMOUT",
+            "MAKE_TERMERR", "NB", "PARAMS", "NITE_NB", "NITE_PARAMS"}
+    return {k: v for k, v in os.environ.items() if k not in drop}
+
+
+def _run_make(target: str, jobs: int, make_vars: list[str]) -> int:
+    """``make target`` in its own process group; SIGINT/SIGTERM stop the whole group."""
+    cmd = [os.environ.get("NITE_MAKE", "make"), "--no-print-directory", f"-j{jobs}",
+           "-C", str(paths.ROOT), *make_vars, target]
+    got = []
+
+    def forward(signum, frame):
+        got.append(signum)
+        with contextlib.suppress(OSError):
+            os.killpg(proc.pid, signal.SIGTERM)
+
+    old = {s: signal.signal(s, forward) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        proc = subprocess.Popen(cmd, env=_clean_env(), start_new_session=True)
+        while True:
+            try:
+                rc = proc.wait()
+                break
+            except InterruptedError:   # pragma: no cover - PEP 475 retries for us
+                continue
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+    if got:
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline:            # the group's last members exiting
+            try:
+                os.killpg(proc.pid, 0)
+            except OSError:
+                break
+            time.sleep(0.1)
+        with contextlib.suppress(OSError):
+            os.killpg(proc.pid, signal.SIGKILL)
+        clean_debris(say=lambda m: print(m, file=sys.stderr))
+        name = signal.Signals(got[0]).name
+        print(f"build: stopped by {name}; the last good outputs are kept", file=sys.stderr)
+        return 128 + got[0]
+    return rc
+
+
+def _drive(cmd: str, jobs: int, make_vars: list[str]) -> int:
+    names = paths.notebook_names()
+    section = None
+    if cmd == "section":
+        nb = os.environ.get("NITE_NB", "")
+        if not nb:
+            raise NiteError(f"give NB=<notebook>, one of: {', '.join(names)}")
+        section = paths.check_notebook(nb)
+        params = parse_params(section, os.environ.get("NITE_PARAMS", ""))
+    with build_lock():
+        clean_debris(say=lambda m: print(m, file=sys.stderr))
+        for name in names:                  # everything else runs with its defaults
+            write_params(name, params if name == section else {})
+        rc = _run_make("reports/report.html", jobs, make_vars)
+    if rc == 0 and section:
+        shown = " ".join(f"{k}={v!r}" for k, v in params.items()) or "its defaults"
+        print(f"section {section} ran with: {shown[:300]} (its checks show n/a; plain "
+              "'make report' restores the defaults)")
+    return rc
+
+
+def digest(root: Path = paths.REPORTS) -> dict[str, str]:
+    """``{relative path: sha256}`` of every file under ``root`` (to compare two builds)."""
+    return {str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(root.rglob("*")) if p.is_file()}
 
 
 def main(argv=None) -> int:
     import argparse
 
-    ap = argparse.ArgumentParser(prog="python -m nite.build")
+    ap = argparse.ArgumentParser(prog="python -m nite.pipeline.build")
     sub = ap.add_subparsers(dest="cmd", required=True)
-    e = sub.add_parser("execute", help="execute one notebook")
+    e = sub.add_parser("execute", help="execute one notebook (what make runs)")
     e.add_argument("notebook")
-    e.add_argument("--params-file", default=None)
     e.add_argument("--quick", action="store_true")
-    pp = sub.add_parser("params", help="store parameters for one notebook")
-    pp.add_argument("notebook")
-    pp.add_argument("params", nargs="?", default="")
+    for name in ("report", "section"):
+        d = sub.add_parser(name, help=f"make {name}: lock, clean up, run make")
+        d.add_argument("-j", "--jobs", type=int, default=os.cpu_count() or 1)
+        d.add_argument("make_vars", nargs="*", help="BIN=... STAMP=... for the inner make")
+    g = sub.add_parser("digest", help="sha256 of every file under reports/ (JSON)")
+    g.add_argument("--against", default=None, help="a digest file: list what differs")
     ns = ap.parse_args(argv)
     try:
-        if ns.cmd == "params":
-            write_params(ns.notebook, ns.params)
+        if ns.cmd == "execute":
+            paths.check_notebook(ns.notebook)
+            pf = paths.PARAMS / f"{ns.notebook}.json"
+            params = json.loads(pf.read_text() or "{}") if pf.exists() else {}
+            execute(ns.notebook, params, quick=ns.quick)
             return 0
-        params = {}
-        pf = Path(ns.params_file) if ns.params_file else paths.PARAMS / \
-            f"{ns.notebook}.txt"
-        if pf.exists():
-            params = json.loads(pf.read_text() or "{}")
-        if ns.quick:
-            params["quick"] = True
-        execute(ns.notebook, params)
+        if ns.cmd == "digest":
+            now = digest()
+            if ns.against is None:
+                print(json.dumps(now, indent=1, sort_keys=True))
+                return 0
+            then = json.loads(Path(ns.against).read_text())
+            differ = sorted(k for k in set(now) | set(then) if now.get(k) != then.get(k))
+            for k in differ:
+                print(f"differs: {k}")
+            print(f"digest: {len(now) - len([k for k in differ if k in now])} of {len(now)} "
+                  "files identical")
+            return 1 if differ else 0
+        vars_ok = [v for v in ns.make_vars if v.split("=", 1)[0] in ("BIN", "STAMP")]
+        return _drive(ns.cmd, max(1, ns.jobs), vars_ok)
+    except Interrupted as exc:
+        print(f"build: stopped by {exc}; the last good outputs are kept", file=sys.stderr)
+        return 130
     except NiteError as exc:
-        print(f"build: error: {exc}", file=sys.stderr)
-        return 1
+        what = f"make {ns.cmd}" if ns.cmd in ("report", "section") else "build"
+        tail = "; nothing ran" if ns.cmd == "section" else ""
+        print(f"{what}: error: {exc}{tail}", file=sys.stderr)
+        return 2 if ns.cmd in ("section", "report", "digest") else 1
     return 0
 
 

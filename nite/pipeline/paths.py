@@ -9,13 +9,14 @@ non-editable install, where the package no longer sits inside the checkout, set
 from __future__ import annotations
 
 import os
+import re
 from pathlib import Path
 
 __all__ = [
     "ROOT", "PACKAGE", "TEMPLATES", "NOTEBOOKS", "LABS", "DATA", "REFERENCE", "FIGURE_REFERENCE",
     "QUICK_REFERENCE", "REPORTS", "FIGURES", "RESULTS", "COURSE", "REPORT_HTML", "REPORT_PDF",
     "BENCH_JSON", "BUILD", "EXECUTED", "FAILED", "PARAMS", "STAGING", "JUPYTER", "LOCK",
-    "notebook_path", "output_dir",
+    "notebook_path", "notebook_names", "check_notebook", "staging_dir", "output_dir",
 ]
 
 
@@ -57,9 +58,53 @@ JUPYTER = BUILD / "jupyter"
 LOCK = BUILD / "build.lock"
 
 
+#: what a notebook's name looks like: ``03_theorem`` (no separators, no dots, bounded)
+NOTEBOOK_NAME = re.compile(r"[0-9][0-9A-Za-z_-]{0,63}")
+
+
 def notebook_path(notebook: str, notebooks_dir: Path | None = None) -> Path:
-    """``notebooks/<notebook>.ipynb`` (no check that it exists)."""
+    """``notebooks/<notebook>.ipynb`` (no check that it exists).
+
+    Raises
+    ------
+    NiteError
+        ``notebook`` is not a notebook's name (a path, a dot, a separator, too long): a name
+        never builds a path outside the notebooks folder.
+    """
+    if not isinstance(notebook, str) or not NOTEBOOK_NAME.fullmatch(notebook):
+        from ..errors import NiteError
+
+        raise NiteError(f"{str(notebook)[:60]!r} is not a notebook name (like 03_theorem)")
     return Path(notebooks_dir or NOTEBOOKS) / f"{notebook}.ipynb"
+
+
+def notebook_names(notebooks_dir: Path | None = None) -> list[str]:
+    """The section notebooks, sorted (``notebooks/[0-9]*.ipynb``)."""
+    d = Path(notebooks_dir or NOTEBOOKS)
+    return sorted(p.stem for p in d.glob("[0-9]*.ipynb") if NOTEBOOK_NAME.fullmatch(p.stem))
+
+
+def check_notebook(notebook, notebooks_dir: Path | None = None) -> str:
+    """``notebook`` if it names an existing section notebook.
+
+    Raises
+    ------
+    NiteError
+        No such notebook; the message lists the valid names.
+    """
+    names = notebook_names(notebooks_dir)
+    if not isinstance(notebook, str) or notebook not in names:
+        from ..errors import NiteError
+        from ..validate import show
+
+        raise NiteError(f"no notebook {show(notebook, 60)}; valid: {', '.join(names)}")
+    return notebook
+
+
+def staging_dir(notebook: str) -> Path:
+    """``build/staging/<notebook>/``: where a notebook writes until it has succeeded."""
+    notebook_path(notebook)            # the name check
+    return STAGING / notebook
 
 
 def output_dir(path, what: str = "output folder") -> Path:
