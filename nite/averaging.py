@@ -14,8 +14,9 @@ h(u; kappa) = E_n[sat_alpha^beta(u - (C_inf + W_inf) n)], kappa = (C_inf + W_inf
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
-from scipy.special import erfc
 
 from .errors import NiteError
 
@@ -29,6 +30,21 @@ NOISE_KINDS = ("gaussian", "uniform")
 _SQRT2 = np.sqrt(2.0)
 _INV_SQRT2PI = 1.0 / np.sqrt(2.0 * np.pi)
 _SQRT3 = np.sqrt(3.0)
+_MATH_ERFC = np.frompyfunc(math.erfc, 1, 1)
+# below this many points the standard library's erfc is used (no scipy import: the command
+# line starts fast); above it scipy.special.erfc (vectorised C). Both are correctly rounded
+# to within an ulp or two.
+_SMALL = 256
+
+
+def erfc(x):
+    """Complementary error function, elementwise (math.erfc or scipy.special.erfc)."""
+    x = np.asarray(x, dtype=float)
+    if x.size <= _SMALL:
+        return np.asarray(_MATH_ERFC(x), dtype=float)
+    from scipy.special import erfc as _erfc
+
+    return _erfc(x)
 
 
 def _ramp_gauss(m, kappa):

@@ -1,6 +1,11 @@
 """Command line: ``nite analyze`` and ``nite simulate`` (a thin layer over the library).
 
 Exit status 0 on success, 2 on bad input (one line on stderr, no traceback).
+
+Imports are lazy: ``nite --help`` and argument errors load no numerical library, and
+``nite analyze`` loads only numpy and scipy (the parser, the exact gains, Theorem 1 and the
+averaged saturation); python-control is loaded for the local-stability realization, numba
+only by ``nite simulate``.
 """
 
 from __future__ import annotations
@@ -11,24 +16,49 @@ import math
 import sys
 import warnings
 
-from .errors import NiteError
-from .loop import DOBLoop
-from .simulation import simulate
-from .theory import theorem1
-
 __all__ = ["main", "build_parser"]
+
+_MAX_ARG = 2000     # characters of one expression argument (nite.expr.MAX_LENGTH)
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse, but a usage error is one line on stderr (exit 2)."""
+
+    def error(self, message):
+        first = message.splitlines()[0] if message else "bad arguments"
+        self.exit(2, f"{self.prog}: error: {first[:300]} (see {self.prog} --help)\n")
+
+
+def _finite(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text[:40]!r}") from None
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"expected a finite number, got {text[:40]!r}")
+    return value
+
+
+def _expr(text: str) -> str:
+    if len(text) > _MAX_ARG:
+        raise argparse.ArgumentTypeError(
+            f"an expression of {len(text)} characters (limit {_MAX_ARG}): simplify it")
+    return text
 
 
 def _loop_args(p: argparse.ArgumentParser):
     g = p.add_argument_group("loop (expressions in s, e.g. '2/(s*(s+3))')")
-    g.add_argument("--plant", required=True, metavar="EXPR", help="plant P(s)")
-    g.add_argument("--nominal", required=True, metavar="EXPR", help="nominal plant Pn(s)")
-    g.add_argument("--controller", required=True, metavar="EXPR", help="outer controller C(s)")
-    g.add_argument("--filter", required=True, metavar="EXPR", help="Q-filter Q(s), Q(0) = 1")
-    g.add_argument("--limits", required=True, nargs=2, type=float, metavar=("ALPHA", "BETA"),
+    g.add_argument("--plant", required=True, metavar="EXPR", type=_expr, help="plant P(s)")
+    g.add_argument("--nominal", required=True, metavar="EXPR", type=_expr,
+                   help="nominal plant Pn(s)")
+    g.add_argument("--controller", required=True, metavar="EXPR", type=_expr,
+                   help="outer controller C(s)")
+    g.add_argument("--filter", required=True, metavar="EXPR", type=_expr,
+                   help="Q-filter Q(s), Q(0) = 1")
+    g.add_argument("--limits", required=True, nargs=2, type=_finite, metavar=("ALPHA", "BETA"),
                    help="saturation limits alpha < beta")
     s = p.add_argument_group("operating point")
-    s.add_argument("--r", type=float, default=1.0, help="constant reference (default 1)")
+    s.add_argument("--r", type=_finite, default=1.0, help="constant reference (default 1)")
     s.add_argument("--d", type=float, default=0.0, help="constant input disturbance (default 0)")
     s.add_argument("--sigma", type=float, default=0.0, help="noise standard deviation sigma_n")
     s.add_argument("--noise", choices=("gaussian", "uniform"), default="gaussian",
@@ -37,11 +67,11 @@ def _loop_args(p: argparse.ArgumentParser):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="nite",
         description="Noise-induced tracking error in DOB loops with saturating actuators "
                     "(Na, Jo & Eun, J. Franklin Inst. 2019).")
-    sub = parser.add_subparsers(dest="command", required=True)
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     a = sub.add_parser("analyze", help="Theorem 1: predicted steady-state error and NITE")
     _loop_args(a)
     a.add_argument("--lmi", action="store_true",
@@ -55,17 +85,40 @@ def build_parser() -> argparse.ArgumentParser:
     sm.add_argument("--seed", type=int, default=0, help="seed (default 0)")
     sm.add_argument("--window", type=float, default=None, metavar="T0",
                     help="average r - y over t >= T0 (default: last third of the horizon)")
+    sm.add_argument("--progress", action="store_true",
+                    help="show the progress of the Monte Carlo runs on stderr")
     return parser
 
 
-def _loop(ns) -> DOBLoop:
-    return DOBLoop(P=ns.plant, Pn=ns.nominal, C=ns.controller, Q=ns.filter,
-                   alpha=ns.limits[0], beta=ns.limits[1])
+def _loop(ns):
+    from .loop import DOBLoop
+
+    return DOBLoop(plant=ns.plant, nominal=ns.nominal, controller=ns.controller,
+                   filter=ns.filter, limits=tuple(ns.limits))
 
 
 def _check_sigma(sigma):
+    from .errors import NiteError
+
     if not math.isfinite(sigma) or sigma < 0:
         raise NiteError(f"--sigma must be finite and >= 0, got {sigma}")
+
+
+def _check_point(loop, ns):
+    """Assumption 2 with a fix a command-line user can type (never a library argument)."""
+    from .errors import AssumptionError, NiteError
+    from .theory import assumption2, d_range
+
+    if not math.isfinite(ns.d):
+        raise NiteError(f"--d must be a finite number, got {ns.d}")
+    ok, u = assumption2(loop, ns.r, ns.d)
+    if not bool(ok):
+        lo, hi = d_range(loop, ns.r)
+        raise AssumptionError(
+            f"Assumption 2 (Eq. 9) fails at --r {ns.r:g} --d {ns.d:g}: the noise-free steady "
+            f"control u_ss = {float(u):.6g} is outside the limits ({loop.alpha:g}, "
+            f"{loop.beta:g}); choose --d between {lo:.6g} and {hi:.6g} (exclusive), or widen "
+            "--limits")
 
 
 def _num(x):
@@ -73,31 +126,47 @@ def _num(x):
     return x if math.isfinite(x) else (None if math.isnan(x) else ("inf" if x > 0 else "-inf"))
 
 
+def _pole(z):
+    return {"re": _num(z.real), "im": _num(z.imag)}
+
+
 def cmd_analyze(ns) -> dict:
     from .guidelines import assess
 
     _check_sigma(ns.sigma)
     loop = _loop(ns)
+    _check_point(loop, ns)
     a = assess(loop, ns.r, ns.d, ns.sigma, ns.noise, lmi=ns.lmi)
-    ss = a.steady
+    ss, local = a.steady, a.local
+    stable = bool(local.locally_stable)
     out = {
+        "loop": loop.text(),
         "kappa": _num(ss.kappa), "noise_gain": _num(loop.noise_gain),
         "u_ss": _num(ss.u_bar), "v_ss": _num(ss.v_bar),
         "u_ss_noise_free": _num(ss.u_ss_noise_free),
-        "e_ss": _num(ss.e_ss), "nite": _num(ss.nite), "linear_error": _num(ss.linear_error),
+        "e_ss": _num(ss.e_ss) if stable else None,
+        "predicted_e_ss": _num(ss.e_ss),
+        "nite": _num(ss.nite), "linear_error": _num(ss.linear_error),
+        "e_ss_noise_free": _num(a.e_ss_noise_free), "noise_effect": a.noise_effect,
         "assumption2": bool(ss.assumption2), "corollary1": ss.corollary, "noise": ns.noise,
+        "locally_stable": stable, "slowest_pole": _pole(local.slowest_pole),
+        "slope": _num(local.slope), "internally_stable": local.internally_stable,
+        "findings": [f.message for f in local.findings], "local": local.reason,
         "gains": {k: _num(getattr(loop, k)) for k in ("P0", "Pn0", "C0", "W0", "C_inf", "W_inf")},
         "suffers_nite": a.suffers_nite, "verdict": a.verdict,
-        "guidelines": {
-            "integral_action": {"applies": a.integral_applies, "e_ss": _num(a.integral_e_ss),
-                                "effect": "C0 = inf: the NITE term of Eq. (10) vanishes",
-                                "note": a.integral_note},
-            "strictly_proper_w": {"applies": a.proper_w_applies, "kappa": _num(a.proper_w_kappa),
-                                  "e_ss": _num(a.proper_w_e_ss),
-                                  "effect": "W_inf = 0: kappa falls to C_inf sigma",
-                                  "note": a.proper_w_note},
-        },
+        "guidelines": {},
     }
+    effects = {"integral_action": "C0 = inf: the NITE term of Eq. (10) vanishes",
+               "strictly_proper_w": "W_inf = 0: kappa falls to C_inf sigma"}
+    for name, g in a.guidelines.items():
+        out["guidelines"][name] = {
+            "applies": g.applies, "changed": g.changed, "modified": g.modified,
+            "e_ss": _num(g.e_ss), "kappa": _num(g.kappa if g.applies else math.nan),
+            "locally_stable": g.locally_stable, "assumption1": g.assumption1,
+            "recommended": g.recommended, "advice": g.advice, "effect": effects[name],
+            "note": g.note,
+        }
+    out["guidelines"]["strictly_proper_w"]["kappa"] = _num(a.proper_w_kappa)
     if a.lmi is not None:
         out["assumption1"] = {k: (_num(v) if isinstance(v, float) else v)
                               for k, v in a.lmi.items()}
@@ -105,13 +174,25 @@ def cmd_analyze(ns) -> dict:
 
 
 def cmd_simulate(ns) -> dict:
+    import inspect
+
+    from .errors import NiteError
+    from .simulation import simulate
+    from .theory import theorem1
+
     _check_sigma(ns.sigma)
     loop = _loop(ns)
     if ns.runs < 1:
         raise NiteError(f"--runs must be >= 1, got {ns.runs}")
     common = dict(r=ns.r, d=ns.d, d_time=ns.d_time, sigma=ns.sigma, noise=ns.noise,
                   window=ns.window, keep=0)
-    res = simulate(loop, ns.t_final, ns.dt, runs=ns.runs, seed=ns.seed, **common)
+    extra = {}
+    if ns.progress:
+        if "progress" not in inspect.signature(simulate).parameters:
+            raise NiteError("--progress is not available in this version of the simulator; "
+                            "run without it")
+        extra["progress"] = True
+    res = simulate(loop, ns.t_final, ns.dt, runs=ns.runs, seed=ns.seed, **common, **extra)
     avg = simulate(loop, ns.t_final, ns.dt, averaged=True, **common)
     ss = theorem1(loop, ns.r, ns.d, ns.sigma, ns.noise, strict=False)
     predicted = float(ss.e_ss) if bool(ss.assumption2) else None
@@ -126,24 +207,40 @@ def cmd_simulate(ns) -> dict:
 
 def _human(cmd, out) -> str:
     if cmd == "analyze":
-        g = out["guidelines"]
+        L = out["loop"]
+        pole = out["slowest_pole"]
         lines = [
+            f"loop: P = {L['P']},  Pn = {L['Pn']},  C = {L['C']},  Q = {L['Q']}  "
+            f"(W = Q/Pn = {L['W']})",
             f"kappa = (C_inf + W_inf) sigma = {out['kappa']:.6g}   ({out['noise']} noise)",
             f"noise-free steady control u_ss = {out['u_ss_noise_free']:.6g}  (Assumption 2 holds)",
             f"averaged steady control u_ss = {out['u_ss']:.6g},  h(u_ss) = {out['v_ss']:.6g}",
-            f"steady-state error e_ss = {out['e_ss']:.6g}"
-            f"  = linear {out['linear_error']:.6g} + NITE {out['nite']:.6g}   (Eq. 10)",
-            f"does this loop suffer NITE? {out['verdict']}",
-            "guideline 1, integral action in C: "
-            + ((g["integral_action"]["note"] or
-                f"predicted e_ss = {g['integral_action']['e_ss']:.4g} (the NITE term vanishes)")
-               if g["integral_action"]["applies"] else "already applied (C has an integrator)"),
-            "guideline 2, strictly proper W = Q/Pn: "
-            + ((g["strictly_proper_w"]["note"] or
-                f"kappa falls to C_inf sigma = {g['strictly_proper_w']['kappa']:.4g}, predicted "
-                f"e_ss = {g['strictly_proper_w']['e_ss']:.4g}")
-               if g["strictly_proper_w"]["applies"] else "already applied (W_inf = 0)"),
         ]
+        if out["locally_stable"]:
+            lines += [
+                f"the equilibrium is locally stable: slowest pole of the linearised averaged "
+                f"loop {pole['re']:.4g}{pole['im']:+.4g}j (saturation slope {out['slope']:.4g})",
+                f"steady-state error e_ss = {out['e_ss']:.6g}"
+                f"  = linear {out['linear_error']:.6g} + NITE {out['nite']:.6g}   (Eq. 10)",
+                f"without noise e_ss = {out['e_ss_noise_free']:.6g}: the noise "
+                f"{out['noise_effect']} |e_ss|",
+            ]
+        else:
+            lines.append(f"the equilibrium is NOT locally stable: {out['local']}; the "
+                         f"predicted e_ss = {out['predicted_e_ss']:.6g} does not describe "
+                         "this loop (there is no equilibrium for it to settle at)")
+        lines.append(f"does this loop suffer NITE? {out['verdict']}")
+        for label, key in (("guideline 1, integral action in C", "integral_action"),
+                           ("guideline 2, strictly proper W = Q/Pn", "strictly_proper_w")):
+            g = out["guidelines"][key]
+            if not g["applies"]:
+                lines.append(f"{label}: already applied")
+                continue
+            stab = {True: "locally stable", False: "NOT locally stable",
+                    None: "no equilibrium"}[g["locally_stable"]]
+            lmi = f", Assumption 1: {g['assumption1']}" if g["assumption1"] else ""
+            lines.append(f"{label}: {g['changed']} = {g['modified']} ({stab}{lmi}); "
+                         f"{g['advice']}")
         if "assumption1" in out:
             lines.append(f"Assumption 1 (LMI, Eq. 7): {out['assumption1']['reason']}")
         return "\n".join(lines)
@@ -160,23 +257,39 @@ def _human(cmd, out) -> str:
     ])
 
 
+def _one_line(text: str) -> str:
+    first = (text.splitlines() or [""])[0].rstrip(":").strip()
+    return first if len(first) <= 400 else first[:380] + "... (cut)"
+
+
 def main(argv=None) -> int:
     parser = build_parser()
     ns = parser.parse_args(argv)
+    from .errors import NiteError
+
     handler = {"analyze": cmd_analyze, "simulate": cmd_simulate}[ns.command]
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         try:
             out = handler(ns)
         except NiteError as exc:
-            first = str(exc).splitlines()[0].rstrip(":")
-            print(f"nite {ns.command}: error: {first}", file=sys.stderr)
+            print(f"nite {ns.command}: error: {_one_line(str(exc))}", file=sys.stderr)
             return 2
+        except (MemoryError, RecursionError, OverflowError) as exc:
+            print(f"nite {ns.command}: error: the input is too large to analyse "
+                  f"({type(exc).__name__}): simplify the expressions", file=sys.stderr)
+            return 2
+        except KeyboardInterrupt:
+            print(f"nite {ns.command}: interrupted", file=sys.stderr)
+            return 130
+    seen = set()
     for w in caught:
         if issubclass(w.category, UserWarning):
-            print(f"nite {ns.command}: warning: {str(w.message).splitlines()[0]}",
-                  file=sys.stderr)
-    print(json.dumps(out, indent=None if ns.json else 2) if ns.json else _human(ns.command, out))
+            line = _one_line(str(w.message))
+            if line not in seen:
+                seen.add(line)
+                print(f"nite {ns.command}: warning: {line}", file=sys.stderr)
+    print(json.dumps(out) if ns.json else _human(ns.command, out))
     return 0
 
 

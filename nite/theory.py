@@ -23,7 +23,7 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from .averaging import NOISE_KINDS, smoothed_saturation
+from .averaging import NOISE_KINDS, dh_du, smoothed_saturation
 from .errors import AssumptionError, NiteError, NiteTypeError
 from .gains import dc_gain
 from .loop import DOBLoop
@@ -128,6 +128,35 @@ def _ref_term(gain, r):
     return np.where(r == 0, 0.0, gain * r) if math.isfinite(gain) else np.full_like(r, np.nan)
 
 
+def _increasing_root(f, fprime, lo, hi, args, dargs, xatol=1e-13, xrtol=4e-16,
+                     maxiter=200):
+    """Root of an increasing function f on [lo, hi], elementwise: Newton steps kept inside
+    a shrinking bracket, bisection when a step would leave it.
+
+    Eq. (11) (normalised as Eq. A.19) is strictly increasing in u when G > 0, and its
+    derivative is known in closed form (h' = dh/du), so this converges in a few steps; it
+    replaces scipy.optimize's bracketing solver only to keep ``nite analyze`` from importing
+    scipy.optimize (tests check both agree to the tolerance below).
+    """
+    shape = np.broadcast(*args).shape
+    lo = np.array(np.broadcast_to(lo, shape), dtype=float)
+    hi = np.array(np.broadcast_to(hi, shape), dtype=float)
+    x = 0.5 * (lo + hi)
+    for _ in range(maxiter):
+        fx = f(x, *args)
+        lo = np.where(fx < 0, x, lo)
+        hi = np.where(fx > 0, x, hi)
+        done = (fx == 0) | (hi - lo <= 2 * (xatol + xrtol * np.abs(x)))
+        if np.all(done):
+            break
+        d = fprime(x, *dargs)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            newton = x - fx / d
+        inside = np.isfinite(newton) & (newton > lo) & (newton < hi)
+        x = np.where(done, x, np.where(inside, newton, 0.5 * (lo + hi)))
+    return x
+
+
 def theorem1(loop: DOBLoop, r=1.0, d=0.0, sigma=0.0, noise: str = "gaussian",
              strict: bool = True) -> SteadyState:
     """Steady-state error of the averaged loop, Theorem 1 (Eqs. 10-11) / Corollary 1 (12-13).
@@ -143,8 +172,6 @@ def theorem1(loop: DOBLoop, r=1.0, d=0.0, sigma=0.0, noise: str = "gaussian",
     >>> round(float(theorem1(eq3(), r=1, d=0.4, sigma=0.04).nite), 4)   # paper, p. 3931
     -0.4506
     """
-    from scipy.optimize import elementwise
-
     noise = choice("noise", noise, NOISE_KINDS)
     strict = flag("strict", strict)
     gains = loop_gains(loop)
@@ -180,11 +207,14 @@ def theorem1(loop: DOBLoop, r=1.0, d=0.0, sigma=0.0, noise: str = "gaussian",
         hu = smoothed_saturation(u, alpha, beta, kappa_, noise)
         return hu - u0_ if infinite_G else (u - hu) / G + hu - u0_
 
+    def fprime(u, kappa_):
+        g = dh_du(u, alpha, beta, kappa_, noise)
+        return g if infinite_G else (1.0 - g) / G + g
+
     span = (beta - alpha) + 40.0 * kappa + 1.0
     u0_safe = np.where(ok, u0, 0.5 * (alpha + beta))
-    res = elementwise.find_root(f, (alpha - span, beta + span), args=(u0_safe, kappa),
-                                tolerances=dict(xatol=1e-13, xrtol=4e-16, fatol=0, frtol=0))
-    u_bar = np.where(ok, res.x, np.nan)
+    root = _increasing_root(f, fprime, alpha - span, beta + span, (u0_safe, kappa), (kappa,))
+    u_bar = np.where(ok, root, np.nan)
     v_bar = smoothed_saturation(np.where(ok, u_bar, 0.0), alpha, beta, kappa, noise)
     v_bar = np.where(ok, v_bar, np.nan)
     C0Pn0 = gains.C0_Pn0
