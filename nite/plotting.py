@@ -1,6 +1,9 @@
 """Figures in the paper's layout: output with reference, control u, saturated control v.
 
 Plotting only; every number plotted comes from :mod:`nite.simulation` or :mod:`nite.theory`.
+Each helper tags what it draws (a seeded realization, an ensemble mean with its standard
+error, Monte Carlo points), so the figure data that the report's drift check compares
+(:mod:`nite.pipeline.figures`) knows which tolerance each series needs.
 """
 
 from __future__ import annotations
@@ -8,7 +11,22 @@ from __future__ import annotations
 import matplotlib.pyplot as plt
 import numpy as np
 
-__all__ = ["response_panels", "add_ensemble", "add_monte_carlo", "style"]
+from .stats import Z95
+
+__all__ = ["response_panels", "add_ensemble", "add_monte_carlo", "style", "tag"]
+
+
+def tag(artist, kind: str, stderr=None):
+    """Mark ``artist`` as a series of ``kind`` ("curve", "realization", "ensemble",
+    "monte_carlo") with the standard error of each point (for "ensemble"): the tag is a
+    plain attribute read by :func:`nite.pipeline.figures.figure_data` (not an SVG id, so
+    two tagged artists never share one)."""
+    if kind not in ("curve", "realization", "ensemble", "monte_carlo"):
+        raise ValueError(f"series kind {kind!r} is not curve, realization, ensemble or "
+                         "monte_carlo")
+    artist._nite_series = {"kind": kind,
+                           "stderr": None if stderr is None else np.asarray(stderr, float)}
+    return artist
 
 
 def style():
@@ -32,9 +50,10 @@ def response_panels(res, title: str, output: int = 0, run: int = 0, u_lim=None,
     t = res.t
     ax = axes[0]
     suffix = f" [{unit}]" if unit else ""
+    noisy = "curve" if res.averaged or not np.any(np.asarray(res.sigma) > 0) else "realization"
     if res.y.shape[0]:
-        ax.plot(t, res.y[run, output], lw=0.6, color="0.55",
-                label="y, one realization" if res.runs > 1 else "y")
+        tag(ax.plot(t, res.y[run, output], lw=0.6, color="0.55",
+                    label="y, one realization" if res.runs > 1 else "y")[0], noisy)
     if show_mean and res.runs > 1:
         add_ensemble(ax, res, output)
     ax.plot(t, res.r[output], "k--", lw=1, label="r")
@@ -43,8 +62,8 @@ def response_panels(res, title: str, output: int = 0, run: int = 0, u_lim=None,
     ax.set_title("(a) output and reference", fontsize=9, loc="left")
     c = min(output, res.u.shape[1] - 1)
     if res.u.shape[0]:
-        axes[1].plot(t, res.u[run, c], lw=0.5, color="C0")
-        axes[2].plot(t, res.v[run, c], lw=0.5, color="C3")
+        tag(axes[1].plot(t, res.u[run, c], lw=0.5, color="C0")[0], noisy)
+        tag(axes[2].plot(t, res.v[run, c], lw=0.5, color="C3")[0], noisy)
     axes[1].set_ylabel("u")
     if u_lim is not None:
         axes[1].set_ylim(*u_lim)
@@ -61,7 +80,8 @@ def add_ensemble(ax, res, output=0, color="C1", label=None):
     """The mean of y over all runs with a band of +-2 standard errors of that mean."""
     m = res.y_mean[output]
     se = res.y_std[output] / np.sqrt(max(res.runs, 1))
-    ax.plot(res.t, m, color=color, lw=1.2, label=label or f"mean of {res.runs} runs")
+    tag(ax.plot(res.t, m, color=color, lw=1.2, label=label or f"mean of {res.runs} runs")[0],
+        "ensemble", se)
     ax.fill_between(res.t, m - 2 * se, m + 2 * se, color=color, alpha=0.3, lw=0)
 
 
@@ -71,5 +91,7 @@ def add_monte_carlo(ax, outs, x: str, channel: int = 0, color="k", label=None):
     xs = [o[x] for o in outs]
     ms = [o["mean_error"][channel] for o in outs]
     cis = [o["ci95"][channel] for o in outs]
-    ax.errorbar(xs, ms, yerr=cis, fmt="o", ms=3.5, color=color, capsize=2, lw=1,
-                label=label, zorder=5)
+    cont = ax.errorbar(xs, ms, yerr=cis, fmt="o", ms=3.5, color=color, capsize=2, lw=1,
+                       label=label, zorder=5)
+    tag(cont, "monte_carlo", np.asarray(cis, float) / Z95)
+    return cont

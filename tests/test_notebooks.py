@@ -3,10 +3,12 @@ every result its reference file checks; notebooks are committed stripped; the re
 renders with every figure and the summary."""
 
 import json
+
 import pytest
 
 from nite.pipeline import paths
-from nite.pipeline.reference import load_reference
+from nite.pipeline.reference import load_reference, run_checks
+from nite.pipeline.results import load_results
 
 NOTEBOOKS = sorted(p.stem for p in paths.NOTEBOOKS.glob("[0-9]*.ipynb"))
 
@@ -33,7 +35,10 @@ def test_notebook_is_stripped_and_parameterised(nb):
 def test_notebook_runs_and_records_every_referenced_result(quick_build, nb):
     rec = json.loads((quick_build / "results" / f"{nb}.json").read_text())
     assert rec["notebook"] == nb and rec["params"]["quick"] is True
-    assert rec["runtime_s"] > 0 and rec["commit"] is not None
+    # nothing that changes from run to run in the compared file; that is in the provenance
+    assert set(rec) == {"notebook", "params", "results", "figures"}
+    prov = load_results(quick_build / "results")[nb]["provenance"]
+    assert prov["runtime_s"] > 0 and prov["commit"] is not None and prov["date"]
     refs = load_reference().get(nb, {"checks": []})
     names = {c["name"] for c in refs["checks"]}
     for c in refs["checks"]:
@@ -53,6 +58,23 @@ def test_every_figure_is_saved(quick_build):
                                                           "your_loop_simulated"}
     assert expected <= figs
     assert all((quick_build / "figures" / f"{f}.svg").exists() for f in expected)
+    for f in expected:                 # and the data each one plots, with its notebook
+        data = json.loads((quick_build / "figures" / f"{f}.json").read_text())
+        assert data["notebook"] in NOTEBOOKS and data["quick"] is True and data["figure"]
+        assert data["series"] and all(len(s["x"]) == len(s["y"]) > 0 for s in data["series"])
+
+
+def test_quick_results_match_their_locked_references(quick_build):
+    """make test compares real numbers: every quick-mode result against
+    data/reference/quick (re-lock with python -m nite.pipeline.reference accept --quick
+    --results DIR after an intended change)."""
+    rows = run_checks(quick_build / "results", paths.QUICK_REFERENCE)
+    bad = [f"{r.notebook}.{r.name}: {r.ours} vs {r.reference} ({r.tolerance})" for r in rows
+           if r.verdict != "pass"]
+    assert not bad, "quick-mode drift:\n" + "\n".join(bad[:20])
+    per_nb = {nb: sum(r.notebook == nb for r in rows) for nb in NOTEBOOKS}
+    assert all(n > 0 for n in per_nb.values()), per_nb
+    assert len(rows) >= 5 * len(NOTEBOOKS)
 
 
 def test_report_has_every_figure_and_the_summary(quick_build, tmp_path):

@@ -1,16 +1,37 @@
 import json
+import re
+import subprocess
 
 import pytest
 
 from nite.errors import NiteError
-from nite.pipeline.reference import accept, load_reference, main, run_checks
+from nite.pipeline import paths
+from nite.pipeline.reference import (
+    HOSTILE,
+    ReferenceError,
+    _hostile_files,
+    accept,
+    accept_quick,
+    load_reference,
+    main,
+    run_checks,
+    selftest,
+    verdict_exit_code,
+)
 
 NB = "00_demo"
+FIG = {"figure": "Demo", "name": "demo", "notebook": NB, "quick": False,
+       "series": [{"id": "0/0: theory", "label": "theory", "axes": "", "kind": "curve",
+                   "x": [0.0, 1.0, 2.0], "y": [1.0, 2.0, 3.0]}]}
 
 
-def write(tmp, checks, values, params=None, defaults="x = 1\nquick = False\n"):
-    ref, res, nbs = tmp / "ref", tmp / "res", tmp / "nbs"
-    for d in (ref, res, nbs):
+def write(tmp, checks, values, params=None, defaults="x = 1\nquick = False\n", fig=True):
+    """A one-notebook project: reference (numbers and one locked figure), results, figure
+    data and the notebook's parameters cell."""
+    from nite.pipeline.figures import lock_figure
+
+    ref, res, nbs, figs = tmp / "ref", tmp / "res", tmp / "nbs", tmp / "figures"
+    for d in (ref, res, nbs, figs, ref / "figures"):
         d.mkdir(exist_ok=True)
     (ref / f"{NB}.json").write_text(json.dumps({"notebook": NB, "checks": checks}))
     (res / f"{NB}.json").write_text(json.dumps({
@@ -20,6 +41,9 @@ def write(tmp, checks, values, params=None, defaults="x = 1\nquick = False\n"):
                      "source": defaults, "outputs": [], "execution_count": None}],
           "metadata": {}, "nbformat": 4, "nbformat_minor": 5}
     (nbs / f"{NB}.ipynb").write_text(json.dumps(nb))
+    if fig:
+        (figs / "demo.json").write_text(json.dumps(FIG))
+        (ref / "figures" / "demo.json").write_text(json.dumps(lock_figure(FIG)))
     return ref, res, nbs
 
 
@@ -31,16 +55,23 @@ def verdicts(tmp, checks, values, **kw):
     return [r.verdict for r in run_checks(res, ref, nbs)]
 
 
+def cli(ref, res, nbs, *extra):
+    return main(["check", "--results", str(res), "--reference", str(ref), "--notebooks",
+                 str(nbs), *extra])
+
+
 def test_within_tolerance_passes_and_beyond_fails(tmp_path):
     assert verdicts(tmp_path, [PAPER], {"e": -0.45063}) == ["pass"]
     assert verdicts(tmp_path, [PAPER], {"e": -0.4508}) == ["fail"]
 
 
 def test_check_command_exits_nonzero_on_drift(tmp_path, capsys):
-    ref, res, _ = write(tmp_path, [PAPER], {"e": -0.4506})
-    assert main(["check", "--results", str(res), "--reference", str(ref)]) == 0
-    ref, res, _ = write(tmp_path, [PAPER], {"e": -0.46})
-    assert main(["check", "--results", str(res), "--reference", str(ref)]) == 1
+    ref, res, nbs = write(tmp_path, [PAPER], {"e": -0.4506})
+    assert cli(ref, res, nbs) == 0
+    out = capsys.readouterr().out
+    assert "1 number checks, 1 curve checks" in out and "2 passed, 0 failed" in out
+    ref, res, nbs = write(tmp_path, [PAPER], {"e": -0.46})
+    assert cli(ref, res, nbs) == 1
     out = capsys.readouterr().out
     assert "Drifted or missing" in out and "FAIL" in out and "-0.46" in out
 
@@ -68,6 +99,16 @@ def test_non_default_parameters_make_checks_not_applicable(tmp_path):
     assert verdicts(tmp_path, [PAPER], {}, params={"x": 2, "quick": False}) == ["n/a"]
 
 
+def test_quick_references_apply_to_quick_runs_only(tmp_path):
+    ref, res, nbs = write(tmp_path, [PAPER], {"e": -0.4506}, params={"x": 1, "quick": True})
+    data = json.loads((ref / f"{NB}.json").read_text())
+    (ref / f"{NB}.json").write_text(json.dumps({**data, "mode": "quick"}))
+    assert [r.verdict for r in run_checks(res, ref, nbs)] == ["pass"]
+    (res / f"{NB}.json").write_text(json.dumps({"notebook": NB, "params": {"x": 1},
+                                                "results": {"e": {"value": -0.4506}}}))
+    assert [r.verdict for r in run_checks(res, ref, nbs)] == ["n/a"]
+
+
 def test_expected_failure_is_reported_and_a_pass_is_drift(tmp_path):
     c = {"name": "e", "kind": "claim", "greater_than": 1.0, "expect": "fail",
          "why": "the emulation leaves it out", "source": "p. 3937"}
@@ -75,40 +116,245 @@ def test_expected_failure_is_reported_and_a_pass_is_drift(tmp_path):
     assert verdicts(tmp_path, [c], {"e": 2.0}) == ["fail"]
 
 
+# ---- §1: a drift check that cannot pass by checking nothing -------------------------------
+
+@pytest.mark.parametrize("what", sorted(HOSTILE))
+def test_every_hostile_reference_is_refused_with_one_line_naming_file_entry_and_fix(
+        tmp_path, capsys, what):
+    ref, res, nbs = write(tmp_path, [PAPER], {"e": -0.4506})
+    _hostile_files(ref, NB, HOSTILE[what])
+    with pytest.raises(ReferenceError) as exc:
+        load_reference(ref, nbs)
+    msg = str(exc.value)
+    assert "\n" not in msg and "fix" in msg
+    if HOSTILE[what] is not None:
+        assert f"{NB}.json" in msg
+    if what not in ("empty object", "no checks", "missing folder", "check that is not an object"):
+        assert "checks[0]" in msg                     # the entry is named
+    assert cli(ref, res, nbs) == 2
+    captured = capsys.readouterr()
+    assert captured.out == ""
+    assert len(captured.err.strip().splitlines()) == 1 and captured.err.startswith("check: error")
+
+
+@pytest.mark.parametrize("text, problem", [
+    ('{"notebook": "00_demo", "checks": [{"name": "e", "kind": "paper", "value": 1e999, '
+     '"abs": 1, "source": "p. 1"}]}', "non-finite number 1e999"),
+    ('{"notebook": "00_demo", "checks": [{"name": "e", "kind": "paper", "value": -Infinity, '
+     '"abs": 1, "source": "p. 1"}]}', "non-finite number -Infinity"),
+    ('{"notebook": "00_demo", "checks": [{"name": "e", "kind": "paper", "value": 1, '
+     '"abs": 1, "source": "p. 1", "tolerence": 2}]}', "tolerence"),
+    ('{"notebook": "00_demo", "checks": [{"name": "e", "kind": "paper", "value": 1, '
+     '"abs": 1, "source": "p. 1", "expect": "pass"}]}', "expect"),
+    ('{"notebook": "other", "checks": [{"name": "e", "kind": "paper", "value": 1, '
+     '"abs": 1, "source": "p. 1"}]}', "notebook is 'other'"),
+    ('[1, 2', "not valid JSON"),
+    ('[' * 100000 + ']' * 100000, "00_demo.json"),
+])
+def test_more_hostile_references(tmp_path, text, problem):
+    ref, res, nbs = write(tmp_path, [PAPER], {"e": -0.4506})
+    (ref / f"{NB}.json").write_text(text)
+    with pytest.raises(ReferenceError, match=re.escape(problem)):
+        load_reference(ref, nbs)
+
+
+def test_a_notebook_without_a_reference_file_and_a_file_without_a_notebook(tmp_path):
+    ref, res, nbs = write(tmp_path, [PAPER], {"e": -0.4506})
+    (nbs / "01_new.ipynb").write_text((nbs / f"{NB}.ipynb").read_text())
+    with pytest.raises(ReferenceError, match="notebook 01_new has no reference file"):
+        load_reference(ref, nbs)
+    (nbs / "01_new.ipynb").unlink()
+    (ref / "02_gone.json").write_text((ref / f"{NB}.json").read_text())
+    with pytest.raises(ReferenceError, match="no notebook 02_gone.ipynb"):
+        load_reference(ref, nbs)
+
+
+def test_figure_references_are_validated_too(tmp_path, capsys):
+    ref, res, nbs = write(tmp_path, [PAPER], {"e": -0.4506})
+    p = ref / "figures" / "demo.json"
+    data = json.loads(p.read_text())
+    data["series"][0]["tolerance"]["rel"] = -1
+    p.write_text(json.dumps(data))
+    assert cli(ref, res, nbs) == 2
+    err = capsys.readouterr().err
+    assert "demo.json" in err and "series[0]" in err and "fix" in err
+    p.unlink()
+    assert cli(ref, res, nbs) == 2                         # a folder of no figure references
+    assert "no figure references" in capsys.readouterr().err
+
+
+def test_zero_checks_is_a_failure():
+    from nite.pipeline.reference import Check
+
+    assert verdict_exit_code([]) == 1
+    ok = Check("n", "e", "paper", 1.0, "1", "±0", 0.0, "pass", "p. 1")
+    assert verdict_exit_code([ok]) == 0
+    assert verdict_exit_code([ok, Check("n", "f", "paper", None, "", "", None, "missing",
+                                        "p. 1")]) == 1
+
+
+# ---- accept --------------------------------------------------------------------------------
+
 def test_accept_relocks_regression_never_paper(tmp_path):
     reg = {"name": "g", "kind": "regression", "value": 1.0, "rel": 1e-6, "source": "nite"}
     ref, res, nbs = write(tmp_path, [PAPER, reg], {"e": -0.9, "g": 2.0})
-    changes = accept(res, ref, nbs)
+    changes = accept(res, ref, nbs, require_clean=False)
     assert changes == ["00_demo.g: 1 -> 2"]
     data = json.loads((ref / f"{NB}.json").read_text())
     assert data["checks"][0]["value"] == -0.4506          # paper entry untouched
     assert data["checks"][1]["value"] == 2.0 and "locked" in data["checks"][1]
 
 
-def test_reference_entries_need_a_source_and_a_comparison(tmp_path):
-    write(tmp_path, [{"name": "e", "kind": "paper", "value": 1.0}], {})
-    with pytest.raises(NiteError, match="needs a source"):
-        load_reference(tmp_path / "ref")
-    write(tmp_path, [{"name": "e", "kind": "guess", "value": 1.0, "source": "x"}], {})
-    with pytest.raises(NiteError, match="kind must be"):
-        load_reference(tmp_path / "ref")
+def test_accept_says_which_curve_moved(tmp_path):
+    ref, res, nbs = write(tmp_path, [PAPER], {"e": -0.4506})
+    moved = {**FIG, "series": [{**FIG["series"][0], "y": [1.0, 2.5, 3.0]}]}
+    (tmp_path / "figures" / "demo.json").write_text(json.dumps(moved))
+    changes = accept(res, ref, nbs, require_clean=False)
+    assert changes == ["figure demo, 0/0: theory: moved at x = 1: 2.5 (was 2, ±3e-06 (rel "
+                       "1e-06))"]
+    assert json.loads((ref / "figures" / "demo.json").read_text())["series"][0]["y"][1] == 2.5
+    assert accept(res, ref, nbs, require_clean=False) == []
 
 
-def test_project_reference_files_are_valid():
-    refs = load_reference()
-    assert set(refs) >= {"01_motivation", "02_averaging", "03_theorem", "04_guidelines",
-                         "05_bldc", "06_unstable", "07_mimo"}
-    paper = [c for r in refs.values() for c in r["checks"] if c["kind"] == "paper"]
-    assert any(c.get("value") == -0.4506 for c in paper)
-    assert any(c.get("value") == -0.3059 for c in paper)
+def _git(root, *args):
+    subprocess.run(["git", "-C", str(root), *args], check=True, capture_output=True,
+                   env={"GIT_AUTHOR_NAME": "t", "GIT_AUTHOR_EMAIL": "t@t", "PATH": "/usr/bin:/bin",
+                        "GIT_COMMITTER_NAME": "t", "GIT_COMMITTER_EMAIL": "t@t",
+                        "HOME": str(root)})
 
 
-def test_selftest_perturbs_paper_values(tmp_path):
-    from nite.pipeline.reference import selftest
+def test_accept_refuses_a_dirty_tree_and_results_of_a_dirty_tree(tmp_path, capsys):
+    reg = {"name": "g", "kind": "regression", "value": 1.0, "rel": 1e-6, "source": "nite"}
+    ref, res, nbs = write(tmp_path, [reg], {"g": 2.0})
+    _git(tmp_path, "init", "-q")
+    _git(tmp_path, "add", "ref", "nbs")
+    _git(tmp_path, "commit", "-q", "-m", "x")
+    (ref / f"{NB}.json").write_text((ref / f"{NB}.json").read_text() + " ")     # dirty
+    with pytest.raises(ReferenceError, match="uncommitted changes.*commit or discard"):
+        accept(res, ref, nbs, root=tmp_path)
+    _git(tmp_path, "commit", "-q", "-am", "y")
+    (res / f"{NB}.provenance.json").write_text(json.dumps({"dirty": True, "commit": "abc"}))
+    with pytest.raises(ReferenceError, match="computed from a dirty tree"):
+        accept(res, ref, nbs, root=tmp_path)
+    (res / f"{NB}.provenance.json").write_text(json.dumps({"dirty": False, "commit": "abc"}))
+    assert accept(res, ref, nbs, root=tmp_path) == ["00_demo.g: 1 -> 2"]
+    # the command line has no way round it: main() exits 2 with one line on a dirty tree
+    assert "--allow-dirty" not in json.dumps(main.__doc__)
 
+
+def test_accept_quick_locks_every_recorded_value_and_check_then_passes(tmp_path):
+    ref, res, nbs = write(tmp_path, [PAPER], {"e": -0.45, "s": "marginal", "b": True,
+                                              "l": [1, 2]},
+                          params={"x": 1, "quick": True})
+    quick = tmp_path / "quick"
+    changes = accept_quick(res, quick, nbs, require_clean=False)
+    assert sorted(changes) == ["quick/00_demo.b: new -> True", "quick/00_demo.e: new -> -0.45",
+                               "quick/00_demo.s: new -> marginal"]
+    data = json.loads((quick / f"{NB}.json").read_text())
+    assert data["mode"] == "quick"
+    assert all(c["source"] == "regression, quick mode" and c["kind"] == "regression"
+               for c in data["checks"])
+    rows = run_checks(res, quick, nbs)
+    assert [r.verdict for r in rows] == ["pass"] * 3
+    r = json.loads((res / f"{NB}.json").read_text())
+    r["results"]["e"]["value"] = -0.4501
+    (res / f"{NB}.json").write_text(json.dumps(r))
+    assert [r.verdict for r in run_checks(res, quick, nbs)] == ["fail", "pass", "pass"]
+    assert accept_quick(res, quick, nbs, require_clean=False) == [
+        "quick/00_demo.e: -0.45 -> -0.4501"]
+    with pytest.raises(ReferenceError, match="not run in quick mode"):
+        accept_quick(*write(tmp_path, [PAPER], {"e": 1.0})[1:2], quick, nbs,
+                     require_clean=False)
+
+
+# ---- selftest ------------------------------------------------------------------------------
+
+def test_selftest_refuses_hostile_references_perturbs_paper_values_and_moves_curves(tmp_path):
     ref, res, nbs = write(tmp_path, [PAPER], {"e": -0.4506})
     lines = selftest(res, ref, nbs)
-    assert lines == ["00_demo.e: +10 x 5e-05 -> fail (as it must)"]
+    assert len([ln for ln in lines if ": refused -- " in ln]) == len(HOSTILE)
+    assert "00_demo.e: +10 x 5e-05 -> fail (as it must)" in lines
+    assert lines[-1] == "figure demo, 0/0: theory: point 1 moved by 10 tolerances -> fail " \
+                        "(as it must)"
     ref, res, nbs = write(tmp_path, [PAPER], {"e": -0.47})
     with pytest.raises(NiteError, match="needs passing results"):
         selftest(res, ref, nbs)
+
+
+# ---- the project's own reference data ------------------------------------------------------
+
+#: the paper: J. Franklin Inst. 356 (2019) 3922-3947, Eqs. (1)-(23), Figs. 1-23
+PAGES, EQUATIONS, FIGURES = range(3922, 3948), range(1, 24), range(1, 24)
+CITATION = re.compile(r"\bp\. ?(\d+)|Eqs?\. ?\(?(\d+)|Figs?\. ?(\d+)|Remark \d|Section \d")
+
+
+def _project_checks():
+    return [(nb, c) for nb, r in load_reference().items() for c in r["checks"]]
+
+
+def test_project_reference_files_pass_the_schema():
+    refs = load_reference()                 # validates every file (raises on the first error)
+    assert set(refs) == {p.stem for p in paths.NOTEBOOKS.glob("[0-9]*.ipynb")}
+    assert sum(len(r["checks"]) for r in refs.values()) >= 80
+
+
+def test_project_paper_entries_cite_a_page_equation_or_figure_of_the_paper():
+    for nb, c in _project_checks():
+        if c["kind"] not in ("paper", "claim") or c["source"].startswith(("nite", "digest:")):
+            continue
+        cites = CITATION.findall(c["source"])
+        assert cites, f"{nb}.{c['name']}: source {c['source']!r} names no page or equation"
+        for page, eq, fig in cites:
+            assert not page or int(page) in PAGES, f"{nb}.{c['name']}: p. {page} is not in " \
+                                                   "the paper (pp. 3922-3947)"
+            assert not eq or int(eq) in EQUATIONS, f"{nb}.{c['name']}: no Eq. ({eq})"
+            assert not fig or int(fig) in FIGURES, f"{nb}.{c['name']}: no Fig. {fig}"
+    paper = [c for _, c in _project_checks() if c["kind"] == "paper"]
+    assert all("Na, Jo & Eun (2019)" in c["source"] or "p. 39" in c["source"] for c in paper)
+
+
+def test_project_paper_values_are_the_numbers_their_quotes_state():
+    """Where a paper entry quotes the paper's text with a number, the locked value is that
+    number (so a typo in either is caught)."""
+    checked = 0
+    for nb, c in _project_checks():
+        if c["kind"] != "paper" or not isinstance(c.get("value"), (int, float)):
+            continue
+        if not re.search(r"'[^']*'", c["source"]):
+            continue                       # no quotation: nothing to compare with
+        numbers = [float(x) for x in re.findall(r"(?<![\w.])-?\d+(?:\.\d+)?", c["source"])]
+        if not re.search(r"-?\d+\.\d+|\b\d+ sigma", c["source"]):
+            continue                       # the quotation states no number
+        assert any(abs(x - c["value"]) <= 1e-12 for x in numbers), \
+            f"{nb}.{c['name']}: value {c['value']} is not a number its source states"
+        checked += 1
+    assert checked >= 4        # -0.4506 twice, -0.3059, 104 and 4 sigma_n
+
+
+def test_project_regression_entries_are_locked_with_a_commit_and_a_tolerance():
+    for nb, c in _project_checks():
+        if c["kind"] != "regression":
+            continue
+        assert c.get("locked", {}).get("commit"), f"{nb}.{c['name']} names no locking commit"
+        if isinstance(c.get("value"), (int, float)):
+            assert 0 < c.get("rel", 0) + c.get("abs", 0) <= 1e-3 * max(1.0, abs(c["value"])), \
+                f"{nb}.{c['name']}: a regression tolerance should be tight"
+
+
+def test_project_expected_failures_say_why():
+    fails = [c for _, c in _project_checks() if c.get("expect") == "fail"]
+    assert fails and all(len(c["why"]) > 20 for c in fails)
+
+
+def test_project_figure_and_quick_references_are_valid_and_small():
+    from nite.pipeline.figures import load_figure_reference
+
+    figs = load_figure_reference()
+    assert len(figs) >= 20
+    assert all(len(f["series"]) > 0 for f in figs.values())
+    size = sum(p.stat().st_size for p in paths.FIGURE_REFERENCE.glob("*.json"))
+    assert size < 2.5e6, f"data/reference/figures holds {size / 1e6:.1f} MB"
+    quick = load_reference(paths.QUICK_REFERENCE)
+    assert all(r.get("mode") == "quick" and len(r["checks"]) > 0 for r in quick.values())
+    assert all(c["source"] == "regression, quick mode" for r in quick.values()
+               for c in r["checks"])

@@ -1,7 +1,16 @@
 """Reference numbers and the drift check (``make check``, ``make accept``).
 
 ``data/reference/<notebook>.json`` holds a list of checks on the named results that the
-executed notebook recorded (:mod:`nite.results`). Each check has a ``kind``:
+executed notebook recorded (:mod:`nite.pipeline.results`); ``data/reference/quick/`` the same
+for quick-mode runs (``make test``); ``data/reference/figures/`` the data behind every figure
+(:mod:`nite.pipeline.figures`). Every file is validated against one schema,
+``nite/pipeline/reference.schema.json``, before anything is compared: a missing folder, a
+notebook without a reference file, a file without checks, an unknown kind, key or
+comparison, a non-finite number or a negative tolerance, a wrong type: each is a
+:class:`ReferenceError` (the command line: exit 2, one line on stderr naming the file, the
+entry and the fix). Zero checks is a failure, never a pass.
+
+Each check has a ``kind``:
 
 * ``paper``: a number or claim the paper states; ``source`` gives page and place.
 * ``claim``: a statement of the paper written as an inequality (``less_than``,
@@ -9,22 +18,28 @@ executed notebook recorded (:mod:`nite.results`). Each check has a ``kind``:
 * ``theory``: nite's own prediction (e.g. Theorem 1 with the uniform-noise h) against nite's
   own simulation, for what the paper does not state.
 * ``regression``: this project's own locked computation, with the date and commit it was
-  locked at; ``make accept`` re-locks these (never the others) and says what changed.
+  locked at; ``make accept`` re-locks these (never the others), from a clean git tree only,
+  and says what changed.
 
 An entry with ``"expect": "fail"`` and a ``why`` records a claim of the paper that this
 reproduction does not reproduce: it is reported as "not reproduced", and a pass is drift.
 
 A check compares with ``value`` (within ``abs`` + ``rel``·|value|), ``equals``,
 ``less_than``/``greater_than`` (a number or another result's name) or ``abs_below``. A
-notebook run with parameters other than its defaults makes its checks "n/a".
+notebook run with parameters other than its defaults makes its checks "n/a", and so does a
+quick run for the full references (and a full run for the quick ones).
+
+``python -m nite.pipeline.reference check|accept|selftest [--quick] [--results DIR]``.
 """
 
 from __future__ import annotations
 
 import json
 import math
+import sys
 import time
 from dataclasses import dataclass
+from functools import lru_cache
 from pathlib import Path
 
 from ..errors import NiteError
@@ -32,11 +47,19 @@ from . import paths
 from .parameters import non_default_params
 from .results import git_state, load_results
 
-__all__ = ["Check", "load_reference", "run_checks", "format_table", "format_value", "accept",
-           "main"]
+__all__ = ["Check", "ReferenceError", "SCHEMA_PATH", "load_reference", "read_reference_json",
+           "validate_reference", "run_checks", "verdict_exit_code", "format_table",
+           "format_value", "accept", "accept_quick", "selftest", "main"]
 
 KINDS = ("paper", "claim", "theory", "regression")
 COMPARISONS = ("value", "equals", "less_than", "greater_than", "abs_below")
+SCHEMA_PATH = Path(__file__).resolve().with_name("reference.schema.json")
+#: verdicts that fail the build
+FAILING = ("fail", "missing")
+
+
+class ReferenceError(NiteError):
+    """The reference data is missing, malformed or checks nothing (the CLI exits 2)."""
 
 
 @dataclass
@@ -48,31 +71,186 @@ class Check:
     reference: str
     tolerance: str
     difference: float | None
-    verdict: str          # "pass", "fail", "n/a", "missing"
+    verdict: str          # "pass", "fail", "n/a", "missing", "not reproduced"
     source: str
     note: str = ""
 
 
-def load_reference(reference_dir=None) -> dict[str, dict]:
-    """All reference files, validated, by notebook name."""
+class _NonFinite:
+    """What ``NaN``, ``Infinity`` or an overflowing literal parse to: neither a number nor a
+    string, so the schema refuses it wherever it stands (and names the entry)."""
+
+    def __init__(self, text):
+        self.text = text
+
+    def __repr__(self):
+        return self.text
+
+
+def _parse_float(text):
+    x = float(text)
+    return x if math.isfinite(x) else _NonFinite(text)
+
+
+def read_reference_json(path: Path):
+    """A reference file's JSON, with non-finite numbers kept as markers the schema refuses.
+
+    Raises
+    ------
+    ReferenceError
+        The file cannot be read or is not JSON.
+    """
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ReferenceError(f"{path}: cannot be read ({exc.strerror}); restore it from git "
+                             "(git checkout -- data/reference)") from None
+    try:
+        return json.loads(text, parse_constant=_NonFinite, parse_float=_parse_float)
+    except json.JSONDecodeError as exc:
+        raise ReferenceError(f"{path}: not valid JSON ({exc.msg}, line {exc.lineno}); fix the "
+                             "file") from None
+    except RecursionError:
+        raise ReferenceError(f"{path}: nested too deeply to be a reference file; fix the "
+                             "file") from None
+
+
+@lru_cache(maxsize=1)
+def _schema():
+    return json.loads(SCHEMA_PATH.read_text(encoding="utf-8"))
+
+
+def _where(data, error) -> str:
+    """``checks[3] ('e_ss')`` or ``series[2] ('0/1: ...')`` for an error's path."""
+    path = list(error.absolute_path)
+    parts = []
+    node = data
+    for i, key in enumerate(path):
+        if isinstance(key, int) and isinstance(node, list) and 0 <= key < len(node):
+            item = node[key]
+            label = item.get("name", item.get("id")) if isinstance(item, dict) else None
+            parts.append(f"[{key}]" + (f" ({str(label)[:60]!r})" if isinstance(label, str)
+                                        else ""))
+            node = item
+        else:
+            parts.append(("." if i else "") + str(key))
+            node = node.get(key) if isinstance(node, dict) else None
+    return "".join(parts) or "top level"
+
+
+def _problem(error) -> str:
+    v, inst = error.validator, error.instance
+    if isinstance(inst, _NonFinite):
+        return f"non-finite number {inst.text}"
+    if v == "oneOf" and "required" in json.dumps(error.validator_value):
+        found = [k for k in COMPARISONS if isinstance(inst, dict) and k in inst]
+        return (f"has {len(found)} comparisons ({', '.join(found) or 'none'}); needs exactly "
+                f"one of {', '.join(COMPARISONS)}")
+    if v in ("minimum", "exclusiveMinimum"):
+        bound = "minimum" if v == "minimum" else "exclusive minimum"
+        return f"{inst!r} is below the allowed {bound} {error.validator_value}"
+    if v == "minItems":
+        return "is empty"
+    if v == "then" or (v == "anyOf" and "abs" in json.dumps(error.validator_value)):
+        return "a numeric value needs a tolerance"
+    msg = error.message
+    return msg if len(msg) <= 160 else msg[:157] + "..."
+
+
+_FIXES = {
+    "then": "give abs and/or rel (a finite tolerance >= 0) next to value, or k_stderr with "
+            "stderr",
+    "dependentRequired": "an expected failure needs a why; abs and rel need a value",
+    "additionalProperties": "remove or rename the unknown key (see "
+                            "nite/pipeline/reference.schema.json)",
+    "required": "add the missing key",
+}
+
+
+def _fix(error) -> str:
+    desc = error.schema.get("description") if isinstance(error.schema, dict) else None
+    if error.validator in _FIXES and not (error.validator == "required" and desc):
+        return _FIXES[error.validator]
+    if error.validator == "required" and desc:
+        return f"add the missing key ({desc})"
+    if desc:
+        return f"write {desc}"
+    for parent in (error.parent,):
+        if parent is not None and parent.schema.get("description"):
+            return f"write {parent.schema['description']}"
+    return "see nite/pipeline/reference.schema.json"
+
+
+def validate_reference(data, path: Path, what: str = "checks_file"):
+    """Validate one reference file's parsed JSON against :data:`SCHEMA_PATH` (``what`` is
+    ``checks_file`` or ``figure_file``).
+
+    Raises
+    ------
+    ReferenceError
+        One line naming the file, the entry, what is wrong and the fix.
+    """
+    import jsonschema
+
+    schema = {**_schema(), "$ref": f"#/$defs/{what}"}
+    validator = jsonschema.Draft202012Validator(schema)
+    error = jsonschema.exceptions.best_match(validator.iter_errors(data))
+    if error is not None:
+        # best_match descends into oneOf/anyOf; for a check, report at the check's level
+        raise ReferenceError(f"{path}: {_where(data, error)}: {_problem(error)}; fix: "
+                             f"{_fix(error)}")
+    name_key = "notebook" if what == "checks_file" else "name"
+    if data[name_key] != Path(path).stem:
+        raise ReferenceError(f"{path}: {name_key} is {data[name_key]!r} but the file is "
+                             f"{Path(path).name}; fix: make them the same")
+    if what == "figure_file":
+        for i, s in enumerate(data["series"]):
+            n = len(s["y"])
+            if len(s["x"]) != n or ("stderr" in s and len(s["stderr"]) != n):
+                raise ReferenceError(f"{path}: series[{i}] ({s['id']!r}): x, y and stderr "
+                                     "have different lengths; fix: re-lock it with make accept")
+
+
+def _notebook_names(notebooks_dir=None) -> list[str]:
+    return sorted(p.stem for p in Path(notebooks_dir or paths.NOTEBOOKS).glob("[0-9]*.ipynb"))
+
+
+def load_reference(reference_dir=None, notebooks_dir=None) -> dict[str, dict]:
+    """Every ``<notebook>.json`` in ``reference_dir`` (default ``data/reference``), validated
+    against the schema, by notebook name.
+
+    Every notebook needs a reference file and every file a notebook; each file needs at
+    least one check.
+
+    Raises
+    ------
+    ReferenceError
+        The folder is missing, a notebook has no file, a file names no notebook, or a file
+        fails the schema (one line: file, entry, fix).
+    """
     d = Path(reference_dir) if reference_dir else paths.REFERENCE
+    if not d.is_dir():
+        raise ReferenceError(f"reference folder {d} does not exist; fix: pass the folder that "
+                             "holds <notebook>.json (default data/reference)")
+    files = sorted(d.glob("*.json"))
+    notebooks = _notebook_names(notebooks_dir)
+    have = {p.stem for p in files}
+    for nb in notebooks:
+        if nb not in have:
+            raise ReferenceError(f"{d / (nb + '.json')}: notebook {nb} has no reference file; "
+                                 "fix: write one with at least one check (see "
+                                 "nite/pipeline/reference.schema.json)")
     out = {}
-    for p in sorted(d.glob("*.json")):
-        try:
-            data = json.loads(p.read_text())
-        except json.JSONDecodeError as exc:
-            raise NiteError(f"{p}: not valid JSON ({exc}); fix the file") from None
-        for i, c in enumerate(data.get("checks", [])):
-            where = f"{p.name}, check {i} ({c.get('name', '?')})"
-            if c.get("expect") == "fail" and not c.get("why"):
-                raise NiteError(f"{where}: an expected failure needs a 'why'")
-            if c.get("kind") not in KINDS:
-                raise NiteError(f"{where}: kind must be one of {KINDS}")
-            if not any(k in c for k in COMPARISONS):
-                raise NiteError(f"{where}: needs one of {COMPARISONS}")
-            if not c.get("source"):
-                raise NiteError(f"{where}: every reference needs a source")
+    for p in files:
+        if notebooks and p.stem not in notebooks:
+            raise ReferenceError(f"{p}: no notebook {p.stem}.ipynb; fix: remove the file or "
+                                 "rename it to a notebook's name")
+        data = read_reference_json(p)
+        validate_reference(data, p, "checks_file")
         out[p.stem] = data
+    if not out:
+        raise ReferenceError(f"reference folder {d} has no reference files; fix: pass the "
+                             "folder that holds <notebook>.json")
     return out
 
 
@@ -124,16 +302,27 @@ def _fmt(x):
 
 
 def run_checks(results_dir=None, reference_dir=None, notebooks_dir=None) -> list[Check]:
-    """Compare every recorded result with its reference."""
-    refs = load_reference(reference_dir)
+    """Compare every recorded result with its reference.
+
+    A reference file with ``"mode": "quick"`` applies to results run with ``quick = True``
+    (and is n/a for full runs); any other file applies to full runs with the default
+    parameters (and is n/a for quick runs or changed parameters).
+
+    Raises
+    ------
+    ReferenceError
+        The reference data fails validation, or no check was loaded.
+    """
+    refs = load_reference(reference_dir, notebooks_dir)
     results = load_results(results_dir)
     rows = []
     for nb, ref in refs.items():
         rec = results.get(nb)
+        quick_ref = ref.get("mode") == "quick"
         changed = non_default_params(nb, rec["params"], notebooks_dir) if rec else {}
-        if rec and rec["params"].get("quick"):
-            changed = {"quick": (True, False)}
-        for c in ref.get("checks", []):
+        if rec and bool(rec["params"].get("quick")) != quick_ref:
+            changed = {"quick": (rec["params"].get("quick"), quick_ref)}
+        for c in ref["checks"]:
             src = c["source"]
             src_text = src if isinstance(src, str) else json.dumps(src)
             note = c.get("note", "")
@@ -161,7 +350,20 @@ def run_checks(results_dir=None, reference_dir=None, notebooks_dir=None) -> list
                 verdict = "pass" if ok else "fail"
             rows.append(Check(**base, ours=ours, reference=ref_text, tolerance=tol_text,
                               difference=diff, verdict=verdict))
+    if not rows:
+        raise ReferenceError(f"no checks loaded from {reference_dir or paths.REFERENCE}; fix: "
+                             "a drift check that checks nothing cannot pass")
     return rows
+
+
+def verdict_exit_code(checks) -> int:
+    """The exit status a command should return for these check rows (number checks and
+    figure checks alike): 1 if any failed or is missing, or if there are none at all
+    (a check of nothing is not a pass); 0 otherwise."""
+    checks = list(checks)
+    if not checks or any(r.verdict in FAILING for r in checks):
+        return 1
+    return 0
 
 
 def format_table(rows: list[Check], only_problems: bool = False) -> str:
@@ -182,50 +384,263 @@ def format_table(rows: list[Check], only_problems: bool = False) -> str:
                      [fmt.format(*map(str, line)) for line in lines])
 
 
-def accept(results_dir=None, reference_dir=None, notebooks_dir=None) -> list[str]:
-    """Re-lock every ``regression`` entry to the recorded value; return what changed."""
+def _beside(results_dir, reference_dir, figures_dir, figure_reference_dir):
+    """The figure folders that go with a results and a reference folder: a results folder's
+    figures sit beside it (``reports/results`` -> ``reports/figures``), a reference folder's
+    figure references inside it (``data/reference/figures``)."""
+    if figures_dir is None and results_dir is not None:
+        figures_dir = Path(results_dir).parent / "figures"
+    if figure_reference_dir is None and reference_dir is not None:
+        figure_reference_dir = Path(reference_dir) / "figures"
+    return figures_dir, figure_reference_dir
+
+
+def _require_clean(root=None, results=None):
+    """Refuse to lock from a dirty tree (or from results a dirty tree computed)."""
+    state = git_state(Path(root) if root else paths.ROOT)
+    if state["commit"] is None:
+        raise ReferenceError("accept: not a git checkout, so the lock cannot name a commit; "
+                             "fix: run make report and make accept in a clone of the project")
+    if state["dirty"]:
+        raise ReferenceError("accept: the working tree has uncommitted changes (git status), "
+                             "so the locked numbers would name no commit that computed them; "
+                             "fix: commit or discard them, rerun make report, then make accept")
+    for nb, rec in sorted((results or {}).items()):
+        prov = rec.get("provenance") or {}
+        if prov.get("dirty"):
+            raise ReferenceError(f"accept: the results of {nb} were computed from a dirty tree "
+                                 f"(commit {str(prov.get('commit'))[:12]}); fix: rerun make "
+                                 "report from a clean tree, then make accept")
+    return state
+
+
+def _lock_stamp(state) -> dict:
+    return {"date": time.strftime("%Y-%m-%d"), "commit": state["commit"],
+            "dirty": state["dirty"]}
+
+
+def accept(results_dir=None, reference_dir=None, notebooks_dir=None, figures_dir=None,
+           figure_reference_dir=None, require_clean: bool = True, root=None) -> list[str]:
+    """Re-lock every ``regression`` entry to the recorded value, and every figure's curves
+    (:func:`nite.pipeline.figures.accept_figures`); return what changed.
+
+    Paper, claim and theory entries are never touched. ``require_clean`` (a library
+    parameter for the tests, not a command-line flag) refuses a dirty git tree.
+
+    Raises
+    ------
+    ReferenceError
+        The tree (or the results' provenance) is dirty, or the reference data is invalid.
+    """
+    figures_dir, figure_reference_dir = _beside(results_dir, reference_dir, figures_dir,
+                                                figure_reference_dir)
     d = Path(reference_dir) if reference_dir else paths.REFERENCE
+    load_reference(d, notebooks_dir)                 # validate before touching anything
     results = load_results(results_dir)
-    state = git_state()
+    state = _require_clean(root, results) if require_clean else git_state()
     changes = []
     for p in sorted(d.glob("*.json")):
         data = json.loads(p.read_text())
         rec = results.get(p.stem)
         if rec is None:
             continue
-        if non_default_params(p.stem, rec["params"], notebooks_dir):
-            changes.append(f"{p.stem}: ran with non-default parameters, nothing accepted")
+        if non_default_params(p.stem, rec["params"], notebooks_dir) or rec["params"].get("quick"):
+            changes.append(f"{p.stem}: ran in quick mode or with non-default parameters, "
+                           "nothing accepted")
             continue
         dirty = False
-        for c in data.get("checks", []):
-            if (c["kind"] != "regression" or "value" not in c or isinstance(c["value"], str)
-                    or c["name"] not in rec["results"]):
+        for c in data["checks"]:
+            if (c["kind"] != "regression" or c["name"] not in rec["results"]):
+                continue
+            key = "value" if isinstance(c.get("value"), (int, float)) else \
+                "equals" if "equals" in c else None
+            if key is None:
                 continue
             new = rec["results"][c["name"]]["value"]
-            if new != c["value"]:
-                changes.append(f"{p.stem}.{c['name']}: {_fmt(c['value'])} -> {_fmt(new)}")
-                c["value"] = new
-                c["locked"] = {"date": time.strftime("%Y-%m-%d"), "commit": state["commit"],
-                               "dirty": state["dirty"]}
+            if new != c[key]:
+                changes.append(f"{p.stem}.{c['name']}: {_fmt(c[key])} -> {_fmt(new)}")
+                c[key] = new
+                c["locked"] = _lock_stamp(state)
                 dirty = True
         if dirty:
-            p.write_text(json.dumps(data, indent=2) + "\n")
+            _write_json(p, data)
+    from .figures import accept_figures
+
+    changes += accept_figures(figures_dir, figure_reference_dir, results_dir, notebooks_dir,
+                              state=state)
     return changes
 
 
-def selftest(results_dir=None, reference_dir=None, notebooks_dir=None) -> list[str]:
-    """Show on the real recorded results that the check can fail: in a temporary copy,
-    perturb each ``paper`` value result to 10 tolerances away and require a failure, and
-    require the untouched copy to pass. Returns one line per perturbation."""
+def _write_json(path: Path, data):
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(json.dumps(data, indent=2) + "\n")
+    tmp.replace(path)
+
+
+QUICK_SOURCE = "regression, quick mode"
+QUICK_NOTE = ("a quick-mode run is seeded and bit-identical on a rerun; rel 1e-6 (and abs "
+              "1e-9 near zero) leave room only for floating-point reassociation across library "
+              "versions; re-lock with python -m nite.pipeline.reference accept --quick")
+
+
+def accept_quick(results_dir, reference_dir=None, notebooks_dir=None, require_clean=True,
+                 root=None) -> list[str]:
+    """Lock ``data/reference/quick/<notebook>.json`` from quick-mode results: every recorded
+    number (``value`` with rel 1e-6, abs 1e-9), string and boolean (``equals``), kind
+    ``regression``, source "regression, quick mode". A tolerance edited by hand in an
+    existing entry is kept. Returns what changed.
+
+    Raises
+    ------
+    ReferenceError
+        The tree is dirty, or the results were not run in quick mode.
+    """
+    d = Path(reference_dir) if reference_dir else paths.QUICK_REFERENCE
+    results = load_results(results_dir)
+    if not results:
+        raise ReferenceError(f"accept --quick: no results in {results_dir}; fix: pass the "
+                             "results folder of a quick build")
+    state = _require_clean(root, results) if require_clean else git_state()
+    d.mkdir(parents=True, exist_ok=True)
+    changes = []
+    for nb, rec in sorted(results.items()):
+        if not rec["params"].get("quick") or non_default_params(nb, rec["params"],
+                                                                 notebooks_dir):
+            raise ReferenceError(f"accept --quick: {nb} was not run in quick mode with its "
+                                 "default parameters; fix: pass the results of a quick build")
+        p = d / f"{nb}.json"
+        old = {}
+        if p.exists():
+            old = {c["name"]: c for c in json.loads(p.read_text()).get("checks", [])}
+        checks = []
+        for name, entry in rec["results"].items():
+            v = entry["value"]
+            prev = old.get(name, {})
+            if isinstance(v, bool) or isinstance(v, str):
+                c = {"name": name, "kind": "regression", "equals": v}
+                was = prev.get("equals")
+            elif isinstance(v, (int, float)) and math.isfinite(v):
+                c = {"name": name, "kind": "regression", "value": v,
+                     "abs": prev.get("abs", 1e-9), "rel": prev.get("rel", 1e-6)}
+                was = prev.get("value")
+            else:
+                continue                     # lists and NaN are not locked
+            c.update(source=QUICK_SOURCE, note=prev.get("note", QUICK_NOTE))
+            if prev and was == v:
+                c["locked"] = prev.get("locked", _lock_stamp(state))
+            else:
+                c["locked"] = _lock_stamp(state)
+                changes.append(f"quick/{nb}.{name}: "
+                               f"{'new' if not prev else _fmt(was)} -> {_fmt(v)}")
+            checks.append(c)
+        for name in sorted(set(old) - {c["name"] for c in checks}):
+            changes.append(f"quick/{nb}.{name}: no longer recorded, dropped")
+        data = {"notebook": nb, "mode": "quick", "checks": checks}
+        validate_reference(json.loads(json.dumps(data)), p, "checks_file")
+        _write_json(p, data)
+    return changes
+
+
+#: hostile reference files the selftest feeds the loader: each must be refused (exit 2)
+HOSTILE = {
+    "missing folder": None,
+    "empty object": {},
+    "no checks": {"checks": []},
+    "infinite tolerance": "INF_TOL",
+    "NaN value": "NAN_VALUE",
+    "negative tolerance": {"abs": -1.0},
+    "unknown kind": {"kind": "guess"},
+    "unknown comparison": {"roughly": 1.0},
+    "no comparison": {"drop": "value"},
+    "two comparisons": {"equals": 1.0},
+    "value of the wrong type": {"value": [1, 2]},
+    "tolerance of the wrong type": {"abs": "tiny"},
+    "check that is not an object": "NOT_OBJECT",
+    "no source": {"drop": "source"},
+    "expected failure without why": {"expect": "fail"},
+    "value without tolerance": {"drop": "abs"},
+}
+
+
+def _hostile_files(ref_dir: Path, nb: str, case):
+    good = {"name": "x", "kind": "paper", "value": 1.0, "abs": 0.1, "source": "p. 1"}
+    path = ref_dir / f"{nb}.json"
+    if case is None:
+        import shutil
+
+        shutil.rmtree(ref_dir)
+        return
+    if case == "INF_TOL":
+        path.write_text(json.dumps({"notebook": nb, "checks": [good]}).replace(
+            '"abs": 0.1', '"abs": Infinity'))
+        return
+    if case == "NAN_VALUE":
+        path.write_text(json.dumps({"notebook": nb, "checks": [good]}).replace(
+            '"value": 1.0', '"value": NaN'))
+        return
+    if case == "NOT_OBJECT":
+        path.write_text(json.dumps({"notebook": nb, "checks": ["x"]}))
+        return
+    if not case or "checks" in case:
+        path.write_text(json.dumps({**({"notebook": nb} if case else {}), **case}))
+        return
+    c = dict(good)
+    for k, v in case.items():
+        if k == "drop":
+            c.pop(v)
+        else:
+            c[k] = v
+    path.write_text(json.dumps({"notebook": nb, "checks": [c]}))
+
+
+def selftest_schema(reference_dir=None, notebooks_dir=None) -> list[str]:
+    """Feed every :data:`HOSTILE` reference to the loader (in a temporary copy) and require a
+    :class:`ReferenceError`; returns one line per case."""
     import shutil
     import tempfile
 
-    src = Path(results_dir) if results_dir else paths.RESULTS
-    base = [r for r in run_checks(src, reference_dir, notebooks_dir)]
-    if any(r.verdict in ("fail", "missing") for r in base):
-        raise NiteError("selftest needs passing results first: run `make report` and `make check`")
-    refs = load_reference(reference_dir)
+    src = Path(reference_dir) if reference_dir else paths.REFERENCE
+    refs = load_reference(src, notebooks_dir)
+    nb = sorted(refs)[0]
     lines = []
+    for what, case in HOSTILE.items():
+        with tempfile.TemporaryDirectory() as tmp:
+            d = Path(tmp) / "reference"
+            shutil.copytree(src, d, ignore=shutil.ignore_patterns("figures", "quick"))
+            _hostile_files(d, nb, case)
+            try:
+                load_reference(d, notebooks_dir)
+            except ReferenceError as exc:
+                msg = str(exc).replace(str(d), "data/reference")
+                lines.append(f"{what}: refused -- {msg}")
+                continue
+            raise NiteError(f"selftest: a reference with {what} was accepted")
+    return lines
+
+
+def selftest(results_dir=None, reference_dir=None, notebooks_dir=None, figures_dir=None,
+             figure_reference_dir=None) -> list[str]:
+    """Show that the check can fail: every hostile reference is refused; on the real
+    recorded results (in a temporary copy) each ``paper`` value result perturbed by 10
+    tolerances fails; a moved curve of every locked figure fails; and the untouched copy
+    passes. Returns one line per case.
+
+    Raises
+    ------
+    NiteError
+        A case the check should have caught passed (or the real results do not pass).
+    """
+    import shutil
+    import tempfile
+
+    figures_dir, figure_reference_dir = _beside(results_dir, reference_dir, figures_dir,
+                                                figure_reference_dir)
+    src = Path(results_dir) if results_dir else paths.RESULTS
+    base = run_checks(src, reference_dir, notebooks_dir)
+    if any(r.verdict in FAILING for r in base):
+        raise NiteError("selftest needs passing results first: run `make report` and `make check`")
+    lines = selftest_schema(reference_dir, notebooks_dir)
+    refs = load_reference(reference_dir, notebooks_dir)
     for nb, ref in refs.items():
         for c in ref["checks"]:
             if c["kind"] != "paper" or not isinstance(c.get("value"), (int, float)):
@@ -246,43 +661,96 @@ def selftest(results_dir=None, reference_dir=None, notebooks_dir=None) -> list[s
                     raise NiteError(f"selftest: perturbing {nb}.{c['name']} by 10 tolerances "
                                     "did not fail the check")
                 lines.append(f"{nb}.{c['name']}: +10 x {tol:.3g} -> fail (as it must)")
+    from .figures import selftest_figures
+
+    lines += selftest_figures(figures_dir, figure_reference_dir, src, notebooks_dir)
     return lines
 
 
+def _error(exc) -> int:
+    print(f"check: error: {exc}", file=sys.stderr)
+    return 2
+
+
 def main(argv=None) -> int:
+    """``python -m nite.pipeline.reference check|accept|selftest``: exit 0 (all pass), 1 (a
+    check failed or is missing) or 2 (bad reference data or a refused accept; one line on
+    stderr)."""
     import argparse
 
-    ap = argparse.ArgumentParser(prog="python -m nite.reference",
+    ap = argparse.ArgumentParser(prog="python -m nite.pipeline.reference",
                                  description="Compare recorded results with data/reference.")
     ap.add_argument("action", choices=("check", "accept", "selftest"))
     ap.add_argument("--results", default=None, help="results folder (default reports/results)")
     ap.add_argument("--reference", default=None, help="reference folder (default data/reference)")
+    ap.add_argument("--figures", default=None, help="figure data folder (default reports/figures)")
+    ap.add_argument("--figure-reference", default=None,
+                    help="figure reference folder (default data/reference/figures)")
+    ap.add_argument("--notebooks", default=None, help="notebooks folder (default notebooks)")
+    ap.add_argument("--quick", action="store_true",
+                    help="check/accept the quick-mode references (data/reference/quick) "
+                         "against the results of a quick build (give --results)")
     ns = ap.parse_args(argv)
+    from .figures import run_figure_checks
+
+    # a results folder's figures sit beside it (reports/results, reports/figures), and a
+    # reference folder's figure references inside it (data/reference/figures)
+    if ns.figures is None and ns.results is not None:
+        ns.figures = str(Path(ns.results).parent / "figures")
+    if ns.figure_reference is None and ns.reference is not None:
+        ns.figure_reference = str(Path(ns.reference) / "figures")
+    nbs = ns.notebooks
+
     try:
         if ns.action == "selftest":
-            lines = selftest(ns.results, ns.reference)
-            print("\n".join(lines) + f"\nselftest: the check failed on all {len(lines)} "
-                  "perturbed paper values and passed on the recorded results")
+            lines = selftest(ns.results, ns.reference, nbs, ns.figures, ns.figure_reference)
+            print("\n".join(lines) + f"\nselftest: all {len(lines)} cases were caught (hostile "
+                  "references refused, perturbed values and moved curves failed) and the "
+                  "recorded results passed")
             return 0
         if ns.action == "accept":
-            changes = accept(ns.results, ns.reference)
+            if ns.quick:
+                if not ns.results:
+                    return _error("accept --quick needs --results DIR (a quick build's results)")
+                changes = accept_quick(ns.results, ns.reference, nbs)
+            else:
+                changes = accept(ns.results, ns.reference, nbs, ns.figures,
+                                 ns.figure_reference)
             print("\n".join(changes) if changes else "accept: every regression entry already "
                   "matches the recorded results; nothing changed")
             return 0
-        rows = run_checks(ns.results, ns.reference)
+        if ns.quick:
+            rows = run_checks(ns.results, ns.reference or paths.QUICK_REFERENCE, nbs)
+            figs = []
+        else:
+            rows = run_checks(ns.results, ns.reference, nbs)
+            figs = run_figure_checks(ns.figures, ns.figure_reference, ns.results, nbs)
     except NiteError as exc:
-        print(f"check: error: {exc}")
-        return 2
-    bad = [r for r in rows if r.verdict in ("fail", "missing")]
-    na = sum(r.verdict in ("n/a", "not reproduced") for r in rows)
+        return _error(exc)
+    allrows = rows + figs
+    bad = [r for r in allrows if r.verdict in FAILING]
+    na = sum(r.verdict in ("n/a", "not reproduced") for r in allrows)
     print(format_table(rows))
-    print(f"\ncheck: {len(rows) - len(bad) - na} passed, {len(bad)} failed")
+    if figs:
+        from .figures import format_figure_table
+
+        print("\n" + format_figure_table(figs))
+    print(f"\ncheck: {len(allrows) - len(bad) - na} passed, {len(bad)} failed "
+          f"({len(rows)} number checks, {len(figs)} curve checks)")
     if na:
         print(f"({na} not counted: documented non-reproductions, or notebooks run with "
-              "non-default parameters)")
+              "non-default parameters or in another mode)")
     if bad:
-        print("\nDrifted or missing:\n" + format_table(bad))
-    return 1 if bad else 0
+        num_bad = [r for r in bad if r in rows]
+        fig_bad = [r for r in bad if r not in rows]
+        print("\nDrifted or missing:")
+        if num_bad:
+            print(format_table(num_bad))
+        if fig_bad:
+            from .figures import format_figure_table
+
+            print(format_figure_table(fig_bad))
+    return verdict_exit_code(allrows)
 
 
 if __name__ == "__main__":  # pragma: no cover

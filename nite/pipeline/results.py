@@ -1,8 +1,19 @@
-"""Recorded results: what each executed notebook writes to ``reports/results/<notebook>.json``.
+"""Recorded results: what each executed notebook writes to ``reports/results/``.
 
 Notebooks never type numbers into prose or files by hand: they call :meth:`Results.record`
-and :meth:`Results.save`, which stores the named values together with the parameters the
-notebook ran with, its runtime and the code version.
+and :meth:`Results.save`, which write
+
+* ``<notebook>.json``: the named values, the parameters the notebook ran with and the
+  figures it saved. It holds nothing that changes from run to run (no time, date or
+  commit), so a rerun of the same code writes the same bytes;
+* ``<notebook>.provenance.json``: the runtime, date, commit, dirty flag and nite version of
+  that run. :func:`load_results` attaches it as ``rec["provenance"]`` (and, for older
+  readers, as the top-level keys ``runtime_s``, ``date``, ``commit``, ``dirty``,
+  ``nite_version``).
+
+:func:`save_figure` writes each figure as PNG and SVG (byte-identical on a rerun: fixed SVG
+hash salt, no date, no software version) and the data it plots as ``<name>.json``
+(:mod:`nite.pipeline.figures`).
 """
 
 from __future__ import annotations
@@ -18,7 +29,16 @@ import numpy as np
 from ..errors import NiteError
 from . import paths
 
-__all__ = ["Results", "save_figure", "show_figure", "git_state", "load_results"]
+__all__ = ["Results", "save_figure", "show_figure", "git_state", "load_results",
+           "PROVENANCE_SUFFIX"]
+
+#: ``<notebook>.provenance.json`` beside ``<notebook>.json``
+PROVENANCE_SUFFIX = ".provenance"
+PROVENANCE_KEYS = ("runtime_s", "date", "commit", "dirty", "nite_version")
+
+#: the Results of the notebook now running (set by Results.__init__), so that save_figure
+#: can name the notebook a figure belongs to and the results can list their figures
+_current: list = []
 
 
 def git_state(root: Path = paths.ROOT) -> dict:
@@ -60,7 +80,9 @@ class Results:
         self.params = {k: _plain(v) for k, v in params.items()}
         self.dir = Path(results_dir) if results_dir else paths.RESULTS
         self.values: dict[str, dict] = {}
+        self.figures: list[str] = []
         self._t0 = time.perf_counter()
+        _current[:] = [self]
 
     @classmethod
     def for_notebook(cls, notebook: str, namespace: dict) -> Results:
@@ -84,38 +106,91 @@ class Results:
         return self.values[name]["value"]
 
     def save(self) -> Path:
-        """Write the JSON (atomically) and return its path."""
+        """Write ``<notebook>.json`` (only what the run computed: byte-identical on a rerun)
+        and ``<notebook>.provenance.json`` (runtime, date, commit), each atomically; return
+        the path of the first."""
         from .. import __version__
 
         self.dir.mkdir(parents=True, exist_ok=True)
-        out = {
-            "notebook": self.notebook, "params": self.params, "results": self.values,
-            "runtime_s": round(time.perf_counter() - self._t0, 3),
-            "nite_version": __version__, **git_state(),
-            "date": time.strftime("%Y-%m-%d %H:%M:%S"),
-        }
+        out = {"notebook": self.notebook, "params": self.params, "results": self.values,
+               "figures": self.figures}
+        prov = {"notebook": self.notebook,
+                "runtime_s": round(time.perf_counter() - self._t0, 3),
+                "nite_version": __version__, **git_state(),
+                "date": time.strftime("%Y-%m-%d %H:%M:%S")}
         path = self.dir / f"{self.notebook}.json"
-        tmp = path.with_suffix(".json.tmp")
-        tmp.write_text(json.dumps(out, indent=2))
-        tmp.replace(path)
+        _atomic_write(self.dir / f"{self.notebook}{PROVENANCE_SUFFIX}.json",
+                      json.dumps(prov, indent=2) + "\n")
+        _atomic_write(path, json.dumps(out, indent=2) + "\n")
         return path
 
 
+def _atomic_write(path: Path, text: str):
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(text, encoding="utf-8")
+    tmp.replace(path)
+
+
 def load_results(results_dir=None) -> dict[str, dict]:
-    """All recorded results, by notebook name."""
+    """All recorded results, by notebook name, each with its ``provenance`` record (``{}``
+    when the provenance file is missing) also spread at the top level for older readers."""
     d = Path(results_dir) if results_dir else paths.RESULTS
-    return {p.stem: json.loads(p.read_text()) for p in sorted(d.glob("*.json"))}
+    out = {}
+    for p in sorted(d.glob("*.json")):
+        if p.stem.endswith(PROVENANCE_SUFFIX):
+            continue
+        rec = json.loads(p.read_text())
+        prov_path = p.with_name(f"{p.stem}{PROVENANCE_SUFFIX}.json")
+        prov = json.loads(prov_path.read_text()) if prov_path.exists() else \
+            {k: rec[k] for k in PROVENANCE_KEYS if k in rec}
+        for k in PROVENANCE_KEYS:
+            rec.setdefault(k, prov.get(k))
+        rec["provenance"] = prov
+        out[p.stem] = rec
+    return out
 
 
 def save_figure(fig, name: str, figures_dir=None) -> list[Path]:
-    """Save ``fig`` as ``<figures_dir>/<name>.png`` and ``.svg`` (e.g. name = "fig03")."""
+    """Save ``fig`` as ``<figures_dir>/<name>.png``, ``.svg`` and the data it plots as
+    ``.json`` (e.g. name = "fig03"); return the three paths.
+
+    The files are byte-identical on a rerun of the same code: the SVG's hash salt is the
+    figure's name and it carries no date; neither file names the matplotlib version. Each
+    is written to a temporary name and moved into place.
+
+    Raises
+    ------
+    NiteError
+        ``name`` is not a plain file name (letters, digits, ``_``, ``-``).
+    """
+    import re
+
+    import matplotlib
+
+    from .figures import figure_data
+
+    if not isinstance(name, str) or not re.fullmatch(r"[A-Za-z0-9_-]{1,64}", name):
+        raise NiteError(f"figure name {str(name)[:80]!r} must be letters, digits, _ or - "
+                        "(e.g. fig03)")
     d = Path(figures_dir) if figures_dir else paths.FIGURES
     d.mkdir(parents=True, exist_ok=True)
+    current = _current[0] if _current else None
+    data = figure_data(fig, name, notebook=current.notebook if current else None,
+                       quick=bool(current.params.get("quick")) if current else None)
     out = []
-    for ext in ("png", "svg"):
-        p = d / f"{name}.{ext}"
-        fig.savefig(p, dpi=110 if ext == "png" else None, bbox_inches="tight")
-        out.append(p)
+    with matplotlib.rc_context({"svg.hashsalt": f"nite-{name}"}):
+        for ext, meta in (("png", {"Software": None}), ("svg", {"Date": None, "Creator": None})):
+            p = d / f"{name}.{ext}"
+            tmp = d / f".{name}.tmp.{ext}"
+            fig.savefig(tmp, format=ext, dpi=110 if ext == "png" else None,
+                        bbox_inches="tight", metadata=meta)
+            tmp.replace(p)
+            out.append(p)
+    p = d / f"{name}.json"
+    _atomic_write(p, json.dumps(data, separators=(",", ":")) + "\n")
+    out.append(p)
+    if current is not None and name not in current.figures:
+        current.figures.append(name)
     return out
 
 

@@ -1,0 +1,582 @@
+"""The data behind every figure, and its drift check (``make check``, ``make accept``).
+
+A number can stay put while the curve around it moves, and pixels are brittle across
+FreeType versions; so :func:`figure_data` reads the data a matplotlib figure plots, and
+``data/reference/figures/<name>.json`` locks each series with a tolerance that says what it
+covers:
+
+* ``curve`` — a deterministic computation (Theorem 1, h, Re H(jw), a noise-free or averaged
+  simulation): bit-identical on a rerun, so a tight tolerance (rel 1e-6 of the series' scale);
+* ``realization`` — one seeded noisy realization (tagged by :mod:`nite.plotting`): tight as
+  well; only the same random stream reproduces it, and ``make accept`` re-locks it;
+* ``ensemble`` — the mean of seeded runs, with its standard error (tagged by
+  :func:`nite.plotting.add_ensemble`);
+* ``monte_carlo`` — Monte Carlo points with 95 % error bars (:func:`nite.plotting.add_monte_carlo`
+  or any error bar: a nite error bar is a 95 % interval).
+
+The last two are compared within a band of :data:`K_STDERR` combined standard errors (ours
+and the reference's), which a change of random stream stays inside (a per-point false
+alarm below 1e-6) and a shift of the mean by a few standard errors leaves.
+
+Series longer than :data:`MAX_POINTS` are decimated (every k-th sample, the last kept) when
+the figure data is written, so the figure data and the references stay small.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import NiteError
+from ..stats import Z95
+from . import paths
+
+__all__ = ["MAX_POINTS", "K_STDERR", "SERIES_KINDS", "FigureCheck", "figure_data",
+           "tag_series", "load_figure_data", "load_figure_reference", "lock_figure",
+           "compare_figure", "run_figure_checks", "format_figure_table", "draw_overlay",
+           "accept_figures", "selftest_figures"]
+
+MAX_POINTS = 400
+K_STDERR = 5.0
+SERIES_KINDS = ("curve", "realization", "ensemble", "monte_carlo")
+TIGHT_REL = 1e-6
+TIGHT_ABS = 1e-12
+GRID_REL = 1e-9
+_SIG = 10          # significant digits written (far below every tolerance)
+
+TOLERANCES = {
+    "curve": {"abs": TIGHT_ABS, "rel": TIGHT_REL,
+              "why": "a deterministic computation, bit-identical on a rerun: rel 1e-6 of the "
+                     "series' largest |y| leaves room only for floating-point reassociation "
+                     "across library versions"},
+    "realization": {"abs": TIGHT_ABS, "rel": TIGHT_REL,
+                    "why": "one seeded realization, bit-identical on a rerun of the same random "
+                           "stream (rel 1e-6 of its largest |y|); a new stream moves it, so "
+                           "re-lock it with make accept"},
+    "ensemble": {"k_stderr": K_STDERR, "abs": TIGHT_ABS, "rel": TIGHT_REL,
+                 "why": "mean of seeded runs: within 5 combined standard errors (ours and "
+                        "the reference's), which a new random stream stays inside and a "
+                        "shift of the mean by several standard errors leaves"},
+    "monte_carlo": {"k_stderr": K_STDERR, "abs": TIGHT_ABS, "rel": TIGHT_REL,
+                    "why": "Monte Carlo points: within 5 combined standard errors (each the "
+                           "95% half-width / 1.96), which a new random stream stays inside"},
+}
+
+
+# ---- extraction -------------------------------------------------------------------------
+
+def tag_series(artist, kind: str, stderr=None):
+    """Mark a matplotlib artist as a series of ``kind`` (one of :data:`SERIES_KINDS`), with
+    the standard error of each point for ``ensemble``; :func:`figure_data` reads the tag.
+
+    Raises
+    ------
+    NiteError
+        ``kind`` is not one of :data:`SERIES_KINDS`.
+    """
+    if kind not in SERIES_KINDS:
+        raise NiteError(f"series kind {kind!r} is not one of {', '.join(SERIES_KINDS)}")
+    artist._nite_series = {"kind": kind,
+                           "stderr": None if stderr is None else np.asarray(stderr, float)}
+    return artist
+
+
+def _num(v):
+    v = float(v)
+    if not math.isfinite(v):
+        return None
+    return float(f"{v:.{_SIG}g}")
+
+
+def _floats(a) -> np.ndarray | None:
+    try:
+        a = np.ma.filled(np.ma.asarray(a, dtype=float), np.nan).ravel()
+    except (TypeError, ValueError):
+        return None
+    return a
+
+
+def _decimate(n: int):
+    if n <= MAX_POINTS:
+        return np.arange(n), None
+    k = math.ceil(n / MAX_POINTS)
+    idx = np.arange(0, n, k)
+    if idx[-1] != n - 1:
+        idx = np.append(idx, n - 1)
+    return idx, {"from": n, "every": k, "how": "every k-th sample and the last"}
+
+
+def _series(sid, label, axes_title, kind, x, y, stderr=None) -> dict | None:
+    x, y = _floats(x), _floats(y)
+    if x is None or y is None or len(x) != len(y) or len(y) == 0:
+        return None
+    idx, how = _decimate(len(y))
+    out = {"id": sid, "label": label, "axes": axes_title, "kind": kind,
+           "x": [_num(v) for v in x[idx]], "y": [_num(v) for v in y[idx]]}
+    if stderr is not None:
+        se = np.broadcast_to(np.asarray(stderr, float), y.shape)
+        out["stderr"] = [_num(v) for v in se[idx]]
+    if how:
+        out["downsampled"] = how
+    return out
+
+
+def _label(artist):
+    lab = artist.get_label()
+    return None if not lab or lab.startswith("_") else lab
+
+
+def _axes_title(ax) -> str:
+    for loc in ("center", "left", "right"):
+        t = ax.get_title(loc=loc)
+        if t:
+            return t
+    return ""
+
+
+def figure_title(fig) -> str:
+    sup = getattr(fig, "_suptitle", None)
+    if sup is not None and sup.get_text():
+        return sup.get_text()
+    for ax in fig.axes:
+        if _axes_title(ax):
+            return _axes_title(ax)
+    return ""
+
+
+def figure_data(fig, name: str = "", notebook: str | None = None, quick=None) -> dict:
+    """The data a figure plots: ``{"figure": title, "name", "notebook", "quick",
+    "series": [{"id", "label", "axes", "xlabel", "ylabel", "kind", "x", "y", ["stderr"]}]}``.
+
+    Per axes (in order): error bars (``monte_carlo``, standard error = half-width / 1.96),
+    then lines (``curve`` unless tagged by :func:`tag_series`), then scatter points. Lines
+    that belong to an error bar are not repeated; filled bands are not series (the band of
+    an ``ensemble`` is its ``stderr``). A series id is ``<axes>/<n>: <label>``.
+    """
+    from matplotlib.collections import PathCollection
+    from matplotlib.container import ErrorbarContainer
+
+    series = []
+    for ai, ax in enumerate(fig.axes):
+        title = _axes_title(ax)
+        n = 0
+        consumed = set()
+
+        def add(kind, artist, x, y, stderr=None, label=None, ai=ai, title=title, ax=ax):
+            nonlocal n
+            lab = label if label is not None else _label(artist)
+            s = _series(f"{ai}/{n}: {lab or kind}", lab, title, kind, x, y, stderr)
+            if s is not None:
+                s["xlabel"], s["ylabel"] = ax.get_xlabel(), ax.get_ylabel()
+                series.append(s)
+                n += 1
+
+        for cont in ax.containers:
+            if not isinstance(cont, ErrorbarContainer):
+                continue
+            data_line, caplines, barcols = cont.lines
+            for art in (data_line, *caplines):
+                if art is not None:
+                    consumed.add(id(art))
+            if data_line is None:
+                continue
+            x, y = data_line.get_xdata(), data_line.get_ydata()
+            half = np.zeros(len(np.atleast_1d(y)))
+            if cont.has_yerr and barcols:
+                segs = barcols[-1].get_segments()
+                if len(segs) == len(half):
+                    half = np.array([abs(s[-1][1] - s[0][1]) / 2 for s in segs])
+            add("monte_carlo", cont, x, y, half / Z95, label=cont.get_label()
+                if cont.get_label() and not cont.get_label().startswith("_") else None)
+        for line in ax.get_lines():
+            if id(line) in consumed:
+                continue
+            tag = getattr(line, "_nite_series", None) or {"kind": "curve", "stderr": None}
+            add(tag["kind"], line, line.get_xdata(), line.get_ydata(), tag["stderr"])
+        for coll in ax.collections:
+            if isinstance(coll, PathCollection) and id(coll) not in consumed:
+                off = np.asarray(coll.get_offsets(), float).reshape(-1, 2)
+                tag = getattr(coll, "_nite_series", None) or {"kind": "curve", "stderr": None}
+                add(tag["kind"], coll, off[:, 0], off[:, 1], tag["stderr"])
+    return {"figure": figure_title(fig), "name": name, "notebook": notebook, "quick": quick,
+            "series": series}
+
+
+def load_figure_data(figures_dir=None) -> dict[str, dict]:
+    """Every ``<name>.json`` figure data file in ``figures_dir`` (default reports/figures)."""
+    d = Path(figures_dir) if figures_dir else paths.FIGURES
+    out = {}
+    for p in sorted(d.glob("*.json")):
+        try:
+            data = json.loads(p.read_text())
+        except (OSError, json.JSONDecodeError):
+            continue
+        if isinstance(data, dict) and "series" in data:
+            out[p.stem] = data
+    return out
+
+
+# ---- references -------------------------------------------------------------------------
+
+def load_figure_reference(figure_reference_dir=None, notebooks_dir=None) -> dict[str, dict]:
+    """Every figure reference, validated against the schema (``$defs/figure_file``).
+
+    Raises
+    ------
+    ReferenceError
+        The folder is missing or empty, a file names no notebook, or a file fails the schema.
+    """
+    from .reference import ReferenceError, _notebook_names, read_reference_json, validate_reference
+
+    d = Path(figure_reference_dir) if figure_reference_dir else paths.FIGURE_REFERENCE
+    if not d.is_dir():
+        raise ReferenceError(f"figure reference folder {d} does not exist; fix: lock the "
+                             "figures with make accept (from a clean tree) and commit them")
+    notebooks = _notebook_names(notebooks_dir)
+    out = {}
+    for p in sorted(d.glob("*.json")):
+        data = read_reference_json(p)
+        validate_reference(data, p, "figure_file")
+        if notebooks and data["notebook"] not in notebooks:
+            raise ReferenceError(f"{p}: notebook is {data['notebook']!r}, which does not exist; "
+                                 "fix: remove the file or name the notebook that draws it")
+        out[p.stem] = data
+    if not out:
+        raise ReferenceError(f"figure reference folder {d} has no figure references; fix: "
+                             "lock them with make accept")
+    return out
+
+
+def lock_figure(data: dict, source: str = "regression: nite's own figure data, locked by "
+                                         "make accept") -> dict:
+    """A figure reference from figure data: every series with the tolerance of its kind."""
+    series = []
+    for s in data["series"]:
+        tol = dict(TOLERANCES[s["kind"]])
+        if "k_stderr" in tol and "stderr" not in s:
+            tol.pop("k_stderr")
+        ref = {k: s[k] for k in ("id", "label", "axes", "kind", "x", "y", "stderr",
+                                 "downsampled") if k in s}
+        ref["tolerance"] = tol
+        series.append(ref)
+    return {"figure": data["figure"], "name": data["name"], "notebook": data["notebook"],
+            "source": source, "series": series}
+
+
+@dataclass
+class FigureCheck:
+    """One series of one figure against its reference; the fields of
+    :class:`nite.pipeline.reference.Check` (``ours``, ``reference``, ``difference`` at the
+    worst point) plus the figure, the series and the worst point."""
+
+    notebook: str
+    name: str            # "<figure>/<series id>"
+    kind: str            # "figure:<series kind>"
+    ours: object
+    reference: str
+    tolerance: str
+    difference: float | None
+    verdict: str
+    source: str
+    note: str = ""
+    figure: str = ""
+    series: str = ""
+    worst_index: int | None = None
+    worst_x: float | None = None
+    points: int = 0
+
+
+def _arr(v):
+    return np.array([np.nan if e is None else e for e in v], dtype=float)
+
+
+def _tolerance(ref: dict, ours: dict) -> np.ndarray:
+    """The tolerance at each point: abs + rel * max|y_ref|, plus for a band series k times
+    the combined standard error sqrt(se_ours^2 + se_ref^2)."""
+    spec = ref["tolerance"]
+    ry = _arr(ref["y"])
+    scale = np.nanmax(np.abs(ry)) if np.isfinite(ry).any() else 0.0
+    tol = np.full(len(ry), spec.get("abs", 0.0) + spec.get("rel", 0.0) * scale)
+    if "k_stderr" in spec:
+        rse = np.nan_to_num(_arr(ref["stderr"]))
+        ose = np.nan_to_num(_arr(ours["stderr"])) if len(ours.get("stderr", [])) == len(ry) \
+            else rse
+        tol = tol + spec["k_stderr"] * np.sqrt(rse ** 2 + ose ** 2)
+    return tol
+
+
+def _compare_series(ref: dict, ours: dict | None):
+    """(ok, note, worst index, worst x, ours y, ref y, tolerance there, difference)."""
+    if ours is None:
+        return False, "series missing from the figure data", None, None, None, None, None, None
+    ry, oy, rx, ox = _arr(ref["y"]), _arr(ours["y"]), _arr(ref["x"]), _arr(ours["x"])
+    if len(ry) != len(oy) or len(rx) != len(ox):
+        return (False, f"{len(oy)} points, the reference has {len(ry)}", None, None, None,
+                None, None, None)
+    xscale = np.nanmax(np.abs(rx)) if np.isfinite(rx).any() else 0.0
+    xbad = ~((np.isnan(rx) & np.isnan(ox)) | (np.abs(ox - rx) <= GRID_REL * xscale + 1e-300))
+    if xbad.any():
+        i = int(np.argmax(xbad))
+        return (False, f"x grid moved: x[{i}] = {ox[i]:.6g}, reference {rx[i]:.6g}", i,
+                float(ox[i]), None, None, None, None)
+    tol = _tolerance(ref, ours)
+    both_nan = np.isnan(ry) & np.isnan(oy)
+    diff = oy - ry
+    excess = np.where(both_nan, -np.inf, np.where(np.isnan(diff), np.inf, np.abs(diff) - tol))
+    i = int(np.argmax(excess / np.where(tol > 0, tol, 1.0)))
+    ok = bool(excess[i] <= 0)
+    return (ok, "", i, float(ox[i]), float(oy[i]), float(ry[i]), float(tol[i]),
+            None if np.isnan(diff[i]) else float(diff[i]))
+
+
+def compare_figure(name: str, ref: dict, ours: dict | None, applicable: bool = True
+                   ) -> list[FigureCheck]:
+    """One :class:`FigureCheck` per reference series (and one for each series the figure
+    draws that the reference does not lock)."""
+    rows = []
+    by_id = {s["id"]: s for s in (ours or {}).get("series", [])}
+    for s in ref["series"]:
+        base = dict(notebook=ref["notebook"], name=f"{name}/{s['id']}",
+                    kind=f"figure:{s['kind']}", source=ref["source"], figure=name,
+                    series=s["id"], points=len(s["y"]))
+        tol_text = (f"{s['tolerance']['k_stderr']:g} stderr" if "k_stderr" in s["tolerance"]
+                    else f"rel {s['tolerance'].get('rel', 0):.0e}")
+        if ours is None or not applicable:
+            rows.append(FigureCheck(**base, ours=None, reference="", tolerance=tol_text,
+                                    difference=None, verdict="n/a" if ours is not None or
+                                    not applicable else "missing",
+                                    note="" if applicable else "run in quick mode or with "
+                                    "non-default parameters"))
+            continue
+        ok, note, i, wx, oy, ry, tol, diff = _compare_series(s, by_id.get(s["id"]))
+        rows.append(FigureCheck(
+            **base, ours=oy, reference="" if ry is None else f"{ry:.6g}",
+            tolerance=tol_text if tol is None else f"±{tol:.3g} ({tol_text})",
+            difference=diff, verdict="pass" if ok else ("missing" if by_id.get(s["id"]) is None
+                                                        else "fail"),
+            note=note or (f"worst point x = {wx:.6g}" if wx is not None else ""),
+            worst_index=i, worst_x=wx))
+    if ours is not None and applicable:
+        locked = {s["id"] for s in ref["series"]}
+        for sid in by_id:
+            if sid not in locked:
+                rows.append(FigureCheck(
+                    notebook=ref["notebook"], name=f"{name}/{sid}", kind="figure:new",
+                    ours=None, reference="", tolerance="", difference=None, verdict="fail",
+                    source=ref["source"], note="a series the reference does not lock: "
+                    "re-lock with make accept", figure=name, series=sid))
+    return rows
+
+
+def run_figure_checks(figures_dir=None, figure_reference_dir=None, results_dir=None,
+                      notebooks_dir=None) -> list[FigureCheck]:
+    """Every locked figure's series against the figure data of the last run.
+
+    A figure whose notebook ran in quick mode or with non-default parameters is n/a; a
+    locked figure with no figure data is missing; figure data of a full default run with no
+    reference fails (lock it with ``make accept``).
+
+    Raises
+    ------
+    ReferenceError
+        The figure references fail validation.
+    """
+    from .parameters import non_default_params
+    from .results import load_results
+
+    refs = load_figure_reference(figure_reference_dir, notebooks_dir)
+    figs = load_figure_data(figures_dir)
+    results = load_results(results_dir)
+    rows = []
+
+    def applicable(nb):
+        rec = results.get(nb)
+        if rec is None:
+            return True          # no results: the figure data decides (missing or compared)
+        return not rec["params"].get("quick") and not non_default_params(
+            nb, rec["params"], notebooks_dir)
+
+    for name, ref in refs.items():
+        rows += compare_figure(name, ref, figs.get(name), applicable(ref["notebook"]))
+    for name, data in figs.items():
+        if name not in refs and data.get("notebook") and not data.get("quick") and \
+                applicable(data["notebook"]):
+            rows.append(FigureCheck(
+                notebook=data["notebook"], name=name, kind="figure:new", ours=None,
+                reference="", tolerance="", difference=None, verdict="fail",
+                source="", note="figure data without a reference: lock it with make accept",
+                figure=name))
+    return rows
+
+
+def format_figure_table(rows: list[FigureCheck]) -> str:
+    """A plain-text table of curve checks: figure, series, points, worst x, ours, reference,
+    tolerance, verdict."""
+    head = ("figure", "series", "points", "worst x", "ours", "reference", "tolerance",
+            "verdict")
+    lines = []
+    for r in rows:
+        lines.append((r.figure, r.series[:48], str(r.points),
+                      "" if r.worst_x is None else f"{r.worst_x:.6g}",
+                      "" if r.ours is None else f"{r.ours:.6g}", r.reference,
+                      r.tolerance, r.verdict.upper() if r.verdict in ("fail", "missing")
+                      else r.verdict) + ((f"  {r.note}",) if r.verdict != "pass" and r.note
+                                         else ("",)))
+    widths = [max(len(str(x)) for x in col) for col in zip(head, *[ln[:8] for ln in lines],
+                                                              strict=True)]
+    fmt = "  ".join(f"{{:<{w}}}" for w in widths)
+    return "\n".join([fmt.format(*head), fmt.format(*("-" * w for w in widths))] +
+                     [fmt.format(*ln[:8]) + ln[8] for ln in lines])
+
+
+def draw_overlay(figure: str, figures_dir=None, figure_reference_dir=None, out_dir=None,
+                 series=None, notebooks_dir=None) -> Path:
+    """Draw the figure's data over its reference, one panel per axes that has a drifted
+    series (or every axes when none drifted): the reference dashed with its tolerance band,
+    ours solid, the worst point circled. Written to ``<figures_dir>/drift/<figure>.png``
+    (the report embeds it); returns the path.
+
+    Raises
+    ------
+    NiteError
+        The figure has no reference or no figure data.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    fdir = Path(figures_dir) if figures_dir else paths.FIGURES
+    rdir = Path(figure_reference_dir) if figure_reference_dir else paths.FIGURE_REFERENCE
+    ref = load_figure_reference(rdir, notebooks_dir).get(figure)
+    ours = load_figure_data(fdir).get(figure)
+    if ref is None or ours is None:
+        raise NiteError(f"no reference or no figure data for {figure!r}; run make report")
+    rows = compare_figure(figure, ref, ours)
+    bad = {r.series for r in rows if r.verdict != "pass"} if series is None else set(series)
+    chosen = [s for s in ref["series"] if s["id"] in bad] or ref["series"]
+    axes_ids = sorted({int(s["id"].split("/")[0]) for s in chosen})
+    by_id = {s["id"]: s for s in ours["series"]}
+    fig, axs = plt.subplots(len(axes_ids), 1, figsize=(8, 2.8 * len(axes_ids)), squeeze=False)
+    for ax, ai in zip(axs[:, 0], axes_ids, strict=True):
+        for k, s in enumerate([s for s in chosen if int(s["id"].split("/")[0]) == ai]):
+            c = f"C{k % 10}"
+            rx, ry = _arr(s["x"]), _arr(s["y"])
+            row = next(r for r in rows if r.series == s["id"])
+            ax.plot(rx, ry, "--", color=c, lw=1, label=f"reference: {s['id']}")
+            tol = row.tolerance
+            o = by_id.get(s["id"])
+            if o is not None and len(o["y"]) == len(s["y"]):
+                ax.plot(_arr(o["x"]), _arr(o["y"]), "-", color=c, lw=0.8, alpha=0.8,
+                        label=f"ours ({row.verdict})")
+            if row.worst_index is not None and row.ours is not None:
+                ax.plot([row.worst_x], [row.ours], "o", mfc="none", mec="r", ms=9,
+                        label=f"worst: {row.ours:.4g} vs {row.reference} ({tol})")
+        title = next((s.get("axes", "") for s in chosen if s["id"].startswith(f"{ai}/")), "")
+        ax.set_title(f"{figure}, axes {ai}: {title}", fontsize=9, loc="left")
+        ax.legend(fontsize=7, loc="best")
+    fig.suptitle(f"{ref['figure']} — ours against the locked reference", fontsize=10)
+    fig.tight_layout()
+    out = Path(out_dir) if out_dir else fdir / "drift"
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / f"{figure}.png"
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=90, metadata={"Software": None})
+    plt.close(fig)
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_bytes(buf.getvalue())
+    tmp.replace(path)
+    return path
+
+
+def accept_figures(figures_dir=None, figure_reference_dir=None, results_dir=None,
+                   notebooks_dir=None, state=None) -> list[str]:
+    """Re-lock every figure of a full default run; return one line per figure that moved
+    (the series, its worst point and by how many tolerances) or is new."""
+    import time
+
+    from .parameters import non_default_params
+    from .reference import _write_json, validate_reference
+    from .results import load_results
+
+    d = Path(figure_reference_dir) if figure_reference_dir else paths.FIGURE_REFERENCE
+    figs = load_figure_data(figures_dir)
+    results = load_results(results_dir)
+    d.mkdir(parents=True, exist_ok=True)
+    changes = []
+    for name, data in figs.items():
+        nb = data.get("notebook")
+        rec = results.get(nb) if nb else None
+        if not nb or data.get("quick") or rec is None or rec["params"].get("quick") or \
+                non_default_params(nb, rec["params"], notebooks_dir):
+            continue
+        new = lock_figure(data)
+        p = d / f"{name}.json"
+        old = json.loads(p.read_text()) if p.exists() else None
+        if old is not None:
+            rows = compare_figure(name, old, data)
+            moved = [r for r in rows if r.verdict != "pass"]
+            if not moved:
+                continue
+            for r in moved:
+                where = f" at x = {r.worst_x:.6g}: {r.ours:.6g} (was {r.reference}, " \
+                        f"{r.tolerance})" if r.ours is not None else f" ({r.note})"
+                changes.append(f"figure {name}, {r.series}: moved{where}")
+        else:
+            changes.append(f"figure {name}: new, {len(new['series'])} series locked")
+        if state:
+            new["locked"] = {"date": time.strftime("%Y-%m-%d"), "commit": state["commit"],
+                             "dirty": state["dirty"]}
+        validate_reference(json.loads(json.dumps(new)), p, "figure_file")
+        _write_json(p, new)
+    return changes
+
+
+def selftest_figures(figures_dir=None, figure_reference_dir=None, results_dir=None,
+                     notebooks_dir=None) -> list[str]:
+    """Move one curve of every locked figure (in a temporary copy of the figure data: its
+    first compared series shifted by 10 tolerances at one point) and require the curve check
+    to fail; require the untouched data to pass. Returns one line per figure."""
+    import shutil
+    import tempfile
+
+    src = Path(figures_dir) if figures_dir else paths.FIGURES
+    base = run_figure_checks(src, figure_reference_dir, results_dir, notebooks_dir)
+    bad = [r for r in base if r.verdict in ("fail", "missing")]
+    if bad:
+        raise NiteError(f"selftest needs passing figure data first ({bad[0].name} is "
+                        f"{bad[0].verdict}): run make report and make check")
+    compared = {}
+    for r in base:
+        if r.verdict == "pass" and r.figure not in compared and r.worst_index is not None:
+            compared[r.figure] = r
+    if not compared:
+        raise NiteError("selftest: no curve was compared (all n/a): run the full make report")
+    lines = []
+    for fig, r in compared.items():
+        with tempfile.TemporaryDirectory() as tmp:
+            shutil.copytree(src, tmp, dirs_exist_ok=True)
+            p = Path(tmp) / f"{fig}.json"
+            data = json.loads(p.read_text())
+            s = next(s for s in data["series"] if s["id"] == r.series)
+            i = len(s["y"]) // 2
+            while s["y"][i] is None and i + 1 < len(s["y"]):
+                i += 1
+            ref = load_figure_reference(figure_reference_dir, notebooks_dir)[fig]
+            tol = float(_tolerance(next(x for x in ref["series"] if x["id"] == r.series),
+                                   s)[i])
+            s["y"][i] = s["y"][i] + 10 * max(tol, 1e-9)
+            p.write_text(json.dumps(data))
+            rows = run_figure_checks(tmp, figure_reference_dir, results_dir, notebooks_dir)
+            hit = [x for x in rows if x.figure == fig and x.series == r.series]
+            if not hit or hit[0].verdict != "fail" or hit[0].worst_index != i:
+                raise NiteError(f"selftest: moving {fig}, {r.series} at point {i} did not "
+                                "fail the curve check")
+            lines.append(f"figure {fig}, {r.series}: point {i} moved by 10 tolerances -> "
+                         "fail (as it must)")
+    return lines

@@ -1,0 +1,67 @@
+import json
+
+import matplotlib
+import numpy as np
+import pytest
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+
+from nite.errors import NiteError  # noqa: E402
+from nite.pipeline.results import Results, load_results, save_figure  # noqa: E402
+
+
+def _figure():
+    fig, ax = plt.subplots()
+    x = np.linspace(0, 1, 50)
+    ax.plot(x, np.sin(x), label="sin")
+    ax.errorbar([0.2, 0.5], [0.1, 0.3], yerr=[0.01, 0.02], fmt="o", label="mc")
+    ax.set_title("A figure")
+    return fig
+
+
+def test_saving_the_same_figure_twice_writes_the_same_bytes(tmp_path):
+    fig = _figure()
+    first = {p.name: p.read_bytes() for p in save_figure(fig, "f1", tmp_path / "a")}
+    second = {p.name: p.read_bytes() for p in save_figure(fig, "f1", tmp_path / "b")}
+    assert sorted(first) == ["f1.json", "f1.png", "f1.svg"]
+    assert first == second                               # PNG, SVG and data, byte for byte
+    svg = first["f1.svg"].decode()
+    assert "<dc:date>" not in svg and "Matplotlib v" not in svg
+    assert b"Software" not in first["f1.png"]
+    assert not list((tmp_path / "a").glob(".*"))          # no temporary files left
+
+
+def test_a_second_figure_with_the_same_content_differs_only_by_its_salt(tmp_path):
+    plt.close("all")
+    a = save_figure(_figure(), "one", tmp_path)[1].read_bytes()
+    b = save_figure(_figure(), "one", tmp_path / "again")[1].read_bytes()
+    assert a == b                                         # a fresh figure, same bytes
+
+
+@pytest.mark.parametrize("name", ["../x", "a/b", "", "x" * 65, "f;rm"])
+def test_figure_names_are_plain_file_names(tmp_path, name):
+    with pytest.raises(NiteError, match="letters, digits"):
+        save_figure(_figure(), name, tmp_path)
+
+
+def test_results_carry_no_wall_clock_and_provenance_is_beside_them(tmp_path):
+    r = Results("00_demo", params={"sigma": np.float64(0.04), "ds": np.arange(2)},
+                results_dir=tmp_path)
+    r.record("e", np.float64(-0.45), "an error")
+    r.record("inf", float("inf"))
+    save_figure(_figure(), "demo_fig", tmp_path / "figs")
+    first = r.save().read_bytes()
+    rec = json.loads(first)
+    assert set(rec) == {"notebook", "params", "results", "figures"}
+    assert rec["params"] == {"sigma": 0.04, "ds": [0, 1]} and rec["figures"] == ["demo_fig"]
+    assert rec["results"]["inf"]["value"] == "inf"
+    assert r.save().read_bytes() == first                 # a rerun: the same bytes
+    prov = json.loads((tmp_path / "00_demo.provenance.json").read_text())
+    assert prov["runtime_s"] >= 0 and "date" in prov and "commit" in prov
+    loaded = load_results(tmp_path)
+    assert list(loaded) == ["00_demo"]                    # the provenance is no notebook
+    assert loaded["00_demo"]["provenance"] == prov
+    assert loaded["00_demo"]["runtime_s"] == prov["runtime_s"]   # older readers
+    fig = json.loads((tmp_path / "figs" / "demo_fig.json").read_text())
+    assert fig["notebook"] == "00_demo"
