@@ -1,20 +1,58 @@
+"""nite.pipeline.build: the kernel, staged outputs, promotion, the lock, debris, timings."""
+
 import json
+import os
+import subprocess
 import sys
+import time
 
 import pytest
 
-from nite.pipeline.build import KERNEL_NAME, ensure_kernel, execute, parse_params
 from nite.errors import NiteError
+from nite.pipeline import build, paths
+from nite.pipeline.build import (KERNEL_NAME, build_lock, clean_debris, ensure_kernel, execute,
+                                 parse_params)
+
+
+def notebook(cells: list[str], params: str = "x = 1") -> dict:
+    """A notebook: a parameters cell, then ``cells`` (code)."""
+    def cell(src, i, tags=()):
+        return {"cell_type": "code", "metadata": {"tags": list(tags)}, "source": src,
+                "outputs": [], "execution_count": None, "id": f"c{i}"}
+    return {"cells": [cell(params, 0, ["parameters"])] + [cell(s, i + 1)
+                                                         for i, s in enumerate(cells)],
+            "metadata": {"kernelspec": {"name": "python3", "display_name": "p",
+                                        "language": "python"}},
+            "nbformat": 4, "nbformat_minor": 5}
+
+
+PARAMS = "x = 1\nquick = False\nresults_dir = None\nfigures_dir = None"
+SAVE = ("import pathlib\nd = pathlib.Path(figures_dir); d.mkdir(parents=True, exist_ok=True)\n"
+        "(d / 'figA.svg').write_text(f'new {x}')\n"
+        "r = pathlib.Path(results_dir); r.mkdir(parents=True, exist_ok=True)\n"
+        "(r / '99_nb.json').write_text(f'{{\"x\": {x}}}')")
+
+
+@pytest.fixture
+def folders(tmp_path):
+    nbs = tmp_path / "nbs"
+    nbs.mkdir()
+    out = {"out_dir": tmp_path / "out" / "executed", "results_dir": tmp_path / "out" / "results",
+           "figures_dir": tmp_path / "out" / "figures", "notebooks_dir": nbs}
+    for k in ("out_dir", "results_dir", "figures_dir"):
+        out[k].mkdir(parents=True)
+    (out["figures_dir"] / "figA.svg").write_text("last good")
+    (out["results_dir"] / "99_nb.json").write_text("last good")
+    return out
 
 
 def test_parameters_are_parsed_and_checked():
+    # the parser lives in nite.pipeline.parameters (tests/test_parameters.py); the build
+    # re-exports the same function
+    from nite.pipeline import parameters
+
+    assert parse_params is parameters.parse_params
     assert parse_params("03_theorem", "sigma=0.06 d=0.5") == {"sigma": 0.06, "d": 0.5}
-    with pytest.raises(NiteError, match="no parameter 'sigmaa'; valid parameters: .*sigma"):
-        parse_params("03_theorem", "sigmaa=0.06")
-    with pytest.raises(NiteError, match="is a number"):
-        parse_params("03_theorem", "sigma=big")
-    with pytest.raises(NiteError, match="NAME=VALUE"):
-        parse_params("03_theorem", "sigma")
 
 
 def test_kernel_is_this_interpreter(tmp_path, monkeypatch):
@@ -22,30 +60,130 @@ def test_kernel_is_this_interpreter(tmp_path, monkeypatch):
     name = ensure_kernel(tmp_path)
     spec = json.loads((tmp_path / "kernels" / KERNEL_NAME / "kernel.json").read_text())
     assert name == KERNEL_NAME and spec["argv"][0] == sys.executable
-    import os
-
     assert os.environ["JUPYTER_PATH"].split(os.pathsep)[0] == str(tmp_path)
 
 
-def test_a_failing_notebook_names_its_cell(tmp_path):
-    nbs = tmp_path / "nbs"
-    nbs.mkdir()
-    nb = {"cells": [
-        {"cell_type": "code", "metadata": {"tags": ["parameters"]}, "source": "x = 1",
-         "outputs": [], "execution_count": None, "id": "a"},
-        {"cell_type": "code", "metadata": {}, "source": "raise ValueError('boom')",
-         "outputs": [], "execution_count": None, "id": "b"}],
-        "metadata": {"kernelspec": {"name": "python3", "display_name": "p", "language": "python"}},
-        "nbformat": 4, "nbformat_minor": 5}
-    (nbs / "99_broken.ipynb").write_text(json.dumps(nb))
-    good = tmp_path / "out" / "99_broken.ipynb"
-    good.parent.mkdir()
+def test_a_notebook_that_fails_after_saving_leaves_the_outputs_as_they_were(folders):
+    (folders["notebooks_dir"] / "99_nb.ipynb").write_text(json.dumps(
+        notebook([SAVE, "raise ValueError('boom')"], PARAMS)))
+    good = folders["out_dir"] / "99_nb.ipynb"
     good.write_text("last good")
-    with pytest.raises(NiteError, match=r"99_broken failed in cell \d+ .*ValueError: boom"):
-        execute("99_broken", out_dir=tmp_path / "out", notebooks_dir=nbs)
-    assert good.read_text() == "last good"           # the last good output is untouched
+    with pytest.raises(NiteError, match=r"99_nb failed in cell \d+ .*ValueError: boom"):
+        execute("99_nb", {"x": 2}, **folders)
+    assert good.read_text() == "last good"
+    assert (folders["figures_dir"] / "figA.svg").read_text() == "last good"
+    assert (folders["results_dir"] / "99_nb.json").read_text() == "last good"
+    failed = folders["out_dir"].parent / "failed" / "99_nb"
+    assert (failed / "figures" / "figA.svg").read_text() == "new 2"      # kept to debug
+    assert not (folders["out_dir"] / ".staging" / "99_nb").exists()
+
+
+def test_a_notebook_that_succeeds_is_promoted_with_its_time_split(folders):
+    import nbformat
+
+    (folders["notebooks_dir"] / "99_nb.ipynb").write_text(json.dumps(
+        notebook([SAVE, "import time; time.sleep(0.3)"], PARAMS)))
+    out = execute("99_nb", {"x": 3}, **folders)
+    assert (folders["figures_dir"] / "figA.svg").read_text() == "new 3"
+    assert json.loads((folders["results_dir"] / "99_nb.json").read_text()) == {"x": 3}
+    ph = nbformat.read(out, as_version=4).metadata["nite"]["phases"]
+    assert set(ph) >= {"startup", "kernel", "imports", "cells", "shutdown", "total"}
+    assert all(ph[k] >= 0 for k in ("kernel", "imports", "cells", "shutdown"))
+    assert ph["cells"] >= 0.3                          # the sleeping cell
+    assert ph["top_cells"][0]["first_line"].startswith("import time")
+    parts = sum(ph[k] for k in ("startup", "kernel", "imports", "cells", "shutdown"))
+    assert parts == pytest.approx(ph["total"], abs=0.5)
+    assert not (folders["out_dir"] / ".staging").exists() or \
+        not any((folders["out_dir"] / ".staging").iterdir())
+
+
+def test_build_parameters_and_bad_values_are_refused_before_running(folders):
+    (folders["notebooks_dir"] / "99_nb.ipynb").write_text(json.dumps(notebook([SAVE], PARAMS)))
+    with pytest.raises(NiteError, match="results_dir is set by the build"):
+        execute("99_nb", {"results_dir": "../data/reference"}, **folders)
+    with pytest.raises(NiteError, match="x must be a whole number, got True"):
+        execute("99_nb", {"x": True}, **folders)
 
 
 def test_unknown_notebook():
     with pytest.raises(NiteError, match="no notebook '99_nope'; valid: 01_motivation"):
         execute("99_nope")
+    with pytest.raises(NiteError, match="not a notebook name"):
+        execute("../../etc/passwd")
+
+
+@pytest.fixture
+def layout(tmp_path, monkeypatch):
+    """paths pointed at a temporary checkout."""
+    root = tmp_path / "root"
+    names = {"ROOT": root, "BUILD": root / "build", "STAGING": root / "build" / "staging",
+             "EXECUTED": root / "build" / "executed", "PARAMS": root / "build" / "params",
+             "FAILED": root / "build" / "failed", "LOCK": root / "build" / "build.lock",
+             "REPORTS": root / "reports", "FIGURES": root / "reports" / "figures",
+             "RESULTS": root / "reports" / "results"}
+    for k, v in names.items():
+        monkeypatch.setattr(paths, k, v)
+    for k in ("EXECUTED", "PARAMS", "FIGURES", "RESULTS"):
+        names[k].mkdir(parents=True)
+    return names
+
+
+def test_a_promotion_cut_short_is_finished_by_the_next_run(layout):
+    stage = layout["STAGING"] / "99_nb"
+    (stage / "figures").mkdir(parents=True)
+    (stage / "results").mkdir()
+    for n in ("f1.svg", "f2.svg"):
+        (stage / "figures" / n).write_text("new")
+    (stage / "results" / "99_nb.json").write_text("new")
+    (stage / "99_nb.ipynb").write_text("new")
+    (layout["FIGURES"] / "f2.svg").write_text("old")
+    plan = build._staged_plan(stage, layout["EXECUTED"] / "99_nb.ipynb", layout["RESULTS"],
+                              layout["FIGURES"])
+    assert plan[-1][1].name == "99_nb.ipynb"           # make's target moves last
+    build._write_atomic(stage / build.PROMOTE_PLAN,
+                        json.dumps([[str(s), str(d)] for s, d in plan]))
+    os.replace(plan[0][0], plan[0][1])                 # ... and the build dies here
+    said = clean_debris(say=lambda m: None)
+    assert said == ["finished promoting 99_nb (3 files)"]
+    assert (layout["FIGURES"] / "f2.svg").read_text() == "new"
+    assert (layout["EXECUTED"] / "99_nb.ipynb").read_text() == "new"
+    assert not stage.exists()
+
+
+def test_debris_of_an_interrupted_build_is_removed_and_reported(layout):
+    unfinished = layout["STAGING"] / "99_nb" / "figures"
+    unfinished.mkdir(parents=True)
+    (unfinished / "half.svg").write_text("half")
+    junk = [layout["EXECUTED"] / ".99_nb.running.ipynb", layout["REPORTS"] / ".report.pdf.tmp.pdf",
+            layout["RESULTS"] / "99_nb.json.tmp"]
+    for j in junk:
+        j.write_text("junk")
+    keep = layout["FIGURES"] / "figA.svg"
+    keep.write_text("good")
+    messages = []
+    done = clean_debris(say=messages.append)
+    assert len(done) == 4 and len(messages) == 1 and "interrupted build" in messages[0]
+    assert not any(j.exists() for j in junk) and not (layout["STAGING"] / "99_nb").exists()
+    assert keep.read_text() == "good"
+    assert clean_debris(say=messages.append) == [] and len(messages) == 1
+
+
+def test_a_second_build_waits_for_the_lock(layout):
+    code = ("import sys; from pathlib import Path; from nite.pipeline import build\n"
+            "with build.build_lock(Path(sys.argv[1]), wait=sys.argv[2] == 'wait'):\n"
+            "    print('got it', flush=True)\n")
+    lock = str(layout["LOCK"])
+    with build_lock(layout["LOCK"]):
+        refused = subprocess.run([sys.executable, "-c", code, lock, "nowait"],
+                                 capture_output=True, text=True, timeout=60)
+        assert refused.returncode == 1
+        assert f"another build (pid {os.getpid()}) is running" in refused.stderr
+        waiter = subprocess.Popen([sys.executable, "-c", code, lock, "wait"],
+                                  stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        line = waiter.stderr.readline()
+        assert line.strip() == f"build: waiting for another build (pid {os.getpid()}) to finish"
+        time.sleep(0.2)
+        assert waiter.poll() is None                     # still waiting
+    out, _ = waiter.communicate(timeout=60)
+    assert waiter.returncode == 0 and out.strip() == "got it"
+    assert layout["LOCK"].read_text() == str(waiter.pid)

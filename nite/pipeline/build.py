@@ -498,6 +498,21 @@ def _run_make(target: str, jobs: int, make_vars: list[str]) -> int:
     return rc
 
 
+def _restore_params(before: dict) -> None:
+    """After a failed build, put back the parameters of every notebook that did not run to
+    the end (its executed notebook is older than its parameters), so the next build does
+    not re-execute a notebook whose last good outputs are still in place."""
+    for name, (body, mtime) in before.items():
+        pf = paths.PARAMS / f"{name}.json"
+        done = paths.EXECUTED / f"{name}.ipynb"
+        if pf.exists() and pf.read_bytes() != body and (
+                not done.exists() or done.stat().st_mtime_ns < pf.stat().st_mtime_ns):
+            tmp = pf.with_name(f".{pf.name}.{os.getpid()}.tmp")
+            tmp.write_bytes(body)
+            os.utime(tmp, ns=(mtime, mtime))
+            tmp.replace(pf)
+
+
 def _drive(cmd: str, jobs: int, make_vars: list[str]) -> int:
     names = paths.notebook_names()
     section = None
@@ -509,9 +524,15 @@ def _drive(cmd: str, jobs: int, make_vars: list[str]) -> int:
         params = parse_params(section, os.environ.get("NITE_PARAMS", ""))
     with build_lock():
         clean_debris(say=lambda m: print(m, file=sys.stderr))
+        before = {}
         for name in names:                  # everything else runs with its defaults
+            pf = paths.PARAMS / f"{name}.json"
+            if pf.exists():
+                before[name] = (pf.read_bytes(), pf.stat().st_mtime_ns)
             write_params(name, params if name == section else {})
         rc = _run_make("reports/report.html", jobs, make_vars)
+        if rc != 0:
+            _restore_params(before)
     if rc == 0 and section:
         shown = " ".join(f"{k}={v!r}" for k, v in params.items()) or "its defaults"
         print(f"section {section} ran with: {shown[:300]} (its checks show n/a; plain "

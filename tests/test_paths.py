@@ -1,0 +1,48 @@
+"""nite.pipeline.paths: names never build paths outside the project, outputs stay inside."""
+
+import pytest
+
+from nite.errors import NiteError
+from nite.pipeline import paths
+
+
+def test_the_layout():
+    assert paths.NOTEBOOKS.parent == paths.ROOT and (paths.NOTEBOOKS / "03_theorem.ipynb").exists()
+    assert paths.STAGING.parent == paths.BUILD and paths.LOCK.parent == paths.BUILD
+    assert "03_theorem" in paths.notebook_names()
+    assert paths.staging_dir("03_theorem") == paths.STAGING / "03_theorem"
+
+
+@pytest.mark.parametrize("name", ["../x", "03_theorem/../../x", "/etc/passwd", ".hidden",
+                                  "03_theorem.ipynb", "", "0" * 65, "03 theorem", None])
+def test_a_name_is_never_a_path(name):
+    with pytest.raises(NiteError, match="not a notebook name"):
+        paths.notebook_path(name)
+
+
+def test_check_notebook_lists_the_valid_names():
+    assert paths.check_notebook("03_theorem") == "03_theorem"
+    with pytest.raises(NiteError, match="no notebook '03_theorem; rm'; valid: 01_motivation"):
+        paths.check_notebook("03_theorem; rm")
+
+
+def test_outputs_stay_inside_reports_and_build(monkeypatch):
+    monkeypatch.delenv("NITE_EXTRA_OUTPUT", raising=False)
+    assert paths.output_dir(paths.FIGURES) == paths.FIGURES.resolve()
+    assert paths.output_dir(paths.BUILD / "x") == (paths.BUILD / "x").resolve()
+    for bad in (paths.REFERENCE, paths.REPORTS / ".." / "data" / "reference", "/tmp",
+                paths.ROOT):
+        with pytest.raises(NiteError, match="outside reports/ and build/"):
+            paths.output_dir(bad)
+
+
+def test_root_override(monkeypatch, tmp_path):
+    import importlib
+
+    monkeypatch.setenv("NITE_ROOT", str(tmp_path))
+    try:
+        fresh = importlib.reload(paths)
+        assert fresh.ROOT == tmp_path.resolve() and fresh.REPORTS == tmp_path.resolve() / "reports"
+    finally:
+        monkeypatch.delenv("NITE_ROOT")
+        importlib.reload(paths)
