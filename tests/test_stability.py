@@ -1,8 +1,20 @@
 import numpy as np
+import pytest
 
 from nite import paper
 from nite.loop import DOBLoop
 from nite.stability import assumption1, lmi_matrix
+
+W_GRID = np.concatenate([np.logspace(-6, 4, 200001)])
+
+
+def re_H(loop, w):
+    """Re H(jw) of Eq. (6) straight from the blocks' polynomials (numpy, no state space):
+    H = L / (1 + L), L = (C + W) P - Q. Independent of python-control and of the solver."""
+    b = loop.blocks
+    s = 1j * w
+    L = (b["C"](s) + loop.W_rational(s)) * b["P"](s) - b["Q"](s)
+    return np.real(L / (1 + L))
 
 
 def test_eq3_satisfies_assumption1_marginally(loop3):
@@ -13,8 +25,10 @@ def test_eq3_satisfies_assumption1_marginally(loop3):
     res = assumption1(loop3)
     assert res.feasible and res.verdict == "marginal"
     assert abs(res.margin) < 1e-7
-    assert res.fdi_max == np.float64(res.fdi_max) and abs(res.fdi_max - 1) < 1e-9
-    assert res.fdi_at == 0.0
+    assert abs(res.fdi_max - 1) < 1e-9 and res.fdi_at == 0.0
+    # independently: Re H(jw) < 1 at every w > 0 and tends to 1 as w -> 0 (H(0) = 1)
+    re = re_H(loop3, W_GRID)
+    assert np.all(re < 1) and re[0] > 1 - 1e-6
     # independent check of the certificate (in the balanced coordinates the solver used)
     assert res.min_eig_M > 0 and res.N > 0 and res.max_eig < 1e-7
 
@@ -24,13 +38,18 @@ def test_eq17_is_infeasible(loop17):
     res = assumption1(loop17)
     assert not res.feasible and res.verdict == "infeasible"
     assert res.fdi_max > 1.05       # Re H(jw) = 1.059 at about 2.1 rad/s
+    re = re_H(loop17, W_GRID)
+    # the solver-side grid is coarser: it finds the peak to 1e-4 of the dense one
+    assert abs(res.fdi_max - re.max()) < 1e-4 * re.max()
+    assert abs(res.fdi_at - W_GRID[np.argmax(re)]) < 0.01 * W_GRID[np.argmax(re)]
 
 
 def test_stable_plant_is_strictly_feasible_and_certificate_checks():
     loop = DOBLoop("2/((s+1)*(s+3))", "1/((s+1)*(s+4))", "4", "1/(0.1*s+1)**2", -1, 1)
     res = assumption1(loop)
     assert res.verdict == "strict" and res.margin > 1e-5
-    assert res.fdi_max < 0.82       # Re H(jw) <= H(0) = 0.8125
+    assert res.fdi_max == pytest.approx(0.8125, abs=1e-9)   # H(0) = L0/(1+L0), L0 = 13/3
+    assert np.all(re_H(loop, W_GRID) <= 0.8125 + 1e-12)
     # the certificate checks in loop.H's own coordinates, independently of the solver
     H = loop.H
     A, B, C, D = (np.asarray(m, float) for m in (H.A, H.B, H.C, H.D))
@@ -42,3 +61,4 @@ def test_guideline1_loop_fails_assumption1():
     """Not in the paper: Eq. (3) with C = (4s+1)/s violates Eq. (7) (Re H = 1.057 > 1)."""
     res = assumption1(paper.eq3_pi())
     assert res.verdict == "infeasible" and res.fdi_max > 1.05
+    assert abs(res.fdi_max - re_H(paper.eq3_pi(), W_GRID).max()) < 1e-4
