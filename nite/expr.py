@@ -29,7 +29,7 @@ __all__ = ["Rational", "parse_rational", "as_rational", "parse_tf", "as_tf",
            "MAX_LENGTH", "MAX_NODES", "MAX_LITERAL", "MAX_POWER", "MAX_DEGREE"]
 
 MAX_LENGTH = 2000     # characters of source
-MAX_NODES = 1000      # syntax-tree nodes
+MAX_NODES = 1000      # numbers, s and operations in the syntax tree
 MAX_LITERAL = 40      # characters of one numeric literal
 MAX_POWER = 32        # largest whole exponent
 MAX_DEGREE = 64       # degree of numerator or denominator after expansion
@@ -279,7 +279,7 @@ _ALLOWED = (ast.Expression, ast.Constant, ast.Name, ast.UnaryOp, ast.BinOp, ast.
 def _check_tree(tree: ast.AST, expr: str):
     nodes = 0
     for node in ast.walk(tree):          # breadth-first and iterative
-        nodes += 1
+        nodes += isinstance(node, ast.expr)      # numbers, s and operations
         if nodes > MAX_NODES:
             raise ExpressionError(f"the expression has more than {MAX_NODES} terms and "
                                   "operators: simplify or factor it")

@@ -1,6 +1,7 @@
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -50,7 +51,7 @@ def test_simulate_json_is_the_contract(capsys):
     (["--limits", "1", "-1"], "alpha < beta"),
     (["--sigma", "-0.1"], "--sigma must be finite and >= 0"),
     (["--sigma", "nan"], "--sigma must be finite"),
-    (["--d", "1.5"], "Assumption 2"),
+    (["--d", "1.5"], "Assumption 2 (Eq. 9) fails at --r 1 --d 1.5"),
     (["--filter", "2/(0.1*s+1)**2"], "unit dc gain"),
     (["--filter", "1/(0.1*s+1)"], "relative degree >= 2"),
     (["--plant", "2/(s*(s+3)"], "cannot parse"),
@@ -70,11 +71,124 @@ def test_bad_input_is_exit_2_and_one_line(capsys, args, fragment):
     assert "Traceback" not in err
 
 
+NITE = Path(sys.executable).with_name("nite")      # the installed console script
+
+
 def test_console_script_runs():
-    proc = subprocess.run([sys.executable, "-m", "nite.cli", "analyze", *LOOP, "--json"],
-                          capture_output=True, text=True, timeout=120)
+    """The real entry point (.venv/bin/nite), on the paper's point: NITE = -0.4506 at
+    d = 0.4, sigma_n = 0.04 (p. 3931)."""
+    proc = subprocess.run([str(NITE), "analyze", *LOOP, "--d", "0.4", "--sigma", "0.04",
+                           "--json"], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
-    assert json.loads(proc.stdout)["e_ss"] == pytest.approx(0.0, abs=1e-12)
+    data = json.loads(proc.stdout)
+    assert data["e_ss"] == pytest.approx(-0.4506, abs=5e-5)
+    assert data["locally_stable"] is True and data["slowest_pole"]["re"] < -0.3
+
+
+def _set(argv, flag, *values):
+    argv = list(argv)
+    if flag in argv:
+        j = argv.index(flag)
+        argv[j + 1:j + 1 + len(values)] = values
+    else:
+        argv += [flag, *values]
+    return argv
+
+
+# (what to change, a fragment of the one-line message): each run through the real script
+HOSTILE = [
+    (("--plant", "(s-s)/(s+1)"), "identically zero"),
+    (("--plant", "1e-400/(s+1)"), "underflows to 0"),
+    (("--controller", "1" * 500), "a number of 500 characters"),
+    (("--controller", "+".join(["s"] * 30000)), "characters (limit 2000)"),
+    (("--controller", "*".join(["s"] * 600)), "more than 1000 terms"),
+    (("--filter", "1/((0.1*s+1)**32)**32"), "above the limit 64"),
+    (("--filter", "(" * 300 + "s" + ")" * 300), "too many nested parentheses"),
+    (("--controller", "__import__('os').system('true')"), "not allowed"),
+    (("--limits", "nan", "1"), "expected a finite number"),
+    (("--limits", "x", "1"), "expected a number"),
+    (("--r", "inf"), "expected a finite number"),
+    (("--d", "1.5"), "choose --d between -1 and 1"),
+    (("--d", "nan"), "--d must be a finite number"),
+    (("--sigma", "-1"), "--sigma must be finite and >= 0"),
+    (("--noise", "laplace"), "invalid choice"),
+    (("--bogus", "1"), "unrecognized arguments"),
+    (("--nominal", "0*s"), "identically zero"),
+    (("--filter", "2/(0.1*s+1)**2"), "unit dc gain"),
+]
+
+
+@pytest.mark.parametrize("change, fragment", HOSTILE, ids=[f"{c[0]}={c[1][:20]}" for c, _ in
+                                                            HOSTILE])
+def test_hostile_input_through_the_console_script(change, fragment):
+    argv = _set(["analyze", *LOOP], *change)
+    proc = subprocess.run([str(NITE), *argv], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and proc.stdout == ""
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in proc.stderr, proc.stderr[:500]
+    assert fragment in lines[0]
+    assert len(lines[0]) < 500 and "strict=False" not in lines[0]
+
+
+def test_help_and_usage_errors_load_no_numerics():
+    code = ("import sys; from nite.cli import main\n"
+            "try:\n    main(['analyze'])\nexcept SystemExit as e:\n    assert e.code == 2\n"
+            "bad = [m for m in ('numpy', 'scipy', 'control', 'numba') if m in sys.modules]\n"
+            "print(','.join(bad))")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=60)
+    assert proc.stdout.strip() == "" and len(proc.stderr.strip().splitlines()) == 1
+
+
+def test_analyze_loads_neither_python_control_nor_numba():
+    code = ("import sys, io, contextlib; from nite.cli import main\n"
+            f"with contextlib.redirect_stdout(io.StringIO()): main({['analyze', *LOOP, '--d', '0.4', '--sigma', '0.04']!r})\n"
+            "print(','.join(m for m in ('control', 'numba', 'cvxpy') if m in sys.modules))")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip() == ""
+
+
+def test_a_warning_is_printed_once(capsys):
+    code, out, err = run(capsys, "analyze", *_set(LOOP, "--plant", "2/(s*(s+3)*(s+5))"),
+                         "--filter", "1/(0.1*s+1)**3")
+    assert code == 0
+    assert err.count("warning: Pn has relative degree") == 1
+
+
+def test_a_locally_unstable_equilibrium_gets_no_prediction(capsys):
+    argv = ["--plant", "2/(s*(s-1))", "--nominal", "1/(s*(s+4))", "--controller", "1",
+            "--filter", "1/(0.3*s+1)**2", "--limits", "-1", "1", "--d", "0.3"]
+    code, out, _ = run(capsys, "analyze", *argv, "--json")
+    data = json.loads(out)
+    assert code == 0 and data["locally_stable"] is False and data["e_ss"] is None
+    assert data["slowest_pole"]["re"] == pytest.approx(0.1012, abs=1e-3)
+    assert data["verdict"].startswith("the predicted error does not describe this loop")
+    code, out, _ = run(capsys, "analyze", *argv, "--sigma", "0.1", "--json")
+    data = json.loads(out)
+    assert data["locally_stable"] is True and data["e_ss"] == pytest.approx(-0.2200, abs=1e-4)
+    code, out, _ = run(capsys, "analyze", *argv)
+    assert "NOT locally stable" in out and "does not describe" in out
+
+
+def test_a_guideline_that_makes_the_error_worse_is_not_recommended(capsys):
+    """A plant without an integrator: the NITE (+) partly cancels the linear error (-),
+    so removing it (guideline 2) makes |e_ss| larger. Values from Theorem 1."""
+    argv = ["--plant", "2/((s+1)*(s+3))", "--nominal", "1/((s+1)*(s+4))", "--controller",
+            "4", "--filter", "1/(0.1*s+1)**2", "--limits", "-1", "1", "--r", "0.3",
+            "--d", "1.1", "--sigma", "0.004"]
+    code, out, _ = run(capsys, "analyze", *argv, "--json")
+    data = json.loads(out)
+    assert code == 0
+    g2 = data["guidelines"]["strictly_proper_w"]
+    assert data["linear_error"] * data["nite"] < 0
+    assert abs(g2["e_ss"]) > abs(data["e_ss"]) and g2["recommended"] is False
+    assert "makes |e_ss| worse" in g2["advice"]
+    assert g2["modified"] == "1 / (0.001 s^3 + 0.03 s^2 + 0.3 s + 1)"
+    assert data["noise_effect"] == "decreases"
+    assert data["e_ss"] == pytest.approx(0.1282, abs=1e-4) and g2["e_ss"] == pytest.approx(0.15)
+    assert data["guidelines"]["integral_action"]["recommended"] is True
 
 
 def test_analyze_reports_guidelines_and_lmi(capsys):

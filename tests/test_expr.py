@@ -50,3 +50,76 @@ def test_as_tf_names_the_block():
         as_tf("2s", "plant P")
     with pytest.raises(ExpressionError, match="non-finite"):
         as_tf(float("nan"), "C")
+
+
+# ---- hostile inputs: each is refused with one ExpressionError, in bounded time ----------
+from nite.expr import MAX_DEGREE, Rational, as_rational, parse_rational  # noqa: E402
+
+
+@pytest.mark.parametrize("expr, fragment", [
+    ("1e-400/(s+1)", "underflows to 0"),
+    ("1" * 500, "a number of 500 characters"),
+    ("9" * 5000, "characters (limit 2000)"),
+    ("+".join(["s"] * 30000), "characters (limit 2000)"),
+    ("*".join(["s"] * 600), "more than 1000 terms"),
+    ("((0.1*s+1)**32)**32", f"degree 1024, above the limit {MAX_DEGREE}"),
+    ("(s+1)**32*(s+1)**32*(s+1)", "above the limit"),
+    ("s**33", "whole number from 0 to 32"),
+    ("2**-1", "whole number from 0 to 32"),
+    ("10.0**400", "whole number"),
+    ("(1e200*s)*(1e200*s)", "overflowed"),
+    ("(" * 300 + "s" + ")" * 300, "too many nested parentheses"),
+    ("1/(0.1+0.2-0.3)", "division by zero"),
+    ("s.real", "Attribute is not allowed"),
+    ("[s]", "List is not allowed"),
+])
+def test_hostile_expressions_are_refused(expr, fragment):
+    with pytest.raises(ExpressionError, match=re_escape(fragment)) as info:
+        parse_rational(expr)
+    assert len(str(info.value)) < 400          # never echoes kilobytes back
+
+
+def re_escape(text):
+    import re
+
+    return re.escape(text)
+
+
+def test_a_long_sum_is_evaluated_without_recursion():
+    """A left-nested sum 400 deep: the walk is iterative, no RecursionError."""
+    r = parse_rational("+".join(["s"] * 400))
+    np.testing.assert_array_equal(r.num, [400.0, 0.0])
+
+
+def test_zero_and_cancelling_expressions_are_zero():
+    assert parse_rational("(s-s)/(s+1)").is_zero
+    assert parse_rational("0.1+0.2-0.3").is_zero          # round-off of a cancellation
+    assert not parse_rational("1e-300/(s+1)").is_zero      # a tiny gain is not zero
+
+
+def test_rational_keeps_common_factors_and_evaluates():
+    r = parse_rational("(s-1)/((s-1)*(s+2))")
+    np.testing.assert_allclose(r.den, [1.0, 1.0, -2.0])
+    assert r(1j) == pytest.approx(1 / (1j + 2))
+    assert r.text() == "(s - 1) / (s^2 + s - 2)"
+
+
+def test_as_rational_accepts_python_control_and_numpy_scalars():
+    import control
+
+    assert as_rational(np.int64(3)).num.tolist() == [3.0]
+    assert as_rational(np.float32(0.5)).num.tolist() == [0.5]
+    ss = control.ss(control.tf([2.0], [1.0, 3.0, 0.0]))
+    r = as_rational(ss, "P")
+    assert r(2j) == pytest.approx(2 / ((2j) ** 2 + 3 * 2j))
+    assert isinstance(as_rational(control.tf([1], [1, 1])), Rational)
+    with pytest.raises(ExpressionError, match="continuous-time"):
+        as_rational(control.tf([1], [1, 1], 0.1), "Q")
+
+
+@pytest.mark.parametrize("bad", [[1, 2], {"s": 1}, b"s", None, True])
+def test_as_rational_refuses_other_types(bad):
+    from nite.errors import NiteTypeError
+
+    with pytest.raises(NiteTypeError, match="expected an expression string"):
+        as_rational(bad, "plant P")

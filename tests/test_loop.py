@@ -70,3 +70,62 @@ def test_realization_matches_transfer_functions(loop3):
         np.testing.assert_allclose(G[0, 0], loop3.Q(s) - (loop3.C(s) + loop3.W(s)) * loop3.P(s),
                                    rtol=1e-9)
         np.testing.assert_allclose(G[0, 1], -(loop3.C(s) + loop3.W(s)), rtol=1e-9)
+
+
+# ---- one vocabulary, python-control objects in, cached realization -------------------------
+ENG = dict(plant="2/(s*(s+3))", nominal="1/(s*(s+4))", controller="4",
+           filter="1/(0.1*s+1)**2", limits=(-1, 1))
+
+
+def test_engineer_names_paper_names_and_positional_give_the_same_loop(loop3):
+    for loop in (DOBLoop(**ENG), DOBLoop(**BASE),
+                 DOBLoop("2/(s*(s+3))", "1/(s*(s+4))", "4", "1/(0.1*s+1)**2", -1, 1)):
+        assert loop.W_inf == pytest.approx(100.0, rel=1e-12) and loop.C_inf == 4.0
+        assert loop.limits == (-1.0, 1.0) and loop.alpha == -1.0
+        assert loop.text() == loop3.text()
+
+
+def test_python_control_objects_and_numpy_scalars_are_accepted(loop3):
+    import control
+
+    loop = DOBLoop(plant=control.tf([2.0], [1.0, 3.0, 0.0]), nominal=control.ss(loop3.Pn),
+                   controller=np.int64(4), filter=loop3.Q, limits=(np.int64(-1), np.float32(1)))
+    assert loop.noise_gain == pytest.approx(104.0, rel=1e-9)
+    assert loop.C0 == 4.0 and loop.beta == 1.0
+
+
+@pytest.mark.parametrize("kwargs, error, fragment", [
+    (dict(ENG, alpha=-1), LoopError, "not both"),
+    (dict(ENG, P="1/s**2"), LoopError, "give P or plant, not both"),
+    ({k: v for k, v in ENG.items() if k != "filter"}, LoopError, "missing filter"),
+    ({k: v for k, v in ENG.items() if k != "limits"}, LoopError, "missing saturation limits"),
+    (dict(ENG, limits=(1,)), TypeError, "limits must be a pair"),
+    (dict(ENG, limits="ab"), TypeError, "limits must be a pair"),
+    (dict(ENG, limits=("x", 1)), TypeError, "limit alpha must be a number"),
+    (dict(ENG, controller=[4]), TypeError, "expected an expression string"),
+    (dict(ENG, plant="(s-s)/(s+1)"), LoopError, "identically zero"),
+    (dict(ENG, nominal="0*s/(s+1)"), LoopError, "identically zero"),
+    (dict(ENG, plant="1e-400/(s+1)"), ExpressionError, "underflows"),
+])
+def test_bad_arguments_are_named(kwargs, error, fragment):
+    with pytest.raises(error, match=fragment.replace("(", r"\(")):
+        DOBLoop(**kwargs)
+
+
+def test_alpha_as_a_string_is_a_type_error():
+    from nite.errors import NiteTypeError
+
+    with pytest.raises(NiteTypeError, match="limit alpha must be a number"):
+        DOBLoop(**{**BASE, "alpha": "x"})
+
+
+def test_realization_is_computed_once_and_read_only(loop3):
+    R = loop3.realization()
+    assert loop3.realization() is R
+    with pytest.raises(ValueError):
+        R.A[0, 0] = 1.0
+
+
+def test_loop_is_immutable(loop3):
+    with pytest.raises(AttributeError, match="immutable"):
+        loop3.alpha = 0.0
