@@ -383,7 +383,7 @@ def _run_dask(task, points, scheduler, bar) -> list:
                 for i in range(len(points))]
         futures = client.map(_call, [task] * len(points), points, key=keys)
         try:
-            for f in as_completed(futures):
+            for f in as_completed(futures, loop=client.loop):
                 if f.status == "error":
                     f.result()        # the first error a task raised, now
                 if bar is not None:
