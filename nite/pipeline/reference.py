@@ -153,6 +153,8 @@ def _problem(error) -> str:
         return "is empty"
     if v == "then" or (v == "anyOf" and "abs" in json.dumps(error.validator_value)):
         return "a numeric value needs a tolerance"
+    if v == "oneOf":
+        return f"{str(inst)[:60]} has the wrong type"
     msg = error.message
     return msg if len(msg) <= 160 else msg[:157] + "..."
 
@@ -160,7 +162,6 @@ def _problem(error) -> str:
 _FIXES = {
     "then": "give abs and/or rel (a finite tolerance >= 0) next to value, or k_stderr with "
             "stderr",
-    "dependentRequired": "an expected failure needs a why; abs and rel need a value",
     "additionalProperties": "remove or rename the unknown key (see "
                             "nite/pipeline/reference.schema.json)",
     "required": "add the missing key",
@@ -169,6 +170,11 @@ _FIXES = {
 
 def _fix(error) -> str:
     desc = error.schema.get("description") if isinstance(error.schema, dict) else None
+    if error.validator == "anyOf" and "abs" in json.dumps(error.validator_value):
+        return _FIXES["then"]
+    if error.validator == "dependentRequired":
+        return ("add a why (the reason the paper's claim is not reproduced)" if "'why'" in
+                error.message else "add a value for abs/rel to apply to, or remove them")
     if error.validator in _FIXES and not (error.validator == "required" and desc):
         return _FIXES[error.validator]
     if error.validator == "required" and desc:
@@ -551,7 +557,7 @@ HOSTILE = {
     "negative tolerance": {"abs": -1.0},
     "unknown kind": {"kind": "guess"},
     "unknown comparison": {"roughly": 1.0},
-    "no comparison": {"drop": "value"},
+    "no comparison": {"drop": "value", "abs": None},
     "two comparisons": {"equals": 1.0},
     "value of the wrong type": {"value": [1, 2]},
     "tolerance of the wrong type": {"abs": "tiny"},
@@ -588,6 +594,8 @@ def _hostile_files(ref_dir: Path, nb: str, case):
     for k, v in case.items():
         if k == "drop":
             c.pop(v)
+        elif v is None:
+            c.pop(k)
         else:
             c[k] = v
     path.write_text(json.dumps({"notebook": nb, "checks": [c]}))
