@@ -1,0 +1,263 @@
+"""The report (nite.pipeline.report): navigation, summary, PDF layout, exit code, atomic and
+concurrent writes, the no-browser route. Rendered from the shared quick build."""
+
+import re
+import shutil
+import threading
+
+import pytest
+
+from nite.pipeline import report
+from nite.pipeline.reference import Check
+
+HAS_BROWSER = report.find_chromium() is not None
+needs_browser = pytest.mark.skipif(not HAS_BROWSER, reason="no browser (chromium, "
+                                   "chromium-browser, google-chrome or $CHROME): the PDF "
+                                   "and MathJax checks need one")
+needs_pdftotext = pytest.mark.skipif(shutil.which("pdftotext") is None, reason="pdftotext "
+                                     "(poppler-utils) not installed: pypdf cannot measure the "
+                                     "widths of Chromium's subset fonts")
+
+
+def _dirs(build):
+    return dict(executed_dir=build / "executed", results_dir=build / "results",
+                figures_dir=build / "figures")
+
+
+@pytest.fixture(scope="module")
+def rendered(quick_build, tmp_path_factory):
+    """The report of the quick build: HTML always, the PDF where a browser exists."""
+    out = tmp_path_factory.mktemp("report")
+    r = report.render(out / "r.html", out / "r.pdf", **_dirs(quick_build))
+    return r, r.html.read_text(encoding="utf-8")
+
+
+def _ids(text):
+    return set(re.findall(r'\sid="([^"]+)"', text)) | set(re.findall(r"\sid='([^']+)'", text))
+
+
+def test_report_has_every_figure_and_the_summary(rendered, quick_build):
+    r, text = rendered
+    assert "Reproduction summary" in text and 'class="nite-summary"' in text
+    assert "Provenance" in text
+    external = re.findall(
+        r'<(?:script|link|img|iframe)[^>]+(?:src|href)=["\']?(?:https?:)?//', text)
+    assert not external, f"the report loads external resources: {external[:3]}"   # offline
+    assert "MathJax" in text and not re.findall(r"<script[^>]*\ssrc=", text)   # inlined
+    figs = sorted(p.stem for p in (quick_build / "figures").glob("*.png"))
+    assert len(figs) >= 20
+    for f in figs:
+        assert f"[{f}]" in text, f"caption of {f} missing from the HTML"
+    assert text.count("<img") >= len(figs)
+    assert "n/a" in text                                   # quick mode = non-default params
+
+
+def test_table_of_contents_links_every_section_and_figure(rendered, quick_build):
+    r, text = rendered
+    nav = text[text.index('<nav class="nite-toc"'):text.index("</nav>")]
+    links = re.findall(r"href=['\"]#([^'\"]+)['\"]", nav)
+    ids = _ids(text)
+    assert set(links) <= ids, f"contents links to nothing: {sorted(set(links) - ids)[:5]}"
+    # every figure shown, every notebook title (h1) and subsection (h2) is in the contents
+    for f in (p.stem for p in (quick_build / "figures").glob("*.png")):
+        assert f"fig-{f}" in links, f"{f} is not in the contents"
+    body = text[text.index("</nav>"):]
+    headings = re.findall(r'<h([12]) id="(sec-[^"]+)"', body)
+    assert len([h for h in headings if h[0] == "1"]) == len(list(
+        (quick_build / "executed").glob("[0-9]*.ipynb")))
+    for _, hid in headings:
+        assert hid in links, f"heading {hid} is not in the contents"
+    assert len(links) == len({e.id for e in report._flatten(r.toc)})
+    # no link anywhere in the report points at a missing id
+    dangling = {h for h in re.findall(r"href=['\"]#([^'\"]+)['\"]", text)} - ids
+    assert not dangling, f"links to missing anchors: {sorted(dangling)[:5]}"
+
+
+def test_summary_leads_with_claims_and_folds_regression(rendered):
+    r, text = rendered
+    claims = text[text.index('id="claims"'):text.index('id="figure-checks"')]
+    folded = text[text.index('<details class="nite-regression"'):]
+    folded = folded[:folded.index("</details>")]
+    n_reader = sum(c.kind in ("paper", "claim", "theory") for c in r.checks)
+    n_reg = sum(c.kind == "regression" for c in r.checks)
+    assert n_reader > 0 and n_reg > 0
+    assert claims.count("<tr class='check'") == n_reader
+    assert "<td>regression</td>" not in claims
+    assert folded.count("<tr class='check'") == n_reg
+    assert text.index('id="claims"') < text.index('class="nite-regression"')
+
+
+def test_figures_link_to_their_checks_and_back(rendered):
+    r, text = rendered
+    # every figure has a checks line under its caption
+    n_fig = len(re.findall(r'class="nite-caption"', text))
+    assert text.count('class="nite-figchecks"') == n_fig
+    # Fig. 9's paper number links from the figure to its row, and the row back to the figure
+    row = "check-03_theorem-paper-e_ss_d0.4_s0.04"
+    figline = text[text.index('id="fig-fig09"'):]
+    figline = figline[figline.index("nite-figchecks"):][:2000]
+    assert f"#{row}" in figline
+    tr = text[text.index(f"id='{row}'"):][:400]
+    assert "href='#fig-fig09'" in tr
+
+
+def test_figure_of_a_check_is_inferred_from_its_name_or_source():
+    figs = {"fig09", "fig13", "fig15"}
+    c = Check("03", "mc_max_dev_fig9", "theory", 0.0, "", "", None, "pass", "nite")
+    assert report._check_figure(c, figs) == "fig09"
+    c = Check("05", "q3_error_7V", "claim", 0.0, "", "", None, "pass",
+              "Na, Jo & Eun (2019), p. 3937, Fig. 15(a): 'NITE is almost eliminated'")
+    assert report._check_figure(c, figs) == "fig15"
+    c = Check("03", "kappa_per_sigma", "paper", 0.0, "", "", None, "pass", "Eq. (4)")
+    assert report._check_figure(c, figs) is None
+
+
+def test_html_is_deterministic_apart_from_the_date(quick_build):
+    a, *_ = report.render_html(**_dirs(quick_build))
+    b, *_ = report.render_html(**_dirs(quick_build))
+    date = re.compile(r"built \d{4}-\d\d-\d\d \d\d:\d\d:\d\d")
+    assert date.search(a)
+    assert date.sub("", a) == date.sub("", b)
+
+
+def test_exit_code_follows_the_checks(quick_build, tmp_path, monkeypatch, capsys):
+    real = report.run_checks
+
+    def one_failing(*a, **k):
+        rows = real(*a, **k)
+        rows[0].verdict = "fail"
+        return rows
+
+    args = ["--executed", str(quick_build / "executed"), "--results",
+            str(quick_build / "results"), "--figures", str(quick_build / "figures"),
+            "--html", str(tmp_path / "r.html"), "--no-pdf"]
+    monkeypatch.setenv("NITE_EXTRA_OUTPUT", str(tmp_path))
+    assert report.main(args) == 0
+    monkeypatch.setattr(report, "run_checks", one_failing)
+    (tmp_path / "r.html").unlink()
+    assert report.main(args) == 1                     # a failed check fails the build ...
+    assert (tmp_path / "r.html").exists()             # ... and the report still shows it
+    assert "1 number checks" in capsys.readouterr().err
+
+
+def test_without_a_browser_html_is_written_and_old_pdf_marked_stale(quick_build, tmp_path,
+                                                                    monkeypatch, capsys):
+    monkeypatch.setenv("CHROME", str(tmp_path / "no-such-browser"))
+    monkeypatch.setenv("NITE_EXTRA_OUTPUT", str(tmp_path))
+    assert report.find_chromium() is None
+    old = tmp_path / "r.pdf"
+    old.write_bytes(b"%PDF-1.4 an old report")
+    rc = report.main(["--executed", str(quick_build / "executed"), "--results",
+                      str(quick_build / "results"), "--figures", str(quick_build / "figures"),
+                      "--html", str(tmp_path / "r.html"), "--pdf", str(old)])
+    out = capsys.readouterr().out
+    assert rc == 0
+    assert (tmp_path / "r.html").exists()
+    assert not old.exists() and (tmp_path / "r.stale.pdf").read_bytes().startswith(b"%PDF")
+    skipped = [line for line in out.splitlines() if "PDF skipped" in line]
+    assert len(skipped) == 1 and "CHROME" in skipped[0] and "r.stale.pdf" in skipped[0]
+    with pytest.raises(report.NiteError, match="HTML was written"):
+        report.render(tmp_path / "s.html", tmp_path / "s.pdf", pdf=True, **_dirs(quick_build))
+    assert (tmp_path / "s.html").exists()
+    assert sorted(p.name for p in tmp_path.iterdir() if ".tmp" in p.name) == []
+
+
+def test_two_renders_at_once_do_not_collide(quick_build, tmp_path):
+    errors = []
+
+    def go():
+        try:
+            report.render(tmp_path / "r.html", tmp_path / "r.pdf", pdf=False,
+                          **_dirs(quick_build))
+        except Exception as exc:  # noqa: BLE001 - collected and asserted below
+            errors.append(exc)
+
+    threads = [threading.Thread(target=go) for _ in range(2)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert errors == []
+    assert "Reproduction summary" in (tmp_path / "r.html").read_text(encoding="utf-8")
+    assert [p.name for p in tmp_path.iterdir()] == ["r.html"]      # no temporary debris
+
+
+# ---- the PDF ----------------------------------------------------------------------------
+
+@needs_browser
+def test_pdf_has_bookmarks_for_every_section_and_figure(rendered):
+    from pypdf import PdfReader
+
+    r, _ = rendered
+    assert r.pdf is not None and r.pdf.exists()
+    reader = PdfReader(str(r.pdf))
+    outline = report.pdf_outline(r.pdf)
+    entries = list(report._flatten(r.toc))
+    assert r.bookmarks == len(entries) == len(outline)
+    assert [t for _, t, _, _ in outline] == [e.title for e in entries]
+    assert sum(e.kind == "figure" for e in entries) >= 20
+    # bookmarks go forward through the document, each on the page its heading is printed on
+    pages = [p for _, _, p, _ in outline]
+    assert pages == sorted(pages)
+    text = {}
+    for _, title, page, _ in outline:
+        if title.startswith("Fig. 9 —"):
+            text = reader.pages[page].extract_text()
+            assert "Fig. 9" in text
+    assert text, "no bookmark for Fig. 9"
+    width, height = (float(x) for x in reader.pages[0].mediabox[2:])
+    assert (round(width), round(height)) == (595, 842)                      # A4 in points
+    pdf_text = " ".join(page.extract_text() for page in reader.pages)
+    for caption in ("Fig. 2", "Fig. 3", "Fig. 9", "Fig. 13", "Fig. 22", "Reproduction summary"):
+        assert caption in pdf_text
+
+
+@needs_browser
+@needs_pdftotext
+def test_pdf_text_stays_inside_the_page(rendered):
+    r, _ = rendered
+    assert report.pdf_words(r.pdf), "no words measured"
+    assert report.text_overflow(r.pdf) == []
+
+
+@needs_browser
+@needs_pdftotext
+def test_overflow_check_finds_clipped_text(tmp_path):
+    """The check itself can fail: a line too long for the page is reported."""
+    page = tmp_path / "long.html"
+    page.write_text("<html><body><p style='white-space:nowrap'>" + "overflowing words " * 60
+                    + "</p></body></html>")
+    report.print_pdf(page, tmp_path / "long.pdf")
+    assert report.text_overflow(tmp_path / "long.pdf")
+
+
+@needs_browser
+@needs_pdftotext
+def test_pdf_pages_are_filled_and_headings_stay_with_their_content(rendered):
+    r, _ = rendered
+    words = report.pdf_words(r.pdf)
+    outline = report.pdf_outline(r.pdf)
+    height = words[0]["height"]
+    n_pages = max(w["page"] for w in words)
+    bottom = {}
+    for w in words:
+        bottom[w["page"]] = max(bottom.get(w["page"], 0.0), w["y1"])
+    # a page may end early only where the next page opens a notebook (a forced break)
+    section_starts = {p + 1 for depth, t, p, top in outline
+                      if depth == 0 and re.match(r"\d+\.", t)}
+    empty = [p for p in range(1, n_pages) if bottom.get(p, 0.0) < 0.5 * height
+             and p + 1 not in section_starts]
+    assert not empty, f"pages left mostly empty: {empty}"
+    # no heading is printed in the bottom sixth of a page, away from what follows it
+    entries = list(report._flatten(r.toc))
+    low = [(e.title, p + 1) for e, (_, _, p, top) in zip(entries, outline, strict=True)
+           if e.kind == "section" and top < height / 6]
+    assert not low, f"headings stranded at the foot of a page: {low}"
+
+
+@needs_browser
+def test_report_has_no_mathjax_errors(rendered):
+    r, _ = rendered
+    dom = report.dump_dom(r.html)
+    assert "mjx-container" in dom
+    assert report.mathjax_errors(dom) == []
