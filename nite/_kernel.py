@@ -1,26 +1,136 @@
 """The per-step loop of the simulator, compiled with numba (cached on disk).
 
 One call advances a block of B realizations by a chunk of steps; the realization index is
-the innermost loop everywhere, so LLVM vectorises across realizations. The call releases
-the GIL, so blocks run in parallel on threads. See :mod:`nite.realization` for the form.
+the innermost loop everywhere, so LLVM vectorises across realizations. The noise is drawn
+inside the loop, lane by lane, from the counter-based Philox4x32-10 stream of each
+realization (:mod:`nite._philox`), or read from a buffer the caller filled (noise given by
+the user). The call releases the GIL, so blocks run in parallel on threads. See
+:mod:`nite.realization` for the form of the loop.
+
+**Never stale.** Numba's on-disk cache keys a function on its own file's time stamp and size
+only, and this kernel inlines code from :mod:`nite._hfun` and :mod:`nite._philox` (and reads
+the codes of :mod:`nite.noise`): an edit there would leave the old machine code in use. So
+the cache index of :func:`run_chunk` is stamped with a SHA-256 of all those sources (and
+numba's version) instead (:func:`_stamp_cache`): any edit of any of them invalidates the
+cached kernel and it is compiled again on first use, while an unchanged tree keeps loading
+the cached code. (Setting ``NUMBA_CACHE_DIR`` per hash would work too but must happen before
+numba is imported; putting every function in one file would merge three concepts.)
+
+**The same bits on every CPU.** No ``fastmath``: reassociation lets LLVM reorder sums
+differently for different vector widths (AVX2 or AVX-512), ``contract`` fuses a*b+c into an
+FMA only where the CPU has one, and ``nsz``/``arcp`` change rounding; any of them can move a
+result by an ulp, which next to the Hall sensor's edge thresholds can flip a branch and so a
+locked regression value. Without them every lane does the same IEEE operations in the same
+order whatever the vector width, and the noise uses only +, -, *, / and sqrt
+(:mod:`nite._philox`), so a stochastic run is bit-identical on any x86-64 CPU. (The
+averaged loop's h calls libm's ``erfc``/``exp``, which are not guaranteed to round the same
+on every libm; they are not in the noise path.) The cost was measured at a few percent.
 """
 
-import math
+from __future__ import annotations
 
+import hashlib
+from pathlib import Path
+from typing import NamedTuple
+
+import llvmlite.ir
 import numba
+import numba.extending
+import numpy as np
 
 from ._hfun import nonlin_scalar
+from ._philox import normal_pair, philox4x32_10, uniform_pm1
+from .noise import Noise
 
-__all__ = ["run_chunk", "NOISE_CODES"]
+__all__ = ["run_chunk", "Plant", "Exogenous", "Config", "State", "GIVEN", "KERNEL_SOURCES",
+           "source_hash"]
 
-NOISE_CODES = {"none": 0, "gaussian": 1, "uniform": 2}
-_SQRT3 = math.sqrt(3.0)
+_GAUSSIAN = int(Noise.GAUSSIAN)
+_UNIFORM = int(Noise.UNIFORM)
+#: noise code of a noise the caller gives (read from ``State.given``), after the Noise kinds
+GIVEN = max(int(k) for k in Noise) + 1
 _DIVERGED = 1e12
+_U = np.uint64
+_MASK = _U(0xFFFFFFFF)
+_S32 = _U(32)
 
 
-@numba.njit(nogil=True, cache=True, inline="always", fastmath={"contract", "arcp", "nsz"})
+class Plant(NamedTuple):
+    """The discretized realization and what scales the noise (see realization.py)."""
+
+    A: np.ndarray       # (nx, nx)
+    Bv: np.ndarray      # (nx, nv)
+    Bs: np.ndarray      # (nx, ny)
+    Cu: np.ndarray      # (nv, nx)
+    Dus: np.ndarray     # (nv, ny)
+    Cy: np.ndarray      # (ny, nx)
+    alpha: np.ndarray   # (nv,)
+    beta: np.ndarray    # (nv,)
+    kappa: np.ndarray   # (nv,) for the averaged h
+    scale: np.ndarray   # (ny,) sigma (Gaussian) or sqrt(3) sigma (uniform on (-1, 1))
+
+
+class Exogenous(NamedTuple):
+    """Piecewise-constant r and d on the step grid: segment starts and their terms."""
+
+    seg_step: np.ndarray   # (nseg,) int64, first step of each segment
+    wx_seg: np.ndarray     # (nseg, nx) Br r + Bd d
+    wu_seg: np.ndarray     # (nseg, nv) Dur r
+    r_seg: np.ndarray      # (nseg, ny)
+
+
+class Config(NamedTuple):
+    """Scalars of a run (values, not types: changing them never recompiles)."""
+
+    nl_kind: int        # 0 sat (Fig. 1), 1 Gaussian h, 2 uniform h (Fig. 5)
+    noise_code: int     # Noise.NONE/GAUSSIAN/UNIFORM, or GIVEN
+    hold: int           # steps each noise sample is held
+    sensor_reads: bool  # s = y + n (sampled controller) rather than n alone
+    hall_edges: float   # Hall edges per revolution (0: no Hall sensor)
+    dt: float
+    win_start: int      # window [win_start, win_end) of the error average, in steps
+    win_end: int
+    rec_every: int
+    key0: np.uint64     # Philox key: seed mod 2**32, seed >> 32
+    key1: np.uint64
+
+
+class State(NamedTuple):
+    """Arrays of one block, carried across chunks (all (..., B) with lanes last)."""
+
+    x: np.ndarray       # (nx, B) state
+    acc: np.ndarray     # (ny, B) sum of r - y over the window
+    hall: np.ndarray    # (3, ny, B) edge phase, ticks since the edge, last reading
+    work: np.ndarray    # (2 ny + 2 nv + nx + 4, B) scratch
+    runs: np.ndarray    # (B,) int64 realization index of each lane
+    given: np.ndarray   # (n, ny, B) the caller's noise for this chunk (GIVEN only)
+    rec_y: np.ndarray   # (nrec, ny, nk) recorded lanes 0..nk-1
+    rec_u: np.ndarray   # (nrec, nv, nk)
+    rec_v: np.ndarray   # (nrec, nv, nk)
+    ymean: np.ndarray   # (nrec, ny) the block's mean of y at each recorded step
+    ym2: np.ndarray     # (nrec, ny) the block's sum of squared deviations from it
+
+
+@numba.extending.intrinsic
+def _fma(typingctx, a, b, c):
+    """a * b + c rounded once: LLVM's ``llvm.fma``, correctly rounded on every target (a
+    hardware FMA where there is one, else a software one), so unlike ``fastmath``'s
+    ``contract`` it gives the same bits on every CPU."""
+    sig = numba.float64(numba.float64, numba.float64, numba.float64)
+
+    def codegen(context, builder, signature, args):
+        ty = args[0].type
+        fn = builder.module.declare_intrinsic("llvm.fma", [ty],
+                                              llvmlite.ir.FunctionType(ty, [ty, ty, ty]))
+        return builder.call(fn, args)
+
+    return sig, codegen
+
+
+@numba.njit(nogil=True, cache=True, inline="always")
 def _accumulate(out, i, coeffs, block):
-    """out[i, :] += sum_l coeffs[l] * block[l, :], skipping zero coefficients.
+    """out[i, :] += sum_l coeffs[l] * block[l, :] (one fused multiply-add per term, in l
+    order), skipping zero coefficients.
 
     The realization index is the inner loop, so it vectorises across the block.
     """
@@ -29,38 +139,65 @@ def _accumulate(out, i, coeffs, block):
         a = coeffs[l]
         if a != 0.0:
             for b in range(B):
-                out[i, b] += a * block[l, b]
+                out[i, b] = _fma(a, block[l, b], out[i, b])
 
 
-@numba.njit(nogil=True, cache=True, fastmath={"contract", "arcp", "nsz"}, error_model="numpy")
-def run_chunk(x, A, Bv, Bs, Cu, Dus, Cy, alpha, beta, nl_kind, kappa,
-              seg_step, wx_seg, wu_seg, r_seg,
-              noise, noise_code, sigma, hold,
-              sensor_reads, hall_edges, hall, dt,
-              k0, nsteps, win_start, win_end, acc, nvalid,
-              rec_every, rec_y, rec_u, rec_v, ysum, ysq, work):
-    """Advance ``x`` (nx, B) by ``nsteps`` steps starting at global step ``k0``.
+@numba.njit(nogil=True, cache=True, inline="always", error_model="numpy")
+def _draw4(zb, noise_code, c, runs, key0, key1):
+    """zb[0:4, b] = standard draws 4c .. 4c+3 of the stream of realization runs[b]."""
+    B = zb.shape[1]
+    cc = _U(c)
+    c0, c1 = cc & _MASK, cc >> _S32
+    for b in range(B):
+        ri = _U(runs[b])
+        x0, x1, x2, x3 = philox4x32_10(c0, c1, ri & _MASK, ri >> _S32, key0, key1)
+        if noise_code == _GAUSSIAN:
+            z0, z1 = normal_pair(x0, x1)
+            z2, z3 = normal_pair(x2, x3)
+        else:
+            z0, z1 = uniform_pm1(x0), uniform_pm1(x1)
+            z2, z3 = uniform_pm1(x2), uniform_pm1(x3)
+        zb[0, b] = z0
+        zb[1, b] = z1
+        zb[2, b] = z2
+        zb[3, b] = z3
 
-    Returns the global step at which the state first left +-1e12 or became NaN, else -1.
-    ``noise`` holds raw draws (standard normal or U(0,1)) for the chunk, shaped
-    (nsteps // hold + 1, ny, B); ``hall`` is (3, ny, B): edge phase, tick count, last reading.
-    Records every ``rec_every`` steps into rec_* (skipped when they have no rows).
+
+@numba.njit(nogil=True, cache=True, error_model="numpy")
+def run_chunk(P, E, cfg, st, k0, nsteps, nvalid):
+    """Advance ``st.x`` (nx, B) by ``nsteps`` steps starting at global step ``k0``.
+
+    ``nvalid`` lanes are real realizations (the rest pad a block); at each recorded step
+    ``st.ymean``/``st.ym2`` get the block's mean of y and sum of squared deviations from it
+    (two passes; blocks are combined by the caller). Returns the global step at which
+    the state first left +-1e12 or became NaN, else -1. With ``cfg.noise_code == GIVEN``
+    the noise of step k0 + kk is ``st.given[kk]`` as is; otherwise draw q = (k // hold) ny + j
+    of each lane's stream, times ``P.scale[j]``.
     """
+    x = st.x
     nx, B = x.shape
-    nv = Cu.shape[0]
-    ny = Cy.shape[0]
+    nv = P.Cu.shape[0]
+    ny = P.Cy.shape[0]
+    work = st.work
     yb = work[0:ny]
     sb = work[ny:2 * ny]
     ub = work[2 * ny:2 * ny + nv]
     vb = work[2 * ny + nv:2 * ny + 2 * nv]
     xn = work[2 * ny + 2 * nv:2 * ny + 2 * nv + nx]
+    zb = work[2 * ny + 2 * nv + nx:2 * ny + 2 * nv + nx + 4]
+    hall = st.hall
+    seg_step = E.seg_step
     nseg = seg_step.shape[0]
     seg = 0
     while seg + 1 < nseg and k0 >= seg_step[seg + 1]:
         seg += 1
+    rec_y, rec_u, rec_v = st.rec_y, st.rec_u, st.rec_v
     do_rec = rec_y.shape[0] > 0
     nrec_b = rec_y.shape[2]
-    do_stats = ysum.shape[0] > 0
+    do_stats = st.ymean.shape[0] > 0
+    code = cfg.noise_code
+    hold = cfg.hold
+    drawn = -1                      # Philox call held in zb
     for kk in range(nsteps):
         k = k0 + kk
         while seg + 1 < nseg and k >= seg_step[seg + 1]:
@@ -69,61 +206,68 @@ def run_chunk(x, A, Bv, Bs, Cu, Dus, Cy, alpha, beta, nl_kind, kappa,
         for j in range(ny):
             for b in range(B):
                 yb[j, b] = 0.0
-            _accumulate(yb, j, Cy[j], x)
+            _accumulate(yb, j, P.Cy[j], x)
         # what the controller receives: s = sensor(y) + n, or n alone
-        row = kk // hold
         for j in range(ny):
-            sj = sigma[j]
-            if noise_code == 1:
+            if code == GIVEN:
                 for b in range(B):
-                    sb[j, b] = sj * noise[row, j, b]
-            elif noise_code == 2:
+                    sb[j, b] = st.given[kk, j, b]
+            elif code == _GAUSSIAN or code == _UNIFORM:
+                q = (k // hold) * ny + j
+                if (q >> 2) != drawn:
+                    drawn = q >> 2
+                    _draw4(zb, code, drawn, st.runs, cfg.key0, cfg.key1)
+                m = q & 3
+                sj = P.scale[j]
                 for b in range(B):
-                    sb[j, b] = sj * _SQRT3 * (2.0 * noise[row, j, b] - 1.0)
+                    sb[j, b] = sj * zb[m, b]
             else:
                 for b in range(B):
                     sb[j, b] = 0.0
-            if hall_edges > 0:
-                scale = hall_edges / 60.0 * dt
+            if cfg.hall_edges > 0:
+                he, dt = cfg.hall_edges, cfg.dt
+                scale = he / 60.0 * dt
                 for b in range(B):
                     ph = hall[0, j, b] + yb[j, b] * scale
                     cnt = hall[1, j, b] + 1.0
                     if ph >= 1.0:
                         ph -= 1.0
-                        hall[2, j, b] = 60.0 / (hall_edges * cnt * dt)
+                        hall[2, j, b] = 60.0 / (he * cnt * dt)
                         cnt = 0.0
                     elif ph <= -1.0:
                         ph += 1.0
-                        hall[2, j, b] = -60.0 / (hall_edges * cnt * dt)
+                        hall[2, j, b] = -60.0 / (he * cnt * dt)
                         cnt = 0.0
                     hall[0, j, b] = ph
                     hall[1, j, b] = cnt
                     sb[j, b] += hall[2, j, b]
-            elif sensor_reads:
+            elif cfg.sensor_reads:
                 for b in range(B):
                     sb[j, b] += yb[j, b]
         # control u and actuator v
         for c in range(nv):
-            w0 = wu_seg[seg, c]
+            w0 = E.wu_seg[seg, c]
             for b in range(B):
                 ub[c, b] = w0
-            _accumulate(ub, c, Cu[c], x)
-            _accumulate(ub, c, Dus[c], sb)
-            lo, hi, kap = alpha[c], beta[c], kappa[c]
-            if nl_kind == 0:
-                for b in range(B):
-                    vb[c, b] = min(max(ub[c, b], lo), hi)
+            _accumulate(ub, c, P.Cu[c], x)
+            _accumulate(ub, c, P.Dus[c], sb)
+            lo, hi, kap = P.alpha[c], P.beta[c], P.kappa[c]
+            if cfg.nl_kind == 0:
+                for b in range(B):   # sat; selects (not min/max) so NaN propagates
+                    uu = ub[c, b]
+                    t = lo if uu < lo else uu
+                    vb[c, b] = hi if t > hi else t
             else:
                 for b in range(B):
-                    vb[c, b] = nonlin_scalar(nl_kind, ub[c, b], lo, hi, kap)
+                    vb[c, b] = nonlin_scalar(cfg.nl_kind, ub[c, b], lo, hi, kap)
         # bookkeeping at time t_k, before the update
-        if win_start <= k < win_end:
+        if cfg.win_start <= k < cfg.win_end:
             for j in range(ny):
-                rj = r_seg[seg, j]
+                rj = E.r_seg[seg, j]
                 for b in range(B):
-                    acc[j, b] += rj - yb[j, b]
-        if k % rec_every == 0:
-            ir = k // rec_every
+                    st.acc[j, b] += rj - yb[j, b]
+        if k % cfg.rec_every == 0:
+            ir = k // cfg.rec_every
             if do_rec:
                 for b in range(nrec_b):
                     for j in range(ny):
@@ -131,23 +275,26 @@ def run_chunk(x, A, Bv, Bs, Cu, Dus, Cy, alpha, beta, nl_kind, kappa,
                     for c in range(nv):
                         rec_u[ir, c, b] = ub[c, b]
                         rec_v[ir, c, b] = vb[c, b]
-            if do_stats:
+            if do_stats:   # this block's mean and M2 (two-pass)
                 for j in range(ny):
                     s1 = 0.0
-                    s2 = 0.0
                     for b in range(nvalid):
                         s1 += yb[j, b]
-                        s2 += yb[j, b] * yb[j, b]
-                    ysum[ir, j] += s1
-                    ysq[ir, j] += s2
+                    mb = s1 / nvalid
+                    s2 = 0.0
+                    for b in range(nvalid):
+                        dev = yb[j, b] - mb
+                        s2 += dev * dev
+                    st.ymean[ir, j] = mb
+                    st.ym2[ir, j] = s2
         # state update x <- A x + Bv v + Bs s + w
         for i in range(nx):
-            w0 = wx_seg[seg, i]
+            w0 = E.wx_seg[seg, i]
             for b in range(B):
                 xn[i, b] = w0
-            _accumulate(xn, i, A[i], x)
-            _accumulate(xn, i, Bv[i], vb)
-            _accumulate(xn, i, Bs[i], sb)
+            _accumulate(xn, i, P.A[i], x)
+            _accumulate(xn, i, P.Bv[i], vb)
+            _accumulate(xn, i, P.Bs[i], sb)
         bad = False
         for i in range(nx):
             for b in range(B):
@@ -161,3 +308,33 @@ def run_chunk(x, A, Bv, Bs, Cu, Dus, Cy, alpha, beta, nl_kind, kappa,
             if bad:
                 return k
     return -1
+
+
+#: every source whose code ends up inside the compiled kernel
+KERNEL_SOURCES = ("_kernel.py", "_hfun.py", "_philox.py", "noise.py")
+
+
+def source_hash() -> str:
+    """SHA-256 over the kernel's sources (and numba's version): the cache's key."""
+    h = hashlib.sha256(numba.__version__.encode())
+    here = Path(__file__).resolve().parent
+    for name in KERNEL_SOURCES:
+        h.update(name.encode() + b"\0" + (here / name).read_bytes())
+    return h.hexdigest()
+
+
+def _stamp_cache(dispatcher) -> None:
+    """Key ``dispatcher``'s on-disk cache index on :func:`source_hash` (see module doc).
+
+    If this numba's cache does not have the expected shape, caching is switched off for the
+    kernel (it then compiles once per process) rather than risk a stale kernel.
+    """
+    cache_file = getattr(getattr(dispatcher, "_cache", None), "_cache_file", None)
+    if cache_file is not None and hasattr(cache_file, "_source_stamp"):
+        cache_file._source_stamp = ("nite-sources-sha256", source_hash())
+    else:  # pragma: no cover - a numba with another cache layout
+        from numba.core.caching import NullCache
+        dispatcher._cache = NullCache()
+
+
+_stamp_cache(run_chunk)

@@ -2,10 +2,10 @@ import numpy as np
 import pytest
 
 from nite import paper
-from nite.errors import DivergenceError, NiteWarning, SimulationError
+from nite.errors import DivergenceError, NiteError, NiteTypeError, NiteWarning, SimulationError
 from nite.loop import DOBLoop
 from nite.python_control_ref import python_control_response
-from nite.simulation import noise_stream, simulate
+from nite.simulation import noise_samples, simulate
 from nite.theory import theorem1
 
 STABLE = dict(P="2/((s+1)*(s+3))", Pn="1/((s+1)*(s+4))", C="4", Q="1/(0.1*s+1)**2",
@@ -62,10 +62,19 @@ def test_uniform_noise_matches_uniform_theory(loop3):
 
 
 def test_eq17_converges_in_dt_toward_paper_value(loop17):
-    """Digest: about -0.315 at dt = 1e-3, -0.306 at dt = 1e-4 (theory -0.3059)."""
-    res = simulate(loop17, 90, 1e-4, d=1.5, d_time=50, sigma=0.1, runs=16, seed=1,
-                   window=(70, 90), keep=0)
-    assert abs(res.mean_error[0] - (-0.3059)) < 4 * res.stderr[0] + 1e-3
+    """Digest: about -0.315 at dt = 1e-3, -0.306 at dt = 1e-4 (theory -0.3059).
+
+    Two step sizes, the same streams: the gap to Theorem 1 shrinks from dt = 1e-3 to
+    2.5e-4 (by more than 4 combined standard errors) and the fine one is within 4 standard
+    errors plus 4 dt of the paper's value.
+    """
+    kw = dict(d=1.5, d_time=50, sigma=0.1, runs=32, seed=1, window=(70, 90), keep=0)
+    coarse = simulate(loop17, 90, 1e-3, **kw)
+    fine = simulate(loop17, 90, 2.5e-4, **kw)
+    gap_c = abs(coarse.mean_error[0] - (-0.3059))
+    gap_f = abs(fine.mean_error[0] - (-0.3059))
+    assert gap_f < 4 * fine.stderr[0] + 4 * 2.5e-4
+    assert gap_c - gap_f > 4 * np.hypot(coarse.stderr[0], fine.stderr[0])
 
 
 def test_noise_is_seeded_per_realization(loop3):
@@ -75,17 +84,58 @@ def test_noise_is_seeded_per_realization(loop3):
     np.testing.assert_array_equal(a.y, b.y)                       # identical rerun
     c = simulate(loop3, 10, 1e-3, runs=70, keep=3, threads=1, **kw)
     np.testing.assert_array_equal(a.y, c.y[:3])                   # run i is run i, whatever runs
+    d = simulate(loop3, 10, 1e-3, runs=70, keep=3, threads=2, **kw)
+    np.testing.assert_array_equal(c.error, d.error)               # whatever the threads
+    np.testing.assert_array_equal(c.mean_error, d.mean_error)
     assert not np.array_equal(a.y[0], a.y[1])
-    z = noise_stream(7, 1).standard_normal(4)                      # the documented stream
-    assert z.shape == (4,)
+
+
+@pytest.mark.parametrize("kind, hold", [("gaussian", 1), ("uniform", 1), ("gaussian", 3)])
+def test_simulator_draws_exactly_the_documented_stream(loop3, kind, hold):
+    """The documented noise (numpy, apart from the kernel), given back as the noise,
+    reproduces the seeded runs bit for bit: the kernel draws exactly that stream."""
+    kw = dict(d=0.4, d_time=1, record_every=1, keep=3, runs=3, window=(1, 2))
+    seeded = simulate(loop3, 2, 1e-3, noise=kind, sigma=0.04, seed=123, noise_hold=hold, **kw)
+    n = np.stack([noise_samples(123, i, 2000, noise=kind, sigma=0.04, noise_hold=hold)
+                  for i in range(3)])
+    given = simulate(loop3, 2, 1e-3, noise=n, **kw)
+    np.testing.assert_array_equal(seeded.y, given.y)
+    np.testing.assert_array_equal(seeded.u, given.u)
+    np.testing.assert_array_equal(seeded.error, given.error)
+    assert given.noise == "given"
+
+
+def test_noise_callable_equals_array(loop3):
+    n = np.stack([noise_samples(5, i, 3000, sigma=0.04) for i in range(2)])
+    calls = []
+
+    def replay(run, k0, m):
+        calls.append((run, k0, m))
+        return n[run, :, k0:k0 + m]
+
+    kw = dict(record_every=1, keep=2, runs=2, window=(1, 3))
+    a = simulate(loop3, 3, 1e-3, noise=n, **kw)
+    b = simulate(loop3, 3, 1e-3, noise=replay, **kw)
+    np.testing.assert_array_equal(a.y, b.y)
+    assert sorted({c[0] for c in calls}) == [0, 1] and calls[0][1] == 0
 
 
 def test_noise_hold_lowers_noise_bandwidth(loop3):
-    kw = dict(d=0.4, d_time=20, sigma=0.04, runs=16, seed=3, window=(30, 50), keep=0)
+    """Holding each sample 50 steps (20 Hz instead of 1 kHz) puts the noise inside the
+    loop's bandwidth: part of it is tracked instead of being averaged by the saturation,
+    so the NITE shrinks.
+
+    Measured (64 runs, seed 3): white -0.452 +- 0.0006, held -0.350 +- 0.004. Asserted:
+    both negative, held above white by more than 4 combined standard errors, and by less
+    than 0.2 (the same order: the noise level is unchanged).
+    """
+    kw = dict(d=0.4, d_time=20, sigma=0.04, runs=64, seed=3, window=(30, 50), keep=0)
     white = simulate(loop3, 50, 1e-3, **kw)
     held = simulate(loop3, 50, 1e-3, noise_hold=50, **kw)
-    assert abs(held.mean_error[0] - white.mean_error[0]) > 4 * max(held.stderr[0],
-                                                                    white.stderr[0])
+    diff = held.mean_error[0] - white.mean_error[0]
+    assert white.mean_error[0] < -0.4 and held.mean_error[0] < 0
+    assert diff > 4 * np.hypot(held.stderr[0], white.stderr[0])
+    assert diff < 0.2
 
 
 def test_mimo_tracks_without_noise_and_pi_removes_nite():
@@ -120,21 +170,127 @@ def test_coarse_dt_warns(loop3):
 
 
 @pytest.mark.parametrize("kw, fragment", [
-    (dict(dt=0.0), "dt must be a positive"),
-    (dict(dt=-1e-3), "dt must be a positive"),
-    (dict(t_final=-1.0), "t_final must be positive"),
+    (dict(dt=0.0), "dt must be > 0"),
+    (dict(dt=-1e-3), "dt must be > 0"),
+    (dict(dt="1e-3"), "dt must be a number"),
+    (dict(t_final=-1.0), "t_final must be > 0"),
+    (dict(t_final="150"), "t_final must be a number"),
+    (dict(t_final=float("nan")), "t_final must be a finite number"),
     (dict(runs=0), "runs must be >= 1"),
+    (dict(runs=2.5), "runs must be a whole number"),
+    (dict(runs=True), "runs must be a whole number"),
+    (dict(seed=-1), "seed must be >= 0"),
+    (dict(seed=1.5), "seed must be a whole number"),
+    (dict(seed=2 ** 64), "seed must be <="),
     (dict(sigma=-0.1), "sigma must be finite and >= 0"),
     (dict(sigma=[0.1, 0.2]), "one per output"),
-    (dict(noise="pink"), "unknown noise"),
+    (dict(sigma="big"), "sigma must be numbers"),
+    (dict(noise="pink"), "noise must be one of"),
+    (dict(noise=np.zeros((2, 5))), "noise array must have shape"),
+    (dict(noise=np.full((1, 10000), np.nan)), "noise array must be finite"),
+    (dict(noise=np.zeros((1, 10000)), sigma=0.04), "not both"),
+    (dict(noise=np.zeros((1, 10000)), noise_hold=2), "noise_hold applies"),
     (dict(window=(8.0, 2.0)), "window"),
-    (dict(noise_hold=0), "noise_hold"),
-    (dict(d="big"), "must be a number"),
+    (dict(window=(0.5,)), r"window must be \(t0, t1\)"),
+    (dict(window="late"), "window must be a number"),
+    (dict(noise_hold=0), "noise_hold must be >= 1"),
+    (dict(record_every=0), "record_every must be >= 1"),
+    (dict(record_every=2.5), "record_every must be a whole number"),
+    (dict(keep=-1), "keep must be >= 0"),
+    (dict(threads=-1), "threads must be >= 1"),
+    (dict(threads=0), "threads must be >= 1"),
+    (dict(x0=[np.nan, 0, 0, 0, 0]), "x0 must be finite"),
+    (dict(x0=[0, 0]), "x0 needs"),
+    (dict(d="big"), "d must be a number"),
+    (dict(d=0.4, d_time=-1.0), "d_time must be >= 0"),
+    (dict(d=[(1.0, 0.4), (1.0, 0.5)]), "same time"),
+    (dict(d=[(-1.0, 0.4)]), "d\\[0\\] time must be >= 0"),
+    (dict(d=[(1.0, "x")]), "d\\[0\\] value must be numbers"),
+    (dict(d=[(1.0, 0.4)], d_time=2.0), "leave d_time unset"),
+    (dict(r=[(0.0, 1.0)] * 100_001), "at most 100000"),
+    (dict(averaged=1), "averaged must be True or False"),
+    (dict(averaged_noise="pink", averaged=True), "averaged_noise must be one of"),
+    (dict(progress="yes"), "progress must be"),
 ])
 def test_bad_simulation_inputs(loop3, kw, fragment):
+    """Each bad argument raises a NiteError (one line) that names the argument."""
     args = {"t_final": 10.0, "dt": 1e-3, **kw}
-    with pytest.raises(SimulationError, match=fragment):
+    with pytest.raises(NiteError, match=fragment) as info:
         simulate(loop3, args.pop("t_final"), args.pop("dt"), **args)
+    assert "\n" not in str(info.value) and len(str(info.value)) < 300
+
+
+def test_wrong_types_are_type_errors(loop3):
+    with pytest.raises(NiteTypeError):
+        simulate(loop3, "150", 1e-3)
+    with pytest.raises(TypeError):
+        simulate(loop3, 10, 1e-3, runs=2.5)
+    with pytest.raises(NiteTypeError, match="DOBLoop or a LoopRealization"):
+        simulate("eq3", 10, 1e-3)
+
+
+def test_recording_that_cannot_fit_is_refused_up_front(loop3):
+    """10 kept runs x 2e9 points would need ~ 480 GB: refused at once, with the estimate."""
+    with pytest.raises(SimulationError, match=r"needs about [\d.]+ GiB .*record_every"):
+        simulate(loop3, 2e6, 1e-3, runs=10, keep=10, record_every=1)
+
+
+def test_statistics_stream_exactly_and_memory_stays_flat(loop3):
+    """Streamed mean/stderr equal the per-run sample's; memory (tracemalloc peak of the
+    arrays) does not grow with the runs beyond the 8 bytes per run of ``error``."""
+    import tracemalloc
+
+    kw = dict(d=0.4, d_time=1, sigma=0.04, window=(1, 2), keep=0, threads=1)
+    peaks = {}
+    for runs in (64, 1024):
+        tracemalloc.start()
+        res = simulate(loop3, 2, 1e-3, runs=runs, **kw)
+        peaks[runs] = tracemalloc.get_traced_memory()[1]
+        tracemalloc.stop()
+        np.testing.assert_allclose(res.mean_error, res.error.mean(axis=0), rtol=1e-12)
+        np.testing.assert_allclose(res.stderr, res.error.std(axis=0, ddof=1) / np.sqrt(runs),
+                                   rtol=1e-9)
+    assert peaks[1024] - peaks[64] < 200_000 + 16 * 1024    # a few blocks in flight + error
+
+
+def test_progress_callable_sees_every_step(loop3):
+    seen = []
+    simulate(loop3, 2, 1e-3, sigma=0.04, runs=70, keep=0, threads=2,
+             progress=lambda done, total: seen.append((done, total)))
+    assert seen[-1] == (2000 * 70, 2000 * 70)
+    assert [s[0] for s in seen] == sorted(s[0] for s in seen)
+
+
+def test_to_response_is_python_control_time_response(loop3):
+    import control
+    import matplotlib
+
+    matplotlib.use("Agg")
+    res = simulate(loop3, 2, 1e-3, sigma=0.04, runs=3, keep=2, d=0.4, d_time=1,
+                   record_every=10)
+    resp = res.to_response()
+    assert isinstance(resp, control.TimeResponseData)
+    assert resp.outputs.shape == (3, 2, res.t.size)            # [y, u, v] x trace x time
+    np.testing.assert_array_equal(resp.outputs[0], res.y[:, 0, :])
+    np.testing.assert_array_equal(resp.outputs[2], res.v[:, 0, :])
+    np.testing.assert_array_equal(resp.inputs[1, 0], res.d[0])
+    cplt = control.time_response_plot(resp)
+    assert cplt.lines.shape[0] >= 3
+    pytest.importorskip("pandas", reason="to_pandas needs pandas (requested as a test dep)")
+    df = resp.to_pandas()
+    assert len(df) == 2 * res.t.size and "y[0]" in df.columns and "trace" in df.columns
+    with pytest.raises(NiteError, match="keep >= 1"):
+        simulate(loop3, 2, 1e-3, keep=0).to_response()
+
+
+def test_coarse_dt_warns_once(loop3):
+    import warnings
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("default")
+        simulate(loop3, 5, 0.05)
+        simulate(loop3, 5, 0.05, averaged=True)
+    assert sum(issubclass(w.category, NiteWarning) for w in caught) == 1
 
 
 def test_averaged_trajectory_follows_the_ensemble_mean(loop3):
