@@ -1,0 +1,236 @@
+"""The Makefile, run for real: what a user types reaches the build as data, a failed or
+interrupted section leaves the last good outputs, and the report targets need no root.
+
+Each test builds a small checkout in a temporary folder (this Makefile, this nite package,
+tiny notebooks) and runs ``make`` there with this interpreter's environment, so nothing in
+the project's own ``build/`` or ``reports/`` is touched.
+"""
+
+import fcntl
+import hashlib
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from nite.pipeline import paths
+
+pytestmark = pytest.mark.skipif(shutil.which("make") is None, reason="needs GNU make")
+
+TINY = '''NOTEBOOK = "90_tiny"
+label = "x"
+n = 3
+xs = [1.0, 2.0]
+quick = False
+results_dir = None
+figures_dir = None'''
+RECORD = ("from nite.pipeline.results import Results\n"
+          "res = Results.for_notebook(NOTEBOOK, globals())\n"
+          "res.record('label', label); res.record('n', n); res.record('xs', xs)\n"
+          "res.save();")
+SLOW = TINY.replace("90_tiny", "91_slow")
+SAVE_AND_WAIT = ("import os, pathlib, time\n"
+                 "d = pathlib.Path(figures_dir); d.mkdir(parents=True, exist_ok=True)\n"
+                 "(d / 'figA.svg').write_text('new')\n"
+                 "(d.parent / 'kernel.pid').write_text(str(os.getpid()))\n"
+                 "if n == 5:\n    time.sleep(120)\nif n == 4:\n    raise ValueError('boom')")
+
+
+def _nb(name, params, cells):
+    def cell(src, i, tags=()):
+        return {"cell_type": "code", "metadata": {"tags": list(tags)}, "source": src,
+                "outputs": [], "execution_count": None, "id": f"c{i}"}
+    return {"cells": [cell(params, 0, ["parameters"])] + [cell(s, i + 1)
+                                                         for i, s in enumerate(cells)],
+            "metadata": {"kernelspec": {"name": "python3", "display_name": "p",
+                                        "language": "python"}},
+            "nbformat": 4, "nbformat_minor": 5}
+
+
+@pytest.fixture
+def checkout(tmp_path):
+    root = tmp_path / "checkout"
+    root.mkdir()
+    shutil.copy2(paths.ROOT / "Makefile", root / "Makefile")
+    shutil.copy2(paths.ROOT / "pyproject.toml", root / "pyproject.toml")
+    shutil.copytree(paths.PACKAGE.parent, root / "nite",
+                    ignore=shutil.ignore_patterns("__pycache__", "*.nbi", "*.nbc"))
+    (root / "notebooks").mkdir()
+    (root / "notebooks" / "90_tiny.ipynb").write_text(json.dumps(_nb("90_tiny", TINY, [RECORD])))
+    (root / "notebooks" / "91_slow.ipynb").write_text(
+        json.dumps(_nb("91_slow", SLOW, [SAVE_AND_WAIT])))
+    ref = root / "data" / "reference"
+    ref.mkdir(parents=True)
+    (ref / "90_tiny.json").write_text('{"notebook": "90_tiny", "checks": []}\n')
+    figs = root / "reports" / "figures"
+    figs.mkdir(parents=True)
+    (figs / "figA.svg").write_text("last good")
+    (root / "reports" / "results").mkdir()
+    stamp = tmp_path / "stamp"
+    stamp.touch()                     # newer than pyproject.toml: make installs nothing
+    return root, stamp
+
+
+def make(checkout, *args, timeout=300, popen=False):
+    root, stamp = checkout
+    env = {k: v for k, v in os.environ.items()
+           if k not in ("MAKEFLAGS", "MFLAGS", "MAKELEVEL", "MAKEOVERRIDES", "NITE_ROOT")}
+    cmd = ["make", "-s", f"BIN={Path(sys.executable).parent}", f"STAMP={stamp}", *args]
+    if popen:
+        return subprocess.Popen(cmd, cwd=root, env=env, stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True, start_new_session=True)
+    return subprocess.run(cmd, cwd=root, env=env, capture_output=True, text=True,
+                          timeout=timeout)
+
+
+def tree(root: Path) -> dict:
+    return {str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+def markers(tmp_path):
+    return sorted(p.name for p in tmp_path.rglob("MARK*"))
+
+
+HOSTILE_NB = ["90_tiny; touch {m}/MARK1", "$(shell touch {m}/MARK2)", "`touch {m}/MARK3`",
+              "$$(touch {m}/MARK4)", "90_tiny' ; touch {m}/MARK5 ; '",
+              '90_tiny"; touch {m}/MARK6; "', "../../notebooks/90_tiny", "99_nope"]
+
+
+@pytest.mark.parametrize("nb", HOSTILE_NB)
+def test_a_hostile_or_unknown_notebook_exits_2_and_runs_nothing(checkout, tmp_path, nb):
+    r = make(checkout, "section", f"NB={nb.format(m=tmp_path)}", "PARAMS=n=4")
+    assert r.returncode == 2, r.stderr
+    assert "nothing ran" in r.stderr and "valid: 90_tiny, 91_slow" in r.stderr
+    assert "section" not in r.stdout
+    assert markers(tmp_path) == []
+    assert not (checkout[0] / "build" / "executed").exists()
+
+
+HOSTILE_PARAMS = ["$(shell touch {m}/MARK1)", "n=$(shell touch {m}/MARK2)",
+                  "n=`touch {m}/MARK3`", "n=$$(touch {m}/MARK4)", "n=4'; touch {m}/MARK5; '",
+                  'n=4"; touch {m}/MARK6; "', "n=4; touch {m}/MARK7", "n=True", "xs=1.0",
+                  "quick=True", "NOTEBOOK=91_slow", "figures_dir=../data/reference",
+                  "results_dir=../data/reference", "results_dir=/tmp", "n=" + "9" * 5000]
+
+
+@pytest.mark.parametrize("params", HOSTILE_PARAMS)
+def test_hostile_params_exit_2_run_nothing_and_touch_no_reference(checkout, tmp_path, params):
+    root = checkout[0]
+    before = tree(root / "data") | tree(root / "reports")
+    r = make(checkout, "section", "NB=90_tiny", f"PARAMS={params.format(m=tmp_path)}")
+    assert r.returncode == 2, r.stderr
+    assert "nothing ran" in r.stderr and len(r.stderr.strip().splitlines()) <= 2
+    assert markers(tmp_path) == []
+    assert tree(root / "data") | tree(root / "reports") == before
+    assert not (root / "build" / "executed").exists()
+
+
+def test_shell_syntax_in_a_string_parameter_is_only_text(checkout, tmp_path):
+    root = checkout[0]
+    text = f"$(touch {tmp_path}/MARK1); `touch {tmp_path}/MARK2`; $(shell touch {tmp_path}/MARK3)"
+    r = make(checkout, "section", "NB=90_tiny", f"PARAMS=label='{text}' n=5 xs='[3, 4]'")
+    assert markers(tmp_path) == []
+    rec = json.loads((root / "reports" / "results" / "90_tiny.json").read_text())
+    assert rec["results"]["label"]["value"] == text
+    assert rec["results"]["n"]["value"] == 5 and rec["results"]["xs"]["value"] == [3.0, 4.0]
+    assert json.loads((root / "build" / "params" / "90_tiny.json").read_text())["n"] == 5
+    # the notebook ran; the report step after it belongs to nite.pipeline.report
+    assert "executed 90_tiny" in r.stderr
+
+
+def test_a_failing_section_leaves_the_outputs_as_they_were(checkout):
+    root = checkout[0]
+    before = tree(root / "reports")
+    r = make(checkout, "section", "NB=91_slow", "PARAMS=n=4")    # saves a figure, then fails
+    assert r.returncode != 0
+    assert "91_slow failed in cell" in r.stderr and "ValueError: boom" in r.stderr
+    after = tree(root / "reports")
+    # 90_tiny ran too (the report needs every notebook) and added its results; 91_slow's
+    # figure and results are as they were
+    assert {k: v for k, v in after.items() if "90_tiny" not in k} == before
+    assert (root / "build" / "failed" / "91_slow" / "figures" / "figA.svg").read_text() == "new"
+    assert not (root / "build" / "executed" / "91_slow.ipynb").exists()
+    assert not any((root / "build" / "staging").iterdir())
+    assert "section 91_slow ran" not in r.stdout
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"
+
+
+def _wait_unlocked(lock: Path, seconds: float) -> bool:
+    fd = os.open(lock, os.O_RDWR | os.O_CREAT)
+    try:
+        deadline = time.monotonic() + seconds
+        while time.monotonic() < deadline:
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                return True
+            except BlockingIOError:
+                time.sleep(0.2)
+        return False
+    finally:
+        os.close(fd)
+
+
+@pytest.mark.skipif(not Path("/proc").is_dir(), reason="reads /proc")
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_a_signal_stops_the_build_and_its_kernel_and_leaves_no_debris(checkout, sig):
+    root = checkout[0]
+    before = tree(root / "reports")
+    proc = make(checkout, "section", "NB=91_slow", "PARAMS=n=5", popen=True)  # sleeps in a cell
+    pidfile = root / "build" / "staging" / "91_slow" / "kernel.pid"
+    deadline = time.monotonic() + 120
+    while not pidfile.exists() and time.monotonic() < deadline and proc.poll() is None:
+        time.sleep(0.2)
+    assert pidfile.exists(), proc.communicate()[1]
+    time.sleep(0.3)
+    kernel = int(pidfile.read_text())
+    assert _alive(kernel)
+    os.killpg(proc.pid, sig)                           # what a terminal's Ctrl-C does
+    proc.communicate(timeout=60)
+    assert proc.returncode != 0
+    assert _wait_unlocked(root / "build" / "build.lock", 30)     # the driver has finished
+    deadline = time.monotonic() + 10
+    while _alive(kernel) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert not _alive(kernel)
+    assert {k: v for k, v in tree(root / "reports").items() if "90_tiny" not in k} == before
+    left = [p for p in (root / "build").rglob("*")
+            if ".running" in p.name or p.name.endswith(".tmp") or "staging/" in str(p)]
+    assert left == []
+
+
+def test_a_second_report_waits_for_the_first(checkout):
+    root = checkout[0]
+    lock = root / "build" / "build.lock"
+    lock.parent.mkdir(parents=True)
+    fd = os.open(lock, os.O_RDWR | os.O_CREAT)
+    fcntl.flock(fd, fcntl.LOCK_EX)
+    os.write(fd, b"4242")
+    try:
+        proc = make(checkout, "report", popen=True)
+        line = proc.stderr.readline()
+        assert line.strip() == "build: waiting for another build (pid 4242) to finish"
+        assert proc.poll() is None
+        os.killpg(proc.pid, signal.SIGTERM)
+        proc.communicate(timeout=30)
+    finally:
+        os.close(fd)
+    assert not (root / "build" / "executed").exists()
+
+
+def test_an_unknown_notebook_without_params_and_no_nb(checkout):
+    r = make(checkout, "section")
+    assert r.returncode == 2 and "give NB=<notebook>, one of: 90_tiny, 91_slow" in r.stderr
