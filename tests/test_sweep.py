@@ -102,9 +102,39 @@ def test_a_malformed_scheduler_address_is_refused_without_connecting(scheduler):
     assert len(str(info.value)) < 200                  # the value is not echoed at length
 
 
-def test_a_task_error_reaches_the_caller_and_the_rest_is_cancelled():
+def _live_children() -> set:
+    me, alive = os.getpid(), set()
+    for stat in PROC.glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == me and fields[0] != "Z":
+            alive.add(int(stat.parent.name))
+    return alive
+
+
+@needs_proc
+def test_a_task_error_reaches_the_caller_and_no_worker_is_left():
+    before = _live_children()
     with pytest.raises(ArithmeticError, match="point two fails"):
         sweep(_fail_on_two, [{"x": i} for i in range(6)], workers=2)
+    assert _live_children() <= before
+
+
+def test_a_sweep_from_a_thread_and_the_sigterm_handler_restored():
+    """Signal handlers can only be set in the main thread: from another thread the sweep
+    runs without them; in the main thread SIGTERM's handler is the same after the sweep."""
+    import threading
+
+    before = signal.getsignal(signal.SIGTERM)
+    out = []
+    t = threading.Thread(target=lambda: out.append(sweep(_square, [{"x": 2}], workers=1)))
+    t.start()
+    t.join(timeout=60)
+    assert out == [[4]]
+    assert sweep(_square, [{"x": 3}], workers=1) == [9]
+    assert signal.getsignal(signal.SIGTERM) is before
 
 
 def test_progress_bar_on_stderr_and_off_in_a_batch_build(capsys, monkeypatch):
