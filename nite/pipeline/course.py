@@ -33,7 +33,7 @@ from ..errors import NiteError
 from . import paths
 
 __all__ = ["SOLUTION_TAG", "lab_names", "student_version", "feedbacks", "lab_plan",
-           "execute_lab", "build", "main"]
+           "execute_lab", "instructor_html", "build", "main"]
 
 #: cells with this tag are the instructor's: removed from the student version
 SOLUTION_TAG = "solution"
@@ -234,14 +234,24 @@ _MATHJAX_BLOCK = re.compile(r"<!-- Load mathjax -->.*?<!-- End of mathjax config
                             re.S)
 
 
-def instructor_html(nb) -> str:
+_NO_REQUIRE = "nite-no-require-js"
+
+
+def instructor_html(nb, title: str = "lab") -> str:
     """An executed lab as a self-contained HTML page (MathJax 3 inlined, nothing loaded
-    from a network)."""
+    from a network: require.js, which only widgets need, is left out)."""
+    import copy
+
     from nbconvert import HTMLExporter
 
-    body, _ = HTMLExporter(template_name="lab").from_notebook_node(nb)
-    if not _MATHJAX_BLOCK.search(body):
-        raise NiteError("nbconvert's HTML has no MathJax block to replace: the template changed")
+    nb = copy.deepcopy(nb)
+    nb.metadata.pop("widgets", None)          # no widget manager from a CDN
+    exporter = HTMLExporter(template_name="lab", require_js_url=_NO_REQUIRE)
+    body, _ = exporter.from_notebook_node(nb, resources={"metadata": {"name": title}})
+    body = body.replace(f'<script src="{_NO_REQUIRE}"></script>', "")
+    if not _MATHJAX_BLOCK.search(body) or _NO_REQUIRE in body:
+        raise NiteError("nbconvert's HTML template changed: its MathJax or require.js block "
+                        "was not found")
     return _MATHJAX_BLOCK.sub(lambda m: _mathjax_script(), body, count=1)
 
 
@@ -352,7 +362,8 @@ def build(out_dir: Path | None = None, labs_dir: Path | None = None, say=print) 
                             f"says {bad[0]['status']}: {bad[0]['message'][:200]} -- fix its "
                             "solution cell; nothing was written")
         plan["exercises"] = len(fb)
-        pages[name] = (nbformat.writes(student_version(src)), instructor_html(executed))
+        pages[name] = (nbformat.writes(student_version(src)),
+                       instructor_html(executed, plan["title"]))
         done[name] = {"plan": plan, "feedback": fb, "seconds": seconds}
         say(f"course: {name}: {len(fb)} checks correct, executed in {seconds:.1f} s")
     for name, (student, page) in pages.items():
