@@ -12,7 +12,10 @@ __version__ = "0.1.0"
 
 _EXPORTS = {
     "DOBLoop": "loop", "LoopRealization": "realization", "HallSensor": "realization",
-    "parse_tf": "expr",
+    "parse_tf": "expr", "Rational": "expr", "parse_rational": "expr",
+    "local_stability": "local", "internal_findings": "local", "LocalStability": "local",
+    "assess": "guidelines", "with_integral_action": "guidelines",
+    "with_strictly_proper_w": "guidelines",
     "sat": "averaging", "h_gaussian": "averaging", "h_uniform": "averaging",
     "h_expectation": "averaging", "smoothed_saturation": "averaging", "dh_du": "averaging",
     "theorem1": "theory", "assumption2": "theory", "SteadyState": "theory",

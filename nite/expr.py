@@ -109,7 +109,9 @@ class Rational:
         num, den = poly(self.num), poly(self.den)
         if den == "1":
             return num
-        wrap = (lambda t: t if (" " not in t.strip("-")) else f"({t})")
+        def wrap(t):
+            return t if " " not in t.strip("-") else f"({t})"
+
         return f"{wrap(num)} / {wrap(den)}"
 
     def __repr__(self):

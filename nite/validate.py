@@ -31,7 +31,8 @@ def show(value, limit: int = _SHOW_MAX) -> str:
     except Exception:  # pragma: no cover - a repr that raises
         text = f"<{type(value).__name__}>"
     if len(text) > limit:
-        text = f"{text[:limit - 15]}... ({len(text)} chars)"
+        tail = f"... ({len(text)} chars)"
+        text = text[:max(limit - len(tail), 1)] + tail
     return text
 
 

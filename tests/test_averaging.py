@@ -59,3 +59,22 @@ def test_bad_arguments():
         h_gaussian(0.0, 1, -1, 1.0)
     with pytest.raises(NiteError, match="kappa"):
         h_gaussian(0.0, -1, 1, -1.0)
+
+
+def test_numpy_h_is_the_simulator_s_numba_kernel():
+    """The theory's numpy/scipy h and dh/du equal the numba scalar kernels the simulator
+    runs (nite._hfun), on random points across both branches and kappa = 0."""
+    from nite import _hfun
+
+    u = np.random.default_rng(1).normal(0, 3, 600)
+    for kappa in (0.0, 1e-9, 0.3, 2.0):
+        for fn, ref in ((h_gaussian, _hfun.h_gauss_scalar), (h_uniform, _hfun.h_unif_scalar)):
+            expect = np.array([ref(x, -1.3, 2.1, kappa) for x in u])
+            np.testing.assert_allclose(fn(u, -1.3, 2.1, kappa), expect, rtol=0, atol=2e-15)
+        for noise, ref in (("gaussian", _hfun.dh_gauss_scalar), ("uniform", _hfun.dh_unif_scalar)):
+            expect = np.array([ref(x, -1.3, 2.1, kappa) for x in u])
+            np.testing.assert_allclose(dh_du(u, -1.3, 2.1, kappa, noise), expect, rtol=0,
+                                       atol=2e-15)
+        # small inputs take math.erfc, large ones scipy.special.erfc: the same values
+        np.testing.assert_allclose(h_gaussian(u[:10], -1.3, 2.1, kappa),
+                                   h_gaussian(u, -1.3, 2.1, kappa)[:10], rtol=0, atol=1e-15)

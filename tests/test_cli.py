@@ -141,8 +141,9 @@ def test_help_and_usage_errors_load_no_numerics():
 
 
 def test_analyze_loads_neither_python_control_nor_numba():
+    argv = ["analyze", *LOOP, "--d", "0.4", "--sigma", "0.04"]
     code = ("import sys, io, contextlib; from nite.cli import main\n"
-            f"with contextlib.redirect_stdout(io.StringIO()): main({['analyze', *LOOP, '--d', '0.4', '--sigma', '0.04']!r})\n"
+            f"with contextlib.redirect_stdout(io.StringIO()): main({argv!r})\n"
             "print(','.join(m for m in ('control', 'numba', 'cvxpy') if m in sys.modules))")
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                           timeout=120)

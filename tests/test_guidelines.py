@@ -45,3 +45,24 @@ def test_a_guideline_that_needs_more_than_the_limits_is_reported_not_raised():
     a = assess(loop, 1.0, 0.1, 0.04)
     assert np.isnan(a.integral_e_ss) and "u_ss = 1.4" in a.integral_note
     assert np.isfinite(a.proper_w_e_ss)
+
+
+def test_each_guideline_shows_its_modified_block_and_local_stability():
+    a = assess(paper.eq3(), 1.0, 0.4, 0.04)
+    g1, g2 = a.guidelines["integral_action"], a.guidelines["strictly_proper_w"]
+    assert (g1.changed, g1.modified) == ("C", "(4 s + 1) / s")
+    assert (g2.changed, g2.modified) == ("Q", "1 / (0.001 s^3 + 0.03 s^2 + 0.3 s + 1)")
+    assert g1.locally_stable is True and g2.locally_stable is True
+    assert g1.recommended and g2.recommended
+    assert a.noise_effect == "increases" and a.e_ss_noise_free == 0.0
+
+
+def test_a_guideline_that_worsens_the_error_is_not_recommended():
+    """Stable plant, u_ss near the lower limit: NITE (-0.0218) partly cancels the linear
+    error (+0.15), so guideline 2 raises |e_ss| from 0.1282 to 0.15."""
+    loop = DOBLoop("2/((s+1)*(s+3))", "1/((s+1)*(s+4))", "4", "1/(0.1*s+1)**2", -1, 1)
+    a = assess(loop, 0.3, 1.1, 0.004)
+    g2 = a.guidelines["strictly_proper_w"]
+    assert a.e_ss == pytest.approx(0.12819, abs=1e-5) and g2.e_ss == pytest.approx(0.15)
+    assert not g2.recommended and "makes |e_ss| worse" in g2.advice
+    assert a.noise_effect == "decreases"

@@ -3,8 +3,7 @@ import pytest
 
 from nite import DOBLoop, paper
 from nite.averaging import dh_du
-from nite.local import (characteristic_polynomial, internal_findings, jacobian,
-                        local_stability)
+from nite.local import characteristic_polynomial, internal_findings, jacobian, local_stability
 from nite.theory import theorem1
 
 # Beyond the paper: an unstable plant modelled as a double integrator-like Pn. Without noise

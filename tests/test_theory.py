@@ -114,3 +114,30 @@ def test_d_range_is_where_assumption2_holds(loop3):
     lo, hi = d_range(stable, 0.5)
     ok, u = assumption2(stable, 0.5, np.array([lo + 1e-9, hi - 1e-9, lo - 1e-6, hi + 1e-6]))
     assert ok.tolist() == [True, True, False, False]
+
+
+@pytest.mark.parametrize("noise", ["gaussian", "uniform"])
+def test_bracketed_newton_agrees_with_scipy_find_root(noise):
+    """Eq. (11) solved by theory's own root finder (kept so the CLI needs no
+    scipy.optimize) against scipy's elementwise bracketing solver, on a non-integrating
+    loop (finite G, general Eq. 11) over a grid of d and sigma."""
+    from scipy.optimize import elementwise
+
+    from nite.averaging import smoothed_saturation
+
+    loop = DOBLoop("2/((s+1)*(s+3))", "1/((s+1)*(s+4))", "4", "1/(0.1*s+1)**2", -1, 1)
+    d = np.linspace(-0.7, 1.2, 39)[:, None]
+    sigma = np.linspace(0.0, 0.05, 11)[None, :]
+    ss = theorem1(loop, 0.3, d, sigma, noise)
+    G = 16.0 / 3.0                          # C0 P0 + W0 P0 = (4 + 4) 2/3
+    kappa = loop.noise_gain * sigma
+
+    def f(u, u0, k):
+        h = smoothed_saturation(u, -1.0, 1.0, k, noise)
+        return (u - h) / G + h - u0
+
+    u0 = np.broadcast_to(ss.u_ss_noise_free, ss.u_bar.shape)
+    k = np.broadcast_to(kappa, ss.u_bar.shape)
+    ref = elementwise.find_root(f, (-50.0, 50.0), args=(u0, k),
+                                tolerances=dict(xatol=1e-13, xrtol=4e-16, fatol=0, frtol=0)).x
+    np.testing.assert_allclose(ss.u_bar, ref, atol=1e-11)
