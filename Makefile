@@ -23,12 +23,14 @@ REFERENCE   := $(wildcard data/reference/*.json data/reference/*/*.json)
 unexport NB PARAMS
 MAKEOVERRIDES :=
 
-.PHONY: help install test test-oldest bench lint clean report check accept section lab course chromium
+.PHONY: help install test test-oldest bench lint clean report check accept accept-quick section lab \
+        course chromium
 
 help:
 	@echo "make report   - run the notebooks that changed (in parallel), write reports/report.html and .pdf"
 	@echo "make check    - compare reports/results with data/reference; non-zero on drift"
 	@echo "make accept   - re-lock the 'regression' references to the recorded results"
+	@echo "make accept-quick - re-lock the quick-mode references (what make test compares)"
 	@echo "make section NB=03_theorem PARAMS=\"sigma=0.06 d=0.5\" - one notebook with other parameters"
 	@echo "make lab      - JupyterLab on the notebooks, with the project's kernel"
 	@echo "make test     - the test suite (executes every notebook in quick mode)"
@@ -45,12 +47,17 @@ $(STAMP): pyproject.toml
 install: $(STAMP)
 
 # Chromium prints the PDF: Debian's package, installed when missing and run as root;
-# otherwise nothing happens here and the report says in one line that it skipped the PDF.
+# otherwise nothing happens here and the report says in one line that it skipped the PDF
+# (poppler-utils: pdftotext, with which the tests measure the PDF's layout)
 chromium:
-	@if ! command -v chromium >/dev/null 2>&1 && [ "$$(id -u)" = 0 ]; then \
-	  echo "installing Debian's chromium (for the PDF report)"; \
-	  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends chromium >/dev/null \
-	    || echo "make: could not install chromium; the report will skip the PDF" >&2; \
+	@if [ "$$(id -u)" = 0 ]; then \
+	  want=""; command -v chromium >/dev/null 2>&1 || want=" chromium"; \
+	  command -v pdftotext >/dev/null 2>&1 || want="$$want poppler-utils"; \
+	  if [ -n "$$want" ]; then \
+	    echo "installing Debian's$$want (for the PDF report)"; \
+	    { apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends $$want >/dev/null; } \
+	      || echo "make: could not install$$want; the report will skip the PDF" >&2; \
+	  fi; \
 	fi
 
 test: $(STAMP) chromium
@@ -93,6 +100,12 @@ check: $(STAMP)
 accept: $(STAMP)
 	@$(BIN)/python -m nite.pipeline.reference accept
 
+# the quick-mode references (what `make test` compares): every notebook in quick mode into
+# build/quick, then locked from there
+accept-quick: $(STAMP)
+	@$(BIN)/python -m nite.pipeline.build quick build/quick
+	@$(BIN)/python -m nite.pipeline.reference accept --quick --results build/quick/results
+
 # the course kit: student notebooks (solutions removed), instructor pages, a session plan
 course: $(STAMP)
 	@$(BIN)/python -m nite.pipeline.course
@@ -106,7 +119,7 @@ lab: $(STAMP)
 	JUPYTER_PATH=$(CURDIR)/build/jupyter $(BIN)/jupyter lab notebooks/ $(if $(filter 0,$(shell id -u)),--allow-root)
 
 clean:
-	rm -rf build .pytest_cache .ruff_cache reports/figures reports/results
+	rm -rf build .pytest_cache .ruff_cache reports/figures reports/results reports/report.stale.pdf
 	find . -name __pycache__ -not -path './$(VENV)/*' -prune -exec rm -rf {} +
 
 

@@ -86,13 +86,13 @@ def test_a_notebook_that_succeeds_is_promoted_with_its_time_split(folders):
     out = execute("99_nb", {"x": 3}, **folders)
     assert (folders["figures_dir"] / "figA.svg").read_text() == "new 3"
     assert json.loads((folders["results_dir"] / "99_nb.json").read_text()) == {"x": 3}
-    ph = nbformat.read(out, as_version=4).metadata["nite"]["phases"]
-    assert set(ph) >= {"startup", "kernel", "imports", "cells", "shutdown", "total"}
-    assert all(ph[k] >= 0 for k in ("kernel", "imports", "cells", "shutdown"))
+    meta = nbformat.read(out, as_version=4).metadata["nite"]
+    ph = meta["phases"]
+    assert set(ph) == {"startup", "kernel_start", "imports", "cells", "shutdown"}
+    assert all(ph[k] >= 0 for k in ph)
     assert ph["cells"] >= 0.3                          # the sleeping cell
-    assert ph["top_cells"][0]["first_line"].startswith("import time")
-    parts = sum(ph[k] for k in ("startup", "kernel", "imports", "cells", "shutdown"))
-    assert parts == pytest.approx(ph["total"], abs=0.5)
+    assert meta["top_cells"][0]["first_line"].startswith("import time")
+    assert sum(ph.values()) == pytest.approx(meta["total"], abs=0.5)
     assert not (folders["out_dir"] / ".staging").exists() or \
         not any((folders["out_dir"] / ".staging").iterdir())
 

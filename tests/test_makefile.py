@@ -234,3 +234,30 @@ def test_a_second_report_waits_for_the_first(checkout):
 def test_an_unknown_notebook_without_params_and_no_nb(checkout):
     r = make(checkout, "section")
     assert r.returncode == 2 and "give NB=<notebook>, one of: 90_tiny, 91_slow" in r.stderr
+
+
+@pytest.mark.skipif(os.geteuid() != 0 or shutil.which("setpriv") is None,
+                    reason="needs root to drop to another user")
+def test_without_root_the_chromium_target_does_nothing_and_succeeds():
+    # PATH without a browser: as root this target would install one; as a user it must
+    # neither fail nor try (apt-get here only leaves a marker)
+    import tempfile
+
+    top = Path(tempfile.mkdtemp(prefix="nite-noroot-"))
+    try:
+        top.chmod(0o755)
+        bindir = top / "bin"
+        bindir.mkdir()
+        for tool in ("make", "sh", "id"):
+            os.symlink(shutil.which(tool), bindir / tool)
+        (bindir / "apt-get").write_text(f"#!/bin/sh\ntouch {top}/MARK_apt\nexit 1\n")
+        (bindir / "apt-get").chmod(0o755)
+        shutil.copy2(paths.ROOT / "Makefile", top / "Makefile")
+        r = subprocess.run([shutil.which("setpriv"), "--reuid=65534", "--regid=65534",
+                            "--clear-groups", "make", "-s", "-C", str(top), "chromium"],
+                           env={"PATH": str(bindir)}, capture_output=True, text=True,
+                           timeout=60)
+        assert r.returncode == 0 and r.stdout == "" and r.stderr == "", r.stderr
+        assert not (top / "MARK_apt").exists()
+    finally:
+        shutil.rmtree(top, ignore_errors=True)

@@ -267,16 +267,21 @@ def phases(nb, t_start: float, t_call: float, t_done: float) -> dict:
 
     * ``startup``: the build process, from its start to calling papermill (Python and the
       imports of papermill/nbformat);
-    * ``kernel``: papermill's call to the first cell starting (kernel launch and handshake);
+    * ``kernel_start``: papermill's call to the first cell starting (kernel launch and
+      handshake);
     * ``imports``: the first code cell after the parameters (the notebook's imports and
       setup; numba loads or compiles the kernel on first use, which lands in whichever cell
       calls the simulator first);
-    * ``cells``: every other cell; ``top_cells`` the slowest five, by index, with their
-      first line;
-    * ``shutdown``: the last cell's end to papermill returning (kernel shutdown, writing);
-    * ``total``: process start to done.
+    * ``cells``: every other cell;
+    * ``shutdown``: the last cell's end to papermill returning (kernel shutdown, writing).
 
     Papermill's per-cell ``metadata.papermill.start_time``/``duration`` are the source.
+
+    Returns
+    -------
+    dict
+        ``{"phases": {phase: seconds}, "total": seconds, "top_cells": [the slowest five
+        cells: {"cell": index, "seconds": s, "first_line": text}]}``.
     """
     meta = [(i, c, c.metadata.get("papermill", {})) for i, c in enumerate(nb.cells)
             if c.cell_type == "code"]
@@ -296,17 +301,16 @@ def phases(nb, t_start: float, t_call: float, t_done: float) -> dict:
             cellsum += dur
         src = c.source.strip().splitlines()
         timed.append((dur, i, src[0][:60] if src else ""))
-    out = {
+    split = {
         "startup": round(t_call - t_start, 3),
-        "kernel": round((first - t_call) if first else 0.0, 3),
+        "kernel_start": round((first - t_call) if first else 0.0, 3),
         "imports": round(imports, 3),
         "cells": round(cellsum, 3),
         "shutdown": round((t_done - last) if last else 0.0, 3),
-        "total": round(t_done - t_start, 3),
-        "top_cells": [{"cell": i, "seconds": round(d, 3), "first_line": line}
-                      for d, i, line in sorted(timed, reverse=True)[:5]],
     }
-    return out
+    top = [{"cell": i, "seconds": round(d, 3), "first_line": line}
+           for d, i, line in sorted(timed, reverse=True)[:5]]
+    return {"phases": split, "total": round(t_done - t_start, 3), "top_cells": top}
 
 
 # ---- executing one notebook ----------------------------------------------------------------
@@ -440,8 +444,14 @@ def execute(notebook: str, params: dict | None = None, out_dir: Path | None = No
                         "the last good outputs are untouched") from None
     t_done = time.time()
     nb = nbformat.read(staged_nb, as_version=4)
-    nb.metadata.setdefault("nite", {})["phases"] = phases(nb, t_start, t_call, t_done)
+    timing = phases(nb, t_start, t_call, t_done)
+    nb.metadata.setdefault("nite", {}).update(timing)
     nbformat.write(nb, staged_nb)
+    prov = stage / "results" / f"{notebook}.provenance.json"
+    if prov.exists():                  # the time split beside the run's other provenance
+        record = json.loads(prov.read_text())
+        record.update(timing)
+        _write_atomic(prov, json.dumps(record, indent=2) + "\n")
     with _signals_interrupt():
         _promote(stage, _staged_plan(stage, executed, results, figures))
     print(f"executed {notebook} in {t_done - t_call:.1f} s", file=sys.stderr)
@@ -558,6 +568,8 @@ def main(argv=None) -> int:
         d = sub.add_parser(name, help=f"make {name}: lock, clean up, run make")
         d.add_argument("-j", "--jobs", type=int, default=os.cpu_count() or 1)
         d.add_argument("make_vars", nargs="*", help="BIN=... STAMP=... for the inner make")
+    q = sub.add_parser("quick", help="every notebook in quick mode into a build/ folder")
+    q.add_argument("folder", nargs="?", default=str(paths.BUILD / "quick"))
     g = sub.add_parser("digest", help="sha256 of every file under reports/ (JSON)")
     g.add_argument("--against", default=None, help="a digest file: list what differs")
     ns = ap.parse_args(argv)
@@ -567,6 +579,13 @@ def main(argv=None) -> int:
             pf = paths.PARAMS / f"{ns.notebook}.json"
             params = json.loads(pf.read_text() or "{}") if pf.exists() else {}
             execute(ns.notebook, params, quick=ns.quick)
+            return 0
+        if ns.cmd == "quick":
+            out = paths.output_dir(ns.folder, "quick build folder")
+            with build_lock():
+                for name in paths.notebook_names():
+                    execute(name, quick=True, out_dir=out / "executed",
+                            results_dir=out / "results", figures_dir=out / "figures")
             return 0
         if ns.cmd == "digest":
             now = digest()
