@@ -10,8 +10,14 @@ import pytest
 
 from nite.errors import NiteError
 from nite.pipeline import build, paths
-from nite.pipeline.build import (KERNEL_NAME, build_lock, clean_debris, ensure_kernel, execute,
-                                 parse_params)
+from nite.pipeline.build import (
+    KERNEL_NAME,
+    build_lock,
+    clean_debris,
+    ensure_kernel,
+    execute,
+    parse_params,
+)
 
 
 def notebook(cells: list[str], params: str = "x = 1") -> dict:

@@ -3,8 +3,14 @@
 import pytest
 
 from nite.errors import NiteError, NiteTypeError
-from nite.pipeline.parameters import (BUILD_PARAMETERS, MAX_PARAMS_CHARS, check_params,
-                                      notebook_defaults, parse_params, science_defaults)
+from nite.pipeline.parameters import (
+    BUILD_PARAMETERS,
+    MAX_PARAMS_CHARS,
+    check_params,
+    notebook_defaults,
+    parse_params,
+    science_defaults,
+)
 
 
 def test_science_parameters_are_parsed_as_literals():

@@ -45,9 +45,15 @@ import sys
 import time
 from pathlib import Path
 
-from ..errors import NiteError
-from . import paths
-from .parameters import check_params, parse_params
+# jsonschema (under papermill and nbformat) imports the optional rfc3987_syntax, pulled in
+# by jupyter-events, for IRI formats nothing here validates; it builds a Lark grammar when
+# imported: measured 9.4 s of a 11.5 s `import papermill` on this (loaded) machine, 2.2 s
+# without it. Marking it absent makes jsonschema skip those two format checks.
+sys.modules.setdefault("rfc3987_syntax", None)
+
+from ..errors import NiteError  # noqa: E402
+from . import paths  # noqa: E402
+from .parameters import check_params, parse_params  # noqa: E402
 
 __all__ = ["KERNEL_NAME", "ensure_kernel", "parse_params", "write_params", "execute",
            "build_lock", "clean_debris", "phases", "digest", "main"]
@@ -244,7 +250,7 @@ def _epoch(iso) -> float | None:
         return None
     t = _dt.datetime.fromisoformat(str(iso).replace("Z", "+00:00"))
     if t.tzinfo is None:                  # papermill writes UTC without a zone
-        t = t.replace(tzinfo=_dt.timezone.utc)
+        t = t.replace(tzinfo=_dt.UTC)
     return t.timestamp()
 
 

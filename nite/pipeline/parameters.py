@@ -14,7 +14,6 @@ from __future__ import annotations
 import ast
 import json
 import shlex
-from pathlib import Path
 
 from ..errors import NiteError
 from . import paths
