@@ -1,20 +1,25 @@
 """`make bench`: nite's speed as ratios against baselines measured in this same process.
 
 1. One realization of the Fig. 3 scenario (Eq. 3, sigma = 0.04, dt = 1e-3) against
-   python-control's input_output_response on the same loop, noise samples and horizon.
-2. Batched Monte Carlo throughput (1000 realizations x 150 s at dt = 1e-3, both cores)
-   against the bound set by the random-number generator and the loop's arithmetic,
-   both measured here; compile time reported apart.
+   python-control running *the same algorithm*: the ZOH-discretized loop as a discrete-time
+   ``nlsys`` with the saturation inside, ``input_output_response`` on the step grid, fed the
+   identical noise samples (nite's user-noise path); the trajectories must agree to 1e-12.
+   Per-step ratios for one realization and for batched runs. Apart, labelled as a different
+   algorithm: the continuous loop integrated by RK45 (what a python-control user would
+   first write).
+2. Throughput against runs (1, 64, 1024, 16384) and horizon, with the peak memory of each;
+   the batched rate against the arithmetic bound (RNG and kernel measured alone).
 3. The Theorem 1 curves: 10 000 (d, sigma) points, against a scalar brentq loop.
-4. The validation sweep (Monte Carlo points of Fig. 9) through nite.sweep, on local
-   processes and on a dask.distributed LocalCluster, against the same points run one after
-   another in this process.
+4. The sweep (benchmarks/sweep_bench.py when present) and the CLI start-up
+   (benchmarks/startup.py when present).
 
-Writes reports/bench.json and prints a table. Timings are wall-clock medians.
+Writes reports/bench.json and prints a table. Timings are wall-clock medians; on a shared
+machine they are noisy (other processes take the cores): rerun on a quiet one.
 """
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import platform
@@ -24,17 +29,26 @@ import sys
 import tempfile
 import threading
 import time
+import tracemalloc
+from pathlib import Path
 
 import numba
 import numpy as np
 from scipy.optimize import brentq
 
 from nite import paper
+from nite._philox import fill_normals
 from nite.averaging import h_gaussian
-from nite.paths import BENCH_JSON
-from nite.python_control_ref import python_control_response
-from nite.simulation import NOISE_DTYPE, draw_noise, noise_stream, simulate
+from nite.python_control_ref import python_control_discrete_response, python_control_response
+from nite.simulation import noise_samples, simulate
 from nite.theory import theorem1
+
+try:
+    from nite.pipeline.paths import BENCH_JSON
+except ImportError:  # the pipeline before its move into nite/pipeline
+    from nite.paths import BENCH_JSON
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 
 def timed(fn, repeat=3):
@@ -46,31 +60,55 @@ def timed(fn, repeat=3):
     return statistics.median(times), out
 
 
-def bench_single(horizon=4.0, dt=1e-3, sigma=0.04):
+EQ3 = dict(d=0.4, d_time=50.0, sigma=0.04)
+
+
+def bench_single(horizon=150.0, pc_horizon=20.0, rk_horizon=4.0, dt=1e-3, quick=False):
+    """One realization: nite (cached realization, no threads) against python-control's
+    discrete loop on the same noise, per step; RK45 apart."""
+    if quick:
+        horizon, pc_horizon, rk_horizon = 20.0, 2.0, 1.0
     loop = paper.eq3()
-    R = loop.realization()
+    D = loop.realization().discretize(dt)
     n = int(round(horizon / dt))
-    T = np.arange(n) * dt
-    # the exact noise samples nite draws for realization 0 (see simulation.noise_stream)
-    noise = sigma * noise_stream(0, 0).standard_normal(n, dtype=NOISE_DTYPE).astype(float)
-    ones, zeros = np.ones(n), np.zeros(n)
-    kw = dict(r=1.0, d=0.0, record_every=1, seed=0)
-    simulate(loop, horizon, dt, sigma=sigma, **kw)  # warm
-    t_nite, res = timed(lambda: simulate(loop, horizon, dt, sigma=sigma, **kw), repeat=20)
-    assert np.allclose(res.y.shape[-1], n)
-    t_pc, y_pc = timed(lambda: python_control_response(R, T, ones, zeros, noise, max_step=dt),
+    kw = dict(window=(2 * horizon / 3, horizon), keep=1, **EQ3)
+    simulate(loop, horizon, dt, **kw)                                  # warm
+    t_nite, res = timed(lambda: simulate(loop, horizon, dt, **kw), repeat=5 if quick else 20)
+    # python-control, the same discrete loop, the same noise samples (run 0's stream)
+    m = int(round(pc_horizon / dt))
+    noise = noise_samples(0, 0, m, sigma=EQ3["sigma"])
+    k = np.arange(m)
+    dist = np.where(k * dt >= EQ3["d_time"] * pc_horizon / horizon, EQ3["d"], 0.0)
+    t_pc, y_pc = timed(lambda: python_control_discrete_response(D, m, np.ones(m), dist, noise),
                        repeat=1)
-    nf = simulate(loop, horizon, dt, **kw)
-    y_pc_nf = python_control_response(R, T, ones, zeros, zeros, max_step=dt)
-    agree = float(np.max(np.abs(nf.y[0, 0] - y_pc_nf[0])))
-    noisy_diff = float(np.max(np.abs(res.y[0, 0] - y_pc[0])))
+    same = simulate(loop, pc_horizon, dt, noise=noise, d=EQ3["d"],
+                    d_time=EQ3["d_time"] * pc_horizon / horizon, record_every=1)
+    agree = float(np.max(np.abs(same.y[0, 0] - y_pc[0])))
+    assert agree < 1e-12, f"python-control and nite disagree by {agree:g}"
+    seeded = simulate(loop, pc_horizon, dt, d=EQ3["d"], sigma=EQ3["sigma"], seed=0,
+                      d_time=EQ3["d_time"] * pc_horizon / horizon, record_every=1)
+    assert np.array_equal(seeded.y, same.y), "the documented stream is not what nite draws"
+    pc_step = t_pc / m
+    nite_step = t_nite / n
+    # RK45 (a different algorithm: continuous time, adaptive, noise interpolated linearly)
+    r_n = int(round(rk_horizon / dt))
+    T = np.arange(r_n) * dt
+    t_rk, _ = timed(lambda: python_control_response(loop.realization(), T, np.ones(r_n),
+                                                    np.zeros(r_n), noise[0, :r_n],
+                                                    max_step=dt), repeat=1)
     return {
-        "horizon_s": horizon, "dt": dt, "steps": n,
-        "nite_s": t_nite, "python_control_s": t_pc, "speedup": t_pc / t_nite,
-        "goal_speedup": 1000.0, "noise_free_max_abs_dy": agree, "agreement_goal": 1e-3,
-        "noisy_max_abs_dy": noisy_diff,
-        "note": "python-control interpolates the held noise linearly between samples, "
-                "nite holds it: noisy paths differ at the noise scale; noise-free must agree",
+        "horizon_s": horizon, "dt": dt, "steps": n, "nite_s": t_nite,
+        "nite_ns_per_step": nite_step * 1e9,
+        "python_control_discrete_horizon_s": pc_horizon,
+        "python_control_discrete_s": t_pc, "python_control_us_per_step": pc_step * 1e6,
+        "ratio_per_step_one_realization": pc_step / nite_step,
+        "goal_ratio_one_realization": 300.0,
+        "max_abs_dy_same_noise": agree, "agreement_goal": 1e-12,
+        "rk45_different_algorithm": {
+            "horizon_s": rk_horizon, "seconds": t_rk, "us_per_step": t_rk / r_n * 1e6,
+            "ratio_per_step": (t_rk / r_n) / nite_step,
+            "note": "different algorithm (adaptive RK45 on the continuous loop, noise "
+                    "interpolated linearly): what a python-control user would first write"},
     }
 
 
@@ -95,17 +133,20 @@ def first_call_seconds():
 
 
 def rng_rate(threads, seconds=1.0):
-    """Float32 normal draws per second on ``threads`` threads, in nite's chunk pattern."""
+    """Standard normals per second on ``threads`` threads, drawn by the kernel's generator
+    (Philox4x32-10 + Box-Muller, 64 lanes), alone."""
     count = [0] * threads
+    out = np.empty((4 * 1024, 64))
+    fill_normals(np.uint64(0), np.uint64(0), 0, 0, out[:4])
 
     def work(i):
-        gens = [noise_stream(i, b) for b in range(64)]
-        raw = np.empty((64, 4097, 1), dtype=NOISE_DTYPE)
-        buf = np.empty((4097, 1, 64), dtype=NOISE_DTYPE)
+        buf = np.empty_like(out)
         t_end = time.perf_counter() + seconds
+        c = 0
         while time.perf_counter() < t_end:
-            draw_noise(gens, 1, raw, buf, 4096)      # exactly what the simulator does
-            count[i] += 64 * 4096
+            fill_normals(np.uint64(i), np.uint64(0), 0, c, buf)
+            c += 1024
+            count[i] += buf.size
 
     ts = [threading.Thread(target=work, args=(i,)) for i in range(threads)]
     t = time.perf_counter()
@@ -116,34 +157,60 @@ def rng_rate(threads, seconds=1.0):
     return sum(count) / (time.perf_counter() - t)
 
 
-def bench_monte_carlo(runs=1000, horizon=150.0, dt=1e-3):
+def bench_monte_carlo(runs=1024, horizon=150.0, dt=1e-3, quick=False):
+    """Batched rate (Eq. 3, both cores) against the bound set by the generator and the loop
+    arithmetic measured alone; compile time apart."""
+    if quick:
+        runs, horizon = 128, 15.0
     loop = paper.eq3()
-    kw = dict(d=0.4, d_time=50.0, sigma=0.04, runs=runs, keep=0, window=(100.0, horizon))
+    kw = dict(runs=runs, keep=0, window=(2 * horizon / 3, horizon), **EQ3)
     compile_s, cached_s = first_call_seconds()
     simulate(loop, 1.0, dt, **{**kw, "runs": 64, "window": None, "d_time": 0.5})  # warm
     t_mc, res = timed(lambda: simulate(loop, horizon, dt, **kw), repeat=3)
     steps = res.info["realization_steps"]
     rate = steps / t_mc
-    # kernel alone: the same loop with the noise path off (no draws, no transpose)
     t_k, _ = timed(lambda: simulate(loop, horizon, dt, **{**kw, "sigma": 0.0}), repeat=3)
     kernel_rate = steps / t_k
     ncores = os.cpu_count() or 1
     rng = rng_rate(ncores)
     bound = 1.0 / (1.0 / rng + 1.0 / kernel_rate)
-    R = loop.realization().discretize(dt)
-    nnz = sum(int(np.count_nonzero(m)) for m in (R.A, R.Bv, R.Bs, R.Cu, R.Dus, R.Cy))
     return {
         "runs": runs, "horizon_s": horizon, "dt": dt, "realization_steps": steps,
-        "seconds": t_mc, "realization_steps_per_s": rate, "goal": 1e8,
+        "seconds": t_mc, "realization_steps_per_s": rate, "goal": 2.5e8,
         "mean_error": float(res.mean_error[0]), "stderr": float(res.stderr[0]),
         "first_call_s_empty_cache": compile_s, "first_call_s_warm_cache": cached_s,
         "compile_s": compile_s - cached_s, "threads": res.info["threads"],
-        "kernel_only_steps_per_s": kernel_rate, "rng_draws_per_s": rng,
+        "kernel_only_steps_per_s": kernel_rate, "rng_normals_per_s": rng,
         "bound_steps_per_s": bound, "fraction_of_bound": rate / bound,
-        "flops_per_step": 2 * nnz,
-        "bound_note": "bound = 1/(1/rng + 1/kernel): both cores drawing float32 normals at "
-                      "the measured rate plus the measured cost of the loop arithmetic",
+        "bound_note": "bound = 1/(1/rng + 1/kernel): the kernel's generator alone on all "
+                      "cores (one normal per realization-step for Eq. 3) plus the loop "
+                      "arithmetic alone (sigma = 0), both measured here",
     }
+
+
+def bench_scaling(quick=False):
+    """Throughput and peak memory against runs and horizon (Eq. 3, all cores, keep=0)."""
+    loop = paper.eq3()
+    plan = [(1, 15.0), (1, 150.0), (64, 15.0), (64, 150.0), (1024, 15.0), (1024, 150.0),
+            (16384, 15.0)]
+    if quick:
+        plan = [(1, 15.0), (64, 15.0), (1024, 1.5), (16384, 0.15)]
+    rows = []
+    for runs, horizon in plan:
+        kw = dict(runs=runs, keep=0, window=(2 * horizon / 3, horizon), **EQ3,
+                  **({"d_time": horizon / 3}))
+        simulate(loop, min(horizon, 1.0), 1e-3, **{**kw, "runs": min(runs, 64),
+                                                  "window": None, "d_time": 0.1})
+        t, res = timed(lambda kw=kw, horizon=horizon: simulate(loop, horizon, 1e-3, **kw),
+                       repeat=1 if runs * horizon > 1e5 else 3)
+        tracemalloc.start()
+        simulate(loop, horizon, 1e-3, **kw)
+        peak = tracemalloc.get_traced_memory()[1]
+        tracemalloc.stop()
+        rows.append({"runs": runs, "horizon_s": horizon,
+                     "realization_steps_per_s": res.info["realization_steps"] / t,
+                     "seconds": t, "peak_traced_bytes": peak})
+    return rows
 
 
 def bench_theorem(npts=100):
@@ -204,37 +271,66 @@ def bench_sweep(npoints=12, runs=64):
                     "numba cache); the Dask workers are warmed first"}
 
 
-def main():
+def _optional(name):
+    """run() of benchmarks/<name>.py if that benchmark exists (written by others)."""
+    try:
+        mod = __import__(name)
+    except ImportError:
+        return None
+    return mod.run()
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="small sizes (a smoke test)")
+    args = ap.parse_args(argv)
     out = {
         "machine": {"python": sys.version.split()[0], "platform": platform.platform(),
-                    "cores": os.cpu_count(), "numpy": np.__version__, "numba": numba.__version__},
+                    "cores": os.cpu_count(), "numpy": np.__version__, "numba": numba.__version__,
+                    "load_average_at_start": os.getloadavg()},
         "date": time.strftime("%Y-%m-%d %H:%M:%S"),
+        "note": "wall-clock timings; noisy when other processes share the cores",
     }
-    out["single_realization"] = bench_single()
-    out["monte_carlo"] = bench_monte_carlo()
-    out["theorem_curves"] = bench_theorem()
-    out["sweep"] = bench_sweep()
+    out["single_realization"] = s = bench_single(quick=args.quick)
+    out["monte_carlo"] = m = bench_monte_carlo(quick=args.quick)
+    m["ratio_per_step_batched"] = (s["python_control_us_per_step"] * 1e-6
+                                   * m["realization_steps_per_s"])
+    out["scaling"] = bench_scaling(quick=args.quick)
+    out["theorem_curves"] = t = bench_theorem()
+    sweep_res = _optional("sweep_bench")
+    out["sweep"] = sweep_res if sweep_res is not None else bench_sweep()
+    start = _optional("startup")
+    if start is not None:
+        out["startup"] = start
     BENCH_JSON.parent.mkdir(parents=True, exist_ok=True)
     BENCH_JSON.write_text(json.dumps(out, indent=2))
-    s, m, t = out["single_realization"], out["monte_carlo"], out["theorem_curves"]
-    print(f"1. one realization, {s['horizon_s']:g} s at dt={s['dt']:g}: "
-          f"nite {s['nite_s']*1e3:.2f} ms,"
-          f" python-control {s['python_control_s']:.2f} s -> {s['speedup']:.0f}x (goal >= 1000x);"
-          f" noise-free max |dy| = {s['noise_free_max_abs_dy']:.2e} (goal < 1e-3)")
+    rk = s["rk45_different_algorithm"]
+    print(f"1. one realization, {s['horizon_s']:g} s at dt={s['dt']:g}: nite "
+          f"{s['nite_s']*1e3:.2f} ms ({s['nite_ns_per_step']:.0f} ns/step); python-control, "
+          f"the same discrete loop and noise: {s['python_control_us_per_step']:.1f} us/step "
+          f"-> {s['ratio_per_step_one_realization']:.0f}x per step (goal >= 300x); "
+          f"trajectories agree to {s['max_abs_dy_same_noise']:.1e} (goal < 1e-12)")
+    print(f"   different algorithm (RK45, continuous loop; what a python-control user would "
+          f"first write): {rk['us_per_step']:.0f} us/step -> {rk['ratio_per_step']:.0f}x")
     print(f"2. Monte Carlo {m['runs']} x {m['horizon_s']:g} s: {m['seconds']:.2f} s, "
-          f"{m['realization_steps_per_s']:.3g} realization-steps/s (goal >= 1e8); "
-          f"bound {m['bound_steps_per_s']:.3g} (rng {m['rng_draws_per_s']:.3g}/s, kernel "
-          f"{m['kernel_only_steps_per_s']:.3g}/s) -> {100*m['fraction_of_bound']:.0f}% of bound; "
-          f"compile {m['compile_s']:.1f} s (first call {m['first_call_s_empty_cache']:.1f} s "
-          f"with an empty numba cache, {m['first_call_s_warm_cache']:.1f} s warm)")
+          f"{m['realization_steps_per_s']:.3g} realization-steps/s (goal >= 2.5e8) = "
+          f"{m['ratio_per_step_batched']:.0f}x python-control's discrete loop per "
+          f"realization-step; bound {m['bound_steps_per_s']:.3g} (rng "
+          f"{m['rng_normals_per_s']:.3g}/s, kernel {m['kernel_only_steps_per_s']:.3g}/s) -> "
+          f"{100*m['fraction_of_bound']:.0f}% of bound; compile {m['compile_s']:.1f} s "
+          f"(first call {m['first_call_s_empty_cache']:.1f} s empty cache, "
+          f"{m['first_call_s_warm_cache']:.1f} s warm)")
+    for row in out["scaling"]:
+        print(f"   runs {row['runs']:>6} x {row['horizon_s']:>6g} s: "
+              f"{row['realization_steps_per_s']:.3g} realization-steps/s, peak traced memory "
+              f"{row['peak_traced_bytes'] / 2**20:.2f} MiB")
     print(f"3. Theorem 1, {t['points']} points: {t['seconds']*1e3:.1f} ms (goal <= 50 ms), "
           f"{t['speedup']:.0f}x a scalar brentq loop")
-    w = out["sweep"]
-    print(f"4. sweep of {w['points']} Monte Carlo points x {w['runs_per_point']} runs: serial "
-          f"{w['serial_s']:.2f} s, local processes {w['local_processes_s']:.2f} s "
-          f"({w['local_speedup']:.2f}x), Dask LocalCluster {w['dask_local_cluster_s']:.2f} s "
-          f"({w['dask_speedup']:.2f}x)")
-    print(f"written: {BENCH_JSON}")
+    print(f"4. sweep: {json.dumps(out['sweep'])[:300]}")
+    if "startup" in out:
+        print(f"5. start-up: {json.dumps(out['startup'])[:300]}")
+    print(f"written: {BENCH_JSON}   (load average at start: "
+          f"{out['machine']['load_average_at_start'][0]:.1f})")
 
 
 if __name__ == "__main__":

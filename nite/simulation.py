@@ -50,7 +50,7 @@ from . import _philox
 from ._kernel import GIVEN, Config, Exogenous, Plant, State, run_chunk
 from .errors import DivergenceError, NiteError, NiteTypeError, NiteWarning, SimulationError
 from .loop import DOBLoop
-from .noise import KINDS, Noise, noise_kind
+from .noise import Noise, noise_kind
 from .realization import LoopRealization
 from .stats import ci95
 from .validate import finite_array, flag, integer, number, show
