@@ -191,8 +191,13 @@ def test_a_failing_check_publishes_nothing(kit, tmp_path, monkeypatch):
     out, _, _ = kit
     before = {p: p.read_bytes() for p in out.rglob("*") if p.is_file()}
     monkeypatch.setenv("NITE_EXTRA_OUTPUT", str(out.parent))
-    monkeypatch.setattr(course, "feedbacks", lambda nb: [
-        {"exercise": "1.1", "status": "wrong", "message": "injected"}])
+    # the second lab's instructor check says "wrong": the first lab is not published either
+    executed = {n: nbformat.read(str(p), as_version=4)
+                for n, p in ((n, out.parent / ".course-executed" / f"{n}.ipynb") for n in LABS)}
+    monkeypatch.setattr(course, "execute_lab", lambda name, **kw: executed[name])
+    real = course.feedbacks
+    monkeypatch.setattr(course, "feedbacks", lambda nb: real(nb) if nb is executed[LABS[0]]
+                        else [{"exercise": "2.1", "status": "wrong", "message": "injected"}])
     with pytest.raises(NiteError, match="says wrong"):
         course.build(out, say=lambda *a: None)
     assert {p: p.read_bytes() for p in out.rglob("*") if p.is_file()} == before

@@ -256,15 +256,21 @@ def instructor_html(nb, title: str = "lab") -> str:
 
 
 def _index_html(plans: list[dict], built: str) -> str:
+    from nbconvert.filters import markdown2html
+
+    def md(text):      # markdown with $math$ kept for MathJax; one paragraph, unwrapped
+        out = markdown2html(text).strip()
+        return out[3:-4] if out.startswith("<p>") and out.endswith("</p>") else out
+
     total = sum(p["minutes"] for p in plans)
     e = html.escape
     rows = []
     for i, p in enumerate(plans, 1):
-        objectives = "".join(f"<li>{e(o)}</li>" for o in p["objectives"])
+        objectives = "".join(f"<li>{md(o)}</li>" for o in p["objectives"])
         rows.append(
             f'<section class="lab"><h2>{e(p["title"])}</h2>'
             f'<p class="when"><b>Time:</b> {e(p["time"])}</p>'
-            f'<p><b>Prerequisites:</b> {e(p["prerequisites"])}</p>'
+            f'<p><b>Prerequisites:</b> {md(p["prerequisites"])}</p>'
             f"<p><b>Learning objectives</b></p><ul>{objectives}</ul>"
             f'<p class="links"><a href="student/{e(p["name"])}.ipynb">student notebook</a> · '
             f'<a href="instructor/{e(p["name"])}.html">instructor version (executed, with '
@@ -279,7 +285,9 @@ body {{ font-family: system-ui, sans-serif; max-width: 60rem; margin: 2rem auto;
 table {{ border-collapse: collapse; }} td, th {{ border: 1px solid #d0d7de; padding: 4px 10px; }}
 section.lab {{ border-top: 1px solid #d0d7de; margin-top: 1.5rem; }}
 .links a {{ font-weight: 600; }} code {{ background: #f6f8fa; padding: 0 3px; }}
-</style></head><body>
+</style>
+{_mathjax_script()}
+</head><body>
 <h1>Noise-induced tracking error with disturbance observers — a course in {len(plans)} labs</h1>
 <p>Built on G. Na, N. H. Jo, Y. Eun, <i>Performance degradation due to measurement noise in
 control systems with disturbance observers and saturating actuators</i>, J. Franklin Inst. 356
