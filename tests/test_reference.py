@@ -353,7 +353,7 @@ def test_project_figure_and_quick_references_are_valid_and_small():
     assert len(figs) >= 20
     assert all(len(f["series"]) > 0 for f in figs.values())
     size = sum(p.stat().st_size for p in paths.FIGURE_REFERENCE.glob("*.json"))
-    assert size < 2.5e6, f"data/reference/figures holds {size / 1e6:.1f} MB"
+    assert size < 2.0e6, f"data/reference/figures holds {size / 1e6:.2f} MB (keep it under 2)"
     quick = load_reference(paths.QUICK_REFERENCE)
     assert all(r.get("mode") == "quick" and len(r["checks"]) > 0 for r in quick.values())
     assert all(c["source"] == "regression, quick mode" for r in quick.values()

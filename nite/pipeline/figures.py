@@ -539,14 +539,19 @@ def accept_figures(figures_dir=None, figure_reference_dir=None, results_dir=None
 
 def selftest_figures(figures_dir=None, figure_reference_dir=None, results_dir=None,
                      notebooks_dir=None) -> list[str]:
-    """Move one curve of every locked figure (in a temporary copy of the figure data: its
-    first compared series shifted by 10 tolerances at one point) and require the curve check
-    to fail; require the untouched data to pass. Returns one line per figure."""
-    import shutil
-    import tempfile
+    """Move one curve of every locked figure (a copy of its figure data: the first compared
+    series shifted by 10 tolerances at its middle point) and require the curve check
+    (:func:`compare_figure`, what :func:`run_figure_checks` runs) to fail there; require
+    the untouched data to pass. Returns one line per figure.
 
-    src = Path(figures_dir) if figures_dir else paths.FIGURES
-    base = run_figure_checks(src, figure_reference_dir, results_dir, notebooks_dir)
+    Raises
+    ------
+    NiteError
+        A moved curve passed, or the untouched data does not pass.
+    """
+    import copy
+
+    base = run_figure_checks(figures_dir, figure_reference_dir, results_dir, notebooks_dir)
     bad = [r for r in base if r.verdict in ("fail", "missing")]
     if bad:
         raise NiteError(f"selftest needs passing figure data first ({bad[0].name} is "
@@ -557,26 +562,22 @@ def selftest_figures(figures_dir=None, figure_reference_dir=None, results_dir=No
             compared[r.figure] = r
     if not compared:
         raise NiteError("selftest: no curve was compared (all n/a): run the full make report")
+    refs = load_figure_reference(figure_reference_dir, notebooks_dir)
+    figs = load_figure_data(figures_dir)
     lines = []
     for fig, r in compared.items():
-        with tempfile.TemporaryDirectory() as tmp:
-            shutil.copytree(src, tmp, dirs_exist_ok=True)
-            p = Path(tmp) / f"{fig}.json"
-            data = json.loads(p.read_text())
-            s = next(s for s in data["series"] if s["id"] == r.series)
-            i = len(s["y"]) // 2
-            while s["y"][i] is None and i + 1 < len(s["y"]):
-                i += 1
-            ref = load_figure_reference(figure_reference_dir, notebooks_dir)[fig]
-            tol = float(_tolerance(next(x for x in ref["series"] if x["id"] == r.series),
-                                   s)[i])
-            s["y"][i] = s["y"][i] + 10 * max(tol, 1e-9)
-            p.write_text(json.dumps(data))
-            rows = run_figure_checks(tmp, figure_reference_dir, results_dir, notebooks_dir)
-            hit = [x for x in rows if x.figure == fig and x.series == r.series]
-            if not hit or hit[0].verdict != "fail" or hit[0].worst_index != i:
-                raise NiteError(f"selftest: moving {fig}, {r.series} at point {i} did not "
-                                "fail the curve check")
-            lines.append(f"figure {fig}, {r.series}: point {i} moved by 10 tolerances -> "
-                         "fail (as it must)")
+        data = copy.deepcopy(figs[fig])
+        s = next(s for s in data["series"] if s["id"] == r.series)
+        i = len(s["y"]) // 2
+        while s["y"][i] is None and i + 1 < len(s["y"]):
+            i += 1
+        ref_series = next(x for x in refs[fig]["series"] if x["id"] == r.series)
+        tol = float(_tolerance(ref_series, s)[i])
+        s["y"][i] = s["y"][i] + 10 * max(tol, 1e-9)
+        hit = [x for x in compare_figure(fig, refs[fig], data) if x.series == r.series]
+        if not hit or hit[0].verdict != "fail" or hit[0].worst_index != i:
+            raise NiteError(f"selftest: moving {fig}, {r.series} at point {i} did not fail "
+                            "the curve check")
+        lines.append(f"figure {fig}, {r.series}: point {i} moved by 10 tolerances -> fail "
+                     "(as it must)")
     return lines

@@ -187,6 +187,58 @@ def _fix(error) -> str:
     return "see nite/pipeline/reference.schema.json"
 
 
+def _jsonschema():
+    """``jsonschema``, imported without the optional ``rfc3987_syntax``: that package builds
+    a parser for the "iri" string format (which no reference uses) at import time, which
+    takes seconds; jsonschema skips the format when the import fails."""
+    if "jsonschema" not in sys.modules and "rfc3987_syntax" not in sys.modules:
+        sys.modules["rfc3987_syntax"] = None
+        try:
+            import jsonschema
+        finally:
+            if sys.modules.get("rfc3987_syntax", 0) is None:
+                del sys.modules["rfc3987_syntax"]
+    import jsonschema
+
+    return jsonschema
+
+
+@lru_cache(maxsize=4)
+def _validator(what: str):
+    jsonschema = _jsonschema()
+
+    return jsonschema.Draft202012Validator({**_schema(), "$ref": f"#/$defs/{what}"})
+
+
+def _plain_numbers(values, minimum=None) -> bool:
+    """What the schema's ``items: {"type": ["number", "null"]}`` (and ``minimum``) accept."""
+    return isinstance(values, list) and all(
+        v is None or (type(v) in (int, float) and (minimum is None or v >= minimum))
+        for v in values)
+
+
+def _shortened(data, what):
+    """For a figure file, the same document with each series' long x/y/stderr arrays cut to
+    their first element once every element has been checked here exactly as the schema's
+    item rule would: validating 10^5 numbers one by one through jsonschema takes seconds,
+    this takes milliseconds. Anything this check refuses is validated in full."""
+    if what != "figure_file" or not isinstance(data, dict) or not isinstance(
+            data.get("series"), list):
+        return data
+    series = []
+    for s in data["series"]:
+        if not isinstance(s, dict):
+            return data
+        s = dict(s)
+        for key, minimum in (("x", None), ("y", None), ("stderr", 0)):
+            if key in s:
+                if not _plain_numbers(s[key], minimum):
+                    return data
+                s[key] = s[key][:1]
+        series.append(s)
+    return {**data, "series": series}
+
+
 def validate_reference(data, path: Path, what: str = "checks_file"):
     """Validate one reference file's parsed JSON against :data:`SCHEMA_PATH` (``what`` is
     ``checks_file`` or ``figure_file``).
@@ -196,11 +248,11 @@ def validate_reference(data, path: Path, what: str = "checks_file"):
     ReferenceError
         One line naming the file, the entry, what is wrong and the fix.
     """
-    import jsonschema
-
-    schema = {**_schema(), "$ref": f"#/$defs/{what}"}
-    validator = jsonschema.Draft202012Validator(schema)
-    error = jsonschema.exceptions.best_match(validator.iter_errors(data))
+    jsonschema = _jsonschema()
+    validator = _validator(what)
+    error = jsonschema.exceptions.best_match(validator.iter_errors(_shortened(data, what)))
+    if error is not None and what == "figure_file":
+        error = jsonschema.exceptions.best_match(validator.iter_errors(data))   # exact path
     if error is not None:
         # best_match descends into oneOf/anyOf; for a check, report at the check's level
         raise ReferenceError(f"{path}: {_where(data, error)}: {_problem(error)}; fix: "
