@@ -73,7 +73,7 @@ def test_mathjax_typesets_every_markdown_cell(tmp_path):
     page.cells.append(nbformat.v4.new_markdown_cell(f"canary {CANARY}"))
     exporter = HTMLExporter(template_name="nite_report",
                             extra_template_basedirs=[str(paths.TEMPLATES)])
-    body, _ = exporter.from_notebook_node(page, resources={"nite_mathjax": report._mathjax_js()})
+    body, _ = exporter.from_notebook_node(page, resources=report.page_resources())
     html_path = tmp_path / "math.html"
     html_path.write_text(body, encoding="utf-8")
     dom = report.dump_dom(html_path)

@@ -81,9 +81,10 @@ def test_summary_leads_with_claims_and_folds_regression(rendered):
     n_reader = sum(c.kind in ("paper", "claim", "theory") for c in r.checks)
     n_reg = sum(c.kind == "regression" for c in r.checks)
     assert n_reader > 0 and n_reg > 0
-    assert claims.count("<tr class='check'") == n_reader
+    row = re.compile(r"<tr class=[\"']check[\"']")
+    assert len(row.findall(claims)) == n_reader
     assert "<td>regression</td>" not in claims
-    assert folded.count("<tr class='check'") == n_reg
+    assert len(row.findall(folded)) == n_reg
     assert text.index('id="claims"') < text.index('class="nite-regression"')
 
 
@@ -97,8 +98,8 @@ def test_figures_link_to_their_checks_and_back(rendered):
     figline = text[text.index('id="fig-fig09"'):]
     figline = figline[figline.index("nite-figchecks"):][:2000]
     assert f"#{row}" in figline
-    tr = text[text.index(f"id='{row}'"):][:400]
-    assert "href='#fig-fig09'" in tr
+    tr = text[text.index(f'id="{row}"'):][:400]
+    assert 'href="#fig-fig09"' in tr
 
 
 def test_figure_of_a_check_is_inferred_from_its_name_or_source():
@@ -225,10 +226,15 @@ def test_pdf_text_stays_inside_the_page(rendered):
 def test_overflow_check_finds_clipped_text(tmp_path):
     """The check itself can fail: a line too long for the page is reported."""
     page = tmp_path / "long.html"
-    page.write_text("<html><body><p style='white-space:nowrap'>" + "overflowing words " * 60
-                    + "</p></body></html>")
+    top, side = report.MARGIN_MM
+    page.write_text(f"<html><head><style>@page {{ size: {report.PAPER}; margin: {top}mm "
+                    f"{side}mm }}</style></head><body><p>fits</p><table><tr><td style="
+                    "'white-space:nowrap'>" + "clipped cell text " * 60 + "</td></tr></table>"
+                    "</body></html>")
     report.print_pdf(page, tmp_path / "long.pdf")
-    assert report.text_overflow(tmp_path / "long.pdf")
+    found = report.text_overflow(tmp_path / "long.pdf")
+    assert found, "a table cell cut off at the right edge was not found"
+    assert not any("'fits'" in f for f in found)
 
 
 @needs_browser
@@ -242,14 +248,17 @@ def test_pdf_pages_are_filled_and_headings_stay_with_their_content(rendered):
     bottom = {}
     for w in words:
         bottom[w["page"]] = max(bottom.get(w["page"], 0.0), w["y1"])
-    # a page may end early only where the next page opens a notebook (a forced break)
-    section_starts = {p + 1 for depth, t, p, top in outline
-                      if depth == 0 and re.match(r"\d+\.", t)}
-    empty = [p for p in range(1, n_pages) if bottom.get(p, 0.0) < 0.5 * height
-             and p + 1 not in section_starts]
-    assert not empty, f"pages left mostly empty: {empty}"
-    # no heading is printed in the bottom sixth of a page, away from what follows it
+    # A page may end early (less than half full) only where the next page opens with a
+    # heading: a notebook's forced page break, or a heading kept together with the text and
+    # figure that follow it. A figure alone that did not fit must not leave a page empty.
     entries = list(report._flatten(r.toc))
+    top_margin = report.MARGIN_MM[0] * 72 / 25.4
+    opens_with_heading = {p + 1 for e, (_, _, p, top) in zip(entries, outline, strict=True)
+                          if e.kind == "section" and top > height - top_margin - 40}
+    empty = [p for p in range(1, n_pages) if bottom.get(p, 0.0) < 0.5 * height
+             and p + 1 not in opens_with_heading]
+    assert not empty, f"pages left mostly empty by a figure that did not fit: {empty}"
+    # no heading is printed in the bottom sixth of a page, away from what follows it
     low = [(e.title, p + 1) for e, (_, _, p, top) in zip(entries, outline, strict=True)
            if e.kind == "section" and top < height / 6]
     assert not low, f"headings stranded at the foot of a page: {low}"

@@ -53,16 +53,19 @@ from .reference import format_value as _fmt
 from .reference import run_checks
 from .results import git_state, load_results
 
-__all__ = ["BROWSERS", "PAPER", "TocEntry", "render", "render_html", "print_pdf",
-           "find_chromium", "dump_dom", "mathjax_errors", "add_outline", "pdf_outline",
-           "text_overflow", "pdf_words", "main"]
+__all__ = ["BROWSERS", "PAPER", "MARGIN_MM", "TocEntry", "Rendered", "render", "render_html",
+           "page_resources", "print_pdf", "find_chromium", "dump_dom", "mathjax_errors",
+           "add_outline", "pdf_outline", "pdf_words", "text_overflow", "stale_pdf_path", "main"]
 
 PACKAGES = ("numpy", "scipy", "control", "cvxpy", "clarabel", "numba", "matplotlib",
             "papermill", "nbconvert")
 #: browsers tried, in this order, after ``$CHROME``
 BROWSERS = ("chromium", "chromium-browser", "google-chrome")
-#: the paper size of the PDF (the CSS ``@page`` size in the template)
+#: the paper size of the PDF (the CSS ``@page`` size in the template): A4, the paper's own
 PAPER = "A4"
+#: page margins of the PDF in mm, (top and bottom, left and right)
+MARGIN_MM = (14.0, 13.0)
+_MM = 72 / 25.4
 VERDICT_CLASS = {"pass": "v-pass", "fail": "v-fail", "missing": "v-missing", "n/a": "v-na",
                  "not reproduced": "v-not-reproduced"}
 FAILING = ("fail", "missing")
@@ -280,7 +283,7 @@ def _provenance_html(results, executed: dict, notebooks_dir) -> str:
             f"<td class='num'>{phases[name][k]:.1f}</td>" if k in phases[name] else "<td></td>"
             for k in shown_phases)
         nb_rows.append(
-            f"<tr class='check {'changed' if changed else ''}'><td>{html.escape(name)}</td>"
+            f"<tr class='prov{' changed' if changed else ''}'><td>{html.escape(name)}</td>"
             f"<td class='num'>{'' if duration is None else f'{duration:.1f}'}</td>"
             f"<td class='num'>{'' if runtime is None else html.escape(_fmt(runtime))}</td>"
             f"{cells}<td class='params'>{shown}</td></tr>")
@@ -358,6 +361,13 @@ def _mathjax_js() -> str:
     if not path.exists():
         raise NiteError(f"MathJax file not found at {path}: reinstall django-static-mathjax")
     return path.read_text(encoding="utf-8")
+
+
+def page_resources(mathjax: str | None = None) -> dict:
+    """The template's resources: MathJax (inlined; default the real script), paper size and
+    margins."""
+    return {"nite_mathjax": _mathjax_js() if mathjax is None else mathjax,
+            "nite_paper": PAPER, "nite_margin": f"{MARGIN_MM[0]:g}mm {MARGIN_MM[1]:g}mm"}
 
 
 # ---- navigation ------------------------------------------------------------------------
@@ -564,14 +574,15 @@ def render_html(executed_dir=None, results_dir=None, notebooks_dir=None, referen
                 parts.append(f"<a href='#overlay-{name}'>drift drawn against the reference</a>")
         return "; ".join(parts) if parts else "none (no number or curve is locked for it)"
 
-    # the sections table is filled after navigation, so render the summary twice cheaply:
-    # first with placeholders for the notebook titles
+    # the summary is put in after navigation (it links the notebook titles found there)
     combined = nbformat.v4.new_notebook()
-    summary = nbformat.v4.new_markdown_cell("<!--nite-summary-->")
-    combined.cells.append(summary)
+    # fixed cell ids: nbformat would draw random ones, and the HTML must not change
+    combined.cells.append(nbformat.v4.new_markdown_cell("<!--nite-summary-->",
+                                                        id="nite-summary"))
     for name, nb in executed.items():
         combined.cells.append(nbformat.v4.new_markdown_cell(
-            f'<div class="nite-notebook" data-notebook="{html.escape(name)}"></div>'))
+            f'<div class="nite-notebook" data-notebook="{html.escape(name)}"></div>',
+            id=f"nite-notebook-{_slug(name)}"))
         for cell in nb.cells:
             if "injected-parameters" in cell.metadata.get("tags", []):
                 continue
@@ -581,8 +592,8 @@ def render_html(executed_dir=None, results_dir=None, notebooks_dir=None, referen
                             extra_template_basedirs=[str(paths.TEMPLATES)])
     exporter.exclude_input_prompt = True
     exporter.exclude_output_prompt = True
-    body, _ = exporter.from_notebook_node(combined,
-                                          resources={"nite_mathjax": _MATHJAX_PLACEHOLDER})
+    body, _ = exporter.from_notebook_node(combined, resources=page_resources(
+        _MATHJAX_PLACEHOLDER))
     soup = BeautifulSoup(body, "html.parser")
     summary_ids = [("summary", "Reproduction summary"), ("claims", "The paper's claims"),
                    ("figure-checks", "Figure data"), ("regression-checks", "Regression checks"),
@@ -729,7 +740,7 @@ def add_outline(pdf_in: Path, pdf_out: Path, toc: list[TocEntry]) -> int:
                                 "contents must link it")
             page = reader.get_destination_page_number(d)
             top = float(d.get("/Top", 0) or 0)
-            item = writer.add_outline_item(e.title, page, parent=parent,
+            item = writer.add_outline_item(title=e.title, page_number=page, parent=parent,
                                            fit=Fit.xyz(left=0, top=top))
             count += 1
             add(e.children, item)
@@ -798,19 +809,27 @@ def pdf_words(pdf_path: Path) -> list[dict]:
     return words
 
 
-def text_overflow(pdf_path: Path, margin: float = 0.5) -> list[str]:
-    """Text drawn past a page's left or right edge: one line per offending word, with its
-    page, extent and text (empty when every word lies within its page).
+def text_overflow(pdf_path: Path, right_margin_mm: float = MARGIN_MM[1],
+                  slack: float = 1.0) -> list[str]:
+    """Text that runs past the printable width: one line per word that ends in the right
+    margin or beyond, or starts left of the page (empty when all text fits).
+
+    Chromium does not draw text past the page edge (it is cut off), so what shows that text
+    was clipped is text reaching into the margin, where laid-out content never goes.
 
     Raises
     ------
     NiteError
         ``pdftotext`` is not installed.
     """
-    return [f"page {w['page']}: {w['text'][:60]!r} spans x = {w['x0']:.0f}..{w['x1']:.0f} pt "
-            f"on a page {w['width']:.0f} pt wide"
-            for w in pdf_words(pdf_path)
-            if w["x1"] > w["width"] + margin or w["x0"] < -margin]
+    out = []
+    for w in pdf_words(pdf_path):
+        limit = w["width"] - right_margin_mm * _MM + slack
+        if w["x1"] > limit or w["x0"] < -slack:
+            out.append(f"page {w['page']}: {w['text'][:60]!r} spans x = {w['x0']:.0f}.."
+                       f"{w['x1']:.0f} pt, past the printable width ({limit - slack:.0f} pt "
+                       f"of {w['width']:.0f})")
+    return out
 
 
 # ---- writing ---------------------------------------------------------------------------
