@@ -270,3 +270,22 @@ def test_report_has_no_mathjax_errors(rendered):
     dom = report.dump_dom(r.html)
     assert "mjx-container" in dom
     assert report.mathjax_errors(dom) == []
+
+
+def test_figure_checks_are_listed_per_figure_with_failing_series_in_full():
+    figures = pytest.importorskip("nite.pipeline.figures")
+    row = dict(notebook="03_theorem", reference="-0.45", tolerance="±0.001", verdict="pass",
+               source="regression", note="", ours=-0.45, difference=0.0, worst_index=3,
+               worst_x=0.4, points=200)
+    ok = figures.FigureCheck(name="fig09/0", kind="figure:curve", figure="fig09",
+                             series="0/3: sigma 0.01", **row)
+    bad = figures.FigureCheck(name="fig09/1", kind="figure:curve", figure="fig09",
+                              series="1/3: sigma 0.04", **dict(row, verdict="fail", ours=-0.5,
+                                                               difference=-0.05))
+    ids = {id(ok): "figcheck-fig09-0", id(bad): "figcheck-fig09-1"}
+    text = report._figure_check_html([ok, bad], ids, [("fig09", "AAAA")])
+    assert "id='figcheck-fig09'" in text and "1 of 2" in text        # one line per figure
+    assert "id='figcheck-fig09-1'" in text and "0/3" not in text      # failing series only
+    assert "href='#fig-fig09'" in text and "id='overlay-fig09'" in text
+    assert report._exit_code([ok]) == 0 and report._exit_code([ok, bad]) == 1
+    assert report._exit_code([]) == 1                                 # nothing checked fails
