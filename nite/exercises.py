@@ -599,7 +599,8 @@ def lab4_mimo_kappa(answer, channel, sigma, system=None) -> Feedback:
                     mistakes=[(float(k[c - 1]) / s, "that is κ/σn: multiply by σn")])
 
 
-def lab4_q_filter(answer, plant, nominal, controller, alpha, beta, r, d, sigma, tol=0.01) -> Feedback:
+def lab4_q_filter(answer, plant, nominal, controller, alpha, beta, r, d, sigma,
+                  tol=0.01) -> Feedback:
     """Exercise 4.4: a design. Give a Q-filter (an expression in s) for which the loop's
     predicted |NITE| (Theorem 1) is at most ``tol`` at (r, d, sigma_n).
 

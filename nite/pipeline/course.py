@@ -265,7 +265,7 @@ def _index_html(plans: list[dict], built: str) -> str:
     total = sum(p["minutes"] for p in plans)
     e = html.escape
     rows = []
-    for i, p in enumerate(plans, 1):
+    for p in plans:
         objectives = "".join(f"<li>{md(o)}</li>" for o in p["objectives"])
         rows.append(
             f'<section class="lab"><h2>{e(p["title"])}</h2>'
