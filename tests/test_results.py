@@ -46,7 +46,8 @@ def test_figure_names_are_plain_file_names(tmp_path, name):
 
 
 def test_results_carry_no_wall_clock_and_provenance_is_beside_them(tmp_path):
-    r = Results("00_demo", params={"sigma": np.float64(0.04), "ds": np.arange(2)},
+    r = Results("00_demo", params={"sigma": np.float64(0.04), "ds": np.arange(2),
+                                   "results_dir": str(tmp_path), "figures_dir": "x"},
                 results_dir=tmp_path)
     r.record("e", np.float64(-0.45), "an error")
     r.record("inf", float("inf"))

@@ -77,7 +77,10 @@ class Results:
 
     def __init__(self, notebook: str, params: dict, results_dir=None):
         self.notebook = notebook
-        self.params = {k: _plain(v) for k, v in params.items()}
+        # where the outputs go is no parameter of the result (and a staging folder's name
+        # would make reruns differ): keep the science parameters and quick
+        self.params = {k: _plain(v) for k, v in params.items()
+                       if k not in ("results_dir", "figures_dir")}
         self.dir = Path(results_dir) if results_dir else paths.RESULTS
         self.values: dict[str, dict] = {}
         self.figures: list[str] = []
