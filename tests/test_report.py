@@ -289,3 +289,18 @@ def test_figure_checks_are_listed_per_figure_with_failing_series_in_full():
     assert "href='#fig-fig09'" in text and "id='overlay-fig09'" in text
     assert report._exit_code([ok]) == 0 and report._exit_code([ok, bad]) == 1
     assert report._exit_code([]) == 1                                 # nothing checked fails
+
+
+def test_provenance_shows_the_time_split_and_slowest_cells():
+    import nbformat
+
+    nb = nbformat.v4.new_notebook()
+    rec = {"params": {}, "provenance": {
+        "runtime_s": 3.0, "phases": {"startup": 1.25, "kernel_start": 0.5, "imports": 2.0,
+                                     "cells": 7.5, "shutdown": 0.25},
+        "top_cells": [{"cell": 6, "seconds": 6.5, "first_line": "dd = np.linspace(-1, 1)"}]}}
+    text = report._provenance_html({"06_unstable": rec}, {"06_unstable": nb}, None)
+    heads = re.findall(r"<th>([^<]+)</th>", text)
+    assert heads[3:8] == ["startup", "kernel start", "imports", "cells", "shutdown"]
+    assert ">1.2<" in text or ">1.3<" in text
+    assert ">7.5<" in text and "06_unstable cell 6, 6.5 s" in text

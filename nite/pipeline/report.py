@@ -71,7 +71,8 @@ VERDICT_CLASS = {"pass": "v-pass", "fail": "v-fail", "missing": "v-missing", "n/
 FAILING = ("fail", "missing")
 READER_KINDS = ("paper", "claim", "theory")
 #: the time phases of a notebook run, in the order the provenance table shows them
-PHASES = ("kernel_start", "imports", "compile", "simulation", "plotting", "other")
+PHASES = ("startup", "kernel_start", "imports", "compile", "simulation", "plotting", "cells",
+          "shutdown", "other")
 _MATHJAX_PLACEHOLDER = "/*nite-mathjax*/"
 
 
@@ -292,6 +293,16 @@ def _provenance_html(results, executed: dict, notebooks_dir) -> str:
     phase_head = "".join(f"<th>{html.escape(k.replace('_', ' '))}</th>" for k in shown_phases)
     phase_note = ("" if shown_phases else " The build recorded no time split (kernel start, "
                   "imports, compilation, simulation, plotting) for these runs.")
+    slow = []
+    for name, nb in executed.items():
+        prov = results.get(name, {}).get("provenance") or {}
+        top = prov.get("top_cells") or nb.metadata.get("nite", {}).get("top_cells") or []
+        slow += [(float(c.get("seconds", 0)), name, c) for c in top if isinstance(c, dict)]
+    slow.sort(key=lambda t: (-t[0], t[1]))
+    slow_html = "" if not slow else "<p>Slowest cells: " + "; ".join(
+        f"{html.escape(n)} cell {html.escape(str(c.get('cell', '?')))}, {sec:.1f} s: "
+        f"<code>{html.escape(str(c.get('first_line', ''))[:70])}</code>"
+        for sec, n, c in slow[:5]) + ".</p>"
     return f"""
 <h2 id="provenance">Provenance</h2>
 <ul><li>commit <code>{state['commit'] or 'unknown'}</code>, dirty tree: {dirty}</li>
@@ -306,6 +317,7 @@ columns split the run into phases.{phase_note}</p>
 <thead><tr><th>notebook</th><th>execution</th>
 <th>compute</th>{phase_head}<th>parameters (non-defaults in bold)</th></tr></thead>
 <tbody>{''.join(nb_rows)}</tbody></table>
+{slow_html}
 """
 
 
@@ -852,6 +864,7 @@ class Rendered:
     bookmarks: int = 0
     pdf_skipped: str = ""       # why no PDF was written ("" when it was)
     stale_pdf: Path | None = None
+    seconds: dict = field(default_factory=dict)   # {"html": s, "pdf": s}
 
     def __iter__(self):        # html, pdf, checks = render(...)
         return iter((self.html, self.pdf, self.checks))
@@ -887,8 +900,10 @@ def render(html_out=None, pdf_out=None, pdf: bool | None = None, **kw) -> Render
     html_out = Path(html_out or paths.REPORT_HTML)
     pdf_target = Path(pdf_out or paths.REPORT_PDF)
     html_out.parent.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
     body, checks, fig_rows, toc = render_html(**kw)
     result = Rendered(html_out, None, checks, fig_rows, toc)
+    result.seconds["html"] = time.perf_counter() - t0
     browser = find_chromium()
     want = (browser is not None) if pdf is None else pdf
     if pdf is None and browser is None:
@@ -906,7 +921,9 @@ def render(html_out=None, pdf_out=None, pdf: bool | None = None, **kw) -> Render
             final_pdf = _tmp_beside(pdf_target, ".pdf")
             tmp_files += [printed, final_pdf]
             try:
+                t1 = time.perf_counter()
                 print_pdf(tmp_html, printed)
+                result.seconds["pdf"] = time.perf_counter() - t1
                 result.bookmarks = add_outline(printed, final_pdf, toc)
             except NiteError as exc:
                 error = exc
@@ -958,8 +975,11 @@ def main(argv=None) -> int:
         from pypdf import PdfReader
 
         pages = f" ({len(PdfReader(str(r.pdf)).pages)} {PAPER} pages, {r.bookmarks} bookmarks)"
+    split = ", ".join(f"{k} {v:.1f} s" for k, v in r.seconds.items())
     print(f"report: wrote {r.html}" + (f" and {r.pdf}{pages}" if r.pdf else "")
-          + f" in {time.perf_counter() - t0:.1f} s")
+          + f" in {time.perf_counter() - t0:.1f} s ({split})")
+    if r.pdf is None and r.pdf_skipped == "--no-pdf" and r.stale_pdf:
+        print(f"report: --no-pdf: the old PDF is now {r.stale_pdf.name}")
     if r.pdf is None and r.pdf_skipped != "--no-pdf":
         moved = f"; the old PDF is now {r.stale_pdf.name}" if r.stale_pdf else ""
         print(f"report: PDF skipped: {r.pdf_skipped}; to get it, install Chromium (as root: "
