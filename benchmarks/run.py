@@ -197,8 +197,8 @@ def bench_scaling(quick=False):
         plan = [(1, 15.0), (64, 15.0), (1024, 1.5), (16384, 0.15)]
     rows = []
     for runs, horizon in plan:
-        kw = dict(runs=runs, keep=0, window=(2 * horizon / 3, horizon), **EQ3,
-                  **({"d_time": horizon / 3}))
+        kw = dict(runs=runs, keep=0, window=(2 * horizon / 3, horizon),
+                  **{**EQ3, "d_time": horizon / 3})
         simulate(loop, min(horizon, 1.0), 1e-3, **{**kw, "runs": min(runs, 64),
                                                   "window": None, "d_time": 0.1})
         t, res = timed(lambda kw=kw, horizon=horizon: simulate(loop, horizon, 1e-3, **kw),
@@ -282,8 +282,11 @@ def _optional(name):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="small sizes (a smoke test)")
+    ap.add_argument("--quick", action="store_true",
+                    help="small sizes, a smoke test (written to a temporary file, not "
+                         "reports/bench.json)")
     args = ap.parse_args(argv)
+    target = BENCH_JSON if not args.quick else Path(tempfile.gettempdir()) / "nite-bench-quick.json"
     out = {
         "machine": {"python": sys.version.split()[0], "platform": platform.platform(),
                     "cores": os.cpu_count(), "numpy": np.__version__, "numba": numba.__version__,
@@ -302,8 +305,8 @@ def main(argv=None):
     start = _optional("startup")
     if start is not None:
         out["startup"] = start
-    BENCH_JSON.parent.mkdir(parents=True, exist_ok=True)
-    BENCH_JSON.write_text(json.dumps(out, indent=2))
+    target.parent.mkdir(parents=True, exist_ok=True)
+    target.write_text(json.dumps(out, indent=2))
     rk = s["rk45_different_algorithm"]
     print(f"1. one realization, {s['horizon_s']:g} s at dt={s['dt']:g}: nite "
           f"{s['nite_s']*1e3:.2f} ms ({s['nite_ns_per_step']:.0f} ns/step); python-control, "
@@ -329,7 +332,7 @@ def main(argv=None):
     print(f"4. sweep: {json.dumps(out['sweep'])[:300]}")
     if "startup" in out:
         print(f"5. start-up: {json.dumps(out['startup'])[:300]}")
-    print(f"written: {BENCH_JSON}   (load average at start: "
+    print(f"written: {target}   (load average at start: "
           f"{out['machine']['load_average_at_start'][0]:.1f})")
 
 

@@ -101,7 +101,8 @@ class State(NamedTuple):
     x: np.ndarray       # (nx, B) state
     acc: np.ndarray     # (ny, B) sum of r - y over the window
     hall: np.ndarray    # (3, ny, B) edge phase, ticks since the edge, last reading
-    work: np.ndarray    # (2 ny + 2 nv + nx + 4, B) scratch
+    work: np.ndarray    # (2 ny + 2 nv + nx, B) scratch
+    zbuf: np.ndarray    # (4 n, B) standard draws ahead of the step loop
     runs: np.ndarray    # (B,) int64 realization index of each lane
     given: np.ndarray   # (n, ny, B) the caller's noise for this chunk (GIVEN only)
     rec_y: np.ndarray   # (nrec, ny, nk) recorded lanes 0..nk-1
@@ -142,25 +143,35 @@ def _accumulate(out, i, coeffs, block):
                 out[i, b] = _fma(a, block[l, b], out[i, b])
 
 
-@numba.njit(nogil=True, cache=True, inline="always", error_model="numpy")
-def _draw4(zb, noise_code, c, runs, key0, key1):
-    """zb[0:4, b] = standard draws 4c .. 4c+3 of the stream of realization runs[b]."""
-    B = zb.shape[1]
-    cc = _U(c)
-    c0, c1 = cc & _MASK, cc >> _S32
-    for b in range(B):
-        ri = _U(runs[b])
-        x0, x1, x2, x3 = philox4x32_10(c0, c1, ri & _MASK, ri >> _S32, key0, key1)
+@numba.njit(nogil=True, cache=True, error_model="numpy")
+def _fill(zbuf, noise_code, c_first, runs, key0, key1):
+    """zbuf[4 i + m, b] = standard draw 4 (c_first + i) + m of realization runs[b].
+
+    A tight loop of its own (not inlined in the step loop), so it vectorises across lanes
+    as well as the generator alone.
+    """
+    B = zbuf.shape[1]
+    for i in range(zbuf.shape[0] // 4):
+        cc = _U(c_first + i)
+        c0, c1 = cc & _MASK, cc >> _S32
         if noise_code == _GAUSSIAN:
-            z0, z1 = normal_pair(x0, x1)
-            z2, z3 = normal_pair(x2, x3)
+            for b in range(B):
+                ri = _U(runs[b])
+                x0, x1, x2, x3 = philox4x32_10(c0, c1, ri & _MASK, ri >> _S32, key0, key1)
+                z0, z1 = normal_pair(x0, x1)
+                z2, z3 = normal_pair(x2, x3)
+                zbuf[4 * i, b] = z0
+                zbuf[4 * i + 1, b] = z1
+                zbuf[4 * i + 2, b] = z2
+                zbuf[4 * i + 3, b] = z3
         else:
-            z0, z1 = uniform_pm1(x0), uniform_pm1(x1)
-            z2, z3 = uniform_pm1(x2), uniform_pm1(x3)
-        zb[0, b] = z0
-        zb[1, b] = z1
-        zb[2, b] = z2
-        zb[3, b] = z3
+            for b in range(B):
+                ri = _U(runs[b])
+                x0, x1, x2, x3 = philox4x32_10(c0, c1, ri & _MASK, ri >> _S32, key0, key1)
+                zbuf[4 * i, b] = uniform_pm1(x0)
+                zbuf[4 * i + 1, b] = uniform_pm1(x1)
+                zbuf[4 * i + 2, b] = uniform_pm1(x2)
+                zbuf[4 * i + 3, b] = uniform_pm1(x3)
 
 
 @numba.njit(nogil=True, cache=True, error_model="numpy")
@@ -184,7 +195,8 @@ def run_chunk(P, E, cfg, st, k0, nsteps, nvalid):
     ub = work[2 * ny:2 * ny + nv]
     vb = work[2 * ny + nv:2 * ny + 2 * nv]
     xn = work[2 * ny + 2 * nv:2 * ny + 2 * nv + nx]
-    zb = work[2 * ny + 2 * nv + nx:2 * ny + 2 * nv + nx + 4]
+    zbuf = st.zbuf
+    nz = zbuf.shape[0]
     hall = st.hall
     seg_step = E.seg_step
     nseg = seg_step.shape[0]
@@ -197,7 +209,7 @@ def run_chunk(P, E, cfg, st, k0, nsteps, nvalid):
     do_stats = st.ymean.shape[0] > 0
     code = cfg.noise_code
     hold = cfg.hold
-    drawn = -1                      # Philox call held in zb
+    qbase = -nz                     # zbuf holds draws qbase .. qbase + nz - 1
     for kk in range(nsteps):
         k = k0 + kk
         while seg + 1 < nseg and k >= seg_step[seg + 1]:
@@ -214,13 +226,13 @@ def run_chunk(P, E, cfg, st, k0, nsteps, nvalid):
                     sb[j, b] = st.given[kk, j, b]
             elif code == _GAUSSIAN or code == _UNIFORM:
                 q = (k // hold) * ny + j
-                if (q >> 2) != drawn:
-                    drawn = q >> 2
-                    _draw4(zb, code, drawn, st.runs, cfg.key0, cfg.key1)
-                m = q & 3
+                if q < qbase or q >= qbase + nz:
+                    qbase = q - (q & 3)
+                    _fill(zbuf, code, qbase >> 2, st.runs, cfg.key0, cfg.key1)
+                m = q - qbase
                 sj = P.scale[j]
                 for b in range(B):
-                    sb[j, b] = sj * zb[m, b]
+                    sb[j, b] = sj * zbuf[m, b]
             else:
                 for b in range(B):
                     sb[j, b] = 0.0

@@ -66,6 +66,9 @@ CHUNK = 1 << 15
 #: steps per kernel call with noise the caller gives (the chunk buffer is held per thread)
 CHUNK_GIVEN = 4096
 _SQRT3 = math.sqrt(3.0)
+#: standard draws generated ahead of the step loop, per lane (a multiple of 4)
+_ZBUF = 256
+_DRAWN = (int(Noise.GAUSSIAN), int(Noise.UNIFORM))
 _MAX_SEGMENTS = 100_000
 _MAX_SEED = 2 ** 64 - 1
 
@@ -560,8 +563,8 @@ def _run_block(p: _Plan, bi: int, stop, prog):
     nk = min(p.keep - first, width) if first < p.keep else 0
     rec = [np.zeros((p.nrec if nk else 0, m, nk)) for m in (ny, nv, nv)]
     given_buf = np.zeros((p.chunk if p.given is not None else 0, ny, width))
-    st = State(x, np.zeros((ny, width)), hall, np.empty((2 * ny + 2 * nv + nx + 4, width)),
-               np.arange(first, first + width, dtype=np.int64), given_buf, *rec,
+    st = State(x, np.zeros((ny, width)), hall, np.empty((2 * ny + 2 * nv + nx, width)),
+               np.empty((_ZBUF if p.cfg.noise_code in _DRAWN else 4, width)), np.arange(first, first + width, dtype=np.int64), given_buf, *rec,
                np.zeros((p.nrec, ny)), np.zeros((p.nrec, ny)))
     k = 0
     while k < p.nsteps:
