@@ -20,11 +20,16 @@ numba is imported; putting every function in one file would merge three concepts
 differently for different vector widths (AVX2 or AVX-512), ``contract`` fuses a*b+c into an
 FMA only where the CPU has one, and ``nsz``/``arcp`` change rounding; any of them can move a
 result by an ulp, which next to the Hall sensor's edge thresholds can flip a branch and so a
-locked regression value. Without them every lane does the same IEEE operations in the same
-order whatever the vector width, and the noise uses only +, -, *, / and sqrt
-(:mod:`nite._philox`), so a stochastic run is bit-identical on any x86-64 CPU. (The
-averaged loop's h calls libm's ``erfc``/``exp``, which are not guaranteed to round the same
-on every libm; they are not in the noise path.) The cost was measured at a few percent.
+locked regression value. Instead the matrix rows use an explicit fused multiply-add
+(:func:`_fma`, LLVM's ``llvm.fma``: correctly rounded by definition, in hardware or
+software) and the saturation is written with selects (which map to vector blends without
+``nnan``/``nsz``). Every lane then does the same IEEE operations in the same order whatever
+the vector width, and the noise uses only +, -, *, / and sqrt (:mod:`nite._philox`), so a
+stochastic run is bit-identical on any x86-64 CPU. (The averaged loop's h calls libm's
+``erfc``/``exp``, whose last bit may differ between libm builds; they are not in the noise
+path.) Cost, measured on this machine (CPU time per thread, loaded): dropping the flags
+alone took the loop from about 1.05e8 to 0.75e8 realization-steps/s; the explicit FMA and
+the select-based saturation bring it back to about 1.0e8, so the net cost is within noise.
 """
 
 from __future__ import annotations
