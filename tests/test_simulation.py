@@ -326,3 +326,33 @@ def test_bldc_starts_at_its_operating_point():
                    window=(1.0, 3.0), record_every=30)
     assert 0 < res.mean_error[0] < 30                   # y below r: NITE toward the upper limit
     assert np.max(np.abs(res.y[0, 0] - 2000)) < 60      # quantization, no start-up transient
+
+
+def test_realization_and_discretization_are_cached_per_loop(monkeypatch):
+    """A second simulate() of the same loop rebuilds neither the realization (python-control
+    interconnect) nor its ZOH discretization; another loop object gets its own."""
+    from nite import realization, simulation
+
+    calls = {"real": 0, "disc": 0}
+    real, disc = DOBLoop.realization, realization.LoopRealization.discretize
+
+    def count_real(self):
+        calls["real"] += 1
+        return real(self)
+
+    def count_disc(self, dt):
+        calls["disc"] += 1
+        return disc(self, dt)
+
+    monkeypatch.setattr(DOBLoop, "realization", count_real)
+    monkeypatch.setattr(realization.LoopRealization, "discretize", count_disc)
+    simulation._LOOP_CACHE.clear()
+    simulation._DISC_CACHE.clear()
+    loop = DOBLoop(**STABLE)
+    a = simulate(loop, 1, 1e-3, sigma=0.01)
+    b = simulate(loop, 1, 1e-3, sigma=0.01)
+    assert calls == {"real": 1, "disc": 1}
+    np.testing.assert_array_equal(a.y, b.y)
+    simulate(loop, 1, 5e-4)                                   # a new step: discretized again
+    simulate(DOBLoop(**{**STABLE, "C": "5"}), 1, 1e-3)        # a new loop: built again
+    assert calls == {"real": 2, "disc": 3}
