@@ -563,8 +563,9 @@ def _run_block(p: _Plan, bi: int, stop, prog):
     nk = min(p.keep - first, width) if first < p.keep else 0
     rec = [np.zeros((p.nrec if nk else 0, m, nk)) for m in (ny, nv, nv)]
     given_buf = np.zeros((p.chunk if p.given is not None else 0, ny, width))
-    st = State(x, np.zeros((ny, width)), hall, np.empty((2 * ny + 2 * nv + nx, width)),
-               np.empty((_ZBUF if p.cfg.noise_code in _DRAWN else 4, width)), np.arange(first, first + width, dtype=np.int64), given_buf, *rec,
+    zbuf = np.empty((_ZBUF if p.cfg.noise_code in _DRAWN else 4, width))
+    st = State(x, np.zeros((ny, width)), hall, np.empty((2 * ny + 2 * nv + nx, width)), zbuf,
+               np.arange(first, first + width, dtype=np.int64), given_buf, *rec,
                np.zeros((p.nrec, ny)), np.zeros((p.nrec, ny)))
     k = 0
     while k < p.nsteps:
