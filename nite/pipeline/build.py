@@ -334,19 +334,36 @@ def _children(pid: int) -> list[int]:
     return out
 
 
+def _kernels() -> list[int]:
+    """The kernels this process started (children running ``ipykernel_launcher``)."""
+    out = []
+    for child in _children(os.getpid()):
+        try:
+            cmd = Path(f"/proc/{child}/cmdline").read_bytes()
+        except OSError:
+            continue
+        if b"ipykernel_launcher" in cmd:
+            out.append(child)
+    return out
+
+
 def _stop_kernels() -> None:
     """Stop the kernels this process started, with their workers: jupyter starts each
-    kernel in its own session, so its process group is the kernel and what it spawned."""
-    for child in _children(os.getpid()):
+    kernel in its own session, so its process group is the kernel and what it spawned.
+    Other children of this process are left alone."""
+    kernels = _kernels()
+    if not kernels:
+        return
+    for child in kernels:
         with contextlib.suppress(OSError):
             os.killpg(child, signal.SIGTERM)
     deadline = time.monotonic() + 5
-    while time.monotonic() < deadline and _children(os.getpid()):
+    while time.monotonic() < deadline and any(Path(f"/proc/{k}").exists() for k in kernels):
         time.sleep(0.1)
-        with contextlib.suppress(ChildProcessError):
-            while os.waitpid(-1, os.WNOHANG)[0]:
-                pass
-    for child in _children(os.getpid()):
+        for k in kernels:
+            with contextlib.suppress(ChildProcessError, OSError):
+                os.waitpid(k, os.WNOHANG)
+    for child in kernels:
         with contextlib.suppress(OSError):
             os.killpg(child, signal.SIGKILL)
 
@@ -429,7 +446,11 @@ def execute(notebook: str, params: dict | None = None, out_dir: Path | None = No
         with _signals_interrupt():
             pm.execute_notebook(str(src), str(staged_nb), parameters=run, kernel_name=kernel,
                                 cwd=str(src.parent), progress_bar=False, log_output=False,
-                                execution_timeout=timeout)
+                                execution_timeout=timeout,
+                                # every cell has run and the notebook is written: a
+                                # graceful shutdown only waits (about 3 s a notebook here)
+                                shutdown_kernel="immediate")
+        _stop_kernels()                   # whatever the kernel left (a sweep's workers)
     except Interrupted:
         _stop_kernels()
         shutil.rmtree(stage, ignore_errors=True)
