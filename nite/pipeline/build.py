@@ -45,15 +45,9 @@ import sys
 import time
 from pathlib import Path
 
-# jsonschema (under papermill and nbformat) imports the optional rfc3987_syntax, pulled in
-# by jupyter-events, for IRI formats nothing here validates; it builds a Lark grammar when
-# imported: measured 9.4 s of a 11.5 s `import papermill` on this (loaded) machine, 2.2 s
-# without it. Marking it absent makes jsonschema skip those two format checks.
-sys.modules.setdefault("rfc3987_syntax", None)
-
-from ..errors import NiteError  # noqa: E402
-from . import paths  # noqa: E402
-from .parameters import check_params, parse_params  # noqa: E402
+from ..errors import NiteError
+from . import paths
+from .parameters import check_params, parse_params
 
 __all__ = ["KERNEL_NAME", "ensure_kernel", "parse_params", "write_params", "execute",
            "build_lock", "clean_debris", "phases", "digest", "main"]

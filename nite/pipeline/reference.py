@@ -188,16 +188,8 @@ def _fix(error) -> str:
 
 
 def _jsonschema():
-    """``jsonschema``, imported without the optional ``rfc3987_syntax``: that package builds
-    a parser for the "iri" string format (which no reference uses) at import time, which
-    takes seconds; jsonschema skips the format when the import fails."""
-    if "jsonschema" not in sys.modules and "rfc3987_syntax" not in sys.modules:
-        sys.modules["rfc3987_syntax"] = None
-        try:
-            import jsonschema
-        finally:
-            if sys.modules.get("rfc3987_syntax", 0) is None:
-                del sys.modules["rfc3987_syntax"]
+    """``jsonschema``, imported lazily (``nite.pipeline`` has marked its slow optional
+    ``rfc3987_syntax`` import absent)."""
     import jsonschema
 
     return jsonschema
