@@ -20,7 +20,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field, replace
 
 import numpy as np
-from scipy.signal import cont2discrete
 
 from .errors import LoopError, SimulationError
 
@@ -135,9 +134,16 @@ class LoopRealization:
                     f"simulate it with dt={self.dt:g} or leave dt unset"
                 )
             return self
+        # exp([[A, B], [0, 0]] dt) = [[Ad, Bd], [0, I]]: what scipy.signal.cont2discrete's
+        # "zoh" computes, through scipy.linalg alone (scipy.signal costs 1.7 s to import)
+        from scipy.linalg import expm
+
         B = np.hstack([self.Bv, self.Br, self.Bd, self.Bs])
-        Ad, Bd, *_ = cont2discrete((self.A, B, np.zeros((1, self.nx)), np.zeros((1, B.shape[1]))),
-                                   dt, method="zoh")
+        nx, nb = self.nx, B.shape[1]
+        block = np.zeros((nx + nb, nx + nb))
+        block[:nx, :nx], block[:nx, nx:] = self.A, B
+        E = expm(block * dt)
+        Ad, Bd = E[:nx, :nx], E[:nx, nx:]
         nv, ny = self.nv, self.ny
         cuts = np.cumsum([nv, ny, nv])
         Bv, Br, Bdd, Bs = np.split(Bd, cuts, axis=1)
