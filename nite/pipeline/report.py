@@ -47,7 +47,7 @@ from pathlib import Path
 import nbformat
 
 from ..errors import NiteError
-from . import paths
+from . import figures, paths
 from .parameters import non_default_params
 from .reference import format_value as _fmt
 from .reference import run_checks
@@ -78,41 +78,22 @@ _MATHJAX_PLACEHOLDER = "/*nite-mathjax*/"
 
 # ---- checks and figures ---------------------------------------------------------------
 
-def _figure_module():
-    """:mod:`nite.pipeline.figures` (the figure-data checks), or None where it is absent."""
-    try:
-        from . import figures
-    except ImportError:
-        return None
-    if not callable(getattr(figures, "run_figure_checks", None)):
-        return None
-    return figures
-
-
 def _get(row, name, default=None):
     return row.get(name, default) if isinstance(row, dict) else getattr(row, name, default)
 
 
 def _figure_checks(figures_dir, figure_reference_dir, results_dir, notebooks_dir) -> list:
     """The figure-data check rows (``FigureCheck``: one per figure and series)."""
-    figures = _figure_module()
-    if figures is None:
-        return []
     return list(figures.run_figure_checks(figures_dir=figures_dir,
                                           figure_reference_dir=figure_reference_dir,
                                           results_dir=results_dir, notebooks_dir=notebooks_dir))
 
 
-def _overlay_png(figure: str, figures_dir, figure_reference_dir, notebooks_dir) -> str | None:
+def _overlay_png(figure: str, figures_dir, figure_reference_dir, notebooks_dir) -> str:
     """A drifted figure drawn against its locked reference, as a base64 PNG."""
-    figures = _figure_module()
-    draw = getattr(figures, "draw_overlay", None) if figures else None
-    if draw is None:
-        return None
-    path = draw(figure, figures_dir=figures_dir, figure_reference_dir=figure_reference_dir,
-                notebooks_dir=notebooks_dir)
-    if path is None or not Path(path).exists():
-        return None
+    path = figures.draw_overlay(figure, figures_dir=figures_dir,
+                                figure_reference_dir=figure_reference_dir,
+                                notebooks_dir=notebooks_dir)
     return base64.b64encode(Path(path).read_bytes()).decode("ascii")
 
 
@@ -559,11 +540,11 @@ def render_html(executed_dir=None, results_dir=None, notebooks_dir=None, referen
                for i, r in enumerate(fig_rows)}
     fig_of = {id(c): f for c in checks if (f := _check_figure(c, shown))}
     overlays = []
+    # a drifted figure is drawn over its reference; a new figure has none to draw over
     for name in dict.fromkeys(str(_get(r, "figure", "")) for r in fig_rows
-                              if str(_get(r, "verdict", "")) in FAILING):
-        png = _overlay_png(name, figures_dir, fig_ref, notebooks_dir)
-        if png:
-            overlays.append((name, png))
+                              if str(_get(r, "verdict", "")) in FAILING
+                              and _get(r, "kind") != "figure:new"):
+        overlays.append((name, _overlay_png(name, figures_dir, fig_ref, notebooks_dir)))
 
     def fig_checks_of(name):
         parts = []
