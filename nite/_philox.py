@@ -203,25 +203,27 @@ def philox_np(ctr, key) -> np.ndarray:
     Written from the Random123 specification independently of the numba code above (the
     tests check both against Random123's published known-answer vectors and each other).
     """
-    ctr = np.asarray(ctr, dtype=np.uint64) & 0xFFFFFFFF
-    key = np.asarray(key, dtype=np.uint64) & 0xFFFFFFFF
+    # np.uint64 constants throughout: numpy 1.x promotes a 0-d uint64 array plus a Python
+    # int to float64 (value-based casting), and ``&`` then fails
+    ctr = np.asarray(ctr, dtype=np.uint64) & _MASK
+    key = np.asarray(key, dtype=np.uint64) & _MASK
     c = [ctr[..., i].copy() for i in range(4)]
     k0, k1 = key[..., 0].copy(), key[..., 1].copy()
     for rnd in range(10):
         if rnd:
-            k0 = (k0 + 0x9E3779B9) & 0xFFFFFFFF
-            k1 = (k1 + 0xBB67AE85) & 0xFFFFFFFF
-        p0 = c[0] * np.uint64(0xD2511F53)
-        p1 = c[2] * np.uint64(0xCD9E8D57)
-        c = [(p1 >> np.uint64(32)) ^ c[1] ^ k0, p1 & 0xFFFFFFFF,
-             (p0 >> np.uint64(32)) ^ c[3] ^ k1, p0 & 0xFFFFFFFF]
+            k0 = (k0 + _W0) & _MASK
+            k1 = (k1 + _W1) & _MASK
+        p0 = c[0] * _M0
+        p1 = c[2] * _M1
+        c = [(p1 >> _S32) ^ c[1] ^ k0, p1 & _MASK,
+             (p0 >> _S32) ^ c[3] ^ k1, p0 & _MASK]
     return np.stack(c, axis=-1).astype(np.uint32)
 
 
 def _words(seed: int, realization: int, first_call: int, ncalls: int, hi=None) -> np.ndarray:
     c = np.arange(first_call, first_call + ncalls, dtype=np.uint64)
     i = int(realization)
-    ctr = np.stack([c & 0xFFFFFFFF, c >> np.uint64(32) if hi is None else
+    ctr = np.stack([c & _MASK, c >> _S32 if hi is None else
                     np.full_like(c, hi), np.full_like(c, i & 0xFFFFFFFF),
                     np.full_like(c, i >> 32)], axis=-1)
     k0, k1 = _key(seed)

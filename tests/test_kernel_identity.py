@@ -1,0 +1,159 @@
+"""The compiled kernel's outputs, bit for bit, against a fixture locked from a known kernel.
+
+Every regression reference of the project was locked with the kernel's outputs, so an
+optimisation of :mod:`nite._kernel` or :mod:`nite._philox` must not move any lane's result
+by a single bit: every lane has to perform the same IEEE operations in the same order. This
+test compares trajectories, window errors, the streamed statistics and the raw noise draws
+of every loop of :mod:`nite.paper` (Gaussian, uniform, given noise as an array and as a
+callable, averaged runs, ``noise_hold`` > 1, one run, several blocks with a partial one,
+one and two threads) with ``tests/data/kernel_identity.npz`` using ``np.array_equal`` (no
+tolerance, NaN equal to NaN).
+
+The fixture was made by ``python tests/test_kernel_identity.py --write`` at commit 3b052ae
+(the Philox kernel as first written: ``_accumulate`` per coefficient, ``_fill`` per block of
+draws), on the 2-core AVX-512 Xeon of the project. Never regenerate it to make a change
+pass: a change that moves a bit is a change of the results (and of every locked reference).
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from nite import _kernel, _philox, paper, simulation
+from nite.simulation import simulate
+
+FIXTURE = Path(__file__).parent / "data" / "kernel_identity.npz"
+FIELDS = ("y", "u", "v", "error", "y_mean", "y_std")
+
+
+def _given(runs, ny, nsteps):
+    rng = np.random.default_rng(7)
+    return 0.05 * rng.standard_normal((runs, ny, nsteps))
+
+
+def _callable_noise(run, k0, n):
+    k = np.arange(k0, k0 + n)
+    return np.stack([0.03 * np.sin(0.37 * k + run), 0.02 * np.cos(0.11 * k * (run + 1))])
+
+
+def _cases():
+    """name -> thunk giving a SimulationResult (or an array of draws)."""
+    e3 = dict(d=0.4, d_time=2.0, record_every=10)
+    cases = {
+        "eq3_gauss": lambda: simulate(paper.eq3(), 5, 1e-3, sigma=0.04, runs=70, keep=3,
+                                      seed=11, **e3),
+        "eq3_uniform": lambda: simulate(paper.eq3(), 5, 1e-3, noise="uniform", sigma=0.05,
+                                        runs=20, keep=2, seed=3, **e3),
+        "eq3_one_run": lambda: simulate(paper.eq3(), 5, 1e-3, sigma=0.04, runs=1, keep=1,
+                                        seed=5, **e3),
+        "eq3_hold": lambda: simulate(paper.eq3(), 5, 1e-3, sigma=0.04, runs=9, keep=2,
+                                     noise_hold=3, seed=2, **e3),
+        "eq3_nonoise": lambda: simulate(paper.eq3(), 5, 1e-3, runs=1, keep=1, **e3),
+        "eq3_pi": lambda: simulate(paper.eq3_pi(), 5, 1e-3, sigma=0.04, runs=8, keep=2,
+                                   **e3),
+        "eq3_q3": lambda: simulate(paper.eq3_q3(), 5, 1e-3, sigma=0.04, runs=8, keep=2,
+                                   **e3),
+        "eq17": lambda: simulate(paper.eq17(), 5, 1e-3, d=1.5, d_time=2.0, sigma=0.04,
+                                 runs=8, keep=2, record_every=10),
+        "mimo": lambda: simulate(paper.mimo_eq18_23(), 5, 1e-3, r=[1.0, 0.5],
+                                 d=[0.3, -0.2], d_time=2.0, sigma=[0.04, 0.02], runs=8,
+                                 keep=2, record_every=10),
+        "mimo_pi": lambda: simulate(paper.mimo_eq18_23(pi=True), 5, 1e-3, sigma=0.04,
+                                    noise="uniform", runs=8, keep=2, record_every=10),
+        "bldc_hall": lambda: simulate(paper.bldc_testbed("p"), 0.1, r=2000.0, d=-7.0,
+                                      d_time=0.05, runs=6, keep=2, record_every=10, seed=4),
+        "bldc_hall_noise": lambda: simulate(paper.bldc_testbed("p"), 0.1, r=2000.0, d=-7.0,
+                                            d_time=0.05, sigma=20.0, runs=6, keep=2,
+                                            record_every=10, seed=4),
+        "bldc_ideal": lambda: simulate(paper.bldc_testbed("p", sensor=None), 0.1, r=2000.0,
+                                       d=-7.0, d_time=0.05, sigma=20.0, runs=6, keep=2,
+                                       record_every=10),
+        "eq3_averaged": lambda: simulate(paper.eq3(), 5, 1e-3, sigma=0.04, averaged=True,
+                                         **e3),
+        "eq3_averaged_uniform": lambda: simulate(paper.eq3(), 5, 1e-3, sigma=0.04,
+                                                 averaged=True, averaged_noise="uniform",
+                                                 **e3),
+        "eq3_given": lambda: simulate(paper.eq3(), 5, 1e-3, noise=_given(3, 1, 5000), runs=3,
+                                      keep=3, **e3),
+        "mimo_callable": lambda: simulate(paper.mimo_eq18_23(), 5, 1e-3, noise=_callable_noise,
+                                          runs=3, keep=2, record_every=10),
+        "eq3_two_threads": lambda: simulate(paper.eq3(), 2, 1e-3, sigma=0.04, runs=130,
+                                            keep=1, threads=2, seed=9, record_every=10),
+        "eq3_one_thread": lambda: simulate(paper.eq3(), 2, 1e-3, sigma=0.04, runs=130,
+                                           keep=1, threads=1, seed=9, record_every=10),
+    }
+    return cases
+
+
+def _draws():
+    """Raw standard draws of the kernel's generator (Gaussian and uniform, odd widths)."""
+    out = {}
+    for name, code, width in (("fill_gauss", int(simulation.Noise.GAUSSIAN), 67),
+                              ("fill_uniform", int(simulation.Noise.UNIFORM), 5),
+                              ("fill_gauss_1", int(simulation.Noise.GAUSSIAN), 1)):
+        z = np.empty((64, width))
+        runs = np.arange(1000, 1000 + width, dtype=np.int64)
+        _kernel._fill(z, code, 12345, runs, np.uint64(0xDEADBEEF), np.uint64(17))
+        out[name] = z
+    z = np.empty((32, 9))
+    _philox.fill_normals(np.uint64(5), np.uint64(0), 3, 7, z)
+    out["fill_normals"] = z
+    return out
+
+
+def _arrays():
+    arrays = {}
+    for name, thunk in _cases().items():
+        res = thunk()
+        for f in FIELDS:
+            arrays[f"{name}.{f}"] = np.asarray(getattr(res, f))
+    arrays.update(_draws())
+    return arrays
+
+
+@pytest.fixture(scope="module")
+def locked():
+    with np.load(FIXTURE) as z:
+        return {k: z[k] for k in z.files}
+
+
+@pytest.mark.parametrize("name", list(_cases()))
+def test_simulation_is_bit_identical(locked, name):
+    res = _cases()[name]()
+    for f in FIELDS:
+        want = locked[f"{name}.{f}"]
+        got = np.asarray(getattr(res, f))
+        assert got.shape == want.shape, f"{name}.{f}"
+        assert np.array_equal(got.view(np.uint64), want.view(np.uint64)), (
+            f"{name}.{f} differs from the locked kernel: max |diff| "
+            f"{np.nanmax(np.abs(got - want)):.3g}")
+
+
+def test_noise_draws_are_bit_identical(locked):
+    for name, got in _draws().items():
+        assert np.array_equal(got.view(np.uint64), locked[name].view(np.uint64)), name
+
+
+def test_one_thread_equals_two(locked):
+    for f in FIELDS:
+        assert np.array_equal(locked[f"eq3_two_threads.{f}"], locked[f"eq3_one_thread.{f}"])
+
+
+def test_block_size_does_not_change_a_run(locked, monkeypatch):
+    """Per-run outputs do not depend on the block width (the lane count of a kernel call)."""
+    for block in (1, 8, 13):
+        monkeypatch.setattr(simulation, "BLOCK", block)
+        res = _cases()["eq3_gauss"]()
+        for f in ("y", "u", "v", "error"):
+            assert np.array_equal(np.asarray(getattr(res, f)), locked[f"eq3_gauss.{f}"]), (
+                block, f)
+
+
+if __name__ == "__main__" and sys.argv[1:] == ["--write"]:
+    FIXTURE.parent.mkdir(exist_ok=True)
+    np.savez_compressed(FIXTURE, **_arrays())
+    print(FIXTURE, FIXTURE.stat().st_size, "bytes")
