@@ -47,7 +47,7 @@ from ._hfun import nonlin_scalar
 from ._philox import normal_pair, philox4x32_10, uniform_pm1
 from .noise import Noise
 
-__all__ = ["run_chunk", "Plant", "Exogenous", "Config", "State", "GIVEN", "KERNEL_SOURCES",
+__all__ = ["run_chunk", "sparse_rows", "Plant", "Exogenous", "Config", "State", "GIVEN", "KERNEL_SOURCES",
            "source_hash"]
 
 _GAUSSIAN = int(Noise.GAUSSIAN)
@@ -73,6 +73,16 @@ class Plant(NamedTuple):
     beta: np.ndarray    # (nv,)
     kappa: np.ndarray   # (nv,) for the averaged h
     scale: np.ndarray   # (ny,) sigma (Gaussian) or sqrt(3) sigma (uniform on (-1, 1))
+    # The same matrices as rows of nonzero terms over z = [x; v; s] (see :func:`sparse_rows`)
+    y_ptr: np.ndarray   # (ny + 1,) int64: y_j = sum over terms y_ptr[j] .. y_ptr[j+1]-1
+    y_col: np.ndarray   # (nnz,) int64 row of z
+    y_val: np.ndarray   # (nnz,) coefficient
+    u_ptr: np.ndarray   # u_c = wu_c + [Cu 0 Dus] z
+    u_col: np.ndarray
+    u_val: np.ndarray
+    x_ptr: np.ndarray   # x_i <- wx_i + [A Bv Bs] z
+    x_col: np.ndarray
+    x_val: np.ndarray
 
 
 class Exogenous(NamedTuple):
@@ -106,7 +116,7 @@ class State(NamedTuple):
     x: np.ndarray       # (nx, B) state
     acc: np.ndarray     # (ny, B) sum of r - y over the window
     hall: np.ndarray    # (3, ny, B) edge phase, ticks since the edge, last reading
-    work: np.ndarray    # (2 ny + 2 nv + nx, B) scratch
+    work: np.ndarray    # (2 (nx + nv + ny) + ny + nv, B) scratch: z twice, y, u
     zbuf: np.ndarray    # (4 n, B) standard draws ahead of the step loop
     runs: np.ndarray    # (B,) int64 realization index of each lane
     given: np.ndarray   # (n, ny, B) the caller's noise for this chunk (GIVEN only)
@@ -133,19 +143,103 @@ def _fma(typingctx, a, b, c):
     return sig, codegen
 
 
-@numba.njit(nogil=True, cache=True, inline="always")
-def _accumulate(out, i, coeffs, block):
-    """out[i, :] += sum_l coeffs[l] * block[l, :] (one fused multiply-add per term, in l
-    order), skipping zero coefficients.
+@numba.extending.intrinsic
+def _prefer_wide_vectors(typingctx):
+    """Mark the calling function ``"prefer-vector-width"="512"``: where the CPU has
+    AVX-512, LLVM then vectorises its lane loops 8 doubles wide instead of the 4 it
+    prefers on Xeons by default (a per-function LLVM attribute, so it touches nothing else
+    in the process and is kept in the cached machine code; a CPU without AVX-512 is
+    unaffected). The width changes how many lanes one instruction does, not any lane's
+    operations, so the results are the same bits. llvmlite has no API for string attributes;
+    the set is written directly (it is rendered verbatim into the function header)."""
+    def codegen(context, builder, signature, args):
+        set.add(builder.function.attributes, '"prefer-vector-width"="512"')
+        return context.get_dummy_value()
+    return numba.types.none(), codegen
 
-    The realization index is the inner loop, so it vectorises across the block.
+
+def sparse_rows(*blocks):
+    """The nonzero terms of the matrix ``[blocks...]`` (side by side), row by row.
+
+    Returns ``(ptr, col, val)`` (CSR): row i's terms are ``col[ptr[i]:ptr[i+1]]`` (column
+    index, increasing) and ``val[...]``; zeros (also -0.0) are left out, as the kernel has
+    always skipped them, so each lane does the same fused multiply-adds in the same column
+    order as a dense row would.
+    """
+    M = np.concatenate([np.asarray(b, dtype=float) for b in blocks], axis=1)
+    ptr = [0]
+    col, val = [], []
+    for row in M:
+        nz = np.flatnonzero(row != 0.0)
+        col.extend(nz.tolist())
+        val.extend(row[nz].tolist())
+        ptr.append(len(col))
+    return (np.array(ptr, dtype=np.int64), np.array(col, dtype=np.int64),
+            np.array(val, dtype=np.float64))
+
+
+@numba.njit(nogil=True, cache=True, inline="always")
+def _row(out, i, w0, ptr, col, val, z):
+    """out[i, :] = w0 + sum_t val[t] z[col[t], :] over row i's terms, one fused multiply-add
+    per term in term order (as ``acc = fma(a, z, acc)`` from ``acc = w0``).
+
+    The terms go in groups of up to four per pass over the lanes, so the accumulator is
+    loaded and stored once per four terms instead of once per term; the lane loop is
+    innermost and vectorises. The rounding sequence of each lane is unchanged.
     """
     B = out.shape[1]
-    for l in range(coeffs.shape[0]):
-        a = coeffs[l]
-        if a != 0.0:
+    t = ptr[i]
+    end = ptr[i + 1]
+    n = min(end - t, 4)
+    if n == 4:
+        a0, a1, a2, a3 = val[t], val[t + 1], val[t + 2], val[t + 3]
+        r0, r1, r2, r3 = col[t], col[t + 1], col[t + 2], col[t + 3]
+        for b in range(B):
+            out[i, b] = _fma(a3, z[r3, b], _fma(a2, z[r2, b], _fma(a1, z[r1, b],
+                                                              _fma(a0, z[r0, b], w0))))
+    elif n == 3:
+        a0, a1, a2 = val[t], val[t + 1], val[t + 2]
+        r0, r1, r2 = col[t], col[t + 1], col[t + 2]
+        for b in range(B):
+            out[i, b] = _fma(a2, z[r2, b], _fma(a1, z[r1, b], _fma(a0, z[r0, b], w0)))
+    elif n == 2:
+        a0, a1 = val[t], val[t + 1]
+        r0, r1 = col[t], col[t + 1]
+        for b in range(B):
+            out[i, b] = _fma(a1, z[r1, b], _fma(a0, z[r0, b], w0))
+    elif n == 1:
+        a0 = val[t]
+        r0 = col[t]
+        for b in range(B):
+            out[i, b] = _fma(a0, z[r0, b], w0)
+    else:
+        for b in range(B):
+            out[i, b] = w0
+    t += n
+    while t < end:
+        n = min(end - t, 4)
+        if n == 4:
+            a0, a1, a2, a3 = val[t], val[t + 1], val[t + 2], val[t + 3]
+            r0, r1, r2, r3 = col[t], col[t + 1], col[t + 2], col[t + 3]
             for b in range(B):
-                out[i, b] = _fma(a, block[l, b], out[i, b])
+                out[i, b] = _fma(a3, z[r3, b], _fma(a2, z[r2, b], _fma(a1, z[r1, b],
+                                                             _fma(a0, z[r0, b], out[i, b]))))
+        elif n == 3:
+            a0, a1, a2 = val[t], val[t + 1], val[t + 2]
+            r0, r1, r2 = col[t], col[t + 1], col[t + 2]
+            for b in range(B):
+                out[i, b] = _fma(a2, z[r2, b], _fma(a1, z[r1, b], _fma(a0, z[r0, b], out[i, b])))
+        elif n == 2:
+            a0, a1 = val[t], val[t + 1]
+            r0, r1 = col[t], col[t + 1]
+            for b in range(B):
+                out[i, b] = _fma(a1, z[r1, b], _fma(a0, z[r0, b], out[i, b]))
+        else:
+            a0 = val[t]
+            r0 = col[t]
+            for b in range(B):
+                out[i, b] = _fma(a0, z[r0, b], out[i, b])
+        t += n
 
 
 @numba.njit(nogil=True, cache=True, error_model="numpy")
@@ -155,6 +249,7 @@ def _fill(zbuf, noise_code, c_first, runs, key0, key1):
     A tight loop of its own (not inlined in the step loop), so it vectorises across lanes
     as well as the generator alone.
     """
+    _prefer_wide_vectors()
     B = zbuf.shape[1]
     for i in range(zbuf.shape[0] // 4):
         cc = _U(c_first + i)
@@ -190,16 +285,23 @@ def run_chunk(P, E, cfg, st, k0, nsteps, nvalid):
     the noise of step k0 + kk is ``st.given[kk]`` as is; otherwise draw q = (k // hold) ny + j
     of each lane's stream, times ``P.scale[j]``.
     """
+    _prefer_wide_vectors()
     x = st.x
     nx, B = x.shape
     nv = P.Cu.shape[0]
     ny = P.Cy.shape[0]
+    nzr = nx + nv + ny
     work = st.work
-    yb = work[0:ny]
-    sb = work[ny:2 * ny]
-    ub = work[2 * ny:2 * ny + nv]
-    vb = work[2 * ny + nv:2 * ny + 2 * nv]
-    xn = work[2 * ny + 2 * nv:2 * ny + 2 * nv + nx]
+    # z = [x; v; s], the sources of the rows' terms; the new state goes to zn first
+    z = work[0:nzr]
+    zn = work[nzr:2 * nzr]
+    yb = work[2 * nzr:2 * nzr + ny]
+    vb = work[nx:nx + nv]           # = z[nx:nx + nv]
+    sb = work[nx + nv:nzr]          # = z[nx + nv:nzr]
+    ub = work[2 * nzr + ny:2 * nzr + ny + nv]
+    for i in range(nx):
+        for b in range(B):
+            z[i, b] = x[i, b]
     zbuf = st.zbuf
     nz = zbuf.shape[0]
     hall = st.hall
@@ -221,9 +323,7 @@ def run_chunk(P, E, cfg, st, k0, nsteps, nvalid):
             seg += 1
         # plant output y = Cy x
         for j in range(ny):
-            for b in range(B):
-                yb[j, b] = 0.0
-            _accumulate(yb, j, P.Cy[j], x)
+            _row(yb, j, 0.0, P.y_ptr, P.y_col, P.y_val, z)
         # what the controller receives: s = sensor(y) + n, or n alone
         for j in range(ny):
             if code == GIVEN:
@@ -263,11 +363,7 @@ def run_chunk(P, E, cfg, st, k0, nsteps, nvalid):
                     sb[j, b] += yb[j, b]
         # control u and actuator v
         for c in range(nv):
-            w0 = E.wu_seg[seg, c]
-            for b in range(B):
-                ub[c, b] = w0
-            _accumulate(ub, c, P.Cu[c], x)
-            _accumulate(ub, c, P.Dus[c], sb)
+            _row(ub, c, E.wu_seg[seg, c], P.u_ptr, P.u_col, P.u_val, z)
             lo, hi, kap = P.alpha[c], P.beta[c], P.kappa[c]
             if cfg.nl_kind == 0:
                 for b in range(B):   # sat; selects (not min/max) so NaN propagates
@@ -306,24 +402,22 @@ def run_chunk(P, E, cfg, st, k0, nsteps, nvalid):
                     st.ym2[ir, j] = s2
         # state update x <- A x + Bv v + Bs s + w
         for i in range(nx):
-            w0 = E.wx_seg[seg, i]
-            for b in range(B):
-                xn[i, b] = w0
-            _accumulate(xn, i, P.A[i], x)
-            _accumulate(xn, i, P.Bv[i], vb)
-            _accumulate(xn, i, P.Bs[i], sb)
-        bad = False
+            _row(zn, i, E.wx_seg[seg, i], P.x_ptr, P.x_col, P.x_val, z)
         for i in range(nx):
             for b in range(B):
-                x[i, b] = xn[i, b]
+                z[i, b] = zn[i, b]
         if (kk & 127) == 127 or kk == nsteps - 1:
+            bad = False
             for i in range(nx):
                 for b in range(B):
-                    val = x[i, b]
+                    val = z[i, b]
                     if not (abs(val) < _DIVERGED):
                         bad = True
             if bad:
                 return k
+    for i in range(nx):
+        for b in range(B):
+            x[i, b] = z[i, b]
     return -1
 
 

@@ -47,7 +47,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import _philox
-from ._kernel import GIVEN, Config, Exogenous, Plant, State, run_chunk
+from ._kernel import GIVEN, Config, Exogenous, Plant, State, run_chunk, sparse_rows
 from .errors import DivergenceError, NiteError, NiteTypeError, NiteWarning, SimulationError
 from .loop import DOBLoop
 from .noise import Noise, noise_kind
@@ -494,7 +494,9 @@ def _plan(system, t_final, dt, r, d, d_time, noise, sigma, runs, seed, window, a
     plant = Plant(*(np.ascontiguousarray(m) for m in (disc.A, disc.Bv, disc.Bs, disc.Cu,
                                                       disc.Dus, disc.Cy)),
                   np.ascontiguousarray(disc.alpha), np.ascontiguousarray(disc.beta),
-                  np.ascontiguousarray(kappa), np.ascontiguousarray(scale))
+                  np.ascontiguousarray(kappa), np.ascontiguousarray(scale),
+                  *sparse_rows(disc.Cy), *sparse_rows(disc.Cu, np.zeros((nv, nv)), disc.Dus),
+                  *sparse_rows(disc.A, disc.Bv, disc.Bs))
     cfg = Config(nl_kind, code, noise_hold, bool(np.any(disc.Cs != 0)),
                  float(disc.sensor.edges_per_rev) if disc.sensor is not None else 0.0, dt,
                  win[0], win[1], record_every, np.uint64(seed & 0xFFFFFFFF),
@@ -564,7 +566,7 @@ def _run_block(p: _Plan, bi: int, stop, prog):
     rec = [np.zeros((p.nrec if nk else 0, m, nk)) for m in (ny, nv, nv)]
     given_buf = np.zeros((p.chunk if p.given is not None else 0, ny, width))
     zbuf = np.empty((_ZBUF if p.cfg.noise_code in _DRAWN else 4, width))
-    st = State(x, np.zeros((ny, width)), hall, np.empty((2 * ny + 2 * nv + nx, width)), zbuf,
+    st = State(x, np.zeros((ny, width)), hall, np.empty((2 * (nx + nv + ny) + ny + nv, width)), zbuf,
                np.arange(first, first + width, dtype=np.int64), given_buf, *rec,
                np.zeros((p.nrec, ny)), np.zeros((p.nrec, ny)))
     k = 0
