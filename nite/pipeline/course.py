@@ -19,7 +19,6 @@ or interrupted build leaves the last good kit. Outputs go only below ``reports/c
 from __future__ import annotations
 
 import html
-import importlib.util
 import json
 import os
 import re
@@ -217,17 +216,13 @@ def execute_lab(name: str, params: dict | None = None, out_dir: Path | None = No
 
 
 def _mathjax_script() -> str:
-    spec = importlib.util.find_spec("mathjax")
-    if spec is None or not spec.submodule_search_locations:
-        raise NiteError("MathJax is missing: pip install django-static-mathjax (make install)")
-    js = Path(list(spec.submodule_search_locations)[0]) / "static/mathjax/es5/tex-svg-full.js"
-    if not js.exists():
-        raise NiteError(f"MathJax file not found at {js}: reinstall django-static-mathjax")
+    from .report import mathjax_js
+
     config = ("window.MathJax = {tex: {inlineMath: [['$', '$'], ['\\\\(', '\\\\)']], "
               "displayMath: [['$$', '$$'], ['\\\\[', '\\\\]']], processEscapes: true}, "
               "svg: {fontCache: 'global'}};")
     return (f"<script>{config}</script>\n<script>"
-            + js.read_text(encoding="utf-8").replace("</script", "<\\/script") + "</script>")
+            + mathjax_js().replace("</script", "<\\/script") + "</script>")
 
 
 _MATHJAX_BLOCK = re.compile(r"<!-- Load mathjax -->.*?<!-- End of mathjax configuration -->",

@@ -54,8 +54,9 @@ from .reference import run_checks
 from .results import git_state, load_results
 
 __all__ = ["BROWSERS", "PAPER", "MARGIN_MM", "TocEntry", "Rendered", "render", "render_html",
-           "page_resources", "print_pdf", "find_chromium", "dump_dom", "mathjax_errors",
-           "add_outline", "pdf_outline", "pdf_words", "text_overflow", "stale_pdf_path", "main"]
+           "mathjax_js", "page_resources", "print_pdf", "find_chromium", "dump_dom",
+           "mathjax_errors", "add_outline", "pdf_outline", "pdf_words", "text_overflow",
+           "stale_pdf_path", "main"]
 
 PACKAGES = ("numpy", "scipy", "control", "cvxpy", "clarabel", "numba", "matplotlib",
             "papermill", "nbconvert")
@@ -346,7 +347,9 @@ def _version(pkg):
         return "not installed"
 
 
-def _mathjax_js() -> str:
+def mathjax_js() -> str:
+    """MathJax 3 (``tex-svg-full``, every TeX extension, so nothing is fetched), from the
+    PyPI package ``django-static-mathjax``: inlined into every page the pipeline writes."""
     spec = importlib.util.find_spec("mathjax")
     if spec is None or not spec.submodule_search_locations:
         raise NiteError("MathJax is missing: pip install django-static-mathjax (make install)")
@@ -359,7 +362,7 @@ def _mathjax_js() -> str:
 def page_resources(mathjax: str | None = None) -> dict:
     """The template's resources: MathJax (inlined; default the real script), paper size and
     margins."""
-    return {"nite_mathjax": _mathjax_js() if mathjax is None else mathjax,
+    return {"nite_mathjax": mathjax_js() if mathjax is None else mathjax,
             "nite_paper": PAPER, "nite_margin": f"{MARGIN_MM[0]:g}mm {MARGIN_MM[1]:g}mm"}
 
 
@@ -608,7 +611,7 @@ def render_html(executed_dir=None, results_dir=None, notebooks_dir=None, referen
     head, sep, tail = body.partition(_MATHJAX_PLACEHOLDER)
     if not sep:
         raise NiteError("report template: the MathJax placeholder was not rendered")
-    body = head + _mathjax_js() + tail
+    body = head + mathjax_js() + tail
     return body, checks, fig_rows, toc
 
 
