@@ -35,6 +35,7 @@ the select-based saturation bring it back to about 1.0e8, so the net cost is wit
 from __future__ import annotations
 
 import hashlib
+import math
 from pathlib import Path
 from typing import NamedTuple
 
@@ -44,7 +45,7 @@ import numba.extending
 import numpy as np
 
 from ._hfun import nonlin_scalar
-from ._philox import normal_pair, philox4x32_10, uniform_pm1
+from ._philox import _log_open, _sincos_turn, philox4x32_10, uniform_pm1
 from .noise import Noise
 
 __all__ = ["run_chunk", "sparse_rows", "Plant", "Exogenous", "Config", "State", "GIVEN", "KERNEL_SOURCES",
@@ -247,24 +248,42 @@ def _fill(zbuf, noise_code, c_first, runs, key0, key1):
     """zbuf[4 i + m, b] = standard draw 4 (c_first + i) + m of realization runs[b].
 
     A tight loop of its own (not inlined in the step loop), so it vectorises across lanes
-    as well as the generator alone.
+    as well as the generator alone. For the Gaussian the work of a Philox call is split in
+    lane loops of its own (the words; the radii of both Box-Muller pairs; their angles):
+    each loop body is short enough for the CPU to overlap the long dependency chains of
+    successive lanes (the whole call in one body is latency bound). Every lane computes
+    the same operations on the same values as ``normal_pair``, so the same bits.
     """
     _prefer_wide_vectors()
     B = zbuf.shape[1]
-    for i in range(zbuf.shape[0] // 4):
-        cc = _U(c_first + i)
-        c0, c1 = cc & _MASK, cc >> _S32
-        if noise_code == _GAUSSIAN:
+    if noise_code == _GAUSSIAN:
+        w = np.empty((4, B), dtype=np.uint64)
+        rad = np.empty((2, B))
+        for i in range(zbuf.shape[0] // 4):
+            cc = _U(c_first + i)
+            c0, c1 = cc & _MASK, cc >> _S32
             for b in range(B):
                 ri = _U(runs[b])
                 x0, x1, x2, x3 = philox4x32_10(c0, c1, ri & _MASK, ri >> _S32, key0, key1)
-                z0, z1 = normal_pair(x0, x1)
-                z2, z3 = normal_pair(x2, x3)
-                zbuf[4 * i, b] = z0
-                zbuf[4 * i + 1, b] = z1
-                zbuf[4 * i + 2, b] = z2
-                zbuf[4 * i + 3, b] = z3
-        else:
+                w[0, b] = x0
+                w[1, b] = x1
+                w[2, b] = x2
+                w[3, b] = x3
+            for b in range(B):
+                rad[0, b] = math.sqrt(-2.0 * _log_open(w[0, b]))
+                rad[1, b] = math.sqrt(-2.0 * _log_open(w[2, b]))
+            for b in range(B):
+                s, c = _sincos_turn(w[1, b])
+                zbuf[4 * i, b] = rad[0, b] * c
+                zbuf[4 * i + 1, b] = rad[0, b] * s
+            for b in range(B):
+                s, c = _sincos_turn(w[3, b])
+                zbuf[4 * i + 2, b] = rad[1, b] * c
+                zbuf[4 * i + 3, b] = rad[1, b] * s
+    else:
+        for i in range(zbuf.shape[0] // 4):
+            cc = _U(c_first + i)
+            c0, c1 = cc & _MASK, cc >> _S32
             for b in range(B):
                 ri = _U(runs[b])
                 x0, x1, x2, x3 = philox4x32_10(c0, c1, ri & _MASK, ri >> _S32, key0, key1)
@@ -317,8 +336,20 @@ def run_chunk(P, E, cfg, st, k0, nsteps, nvalid):
     code = cfg.noise_code
     hold = cfg.hold
     qbase = -nz                     # zbuf holds draws qbase .. qbase + nz - 1
+    # k // hold, k % hold, k // rec_every, k % rec_every kept by counting (no division a step)
+    hq, hr = k0 // hold, k0 % hold
+    rq, rr = k0 // cfg.rec_every, k0 % cfg.rec_every
     for kk in range(nsteps):
         k = k0 + kk
+        if kk > 0:
+            hr += 1
+            if hr == hold:
+                hr = 0
+                hq += 1
+            rr += 1
+            if rr == cfg.rec_every:
+                rr = 0
+                rq += 1
         while seg + 1 < nseg and k >= seg_step[seg + 1]:
             seg += 1
         # plant output y = Cy x
@@ -330,7 +361,7 @@ def run_chunk(P, E, cfg, st, k0, nsteps, nvalid):
                 for b in range(B):
                     sb[j, b] = st.given[kk, j, b]
             elif code == _GAUSSIAN or code == _UNIFORM:
-                q = (k // hold) * ny + j
+                q = hq * ny + j
                 if q < qbase or q >= qbase + nz:
                     qbase = q - (q & 3)
                     _fill(zbuf, code, qbase >> 2, st.runs, cfg.key0, cfg.key1)
@@ -379,8 +410,8 @@ def run_chunk(P, E, cfg, st, k0, nsteps, nvalid):
                 rj = E.r_seg[seg, j]
                 for b in range(B):
                     st.acc[j, b] += rj - yb[j, b]
-        if k % cfg.rec_every == 0:
-            ir = k // cfg.rec_every
+        if rr == 0:
+            ir = rq
             if do_rec:
                 for b in range(nrec_b):
                     for j in range(ny):
