@@ -226,8 +226,9 @@ def local_stability(loop: DOBLoop, r=1.0, d=0.0, sigma=0.0, noise: str = "gaussi
     poles = _roots(characteristic_polynomial(loop, slope))
     slowest = complex(poles[int(np.argmax(poles.real))]) if poles.size else complex(-np.inf)
     findings = tuple(internal_findings(loop))
-    scale = max(1.0, float(np.max(np.abs(poles)))) if poles.size else 1.0
-    stable_poles = bool(slowest.real < -_RHP_TOL * scale)
+    # each root against its own size (a pole at 1e9 must not make -0.45 look marginal)
+    margin = -poles.real / np.maximum(1.0, np.abs(poles)) if poles.size else np.ones(1)
+    stable_poles = bool(np.all(margin > _RHP_TOL))
     # unstable poles the slope does not move are hidden modes of the blocks' interconnection
     open_loop = _roots(characteristic_polynomial(loop, 0.5 * slope))
     hidden = tuple(complex(z) for z in _common(_unstable(poles), open_loop))
@@ -235,10 +236,11 @@ def local_stability(loop: DOBLoop, r=1.0, d=0.0, sigma=0.0, noise: str = "gaussi
     if findings:
         reason = "not internally stable: " + "; ".join(f.message for f in findings)
     elif not stable_poles:
-        kind = "unstable" if slowest.real > _RHP_TOL * scale else "only marginally stable"
+        kind = "unstable" if np.any(margin < -_RHP_TOL) else "only marginally stable"
+        worst = complex(poles[int(np.argmin(margin))])
         reason = (f"the equilibrium is {kind}: the linearised averaged loop, with the "
                   f"saturation's slope h'(u_ss) = {slope:.4g}, has a pole at "
-                  f"{slowest.real:.4g}{slowest.imag:+.4g}j")
+                  f"{worst.real:.4g}{worst.imag:+.4g}j")
         if hidden:
             reason += (" that the slope cannot move (a hidden mode of the blocks' "
                        "interconnection, e.g. an unstable cancellation between C, W and P)")

@@ -116,3 +116,15 @@ def test_hidden_unstable_cancellation_in_w_survives_minreal():
 def test_sound_paper_loops_have_no_findings():
     for make in (paper.eq3, paper.eq3_pi, paper.eq3_q3, paper.eq17):
         assert internal_findings(make()) == []
+
+
+def test_a_fast_stable_pole_does_not_make_a_slow_one_look_marginal():
+    """Each root is judged against its own size: P with a pole at -1e9 next to the loop's
+    -0.45 is locally stable (a tolerance scaled by the largest pole called it marginal)."""
+    from nite import DOBLoop
+    from nite.local import local_stability
+
+    loop = DOBLoop("1/((1e-9*s+1)*s)", "1/(s*(s+4))", "4", "1/(0.1*s+1)**2", -1, 1)
+    res = local_stability(loop, 1.0, 0.4, 0.04)
+    assert res.locally_stable
+    assert res.slowest_pole.real == pytest.approx(-0.45277, abs=1e-4)
