@@ -82,7 +82,7 @@ class Assessment:
     e_ss: float
     nite: float
     kappa: float
-    suffers_nite: bool
+    suffers_nite: bool | None    # None: no locally stable equilibrium, so no steady error
     verdict: str
     integral_applies: bool       # C has no integrator yet
     integral_e_ss: float         # with C (1 + z/s): the NITE term vanishes
@@ -224,7 +224,8 @@ def assess(loop: DOBLoop, r=1.0, d=0.0, sigma=0.0, noise="gaussian", lmi: bool =
         lmi_out = {"verdict": res.verdict, "feasible": res.feasible, "margin": res.margin,
                    "fdi_max": res.fdi_max, "reason": res.reason}
     return Assessment(
-        e_ss=e_base, nite=nite, kappa=float(base.kappa), suffers_nite=suffers,
+        e_ss=e_base, nite=nite, kappa=float(base.kappa),
+        suffers_nite=suffers if local.locally_stable else None,
         verdict=verdict, integral_applies=integral_applies, integral_e_ss=g1.e_ss,
         proper_w_applies=proper_applies, proper_w_kappa=float(loop.C_inf * sigma),
         proper_w_e_ss=g2.e_ss, lmi=lmi_out, integral_note=g1.note,
