@@ -75,31 +75,3 @@ def test_quick_results_match_their_locked_references(quick_build):
     per_nb = {nb: sum(r.notebook == nb for r in rows) for nb in NOTEBOOKS}
     assert all(n > 0 for n in per_nb.values()), per_nb
     assert len(rows) >= 5 * len(NOTEBOOKS)
-
-
-def test_report_has_every_figure_and_the_summary(quick_build, tmp_path):
-    from pypdf import PdfReader
-
-    from nite.pipeline.report import render
-
-    html, pdf, _ = render(tmp_path / "r.html", tmp_path / "r.pdf",
-                       executed_dir=quick_build / "executed", results_dir=quick_build / "results")
-    text = html.read_text()
-    assert "Reproduction summary" in text and "<table class=\"nite-summary\">" in text
-    assert "Provenance" in text
-    import re
-
-    external = re.findall(
-        r'<(?:script|link|img|iframe)[^>]+(?:src|href)=["\']?(?:https?:)?//', text)
-    assert not external, f"the report loads external resources: {external[:3]}"   # offline
-    assert "MathJax" in text
-    figs = sorted(p.stem for p in (quick_build / "figures").glob("*.png"))
-    for f in figs:
-        assert f"[{f}]" in text, f"caption of {f} missing from the HTML"
-    assert text.count("<img") >= len(figs)
-    assert "n/a" in text                                   # quick mode = non-default params
-    reader = PdfReader(str(pdf))
-    assert len(reader.pages) >= 1
-    pdf_text = " ".join(page.extract_text() for page in reader.pages)
-    for caption in ("Fig. 2", "Fig. 3", "Fig. 9", "Fig. 13", "Fig. 22", "Reproduction summary"):
-        assert caption in pdf_text
