@@ -48,8 +48,8 @@ from ._hfun import nonlin_scalar
 from ._philox import _log_open, _sincos_turn, philox4x32_10, uniform_pm1
 from .noise import Noise
 
-__all__ = ["run_chunk", "sparse_rows", "Plant", "Exogenous", "Config", "State", "GIVEN", "KERNEL_SOURCES",
-           "source_hash"]
+__all__ = ["run_chunk", "sparse_rows", "Plant", "Exogenous", "Config", "State", "GIVEN",
+           "KERNEL_SOURCES", "source_hash"]
 
 _GAUSSIAN = int(Noise.GAUSSIAN)
 _UNIFORM = int(Noise.UNIFORM)

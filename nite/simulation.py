@@ -365,7 +365,8 @@ def memory_estimate(nrec: int, keep: int, ny: int, nv: int, nx: int, runs: int,
     """Bytes a simulation holds: recorded trajectories, per-block statistics in flight,
     per-run errors, per-thread buffers."""
     rec = keep * nrec * (ny + 2 * nv) * 8
-    per_block = nrec * ny * 2 * 8 + (3 * ny + 2 * ny + 2 * nv + 2 * nx + 4) * BLOCK * 8
+    # x, acc, hall (3 ny), the kernel's work (z twice, y, u; see State) and the lane indices
+    per_block = nrec * ny * 2 * 8 + (nx + 4 * ny + 2 * (nx + nv + ny) + ny + nv + 1) * BLOCK * 8
     per_block += chunk_given * ny * BLOCK * 8
     return rec + 3 * workers * per_block + runs * ny * 8 * 2
 
@@ -566,7 +567,8 @@ def _run_block(p: _Plan, bi: int, stop, prog):
     rec = [np.zeros((p.nrec if nk else 0, m, nk)) for m in (ny, nv, nv)]
     given_buf = np.zeros((p.chunk if p.given is not None else 0, ny, width))
     zbuf = np.empty((_ZBUF if p.cfg.noise_code in _DRAWN else 4, width))
-    st = State(x, np.zeros((ny, width)), hall, np.empty((2 * (nx + nv + ny) + ny + nv, width)), zbuf,
+    work = np.empty((2 * (nx + nv + ny) + ny + nv, width))
+    st = State(x, np.zeros((ny, width)), hall, work, zbuf,
                np.arange(first, first + width, dtype=np.int64), given_buf, *rec,
                np.zeros((p.nrec, ny)), np.zeros((p.nrec, ny)))
     k = 0
