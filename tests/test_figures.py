@@ -108,3 +108,58 @@ def test_overlay_is_drawn_for_a_drifted_figure(tmp_path):
     path = draw_overlay("f", tmp_path / "figs", tmp_path / "ref", notebooks_dir=tmp_path / "nbs")
     assert path == tmp_path / "figs" / "drift" / "f.png"
     assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+# ---- F7: a figure tolerance that cannot fail is refused --------------------------------------
+
+def _fig09_copy(tmp_path):
+    import shutil
+
+    from nite.pipeline import paths
+
+    d = tmp_path / "figures"
+    shutil.copytree(paths.FIGURE_REFERENCE, d)
+    return d
+
+
+def test_the_breakers_absurd_fig09_tolerance_is_refused(tmp_path):
+    from nite.pipeline.figures import load_figure_reference
+    from nite.pipeline.reference import ReferenceError
+
+    d = _fig09_copy(tmp_path)
+    data = json.loads((d / "fig09.json").read_text())
+    for s in data["series"]:
+        s["tolerance"] = {"abs": 1e300, "rel": 1e-6, "why": "hostile"}
+    (d / "fig09.json").write_text(json.dumps(data))
+    with pytest.raises(ReferenceError, match=r"fig09.json: series\[0\] .*abs \+ rel\*max\|y\| "
+                                             r"= 1e\+300 exceeds .*fix: give a tolerance") as exc:
+        load_figure_reference(d)
+    assert "\n" not in str(exc.value)
+
+
+@pytest.mark.parametrize("what", sorted(__import__("nite.pipeline.figures",
+                                                   fromlist=["FIGURE_HOSTILE"]).FIGURE_HOSTILE))
+def test_every_hostile_series_tolerance_is_refused(what):
+    from nite.pipeline.figures import FIGURE_HOSTILE, _hostile_series, series_tolerance_problem
+
+    s = {"id": "0/0", "kind": "ensemble", "x": [0.0, 1.0], "y": [0.4, -0.5],
+         "stderr": [0.001, 0.002],
+         "tolerance": {"k_stderr": 5.0, "abs": 1e-12, "rel": 1e-6, "why": "tight"}}
+    assert series_tolerance_problem(s) is None
+    assert series_tolerance_problem(_hostile_series(s, FIGURE_HOSTILE[what]))
+
+
+def test_series_bounds_edges():
+    from nite.pipeline.figures import series_tolerance_problem
+
+    s = {"id": "0/0", "kind": "curve", "x": [0.0, 1.0], "y": [0.0, -2.0],
+         "tolerance": {"abs": 0.5, "why": "edge"}}
+    assert series_tolerance_problem(s) is None                 # 0.25 x 2 (+ 1e-9)
+    s["tolerance"]["abs"] = 0.5001
+    assert "exceeds" in series_tolerance_problem(s)
+    zero = dict(s, y=[0.0, 0.0], tolerance={"abs": 1e-12, "rel": 1e-6, "why": "flat"})
+    assert series_tolerance_problem(zero) is None              # the all-zero curve's floor
+    band = dict(s, stderr=[0.05, 0.05], tolerance={"k_stderr": 10.0, "why": "band"})
+    assert series_tolerance_problem(band) is None              # 10 x 0.05 = 0.5
+    band["stderr"] = [0.051, 0.05]
+    assert "stderr band" in series_tolerance_problem(band)

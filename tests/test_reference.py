@@ -267,12 +267,80 @@ def test_accept_quick_locks_every_recorded_value_and_check_then_passes(tmp_path)
                      require_clean=False)
 
 
+# ---- F7: a finite tolerance that cannot fail is refused like an infinite one ---------------
+
+@pytest.mark.parametrize("edit", [
+    ('"abs": 5e-05', '"abs": 1e308'),
+    ('"abs": 5e-05', '"rel": 1e300'),
+    ('"value": -0.4506,\n      "abs": 5e-05', '"abs_below": 1e300'),
+])
+def test_the_breakers_absurd_tolerances_on_the_real_headline_check_are_refused(tmp_path, edit):
+    import shutil
+
+    ref = tmp_path / "reference"
+    shutil.copytree(paths.REFERENCE, ref, ignore=shutil.ignore_patterns("figures", "quick"))
+    p = ref / "03_theorem.json"
+    text = p.read_text()
+    assert edit[0] in text
+    p.write_text(text.replace(edit[0], edit[1], 1))
+    with pytest.raises(ReferenceError, match=r"03_theorem.json: checks\[0\] \('e_ss_d0.4_s0.04'\)"
+                       r".*fix: give") as exc:
+        load_reference(ref)
+    assert "\n" not in str(exc.value)
+
+
+def test_tolerance_bounds_edges(tmp_path):
+    ok = {"name": "e", "kind": "paper", "value": -0.4506, "abs": 0.25, "source": "p. 1"}
+    assert verdicts(tmp_path, [ok], {"e": -0.4506}) == ["pass"]        # 0.25 x max(|v|, 1)
+    with pytest.raises(ReferenceError, match="exceeds 0.25"):
+        verdicts(tmp_path, [dict(ok, abs=0.2501)], {"e": -0.4506})
+    big = dict(ok, value=100.0, abs=24.0, rel=0.01)                       # 24 + 1 <= 25
+    assert verdicts(tmp_path, [big], {"e": 100.0}) == ["pass"]
+    with pytest.raises(ReferenceError, match="exceeds 25"):
+        verdicts(tmp_path, [dict(big, abs=24.5)], {"e": 100.0})
+    # abs_below on the file's scale: 0.25 x 53.34 with a 53.34 rpm check beside it
+    rpm = dict(ok, name="rpm", value=53.34, abs=0.01)
+    near0 = {"name": "z", "kind": "claim", "abs_below": 13.0, "source": "p. 1"}
+    assert verdicts(tmp_path, [rpm, near0], {"rpm": 53.34, "z": 0.6}) == ["pass", "pass"]
+    with pytest.raises(ReferenceError, match=r"checks\[0\] \('z'\): abs_below 13"):
+        verdicts(tmp_path, [near0], {"z": 0.6})
+
+
+def test_a_named_operand_gets_the_same_bound_when_the_check_runs(tmp_path, capsys):
+    c = {"name": "e", "kind": "theory", "value": "g", "abs": 1e300, "source": "nite"}
+    with pytest.raises(ReferenceError, match=r"00_demo.json: checks entry 'e' \(against g = "
+                       r"-0.45\): tolerance .* exceeds 0.25"):
+        verdicts(tmp_path, [c], {"e": 3.0, "g": -0.45})
+    ref, res, nbs = write(tmp_path, [c], {"e": 3.0, "g": -0.45})
+    assert cli(ref, res, nbs) == 2
+    assert len(capsys.readouterr().err.strip().splitlines()) == 1
+    assert verdicts(tmp_path, [dict(c, abs=0.01)], {"e": -0.455, "g": -0.45}) == ["pass"]
+
+
+def test_the_same_check_twice_is_refused_but_two_claims_on_one_result_are_not(tmp_path):
+    with pytest.raises(ReferenceError, match=r"checks\[1\] \('e'\) repeats checks\[0\]"):
+        verdicts(tmp_path, [PAPER, PAPER], {"e": -0.4506})
+    a = {"name": "g", "kind": "claim", "greater_than": 0.1, "source": "p. 1"}
+    b = dict(a, greater_than="e")
+    assert verdicts(tmp_path, [a, b], {"g": 0.2, "e": 0.15}) == ["pass", "pass"]
+
+
+def test_every_file_of_the_project_meets_the_tolerance_bounds():
+    from nite.pipeline.figures import load_figure_reference
+
+    assert load_reference(paths.REFERENCE)
+    assert load_reference(paths.QUICK_REFERENCE)
+    assert load_figure_reference(paths.FIGURE_REFERENCE)
+
+
 # ---- selftest ------------------------------------------------------------------------------
 
 def test_selftest_refuses_hostile_references_perturbs_paper_values_and_moves_curves(tmp_path):
     ref, res, nbs = write(tmp_path, [PAPER], {"e": -0.4506})
     lines = selftest(res, ref, nbs)
-    assert len([ln for ln in lines if ": refused -- " in ln]) == len(HOSTILE)
+    from nite.pipeline.figures import FIGURE_HOSTILE
+
+    assert len([ln for ln in lines if ": refused -- " in ln]) == len(HOSTILE) + len(FIGURE_HOSTILE)
     assert "00_demo.e: +10 x 5e-05 -> fail (as it must)" in lines
     assert lines[-1] == "figure demo, 0/0: theory: point 1 moved by 10 tolerances -> fail " \
                         "(as it must)"

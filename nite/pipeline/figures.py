@@ -18,6 +18,17 @@ The last two are compared within a band of :data:`K_STDERR` combined standard er
 and the reference's), which a change of random stream stays inside (a per-point false
 alarm below 1e-6) and a shift of the mean by a few standard errors leaves.
 
+A tolerance that cannot fail in practice is refused when the references are loaded
+(:func:`series_tolerance_problem`), as a ``ReferenceError`` naming the file, the series and
+the fix: with the series' scale S = max|y| of the reference, ``rel <= 0.25``,
+``abs + rel*S <= 0.25*S + 1e-9`` (:data:`TOL_FRACTION`, :data:`ABS_FLOOR`: the floor lets an
+all-zero curve keep its 1e-12), ``k_stderr <= 10`` (:data:`K_STDERR_MAX`) and the band of the
+reference's own standard errors ``k_stderr * max(stderr) <= 0.25*S + 1e-9``. Chosen from every
+file in ``data/reference/figures/`` (140 series): the loosest tolerance is 1.001e-6 of S
+(abs 1e-12, rel 1e-6), k_stderr is 5 and the largest stderr 0.0044 of S (fig10's Monte
+Carlo), so a band of 0.022 S; a quarter of the curve's size still tells a curve from a
+flat line, and a band of more than 10 standard errors no longer catches a shifted mean.
+
 Series longer than :data:`MAX_POINTS` are decimated (every k-th sample, the last kept) when
 the figure data is written, so the figure data and the references stay small.
 """
@@ -37,12 +48,18 @@ from ..stats import Z95
 from . import paths
 
 __all__ = ["MAX_POINTS", "K_STDERR", "SERIES_KINDS", "FigureCheck", "figure_data",
-           "tag_series", "load_figure_data", "load_figure_reference", "lock_figure",
+           "tag_series", "series_tolerance_problem", "FIGURE_HOSTILE", "load_figure_data", "load_figure_reference", "lock_figure",
            "compare_figure", "run_figure_checks", "format_figure_table", "draw_overlay",
            "accept_figures", "selftest_figures"]
 
 MAX_POINTS = 400
 K_STDERR = 5.0
+#: the largest k_stderr a reference may give
+K_STDERR_MAX = 10.0
+#: a series tolerance (and its stderr band) is at most this fraction of max|y| ...
+TOL_FRACTION = 0.25
+#: ... plus this (so an all-zero series can keep a tight absolute tolerance)
+ABS_FLOOR = 1e-9
 SERIES_KINDS = ("curve", "realization", "ensemble", "monte_carlo")
 TIGHT_REL = 1e-6
 TIGHT_ABS = 1e-12
@@ -223,6 +240,44 @@ def load_figure_data(figures_dir=None) -> dict[str, dict]:
 
 # ---- references -------------------------------------------------------------------------
 
+def series_tolerance_problem(s: dict) -> str | None:
+    """What is wrong with a reference series' tolerance (None if nothing): the bounds of the
+    module docstring, against the series' scale max|y|."""
+    spec = s["tolerance"]
+    ry = _arr(s["y"])
+    scale = float(np.nanmax(np.abs(ry))) if np.isfinite(ry).any() else 0.0
+    cap = TOL_FRACTION * scale + ABS_FLOOR
+    a, r = spec.get("abs", 0.0), spec.get("rel", 0.0)
+    if r > TOL_FRACTION:
+        return (f"tolerance rel {r:g} would accept almost any curve; fix: give rel <= "
+                f"{TOL_FRACTION:g}")
+    if a + r * scale > cap:
+        return (f"tolerance abs + rel*max|y| = {a + r * scale:.3g} exceeds {cap:.3g} "
+                f"({TOL_FRACTION:g} x max|y| = {scale:.3g}, + {ABS_FLOOR:g}) and would accept "
+                f"almost any curve; fix: give a tolerance <= {cap:.3g}")
+    if "k_stderr" in spec:
+        k = spec["k_stderr"]
+        if k > K_STDERR_MAX:
+            return (f"k_stderr {k:g} is a band no shifted mean leaves; fix: give k_stderr <= "
+                    f"{K_STDERR_MAX:g}")
+        se = np.nan_to_num(_arr(s.get("stderr", [])))
+        band = k * float(se.max()) if len(se) else 0.0
+        if band > cap:
+            return (f"the stderr band k_stderr x max(stderr) = {band:.3g} exceeds {cap:.3g} "
+                    f"({TOL_FRACTION:g} x max|y| = {scale:.3g}, + {ABS_FLOOR:g}) and would "
+                    f"accept almost any curve; fix: re-lock the series with make accept")
+    return None
+
+
+def _check_series_bounds(data: dict, path):
+    from .reference import ReferenceError
+
+    for i, s in enumerate(data["series"]):
+        problem = series_tolerance_problem(s)
+        if problem:
+            raise ReferenceError(f"{path}: series[{i}] ({str(s['id'])[:60]!r}): {problem}")
+
+
 def load_figure_reference(figure_reference_dir=None, notebooks_dir=None) -> dict[str, dict]:
     """Every figure reference, validated against the schema (``$defs/figure_file``).
 
@@ -242,6 +297,7 @@ def load_figure_reference(figure_reference_dir=None, notebooks_dir=None) -> dict
     for p in sorted(d.glob("*.json")):
         data = read_reference_json(p)
         validate_reference(data, p, "figure_file")
+        _check_series_bounds(data, p)
         if notebooks and data["notebook"] not in notebooks:
             raise ReferenceError(f"{p}: notebook is {data['notebook']!r}, which does not exist; "
                                  "fix: remove the file or name the notebook that draws it")
@@ -551,6 +607,7 @@ def selftest_figures(figures_dir=None, figure_reference_dir=None, results_dir=No
     """
     import copy
 
+    lines = selftest_figure_schema(figure_reference_dir, notebooks_dir)
     base = run_figure_checks(figures_dir, figure_reference_dir, results_dir, notebooks_dir)
     bad = [r for r in base if r.verdict in ("fail", "missing")]
     if bad:
@@ -564,7 +621,6 @@ def selftest_figures(figures_dir=None, figure_reference_dir=None, results_dir=No
         raise NiteError("selftest: no curve was compared (all n/a): run the full make report")
     refs = load_figure_reference(figure_reference_dir, notebooks_dir)
     figs = load_figure_data(figures_dir)
-    lines = []
     for fig, r in compared.items():
         data = copy.deepcopy(figs[fig])
         s = next(s for s in data["series"] if s["id"] == r.series)
@@ -580,4 +636,66 @@ def selftest_figures(figures_dir=None, figure_reference_dir=None, results_dir=No
                             "the curve check")
         lines.append(f"figure {fig}, {r.series}: point {i} moved by 10 tolerances -> fail "
                      "(as it must)")
+    return lines
+
+
+#: hostile figure-reference tolerances the selftest feeds the loader (on the first series of
+#: the first locked figure): each must be refused
+FIGURE_HOSTILE = {
+    "absurd abs": {"abs": 1e300},
+    "absurd rel": {"rel": 1e300},
+    "rel above the cap": {"rel": 0.3},
+    "abs above a quarter of the curve": {"abs": "QUARTER"},
+    "absurd k_stderr": {"k_stderr": 1e300},
+    "k_stderr above the cap": {"k_stderr": 11.0},
+    "absurd standard errors": {"k_stderr": 5.0, "stderr": 1e300},
+}
+
+
+def _hostile_series(s: dict, case: dict) -> dict:
+    s = dict(s, tolerance=dict(s["tolerance"]))
+    scale = float(np.nanmax(np.abs(_arr(s["y"])))) if np.isfinite(_arr(s["y"])).any() else 0.0
+    for k, v in case.items():
+        if k == "stderr":
+            s["stderr"] = [v] * len(s["y"])
+        elif v == "QUARTER":
+            s["tolerance"][k] = 0.3 * scale + 1e-6
+        else:
+            s["tolerance"][k] = v
+    return s
+
+
+def selftest_figure_schema(figure_reference_dir=None, notebooks_dir=None) -> list[str]:
+    """Feed every :data:`FIGURE_HOSTILE` tolerance (on the first series of the first figure
+    reference, in a temporary copy) to :func:`load_figure_reference` and require a
+    ``ReferenceError``; returns one line per case.
+
+    Raises
+    ------
+    NiteError
+        A hostile figure reference was accepted.
+    """
+    import shutil
+    import tempfile
+
+    from .reference import ReferenceError
+
+    src = Path(figure_reference_dir) if figure_reference_dir else paths.FIGURE_REFERENCE
+    refs = load_figure_reference(src, notebooks_dir)
+    name = sorted(refs)[0]
+    lines = []
+    for what, case in FIGURE_HOSTILE.items():
+        with tempfile.TemporaryDirectory() as tmp:
+            d = Path(tmp) / "figures"
+            shutil.copytree(src, d)
+            data = json.loads((d / f"{name}.json").read_text())
+            data["series"][0] = _hostile_series(data["series"][0], case)
+            (d / f"{name}.json").write_text(json.dumps(data))
+            try:
+                load_figure_reference(d, notebooks_dir)
+            except ReferenceError as exc:
+                msg = str(exc).replace(str(d), "data/reference/figures")
+                lines.append(f"figure reference with {what}: refused -- {msg}")
+                continue
+            raise NiteError(f"selftest: a figure reference with {what} was accepted")
     return lines

@@ -10,6 +10,25 @@ comparison, a non-finite number or a negative tolerance, a wrong type: each is a
 :class:`ReferenceError` (the command line: exit 2, one line on stderr naming the file, the
 entry and the fix). Zero checks is a failure, never a pass.
 
+A finite tolerance can check nothing as surely as an infinite one (``"abs": 1e308``), so
+after the schema every tolerance is bounded (:func:`tolerance_problem`):
+
+* ``value`` with a number v: ``rel <= 0.25`` and ``abs + rel*|v| <= 0.25*max(|v|, 1)``
+  (:data:`TOL_FRACTION`); with the name of another result the same rule is applied to that
+  result's recorded value when the check runs;
+* ``abs_below``: at most ``0.25*max(1, |x|)`` where x is the largest number any check of the
+  same file compares with (the file's scale: a claim "is about zero" is only a claim on the
+  scale of the numbers beside it).
+
+The data these bounds were chosen from (every file under ``data/reference/``, quick ones
+included): the loosest ``value`` tolerance is 0.01 on -0.4506 (``01_motivation``
+``gaussian_error``, 1 % of max(|v|, 1)), the largest ``rel`` 1e-6, the loosest
+``abs_below`` 1.0 rpm in ``05_bldc`` (whose scale is 53.34 rpm, bound 13.3), the others
+<= 0.01 on a scale of 1; so 25 times headroom, while a tolerance of a quarter of the value
+(or of 1) still tells the paper's NITE of -0.45 from no NITE at all. A check that needs
+more is not a check. The same check (name, kind, comparison and operand) twice in one file is
+refused too: it would be counted twice.
+
 Each check has a ``kind``:
 
 * ``paper``: a number or claim the paper states; ``source`` gives page and place.
@@ -48,10 +67,14 @@ from .parameters import non_default_params
 from .results import git_state, load_results
 
 __all__ = ["Check", "ReferenceError", "SCHEMA_PATH", "load_reference", "read_reference_json",
-           "validate_reference", "run_checks", "verdict_exit_code", "format_table",
+           "validate_reference", "tolerance_problem", "run_checks", "verdict_exit_code", "format_table",
            "format_value", "accept", "accept_quick", "selftest", "main"]
 
 KINDS = ("paper", "claim", "theory", "regression")
+#: a ``value`` tolerance is at most this fraction of max(|value|, 1); ``rel`` at most this
+TOL_FRACTION = 0.25
+#: an ``abs_below`` bound is at most this fraction of the file's scale max(1, largest |number|)
+ABS_BELOW_FRACTION = 0.25
 COMPARISONS = ("value", "equals", "less_than", "greater_than", "abs_below")
 SCHEMA_PATH = Path(__file__).resolve().with_name("reference.schema.json")
 #: verdicts that fail the build
@@ -253,12 +276,71 @@ def validate_reference(data, path: Path, what: str = "checks_file"):
     if data[name_key] != Path(path).stem:
         raise ReferenceError(f"{path}: {name_key} is {data[name_key]!r} but the file is "
                              f"{Path(path).name}; fix: make them the same")
+    if what == "checks_file":
+        _check_bounds(data, path)
     if what == "figure_file":
         for i, s in enumerate(data["series"]):
             n = len(s["y"])
             if len(s["x"]) != n or ("stderr" in s and len(s["stderr"]) != n):
                 raise ReferenceError(f"{path}: series[{i}] ({s['id']!r}): x, y and stderr "
                                      "have different lengths; fix: re-lock it with make accept")
+
+
+def tolerance_problem(c: dict, ref=None, scale: float = 1.0) -> str | None:
+    """What is wrong with check ``c``'s tolerance (None if nothing): the bounds of the module
+    docstring. ``ref`` is the number a ``value`` check compares with (default ``c["value"]``
+    when it is a number); ``scale`` the file's scale for ``abs_below``."""
+    if "value" in c:
+        ref = c["value"] if ref is None else ref
+        a, r = c.get("abs", 0.0), c.get("rel", 0.0)
+        if r > TOL_FRACTION:
+            return (f"rel {r:g} is above the cap {TOL_FRACTION:g} (a looser check checks "
+                    f"nothing); fix: give rel <= {TOL_FRACTION:g}")
+        if isinstance(ref, (int, float)) and not isinstance(ref, bool):
+            tol, cap = a + r * abs(ref), TOL_FRACTION * max(abs(ref), 1.0)
+            if tol > cap:
+                return (f"tolerance abs + rel*|value| = {tol:.3g} exceeds {cap:.3g} "
+                        f"({TOL_FRACTION:g} x max(|{ref:.6g}|, 1)) and would accept almost "
+                        f"any value; fix: give a tolerance <= {cap:.3g}")
+    if "abs_below" in c:
+        cap = ABS_BELOW_FRACTION * max(scale, 1.0)
+        if c["abs_below"] > cap:
+            return (f"abs_below {c['abs_below']:.3g} exceeds {cap:.3g} ({ABS_BELOW_FRACTION:g} "
+                    f"x the file's scale max(1, largest |number| compared), {max(scale, 1.0):.3g}"
+                    f") and would accept almost any value; fix: give a bound <= {cap:.3g}")
+    return None
+
+
+def _file_scale(checks) -> float:
+    """The largest |number| any check of a file compares with (``value``, ``equals``,
+    ``less_than``, ``greater_than``), at least 1."""
+    nums = [abs(c[k]) for c in checks for k in ("value", "equals", "less_than", "greater_than")
+            if isinstance(c.get(k), (int, float)) and not isinstance(c.get(k), bool)]
+    return max([1.0, *nums])
+
+
+def _operand_key(c: dict):
+    for k in COMPARISONS:
+        if k in c:
+            return k, json.dumps(c[k])
+    return None
+
+
+def _check_bounds(data: dict, path):
+    """Refuse a tolerance that cannot fail in practice, and the same check twice."""
+    scale = _file_scale(data["checks"])
+    seen = {}
+    for i, c in enumerate(data["checks"]):
+        where = f"checks[{i}] ({str(c['name'])[:60]!r})"
+        problem = tolerance_problem(c, scale=scale)
+        if problem:
+            raise ReferenceError(f"{path}: {where}: {problem}")
+        key = (c["name"], c["kind"], _operand_key(c))
+        if key in seen:
+            raise ReferenceError(f"{path}: {where} repeats checks[{seen[key]}] (same name, "
+                                 "kind and comparison) and would be counted twice; fix: "
+                                 "remove one of them")
+        seen[key] = i
 
 
 def _notebook_names(notebooks_dir=None) -> list[str]:
@@ -328,6 +410,14 @@ def _compare(c: dict, values: dict):
         return False, "a number", "", None
     if "value" in c:
         ref, text = other(c["value"])
+        if isinstance(c["value"], str):
+            problem = tolerance_problem(c, ref if isinstance(ref, (int, float)) and
+                                        math.isfinite(ref) else None)
+            if problem:
+                raise ReferenceError(f"checks entry {name!r} (against {c['value']} = "
+                                     f"{_fmt(ref)}): {problem}")
+        if ref is None or isinstance(ref, (bool, str)):
+            return False, text, "", None
         tol = c.get("abs", 0.0) + c.get("rel", 0.0) * abs(ref)
         diff = ours - ref
         return abs(diff) <= tol, text, f"±{tol:.3g}", diff
@@ -386,6 +476,9 @@ def run_checks(results_dir=None, reference_dir=None, notebooks_dir=None) -> list
             ours = rec["results"][c["name"]]["value"]
             try:
                 ok, ref_text, tol_text, diff = _compare(c, rec["results"])
+            except ReferenceError as exc:
+                where = Path(reference_dir or paths.REFERENCE) / f"{nb}.json"
+                raise ReferenceError(f"{where}: {exc}") from None
             except KeyError as exc:
                 ok, ref_text, tol_text, diff = False, f"missing result {exc}", "", None
             if changed:
@@ -609,6 +702,14 @@ HOSTILE = {
     "no source": {"drop": "source"},
     "expected failure without why": {"expect": "fail"},
     "value without tolerance": {"drop": "abs"},
+    # finite tolerances that cannot fail in practice (and the same check twice)
+    "absurd abs": {"abs": 1e308},
+    "absurd rel": {"drop": "abs", "rel": 1e300},
+    "rel above the cap": {"drop": "abs", "rel": 0.3},
+    "abs above a quarter of the value": {"value": 2.0, "abs": 0.6},
+    "absurd abs_below": {"drop": "value", "abs": None, "abs_below": 1e300},
+    "abs_below above the file's scale": {"drop": "value", "abs": None, "abs_below": 0.3},
+    "the same check twice": "DUPLICATE",
 }
 
 
@@ -627,6 +728,9 @@ def _hostile_files(ref_dir: Path, nb: str, case):
     if case == "NAN_VALUE":
         path.write_text(json.dumps({"notebook": nb, "checks": [good]}).replace(
             '"value": 1.0', '"value": NaN'))
+        return
+    if case == "DUPLICATE":
+        path.write_text(json.dumps({"notebook": nb, "checks": [good, dict(good, abs=0.2)]}))
         return
     if case == "NOT_OBJECT":
         path.write_text(json.dumps({"notebook": nb, "checks": ["x"]}))
