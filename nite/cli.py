@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import re
 import sys
 import warnings
 
@@ -22,7 +23,14 @@ _MAX_ARG = 2000     # characters of one expression argument (nite.expr.MAX_LENGT
 
 
 class _Parser(argparse.ArgumentParser):
-    """argparse, but a usage error is one line on stderr (exit 2)."""
+    """argparse, but a usage error is one line on stderr (exit 2), and a value such as
+    ``-1e-3`` or ``-inf`` is a negative number, not an option (argparse's own matcher knows
+    only ``-1`` and ``-0.5``, so ``--d -1e-1`` and ``--limits -1e0 1`` were refused)."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self._negative_number_matcher = re.compile(
+            r"^-(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?$|^-(inf|infinity|nan)$", re.IGNORECASE)
 
     def error(self, message):
         first = message.splitlines()[0] if message else "bad arguments"
@@ -59,8 +67,10 @@ def _loop_args(p: argparse.ArgumentParser):
                    help="saturation limits alpha < beta")
     s = p.add_argument_group("operating point")
     s.add_argument("--r", type=_finite, default=1.0, help="constant reference (default 1)")
-    s.add_argument("--d", type=float, default=0.0, help="constant input disturbance (default 0)")
-    s.add_argument("--sigma", type=float, default=0.0, help="noise standard deviation sigma_n")
+    s.add_argument("--d", type=_finite, default=0.0,
+                   help="constant input disturbance (default 0)")
+    s.add_argument("--sigma", type=_finite, default=0.0,
+                   help="noise standard deviation sigma_n")
     s.add_argument("--noise", choices=("gaussian", "uniform"), default="gaussian",
                    help="noise distribution (default gaussian)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
@@ -78,12 +88,13 @@ def build_parser() -> argparse.ArgumentParser:
                    help="also test Assumption 1 (the LMI of Eq. 7) for global stability")
     sm = sub.add_parser("simulate", help="Monte Carlo of Fig. 1 and the averaged Fig. 5")
     _loop_args(sm)
-    sm.add_argument("--t-final", type=float, default=150.0, help="horizon in s (default 150)")
-    sm.add_argument("--d-time", type=float, default=50.0, help="disturbance step time (default 50)")
-    sm.add_argument("--dt", type=float, default=1e-3, help="step in s (default 1e-3)")
+    sm.add_argument("--t-final", type=_finite, default=150.0, help="horizon in s (default 150)")
+    sm.add_argument("--d-time", type=_finite, default=50.0,
+                    help="disturbance step time (default 50)")
+    sm.add_argument("--dt", type=_finite, default=1e-3, help="step in s (default 1e-3)")
     sm.add_argument("--runs", type=int, default=16, help="independent realizations (default 16)")
     sm.add_argument("--seed", type=int, default=0, help="seed (default 0)")
-    sm.add_argument("--window", type=float, default=None, metavar="T0",
+    sm.add_argument("--window", type=_finite, default=None, metavar="T0",
                     help="average r - y over t >= T0 (default: last third of the horizon)")
     sm.add_argument("--progress", action="store_true",
                     help="show the progress of the Monte Carlo runs on stderr")
@@ -102,6 +113,36 @@ def _check_sigma(sigma):
 
     if not math.isfinite(sigma) or sigma < 0:
         raise NiteError(f"--sigma must be finite and >= 0, got {sigma}")
+    if sigma > 1e100:
+        raise NiteError(f"--sigma {sigma:g} is too large to analyse: lower --sigma "
+                        "(kappa = (C_inf + W_inf) sigma must stay finite)")
+
+
+def _check_times(ns):
+    """What only the flags decide, checked before any numerical library is imported: the
+    disturbance must act, and the averaging window must lie after it, inside the horizon."""
+    from .errors import NiteError
+
+    if not ns.t_final > 0:
+        raise NiteError(f"--t-final must be > 0, got {ns.t_final:g}")
+    if not ns.dt > 0:
+        raise NiteError(f"--dt must be > 0, got {ns.dt:g}")
+    if ns.t_final / ns.dt > 2e9:
+        raise NiteError(f"--t-final {ns.t_final:g} at --dt {ns.dt:g} is {ns.t_final / ns.dt:.3g} "
+                        "steps (at most 2e9): raise --dt or lower --t-final")
+    if ns.d_time < 0:
+        raise NiteError(f"--d-time must be >= 0, got {ns.d_time:g}")
+    if ns.d != 0 and ns.d_time >= ns.t_final:
+        raise NiteError(f"--d-time {ns.d_time:g} is not before --t-final {ns.t_final:g}: the "
+                        "disturbance would never act while the prediction assumes it; lower "
+                        "--d-time or raise --t-final")
+    t0 = ns.window if ns.window is not None else 2.0 * ns.t_final / 3.0
+    if not 0 <= t0 < ns.t_final:
+        raise NiteError(f"--window {t0:g} must lie in [0, --t-final {ns.t_final:g})")
+    if ns.d != 0 and t0 < ns.d_time:
+        raise NiteError(f"the averaging window starts at {t0:g} s, before the disturbance at "
+                        f"--d-time {ns.d_time:g}: it would mix both steady states; give "
+                        "--window after --d-time (plus the transient)")
 
 
 def _check_point(loop, ns):
@@ -122,7 +163,7 @@ def _check_point(loop, ns):
 
 
 def _num(x):
-    x = float(x)
+    x = float(x) + 0.0     # + 0.0 turns -0.0 into 0.0
     return x if math.isfinite(x) else (None if math.isnan(x) else ("inf" if x > 0 else "-inf"))
 
 
@@ -181,9 +222,9 @@ def cmd_simulate(ns) -> dict:
     from .theory import theorem1
 
     _check_sigma(ns.sigma)
-    loop = _loop(ns)
     if ns.runs < 1:
         raise NiteError(f"--runs must be >= 1, got {ns.runs}")
+    loop = _loop(ns)
     common = dict(r=ns.r, d=ns.d, d_time=ns.d_time, sigma=ns.sigma, noise=ns.noise,
                   window=ns.window, keep=0)
     extra = {}
@@ -271,6 +312,9 @@ def main(argv=None) -> int:
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         try:
+            if ns.command == "simulate":
+                _check_sigma(ns.sigma)
+                _check_times(ns)
             out = handler(ns)
         except NiteError as exc:
             print(f"nite {ns.command}: error: {_one_line(str(exc))}", file=sys.stderr)
@@ -289,7 +333,11 @@ def main(argv=None) -> int:
             if line not in seen:
                 seen.add(line)
                 print(f"nite {ns.command}: warning: {line}", file=sys.stderr)
-    print(json.dumps(out) if ns.json else _human(ns.command, out))
+    try:
+        print(json.dumps(out) if ns.json else _human(ns.command, out))
+        sys.stdout.flush()
+    except BrokenPipeError:   # `nite analyze --json | head`: the reader left, nothing to say
+        sys.stdout = None
     return 0
 
 

@@ -50,7 +50,7 @@ def test_simulate_json_is_the_contract(capsys):
 @pytest.mark.parametrize("args, fragment", [
     (["--limits", "1", "-1"], "alpha < beta"),
     (["--sigma", "-0.1"], "--sigma must be finite and >= 0"),
-    (["--sigma", "nan"], "--sigma must be finite"),
+    (["--sigma", "nan"], "argument --sigma: expected a finite number"),
     (["--d", "1.5"], "Assumption 2 (Eq. 9) fails at --r 1 --d 1.5"),
     (["--filter", "2/(0.1*s+1)**2"], "unit dc gain"),
     (["--filter", "1/(0.1*s+1)"], "relative degree >= 2"),
@@ -109,7 +109,7 @@ HOSTILE = [
     (("--limits", "x", "1"), "expected a number"),
     (("--r", "inf"), "expected a finite number"),
     (("--d", "1.5"), "choose --d between -1 and 1"),
-    (("--d", "nan"), "--d must be a finite number"),
+    (("--d", "nan"), "argument --d: expected a finite number"),
     (("--sigma", "-1"), "--sigma must be finite and >= 0"),
     (("--noise", "laplace"), "invalid choice"),
     (("--bogus", "1"), "unrecognized arguments"),
@@ -202,3 +202,61 @@ def test_analyze_reports_guidelines_and_lmi(capsys):
     assert data["assumption1"]["verdict"] == "marginal"
     code, out, _ = run(capsys, "analyze", *LOOP, "--d", "0.4", "--sigma", "0.04")
     assert "does this loop suffer NITE? yes" in out and "guideline 2" in out
+
+
+def _main_exit(capsys, *args):
+    try:
+        code = main(list(args))
+    except SystemExit as exc:          # argparse usage errors
+        code = exc.code
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def test_negative_numbers_in_e_notation_are_numbers(capsys):
+    """argparse took -1e-1 for an option; d = -0.1 and limits (-1, 1) in e-notation."""
+    loop = LOOP[:-2] + ["-1e0", "1e0"]
+    code, out, err = _main_exit(capsys, "analyze", *loop, "--d", "-1e-1", "--sigma", "0.04",
+                                "--json")
+    assert code == 0, err
+    data = json.loads(out)
+    assert data["u_ss_noise_free"] == pytest.approx(0.1, abs=1e-12)   # u_ss = -d (Eq. 13)
+    assert data["kappa"] == pytest.approx(4.16, rel=1e-12)
+
+
+@pytest.mark.parametrize("flags, says", [
+    (["--limits", "-inf", "inf"], "finite number"),
+    (["--sigma", "1e308"], "lower --sigma"),
+    (["--t-final", "20", "--d-time", "1e9", "--d", "0.4"], "lower --d-time or raise --t-final"),
+    (["--t-final", "20", "--d", "0.4"], "lower --d-time or raise --t-final"),
+    (["--t-final", "20", "--d-time", "5", "--window", "25", "--d", "0.4"],
+     "must lie in [0, --t-final"),
+    (["--t-final", "20", "--d-time", "15", "--window", "10", "--d", "0.4"],
+     "before the disturbance"),
+    (["--dt", "1e-300"], "1.5e+302 steps"),
+    (["--dt", "0"], "--dt must be > 0"),
+    (["--d-time", "-1", "--d", "0.4"], "--d-time must be >= 0"),
+])
+def test_flag_only_errors_of_simulate_are_one_line_before_any_numerics(capsys, flags, says):
+    """The disturbance must act and the window must follow it; each refusal is one line that
+    names the flag to change (found by the hostile test: --d-time past --t-final dropped the
+    disturbance while the printed prediction assumed it)."""
+    args = LOOP[:-3] if "--limits" in flags else LOOP     # the flags give their own limits
+    code, out, err = _main_exit(capsys, "simulate", *args, *flags)
+    assert code == 2 and out == ""
+    assert says in err and len(err.strip().splitlines()) == 1, err
+
+
+def test_kappa_of_zero_noise_is_plus_zero(capsys):
+    code, out, _ = _main_exit(capsys, "analyze", *LOOP, "--sigma", "-0", "--json")
+    assert code == 0 and str(json.loads(out)["kappa"]) == "0.0"
+
+
+def test_a_closed_pipe_is_not_an_error():
+    """`nite analyze --json | head -c 10` ends quietly: exit 0, no traceback."""
+    nite = Path(sys.executable).with_name("nite")
+    cmd = f"'{nite}' analyze {' '.join(repr(a) for a in LOOP)} --json | head -c 10"
+    proc = subprocess.run(["bash", "-o", "pipefail", "-c", cmd], capture_output=True,
+                          text=True, timeout=120)
+    assert proc.returncode == 0 and "Traceback" not in proc.stderr, proc.stderr
+    assert proc.stdout.startswith('{"loop"')
