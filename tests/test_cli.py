@@ -65,7 +65,7 @@ def test_bad_input_is_exit_2_and_one_line(capsys, args, fragment):
         argv[j + 1:j + len(args)] = args[1:]
     else:
         argv += args
-    code, out, err = run(capsys, "analyze", *argv)
+    code, out, err = _main_exit(capsys, "analyze", *argv)
     assert code == 2 and out == ""
     assert fragment in err and len(err.strip().splitlines()) == 1
     assert "Traceback" not in err
