@@ -107,6 +107,12 @@ def assumption1(loop: DOBLoop | control.StateSpace, solver: str | None = None,
     frequency-domain inequality. ``tol`` separates "strict" (t > tol) from "marginal"
     (|t| <= tol with the frequency inequality holding to 1 + tol).
     """
+    if not isinstance(loop, (DOBLoop, control.StateSpace)):
+        from .errors import NiteTypeError
+        from .validate import show
+
+        raise NiteTypeError(f"loop must be a nite.DOBLoop or H(s) as a control.StateSpace, got "
+                            f"{show(loop)}")
     H = loop.H if isinstance(loop, DOBLoop) else loop
     A, B, C, D, T = _balanced(H)
     n, m = A.shape[0], B.shape[1]

@@ -27,7 +27,7 @@ from .averaging import NOISE_KINDS, dh_du, smoothed_saturation
 from .errors import AssumptionError, NiteError, NiteTypeError
 from .gains import dc_gain
 from .loop import DOBLoop
-from .validate import choice, finite_array, flag
+from .validate import broadcast, choice, finite_array, flag
 
 __all__ = ["SteadyState", "LoopGains", "loop_gains", "assumption2", "theorem1", "d_range"]
 
@@ -175,8 +175,8 @@ def theorem1(loop: DOBLoop, r=1.0, d=0.0, sigma=0.0, noise: str = "gaussian",
     noise = choice("noise", noise, NOISE_KINDS)
     strict = flag("strict", strict)
     gains = loop_gains(loop)
-    r, d, sigma = np.broadcast_arrays(_as_array("r", r), _as_array("d", d),
-                                      _as_array("sigma", sigma))
+    r, d, sigma = broadcast(("r", "d", "sigma"), (_as_array("r", r), _as_array("d", d),
+                                                  _as_array("sigma", sigma)))
     if np.any(sigma < 0):
         raise NiteError(f"sigma_n must be >= 0 (a standard deviation), got min {sigma.min():g}")
     if not gains.corollary and not gains.G > 0:

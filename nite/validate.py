@@ -19,9 +19,12 @@ import numpy as np
 
 from .errors import NiteError, NiteTypeError
 
-__all__ = ["show", "integer", "number", "choice", "flag", "finite_array", "like_default"]
+__all__ = ["show", "integer", "number", "choice", "flag", "finite_array", "broadcast",
+           "like_default", "MAX_ARRAY"]
 
 _SHOW_MAX = 60
+#: the most entries an array argument may have (10 million doubles, 80 MB)
+MAX_ARRAY = 10_000_000
 
 
 def show(value, limit: int = _SHOW_MAX) -> str:
@@ -30,6 +33,7 @@ def show(value, limit: int = _SHOW_MAX) -> str:
         text = repr(value)
     except Exception:  # pragma: no cover - a repr that raises
         text = f"<{type(value).__name__}>"
+    text = " ".join(text.split())      # one line: an array's repr has newlines
     if len(text) > limit:
         tail = f"... ({len(text)} chars)"
         text = text[:max(limit - len(tail), 1)] + tail
@@ -113,18 +117,61 @@ def choice(name: str, value, options) -> str:
     return value
 
 
-def finite_array(name: str, value, shape: tuple | None = None, fix: str = "") -> np.ndarray:
-    """A float array with only finite entries, optionally of a given ``shape``."""
+def finite_array(name: str, value, shape: tuple | None = None, fix: str = "",
+                 max_size: int = MAX_ARRAY) -> np.ndarray:
+    """A float array of real numbers, all finite, optionally of a given ``shape``.
+
+    Strings, bools and arrays of them (or of objects) are refused: ``"0.4"`` is not a
+    number and ``True`` is not 1. At most ``max_size`` entries.
+
+    Raises
+    ------
+    NiteTypeError
+        ``value`` is not (an array of) real numbers.
+    NiteError
+        A wrong shape, a non-finite entry, or more than ``max_size`` entries.
+    """
     hint = f"; {fix}" if fix else ""
+    if isinstance(value, (str, bytes)) or _is_bool(value):
+        raise NiteTypeError(f"{name} must be numbers, got {show(value)}{hint}")
     try:
-        arr = np.asarray(value, dtype=float)
-    except (TypeError, ValueError):
+        raw = np.asarray(value)
+    except (TypeError, ValueError):   # ragged nesting
         raise NiteTypeError(f"{name} must be numbers, got {show(value)}{hint}") from None
+    if raw.dtype.kind not in "iuf":
+        raise NiteTypeError(f"{name} must be real numbers, got an array of "
+                            f"{raw.dtype} ({show(value)}){hint}")
+    if raw.size > max_size:
+        raise NiteError(f"{name} has {raw.size} entries (at most {max_size}){hint}")
+    arr = raw.astype(float, copy=False)
     if shape is not None and arr.shape != tuple(shape):
         raise NiteError(f"{name} must have shape {tuple(shape)}, got {arr.shape}{hint}")
     if not np.all(np.isfinite(arr)):
         raise NiteError(f"{name} must be finite (no NaN or inf){hint}")
     return arr
+
+
+def broadcast(names, arrays, max_size: int = MAX_ARRAY) -> list[np.ndarray]:
+    """``np.broadcast_arrays`` of ``arrays``, refused in one line (never numpy's own error or
+    a huge allocation) when their shapes do not broadcast or the result would hold more than
+    ``max_size`` points.
+
+    Raises
+    ------
+    NiteError
+        The shapes do not broadcast, or the broadcast is too large.
+    """
+    shapes = ", ".join(f"{n} {np.shape(a)}" for n, a in zip(names, arrays, strict=True))
+    try:
+        shape = np.broadcast_shapes(*(np.shape(a) for a in arrays))
+    except ValueError:
+        raise NiteError(f"{shapes} do not broadcast against each other: give arrays of "
+                        "matching shapes (or scalars)") from None
+    size = int(np.prod(shape, dtype=float))
+    if size > max_size:
+        raise NiteError(f"{shapes} broadcast to {size:.3g} points (at most {max_size}): "
+                        "evaluate fewer points at a time")
+    return list(np.broadcast_arrays(*arrays))
 
 
 def like_default(name: str, value, default):

@@ -62,3 +62,11 @@ def test_guideline1_loop_fails_assumption1():
     res = assumption1(paper.eq3_pi())
     assert res.verdict == "infeasible" and res.fdi_max > 1.05
     assert abs(res.fdi_max - re_H(paper.eq3_pi(), W_GRID).max()) < 1e-4
+
+
+@pytest.mark.parametrize("bad", ["x", None, 3.0])
+def test_assumption1_names_a_wrong_argument(bad):
+    from nite.errors import NiteTypeError
+
+    with pytest.raises(NiteTypeError, match="loop must be a nite.DOBLoop"):
+        assumption1(bad)

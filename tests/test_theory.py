@@ -141,3 +141,21 @@ def test_bracketed_newton_agrees_with_scipy_find_root(noise):
     ref = elementwise.find_root(f, (-50.0, 50.0), args=(u0, k),
                                 tolerances=dict(xatol=1e-13, xrtol=4e-16, fatol=0, frtol=0)).x
     np.testing.assert_allclose(ss.u_bar, ref, atol=1e-11)
+
+
+@pytest.mark.parametrize("kwargs, exc, says", [
+    ({"d": "0.4"}, "NiteTypeError", "d must be numbers"),
+    ({"r": True}, "NiteTypeError", "r must be numbers"),
+    ({"d": np.ones((3, 3)), "sigma": np.ones(2) * 0.04}, "NiteError", "do not broadcast"),
+    ({"d": np.zeros((100000, 1)), "sigma": np.zeros((1, 100000))}, "NiteError",
+     r"broadcast to 1e\+10 points"),
+])
+def test_wrong_inputs_are_refused_in_one_line_before_any_work(loop3, kwargs, exc, says):
+    """A string is not a number, True is not 1, and a broadcast is checked before it is
+    allocated (found by the hostile test: '0.4' was taken as 0.4, a 1e10-point broadcast
+    raised numpy's MemoryError)."""
+    import nite.errors
+
+    with pytest.raises(getattr(nite.errors, exc), match=says) as info:
+        theorem1(loop3, **kwargs)
+    assert "\n" not in str(info.value)

@@ -49,3 +49,20 @@ def test_flag_choice_finite_array_like_default():
     assert like_default("limits", [-2, 2], [-1.0, 1.0]) == [-2.0, 2.0]
     with pytest.raises(NiteTypeError):
         like_default("plant", 3, "2/(s*(s+3))")
+
+
+def test_show_is_one_line():
+    text = show(np.zeros((4, 4, 4)))
+    assert "\n" not in text and len(text) <= 60
+
+
+@pytest.mark.parametrize("value", ["1.0", b"1", True, np.array(["a"]), np.array([1, "a"],
+                                                                                  dtype=object)])
+def test_finite_array_refuses_what_is_not_real_numbers(value):
+    with pytest.raises(NiteTypeError):
+        finite_array("x", value)
+
+
+def test_finite_array_bounds_its_size():
+    with pytest.raises(NiteError, match="at most 10"):
+        finite_array("x", np.zeros(11), max_size=10)
