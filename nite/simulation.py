@@ -413,6 +413,15 @@ def _given_noise(noise, runs, ny, nsteps):
     return arr
 
 
+def _nonzero(d) -> bool:
+    """Whether a disturbance given as a number or a vector is non-zero (pairs count as
+    non-zero: they say when they act themselves)."""
+    try:
+        return bool(np.any(np.asarray(d, dtype=float) != 0))
+    except (TypeError, ValueError):
+        return True
+
+
 def _plan(system, t_final, dt, r, d, d_time, noise, sigma, runs, seed, window, averaged,
           averaged_noise, record_every, keep, noise_hold, threads, x0):
     cont, disc, dt = _realization(system, dt)
@@ -422,7 +431,8 @@ def _plan(system, t_final, dt, r, d, d_time, noise, sigma, runs, seed, window, a
     if nsteps < 1:
         raise SimulationError(f"t_final = {t_final:g} s is shorter than one step dt = {dt:g} s")
     if nsteps > 2_000_000_000:
-        raise SimulationError(f"{nsteps} steps is too many: raise dt or shorten t_final")
+        raise SimulationError(f"{nsteps:.3g} steps is too many (at most 2e9): raise dt or "
+                              "shorten t_final")
     runs = integer("runs", runs, minimum=1, fix="runs counts realizations")
     seed = integer("seed", seed, minimum=0, maximum=_MAX_SEED,
                    fix="a seed is a whole number 0 .. 2**64-1")
@@ -436,6 +446,10 @@ def _plan(system, t_final, dt, r, d, d_time, noise, sigma, runs, seed, window, a
         d_time = number("d_time", d_time, minimum=0.0,
                         fix="the disturbance steps on at d_time >= 0 s; leave it unset "
                             "(or 0) for a disturbance from t = 0")
+        if d_time >= t_final and _nonzero(d):
+            raise SimulationError(f"d_time = {d_time:g} s is not before t_final = {t_final:g} "
+                                  "s: the disturbance would never act; lower d_time or raise "
+                                  "t_final")
     ny, nv, nx = disc.ny, disc.nv, disc.nx
     given = None
     if isinstance(noise, (str, Noise)):

@@ -356,3 +356,10 @@ def test_realization_and_discretization_are_cached_per_loop(monkeypatch):
     simulate(loop, 1, 5e-4)                                   # a new step: discretized again
     simulate(DOBLoop(**{**STABLE, "C": "5"}), 1, 1e-3)        # a new loop: built again
     assert calls == {"real": 2, "disc": 3}
+
+
+def test_a_disturbance_after_the_horizon_is_refused(loop3):
+    """It would never act while a prediction next to it assumes it (hostile test)."""
+    with pytest.raises(SimulationError, match="would never act"):
+        simulate(loop3, 2.0, 1e-3, d=0.4, d_time=3.0, sigma=0.04)
+    simulate(loop3, 2.0, 1e-3, d=0.0, d_time=3.0)      # no disturbance: nothing to drop
