@@ -537,13 +537,15 @@ class _Progress:
     def __init__(self, progress, total):
         self.total, self.done, self.lock = total, 0, threading.Lock()
         self.bar, self.fn = None, None
-        if progress is True:
+        from .progress import bar_wanted
+
+        if bar_wanted(progress):
             from tqdm import tqdm
             self.bar = tqdm(total=total, unit="step", unit_scale=True, file=sys.stderr,
                             desc="simulate", leave=False)
         elif callable(progress):
             self.fn = progress
-        elif progress not in (None, False):
+        elif progress not in (None, False, True):
             raise NiteTypeError(f"progress must be True, False or a callable(done, total), "
                                 f"got {show(progress)}")
 

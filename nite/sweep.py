@@ -111,7 +111,9 @@ def grid(**axes) -> list[dict]:
 def progress_enabled(progress) -> bool:
     """Whether ``sweep(..., progress=progress)`` draws a bar: ``progress`` is True and the
     build is not a batch build (``NITE_BATCH=1``, where output must be reproducible)."""
-    return validate.flag("progress", progress) and os.environ.get("NITE_BATCH") != "1"
+    from .progress import bar_wanted
+
+    return bar_wanted(validate.flag("progress", progress))
 
 
 def sweep(task, points, *, scheduler=None, workers: int | None = None,

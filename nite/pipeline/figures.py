@@ -48,9 +48,9 @@ from ..stats import Z95
 from . import paths
 
 __all__ = ["MAX_POINTS", "K_STDERR", "SERIES_KINDS", "FigureCheck", "figure_data",
-           "tag_series", "series_tolerance_problem", "FIGURE_HOSTILE", "load_figure_data", "load_figure_reference", "lock_figure",
-           "compare_figure", "run_figure_checks", "format_figure_table", "draw_overlay",
-           "accept_figures", "selftest_figures"]
+           "tag_series", "series_tolerance_problem", "FIGURE_HOSTILE", "load_figure_data",
+           "load_figure_reference", "lock_figure", "compare_figure", "run_figure_checks",
+           "format_figure_table", "draw_overlay", "accept_figures", "selftest_figures"]
 
 MAX_POINTS = 400
 K_STDERR = 5.0

@@ -67,8 +67,8 @@ from .parameters import non_default_params
 from .results import git_state, load_results
 
 __all__ = ["Check", "ReferenceError", "SCHEMA_PATH", "load_reference", "read_reference_json",
-           "validate_reference", "tolerance_problem", "run_checks", "verdict_exit_code", "format_table",
-           "format_value", "accept", "accept_quick", "selftest", "main"]
+           "validate_reference", "tolerance_problem", "run_checks", "verdict_exit_code",
+           "format_table", "format_value", "accept", "accept_quick", "selftest", "main"]
 
 KINDS = ("paper", "claim", "theory", "regression")
 #: a ``value`` tolerance is at most this fraction of max(|value|, 1); ``rel`` at most this
