@@ -76,6 +76,17 @@ def test_check_command_exits_nonzero_on_drift(tmp_path, capsys):
     assert "Drifted or missing" in out and "FAIL" in out and "-0.46" in out
 
 
+def test_the_gate_fails_when_results_claim_other_parameters(tmp_path, capsys):
+    """Results that say they came from non-default parameters (a make section, quick mode,
+    or a hand-edited file) verify nothing: make check fails instead of counting their
+    drifted values as n/a (found by the hostile test: mc_runs=65 and a drifted headline
+    value passed)."""
+    ref, res, nbs = write(tmp_path, [PAPER], {"e": -0.40}, params={"x": 2, "quick": False})
+    assert cli(ref, res, nbs) == 1
+    assert "were not applied" in capsys.readouterr().err
+    assert cli(ref, res, nbs, "--allow-na") == 0      # a human looking at a section
+
+
 def test_missing_result_fails(tmp_path):
     assert verdicts(tmp_path, [PAPER], {"other": 1.0}) == ["missing"]
 

@@ -843,6 +843,9 @@ def main(argv=None) -> int:
     ap.add_argument("--figure-reference", default=None,
                     help="figure reference folder (default data/reference/figures)")
     ap.add_argument("--notebooks", default=None, help="notebooks folder (default notebooks)")
+    ap.add_argument("--allow-na", action="store_true",
+                    help="check: let checks of notebooks run with non-default parameters show "
+                         "n/a without failing (by default they fail: they verify nothing)")
     ap.add_argument("--quick", action="store_true",
                     help="check/accept the quick-mode references (data/reference/quick) "
                          "against the results of a quick build (give --results)")
@@ -893,9 +896,18 @@ def main(argv=None) -> int:
         print("\n" + format_figure_table(figs))
     print(f"\ncheck: {len(allrows) - len(bad) - na} passed, {len(bad)} failed "
           f"({len(rows)} number checks, {len(figs)} curve checks)")
+    skipped = [r for r in allrows if r.verdict == "n/a"]
     if na:
         print(f"({na} not counted: documented non-reproductions, or notebooks run with "
               "non-default parameters or in another mode)")
+    if skipped and not ns.allow_na:
+        # the gate checks what the defaults compute: results that claim other parameters
+        # (a make section, a quick build, or an edited file) verify nothing
+        nbs_na = sorted({r.notebook for r in skipped})
+        print(f"check: error: {len(skipped)} checks of {', '.join(nbs_na)} were not applied "
+              "(results from non-default parameters or quick mode); run `make report` to "
+              "check the defaults", file=sys.stderr)
+        return max(verdict_exit_code(allrows), 1)
     if bad:
         num_bad = [r for r in bad if r in rows]
         fig_bad = [r for r in bad if r not in rows]
