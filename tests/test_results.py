@@ -66,3 +66,17 @@ def test_results_carry_no_wall_clock_and_provenance_is_beside_them(tmp_path):
     assert loaded["00_demo"]["runtime_s"] == prov["runtime_s"]   # older readers
     fig = json.loads((tmp_path / "figs" / "demo_fig.json").read_text())
     assert fig["notebook"] == "00_demo"
+
+
+@pytest.mark.parametrize("text", ["{}", "[]", "garbage", '{"notebook": "00_demo", "params": {}, '
+                                  '"results": {"x": 3}}'])
+def test_a_malformed_results_file_is_one_line_not_a_traceback(tmp_path, text):
+    """The results side is validated like the reference side (hostile test: {} gave a
+    KeyError traceback in make check)."""
+    from nite.errors import NiteError
+    from nite.pipeline.results import load_results
+
+    (tmp_path / "00_demo.json").write_text(text)
+    with pytest.raises(NiteError, match="00_demo.json: not a results") as info:
+        load_results(tmp_path)
+    assert "\n" not in str(info.value)

@@ -134,6 +134,22 @@ def _atomic_write(path: Path, text: str):
     tmp.replace(path)
 
 
+def _read_record(p: Path) -> dict:
+    """One results file, checked for the shape :meth:`Results.save` writes; anything else
+    (a truncated, hand-edited or foreign file) is one line naming the file and the fix."""
+    fix = "delete it and rerun make report"
+    try:
+        rec = json.loads(p.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
+        raise NiteError(f"{p}: not a results file ({type(exc).__name__}); {fix}") from None
+    if not (isinstance(rec, dict) and rec.get("notebook") == p.stem
+            and isinstance(rec.get("params"), dict) and isinstance(rec.get("results"), dict)
+            and all(isinstance(v, dict) and "value" in v for v in rec["results"].values())):
+        raise NiteError(f"{p}: not a results record of notebook {p.stem!r} (needs notebook, "
+                        f"params and results with a value each); {fix}")
+    return rec
+
+
 def load_results(results_dir=None) -> dict[str, dict]:
     """All recorded results, by notebook name, each with its ``provenance`` record (``{}``
     when the provenance file is missing) also spread at the top level for older readers."""
@@ -142,7 +158,7 @@ def load_results(results_dir=None) -> dict[str, dict]:
     for p in sorted(d.glob("*.json")):
         if p.stem.endswith(PROVENANCE_SUFFIX):
             continue
-        rec = json.loads(p.read_text())
+        rec = _read_record(p)
         prov_path = p.with_name(f"{p.stem}{PROVENANCE_SUFFIX}.json")
         prov = json.loads(prov_path.read_text()) if prov_path.exists() else \
             {k: rec[k] for k in PROVENANCE_KEYS if k in rec}
