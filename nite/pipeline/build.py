@@ -50,7 +50,7 @@ from . import paths
 from .parameters import check_params, parse_params
 
 __all__ = ["KERNEL_NAME", "ensure_kernel", "parse_params", "write_params", "execute",
-           "build_lock", "clean_debris", "phases", "digest", "main"]
+           "build_lock", "clean_debris", "stop_orphaned_build", "phases", "digest", "main"]
 
 KERNEL_NAME = "nite-venv"
 JUPYTER_DIR = paths.JUPYTER
@@ -489,6 +489,54 @@ def _clean_env() -> dict:
     return {k: v for k, v in os.environ.items() if k not in drop}
 
 
+#: the process group of the running inner make, so that a build whose driver died without
+#: cleaning up (SIGKILL, the OOM killer, a closed terminal) can be stopped by the next one
+_GROUP_FILE = paths.BUILD / "build.pgid"
+
+
+def _group_members(pgid: int) -> list[int]:
+    """Live processes of process group ``pgid`` that belong to a nite build (make, the
+    pipeline's modules, a kernel): a recycled group id of someone else's is left alone."""
+    out = []
+    for proc in Path("/proc").iterdir():
+        if not proc.name.isdigit():
+            continue
+        try:
+            stat = (proc / "stat").read_text()
+            cmd = (proc / "cmdline").read_bytes()
+        except OSError:
+            continue
+        fields = stat.rsplit(")", 1)[-1].split()
+        if len(fields) > 2 and fields[2] == str(pgid) and (
+                b"nite.pipeline" in cmd or b"ipykernel" in cmd or cmd.startswith(b"make")
+                or b"/make\0" in cmd):
+            out.append(int(proc.name))
+    return out
+
+
+def stop_orphaned_build(say=print) -> bool:
+    """Stop the inner build of a driver that died without cleaning up (call it holding the
+    lock: no live driver owns that build then). Returns whether there was one."""
+    try:
+        pgid = int(_GROUP_FILE.read_text())
+    except (OSError, ValueError):
+        return False
+    members = _group_members(pgid)
+    if members:
+        say(f"build: stopping a build whose driver died (process group {pgid}, "
+            f"{len(members)} processes)")
+        for sig, wait in ((signal.SIGTERM, 10.0), (signal.SIGKILL, 5.0)):
+            with contextlib.suppress(OSError):
+                os.killpg(pgid, sig)
+            deadline = time.monotonic() + wait
+            while time.monotonic() < deadline and _group_members(pgid):
+                time.sleep(0.1)
+            if not _group_members(pgid):
+                break
+    _GROUP_FILE.unlink(missing_ok=True)
+    return bool(members)
+
+
 def _run_make(target: str, jobs: int, make_vars: list[str]) -> int:
     """``make target`` in its own process group; SIGINT/SIGTERM stop the whole group."""
     cmd = [os.environ.get("NITE_MAKE", "make"), "--no-print-directory", f"-j{jobs}",
@@ -503,6 +551,7 @@ def _run_make(target: str, jobs: int, make_vars: list[str]) -> int:
     old = {s: signal.signal(s, forward) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         proc = subprocess.Popen(cmd, env=_clean_env(), start_new_session=True)
+        _GROUP_FILE.write_text(str(proc.pid))
         while True:
             try:
                 rc = proc.wait()
@@ -512,6 +561,7 @@ def _run_make(target: str, jobs: int, make_vars: list[str]) -> int:
     finally:
         for s, h in old.items():
             signal.signal(s, h)
+        _GROUP_FILE.unlink(missing_ok=True)
     if got:
         deadline = time.monotonic() + 10
         while time.monotonic() < deadline:            # the group's last members exiting
@@ -554,6 +604,7 @@ def _drive(cmd: str, jobs: int, make_vars: list[str]) -> int:
         section = paths.check_notebook(nb)
         params = parse_params(section, os.environ.get("NITE_PARAMS", ""))
     with build_lock():
+        stop_orphaned_build(say=lambda m: print(m, file=sys.stderr))
         clean_debris(say=lambda m: print(m, file=sys.stderr))
         before = {}
         for name in names:                  # everything else runs with its defaults
