@@ -304,3 +304,17 @@ def test_provenance_shows_the_time_split_and_slowest_cells():
     assert heads[3:8] == ["startup", "kernel start", "imports", "cells", "shutdown"]
     assert ">1.2<" in text or ">1.3<" in text
     assert ">7.5<" in text and "06_unstable cell 6, 6.5 s" in text
+
+
+def test_the_report_is_readable_by_others(rendered):
+    """Written through a temporary file and renamed, it keeps the umask's permissions
+    (mkstemp's 0600 made it unreadable on a shared folder or web server)."""
+    import os
+    import stat
+
+    r, _ = rendered
+    umask = os.umask(0)
+    os.umask(umask)
+    for p in (r.html, r.pdf):
+        if p is not None:
+            assert stat.S_IMODE(p.stat().st_mode) == 0o666 & ~umask

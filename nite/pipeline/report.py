@@ -834,6 +834,9 @@ def _tmp_beside(target: Path, suffix: str) -> Path:
     fd, name = tempfile.mkstemp(prefix=f".{target.stem}.", suffix=f".tmp{suffix}",
                                 dir=target.parent)
     os.close(fd)
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(name, 0o666 & ~umask)   # mkstemp makes 0600: the report is for sharing
     return Path(name)
 
 
