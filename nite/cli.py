@@ -70,7 +70,7 @@ def _loop_args(p: argparse.ArgumentParser):
     s.add_argument("--d", type=_finite, default=0.0,
                    help="constant input disturbance (default 0)")
     s.add_argument("--sigma", type=_finite, default=0.0,
-                   help="noise standard deviation sigma_n")
+                   help="noise standard deviation sigma_n (default 0: no noise)")
     s.add_argument("--noise", choices=("gaussian", "uniform"), default="gaussian",
                    help="noise distribution (default gaussian)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
@@ -285,16 +285,20 @@ def _human(cmd, out) -> str:
         if "assumption1" in out:
             lines.append(f"Assumption 1 (LMI, Eq. 7): {out['assumption1']['reason']}")
         return "\n".join(lines)
+    from .stats import ci95_halfwidth
+
     se = out["stderr"]
     pred = out["predicted_error"]
     return "\n".join([
         f"mean of r - y over t in [{out['window'][0]:g}, {out['window'][1]:g}] s, "
         f"{out['runs']} runs at dt = {out['dt']:g}:",
         f"  stochastic loop (Fig. 1): {out['mean_error']:.6g}"
-        + (f" +- {1.96 * se:.2g} (95%)" if se is not None else ""),
+        + (f" +- {float(ci95_halfwidth(se)):.2g} (95%)" if se is not None else ""),
         f"  averaged loop (Fig. 5):   {out['averaged_error']:.6g}",
         "  Theorem 1 prediction:     " + (f"{pred:.6g}" if pred is not None
                                            else "n/a (Assumption 2 fails)"),
+        "(noise held for one step of dt has an O(dt) averaging bias: the stochastic mean "
+        "approaches the averaged loop as --dt shrinks; halve --dt to see the gap shrink)",
     ])
 
 

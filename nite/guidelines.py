@@ -215,7 +215,8 @@ def assess(loop: DOBLoop, r=1.0, d=0.0, sigma=0.0, noise="gaussian", lmi: bool =
                    f"({abs(e_free):.4g} without noise, {abs(e_base):.4g} with it)")
     else:
         verdict = (f"no: the noise-induced term is {nite:.2g}, below {NITE_THRESHOLD:.0%} of "
-                   f"max(|r|, 1)")
+                   f"max(|r|, 1)" + (" (sigma_n = 0: no noise was given)" if sigma == 0
+                                     else ""))
     lmi_out = None
     if lmi:
         from .stability import assumption1

@@ -69,7 +69,7 @@ def test_check_command_exits_nonzero_on_drift(tmp_path, capsys):
     ref, res, nbs = write(tmp_path, [PAPER], {"e": -0.4506})
     assert cli(ref, res, nbs) == 0
     out = capsys.readouterr().out
-    assert "1 number checks, 1 curve checks" in out and "2 passed, 0 failed" in out
+    assert "of 1 number checks and 1 curve checks" in out and "2 passed, 0 failed" in out
     ref, res, nbs = write(tmp_path, [PAPER], {"e": -0.46})
     assert cli(ref, res, nbs) == 1
     out = capsys.readouterr().out

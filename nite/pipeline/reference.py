@@ -894,12 +894,12 @@ def main(argv=None) -> int:
         from .figures import format_figure_table
 
         print("\n" + format_figure_table(figs))
-    print(f"\ncheck: {len(allrows) - len(bad) - na} passed, {len(bad)} failed "
-          f"({len(rows)} number checks, {len(figs)} curve checks)")
     skipped = [r for r in allrows if r.verdict == "n/a"]
-    if na:
-        print(f"({na} not counted: documented non-reproductions, or notebooks run with "
-              "non-default parameters or in another mode)")
+    not_reproduced = na - len(skipped)
+    print(f"\ncheck: {len(allrows) - len(bad) - na} passed, {len(bad)} failed"
+          + (f", {not_reproduced} not reproduced (documented)" if not_reproduced else "")
+          + (f", {len(skipped)} n/a (non-default parameters)" if skipped else "")
+          + f"; of {len(rows)} number checks and {len(figs)} curve checks")
     if skipped and not ns.allow_na:
         # the gate checks what the defaults compute: results that claim other parameters
         # (a make section, a quick build, or an edited file) verify nothing
