@@ -290,8 +290,15 @@ control systems with disturbance observers and saturating actuators</i>, J. Fran
 all (one lab per session of about 90 minutes).</p>
 <table><tr><th>#</th><th>lab</th><th>time</th><th>exercises</th></tr>{schedule}</table>
 <h2>How to run a lab</h2>
-<p>Students open the student notebook in Jupyter on the project's kernel (<code>make lab</code>,
-or <code>jupyter lab</code> with the <code>nite-venv</code> kernel) and run it from the top. Each
+<p><b>Before the session</b> each student (or the lab image) needs the project: a clone of
+the repository and, in it, <code>make test</code> (no root needed: it creates
+<code>.venv</code> with every package; or <code>python3 -m venv .venv &amp;&amp;
+.venv/bin/pip install -e '.[notebooks]'</code>). The student notebooks import
+<code>nite</code>, so they run only on that environment.</p>
+<p>Students open the student notebook in Jupyter on the project's kernel (<code>make lab</code>
+in the clone starts JupyterLab with the <code>nite (project venv)</code> kernel; copy
+<code>reports/course/student/*.ipynb</code> into the clone's <code>notebooks/labs/</code> folder
+or open them from wherever they are) and run it from the top. Each
 exercise ends with a check that answers <i>correct</i>, <i>close</i>, <i>wrong: hint …</i> or
 <i>not answered yet</i>, computed by <code>nite.exercises</code> from the student's own
 parameters: the answer key is not in the notebook. The instructor versions are the same labs
