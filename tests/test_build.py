@@ -7,6 +7,7 @@ import sys
 import time
 
 import pytest
+from notebook_factory import notebook
 
 from nite.errors import NiteError
 from nite.pipeline import build, paths
@@ -18,19 +19,6 @@ from nite.pipeline.build import (
     execute,
     parse_params,
 )
-
-
-def notebook(cells: list[str], params: str = "x = 1") -> dict:
-    """A notebook: a parameters cell, then ``cells`` (code)."""
-    def cell(src, i, tags=()):
-        return {"cell_type": "code", "metadata": {"tags": list(tags)}, "source": src,
-                "outputs": [], "execution_count": None, "id": f"c{i}"}
-    return {"cells": [cell(params, 0, ["parameters"])] + [cell(s, i + 1)
-                                                         for i, s in enumerate(cells)],
-            "metadata": {"kernelspec": {"name": "python3", "display_name": "p",
-                                        "language": "python"}},
-            "nbformat": 4, "nbformat_minor": 5}
-
 
 PARAMS = "x = 1\nquick = False\nresults_dir = None\nfigures_dir = None"
 SAVE = ("import pathlib\nd = pathlib.Path(figures_dir); d.mkdir(parents=True, exist_ok=True)\n"

@@ -18,6 +18,7 @@ import time
 from pathlib import Path
 
 import pytest
+from notebook_factory import notebook
 
 from nite.pipeline import paths
 
@@ -42,17 +43,6 @@ SAVE_AND_WAIT = ("import os, pathlib, time\n"
                  "if n == 5:\n    time.sleep(120)\nif n == 4:\n    raise ValueError('boom')")
 
 
-def _nb(name, params, cells):
-    def cell(src, i, tags=()):
-        return {"cell_type": "code", "metadata": {"tags": list(tags)}, "source": src,
-                "outputs": [], "execution_count": None, "id": f"c{i}"}
-    return {"cells": [cell(params, 0, ["parameters"])] + [cell(s, i + 1)
-                                                         for i, s in enumerate(cells)],
-            "metadata": {"kernelspec": {"name": "python3", "display_name": "p",
-                                        "language": "python"}},
-            "nbformat": 4, "nbformat_minor": 5}
-
-
 @pytest.fixture
 def checkout(tmp_path):
     root = tmp_path / "checkout"
@@ -62,9 +52,9 @@ def checkout(tmp_path):
     shutil.copytree(paths.PACKAGE.parent, root / "nite",
                     ignore=shutil.ignore_patterns("__pycache__", "*.nbi", "*.nbc"))
     (root / "notebooks").mkdir()
-    (root / "notebooks" / "90_tiny.ipynb").write_text(json.dumps(_nb("90_tiny", TINY, [RECORD])))
+    (root / "notebooks" / "90_tiny.ipynb").write_text(json.dumps(notebook([RECORD], TINY)))
     (root / "notebooks" / "91_slow.ipynb").write_text(
-        json.dumps(_nb("91_slow", SLOW, [SAVE_AND_WAIT])))
+        json.dumps(notebook([SAVE_AND_WAIT], SLOW)))
     ref = root / "data" / "reference"
     ref.mkdir(parents=True)
     (ref / "90_tiny.json").write_text('{"notebook": "90_tiny", "checks": []}\n')
