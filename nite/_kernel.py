@@ -34,8 +34,15 @@ the select-based saturation bring it back to about 1.0e8, so the net cost is wit
 
 from __future__ import annotations
 
+import atexit
 import hashlib
+import importlib.util
 import math
+import os
+import shutil
+import sys
+import tempfile
+import threading
 from pathlib import Path
 from typing import NamedTuple
 
@@ -48,8 +55,9 @@ from ._hfun import nonlin_scalar
 from ._philox import _log_open, _sincos_turn, philox4x32_10, uniform_pm1
 from .noise import Noise
 
-__all__ = ["run_chunk", "sparse_rows", "Plant", "Exogenous", "Config", "State", "GIVEN",
-           "KERNEL_SOURCES", "source_hash"]
+__all__ = ["kernel_for", "kernel_source", "kernel_dir", "structure", "Structure",
+           "sparse_rows", "Plant", "Exogenous", "Config", "State", "GIVEN", "KERNEL_SOURCES",
+           "source_hash"]
 
 _GAUSSIAN = int(Noise.GAUSSIAN)
 _UNIFORM = int(Noise.UNIFORM)
@@ -117,7 +125,7 @@ class State(NamedTuple):
     x: np.ndarray       # (nx, B) state
     acc: np.ndarray     # (ny, B) sum of r - y over the window
     hall: np.ndarray    # (3, ny, B) edge phase, ticks since the edge, last reading
-    work: np.ndarray    # (2 (nx + nv + ny) + ny + nv, B) scratch: z twice, y, u
+    work: np.ndarray    # (ny + 2 nv, B) y, u and v of the step, for the window and records
     zbuf: np.ndarray    # (4 n, B) standard draws ahead of the step loop
     runs: np.ndarray    # (B,) int64 realization index of each lane
     given: np.ndarray   # (n, ny, B) the caller's noise for this chunk (GIVEN only)
@@ -179,70 +187,6 @@ def sparse_rows(*blocks):
             np.array(val, dtype=np.float64))
 
 
-@numba.njit(nogil=True, cache=True, inline="always")
-def _row(out, i, w0, ptr, col, val, z):
-    """out[i, :] = w0 + sum_t val[t] z[col[t], :] over row i's terms, one fused multiply-add
-    per term in term order (as ``acc = fma(a, z, acc)`` from ``acc = w0``).
-
-    The terms go in groups of up to four per pass over the lanes, so the accumulator is
-    loaded and stored once per four terms instead of once per term; the lane loop is
-    innermost and vectorises. The rounding sequence of each lane is unchanged.
-    """
-    B = out.shape[1]
-    t = ptr[i]
-    end = ptr[i + 1]
-    n = min(end - t, 4)
-    if n == 4:
-        a0, a1, a2, a3 = val[t], val[t + 1], val[t + 2], val[t + 3]
-        r0, r1, r2, r3 = col[t], col[t + 1], col[t + 2], col[t + 3]
-        for b in range(B):
-            out[i, b] = _fma(a3, z[r3, b], _fma(a2, z[r2, b], _fma(a1, z[r1, b],
-                                                              _fma(a0, z[r0, b], w0))))
-    elif n == 3:
-        a0, a1, a2 = val[t], val[t + 1], val[t + 2]
-        r0, r1, r2 = col[t], col[t + 1], col[t + 2]
-        for b in range(B):
-            out[i, b] = _fma(a2, z[r2, b], _fma(a1, z[r1, b], _fma(a0, z[r0, b], w0)))
-    elif n == 2:
-        a0, a1 = val[t], val[t + 1]
-        r0, r1 = col[t], col[t + 1]
-        for b in range(B):
-            out[i, b] = _fma(a1, z[r1, b], _fma(a0, z[r0, b], w0))
-    elif n == 1:
-        a0 = val[t]
-        r0 = col[t]
-        for b in range(B):
-            out[i, b] = _fma(a0, z[r0, b], w0)
-    else:
-        for b in range(B):
-            out[i, b] = w0
-    t += n
-    while t < end:
-        n = min(end - t, 4)
-        if n == 4:
-            a0, a1, a2, a3 = val[t], val[t + 1], val[t + 2], val[t + 3]
-            r0, r1, r2, r3 = col[t], col[t + 1], col[t + 2], col[t + 3]
-            for b in range(B):
-                out[i, b] = _fma(a3, z[r3, b], _fma(a2, z[r2, b], _fma(a1, z[r1, b],
-                                                             _fma(a0, z[r0, b], out[i, b]))))
-        elif n == 3:
-            a0, a1, a2 = val[t], val[t + 1], val[t + 2]
-            r0, r1, r2 = col[t], col[t + 1], col[t + 2]
-            for b in range(B):
-                out[i, b] = _fma(a2, z[r2, b], _fma(a1, z[r1, b], _fma(a0, z[r0, b], out[i, b])))
-        elif n == 2:
-            a0, a1 = val[t], val[t + 1]
-            r0, r1 = col[t], col[t + 1]
-            for b in range(B):
-                out[i, b] = _fma(a1, z[r1, b], _fma(a0, z[r0, b], out[i, b]))
-        else:
-            a0 = val[t]
-            r0 = col[t]
-            for b in range(B):
-                out[i, b] = _fma(a0, z[r0, b], out[i, b])
-        t += n
-
-
 @numba.njit(nogil=True, cache=True, error_model="numpy")
 def _fill(zbuf, noise_code, c_first, runs, key0, key1):
     """zbuf[4 i + m, b] = standard draw 4 (c_first + i) + m of realization runs[b].
@@ -293,163 +237,250 @@ def _fill(zbuf, noise_code, c_first, runs, key0, key1):
                 zbuf[4 * i + 3, b] = uniform_pm1(x3)
 
 
-@numba.njit(nogil=True, cache=True, error_model="numpy")
-def run_chunk(P, E, cfg, st, k0, nsteps, nvalid):
-    """Advance ``st.x`` (nx, B) by ``nsteps`` steps starting at global step ``k0``.
+# ------------------------------------------------------------------ the generated step loop
 
-    ``nvalid`` lanes are real realizations (the rest pad a block); at each recorded step
-    ``st.ymean``/``st.ym2`` get the block's mean of y and sum of squared deviations from it
-    (two passes; blocks are combined by the caller). Returns the global step at which
-    the state first left +-1e12 or became NaN, else -1. With ``cfg.noise_code == GIVEN``
-    the noise of step k0 + kk is ``st.given[kk]`` as is; otherwise draw q = (k // hold) ny + j
-    of each lane's stream, times ``P.scale[j]``.
+
+class Structure(NamedTuple):
+    """What a generated kernel is specialised on: the loop's sparsity and its features.
+
+    The coefficients (and r, d, sigma, dt, the seed, the window...) stay run-time values, so
+    a change of gains or of a noise level never compiles anything; a new loop structure
+    compiles once and is cached on disk.
     """
-    _prefer_wide_vectors()
-    x = st.x
-    nx, B = x.shape
-    nv = P.Cu.shape[0]
-    ny = P.Cy.shape[0]
-    nzr = nx + nv + ny
-    work = st.work
-    # z = [x; v; s], the sources of the rows' terms; the new state goes to zn first
-    z = work[0:nzr]
-    zn = work[nzr:2 * nzr]
-    yb = work[2 * nzr:2 * nzr + ny]
-    vb = work[nx:nx + nv]           # = z[nx:nx + nv]
-    sb = work[nx + nv:nzr]          # = z[nx + nv:nzr]
-    ub = work[2 * nzr + ny:2 * nzr + ny + nv]
-    for i in range(nx):
-        for b in range(B):
-            z[i, b] = x[i, b]
-    zbuf = st.zbuf
-    nz = zbuf.shape[0]
-    hall = st.hall
-    seg_step = E.seg_step
-    nseg = seg_step.shape[0]
-    seg = 0
-    while seg + 1 < nseg and k0 >= seg_step[seg + 1]:
-        seg += 1
-    rec_y, rec_u, rec_v = st.rec_y, st.rec_u, st.rec_v
-    do_rec = rec_y.shape[0] > 0
-    nrec_b = rec_y.shape[2]
-    do_stats = st.ymean.shape[0] > 0
-    code = cfg.noise_code
-    hold = cfg.hold
-    qbase = -nz                     # zbuf holds draws qbase .. qbase + nz - 1
-    # k // hold, k % hold, k // rec_every, k % rec_every kept by counting (no division a step)
-    hq, hr = k0 // hold, k0 % hold
-    rq, rr = k0 // cfg.rec_every, k0 % cfg.rec_every
-    for kk in range(nsteps):
-        k = k0 + kk
-        if kk > 0:
-            hr += 1
-            if hr == hold:
-                hr = 0
-                hq += 1
-            rr += 1
-            if rr == cfg.rec_every:
-                rr = 0
-                rq += 1
-        while seg + 1 < nseg and k >= seg_step[seg + 1]:
-            seg += 1
-        # plant output y = Cy x
+
+    nx: int
+    nv: int
+    ny: int
+    y_cols: tuple   # per output j: the columns (of z = [x; v; s]) of its terms, in order
+    u_cols: tuple
+    x_cols: tuple
+    noise: str      # "none", "drawn" (Philox, in the loop) or "given" (st.given)
+    sensor: str     # "noise" (s = n), "reads" (s = y + n) or "hall" (s = n + Hall speed)
+    nl_kind: int    # 0 sat (Fig. 1), 1 Gaussian h, 2 uniform h (Fig. 5)
+
+    @property
+    def terms(self) -> int:
+        return sum(len(c) for rows in (self.y_cols, self.u_cols, self.x_cols) for c in rows)
+
+
+def _cols(ptr, col):
+    return tuple(tuple(int(c) for c in col[ptr[i]:ptr[i + 1]]) for i in range(len(ptr) - 1))
+
+
+def structure(P: Plant, cfg: Config) -> Structure:
+    """The :class:`Structure` of a run: its loop's nonzero pattern and its features."""
+    code = int(cfg.noise_code)
+    noise = ("given" if code == GIVEN else "drawn" if code in (_GAUSSIAN, _UNIFORM)
+             else "none")
+    sensor = "hall" if cfg.hall_edges > 0 else "reads" if cfg.sensor_reads else "noise"
+    return Structure(P.A.shape[0], P.Cu.shape[0], P.Cy.shape[0], _cols(P.y_ptr, P.y_col),
+                     _cols(P.u_ptr, P.u_col), _cols(P.x_ptr, P.x_col), noise, sensor,
+                     int(cfg.nl_kind))
+
+
+def _chain(out, first, coef, cols, names):
+    """``out = first``, then one fused multiply-add per term in term order (the coefficient
+    of term t is the hoisted scalar ``{coef}_{t}``)."""
+    lines = [f"{out} = {first}"]
+    for t, c in enumerate(cols):
+        lines.append(f"{out} = _fma({coef}_{t}, {names[c]}, {out})")
+    return lines
+
+
+def kernel_source(S: Structure) -> str:
+    """The Python source of the step kernel ``run_chunk`` for the structure ``S``.
+
+    One lane loop per step does the whole step of a lane -- y = Cy x, the measurement s,
+    u = wu + Cu x + Dus s, v = sat(u) (or h), x <- wx + A x + Bv v + Bs s -- with every
+    quantity in registers and every nonzero coefficient a hoisted scalar, so LLVM vectorises
+    it across the lanes (8 doubles a vector with AVX-512) with nothing but the arithmetic in
+    the loop. Each sum is the fused multiply-add chain ``acc = fma(a_t, z_t, acc)`` from
+    ``acc = w0`` over the row's nonzero terms in column order, the order the generic loop
+    of earlier versions used, so every lane computes the same bits (tests/test_kernel_identity).
+    """
+    nx, nv, ny = S.nx, S.nv, S.ny
+    names = ([f"x{i}" for i in range(nx)] + [f"v{c}" for c in range(nv)]
+             + [f"s{j}" for j in range(ny)])
+    L = []   # (indent, text)
+
+    def emit(indent, *texts):
+        L.extend((indent, t) for t in texts)
+
+    def body(indent, store):
+        x_used = sorted({c for rows in (S.y_cols, S.u_cols, S.x_cols) for r in rows for c in r
+                         if c < nx})
+        emit(indent, *(f"x{i} = x[{i}, b]" for i in x_used))
         for j in range(ny):
-            _row(yb, j, 0.0, P.y_ptr, P.y_col, P.y_val, z)
-        # what the controller receives: s = sensor(y) + n, or n alone
+            emit(indent, *_chain(f"y{j}", "0.0", f"cy{j}", S.y_cols[j], names))
+            if store:
+                emit(indent, f"yb[{j}, b] = y{j}")
         for j in range(ny):
-            if code == GIVEN:
-                for b in range(B):
-                    sb[j, b] = st.given[kk, j, b]
-            elif code == _GAUSSIAN or code == _UNIFORM:
-                q = hq * ny + j
-                if q < qbase or q >= qbase + nz:
-                    qbase = q - (q & 3)
-                    _fill(zbuf, code, qbase >> 2, st.runs, cfg.key0, cfg.key1)
-                m = q - qbase
-                sj = P.scale[j]
-                for b in range(B):
-                    sb[j, b] = sj * zbuf[m, b]
+            if S.noise == "drawn":
+                emit(indent, f"s{j} = sc{j} * zbuf[m{j}, b]")
+            elif S.noise == "given":
+                emit(indent, f"s{j} = given[kk, {j}, b]")
             else:
-                for b in range(B):
-                    sb[j, b] = 0.0
-            if cfg.hall_edges > 0:
-                he, dt = cfg.hall_edges, cfg.dt
-                scale = he / 60.0 * dt
-                for b in range(B):
-                    ph = hall[0, j, b] + yb[j, b] * scale
-                    cnt = hall[1, j, b] + 1.0
-                    if ph >= 1.0:
-                        ph -= 1.0
-                        hall[2, j, b] = 60.0 / (he * cnt * dt)
-                        cnt = 0.0
-                    elif ph <= -1.0:
-                        ph += 1.0
-                        hall[2, j, b] = -60.0 / (he * cnt * dt)
-                        cnt = 0.0
-                    hall[0, j, b] = ph
-                    hall[1, j, b] = cnt
-                    sb[j, b] += hall[2, j, b]
-            elif cfg.sensor_reads:
-                for b in range(B):
-                    sb[j, b] += yb[j, b]
-        # control u and actuator v
+                emit(indent, f"s{j} = 0.0")
+            if S.sensor == "hall":
+                emit(indent,
+                     f"ph = hall[0, {j}, b] + y{j} * hscale",
+                     f"cnt = hall[1, {j}, b] + 1.0",
+                     f"hr2 = hall[2, {j}, b]",
+                     "if ph >= 1.0:",
+                     "    ph -= 1.0",
+                     "    hr2 = 60.0 / (he * cnt * dt)",
+                     "    cnt = 0.0",
+                     "elif ph <= -1.0:",
+                     "    ph += 1.0",
+                     "    hr2 = -60.0 / (he * cnt * dt)",
+                     "    cnt = 0.0",
+                     f"hall[0, {j}, b] = ph",
+                     f"hall[1, {j}, b] = cnt",
+                     f"hall[2, {j}, b] = hr2",
+                     f"s{j} = s{j} + hr2")
+            elif S.sensor == "reads":
+                emit(indent, f"s{j} = s{j} + y{j}")
         for c in range(nv):
-            _row(ub, c, E.wu_seg[seg, c], P.u_ptr, P.u_col, P.u_val, z)
-            lo, hi, kap = P.alpha[c], P.beta[c], P.kappa[c]
-            if cfg.nl_kind == 0:
-                for b in range(B):   # sat; selects (not min/max) so NaN propagates
-                    uu = ub[c, b]
-                    t = lo if uu < lo else uu
-                    vb[c, b] = hi if t > hi else t
+            emit(indent, *_chain(f"u{c}", f"wu{c}", f"cu{c}", S.u_cols[c], names))
+            if S.nl_kind == 0:   # selects (not min/max) so NaN propagates
+                emit(indent, f"t = lo{c} if u{c} < lo{c} else u{c}",
+                     f"v{c} = hi{c} if t > hi{c} else t")
             else:
-                for b in range(B):
-                    vb[c, b] = nonlin_scalar(cfg.nl_kind, ub[c, b], lo, hi, kap)
-        # bookkeeping at time t_k, before the update
-        if cfg.win_start <= k < cfg.win_end:
-            for j in range(ny):
-                rj = E.r_seg[seg, j]
-                for b in range(B):
-                    st.acc[j, b] += rj - yb[j, b]
-        if rr == 0:
-            ir = rq
-            if do_rec:
-                for b in range(nrec_b):
-                    for j in range(ny):
-                        rec_y[ir, j, b] = yb[j, b]
-                    for c in range(nv):
-                        rec_u[ir, c, b] = ub[c, b]
-                        rec_v[ir, c, b] = vb[c, b]
-            if do_stats:   # this block's mean and M2 (two-pass)
-                for j in range(ny):
-                    s1 = 0.0
-                    for b in range(nvalid):
-                        s1 += yb[j, b]
-                    mb = s1 / nvalid
-                    s2 = 0.0
-                    for b in range(nvalid):
-                        dev = yb[j, b] - mb
-                        s2 += dev * dev
-                    st.ymean[ir, j] = mb
-                    st.ym2[ir, j] = s2
-        # state update x <- A x + Bv v + Bs s + w
+                emit(indent, f"v{c} = nonlin_scalar({S.nl_kind}, u{c}, lo{c}, hi{c}, ka{c})")
+            if store:
+                emit(indent, f"ub[{c}, b] = u{c}", f"vb[{c}, b] = v{c}")
         for i in range(nx):
-            _row(zn, i, E.wx_seg[seg, i], P.x_ptr, P.x_col, P.x_val, z)
-        for i in range(nx):
-            for b in range(B):
-                z[i, b] = zn[i, b]
-        if (kk & 127) == 127 or kk == nsteps - 1:
-            bad = False
-            for i in range(nx):
-                for b in range(B):
-                    val = z[i, b]
-                    if not (abs(val) < _DIVERGED):
-                        bad = True
-            if bad:
-                return k
-    for i in range(nx):
+            emit(indent, *_chain(f"n{i}", f"wx{i}", f"cx{i}", S.x_cols[i], names))
+        emit(indent, *(f"x[{i}, b] = n{i}" for i in range(nx)))
+
+    emit(0, f'"""nite\'s step kernel for one loop structure; generated by nite._kernel '
+            f'(do not edit).', "", f"{S!r}", '"""', "",
+         "import numba", "import numpy as np", "",
+         "from nite._kernel import _DIVERGED, _fill, _fma, _prefer_wide_vectors",
+         "from nite._hfun import nonlin_scalar", "", "",
+         '@numba.njit(nogil=True, cache=True, error_model="numpy")',
+         "def run_chunk(P, E, cfg, st, k0, nsteps, nvalid):")
+    emit(1, *_PREAMBLE.strip("\n").splitlines())
+    # every coefficient a scalar of its own, read once (loop-invariant, in registers)
+    for name, val, ptr, rows in (("cy", "P.y_val", "P.y_ptr", S.y_cols),
+                                 ("cu", "P.u_val", "P.u_ptr", S.u_cols),
+                                 ("cx", "P.x_val", "P.x_ptr", S.x_cols)):
+        for i, cols in enumerate(rows):
+            emit(1, *(f"{name}{i}_{t} = {val}[{ptr}[{i}] + {t}]" for t in range(len(cols))))
+    emit(1, *(f"sc{j} = P.scale[{j}]" for j in range(ny)))
+    for c in range(nv):
+        emit(1, f"lo{c} = P.alpha[{c}]", f"hi{c} = P.beta[{c}]", f"ka{c} = P.kappa[{c}]")
+    emit(1, "for kk in range(nsteps):")
+    emit(2, *_STEP_HEAD.strip("\n").splitlines())
+    emit(2, *(f"wx{i} = E.wx_seg[seg, {i}]" for i in range(nx)))
+    emit(2, *(f"wu{c} = E.wu_seg[seg, {c}]" for c in range(nv)))
+    if S.noise == "drawn":   # every draw of this step in the buffer, then its rows
+        emit(2, f"q = hq * {ny}",
+             f"if q < qbase or q + {ny - 1} >= qbase + nz:",
+             "    qbase = q - (q & 3)",
+             "    _fill(zbuf, code, qbase >> 2, st.runs, cfg.key0, cfg.key1)",
+             *(f"m{j} = q + {j} - qbase" for j in range(ny)))
+    emit(2, "inwin = cfg.win_start <= k < cfg.win_end",
+         "if inwin or rr == 0:   # y, u and v are kept for the window and the recording")
+    emit(3, "for b in range(B):")
+    body(4, True)
+    emit(2, "else:")
+    emit(3, "for b in range(B):")
+    body(4, False)
+    emit(2, *_STEP_TAIL.strip("\n").splitlines())
+    emit(1, "return -1")
+    return "\n".join("    " * i + t if t else "" for i, t in L) + "\n"
+
+
+# the kernel's set-up, before the step loop (one indent level in)
+_PREAMBLE = """
+_prefer_wide_vectors()
+x = st.x
+B = x.shape[1]
+ny = P.Cy.shape[0]
+nv = P.Cu.shape[0]
+work = st.work
+yb = work[0:ny]
+ub = work[ny:ny + nv]
+vb = work[ny + nv:ny + 2 * nv]
+zbuf = st.zbuf
+nz = zbuf.shape[0]
+hall = st.hall
+given = st.given
+acc = st.acc
+he = cfg.hall_edges
+dt = cfg.dt
+hscale = he / 60.0 * dt
+code = cfg.noise_code
+hold = cfg.hold
+seg_step = E.seg_step
+nseg = seg_step.shape[0]
+seg = 0
+while seg + 1 < nseg and k0 >= seg_step[seg + 1]:
+    seg += 1
+rec_y, rec_u, rec_v = st.rec_y, st.rec_u, st.rec_v
+do_rec = rec_y.shape[0] > 0
+nrec_b = rec_y.shape[2]
+do_stats = st.ymean.shape[0] > 0
+qbase = -nz                     # zbuf holds draws qbase .. qbase + nz - 1
+# k // hold, k % hold, k // rec_every, k % rec_every kept by counting (no division a step)
+hq, hr = k0 // hold, k0 % hold
+rq, rr = k0 // cfg.rec_every, k0 % cfg.rec_every
+"""
+
+# the start of a step (two indent levels in)
+_STEP_HEAD = """
+k = k0 + kk
+if kk > 0:
+    hr += 1
+    if hr == hold:
+        hr = 0
+        hq += 1
+    rr += 1
+    if rr == cfg.rec_every:
+        rr = 0
+        rq += 1
+while seg + 1 < nseg and k >= seg_step[seg + 1]:
+    seg += 1
+"""
+
+# after the lanes' step: the window's sum, the recording, the divergence check
+_STEP_TAIL = """
+if inwin:
+    for j in range(ny):
+        rj = E.r_seg[seg, j]
         for b in range(B):
-            x[i, b] = z[i, b]
-    return -1
+            acc[j, b] += rj - yb[j, b]
+if rr == 0:
+    ir = rq
+    if do_rec:
+        for b in range(nrec_b):
+            for j in range(ny):
+                rec_y[ir, j, b] = yb[j, b]
+            for c in range(nv):
+                rec_u[ir, c, b] = ub[c, b]
+                rec_v[ir, c, b] = vb[c, b]
+    if do_stats:   # this block's mean and M2 (two-pass)
+        for j in range(ny):
+            s1 = 0.0
+            for b in range(nvalid):
+                s1 += yb[j, b]
+            mb = s1 / nvalid
+            s2 = 0.0
+            for b in range(nvalid):
+                dev = yb[j, b] - mb
+                s2 += dev * dev
+            st.ymean[ir, j] = mb
+            st.ym2[ir, j] = s2
+if (kk & 127) == 127 or kk == nsteps - 1:
+    bad = False
+    for i in range(x.shape[0]):
+        for b in range(B):
+            if not (abs(x[i, b]) < _DIVERGED):
+                bad = True
+    if bad:
+        return k
+"""
 
 
 #: every source whose code ends up inside the compiled kernel
@@ -465,18 +496,112 @@ def source_hash() -> str:
     return h.hexdigest()
 
 
-def _stamp_cache(dispatcher) -> None:
-    """Key ``dispatcher``'s on-disk cache index on :func:`source_hash` (see module doc).
+def _stamp_cache(dispatcher, stamp: str | None = None) -> None:
+    """Key ``dispatcher``'s on-disk cache index on ``stamp`` (default :func:`source_hash`;
+    see the module doc) instead of its file's time stamp and size.
 
     If this numba's cache does not have the expected shape, caching is switched off for the
-    kernel (it then compiles once per process) rather than risk a stale kernel.
+    function (it then compiles once per process) rather than risk a stale kernel.
     """
     cache_file = getattr(getattr(dispatcher, "_cache", None), "_cache_file", None)
     if cache_file is not None and hasattr(cache_file, "_source_stamp"):
-        cache_file._source_stamp = ("nite-sources-sha256", source_hash())
+        cache_file._source_stamp = ("nite-sources-sha256", stamp or source_hash())
     else:  # pragma: no cover - a numba with another cache layout
         from numba.core.caching import NullCache
         dispatcher._cache = NullCache()
 
 
-_stamp_cache(run_chunk)
+_stamp_cache(_fill)   # it inlines nite._philox: keyed on every kernel source too
+
+# ------------------------------------------------------------------ loading a generated kernel
+
+_KERNELS: dict = {}
+_KERNELS_LOCK = threading.Lock()
+
+
+def _writable(d: Path) -> bool:
+    try:
+        d.mkdir(parents=True, exist_ok=True)
+    except OSError:
+        return False
+    return os.access(d, os.W_OK | os.X_OK)
+
+
+def kernel_dir() -> Path:
+    """Where the generated kernels' sources (and so numba's cache of them) are kept.
+
+    Numba's own order: beside the package (``nite/__pycache__/kernels``) when that is
+    writable, else under ``NUMBA_CACHE_DIR`` when set, else the user's cache
+    (``$XDG_CACHE_HOME`` or ``~/.cache``, ``nite/kernels``); a private temporary folder of
+    this process when none of them can be written (the kernel is then compiled once per
+    process).
+    """
+    here = Path(__file__).resolve().parent
+    candidates = [here / "__pycache__" / "kernels"]
+    if numba.config.CACHE_DIR:
+        candidates.append(Path(numba.config.CACHE_DIR) / "nite-kernels")
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    candidates.append(Path(base) / "nite" / "kernels")
+    for d in candidates:
+        if _writable(d):
+            return d
+    global _PRIVATE_DIR
+    if _PRIVATE_DIR is None:
+        _PRIVATE_DIR = Path(tempfile.mkdtemp(prefix="nite-kernels-"))
+        atexit.register(shutil.rmtree, _PRIVATE_DIR, True)
+    return _PRIVATE_DIR
+
+
+_PRIVATE_DIR: Path | None = None
+
+
+def kernel_for(P: Plant, cfg: Config):
+    """The compiled step kernel ``run_chunk(P, E, cfg, st, k0, nsteps, nvalid)`` for this
+    plant's structure and this run's features (see :func:`kernel_source`).
+
+    Generated once per structure, written to :func:`kernel_dir` as ``nite_kernel_<hash>.py``
+    (atomically; the hash covers the structure and :func:`source_hash`, so an edit of any
+    kernel source gives new kernels) and compiled by numba, which caches the machine code
+    beside it; later calls and later processes load it. Thread-safe.
+
+    ``run_chunk`` advances ``st.x`` (nx, B) by ``nsteps`` steps starting at global step
+    ``k0``; ``nvalid`` lanes are real realizations (the rest pad a block). At each recorded
+    step ``st.ymean``/``st.ym2`` get the block's mean of y and sum of squared deviations from
+    it (two passes). It returns the global step at which the state first left +-1e12 or
+    became NaN, else -1. The noise of step ``k`` is ``st.given[k - k0]`` as is (given noise),
+    or draw ``(k // hold) ny + j`` of each lane's stream times ``P.scale[j]``.
+    """
+    S = structure(P, cfg)
+    hit = _KERNELS.get(S)
+    if hit is not None:
+        return hit
+    with _KERNELS_LOCK:
+        hit = _KERNELS.get(S)
+        if hit is None:
+            hit = _KERNELS[S] = _load(S)
+    return hit
+
+
+def _load(S: Structure):
+    src = kernel_source(S)
+    digest = hashlib.sha256((source_hash() + "\0" + src).encode()).hexdigest()
+    name = f"nite_kernel_{digest[:20]}"
+    d = kernel_dir()
+    path = d / f"{name}.py"
+    if not (path.is_file() and path.read_text() == src):
+        fd, tmp = tempfile.mkstemp(dir=d, prefix=f".{name}.", suffix=".tmp")
+        try:
+            with os.fdopen(fd, "w") as f:
+                f.write(src)
+            os.chmod(tmp, 0o644)
+            os.replace(tmp, path)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
+    spec = importlib.util.spec_from_file_location(name, path)
+    module = importlib.util.module_from_spec(spec)
+    # registered before it runs: numba's cache finds a compiled function's module by name
+    sys.modules[name] = module
+    spec.loader.exec_module(module)
+    _stamp_cache(module.run_chunk, digest)
+    return module.run_chunk

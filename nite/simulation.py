@@ -1,8 +1,9 @@
 """Fixed-step simulation of Fig. 1 (stochastic) and Fig. 5 (averaged).
 
 The linear part is discretized exactly by zero-order hold (:meth:`LoopRealization.discretize`,
-cached per loop and step); the saturation step loop runs in :func:`nite._kernel.run_chunk`
-(numba). A batch of independent realizations runs in blocks of 64 lanes on threads; a single
+cached per loop and step); the saturation step loop runs in a numba kernel generated for the
+loop's structure (:func:`nite._kernel.kernel_for`: compiled once per structure, cached on
+disk). A batch of independent realizations runs in blocks of 64 lanes on threads; a single
 block runs in the calling thread.
 
 **Randomness.** Realization ``i`` draws its noise from its own counter-based Philox4x32-10
@@ -47,7 +48,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import _philox
-from ._kernel import GIVEN, Config, Exogenous, Plant, State, run_chunk, sparse_rows
+from ._kernel import GIVEN, Config, Exogenous, Plant, State, kernel_for, sparse_rows
 from .errors import DivergenceError, NiteError, NiteTypeError, NiteWarning, SimulationError
 from .loop import DOBLoop
 from .noise import Noise, noise_kind
@@ -358,6 +359,7 @@ class _Plan:
     seg_step: np.ndarray
     r_seg: np.ndarray
     d_seg: np.ndarray
+    kernel: object = None  # the compiled step loop of this structure (kernel_for)
 
 
 def memory_estimate(nrec: int, keep: int, ny: int, nv: int, nx: int, runs: int,
@@ -365,10 +367,16 @@ def memory_estimate(nrec: int, keep: int, ny: int, nv: int, nx: int, runs: int,
     """Bytes a simulation holds: recorded trajectories, per-block statistics in flight,
     per-run errors, per-thread buffers."""
     rec = keep * nrec * (ny + 2 * nv) * 8
-    # x, acc, hall (3 ny), the kernel's work (z twice, y, u; see State) and the lane indices
-    per_block = nrec * ny * 2 * 8 + (nx + 4 * ny + 2 * (nx + nv + ny) + ny + nv + 1) * BLOCK * 8
+    # x, acc, hall (3 ny), the kernel's work (y, u, v; see State), the noise buffer and the
+    # lane indices
+    per_block = nrec * ny * 2 * 8 + (nx + 4 * ny + ny + 2 * nv + _zbuf_rows(ny) + 1) * BLOCK * 8
     per_block += chunk_given * ny * BLOCK * 8
     return rec + 3 * workers * per_block + runs * ny * 8 * 2
+
+
+def _zbuf_rows(ny: int) -> int:
+    """Rows of the noise buffer: _ZBUF, or more so that a step's ny draws always fit."""
+    return max(_ZBUF, 4 * ((ny + 3 + 3) // 4))
 
 
 def _window(window, t_final, dt, nsteps):
@@ -527,7 +535,7 @@ def _plan(system, t_final, dt, r, d, d_time, noise, sigma, runs, seed, window, a
             f"record_every or lower keep")
     return _Plan(disc, dt, nsteps, runs, seed, plant, exo, cfg, x_init, keep, nrec,
                  record_every, win, chunk, given, "none" if averaged else noise_label, sig,
-                 kappa, averaged, seg_step, r_seg, d_seg), workers
+                 kappa, averaged, seg_step, r_seg, d_seg, kernel_for(plant, cfg)), workers
 
 
 # ------------------------------------------------------------------ run
@@ -582,8 +590,8 @@ def _run_block(p: _Plan, bi: int, stop, prog):
     nk = min(p.keep - first, width) if first < p.keep else 0
     rec = [np.zeros((p.nrec if nk else 0, m, nk)) for m in (ny, nv, nv)]
     given_buf = np.zeros((p.chunk if p.given is not None else 0, ny, width))
-    zbuf = np.empty((_ZBUF if p.cfg.noise_code in _DRAWN else 4, width))
-    work = np.empty((2 * (nx + nv + ny) + ny + nv, width))
+    zbuf = np.empty((_zbuf_rows(ny) if p.cfg.noise_code in _DRAWN else 4, width))
+    work = np.empty((ny + 2 * nv, width))
     st = State(x, np.zeros((ny, width)), hall, work, zbuf,
                np.arange(first, first + width, dtype=np.int64), given_buf, *rec,
                np.zeros((p.nrec, ny)), np.zeros((p.nrec, ny)))
@@ -600,7 +608,7 @@ def _run_block(p: _Plan, bi: int, stop, prog):
                         fix="the noise callable returns an array (ny, n)").T
             else:
                 given_buf[:n] = p.given[first:first + width, :, k:k + n].transpose(2, 1, 0)
-        bad = run_chunk(p.plant, p.exo, p.cfg, st, k, n, width)
+        bad = p.kernel(p.plant, p.exo, p.cfg, st, k, n, width)
         if bad >= 0:
             return ("diverged", bad)
         prog.add(n * width)

@@ -1,4 +1,5 @@
-"""The compiled kernel is never stale: editing an inlined helper recompiles it."""
+"""The compiled kernel is never stale: editing an inlined helper recompiles it; a structure
+already compiled is loaded from the cache, in another process too."""
 
 import os
 import shutil
@@ -10,9 +11,10 @@ import nite
 
 PROBE = (
     "import nite, json; from nite import paper; from nite.simulation import simulate; "
-    "from nite._kernel import run_chunk; "
+    "from nite._kernel import _KERNELS; "
     "r = simulate(paper.eq3(), 20, 1e-3, d=0.4, d_time=5, sigma=0.04, averaged=True, "
     "window=(15, 20)); "
+    "(run_chunk,) = _KERNELS.values(); "
     "hits = sum(run_chunk.stats.cache_hits.values()); "
     "misses = sum(run_chunk.stats.cache_misses.values()); "
     "print(json.dumps([nite.__file__, float(r.mean_error[0]), hits, misses]))"
