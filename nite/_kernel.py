@@ -1,20 +1,33 @@
-"""The per-step loop of the simulator, compiled with numba (cached on disk).
+"""The per-step loop of the simulator: numba code generated for each loop structure.
 
-One call advances a block of B realizations by a chunk of steps; the realization index is
-the innermost loop everywhere, so LLVM vectorises across realizations. The noise is drawn
-inside the loop, lane by lane, from the counter-based Philox4x32-10 stream of each
-realization (:mod:`nite._philox`), or read from a buffer the caller filled (noise given by
-the user). The call releases the GIL, so blocks run in parallel on threads. See
-:mod:`nite.realization` for the form of the loop.
+One call advances a block of B realizations by a chunk of steps. The step of a lane -- the
+plant output, the measurement, the control, the actuator, the state update -- is one loop
+over the lanes, with every quantity in registers and every nonzero coefficient a scalar, so
+LLVM vectorises it across realizations (8 lanes a vector with AVX-512) and nothing but the
+arithmetic runs in it. That needs the loop's nonzero pattern in the code, so the kernel is
+generated from it (:func:`kernel_source`) per :class:`Structure` -- the pattern and the
+run's features (noise drawn, given or none; what the controller senses; sat or h) -- and
+compiled once by numba (:func:`kernel_for`); the coefficients, r, d, sigma, dt and the
+seed stay run-time values, so changing them compiles nothing. The noise is drawn from the
+counter-based Philox4x32-10 stream of each realization (:mod:`nite._philox`) by
+:func:`_fill`, a lane-vectorised loop of its own, 256 draws ahead, or read from a buffer
+the caller filled (noise given by the user). The call releases the GIL, so blocks run in
+parallel on threads. See :mod:`nite.realization` for the form of the loop.
 
-**Never stale.** Numba's on-disk cache keys a function on its own file's time stamp and size
-only, and this kernel inlines code from :mod:`nite._hfun` and :mod:`nite._philox` (and reads
-the codes of :mod:`nite.noise`): an edit there would leave the old machine code in use. So
-the cache index of :func:`run_chunk` is stamped with a SHA-256 of all those sources (and
-numba's version) instead (:func:`_stamp_cache`): any edit of any of them invalidates the
-cached kernel and it is compiled again on first use, while an unchanged tree keeps loading
-the cached code. (Setting ``NUMBA_CACHE_DIR`` per hash would work too but must happen before
-numba is imported; putting every function in one file would merge three concepts.)
+Measured on this machine (2-core AVX-512 Xeon, CPU time per thread, Eq. 3): a
+realization-step of the loop arithmetic alone went from 6.2 ns with the generic kernel
+(each matrix row its own pass over the lanes, about 20 lane loops a step) to 2.0 ns, and
+one realization from 260 to 81 ns a step.
+
+**Cached, never stale.** The generated source is written once, atomically, as
+``nite_kernel_<hash>.py`` in :func:`kernel_dir` (beside the package when it is writable,
+like numba's own cache), and numba caches its machine code beside it. Numba keys a cached
+function on its file's time stamp and size only, while the kernel inlines code from this
+module, :mod:`nite._hfun` and :mod:`nite._philox` (and reads the codes of
+:mod:`nite.noise`): so the hash in the file name covers the generated text and a SHA-256 of
+all those sources and numba's version (:func:`source_hash`), and the cache index is stamped
+with it (:func:`_stamp_cache`). Any edit of any of them gives new kernels, compiled on first
+use, while an unchanged tree keeps loading the cached code.
 
 **The same bits on every CPU.** No ``fastmath``: reassociation lets LLVM reorder sums
 differently for different vector widths (AVX2 or AVX-512), ``contract`` fuses a*b+c into an
@@ -28,8 +41,8 @@ the vector width, and the noise uses only +, -, *, / and sqrt (:mod:`nite._philo
 stochastic run is bit-identical on any x86-64 CPU. (The averaged loop's h calls libm's
 ``erfc``/``exp``, whose last bit may differ between libm builds; they are not in the noise
 path.) Cost, measured on this machine (CPU time per thread, loaded): dropping the flags
-alone took the loop from about 1.05e8 to 0.75e8 realization-steps/s; the explicit FMA and
-the select-based saturation bring it back to about 1.0e8, so the net cost is within noise.
+alone took the generic loop from about 1.05e8 to 0.75e8 realization-steps/s; the explicit
+FMA and the select-based saturation brought it back to about 1.0e8.
 """
 
 from __future__ import annotations
@@ -51,7 +64,6 @@ import numba
 import numba.extending
 import numpy as np
 
-from ._hfun import nonlin_scalar
 from ._philox import _log_open, _sincos_turn, philox4x32_10, uniform_pm1
 from .noise import Noise
 
@@ -353,8 +365,8 @@ def kernel_source(S: Structure) -> str:
             emit(indent, *_chain(f"n{i}", f"wx{i}", f"cx{i}", S.x_cols[i], names))
         emit(indent, *(f"x[{i}, b] = n{i}" for i in range(nx)))
 
-    emit(0, f'"""nite\'s step kernel for one loop structure; generated by nite._kernel '
-            f'(do not edit).', "", f"{S!r}", '"""', "",
+    emit(0, '"""nite\'s step kernel for one loop structure; generated by nite._kernel '
+            '(do not edit).', "", f"{S!r}", '"""', "",
          "import numba", "import numpy as np", "",
          "from nite._kernel import _DIVERGED, _fill, _fma, _prefer_wide_vectors",
          "from nite._hfun import nonlin_scalar", "", "",

@@ -576,7 +576,7 @@ def _run_block(p: _Plan, bi: int, stop, prog):
     """Run block ``bi``; returns (errors (ny, w), ymean, ym2, recordings) or ("diverged", k)."""
     first = bi * BLOCK
     width = min(BLOCK, p.runs - first)
-    ny, nv, nx = p.disc.ny, p.disc.nv, p.disc.nx
+    ny, nv = p.disc.ny, p.disc.nv
     x = np.repeat(p.x_init[:, None], width, axis=1)
     hall = np.zeros((3, ny, width))
     hall[2] = (p.disc.Cy @ p.x_init)[:, None]   # the sensor's last reading: the initial speed
