@@ -21,7 +21,7 @@ one realization from 260 to 81 ns a step.
 
 **Cached, never stale.** The generated source is written once, atomically, as
 ``nite_kernel_<hash>.py`` in :func:`kernel_dir` (beside the package when it is writable,
-like numba's own cache), and numba caches its machine code beside it. Numba keys a cached
+where numba's own cache goes), and numba caches its machine code beside it. Numba keys a cached
 function on its file's time stamp and size only, while the kernel inlines code from this
 module, :mod:`nite._hfun` and :mod:`nite._philox` (and reads the codes of
 :mod:`nite.noise`): so the hash in the file name covers the generated text and a SHA-256 of
@@ -542,16 +542,16 @@ def _writable(d: Path) -> bool:
 def kernel_dir() -> Path:
     """Where the generated kernels' sources (and so numba's cache of them) are kept.
 
-    Numba's own order: beside the package (``nite/__pycache__/kernels``) when that is
-    writable, else under ``NUMBA_CACHE_DIR`` when set, else the user's cache
-    (``$XDG_CACHE_HOME`` or ``~/.cache``, ``nite/kernels``); a private temporary folder of
-    this process when none of them can be written (the kernel is then compiled once per
-    process).
+    Numba's own order: under ``NUMBA_CACHE_DIR`` when it is set (``nite-kernels``), else
+    beside the package (``nite/__pycache__/kernels``) when that is writable, else the
+    user's cache (``$XDG_CACHE_HOME`` or ``~/.cache``, ``nite/kernels``); a private
+    temporary folder of this process when none of them can be written (the kernel is then
+    compiled once per process).
     """
     here = Path(__file__).resolve().parent
     candidates = [here / "__pycache__" / "kernels"]
     if numba.config.CACHE_DIR:
-        candidates.append(Path(numba.config.CACHE_DIR) / "nite-kernels")
+        candidates.insert(0, Path(numba.config.CACHE_DIR) / "nite-kernels")
     base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
     candidates.append(Path(base) / "nite" / "kernels")
     for d in candidates:

@@ -1,0 +1,109 @@
+"""The generated step kernel (nite._kernel): structures, the noise rows it reads, where its
+sources go, and generation that is safe when processes race."""
+
+from __future__ import annotations
+
+import ast
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from nite import _kernel, paper
+from nite.realization import LoopRealization
+from nite.simulation import noise_samples, simulate
+
+
+def _echo_loop(ny: int) -> LoopRealization:
+    """A discrete loop whose output is last step's noise: y_k = x_k = s_{k-1} = n_{k-1}."""
+    z = np.zeros
+    return LoopRealization(A=z((ny, ny)), Bv=z((ny, 1)), Br=z((ny, ny)), Bd=z((ny, 1)),
+                           Bs=np.eye(ny), Cu=z((1, ny)), Dur=z((1, ny)), Dus=z((1, ny)),
+                           Cy=np.eye(ny), Cs=z((ny, ny)), alpha=[-1.0], beta=[1.0], dt=1e-3)
+
+
+@pytest.mark.parametrize("ny, hold", [(3, 1), (5, 1), (3, 2), (7, 3)])
+def test_every_output_reads_its_own_draw_across_buffer_refills(ny, hold):
+    # ny draws a step do not divide the 256-draw buffer evenly for ny = 3, 5, 7: a step's
+    # draws straddle the buffer's end every few hundred steps, where the kernel refills it
+    # before reading any of them. 1500 steps cross it 17 times for ny = 3.
+    n = 1500
+    sigma = [0.1 * (j + 1) for j in range(ny)]
+    res = simulate(_echo_loop(ny), n * 1e-3, r=[0.0] * ny, sigma=sigma, runs=3, keep=3,
+                   record_every=1, seed=9, noise_hold=hold)
+    for run in range(3):
+        expect = noise_samples(9, run, n, ny=ny, sigma=sigma, noise_hold=hold)
+        assert np.array_equal(res.y[run, :, 1:], expect[:, :-1])     # bit for bit
+
+
+def test_structure_tells_the_features_apart():
+    loop = paper.eq3()
+    drawn = simulate(loop, 1.0, 1e-3, sigma=0.04, runs=1)
+    none = simulate(loop, 1.0, 1e-3, runs=1)
+    averaged = simulate(loop, 1.0, 1e-3, sigma=0.04, averaged=True)
+    hall = simulate(paper.bldc_testbed("p"), 0.01, r=2000.0, runs=1)
+    assert drawn.y.shape and none.y.shape and averaged.y.shape and hall.y.shape
+    kinds = {(S.noise, S.sensor, S.nl_kind) for S in _kernel._KERNELS}
+    assert {("drawn", "noise", 0), ("none", "noise", 0), ("none", "noise", 1),
+            ("none", "hall", 0)} <= kinds
+
+
+def test_the_source_is_python_and_names_its_structure():
+    S = next(iter(_kernel._KERNELS)) if _kernel._KERNELS else None
+    if S is None:
+        simulate(paper.eq3(), 1.0, 1e-3, sigma=0.04)
+        S = next(iter(_kernel._KERNELS))
+    src = _kernel.kernel_source(S)
+    tree = ast.parse(src)
+    assert [f.name for f in tree.body if isinstance(f, ast.FunctionDef)] == ["run_chunk"]
+    assert repr(S) in src
+    # one fused multiply-add per nonzero term, in each of the two copies of the lane step
+    assert src.count("_fma(") == 2 * S.terms
+
+
+def test_kernel_dir_falls_back_to_the_user_cache(tmp_path, monkeypatch):
+    here = Path(_kernel.__file__).resolve().parent / "__pycache__" / "kernels"
+    real = _kernel._writable
+    monkeypatch.setattr(_kernel, "_writable", lambda d: d != here and real(d))
+    monkeypatch.setattr(_kernel.numba.config, "CACHE_DIR", "")
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    assert _kernel.kernel_dir() == tmp_path / "xdg" / "nite" / "kernels"
+
+
+def test_kernel_dir_follows_numba_cache_dir_first(tmp_path, monkeypatch):
+    monkeypatch.setattr(_kernel.numba.config, "CACHE_DIR", str(tmp_path / "numba"))
+    assert _kernel.kernel_dir() == tmp_path / "numba" / "nite-kernels"
+
+
+def test_kernel_dir_without_any_writable_place_is_private(monkeypatch):
+    monkeypatch.setattr(_kernel, "_writable", lambda d: False)
+    monkeypatch.setattr(_kernel, "_PRIVATE_DIR", None)
+    d = _kernel.kernel_dir()
+    assert d.is_dir() and d.name.startswith("nite-kernels-") and _kernel.kernel_dir() == d
+
+
+RACE = (
+    "import sys, numpy as np; from nite import paper, simulate; "
+    "r = simulate(paper.eq3_q3(), 3.0, 1e-3, sigma=0.03, runs=70, seed=4, noise_hold=5); "
+    "np.save(sys.argv[1], r.error)"
+)
+
+
+def test_processes_racing_on_a_new_structure_agree_and_leave_no_debris(tmp_path):
+    # an empty numba cache and an empty kernel folder: both processes generate, write and
+    # compile the same kernel at the same time
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "cache"),
+           "XDG_CACHE_HOME": str(tmp_path / "xdg")}
+    procs = [subprocess.Popen([sys.executable, "-c", RACE, str(tmp_path / f"e{i}.npy")],
+                              env=env, stderr=subprocess.PIPE, text=True) for i in range(2)]
+    for p in procs:
+        _, err = p.communicate(timeout=600)
+        assert p.returncode == 0, err
+    a, b = np.load(tmp_path / "e0.npy"), np.load(tmp_path / "e1.npy")
+    assert np.array_equal(a, b)
+    kdir = tmp_path / "cache" / "nite-kernels"
+    assert len(list(kdir.glob("nite_kernel_*.py"))) == 1
+    assert not list(kdir.glob(".*.tmp"))           # no half-written source left behind
