@@ -47,7 +47,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import _philox
+from . import _philox, timing
 from ._kernel import GIVEN, Config, Exogenous, Plant, State, kernel_for, sparse_rows
 from .errors import DivergenceError, NiteError, NiteTypeError, NiteWarning, SimulationError
 from .loop import DOBLoop
@@ -773,7 +773,8 @@ def simulate(system, t_final: float, dt: float | None = None, *, r=1.0, d=0.0,
     p, workers = _plan(system, t_final, dt, r, d, d_time, noise, sigma, runs, seed, window,
                        averaged, averaged_noise, record_every, keep, noise_hold, threads, x0)
     t_start = time.perf_counter()
-    error, fold_err, fold_y, recs = _execute(p, workers, progress)
+    with timing.timed("simulation"):   # the provenance's split (numba compiling apart)
+        error, fold_err, fold_y, recs = _execute(p, workers, progress)
     seconds = time.perf_counter() - t_start
     ny, nv = p.disc.ny, p.disc.nv
 
