@@ -37,8 +37,9 @@ import numpy as np
 from scipy.optimize import brentq
 
 from nite import paper
-from nite._philox import fill_normals
+from nite._kernel import _fill
 from nite.averaging import h_gaussian
+from nite.noise import Noise
 from nite.python_control_ref import python_control_discrete_response, python_control_response
 from nite.simulation import noise_samples, simulate
 from nite.theory import theorem1
@@ -133,20 +134,23 @@ def first_call_seconds():
 
 
 def rng_rate(threads, seconds=1.0):
-    """Standard normals per second on ``threads`` threads, drawn by the kernel's generator
-    (Philox4x32-10 + Box-Muller, 64 lanes), alone."""
+    """Standard normals per second on ``threads`` threads, drawn by the kernel's own
+    generator (``nite._kernel._fill``: Philox4x32-10 + Box-Muller, 64 lanes, the kernel's
+    256-draw buffer), alone."""
     count = [0] * threads
-    out = np.empty((4 * 1024, 64))
-    fill_normals(np.uint64(0), np.uint64(0), 0, 0, out[:4])
+    runs = np.arange(64, dtype=np.int64)
+    gauss = int(Noise.GAUSSIAN)
+    _fill(np.empty((256, 64)), gauss, 0, runs, np.uint64(0), np.uint64(0))   # compiled
 
     def work(i):
-        buf = np.empty_like(out)
+        buf = np.empty((256, 64))
         t_end = time.perf_counter() + seconds
         c = 0
         while time.perf_counter() < t_end:
-            fill_normals(np.uint64(i), np.uint64(0), 0, c, buf)
-            c += 1024
-            count[i] += buf.size
+            for _ in range(16):
+                _fill(buf, gauss, c, runs, np.uint64(i), np.uint64(0))
+                c += 64
+            count[i] += 16 * buf.size
 
     ts = [threading.Thread(target=work, args=(i,)) for i in range(threads)]
     t = time.perf_counter()
@@ -202,7 +206,7 @@ def bench_scaling(quick=False):
         simulate(loop, min(horizon, 1.0), 1e-3, **{**kw, "runs": min(runs, 64),
                                                   "window": None, "d_time": 0.1})
         t, res = timed(lambda kw=kw, horizon=horizon: simulate(loop, horizon, 1e-3, **kw),
-                       repeat=1 if runs * horizon > 1e5 else 3)
+                       repeat=3)
         tracemalloc.start()
         simulate(loop, horizon, 1e-3, **kw)
         peak = tracemalloc.get_traced_memory()[1]
