@@ -137,7 +137,8 @@ class State(NamedTuple):
     x: np.ndarray       # (nx, B) state
     acc: np.ndarray     # (ny, B) sum of r - y over the window
     hall: np.ndarray    # (3, ny, B) edge phase, ticks since the edge, last reading
-    work: np.ndarray    # (ny + 2 nv, B) y, u and v of the step, for the window and records
+    work: np.ndarray    # (2 ny + 3 nv + 2 nx, B) y, u, v of the step (for the window and the
+                        # records); the row-by-row kernel's z = [x; v; s] and new x after them
     zbuf: np.ndarray    # (4 n, B) standard draws ahead of the step loop
     runs: np.ndarray    # (B,) int64 realization index of each lane
     given: np.ndarray   # (n, ny, B) the caller's noise for this chunk (GIVEN only)
@@ -197,6 +198,70 @@ def sparse_rows(*blocks):
         ptr.append(len(col))
     return (np.array(ptr, dtype=np.int64), np.array(col, dtype=np.int64),
             np.array(val, dtype=np.float64))
+
+
+@numba.njit(nogil=True, cache=True, inline="always")
+def _row(out, i, w0, ptr, col, val, z):
+    """out[i, :] = w0 + sum_t val[t] z[col[t], :] over row i's terms, one fused multiply-add
+    per term in term order (as ``acc = fma(a, z, acc)`` from ``acc = w0``).
+
+    The terms go in groups of up to four per pass over the lanes, so the accumulator is
+    loaded and stored once per four terms instead of once per term; the lane loop is
+    innermost and vectorises. The rounding sequence of each lane is unchanged.
+    """
+    B = out.shape[1]
+    t = ptr[i]
+    end = ptr[i + 1]
+    n = min(end - t, 4)
+    if n == 4:
+        a0, a1, a2, a3 = val[t], val[t + 1], val[t + 2], val[t + 3]
+        r0, r1, r2, r3 = col[t], col[t + 1], col[t + 2], col[t + 3]
+        for b in range(B):
+            out[i, b] = _fma(a3, z[r3, b], _fma(a2, z[r2, b], _fma(a1, z[r1, b],
+                                                              _fma(a0, z[r0, b], w0))))
+    elif n == 3:
+        a0, a1, a2 = val[t], val[t + 1], val[t + 2]
+        r0, r1, r2 = col[t], col[t + 1], col[t + 2]
+        for b in range(B):
+            out[i, b] = _fma(a2, z[r2, b], _fma(a1, z[r1, b], _fma(a0, z[r0, b], w0)))
+    elif n == 2:
+        a0, a1 = val[t], val[t + 1]
+        r0, r1 = col[t], col[t + 1]
+        for b in range(B):
+            out[i, b] = _fma(a1, z[r1, b], _fma(a0, z[r0, b], w0))
+    elif n == 1:
+        a0 = val[t]
+        r0 = col[t]
+        for b in range(B):
+            out[i, b] = _fma(a0, z[r0, b], w0)
+    else:
+        for b in range(B):
+            out[i, b] = w0
+    t += n
+    while t < end:
+        n = min(end - t, 4)
+        if n == 4:
+            a0, a1, a2, a3 = val[t], val[t + 1], val[t + 2], val[t + 3]
+            r0, r1, r2, r3 = col[t], col[t + 1], col[t + 2], col[t + 3]
+            for b in range(B):
+                out[i, b] = _fma(a3, z[r3, b], _fma(a2, z[r2, b], _fma(a1, z[r1, b],
+                                                             _fma(a0, z[r0, b], out[i, b]))))
+        elif n == 3:
+            a0, a1, a2 = val[t], val[t + 1], val[t + 2]
+            r0, r1, r2 = col[t], col[t + 1], col[t + 2]
+            for b in range(B):
+                out[i, b] = _fma(a2, z[r2, b], _fma(a1, z[r1, b], _fma(a0, z[r0, b], out[i, b])))
+        elif n == 2:
+            a0, a1 = val[t], val[t + 1]
+            r0, r1 = col[t], col[t + 1]
+            for b in range(B):
+                out[i, b] = _fma(a1, z[r1, b], _fma(a0, z[r0, b], out[i, b]))
+        else:
+            a0 = val[t]
+            r0 = col[t]
+            for b in range(B):
+                out[i, b] = _fma(a0, z[r0, b], out[i, b])
+        t += n
 
 
 @numba.njit(nogil=True, cache=True, error_model="numpy")
@@ -269,6 +334,7 @@ class Structure(NamedTuple):
     noise: str      # "none", "drawn" (Philox, in the loop) or "given" (st.given)
     sensor: str     # "noise" (s = n), "reads" (s = y + n) or "hall" (s = n + Hall speed)
     nl_kind: int    # 0 sat (Fig. 1), 1 Gaussian h, 2 uniform h (Fig. 5)
+    fused: bool = True   # False: a loop too large to unroll (see FUSED_MAX_TERMS)
 
     @property
     def terms(self) -> int:
@@ -279,12 +345,26 @@ def _cols(ptr, col):
     return tuple(tuple(int(c) for c in col[ptr[i]:ptr[i + 1]]) for i in range(len(ptr) - 1))
 
 
+#: the most nonzero terms a loop may have for its step to be unrolled into one lane loop.
+#: LLVM's time to compile the unrolled step grows faster than its length (measured here:
+#: about 4 s of CPU for Eq. 3's 29 terms, 172 s for a dense 20-state loop's 460); above
+#: this a loop runs the row-by-row kernel, whose source does not depend on the pattern
+#: (one compile per feature set, whatever the loop's size), at about a third of the speed.
+FUSED_MAX_TERMS = 160
+
+
 def structure(P: Plant, cfg: Config) -> Structure:
-    """The :class:`Structure` of a run: its loop's nonzero pattern and its features."""
+    """The :class:`Structure` of a run: its loop's nonzero pattern and its features.
+
+    A loop with more than :data:`FUSED_MAX_TERMS` nonzero terms gets the row-by-row
+    structure (``fused=False``, no pattern: its kernel reads the pattern at run time).
+    """
     code = int(cfg.noise_code)
     noise = ("given" if code == GIVEN else "drawn" if code in (_GAUSSIAN, _UNIFORM)
              else "none")
     sensor = "hall" if cfg.hall_edges > 0 else "reads" if cfg.sensor_reads else "noise"
+    if P.y_col.size + P.u_col.size + P.x_col.size > FUSED_MAX_TERMS:
+        return Structure(0, 0, 0, (), (), (), noise, sensor, int(cfg.nl_kind), fused=False)
     return Structure(P.A.shape[0], P.Cu.shape[0], P.Cy.shape[0], _cols(P.y_ptr, P.y_col),
                      _cols(P.u_ptr, P.u_col), _cols(P.x_ptr, P.x_col), noise, sensor,
                      int(cfg.nl_kind))
@@ -310,13 +390,32 @@ def kernel_source(S: Structure) -> str:
     ``acc = w0`` over the row's nonzero terms in column order, the order the generic loop
     of earlier versions used, so every lane computes the same bits (tests/test_kernel_identity).
     """
-    nx, nv, ny = S.nx, S.nv, S.ny
-    names = ([f"x{i}" for i in range(nx)] + [f"v{c}" for c in range(nv)]
-             + [f"s{j}" for j in range(ny)])
     L = []   # (indent, text)
 
     def emit(indent, *texts):
         L.extend((indent, t) for t in texts)
+
+    emit(0, '"""nite\'s step kernel for one loop structure; generated by nite._kernel '
+            '(do not edit).', "", f"{S!r}", '"""', "",
+         "import numba", "import numpy as np", "",
+         "from nite._kernel import _DIVERGED, _fill, _fma, _prefer_wide_vectors, _row",
+         "from nite._hfun import nonlin_scalar", "", "",
+         '@numba.njit(nogil=True, cache=True, error_model="numpy")',
+         "def run_chunk(P, E, cfg, st, k0, nsteps, nvalid):")
+    emit(1, *_PREAMBLE.strip("\n").splitlines())
+    (_fused if S.fused else _rows)(S, emit)
+    emit(2, *_STEP_TAIL.strip("\n").splitlines())
+    if not S.fused:
+        emit(1, "for i in range(nx):", "    for b in range(B):", "        x[i, b] = xs[i, b]")
+    emit(1, "return -1")
+    return "\n".join("    " * i + t if t else "" for i, t in L) + "\n"
+
+
+def _fused(S: Structure, emit) -> None:
+    """The step unrolled: one lane loop, every quantity a local, every coefficient a scalar."""
+    nx, nv, ny = S.nx, S.nv, S.ny
+    names = ([f"x{i}" for i in range(nx)] + [f"v{c}" for c in range(nv)]
+             + [f"s{j}" for j in range(ny)])
 
     def body(indent, store):
         x_used = sorted({c for rows in (S.y_cols, S.u_cols, S.x_cols) for r in rows for c in r
@@ -334,22 +433,7 @@ def kernel_source(S: Structure) -> str:
             else:
                 emit(indent, f"s{j} = 0.0")
             if S.sensor == "hall":
-                emit(indent,
-                     f"ph = hall[0, {j}, b] + y{j} * hscale",
-                     f"cnt = hall[1, {j}, b] + 1.0",
-                     f"hr2 = hall[2, {j}, b]",
-                     "if ph >= 1.0:",
-                     "    ph -= 1.0",
-                     "    hr2 = 60.0 / (he * cnt * dt)",
-                     "    cnt = 0.0",
-                     "elif ph <= -1.0:",
-                     "    ph += 1.0",
-                     "    hr2 = -60.0 / (he * cnt * dt)",
-                     "    cnt = 0.0",
-                     f"hall[0, {j}, b] = ph",
-                     f"hall[1, {j}, b] = cnt",
-                     f"hall[2, {j}, b] = hr2",
-                     f"s{j} = s{j} + hr2")
+                emit(indent, *_HALL.format(y=f"y{j}", j=j, s=f"s{j}").strip("\n").splitlines())
             elif S.sensor == "reads":
                 emit(indent, f"s{j} = s{j} + y{j}")
         for c in range(nv):
@@ -365,14 +449,7 @@ def kernel_source(S: Structure) -> str:
             emit(indent, *_chain(f"n{i}", f"wx{i}", f"cx{i}", S.x_cols[i], names))
         emit(indent, *(f"x[{i}, b] = n{i}" for i in range(nx)))
 
-    emit(0, '"""nite\'s step kernel for one loop structure; generated by nite._kernel '
-            '(do not edit).', "", f"{S!r}", '"""', "",
-         "import numba", "import numpy as np", "",
-         "from nite._kernel import _DIVERGED, _fill, _fma, _prefer_wide_vectors",
-         "from nite._hfun import nonlin_scalar", "", "",
-         '@numba.njit(nogil=True, cache=True, error_model="numpy")',
-         "def run_chunk(P, E, cfg, st, k0, nsteps, nvalid):")
-    emit(1, *_PREAMBLE.strip("\n").splitlines())
+    emit(1, "xs = x")
     # every coefficient a scalar of its own, read once (loop-invariant, in registers)
     for name, val, ptr, rows in (("cy", "P.y_val", "P.y_ptr", S.y_cols),
                                  ("cu", "P.u_val", "P.u_ptr", S.u_cols),
@@ -399,10 +476,85 @@ def kernel_source(S: Structure) -> str:
     emit(2, "else:")
     emit(3, "for b in range(B):")
     body(4, False)
-    emit(2, *_STEP_TAIL.strip("\n").splitlines())
-    emit(1, "return -1")
-    return "\n".join("    " * i + t if t else "" for i, t in L) + "\n"
 
+
+def _rows(S: Structure, emit) -> None:
+    """The step row by row, for loops too large to unroll: each row passes over the lanes
+    four terms at a time (:func:`_row`, the pattern read at run time), the state kept in
+    z = [x; v; s]. The same fused multiply-add chains in the same order, so the same bits as
+    :func:`_fused`."""
+    emit(1, *_ROWS_PREAMBLE.strip("\n").splitlines())
+    emit(1, "for kk in range(nsteps):")
+    emit(2, *_STEP_HEAD.strip("\n").splitlines())
+    if S.noise == "drawn":
+        emit(2, "q = hq * ny",
+             "if q < qbase or q + ny - 1 >= qbase + nz:",
+             "    qbase = q - (q & 3)",
+             "    _fill(zbuf, code, qbase >> 2, st.runs, cfg.key0, cfg.key1)")
+    emit(2, *_rows_pass("yb", "0.0", "j", "ny", "y"))
+    emit(2, "for j in range(ny):")
+    if S.noise == "drawn":
+        emit(3, "m = q + j - qbase", "sj = P.scale[j]")
+    emit(3, "for b in range(B):")
+    emit(4, {"drawn": "sv = sj * zbuf[m, b]", "given": "sv = given[kk, j, b]",
+             "none": "sv = 0.0"}[S.noise])
+    if S.sensor == "hall":
+        emit(4, *_HALL.format(y="yb[j, b]", j="j", s="sv").strip("\n").splitlines())
+    elif S.sensor == "reads":
+        emit(4, "sv = sv + yb[j, b]")
+    emit(4, "z[nx + nv + j, b] = sv")
+    emit(2, *_rows_pass("ub", "E.wu_seg[seg, c]", "c", "nv", "u"))
+    emit(2, "for c in range(nv):",
+         "    lo_, hi_, ka_ = P.alpha[c], P.beta[c], P.kappa[c]",
+         "    for b in range(B):",
+         "        uu = ub[c, b]")
+    if S.nl_kind == 0:   # selects (not min/max) so NaN propagates
+        emit(4, "t = lo_ if uu < lo_ else uu", "vv = hi_ if t > hi_ else t")
+    else:
+        emit(4, f"vv = nonlin_scalar({S.nl_kind}, uu, lo_, hi_, ka_)")
+    emit(4, "vb[c, b] = vv", "z[nx + c, b] = vv")
+    emit(2, *_rows_pass("zn", "E.wx_seg[seg, i]", "i", "nx", "x"))
+    emit(2, "for i in range(nx):", "    for b in range(B):", "        z[i, b] = zn[i, b]",
+         "inwin = cfg.win_start <= k < cfg.win_end")
+
+
+def _rows_pass(out, first, i, n, name):
+    """Rows ``i`` < ``n`` of matrix ``name`` (CSR in ``P``) into ``out``: :func:`_row`."""
+    return [f"for {i} in range({n}):",
+            f"    _row({out}, {i}, {first}, P.{name}_ptr, P.{name}_col, P.{name}_val, z)"]
+
+
+# the Hall sensor of output {j}: the edge phase advances with the speed {y}; at an edge the
+# reading becomes 60 / (edges * ticks * dt) rpm (Eq. 16 reading), held until the next one
+_HALL = """
+ph = hall[0, {j}, b] + {y} * hscale
+cnt = hall[1, {j}, b] + 1.0
+hr2 = hall[2, {j}, b]
+if ph >= 1.0:
+    ph -= 1.0
+    hr2 = 60.0 / (he * cnt * dt)
+    cnt = 0.0
+elif ph <= -1.0:
+    ph += 1.0
+    hr2 = -60.0 / (he * cnt * dt)
+    cnt = 0.0
+hall[0, {j}, b] = ph
+hall[1, {j}, b] = cnt
+hall[2, {j}, b] = hr2
+{s} = {s} + hr2
+"""
+
+# the row-by-row kernel's work rows: z = [x; v; s] and the new state
+_ROWS_PREAMBLE = """
+nx = x.shape[0]
+nzr = nx + nv + ny
+z = work[ny + 2 * nv:ny + 2 * nv + nzr]
+zn = work[ny + 2 * nv + nzr:ny + 2 * nv + nzr + nx]
+xs = z[0:nx]
+for i in range(nx):
+    for b in range(B):
+        z[i, b] = x[i, b]
+"""
 
 # the kernel's set-up, before the step loop (one indent level in)
 _PREAMBLE = """
@@ -486,9 +638,9 @@ if rr == 0:
             st.ym2[ir, j] = s2
 if (kk & 127) == 127 or kk == nsteps - 1:
     bad = False
-    for i in range(x.shape[0]):
+    for i in range(xs.shape[0]):
         for b in range(B):
-            if not (abs(x[i, b]) < _DIVERGED):
+            if not (abs(xs[i, b]) < _DIVERGED):
                 bad = True
     if bad:
         return k

@@ -367,9 +367,9 @@ def memory_estimate(nrec: int, keep: int, ny: int, nv: int, nx: int, runs: int,
     """Bytes a simulation holds: recorded trajectories, per-block statistics in flight,
     per-run errors, per-thread buffers."""
     rec = keep * nrec * (ny + 2 * nv) * 8
-    # x, acc, hall (3 ny), the kernel's work (y, u, v; see State), the noise buffer and the
-    # lane indices
-    per_block = nrec * ny * 2 * 8 + (nx + 4 * ny + ny + 2 * nv + _zbuf_rows(ny) + 1) * BLOCK * 8
+    # x, acc, hall (3 ny), the kernel's work (see State), the noise buffer and the lane indices
+    per_block = (nrec * ny * 2 * 8
+                 + (nx + 4 * ny + 2 * ny + 3 * nv + 2 * nx + _zbuf_rows(ny) + 1) * BLOCK * 8)
     per_block += chunk_given * ny * BLOCK * 8
     return rec + 3 * workers * per_block + runs * ny * 8 * 2
 
@@ -591,7 +591,7 @@ def _run_block(p: _Plan, bi: int, stop, prog):
     rec = [np.zeros((p.nrec if nk else 0, m, nk)) for m in (ny, nv, nv)]
     given_buf = np.zeros((p.chunk if p.given is not None else 0, ny, width))
     zbuf = np.empty((_zbuf_rows(ny) if p.cfg.noise_code in _DRAWN else 4, width))
-    work = np.empty((ny + 2 * nv, width))
+    work = np.empty((2 * ny + 3 * nv + 2 * p.disc.nx, width))
     st = State(x, np.zeros((ny, width)), hall, work, zbuf,
                np.arange(first, first + width, dtype=np.int64), given_buf, *rec,
                np.zeros((p.nrec, ny)), np.zeros((p.nrec, ny)))

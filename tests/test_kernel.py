@@ -107,3 +107,27 @@ def test_processes_racing_on_a_new_structure_agree_and_leave_no_debris(tmp_path)
     kdir = tmp_path / "cache" / "nite-kernels"
     assert len(list(kdir.glob("nite_kernel_*.py"))) == 1
     assert not list(kdir.glob(".*.tmp"))           # no half-written source left behind
+
+
+def _dense_loop(n: int) -> LoopRealization:
+    rng = np.random.default_rng(0)
+    r = rng.standard_normal
+    return LoopRealization(A=-np.eye(n) + 0.1 * r((n, n)), Bv=r((n, 1)), Br=r((n, 1)),
+                           Bd=r((n, 1)), Bs=r((n, 1)), Cu=0.1 * r((1, n)), Dur=[[0.0]],
+                           Dus=[[0.1]], Cy=r((1, n)), Cs=np.zeros((1, n)), alpha=[-1.0],
+                           beta=[1.0])
+
+
+def test_a_loop_too_large_to_unroll_runs_row_by_row_and_agrees():
+    # 20 dense states: 481 terms, where unrolling would take LLVM minutes to compile
+    R = _dense_loop(20)
+    big = simulate(R, 0.5, 1e-3, sigma=0.01, runs=3, keep=3, record_every=1, seed=1)
+    (S,) = [S for S in _kernel._KERNELS if not S.fused and S.noise == "drawn"
+            and S.sensor == "noise" and S.nl_kind == 0]
+    assert S.y_cols == () and S.terms == 0        # one kernel for every large loop
+    # the documented draws given back as noise: every bit the same (that the row-by-row
+    # kernel equals the unrolled one is test_kernel_identity's, on the paper's loops)
+    noise = np.stack([noise_samples(1, i, 500, sigma=0.01) for i in range(3)])
+    given = simulate(R, 0.5, 1e-3, noise=noise, runs=3, keep=3, record_every=1)
+    assert np.array_equal(big.y, given.y) and np.array_equal(big.error, given.error)
+    assert np.isfinite(big.y).all() and np.ptp(big.y) > 0

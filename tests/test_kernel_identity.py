@@ -133,6 +133,22 @@ def test_simulation_is_bit_identical(locked, name):
             f"{np.nanmax(np.abs(got - want)):.3g}")
 
 
+ROW_BY_ROW = ("eq3_gauss", "eq3_hold", "eq3_nonoise", "eq3_averaged_uniform", "mimo",
+              "bldc_hall_noise", "bldc_ideal", "eq3_given", "mimo_callable")
+
+
+@pytest.mark.parametrize("name", ROW_BY_ROW)
+def test_the_row_by_row_kernel_is_bit_identical(locked, name, monkeypatch):
+    """Loops too large to unroll run the row-by-row kernel: the same bits (forced here on
+    the paper's loops by lowering the threshold to 0 terms)."""
+    monkeypatch.setattr(_kernel, "FUSED_MAX_TERMS", 0)
+    res = _cases()[name]()
+    assert any(not S.fused for S in _kernel._KERNELS)
+    for f in FIELDS:
+        got, want = np.asarray(getattr(res, f)), locked[f"{name}.{f}"]
+        assert np.array_equal(got.view(np.uint64), want.view(np.uint64)), f"{name}.{f}"
+
+
 def test_noise_draws_are_bit_identical(locked):
     for name, got in _draws().items():
         assert np.array_equal(got.view(np.uint64), locked[name].view(np.uint64)), name
