@@ -32,10 +32,13 @@ from __future__ import annotations
 import base64
 import html
 import importlib.util
+import io
+import json
 import os
 import platform
 import re
 import shutil
+import signal
 import subprocess
 import sys
 import tempfile
@@ -509,7 +512,6 @@ def render_html(executed_dir=None, results_dir=None, notebooks_dir=None, referen
         No executed notebooks, or the reference data is invalid.
     """
     from bs4 import BeautifulSoup
-    from nbconvert import HTMLExporter
 
     executed_dir = Path(executed_dir or paths.EXECUTED)
     files = sorted(executed_dir.glob("[0-9]*.ipynb"))
@@ -584,13 +586,15 @@ def render_html(executed_dir=None, results_dir=None, notebooks_dir=None, referen
                 continue
             combined.cells.append(cell)
     combined.metadata["title"] = "nite — Na, Jo & Eun (2019) reproduced"
-    exporter = HTMLExporter(template_name="nite_report",
-                            extra_template_basedirs=[str(paths.TEMPLATES)])
-    exporter.exclude_input_prompt = True
-    exporter.exclude_output_prompt = True
+    # the figures (half the page) go through the template and the HTML parser as short
+    # placeholders and are put back into the finished text: parsing and writing out
+    # megabytes of base64 twice was a third of the render
+    combined, images = _images_out(combined)
+    exporter = _exporter()
     body, _ = exporter.from_notebook_node(combined, resources=page_resources(
         _MATHJAX_PLACEHOLDER))
     soup = BeautifulSoup(body, "html.parser")
+    _accessibility(soup)
     summary_ids = [("summary", "Reproduction summary"), ("claims", "The paper's claims"),
                    ("figure-checks", "Figure data"), ("regression-checks", "Regression checks"),
                    ("provenance", "Provenance")]
@@ -611,8 +615,96 @@ def render_html(executed_dir=None, results_dir=None, notebooks_dir=None, referen
     head, sep, tail = body.partition(_MATHJAX_PLACEHOLDER)
     if not sep:
         raise NiteError("report template: the MathJax placeholder was not rendered")
-    body = head + mathjax_js() + tail
+    body = _images_in(head + mathjax_js() + tail, images)
     return body, checks, fig_rows, toc
+
+
+# placeholders for the embedded figures: a token no notebook text contains
+_IMAGE_TOKEN = "nite-image-placeholder-{:04d}-5c1f0d"
+_IMAGE_TOKEN_RE = re.compile(r"nite-image-placeholder-(\d{4})-5c1f0d")
+
+
+def _images_out(nb):
+    """``nb`` with every PNG output replaced by a placeholder, and the PNGs (base64), in
+    order. The notebook given is not changed (its cells are copied where they hold one)."""
+    import copy
+
+    images: list[str] = []
+    cells = []
+    for cell in nb.cells:
+        if any("image/png" in out.get("data", {}) for out in cell.get("outputs", [])):
+            cell = copy.deepcopy(cell)
+            for out in cell.outputs:
+                data = out.get("data", {})
+                if "image/png" in data:
+                    images.append(data["image/png"])
+                    data["image/png"] = _IMAGE_TOKEN.format(len(images) - 1)
+        cells.append(cell)
+    out_nb = copy.copy(nb)
+    out_nb.cells = cells
+    return out_nb, images
+
+
+def _images_in(text: str, images: list[str]) -> str:
+    """``text`` with the placeholders of :func:`_images_out` replaced by their PNGs.
+
+    Raises
+    ------
+    NiteError
+        A placeholder was lost or repeated by the template (each must appear once).
+    """
+    found = _IMAGE_TOKEN_RE.findall(text)
+    if sorted(int(k) for k in found) != list(range(len(images))):
+        raise NiteError(f"report template: {len(found)} figure placeholders rendered for "
+                        f"{len(images)} figures")
+    # the template escapes the base64 (escape_html): it has nothing to escape
+    return _IMAGE_TOKEN_RE.sub(lambda m: images[int(m.group(1))], text)
+
+
+def _exporter():
+    """nbconvert's HTML exporter with the report's template, without its own BeautifulSoup
+    pass over the page (alternative text, tab stops): :func:`_accessibility` does that in
+    the report's one parse, so the page is parsed and written out once, not twice."""
+    from nbconvert import HTMLExporter
+    from nbconvert.exporters.templateexporter import TemplateExporter
+    from nbconvert.filters.highlight import Highlight2HTML
+    from nbconvert.filters.widgetsdatatypefilter import WidgetsDataTypeFilter
+
+    class _ReportExporter(HTMLExporter):
+        def from_notebook_node(self, nb, resources=None, **kw):
+            # HTMLExporter.from_notebook_node (nbconvert 7) up to its BeautifulSoup pass
+            langinfo = nb.metadata.get("language_info", {})
+            lexer = langinfo.get("pygments_lexer", langinfo.get("name", None))
+            highlight_code = self.filters.get(
+                "highlight_code", Highlight2HTML(pygments_lexer=lexer, parent=self))
+            resources = self._init_resources(resources)
+            filter_data_type = WidgetsDataTypeFilter(
+                notebook_metadata=self._nb_metadata, parent=self, resources=resources)
+            self.register_filter("highlight_code", highlight_code)
+            self.register_filter("filter_data_type", filter_data_type)
+            return TemplateExporter.from_notebook_node(self, nb, resources, **kw)
+
+    exporter = _ReportExporter(template_name="nite_report",
+                               extra_template_basedirs=[str(paths.TEMPLATES)])
+    exporter.exclude_input_prompt = True
+    exporter.exclude_output_prompt = True
+    return exporter
+
+
+_NO_ALT = "No description has been provided for this image"
+
+
+def _accessibility(soup) -> None:
+    """What ``HTMLExporter.from_notebook_node`` does to the page after its template:
+    alternative text on every image without one, and a tab stop on every cell input and
+    output inside the notebook. (The report's figures get their captions as alternative
+    text afterwards, in :func:`_navigation`.)"""
+    for img in soup.find_all("img"):
+        if not img.has_attr("alt"):
+            img["alt"] = _NO_ALT
+    for div in soup.find_all("div", class_=("jp-Cell-inputWrapper", "jp-OutputArea-output")):
+        if div.find_parent(class_="jp-Notebook") is not None:
+            div["tabindex"] = "0"
 
 
 # ---- the browser -----------------------------------------------------------------------
@@ -640,20 +732,214 @@ def _no_browser_reason() -> str:
     return f"no browser found ({', '.join(BROWSERS)}, or set $CHROME)"
 
 
-def _chromium(args: list[str], timeout: float) -> subprocess.CompletedProcess:
-    chromium = find_chromium()
-    if chromium is None:
-        raise NiteError(f"{_no_browser_reason()}: install one (as root: apt-get install "
-                        "chromium) or point $CHROME at one")
-    with tempfile.TemporaryDirectory(prefix="nite-chromium-") as profile:
-        cmd = [chromium, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
-               "--no-first-run", "--disable-background-networking", "--disable-component-update",
-               "--disable-sync", "--disable-extensions", f"--user-data-dir={profile}",
-               "--run-all-compositor-stages-before-draw", "--virtual-time-budget=60000", *args]
+#: Chromium's flags: headless, no first-run work, nothing fetched, a throw-away profile
+_CHROMIUM_FLAGS = ("--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
+                   "--no-first-run", "--disable-background-networking",
+                   "--disable-component-update", "--disable-sync", "--disable-extensions")
+#: A4 in inches; the page's CSS ``@page`` sets size and margins (``preferCSSPageSize``).
+#: These are the parameters of Chromium's own ``--print-to-pdf`` (a tagged PDF, no header
+#: or footer, no backgrounds), so the PDF is the one that flag printed.
+_PRINT = {"paperWidth": 210 / 25.4, "paperHeight": 297 / 25.4, "marginTop": 0,
+          "marginBottom": 0, "marginLeft": 0, "marginRight": 0, "preferCSSPageSize": True,
+          "printBackground": False, "displayHeaderFooter": False, "generateTaggedPDF": True,
+          "transferMode": "ReturnAsBase64"}
+#: what the page is waiting for before it is printed: MathJax's typesetting, if it has
+#: MathJax (resolves to "done", or to the reason it failed)
+_TYPESET = ("(window.MathJax && MathJax.startup && MathJax.startup.promise) ? "
+            "MathJax.startup.promise.then(() => 'done', e => 'failed: ' + e) : 'no MathJax'")
+
+
+#: the body's tag and every formula, as HTML (``Browser.math``)
+_MATH_DOM = ("'<body ' + Array.from(document.body.attributes, a => a.name + '=\"' + "
+             "a.value.replace(/&/g, '&amp;').replace(/\"/g, '&quot;') + '\"').join(' ') "
+             "+ '>' + Array.from(document.querySelectorAll('mjx-container'), "
+             "e => e.outerHTML).join('\\n')")
+
+
+class _Browser:
+    """One headless Chromium driven over the DevTools protocol on a pipe
+    (``--remote-debugging-pipe``: requests on its fd 3, answers on fd 4; no port is
+    opened). One launch loads the page once, waits for MathJax, prints the PDF and reads
+    the typeset DOM.
+
+    Raises
+    ------
+    NiteError
+        No browser, it exited, or it did not answer within the time allowed.
+    """
+
+    def __init__(self, timeout: float):
+        chromium = find_chromium()
+        if chromium is None:
+            raise NiteError(f"{_no_browser_reason()}: install one (as root: apt-get install "
+                            "chromium) or point $CHROME at one")
+        self.deadline = time.monotonic() + timeout
+        self.timeout = timeout
+        self._profile = tempfile.TemporaryDirectory(prefix="nite-chromium-")
+        self._stderr = tempfile.TemporaryFile()
+        to_chrome_r, self._to_chrome = os.pipe()
+        self._from_chrome, from_chrome_w = os.pipe()
+
+        def fds():      # in the child: the pipe ends on fds 3 and 4 (via free numbers)
+            a, b = os.dup(to_chrome_r), os.dup(from_chrome_w)
+            os.dup2(a, 3)
+            os.dup2(b, 4)
+
         try:
-            return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
-        except subprocess.TimeoutExpired:
-            raise NiteError(f"the browser did not finish within {timeout:.0f} s") from None
+            self.proc = subprocess.Popen(
+                [chromium, *_CHROMIUM_FLAGS, f"--user-data-dir={self._profile.name}",
+                 "--remote-debugging-pipe", "about:blank"],
+                stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=self._stderr,
+                preexec_fn=fds, close_fds=False, start_new_session=True)
+        except OSError as exc:
+            self._cleanup()
+            raise NiteError(f"the browser {chromium} could not be started: {exc}") from None
+        finally:
+            os.close(to_chrome_r)
+            os.close(from_chrome_w)
+        self._buf = b""
+        self._id = 0
+        self.events: list[dict] = []
+
+    # -- the protocol --
+    def _send(self, method: str, params=None, session=None) -> int:
+        self._id += 1
+        msg = {"id": self._id, "method": method, "params": params or {}}
+        if session:
+            msg["sessionId"] = session
+        data = json.dumps(msg).encode() + b"\0"
+        try:
+            while data:
+                data = data[os.write(self._to_chrome, data):]
+        except OSError:
+            raise NiteError(f"the browser exited ({self._last_words()})") from None
+        return self._id
+
+    def _read(self) -> dict:
+        import select
+
+        while b"\0" not in self._buf:
+            left = self.deadline - time.monotonic()
+            if left <= 0:
+                raise NiteError(f"the browser did not finish within {self.timeout:.0f} s")
+            ready, _, _ = select.select([self._from_chrome], [], [], min(left, 1.0))
+            if ready:
+                chunk = os.read(self._from_chrome, 1 << 20)
+                if not chunk:
+                    raise NiteError(f"the browser exited ({self._last_words()})")
+                self._buf += chunk
+        msg, self._buf = self._buf.split(b"\0", 1)
+        return json.loads(msg)
+
+    def call(self, method: str, params=None, session=None) -> dict:
+        """Send one command and return its result (events that arrive meanwhile are kept).
+
+        Raises
+        ------
+        NiteError
+            The browser answered with an error, exited, or ran out of time.
+        """
+        wanted = self._send(method, params, session)
+        while True:
+            msg = self._read()
+            if msg.get("id") == wanted:
+                if "error" in msg:
+                    raise NiteError(f"the browser refused {method}: "
+                                    f"{str(msg['error'].get('message', msg['error']))[:200]}")
+                return msg.get("result", {})
+            self.events.append(msg)
+
+    def wait_event(self, method: str, session=None) -> dict:
+        """The first event ``method`` (of ``session``), waiting for it if none came yet."""
+        while True:
+            for i, ev in enumerate(self.events):
+                if ev.get("method") == method and ev.get("sessionId") == session:
+                    return self.events.pop(i)
+            self.events.append(self._read())
+
+    # -- the page --
+    def load(self, html_path: Path) -> str:
+        """Open ``html_path`` in a page, wait for its load event and for MathJax; the
+        page's session id."""
+        targets = self.call("Target.getTargets")["targetInfos"]
+        page = next((t["targetId"] for t in targets if t.get("type") == "page"), None)
+        if page is None:
+            page = self.call("Target.createTarget", {"url": "about:blank"})["targetId"]
+        session = self.call("Target.attachToTarget", {"targetId": page,
+                                                      "flatten": True})["sessionId"]
+        self.call("Page.enable", None, session)
+        nav = self.call("Page.navigate", {"url": Path(html_path).resolve().as_uri()},
+                        session)
+        if nav.get("errorText"):
+            raise NiteError(f"the browser could not load {html_path}: {nav['errorText']}")
+        self.wait_event("Page.loadEventFired", session)
+        self.typeset = self.evaluate(_TYPESET, session, await_promise=True)
+        return session
+
+    def evaluate(self, expression: str, session: str, await_promise=False):
+        """The value of a JavaScript expression in the page."""
+        res = self.call("Runtime.evaluate", {"expression": expression, "returnByValue": True,
+                                             "awaitPromise": await_promise}, session)
+        if "exceptionDetails" in res:
+            raise NiteError("the browser could not evaluate the page's state: "
+                            f"{str(res['exceptionDetails'].get('text', ''))[:200]}")
+        return res.get("result", {}).get("value")
+
+    def pdf(self, session: str) -> bytes:
+        """The page printed as Chromium's ``--print-to-pdf`` prints it."""
+        return base64.b64decode(self.call("Page.printToPDF", _PRINT, session)["data"])
+
+    def dom(self, session: str) -> str:
+        """The page's DOM as ``--dump-dom`` writes it."""
+        return self.evaluate("document.documentElement.outerHTML", session)
+
+    def math(self, session: str) -> str:
+        """What :func:`mathjax_errors` reads of the DOM, without the rest of the page (a
+        twentieth of it: no scripts, no images): the ``<body>`` tag with its attributes and
+        every typeset formula (``mjx-container``)."""
+        return self.evaluate(_MATH_DOM, session)
+
+    # -- the end --
+    def _last_words(self) -> str:
+        try:
+            self._stderr.seek(0)
+            lines = self._stderr.read().decode(errors="replace").strip().splitlines()
+        except (OSError, ValueError):
+            lines = []
+        return lines[-1][:200] if lines else f"exit {self.proc.poll()}"
+
+    def close(self) -> None:
+        """Close the browser (ask it, then end its process group) and remove its profile."""
+        if getattr(self, "proc", None) is not None and self.proc.poll() is None:
+            try:
+                self._send("Browser.close")
+                self.proc.wait(timeout=5)
+            except (NiteError, subprocess.TimeoutExpired):
+                pass
+            if self.proc.poll() is None:
+                try:
+                    os.killpg(self.proc.pid, signal.SIGKILL)
+                except ProcessLookupError:
+                    pass
+                self.proc.wait()
+        self._cleanup()
+
+    def _cleanup(self) -> None:
+        for fd in ("_to_chrome", "_from_chrome"):
+            if getattr(self, fd, None) is not None:
+                try:
+                    os.close(getattr(self, fd))
+                except OSError:
+                    pass
+                setattr(self, fd, None)
+        self._stderr.close()
+        self._profile.cleanup()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
 
 
 def dump_dom(html_path: Path, timeout=180) -> str:
@@ -664,10 +950,11 @@ def dump_dom(html_path: Path, timeout=180) -> str:
     NiteError
         No browser, or it failed.
     """
-    proc = _chromium(["--dump-dom", Path(html_path).resolve().as_uri()], timeout)
-    if proc.returncode != 0 or not proc.stdout.strip():
-        raise NiteError(f"the browser could not load {html_path} (exit {proc.returncode})")
-    return proc.stdout
+    with _Browser(timeout) as browser:
+        dom = browser.dom(browser.load(html_path))
+    if not dom or not dom.strip():
+        raise NiteError(f"the browser could not load {html_path} (an empty page)")
+    return dom
 
 
 def mathjax_errors(dom: str) -> list[str]:
@@ -685,20 +972,37 @@ def mathjax_errors(dom: str) -> list[str]:
     return out
 
 
-def print_pdf(html_path: Path, pdf_path: Path, timeout=240):
+def print_pdf(html_path: Path, pdf_path: Path, timeout=240, math: bool = False) -> str | None:
     """Print ``html_path`` to ``pdf_path`` (A4) with headless Chromium after MathJax ran.
+
+    Parameters
+    ----------
+    html_path, pdf_path : Path
+        The page and the PDF to write.
+    timeout : float
+        Seconds for the whole browser run.
+    math : bool
+        Also return the typeset formulas (see :meth:`_Browser.math`), read in the same
+        browser run, for :func:`mathjax_errors`.
+
+    Returns
+    -------
+    str or None
+        The formulas if ``math``, else None.
 
     Raises
     ------
     NiteError
         No browser, or it did not write a PDF.
     """
-    proc = _chromium(["--no-pdf-header-footer", f"--print-to-pdf={pdf_path}",
-                      Path(html_path).resolve().as_uri()], timeout)
-    if proc.returncode != 0 or not pdf_path.exists() or pdf_path.stat().st_size < 1000:
-        last = proc.stderr.strip().splitlines()[-1] if proc.stderr.strip() else ""
-        raise NiteError(f"the browser could not print the PDF (exit {proc.returncode}): "
-                        f"{last[:200]}")
+    with _Browser(timeout) as browser:
+        session = browser.load(html_path)
+        data = browser.pdf(session)
+        text = browser.math(session) if math else None
+    if len(data) < 1000 or not data.startswith(b"%PDF"):
+        raise NiteError(f"the browser could not print the PDF ({len(data)} bytes)")
+    Path(pdf_path).write_bytes(data)
+    return text
 
 
 # ---- the PDF's outline and layout ------------------------------------------------------
@@ -710,6 +1014,12 @@ def add_outline(pdf_in: Path, pdf_out: Path, toc: list[TocEntry]) -> int:
     links every entry, so each bookmark goes to the page and height where the browser put
     its heading or figure. Returns the number of bookmarks.
 
+    The bookmarks, the title and ``/PageMode /UseOutlines`` are appended to Chromium's file
+    as an incremental update (ISO 32000-1, 7.5.6): its bytes are kept as they are and only
+    the new objects, the new catalog and a cross-reference section for them follow, which
+    takes a tenth of the time of copying every object into a new file. A file whose
+    cross-references are not a plain table (an xref stream) is copied whole by pypdf.
+
     Raises
     ------
     NiteError
@@ -717,36 +1027,172 @@ def add_outline(pdf_in: Path, pdf_out: Path, toc: list[TocEntry]) -> int:
     """
     import logging
 
-    from pypdf import PdfReader, PdfWriter
-    from pypdf.generic import Fit
+    from pypdf import PdfReader
 
     # Chromium's PDFs have a trailer /Size one short of their object count; pypdf warns
     logging.getLogger("pypdf").setLevel(logging.ERROR)
-    reader = PdfReader(str(pdf_in))
-    writer = PdfWriter(clone_from=reader)
+    data = Path(pdf_in).read_bytes()
+    reader = PdfReader(io.BytesIO(data))
     dests = reader.named_destinations
-    count = 0
+    marks = []           # (depth-first) entry, page index, top, parent index or None
 
-    def add(entries, parent):
-        nonlocal count
+    def collect(entries, parent):
         for e in entries:
             d = dests.get(e.id) or dests.get(f"/{e.id}")
             if d is None:
                 raise NiteError(f"the PDF has no destination for {e.id!r}: the table of "
                                 "contents must link it")
-            page = reader.get_destination_page_number(d)
-            top = float(d.get("/Top", 0) or 0)
-            item = writer.add_outline_item(title=e.title, page_number=page, parent=parent,
-                                           fit=Fit.xyz(left=0, top=top))
-            count += 1
-            add(e.children, item)
+            marks.append((e, reader.get_destination_page_number(d),
+                          float(d.get("/Top", 0) or 0), parent))
+            collect(e.children, len(marks) - 1)
 
-    add(toc, None)
+    collect(toc, None)
+    update = _outline_update(reader, data, marks)
+    if update is None:
+        _outline_by_copy(reader, pdf_out, marks)
+    else:
+        with open(pdf_out, "wb") as fh:
+            fh.write(data)
+            fh.write(update)
+    return len(marks)
+
+
+_TITLE = "nite — Na, Jo & Eun (2019) reproduced"
+
+
+def _outline_by_copy(reader, pdf_out: Path, marks) -> None:
+    """The outline written by copying every object into a new file with pypdf."""
+    from pypdf import PdfWriter
+    from pypdf.generic import Fit
+
+    writer = PdfWriter(clone_from=reader)
+    items = []
+    for e, page, top, parent in marks:
+        items.append(writer.add_outline_item(
+            title=e.title, page_number=page, parent=None if parent is None else items[parent],
+            fit=Fit.xyz(left=0, top=top)))
     writer.page_mode = "/UseOutlines"
-    writer.add_metadata({"/Title": "nite — Na, Jo & Eun (2019) reproduced"})
+    writer.add_metadata({"/Title": _TITLE})
     with open(pdf_out, "wb") as fh:
         writer.write(fh)
-    return count
+
+
+def _outline_update(reader, data: bytes, marks) -> bytes | None:
+    """The incremental update that adds ``marks`` as the PDF's outline, or None when the
+    file's cross-references are not a classic table (or it is encrypted, or already has an
+    outline or an update of its own, none of which Chromium writes)."""
+    from pypdf.generic import (
+        ArrayObject,
+        DictionaryObject,
+        FloatObject,
+        IndirectObject,
+        NameObject,
+        NullObject,
+        NumberObject,
+        TextStringObject,
+    )
+
+    tail = data[-1024:]
+    m = re.search(rb"startxref\s+(\d+)\s+%%EOF\s*$", tail)
+    trailer = reader.trailer
+    if (m is None or not data[int(m.group(1)):].startswith(b"xref") or reader.is_encrypted
+            or "/Prev" in trailer or "/XRefStm" in trailer or reader.xref_objStm
+            or "/Outlines" in trailer["/Root"]):
+        return None
+    prev = int(m.group(1))
+    used = [n for gen in reader.xref.values() for n in gen]
+    next_id = max(int(trailer["/Size"]), max(used, default=0) + 1)
+    objects: dict[int, object] = {}
+
+    def new(obj) -> IndirectObject:
+        nonlocal next_id
+        ref = IndirectObject(next_id, 0, None)
+        objects[next_id] = obj
+        next_id += 1
+        return ref
+
+    page_refs = [page.indirect_reference for page in reader.pages]
+    outlines = DictionaryObject()
+    outlines_ref = new(outlines)
+    refs, dicts = [], []
+    for e, page, top, _ in marks:
+        action = DictionaryObject({
+            NameObject("/D"): ArrayObject([page_refs[page], NameObject("/XYZ"),
+                                           FloatObject(0), FloatObject(top), NullObject()]),
+            NameObject("/S"): NameObject("/GoTo")})
+        item = DictionaryObject({NameObject("/A"): new(action),
+                                 NameObject("/Title"): TextStringObject(e.title)})
+        dicts.append(item)
+        refs.append(new(item))
+    # every parent's children in order, linked both ways; /Count: all descendants (open)
+    children: dict[int | None, list[int]] = {}
+    for i, (_, _, _, parent) in enumerate(marks):
+        children.setdefault(parent, []).append(i)
+    descendants = [0] * len(marks)
+    for i in reversed(range(len(marks))):
+        parent = marks[i][3]
+        if parent is not None:
+            descendants[parent] += 1 + descendants[i]
+    for parent, kids in children.items():
+        holder = outlines if parent is None else dicts[parent]
+        holder_ref = outlines_ref if parent is None else refs[parent]
+        for k, i in enumerate(kids):
+            dicts[i][NameObject("/Parent")] = holder_ref
+            if k:
+                dicts[i][NameObject("/Prev")] = refs[kids[k - 1]]
+            if k + 1 < len(kids):
+                dicts[i][NameObject("/Next")] = refs[kids[k + 1]]
+        holder[NameObject("/First")] = refs[kids[0]]
+        holder[NameObject("/Last")] = refs[kids[-1]]
+    for i, item in enumerate(dicts):
+        item[NameObject("/Count")] = NumberObject(descendants[i])
+    outlines[NameObject("/Count")] = NumberObject(len(marks))
+    # the catalog and the document information, replaced under their own numbers
+    root_ref = trailer.raw_get("/Root")
+    catalog = DictionaryObject({NameObject(k): v for k, v in trailer["/Root"].items()})
+    catalog[NameObject("/Outlines")] = outlines_ref
+    catalog[NameObject("/PageMode")] = NameObject("/UseOutlines")
+    objects[root_ref.idnum] = catalog
+    info_ref = trailer.raw_get("/Info")
+    info = DictionaryObject()
+    if isinstance(info_ref, IndirectObject):
+        info.update({NameObject(k): v for k, v in info_ref.get_object().items()})
+    info[NameObject("/Title")] = TextStringObject(_TITLE)
+    if isinstance(info_ref, IndirectObject):
+        objects[info_ref.idnum] = info
+    else:
+        info_ref = new(info)
+
+    out = io.BytesIO()
+    out.write(b"\n" if not data.endswith(b"\n") else b"")
+    offsets = {}
+    for num in sorted(objects):
+        offsets[num] = len(data) + out.tell()
+        out.write(f"{num} 0 obj\n".encode())
+        objects[num].write_to_stream(out)
+        out.write(b"\nendobj\n")
+    xref = len(data) + out.tell()
+    out.write(b"xref\n")
+    nums = sorted(offsets)
+    start = 0
+    while start < len(nums):        # subsections of consecutive object numbers
+        end = start
+        while end + 1 < len(nums) and nums[end + 1] == nums[end] + 1:
+            end += 1
+        out.write(f"{nums[start]} {end - start + 1}\n".encode())
+        for num in nums[start:end + 1]:
+            out.write(f"{offsets[num]:010d} 00000 n\r\n".encode())
+        start = end + 1
+    new_trailer = DictionaryObject({NameObject(k): v for k, v in trailer.items()
+                                    if k not in ("/Size", "/Prev", "/Root", "/Info")})
+    new_trailer[NameObject("/Size")] = NumberObject(next_id)
+    new_trailer[NameObject("/Root")] = root_ref
+    new_trailer[NameObject("/Info")] = info_ref
+    new_trailer[NameObject("/Prev")] = NumberObject(prev)
+    out.write(b"trailer\n")
+    new_trailer.write_to_stream(out)
+    out.write(f"\nstartxref\n{xref}\n%%EOF\n".encode())
+    return out.getvalue()
 
 
 def pdf_outline(pdf_path: Path) -> list[tuple[int, str, int, float]]:
@@ -851,7 +1297,10 @@ class Rendered:
     bookmarks: int = 0
     pdf_skipped: str = ""       # why no PDF was written ("" when it was)
     stale_pdf: Path | None = None
-    seconds: dict = field(default_factory=dict)   # {"html": s, "pdf": s}
+    seconds: dict = field(default_factory=dict)   # {"html": s, "pdf": s, "outline": s}
+    #: MathJax's errors in the printed page (:func:`mathjax_errors`; empty when none, or
+    #: when no PDF was printed)
+    mathjax_errors: list = field(default_factory=list)
 
     def __iter__(self):        # html, pdf, checks = render(...)
         return iter((self.html, self.pdf, self.checks))
@@ -909,9 +1358,12 @@ def render(html_out=None, pdf_out=None, pdf: bool | None = None, **kw) -> Render
             tmp_files += [printed, final_pdf]
             try:
                 t1 = time.perf_counter()
-                print_pdf(tmp_html, printed)
-                result.seconds["pdf"] = time.perf_counter() - t1
+                math = print_pdf(tmp_html, printed, math=True)
+                result.mathjax_errors = mathjax_errors(math)
+                t2 = time.perf_counter()
+                result.seconds["pdf"] = t2 - t1
                 result.bookmarks = add_outline(printed, final_pdf, toc)
+                result.seconds["outline"] = time.perf_counter() - t2
             except NiteError as exc:
                 error = exc
                 result.pdf_skipped = str(exc)
@@ -971,6 +1423,9 @@ def main(argv=None) -> int:
         moved = f"; the old PDF is now {r.stale_pdf.name}" if r.stale_pdf else ""
         print(f"report: PDF skipped: {r.pdf_skipped}; to get it, install Chromium (as root: "
               f"apt-get install chromium) or set CHROME=/path/to/chrome and rerun{moved}")
+    if r.mathjax_errors:
+        print(f"report: MathJax could not typeset {len(r.mathjax_errors)} formulas in the "
+              f"PDF: {'; '.join(r.mathjax_errors[:3])[:300]}", file=sys.stderr)
     bad = [c for c in r.checks if c.verdict in FAILING]
     bad_fig = [x for x in r.figure_checks if str(_get(x, "verdict", "")) in FAILING]
     if bad or bad_fig:
