@@ -911,11 +911,12 @@ class _Browser:
     def close(self) -> None:
         """Close the browser (ask it, then end its process group) and remove its profile."""
         if getattr(self, "proc", None) is not None and self.proc.poll() is None:
-            try:
-                self._send("Browser.close")
-                self.proc.wait(timeout=5)
-            except (NiteError, subprocess.TimeoutExpired):
-                pass
+            if time.monotonic() < self.deadline:     # a browser that ran out of time is
+                try:                                 # not asked
+                    self._send("Browser.close")
+                    self.proc.wait(timeout=5)
+                except (NiteError, subprocess.TimeoutExpired):
+                    pass
             if self.proc.poll() is None:
                 try:
                     os.killpg(self.proc.pid, signal.SIGKILL)
