@@ -220,3 +220,26 @@ def test_render_reports_mathjax_errors_of_the_printed_page(quick_build, tmp_path
     assert r.pdf is not None and r.mathjax_errors == []
     assert set(r.seconds) == {"html", "pdf", "outline"}
     assert sorted(p.name for p in tmp_path.iterdir()) == ["r.html", "r.pdf"]
+
+
+def test_code_placeholders_give_what_the_parser_gives():
+    """Highlighted code kept out of the parser comes back as BeautifulSoup writes it after
+    parsing; a block of another form (here with a link inside) is parsed as before."""
+    from bs4 import BeautifulSoup
+
+    plain = ('<span></span><span class="n">x</span> <span class="o">=</span> <span class="s2">'
+             '&quot;a &amp; b&quot;</span> <span class="c1"># &lt;b&gt; &#39;q&#39; σ→∞</span>'
+             '\n<span class="k kc">if</span>  x&gt;1:\n')
+    other = '<span class="n">y</span><a href="#x">&quot;link&quot;</a>'
+    page = ("<html><body><div class='jp-Notebook'>"
+            f'<div class=" highlight hl-ipython3"><pre>{plain}</pre></div>'
+            f'<div class="highlight hl-python"><pre>{other}</pre></div>'
+            f'<div class=" highlight hl-ipython3"><pre>{plain}</pre></div>'
+            "</div></body></html>")
+    stripped, blocks = report._code_out(page)
+    assert len(blocks) == 2 and "&quot;link&quot;" in stripped    # only the plain ones
+    assert 'class="s2"' not in stripped
+    expected = str(BeautifulSoup(page, "html.parser"))
+    assert report._code_in(str(BeautifulSoup(stripped, "html.parser")), blocks) == expected
+    with pytest.raises(report.NiteError, match="1 code placeholders came back for 2"):
+        report._code_in(report._CODE_TOKEN.format(1), blocks)

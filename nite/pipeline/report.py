@@ -593,6 +593,7 @@ def render_html(executed_dir=None, results_dir=None, notebooks_dir=None, referen
     exporter = _exporter()
     body, _ = exporter.from_notebook_node(combined, resources=page_resources(
         _MATHJAX_PLACEHOLDER))
+    body, code = _code_out(body)
     soup = BeautifulSoup(body, "html.parser")
     _accessibility(soup)
     summary_ids = [("summary", "Reproduction summary"), ("claims", "The paper's claims"),
@@ -615,7 +616,7 @@ def render_html(executed_dir=None, results_dir=None, notebooks_dir=None, referen
     head, sep, tail = body.partition(_MATHJAX_PLACEHOLDER)
     if not sep:
         raise NiteError("report template: the MathJax placeholder was not rendered")
-    body = _images_in(head + mathjax_js() + tail, images)
+    body = _images_in(_code_in(head + mathjax_js() + tail, code), images)
     return body, checks, fig_rows, toc
 
 
@@ -659,6 +660,54 @@ def _images_in(text: str, images: list[str]) -> str:
                         f"{len(images)} figures")
     # the template escapes the base64 (escape_html): it has nothing to escape
     return _IMAGE_TOKEN_RE.sub(lambda m: images[int(m.group(1))], text)
+
+
+# the highlighted code (three quarters of the page's tags) as placeholders through the
+# parser: pygments' markup is of one simple kind, so what the parser and BeautifulSoup's
+# writer would make of it is known without parsing it (see _code_out)
+_CODE_TOKEN = "nite-code-placeholder-{:d}-5c1f0d"
+_CODE_TOKEN_RE = re.compile(r"nite-code-placeholder-(\d+)-5c1f0d")
+_CODE_BLOCK = re.compile(r'(<div class="[^"<>]*\bhighlight\b[^"<>]*"><pre>)(.*?)(</pre>)',
+                         re.S)
+#: highlighted code that round-trips through BeautifulSoup predictably: spans with one
+#: class attribute (single-spaced names), text without markup characters, and the five
+#: entities pygments writes
+_PLAIN_CODE = re.compile(r'(?:<span(?: class="[\w-]+(?: [\w-]+)*")?>|</span>|[^<>&]'
+                         r"|&(?:amp|lt|gt|quot|#39);)*")
+
+
+def _code_out(page: str) -> tuple[str, list[str]]:
+    """``page`` with each block of highlighted code (``div.highlight > pre``) replaced by a
+    placeholder, and the blocks as BeautifulSoup would write them after parsing.
+
+    A block in :data:`_PLAIN_CODE`'s form comes out of ``html.parser`` and BeautifulSoup's
+    minimal formatter with ``&quot;`` and ``&#39;`` turned into their characters and all
+    else unchanged, so that is done here instead; a block of any other form is left in the
+    page to be parsed."""
+    blocks: list[str] = []
+
+    def hole(m):
+        if not _PLAIN_CODE.fullmatch(m.group(2)):
+            return m.group(0)
+        blocks.append(m.group(2).replace("&quot;", '"').replace("&#39;", "'"))
+        return m.group(1) + _CODE_TOKEN.format(len(blocks) - 1) + m.group(3)
+
+    return _CODE_BLOCK.sub(hole, page), blocks
+
+
+def _code_in(text: str, blocks: list[str]) -> str:
+    """``text`` with the placeholders of :func:`_code_out` replaced by their code.
+
+    Raises
+    ------
+    NiteError
+        A placeholder was lost or repeated (each must appear once).
+    """
+    found = _CODE_TOKEN_RE.findall(text)
+    if sorted(int(k) for k in found) != list(range(len(blocks))):
+        raise NiteError(f"report: {len(found)} code placeholders came back for "
+                        f"{len(blocks)} code blocks")
+    return _CODE_TOKEN_RE.sub(lambda m: blocks[int(m.group(1))], text)
 
 
 def _exporter():
@@ -973,7 +1022,8 @@ def mathjax_errors(dom: str) -> list[str]:
     return out
 
 
-def print_pdf(html_path: Path, pdf_path: Path, timeout=240, math: bool = False) -> str | None:
+def print_pdf(html_path: Path, pdf_path: Path, timeout=240, math: bool = False,
+              browser: _Browser | None = None) -> str | None:
     """Print ``html_path`` to ``pdf_path`` (A4) with headless Chromium after MathJax ran.
 
     Parameters
@@ -985,6 +1035,9 @@ def print_pdf(html_path: Path, pdf_path: Path, timeout=240, math: bool = False) 
     math : bool
         Also return the typeset formulas (see :meth:`_Browser.math`), read in the same
         browser run, for :func:`mathjax_errors`.
+    browser : _Browser, optional
+        A browser already started (its own timeout applies; the caller closes it);
+        default: one started and closed here.
 
     Returns
     -------
@@ -996,10 +1049,12 @@ def print_pdf(html_path: Path, pdf_path: Path, timeout=240, math: bool = False) 
     NiteError
         No browser, or it did not write a PDF.
     """
-    with _Browser(timeout) as browser:
-        session = browser.load(html_path)
-        data = browser.pdf(session)
-        text = browser.math(session) if math else None
+    if browser is None:
+        with _Browser(timeout) as own:
+            return print_pdf(html_path, pdf_path, math=math, browser=own)
+    session = browser.load(html_path)
+    data = browser.pdf(session)
+    text = browser.math(session) if math else None
     if len(data) < 1000 or not data.startswith(b"%PDF"):
         raise NiteError(f"the browser could not print the PDF ({len(data)} bytes)")
     Path(pdf_path).write_bytes(data)
@@ -1337,13 +1392,34 @@ def render(html_out=None, pdf_out=None, pdf: bool | None = None, **kw) -> Render
     html_out = Path(html_out or paths.REPORT_HTML)
     pdf_target = Path(pdf_out or paths.REPORT_PDF)
     html_out.parent.mkdir(parents=True, exist_ok=True)
+    found = find_chromium()
+    want = (found is not None) if pdf is None else pdf
+    # the browser starts while the HTML is rendered (its start-up is half a second)
+    browser, start_error = None, None
+    if want and found is not None:
+        try:
+            browser = _Browser(_PRINT_TIMEOUT)
+        except NiteError as exc:
+            start_error = exc
+    try:
+        return _render(html_out, pdf_target, pdf, want, browser, start_error, kw)
+    finally:
+        if browser is not None:
+            browser.close()
+
+
+#: seconds for the browser run that prints the report, from its start
+_PRINT_TIMEOUT = 240
+
+
+def _render(html_out: Path, pdf_target: Path, pdf, want: bool, browser, start_error,
+            kw) -> Rendered:
+    """:func:`render` with the browser started (or not); see there."""
     t0 = time.perf_counter()
     body, checks, fig_rows, toc = render_html(**kw)
     result = Rendered(html_out, None, checks, fig_rows, toc)
     result.seconds["html"] = time.perf_counter() - t0
-    browser = find_chromium()
-    want = (browser is not None) if pdf is None else pdf
-    if pdf is None and browser is None:
+    if pdf is None and not want:
         result.pdf_skipped = _no_browser_reason()
     elif pdf is False:
         result.pdf_skipped = "--no-pdf"
@@ -1359,7 +1435,9 @@ def render(html_out=None, pdf_out=None, pdf: bool | None = None, **kw) -> Render
             tmp_files += [printed, final_pdf]
             try:
                 t1 = time.perf_counter()
-                math = print_pdf(tmp_html, printed, math=True)
+                if start_error is not None:
+                    raise start_error
+                math = print_pdf(tmp_html, printed, math=True, browser=browser)
                 result.mathjax_errors = mathjax_errors(math)
                 t2 = time.perf_counter()
                 result.seconds["pdf"] = t2 - t1
