@@ -917,11 +917,16 @@ class _Browser:
         session = self.call("Target.attachToTarget", {"targetId": page,
                                                       "flatten": True})["sessionId"]
         self.call("Page.enable", None, session)
-        nav = self.call("Page.navigate", {"url": Path(html_path).resolve().as_uri()},
-                        session)
+        uri = Path(html_path).resolve().as_uri()
+        nav = self.call("Page.navigate", {"url": uri}, session)
         if nav.get("errorText"):
             raise NiteError(f"the browser could not load {html_path}: {nav['errorText']}")
-        self.wait_event("Page.loadEventFired", session)
+        # the load event of this page (not of the blank page the browser opened with)
+        while True:
+            self.wait_event("Page.loadEventFired", session)
+            if self.evaluate("document.readyState === 'complete' && "
+                             "location.href !== 'about:blank'", session) is True:
+                break
         self.typeset = self.evaluate(_TYPESET, session, await_promise=True)
         return session
 
