@@ -22,6 +22,12 @@ found, one PDF.
   linked element id, so each bookmark points exactly where the browser laid the heading or
   figure out. Without a browser the HTML is still written, one line says how to get the
   PDF, and an older PDF is renamed ``report.stale.pdf`` so it cannot pass for current.
+* Speed: the page is parsed once, with its figures and highlighted code as placeholders
+  (put back into the finished text); one browser run, started while the HTML is rendered
+  and driven over the DevTools protocol on a pipe, waits for MathJax, prints the PDF with
+  the parameters of ``--print-to-pdf`` and reads MathJax's errors (``Rendered.
+  mathjax_errors``, reported by ``main``); the bookmarks are appended to Chromium's file as
+  an incremental update. ``Rendered.seconds`` holds the time of each stage.
 * Every file is written under a unique temporary name in its target folder and moved into
   place only when complete, so a failed build leaves the last good report as it was and
   two renders at once do not collide.
