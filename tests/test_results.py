@@ -80,3 +80,33 @@ def test_a_malformed_results_file_is_one_line_not_a_traceback(tmp_path, text):
     with pytest.raises(NiteError, match="00_demo.json: not a results") as info:
         load_results(tmp_path)
     assert "\n" not in str(info.value)
+
+
+def test_show_figure_shows_the_png_file_it_wrote_at_the_inline_size(tmp_path, monkeypatch):
+    """The notebook shows the saved PNG itself (the figure is drawn for the PNG and the SVG,
+    not a third time for the notebook), sized as the inline backend sizes it: fig.dpi
+    pixels an inch where the file has PNG_DPI."""
+    import base64
+
+    import IPython.display
+
+    from nite.pipeline.results import PNG_DPI, _png_size, show_figure
+
+    shown = []
+    monkeypatch.setattr(IPython.display, "display", lambda obj, **kw: shown.append((obj, kw)))
+    fig = _figure()
+    fig.set_dpi(100)
+    r = Results("00_demo", params={}, results_dir=tmp_path)
+    show_figure(fig, "demo_fig", tmp_path / "figs")
+    (data, kw), (caption, _) = shown
+    png = (tmp_path / "figs" / "demo_fig.png").read_bytes()
+    assert kw["raw"] is True and base64.b64decode(data["image/png"]) == png
+    assert data["text/plain"].startswith("<Figure size 640x480")
+    w, h = _png_size(png)
+    assert kw["metadata"]["image/png"] == {"width": round(w * 100 / PNG_DPI),
+                                           "height": round(h * 100 / PNG_DPI)}
+    assert "[demo_fig]" in caption.data and "A figure" in caption.data
+    assert r.figures == ["demo_fig"] and r.figure_seconds > 0
+    assert not plt.fignum_exists(fig.number)                   # closed
+    with pytest.raises(NiteError, match="not a PNG"):
+        _png_size(b"GIF89a" + bytes(30))

@@ -30,11 +30,13 @@ from ..errors import NiteError
 from . import paths
 
 __all__ = ["Results", "save_figure", "show_figure", "git_state", "load_results",
-           "PROVENANCE_SUFFIX"]
+           "PROVENANCE_SUFFIX", "PNG_DPI"]
 
 #: ``<notebook>.provenance.json`` beside ``<notebook>.json``
 PROVENANCE_SUFFIX = ".provenance"
 PROVENANCE_KEYS = ("runtime_s", "date", "commit", "dirty", "nite_version")
+#: the resolution of every saved PNG (dots per inch)
+PNG_DPI = 110
 
 #: the Results of the notebook now running (set by Results.__init__), so that save_figure
 #: can name the notebook a figure belongs to and the results can list their figures
@@ -84,6 +86,8 @@ class Results:
         self.dir = Path(results_dir) if results_dir else paths.RESULTS
         self.values: dict[str, dict] = {}
         self.figures: list[str] = []
+        #: seconds spent saving and showing figures (:func:`show_figure`), for provenance
+        self.figure_seconds = 0.0
         self._t0 = time.perf_counter()
         _current[:] = [self]
 
@@ -119,6 +123,7 @@ class Results:
                "figures": self.figures}
         prov = {"notebook": self.notebook,
                 "runtime_s": round(time.perf_counter() - self._t0, 3),
+                "figures_s": round(self.figure_seconds, 3),
                 "nite_version": __version__, **git_state(),
                 "date": time.strftime("%Y-%m-%d %H:%M:%S")}
         path = self.dir / f"{self.notebook}.json"
@@ -201,7 +206,7 @@ def save_figure(fig, name: str, figures_dir=None) -> list[Path]:
         for ext, meta in (("png", {"Software": None}), ("svg", {"Date": None, "Creator": None})):
             p = d / f"{name}.{ext}"
             tmp = d / f".{name}.tmp.{ext}"
-            fig.savefig(tmp, format=ext, dpi=110 if ext == "png" else None,
+            fig.savefig(tmp, format=ext, dpi=PNG_DPI if ext == "png" else None,
                         bbox_inches="tight", metadata=meta)
             tmp.replace(p)
             out.append(p)
@@ -226,14 +231,49 @@ def _caption_of(fig) -> str:
 def show_figure(fig, name: str, figures_dir=None, caption: str | None = None):
     """Save ``fig`` (PNG and SVG), show it in the notebook, and print its caption as text.
 
-    The caption is a Markdown line under the figure, so the report's HTML and PDF carry it
-    as text (a title drawn inside a PNG is not searchable).
+    The notebook shows the PNG file just written (at :data:`PNG_DPI`), sized in the page as
+    the inline backend would size the figure (``fig.dpi`` pixels an inch): a figure is drawn
+    twice (PNG, SVG), not three times, and the image in the notebook, and so in the report,
+    is the figure file itself. The caption is a Markdown line under the figure, so the
+    report's HTML and PDF carry it as text (a title drawn inside a PNG is not searchable).
+
+    Parameters
+    ----------
+    fig : matplotlib.figure.Figure
+        The figure; it is closed afterwards.
+    name : str
+        Its file name without extension (letters, digits, ``_``, ``-``).
+    figures_dir : path, optional
+        Where the files go (default ``reports/figures``).
+    caption : str, optional
+        The caption (default: the figure's suptitle, else its first axes title).
+
+    Raises
+    ------
+    NiteError
+        ``name`` is not a plain file name.
     """
+    import base64
+
     import matplotlib.pyplot as plt
     from IPython.display import Markdown, display
 
-    save_figure(fig, name, figures_dir)
+    t0 = time.perf_counter()
+    png = save_figure(fig, name, figures_dir)[0].read_bytes()
     text = caption if caption is not None else _caption_of(fig)
-    display(fig)
+    width, height = _png_size(png)
+    scale = float(fig.dpi) / PNG_DPI
+    display({"image/png": base64.b64encode(png).decode("ascii"), "text/plain": repr(fig)},
+            raw=True, metadata={"image/png": {"width": round(width * scale),
+                                              "height": round(height * scale)}})
     plt.close(fig)
     display(Markdown(f'<p class="nite-caption">{text} <code>[{name}]</code></p>'))
+    if _current:
+        _current[0].figure_seconds += time.perf_counter() - t0
+
+
+def _png_size(png: bytes) -> tuple[int, int]:
+    """Width and height in pixels of a PNG (its IHDR chunk)."""
+    if png[:8] != b"\x89PNG\r\n\x1a\n" or png[12:16] != b"IHDR":
+        raise NiteError("not a PNG file (no IHDR chunk); delete it and rerun make report")
+    return int.from_bytes(png[16:20], "big"), int.from_bytes(png[20:24], "big")
