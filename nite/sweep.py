@@ -1,7 +1,9 @@
 """One sweep function for grids of parameters and seeds: local processes or a Dask cluster.
 
 ``sweep(task, points)`` calls ``task(**point)`` for every point and returns the results in
-the order of ``points``. By default it runs on a local process pool; given ``scheduler`` (an
+the order of ``points``. By default it runs on a local process pool (or, for a task marked
+``releases_gil`` such as :func:`monte_carlo_point`, on threads of this process, which
+share its loaded numba kernel instead of each loading it again); given ``scheduler`` (an
 address such as ``"tcp://10.0.0.5:8786"``, a ``dask.distributed.Client``, or a cluster
 object) it runs on that Dask cluster. A worker lost mid-sweep costs time, not results: Dask
 recomputes its tasks elsewhere, and since every point is seeded the result is identical,
@@ -40,7 +42,7 @@ import sys
 import threading
 import uuid
 from collections.abc import Iterable, Mapping
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, ThreadPoolExecutor, wait
 from contextlib import contextmanager, nullcontext
 
 import numpy as np
@@ -124,6 +126,8 @@ def sweep(task, points, *, scheduler=None, workers: int | None = None,
     ----------
     task : callable
         For the local pool, a module-level (picklable) function; Dask also takes closures.
+        A task whose ``releases_gil`` attribute is True (its time is in code that releases
+        the GIL) runs locally on threads of this process rather than on processes.
         A task may carry a ``check_point(**p)`` attribute that raises a NiteError for a bad
         point (:func:`monte_carlo_point` does): every point is checked in this process
         before any worker starts.
@@ -170,6 +174,8 @@ def sweep(task, points, *, scheduler=None, workers: int | None = None,
     if not points:
         return []
     with _sigterm_raises(), _bar(show_bar, len(points), getattr(task, "__name__", "sweep")) as bar:
+        if scheduler is None and getattr(task, "releases_gil", False) is True:
+            return _run_threads(task, points, workers, bar)
         if scheduler is None:
             return _run_local(task, points, workers, bar)
         return _run_dask(task, points, scheduler, bar)
@@ -303,6 +309,38 @@ def _worker_init(parent: int) -> None:
         os._exit(1)
 
 
+def _collect(pool, task, points, bar) -> list:
+    """Submit every point to ``pool``; the results in order, the first error raised now."""
+    futures = [pool.submit(_call, task, p) for p in points]
+    pending = set(futures)
+    while pending:
+        done, pending = wait(pending, timeout=0.5, return_when=FIRST_COMPLETED)
+        for f in done:
+            f.result()            # the first error a task raised, now
+        if bar is not None and done:
+            bar.update(len(done))
+    return [f.result() for f in futures]
+
+
+def _run_threads(task, points, workers, bar) -> list:
+    """The points on threads of this process, for a task that spends its time in code that
+    releases the GIL (``task.releases_gil is True``: :func:`monte_carlo_point`, whose
+    simulation is a ``nogil`` numba kernel). No process starts, nothing is pickled, and the
+    compiled kernel this process has already loaded serves every point, where each new
+    worker process would load it again (about 1 s of CPU a worker). Every point is seeded,
+    so the results are those of the process pool, bit for bit. On an interrupt the points
+    not started are cancelled; the ones running finish their point (no process is left)."""
+    n = min(workers or _default_workers(), len(points))
+    pool = ThreadPoolExecutor(max_workers=n, thread_name_prefix="nite-sweep")
+    try:
+        results = _collect(pool, task, points, bar)
+    except BaseException:
+        pool.shutdown(wait=False, cancel_futures=True)
+        raise
+    pool.shutdown(wait=True)
+    return results
+
+
 def _run_local(task, points, workers, bar) -> list:
     try:
         pickle.dumps(task)
@@ -314,15 +352,7 @@ def _run_local(task, points, workers, bar) -> list:
     pool = ProcessPoolExecutor(max_workers=n, initializer=_worker_init,
                                initargs=(os.getpid(),))
     try:
-        futures = [pool.submit(_call, task, p) for p in points]
-        pending = set(futures)
-        while pending:
-            done, pending = wait(pending, timeout=0.5, return_when=FIRST_COMPLETED)
-            for f in done:
-                f.result()            # the first error a task raised, now
-            if bar is not None and done:
-                bar.update(len(done))
-        results = [f.result() for f in futures]
+        results = _collect(pool, task, points, bar)
     except BaseException:
         _stop_pool(pool)
         raise
@@ -496,6 +526,8 @@ def _check_monte_carlo_point(*args, **kwargs) -> None:
 
 
 monte_carlo_point.check_point = _check_monte_carlo_point
+#: its time is the nogil simulation kernel: a local sweep runs it on threads (_run_threads)
+monte_carlo_point.releases_gil = True
 
 
 def max_deviation(outs, channel: int = 0) -> dict:

@@ -347,3 +347,33 @@ def test_max_deviation_finds_the_worst_point_and_counts_divergence():
     assert math.isnan(none["max_abs"]) and none["at"] is None and none["diverged"] == 1
     with pytest.raises(NiteError, match="channel must be < 1"):
         max_deviation(outs, channel=1)
+
+
+# --- monte_carlo_point on threads ---------------------------------------------------------
+
+@needs_proc
+def test_monte_carlo_sweep_runs_on_threads_with_the_process_pools_results(monkeypatch):
+    """monte_carlo_point releases the GIL (nogil kernel): the local sweep runs it on threads
+    of this process, starting no worker process, with the results of the process pool (the
+    task marked otherwise) and of plain calls, bit for bit (every point is seeded)."""
+    import nite.sweep as sw
+
+    assert monte_carlo_point.releases_gil is True
+    kw = dict(system=paper.eq3(), sigma=0.04, runs=4, t_final=12.0, d_time=4.0,
+              window_start=8.0, dt=2e-3)
+    pts = [dict(kw, d=d, seed=11 + i) for i, d in enumerate((-0.4, 0.0, 0.4))]
+    seen = []
+    real_threads = sw._run_threads
+    monkeypatch.setattr(sw, "_run_threads",
+                        lambda *a: seen.append(_live_children()) or real_threads(*a))
+    before = _live_children()
+    on_threads = sweep(monte_carlo_point, pts, workers=2)
+    assert len(seen) == 1 and _live_children() <= before       # no process was started
+
+    def same(outs):
+        return [{k: v for k, v in o.items() if k != "seconds"} for o in outs]
+
+    monkeypatch.setattr(monte_carlo_point, "releases_gil", False)
+    on_processes = sweep(monte_carlo_point, pts, workers=2)
+    assert len(seen) == 1                                       # this one used processes
+    assert same(on_threads) == same(on_processes) == same(monte_carlo_point(**p) for p in pts)
