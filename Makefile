@@ -6,7 +6,11 @@ STAMP   := $(VENV)/.installed-stamp
 JOBS    ?= $(shell nproc 2>/dev/null || echo 2)
 
 NOTEBOOKS := $(sort $(basename $(notdir $(wildcard notebooks/[0-9]*.ipynb))))
-EXECUTED  := $(NOTEBOOKS:%=build/executed/%.ipynb)
+# make -jN starts prerequisites in the order listed: the longest last run first, so that the
+# slots finish together (the same set of notebooks; sorted when the order cannot be had)
+ORDER     := $(shell $(BIN)/python -m nite.pipeline.build order 2>/dev/null)
+NB_ORDER  := $(if $(filter-out $(NOTEBOOKS),$(ORDER))$(filter-out $(ORDER),$(NOTEBOOKS)),$(NOTEBOOKS),$(ORDER))
+EXECUTED  := $(NB_ORDER:%=build/executed/%.ipynb)
 # what an executed notebook depends on: the science (nite/*.py, the numba kernel's sources
 # among them) and the pipeline modules a notebook imports -- not the reference data, the
 # report or its template (editing those re-renders, it never re-executes)

@@ -50,7 +50,8 @@ from . import paths
 from .parameters import check_params, parse_params
 
 __all__ = ["KERNEL_NAME", "ensure_kernel", "parse_params", "write_params", "execute",
-           "build_lock", "clean_debris", "stop_orphaned_build", "phases", "digest", "main"]
+           "build_lock", "clean_debris", "stop_orphaned_build", "phases", "digest",
+           "longest_first", "main"]
 
 KERNEL_NAME = "nite-venv"
 JUPYTER_DIR = paths.JUPYTER
@@ -85,8 +86,10 @@ def ensure_kernel(jupyter_dir: Path = JUPYTER_DIR) -> str:
     """Write the ``nite-venv`` kernelspec for this interpreter and put it first on the path."""
     kdir = jupyter_dir / "kernels" / KERNEL_NAME
     kdir.mkdir(parents=True, exist_ok=True)
-    spec = {"argv": [sys.executable, "-m", "ipykernel_launcher", "-f", "{connection_file}",
-                     "--IPKernelApp.log_level=ERROR"],
+    # nite.pipeline.warmkernel is ipykernel_launcher itself (it execs it) unless the build
+    # driver runs a warm zygote, which then forks the kernel
+    spec = {"argv": [sys.executable, "-m", "nite.pipeline.warmkernel", "-f",
+                     "{connection_file}", "--IPKernelApp.log_level=ERROR"],
             "display_name": "nite (project venv)", "language": "python",
             "env": {"PYTHONHASHSEED": "0"}}
     path = kdir / "kernel.json"
@@ -362,6 +365,24 @@ def _stop_kernels() -> None:
             os.killpg(child, signal.SIGKILL)
 
 
+def _kernel_environ(base) -> dict:
+    """What :func:`execute` adds to ``base`` for its kernels: batch mode (no interactive
+    widgets), the project root, and this checkout first on ``PYTHONPATH``."""
+    here = str(paths.PACKAGE.parents[1])
+    return {"NITE_BATCH": "1", "NITE_ROOT": str(paths.ROOT),
+            "PYTHONPATH": os.pathsep.join([here] + [q for q in base.get("PYTHONPATH", "").split(
+                os.pathsep) if q and q != here])}
+
+
+def _zygote_environ(base) -> dict:
+    """The environment of a kernel as Jupyter would start it for :func:`execute`: ``base``
+    with :func:`_kernel_environ`, the kernelspec's ``PYTHONHASHSEED`` and ipykernel's
+    matplotlib backend (both read when the zygote imports, before any kernel exists)."""
+    env = {**base, **_kernel_environ(base), "PYTHONHASHSEED": "0"}
+    env.setdefault("MPLBACKEND", "module://matplotlib_inline.backend_inline")
+    return env
+
+
 def _rel(path: Path, start: Path) -> str:
     """``path`` relative to ``start`` when both lie in the checkout (a recorded path then
     does not depend on where the checkout is), else absolute."""
@@ -430,11 +451,7 @@ def execute(notebook: str, params: dict | None = None, out_dir: Path | None = No
         run["quick"] = True
     staged_nb = stage / executed.name
     kernel = ensure_kernel()
-    os.environ["NITE_BATCH"] = "1"   # the kernel inherits it: no interactive widgets in batch
-    os.environ["NITE_ROOT"] = str(paths.ROOT)
-    os.environ["PYTHONPATH"] = os.pathsep.join(       # the kernel imports this checkout's nite
-        [str(paths.PACKAGE.parents[1])] + [q for q in os.environ.get("PYTHONPATH", "").split(
-            os.pathsep) if q and q != str(paths.PACKAGE.parents[1])])
+    os.environ.update(_kernel_environ(os.environ))
     t_start, t_call = _process_start(), time.time()
     try:
         with _signals_interrupt():
@@ -594,6 +611,31 @@ def _restore_params(before: dict) -> None:
             tmp.replace(pf)
 
 
+def _notebooks_to_run(make_vars: list[str]) -> bool:
+    """Whether ``make reports/report.html`` would execute a notebook (``make -n``)."""
+    cmd = [os.environ.get("NITE_MAKE", "make"), "--no-print-directory", "-n", "-C",
+           str(paths.ROOT), *make_vars, "reports/report.html"]
+    try:
+        out = subprocess.run(cmd, env=_clean_env(), capture_output=True, text=True,
+                             timeout=60).stdout
+    except (OSError, subprocess.SubprocessError):
+        return True
+    return "nite.pipeline.build execute" in out
+
+
+@contextlib.contextmanager
+def _warm_kernels(jobs: int, make_vars: list[str]):
+    """A warm zygote (:mod:`nite.pipeline.warmkernel`) for the notebooks make will run,
+    when it will run any and ``NITE_WARM_KERNEL`` is not ``0``."""
+    if os.environ.get("NITE_WARM_KERNEL", "1") == "0" or not _notebooks_to_run(make_vars):
+        yield
+        return
+    from .warmkernel import Zygote
+
+    with Zygote(_zygote_environ(_clean_env())):
+        yield
+
+
 def _drive(cmd: str, jobs: int, make_vars: list[str]) -> int:
     names = paths.notebook_names()
     section = None
@@ -612,7 +654,8 @@ def _drive(cmd: str, jobs: int, make_vars: list[str]) -> int:
             if pf.exists():
                 before[name] = (pf.read_bytes(), pf.stat().st_mtime_ns)
             write_params(name, params if name == section else {})
-        rc = _run_make("reports/report.html", jobs, make_vars)
+        with _warm_kernels(jobs, make_vars):
+            rc = _run_make("reports/report.html", jobs, make_vars)
         if rc != 0:
             _restore_params(before)
     if rc == 0 and section:
@@ -620,6 +663,22 @@ def _drive(cmd: str, jobs: int, make_vars: list[str]) -> int:
         print(f"section {section} ran with: {shown[:300]} (its checks show n/a; plain "
               "'make report' restores the defaults)")
     return rc
+
+
+def longest_first(names=None, results_dir: Path = paths.RESULTS) -> list[str]:
+    """The notebooks in the order make should start them: the longest last run first (its
+    ``total`` in ``<nb>.provenance.json``), a notebook never run before ahead of all, ties
+    by name. With ``-j2`` the two slots then finish together instead of one waiting for a
+    long notebook started last (longest processing time first)."""
+    def last_total(name):
+        try:
+            return float(json.loads((results_dir / f"{name}.provenance.json").read_text())
+                         ["total"])
+        except (OSError, ValueError, KeyError, TypeError):
+            return float("inf")
+
+    names = list(names if names is not None else paths.notebook_names())
+    return sorted(names, key=lambda n: (-last_total(n), n))
 
 
 def digest(root: Path = paths.REPORTS) -> dict[str, str]:
@@ -642,6 +701,7 @@ def main(argv=None) -> int:
         d.add_argument("make_vars", nargs="*", help="BIN=... STAMP=... for the inner make")
     q = sub.add_parser("quick", help="every notebook in quick mode into a build/ folder")
     q.add_argument("folder", nargs="?", default=str(paths.BUILD / "quick"))
+    sub.add_parser("order", help="the notebooks, longest last run first (for make)")
     g = sub.add_parser("digest", help="sha256 of every file under reports/ (JSON)")
     g.add_argument("--against", default=None, help="a digest file: list what differs")
     ns = ap.parse_args(argv)
@@ -658,6 +718,9 @@ def main(argv=None) -> int:
                 for name in paths.notebook_names():
                     execute(name, quick=True, out_dir=out / "executed",
                             results_dir=out / "results", figures_dir=out / "figures")
+            return 0
+        if ns.cmd == "order":
+            print(" ".join(longest_first()))
             return 0
         if ns.cmd == "digest":
             now = digest()

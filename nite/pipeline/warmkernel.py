@@ -1,0 +1,340 @@
+"""Warm kernels for the build: one process imports the science once, each kernel is a fork.
+
+Every notebook of ``make report`` runs in a fresh kernel, and each fresh kernel used to pay
+the same start-up again: Python and ipykernel, numpy and matplotlib, python-control (whose
+``scipy.signal`` rewrites about 800 docstrings on import), numba loading the compiled
+simulation kernel from its cache -- about 3 s of CPU a notebook, a third of a build's CPU
+once the simulations are fast. Here a *zygote* process pays it once and forks a kernel per
+notebook; a fork shares the loaded modules and the compiled kernel, copy on write.
+
+How it fits Jupyter, unchanged
+------------------------------
+The project's kernelspec runs ``python -m nite.pipeline.warmkernel -f {connection_file}``
+(:func:`launch`). Without a zygote (``make lab``, the tests, a single ``execute``) that
+command *becomes* the usual ``ipykernel_launcher`` (``os.execv``): nothing differs. When
+the build driver has started a zygote (:class:`Zygote`; its socket is named in
+``NITE_ZYGOTE``), the launcher instead sends the zygote its arguments, environment, working
+folder and standard streams; the zygote forks, and the child -- with exactly that
+environment, folder and streams -- runs ipykernel. The launcher stays the process Jupyter
+knows: it forwards every signal Jupyter sends (an interrupt is SIGINT) to the kernel and
+exits with the kernel's exit status.
+
+Nothing is left behind
+----------------------
+* the launcher killed (Jupyter's shutdown, ``_stop_kernels``): its socket closes and the
+  zygote kills the kernel's process group (the kernel and anything it started);
+* the zygote stopped or killed: its kernels die with it (``PR_SET_PDEATHSIG``), and the
+  zygote dies with the build driver that started it.
+
+A kernel forked from the zygote computes what a fresh one computes: the same interpreter,
+hash seed (``PYTHONHASHSEED=0``), environment and modules; only their import is shared.
+The build checks it: ``make check`` compares every recorded number, and the figures are
+byte-identical to a cold build's.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import select
+import signal
+import socket
+import sys
+
+__all__ = ["ENV", "PRELOAD", "launch", "Zygote", "serve"]
+
+#: the environment variable naming the zygote's socket
+ENV = "NITE_ZYGOTE"
+
+#: what the zygote imports before forking kernels: what the notebooks import
+PRELOAD = ("numpy", "matplotlib", "matplotlib.pyplot", "IPython.display", "ipykernel.kernelapp",
+           "matplotlib_inline.backend_inline", "scipy.optimize", "scipy.special", "control",
+           "cvxpy", "nite", "nite.paper", "nite.simulation", "nite.theory", "nite.stability",
+           "nite.sweep", "nite.plotting", "nite.mimo", "nite.guidelines", "nite.local",
+           "nite.pipeline.results", "nite.pipeline.figures", "nite.pipeline.parameters")
+
+_FORWARDED = (signal.SIGINT, signal.SIGTERM, signal.SIGQUIT, signal.SIGHUP, signal.SIGUSR1,
+              signal.SIGUSR2)
+_MAX_REQUEST = 1 << 20
+
+
+# ---- the launcher: what Jupyter starts -----------------------------------------------------
+
+def launch(argv: list[str]) -> int:
+    """Run a kernel for Jupyter with ``argv`` (``-f connection_file ...``): forked by the
+    zygote named in ``NITE_ZYGOTE`` when there is one, else ``ipykernel_launcher`` itself.
+
+    Returns
+    -------
+    int
+        The kernel's exit status (only when it ran in the zygote; otherwise this process
+        has become ipykernel and does not return).
+    """
+    address = os.environ.get(ENV)
+    conn = None
+    if address:
+        with contextlib.suppress(OSError):
+            conn = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+            conn.connect(address)
+    if conn is None:
+        os.execv(sys.executable, [sys.executable, "-m", "ipykernel_launcher", *argv])
+    request = json.dumps({"argv": argv, "env": dict(os.environ), "cwd": os.getcwd()}).encode()
+    reply = conn.makefile("rb")
+    try:
+        socket.send_fds(conn, [len(request).to_bytes(4, "big") + request], [0, 1, 2])
+        answer = json.loads(reply.readline() or b"{}")
+    except (OSError, ValueError):
+        answer = {}
+    if "pid" not in answer:              # the zygote refused or is going away: a cold kernel
+        conn.close()
+        os.execv(sys.executable, [sys.executable, "-m", "ipykernel_launcher", *argv])
+    pid = int(answer["pid"])
+
+    def forward(signum, frame):
+        with contextlib.suppress(OSError):
+            os.kill(pid, signum)
+
+    for s in _FORWARDED:
+        signal.signal(s, forward)
+    while True:
+        try:
+            line = reply.readline()
+            break
+        except InterruptedError:   # pragma: no cover - PEP 475 retries
+            continue
+    try:
+        return int(json.loads(line)["status"])
+    except (ValueError, KeyError, TypeError):
+        return 1                  # the zygote went away: so did the kernel
+
+
+# ---- the zygote ----------------------------------------------------------------------------
+
+def _die_with_parent() -> None:
+    if sys.platform.startswith("linux"):
+        with contextlib.suppress(OSError, AttributeError):
+            import ctypes
+            ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGKILL))  # PR_SET_PDEATHSIG
+
+
+def _warm() -> None:
+    """Import :data:`PRELOAD` and load the compiled simulation kernel (a tiny run of each
+    kind the notebooks use), so that forked kernels find it in memory."""
+    import importlib
+
+    for name in PRELOAD:
+        with contextlib.suppress(ImportError):
+            importlib.import_module(name)
+    from nite import paper
+    from nite.simulation import simulate
+
+    loop = paper.eq3()
+    simulate(loop, 0.01, 1e-3)
+    simulate(loop, 0.01, 1e-3, sigma=0.04, runs=2, seed=0, threads=1)
+    simulate(loop, 0.01, 1e-3, sigma=0.04, averaged=True)
+
+
+def _read_request(conn: socket.socket):
+    conn.settimeout(10)
+    head, fds, _, _ = socket.recv_fds(conn, 4, 3)
+    if len(head) < 4 or len(fds) != 3:
+        raise ValueError("malformed request")
+    size = int.from_bytes(head[:4], "big")
+    if size > _MAX_REQUEST:
+        raise ValueError("request too large")
+    body = b""
+    while len(body) < size:
+        chunk = conn.recv(size - len(body))
+        if not chunk:
+            raise ValueError("truncated request")
+        body += chunk
+    conn.settimeout(None)
+    return json.loads(body), fds
+
+
+def _become_kernel(request: dict, fds: list[int]) -> int:
+    """In the forked child: take the launcher's streams, folder and environment, run
+    ipykernel; return its exit status."""
+    os.setpgid(0, 0)               # its own group: the kernel and what it starts
+    _die_with_parent()
+    for s in (*_FORWARDED, signal.SIGCHLD, signal.SIGPIPE):
+        signal.signal(s, signal.SIG_DFL)
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    for i, fd in enumerate(fds):
+        os.dup2(fd, i)
+        os.close(fd)
+    os.chdir(request["cwd"])
+    os.environ.clear()
+    os.environ.update(request["env"])
+    argv = list(request["argv"])
+    if request["env"].get("JPY_PARENT_PID"):
+        # ipykernel read JPY_PARENT_PID when the zygote imported it: name the parent here
+        # (the zygote, with which the kernel dies) as a cold kernel names Jupyter
+        argv.append(f"--IPKernelApp.parent_handle={os.getppid()}")
+    sys.argv = [sys.argv[0], *argv]
+    try:
+        from ipykernel import kernelapp
+
+        kernelapp.launch_new_instance(argv=argv)
+        return 0
+    except SystemExit as exc:
+        return exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
+    except BaseException:           # noqa: BLE001 - a kernel crash is its exit status
+        import traceback
+        traceback.print_exc()
+        return 1
+
+
+def serve(address: str) -> None:
+    """The zygote's loop (``python -m nite.pipeline.warmkernel serve ADDRESS``): warm up,
+    listen on ``address``, fork one kernel per request, report each one's exit status to
+    its launcher, kill a kernel whose launcher went away. SIGTERM ends it, killing its
+    kernels. Single-threaded, so that every fork is of a process with one thread."""
+    import threading
+
+    _die_with_parent()
+    if sys.path and sys.path[0] == os.getcwd():      # as ipykernel_launcher does
+        del sys.path[0]
+    stopping = []
+    signal.signal(signal.SIGTERM, lambda s, f: stopping.append(s))
+    listener = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    with contextlib.suppress(FileNotFoundError):
+        os.unlink(address)
+    listener.bind(address)
+    listener.listen(16)              # launchers arriving during the warm-up wait in line
+    print("listening", flush=True)
+    try:
+        _warm()
+    except Exception as exc:         # noqa: BLE001 - the kernels will import for themselves
+        print(f"build: the warm kernel's warm-up failed ({type(exc).__name__}: "
+              f"{str(exc)[:200]}); its kernels import on their own", file=sys.stderr)
+    kernels: dict[int, socket.socket] = {}          # pid -> its launcher's connection
+    try:
+        while not stopping:
+            conns = list(kernels.values())
+            with contextlib.suppress(InterruptedError):
+                ready, _, _ = select.select([listener, *conns], [], [], 0.2)
+                for r in ready:
+                    if r is listener:
+                        conn, _ = listener.accept()
+                        try:
+                            request, fds = _read_request(conn)
+                        except (OSError, ValueError):
+                            conn.close()
+                            continue
+                        if threading.active_count() != 1:     # never fork a threaded process
+                            for fd in fds:
+                                os.close(fd)
+                            conn.sendall(b'{"error": "zygote has threads"}\n')
+                            conn.close()
+                            continue
+                        pid = os.fork()
+                        if pid == 0:                          # the kernel
+                            listener.close()
+                            for c in (conn, *conns):
+                                c.close()
+                            code = _become_kernel(request, fds)
+                            with contextlib.suppress(Exception):
+                                sys.stdout.flush()
+                                sys.stderr.flush()
+                            os._exit(code)
+                        for fd in fds:
+                            os.close(fd)
+                        kernels[pid] = conn
+                        conn.sendall(json.dumps({"pid": pid}).encode() + b"\n")
+                    elif not r.recv(1):          # its launcher is gone: so is the kernel
+                        pid = next(p for p, c in kernels.items() if c is r)
+                        with contextlib.suppress(OSError):
+                            os.killpg(pid, signal.SIGKILL)
+            while kernels:                        # report the kernels that ended
+                try:
+                    pid, status = os.waitpid(-1, os.WNOHANG)
+                except ChildProcessError:
+                    break
+                if pid == 0:
+                    break
+                conn = kernels.pop(pid, None)
+                if conn is not None:
+                    with contextlib.suppress(OSError):
+                        conn.sendall(json.dumps(
+                            {"status": os.waitstatus_to_exitcode(status)}).encode() + b"\n")
+                    conn.close()
+    finally:
+        listener.close()
+        with contextlib.suppress(OSError):
+            os.unlink(address)
+        for pid in kernels:
+            with contextlib.suppress(OSError):
+                os.killpg(pid, signal.SIGKILL)
+        for pid in kernels:
+            with contextlib.suppress(ChildProcessError, OSError):
+                os.waitpid(pid, 0)
+
+
+class Zygote:
+    """A zygote for the block: started (and warmed) on entry, its socket named in
+    ``os.environ[ENV]`` for the kernels started meanwhile, stopped on exit with its kernels.
+
+    Parameters
+    ----------
+    env : dict
+        The environment of the kernels it will fork (the one their imports should see:
+        ``PYTHONPATH``, ``PYTHONHASHSEED``, ``MPLBACKEND``...).
+    timeout : float
+        Seconds to wait for it to listen (it warms up afterwards: kernels asked for
+        meanwhile wait for the warm-up); past them, or if it fails, the build runs on cold
+        kernels, saying so.
+    """
+
+    def __init__(self, env: dict, timeout: float = 20.0):
+        self.env, self.timeout = env, timeout
+        self.proc = None
+        self.address = None
+
+    def __enter__(self):
+        import subprocess
+        import tempfile
+
+        self._dir = tempfile.mkdtemp(prefix="nite-zygote-")
+        self.address = os.path.join(self._dir, "sock")
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "nite.pipeline.warmkernel", "serve", self.address],
+            env=self.env, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, text=True,
+            start_new_session=True)
+        ready, _, _ = select.select([self.proc.stdout], [], [], self.timeout)
+        if ready and self.proc.stdout.readline().strip() == "listening":
+            os.environ[ENV] = self.address
+        else:
+            print("build: the warm kernel did not start; the notebooks start cold kernels",
+                  file=sys.stderr)
+            self._stop()
+        return self
+
+    def _stop(self) -> None:
+        import shutil
+        import subprocess
+
+        if self.proc is not None and self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(10)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(10)
+        if self.proc is not None and self.proc.stdout is not None:
+            self.proc.stdout.close()
+        shutil.rmtree(self._dir, ignore_errors=True)
+
+    def __exit__(self, *exc):
+        if os.environ.get(ENV) == self.address:
+            del os.environ[ENV]
+        self._stop()
+        return False
+
+
+if __name__ == "__main__":  # pragma: no cover - run as a process
+    if sys.argv[1:2] == ["serve"]:
+        serve(sys.argv[2])
+    else:
+        raise SystemExit(launch(sys.argv[1:]))
