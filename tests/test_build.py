@@ -181,3 +181,16 @@ def test_a_second_build_waits_for_the_lock(layout):
     out, _ = waiter.communicate(timeout=60)
     assert waiter.returncode == 0 and out.strip() == "got it"
     assert layout["LOCK"].read_text() == str(waiter.pid)
+
+
+def test_notebooks_start_longest_last_run_first(tmp_path):
+    """make -j2 starts prerequisites in order: the longest last run first, a notebook with
+    no (or an unreadable) record ahead of all, ties by name."""
+    for name, total in (("01_a", 5.0), ("02_b", 20.0), ("03_c", 5.0)):
+        (tmp_path / f"{name}.provenance.json").write_text(json.dumps({"total": total}))
+    (tmp_path / "05_e.provenance.json").write_text("not json")
+    names = ["01_a", "02_b", "03_c", "04_d", "05_e"]
+    assert build.longest_first(names, tmp_path) == ["04_d", "05_e", "02_b", "01_a", "03_c"]
+    out = subprocess.run([sys.executable, "-m", "nite.pipeline.build", "order"],
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0 and sorted(out.stdout.split()) == paths.notebook_names()

@@ -1,0 +1,118 @@
+"""nite.pipeline.warmkernel: kernels forked from a warmed zygote compute what cold kernels
+compute, see their launcher's environment, and leave no process behind."""
+
+import json
+import os
+import signal
+import sys
+import time
+from pathlib import Path
+
+import nbformat
+import pytest
+
+from nite.pipeline import build
+from nite.pipeline.warmkernel import ENV, Zygote
+
+pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"),
+                                reason="the zygote forks and reads /proc")
+
+PROBE = ("import os, sys, json\nimport numpy as np\n"
+         "print(json.dumps({'pid': os.getpid(), 'ppid': os.getppid(), 'cwd': os.getcwd(),"
+         " 'hash': hash('nite'), 'marker': os.environ.get('NITE_TEST_MARKER'),"
+         " 'path': sys.path[:4], 'sum': float(np.sum(np.arange(10) ** 0.5)),"
+         " 'numba_loaded': 'nite.simulation' in sys.modules}))")
+
+
+@pytest.fixture(autouse=True)
+def _jupyter_path_restored(monkeypatch):
+    """ensure_kernel puts its folder first on JUPYTER_PATH: undone after each test."""
+    monkeypatch.setenv("JUPYTER_PATH", os.environ.get("JUPYTER_PATH", ""))
+
+
+def _run_probe(tmp_path, name):
+    import papermill as pm
+
+    nb = nbformat.v4.new_notebook()
+    nb.cells = [nbformat.v4.new_code_cell(PROBE)]
+    src = tmp_path / f"{name}.ipynb"
+    nbformat.write(nb, src)
+    out = pm.execute_notebook(str(src), str(tmp_path / f"{name}.out.ipynb"),
+                              kernel_name=build.ensure_kernel(tmp_path / "jupyter"),
+                              cwd=str(tmp_path), progress_bar=False, log_output=False,
+                              shutdown_kernel="immediate")
+    return json.loads(out.cells[0].outputs[0]["text"])
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"
+
+
+def _gone(pid: int, within: float = 10.0) -> bool:
+    deadline = time.monotonic() + within
+    while _alive(pid) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    return not _alive(pid)
+
+
+def test_a_forked_kernel_computes_and_sees_what_a_cold_kernel_does(tmp_path, monkeypatch):
+    monkeypatch.setenv("NITE_TEST_MARKER", "cold")
+    monkeypatch.delenv(ENV, raising=False)
+    cold = _run_probe(tmp_path, "cold")
+    assert cold["numba_loaded"] is False and cold["ppid"] == os.getpid()
+    env = build._zygote_environ(dict(os.environ))
+    with Zygote(env) as z:
+        assert os.environ[ENV] == z.address
+        monkeypatch.setenv("NITE_TEST_MARKER", "warm")     # the launcher's env, not the zygote's
+        warm = _run_probe(tmp_path, "warm")
+        zygote = z.proc.pid
+        assert warm["ppid"] == zygote and warm["numba_loaded"] is True   # a fork, warmed
+        assert warm["marker"] == "warm"
+        assert (warm["cwd"], warm["hash"], warm["path"], warm["sum"]) == \
+            (cold["cwd"], cold["hash"], cold["path"], cold["sum"])
+        assert _gone(warm["pid"]), "the kernel outlived its shutdown"
+    assert ENV not in os.environ and _gone(zygote), "the zygote outlived the block"
+
+
+def test_a_killed_launcher_takes_its_forked_kernel_with_it(tmp_path):
+    """Jupyter kills the process it started (the launcher); the zygote then kills the
+    kernel's process group."""
+    import subprocess
+
+    conn = tmp_path / "kernel.json"
+    with Zygote(build._zygote_environ(dict(os.environ))) as z:
+        launcher = subprocess.Popen([sys.executable, "-m", "nite.pipeline.warmkernel", "-f",
+                                     str(conn)], env=os.environ.copy(), cwd=tmp_path,
+                                    stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        deadline = time.monotonic() + 60
+        kernel = None
+        while kernel is None and time.monotonic() < deadline:
+            kids = [int(p.parent.name) for p in Path("/proc").glob("[0-9]*/stat")
+                    if _ppid(p) == z.proc.pid]
+            kernel = kids[0] if kids else None
+            time.sleep(0.1)
+        assert kernel is not None, "the zygote forked no kernel"
+        launcher.send_signal(signal.SIGKILL)
+        launcher.wait(10)
+        assert _gone(kernel), "the forked kernel outlived its launcher"
+
+
+def _ppid(stat: Path):
+    try:
+        return int(stat.read_text().rsplit(")", 1)[1].split()[1])
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+def test_without_a_zygote_the_launcher_is_ipykernel(tmp_path, monkeypatch):
+    monkeypatch.delenv(ENV, raising=False)
+    name = build.ensure_kernel(tmp_path / "jupyter")
+    spec = json.loads((tmp_path / "jupyter" / "kernels" / name / "kernel.json").read_text())
+    assert spec["argv"][:3] == [sys.executable, "-m", "nite.pipeline.warmkernel"]
+    monkeypatch.setenv("NITE_TEST_MARKER", "plain")
+    out = _run_probe(tmp_path, "plain")
+    assert out["ppid"] == os.getpid() and out["marker"] == "plain"   # exec'd, not forked
