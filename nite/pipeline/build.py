@@ -332,14 +332,16 @@ def _children(pid: int) -> list[int]:
 
 
 def _kernels() -> list[int]:
-    """The kernels this process started (children running ``ipykernel_launcher``)."""
+    """The kernels this process started: children running ``ipykernel_launcher``, or the
+    kernelspec's launcher (``nite.pipeline.warmkernel``), which stops its forked kernel when
+    it is stopped (it forwards SIGTERM; killed, the zygote kills the kernel's group)."""
     out = []
     for child in _children(os.getpid()):
         try:
             cmd = Path(f"/proc/{child}/cmdline").read_bytes()
         except OSError:
             continue
-        if b"ipykernel_launcher" in cmd:
+        if b"ipykernel_launcher" in cmd or b"nite.pipeline.warmkernel\0-f" in cmd:
             out.append(child)
     return out
 
