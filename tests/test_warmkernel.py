@@ -116,3 +116,28 @@ def test_without_a_zygote_the_launcher_is_ipykernel(tmp_path, monkeypatch):
     monkeypatch.setenv("NITE_TEST_MARKER", "plain")
     out = _run_probe(tmp_path, "plain")
     assert out["ppid"] == os.getpid() and out["marker"] == "plain"   # exec'd, not forked
+
+
+def test_an_interrupt_reaches_a_forked_kernel(tmp_path):
+    """Jupyter interrupts a kernel with SIGINT to the process it started: the launcher
+    passes it on, and the running cell stops with KeyboardInterrupt."""
+    from jupyter_client.manager import KernelManager
+
+    with Zygote(build._zygote_environ(dict(os.environ))):
+        km = KernelManager(kernel_name=build.ensure_kernel(tmp_path / "jupyter"))
+        km.start_kernel(cwd=str(tmp_path))
+        kc = km.client()
+        kc.start_channels()
+        try:
+            kc.wait_for_ready(timeout=60)
+            msg_id = kc.execute("import time; time.sleep(60)")
+            time.sleep(1.0)
+            km.interrupt_kernel()
+            reply = kc.get_shell_msg(timeout=30)
+            while reply["parent_header"].get("msg_id") != msg_id:   # kernel_info's reply
+                reply = kc.get_shell_msg(timeout=30)
+            assert reply["content"]["status"] == "error"
+            assert reply["content"]["ename"] == "KeyboardInterrupt"
+        finally:
+            kc.stop_channels()
+            km.shutdown_kernel(now=True)

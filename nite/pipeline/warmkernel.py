@@ -17,7 +17,8 @@ the build driver has started a zygote (:class:`Zygote`; its socket is named in
 folder and standard streams; the zygote forks, and the child -- with exactly that
 environment, folder and streams -- runs ipykernel. The launcher stays the process Jupyter
 knows: it forwards every signal Jupyter sends (an interrupt is SIGINT) to the kernel and
-exits with the kernel's exit status.
+exits with the kernel's exit status (an interrupt, SIGINT, is passed on after 0.1 s, so that
+the SIGINT Jupyter sends just before its SIGKILL at shutdown dies with the launcher).
 
 Nothing is left behind
 ----------------------
@@ -95,8 +96,17 @@ def launch(argv: list[str]) -> int:
         with contextlib.suppress(OSError):
             os.kill(pid, signum)
 
+    def interrupt_soon(signum, frame):
+        # Jupyter's shutdown sends SIGINT and then SIGKILL: a cold kernel dies before it
+        # sees the first. Passed on at once, the interrupt would reach this kernel before
+        # the zygote has noticed the kill (and ipykernel logs "KeyboardInterrupt caught").
+        # A real interrupt is passed on 0.1 s later.
+        signal.setitimer(signal.ITIMER_REAL, 0.1)
+
     for s in _FORWARDED:
         signal.signal(s, forward)
+    signal.signal(signal.SIGINT, interrupt_soon)
+    signal.signal(signal.SIGALRM, lambda signum, frame: forward(signal.SIGINT, frame))
     while True:
         try:
             line = reply.readline()
