@@ -141,3 +141,31 @@ def test_an_interrupt_reaches_a_forked_kernel(tmp_path):
         finally:
             kc.stop_channels()
             km.shutdown_kernel(now=True)
+
+
+def test_a_kernel_ends_when_the_process_that_started_it_dies(tmp_path):
+    """A cold ipykernel ends when its parent (Jupyter's process) dies; a forked one too:
+    its launcher notices the parent gone and ends, and the zygote kills the kernel."""
+    import subprocess
+
+    conn = tmp_path / "kernel.json"
+    parent_code = ("import subprocess, sys, time\n"
+                   "p = subprocess.Popen([sys.executable, '-m', 'nite.pipeline.warmkernel', '-f',"
+                   f" {str(conn)!r}], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)\n"
+                   "print(p.pid, flush=True)\np.wait()")
+    with Zygote(build._zygote_environ(dict(os.environ))) as z:
+        parent = subprocess.Popen([sys.executable, "-c", parent_code], env=os.environ.copy(),
+                                  cwd=tmp_path, stdout=subprocess.PIPE, text=True)
+        launcher = int(parent.stdout.readline())
+        deadline = time.monotonic() + 60
+        kernel = None
+        while kernel is None and time.monotonic() < deadline:
+            kids = [int(p.parent.name) for p in Path("/proc").glob("[0-9]*/stat")
+                    if _ppid(p) == z.proc.pid]
+            kernel = kids[0] if kids else None
+            time.sleep(0.1)
+        assert kernel is not None, "the zygote forked no kernel"
+        parent.kill()
+        parent.wait(10)
+        assert _gone(launcher), "the launcher outlived the process that started it"
+        assert _gone(kernel), "the forked kernel outlived the process that started it"

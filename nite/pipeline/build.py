@@ -12,9 +12,14 @@ nite.pipeline.build report|section``), which
    change: make re-executes exactly what changed) — for ``section`` the ``NB`` and
    ``PARAMS`` make passed as data in the environment (``NITE_NB``, ``NITE_PARAMS``), checked
    by :func:`nite.pipeline.parameters.parse_params`;
-4. runs ``make reports/report.html`` in a clean environment (no command-line variables
+4. when make will execute notebooks, starts a warm zygote
+   (:mod:`nite.pipeline.warmkernel`): the notebooks' kernels are forks of one process that
+   has imported the science and loaded the compiled simulation kernel once
+   (``NITE_WARM_KERNEL=0`` starts cold kernels instead);
+5. runs ``make reports/report.html`` in a clean environment (no command-line variables
    reach it) in its own process group, and on SIGINT/SIGTERM stops it, the notebooks'
-   kernels and their workers, and cleans up.
+   kernels and their workers, and cleans up. Make starts the notebooks longest last run
+   first (:func:`longest_first`), so that with ``-j2`` both slots finish together.
 
 ``python -m nite.pipeline.build execute NB`` (what make runs per notebook) executes
 ``notebooks/NB.ipynb`` with papermill; the notebook writes its figures and results into

@@ -80,15 +80,40 @@ def launch(argv: list[str]) -> int:
             conn.connect(address)
     if conn is None:
         os.execv(sys.executable, [sys.executable, "-m", "ipykernel_launcher", *argv])
+    parent = os.getppid()
     request = json.dumps({"argv": argv, "env": dict(os.environ), "cwd": os.getcwd()}).encode()
-    reply = conn.makefile("rb")
+    buf = bytearray()
+
+    def read_line():
+        """The zygote's next line; None when it is gone or when Jupyter (this process's
+        parent) is: then this process ends, and with it, by the zygote, the kernel -- as a
+        cold ipykernel ends when its parent does."""
+        while b"\n" not in buf:
+            try:
+                chunk = conn.recv(4096)
+            except (TimeoutError, InterruptedError):
+                if os.getppid() != parent:
+                    return None
+                continue
+            if not chunk:
+                return None
+            buf.extend(chunk)
+        i = buf.index(b"\n")
+        line = bytes(buf[:i])
+        del buf[:i + 1]
+        return line
+
     try:
         socket.send_fds(conn, [len(request).to_bytes(4, "big") + request], [0, 1, 2])
-        answer = json.loads(reply.readline() or b"{}")
+        conn.settimeout(1.0)
+        answer = json.loads(read_line() or b"{}")
     except (OSError, ValueError):
         answer = {}
-    if "pid" not in answer:              # the zygote refused or is going away: a cold kernel
+    if "pid" not in answer:
         conn.close()
+        if os.getppid() != parent:
+            return 1
+        # the zygote refused or is going away: a cold kernel
         os.execv(sys.executable, [sys.executable, "-m", "ipykernel_launcher", *argv])
     pid = int(answer["pid"])
 
@@ -107,16 +132,10 @@ def launch(argv: list[str]) -> int:
         signal.signal(s, forward)
     signal.signal(signal.SIGINT, interrupt_soon)
     signal.signal(signal.SIGALRM, lambda signum, frame: forward(signal.SIGINT, frame))
-    while True:
-        try:
-            line = reply.readline()
-            break
-        except InterruptedError:   # pragma: no cover - PEP 475 retries
-            continue
     try:
-        return int(json.loads(line)["status"])
-    except (ValueError, KeyError, TypeError):
-        return 1                  # the zygote went away: so did the kernel
+        return int(json.loads(read_line() or b"{}")["status"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return 1                  # the zygote or Jupyter went away: so did the kernel
 
 
 # ---- the zygote ----------------------------------------------------------------------------
