@@ -270,6 +270,16 @@ def _process_start() -> float:
 _IMPORTED = time.time()
 
 
+def _step_start() -> float:
+    """When this build step started: this process's start, or, for a step forked by the
+    warm zygote, that of the ``build execute`` process make started (``NITE_PROCESS_START``,
+    set by it)."""
+    try:
+        return float(os.environ["NITE_PROCESS_START"])
+    except (KeyError, ValueError):
+        return _process_start()
+
+
 def phases(nb, t_start: float, t_call: float, t_done: float) -> dict:
     """Where one notebook's execution spent its time, in seconds.
 
@@ -459,7 +469,7 @@ def execute(notebook: str, params: dict | None = None, out_dir: Path | None = No
     staged_nb = stage / executed.name
     kernel = ensure_kernel()
     os.environ.update(_kernel_environ(os.environ))
-    t_start, t_call = _process_start(), time.time()
+    t_start, t_call = _step_start(), time.time()
     try:
         with _signals_interrupt():
             pm.execute_notebook(str(src), str(staged_nb), parameters=run, kernel_name=kernel,
@@ -715,6 +725,16 @@ def main(argv=None) -> int:
     try:
         if ns.cmd == "execute":
             paths.check_notebook(ns.notebook)
+            if os.environ.get("NITE_ZYGOTE") and not os.environ.get("NITE_IN_ZYGOTE"):
+                # the step itself runs in a fork of the warm zygote (papermill imported)
+                from .warmkernel import launch
+
+                os.environ["NITE_IN_ZYGOTE"] = "1"
+                os.environ.setdefault("NITE_PROCESS_START", repr(_process_start()))
+                rc = launch([ns.notebook, *(["--quick"] if ns.quick else [])], mode="execute")
+                del os.environ["NITE_IN_ZYGOTE"]
+                if rc is not None:
+                    return rc
             pf = paths.PARAMS / f"{ns.notebook}.json"
             params = json.loads(pf.read_text() or "{}") if pf.exists() else {}
             execute(ns.notebook, params, quick=ns.quick)

@@ -53,7 +53,8 @@ PRELOAD = ("numpy", "matplotlib", "matplotlib.pyplot", "IPython.display", "ipyke
            "matplotlib_inline.backend_inline", "scipy.optimize", "scipy.special", "control",
            "cvxpy", "nite", "nite.paper", "nite.simulation", "nite.theory", "nite.stability",
            "nite.sweep", "nite.plotting", "nite.mimo", "nite.guidelines", "nite.local",
-           "nite.pipeline.results", "nite.pipeline.figures", "nite.pipeline.parameters")
+           "nite.pipeline.results", "nite.pipeline.figures", "nite.pipeline.parameters",
+           "nbformat", "papermill", "nite.pipeline.build")
 
 _FORWARDED = (signal.SIGINT, signal.SIGTERM, signal.SIGQUIT, signal.SIGHUP, signal.SIGUSR1,
               signal.SIGUSR2)
@@ -62,15 +63,25 @@ _MAX_REQUEST = 1 << 20
 
 # ---- the launcher: what Jupyter starts -----------------------------------------------------
 
-def launch(argv: list[str]) -> int:
-    """Run a kernel for Jupyter with ``argv`` (``-f connection_file ...``): forked by the
-    zygote named in ``NITE_ZYGOTE`` when there is one, else ``ipykernel_launcher`` itself.
+def _cold(mode: str, argv: list[str]):
+    """What runs without a zygote: this process becomes ipykernel (``mode="kernel"``), or
+    returns None for the caller to run the build step itself."""
+    if mode == "kernel":
+        os.execv(sys.executable, [sys.executable, "-m", "ipykernel_launcher", *argv])
+    return None
+
+
+def launch(argv: list[str], mode: str = "kernel"):
+    """Run a kernel for Jupyter with ``argv`` (``-f connection_file ...``), or with
+    ``mode="execute"`` the build's ``execute NB`` step, forked by the zygote named in
+    ``NITE_ZYGOTE`` when there is one; else a kernel is ``ipykernel_launcher`` itself.
 
     Returns
     -------
-    int
-        The kernel's exit status (only when it ran in the zygote; otherwise this process
-        has become ipykernel and does not return).
+    int or None
+        The exit status of what ran in the zygote; None when there is no zygote and
+        ``mode="execute"`` (the caller runs the step itself). Without a zygote a kernel
+        launcher becomes ipykernel and does not return.
     """
     address = os.environ.get(ENV)
     conn = None
@@ -79,9 +90,10 @@ def launch(argv: list[str]) -> int:
             conn = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
             conn.connect(address)
     if conn is None:
-        os.execv(sys.executable, [sys.executable, "-m", "ipykernel_launcher", *argv])
+        return _cold(mode, argv)
     parent = os.getppid()
-    request = json.dumps({"argv": argv, "env": dict(os.environ), "cwd": os.getcwd()}).encode()
+    request = json.dumps({"argv": argv, "env": dict(os.environ), "cwd": os.getcwd(),
+                          "mode": mode}).encode()
     buf = bytearray()
 
     def read_line():
@@ -113,8 +125,7 @@ def launch(argv: list[str]) -> int:
         conn.close()
         if os.getppid() != parent:
             return 1
-        # the zygote refused or is going away: a cold kernel
-        os.execv(sys.executable, [sys.executable, "-m", "ipykernel_launcher", *argv])
+        return _cold(mode, argv)          # the zygote refused or is going away: cold
     pid = int(answer["pid"])
 
     def forward(signum, frame):
@@ -184,7 +195,7 @@ def _read_request(conn: socket.socket):
 
 def _become_kernel(request: dict, fds: list[int]) -> int:
     """In the forked child: take the launcher's streams, folder and environment, run
-    ipykernel; return its exit status."""
+    ipykernel (or the build's ``execute`` step); return its exit status."""
     os.setpgid(0, 0)               # its own group: the kernel and what it starts
     _die_with_parent()
     for s in (*_FORWARDED, signal.SIGCHLD, signal.SIGPIPE):
@@ -197,6 +208,18 @@ def _become_kernel(request: dict, fds: list[int]) -> int:
     os.environ.clear()
     os.environ.update(request["env"])
     argv = list(request["argv"])
+    if request.get("mode") == "execute":
+        sys.argv = [sys.argv[0], "execute", *argv]
+        try:
+            from . import build
+
+            return build.main(["execute", *argv])
+        except SystemExit as exc:
+            return exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
+        except BaseException:           # noqa: BLE001 - a crash is its exit status
+            import traceback
+            traceback.print_exc()
+            return 1
     if request["env"].get("JPY_PARENT_PID"):
         # ipykernel read JPY_PARENT_PID when the zygote imported it: name the parent here
         # (the zygote, with which the kernel dies) as a cold kernel names Jupyter
