@@ -41,12 +41,16 @@ help:
 	@echo "make bench    - benchmarks, written to reports/bench.json"
 	@echo "make lint | make clean"
 
-# The environment: re-made only when pyproject.toml changes; idempotent.
+# The environment: re-made only when pyproject.toml changes; idempotent. A .venv that is a
+# link to another checkout's environment is that checkout's to re-install: an editable
+# install from here would point the shared environment at this tree.
 $(STAMP): pyproject.toml
-	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
-	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e '.[notebooks,dev]'
-	@touch $(STAMP)
+	@if [ -L $(VENV) ]; then \
+	  echo "make: $(VENV) links to a shared environment; not re-installing it from here" \
+	       "(run make install in the checkout that owns it)"; exit 0; fi; \
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV); \
+	set -x; $(BIN)/python -m pip install --quiet --upgrade pip && \
+	$(BIN)/python -m pip install --quiet -e '.[notebooks,dev]' && touch $(STAMP)
 
 install: $(STAMP)
 
