@@ -158,6 +158,17 @@ def _die_with_parent() -> None:
             ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGKILL))  # PR_SET_PDEATHSIG
 
 
+def _kernel_cached() -> bool:
+    """Whether numba's on-disk cache holds a compiled simulation kernel for these sources
+    (then the warm-up only loads it). Reads numba's cache index; False when it cannot."""
+    try:
+        from nite import _kernel
+
+        return bool(_kernel.run_chunk._cache._cache_file._load_index())
+    except Exception:               # noqa: BLE001 - another numba: no warm simulation
+        return False
+
+
 def _warm() -> None:
     """Import :data:`PRELOAD` and load the compiled simulation kernel (a tiny run of each
     kind the notebooks use), so that forked kernels find it in memory."""
@@ -166,6 +177,9 @@ def _warm() -> None:
     for name in PRELOAD:
         with contextlib.suppress(ImportError):
             importlib.import_module(name)
+    if not _kernel_cached():
+        return          # compiling is the first simulating notebook's (most notebooks of
+        #                 a test build never simulate, and would wait for a compile)
     from nite import paper
     from nite.simulation import simulate
 
