@@ -67,10 +67,13 @@ def checkout(tmp_path):
     return root, stamp
 
 
-def make(checkout, *args, timeout=300, popen=False):
+def make(checkout, *args, timeout=300, popen=False, warm=False):
+    """make in the checkout. Its notebooks are tiny: the warm zygote (which imports the
+    science for real notebooks) would only slow them, so it is off unless ``warm``."""
     root, stamp = checkout
     env = {k: v for k, v in os.environ.items()
            if k not in ("MAKEFLAGS", "MFLAGS", "MAKELEVEL", "MAKEOVERRIDES", "NITE_ROOT")}
+    env["NITE_WARM_KERNEL"] = "1" if warm else "0"
     cmd = ["make", "-s", f"BIN={Path(sys.executable).parent}", f"STAMP={stamp}", *args]
     if popen:
         return subprocess.Popen(cmd, cwd=root, env=env, stdout=subprocess.PIPE,
@@ -179,7 +182,8 @@ def _wait_unlocked(lock: Path, seconds: float) -> bool:
 def test_a_signal_stops_the_build_and_its_kernel_and_leaves_no_debris(checkout, sig):
     root = checkout[0]
     before = tree(root / "reports")
-    proc = make(checkout, "section", "NB=91_slow", "PARAMS=n=5", popen=True)  # sleeps in a cell
+    proc = make(checkout, "section", "NB=91_slow", "PARAMS=n=5", popen=True,   # sleeps in a
+                warm=True)                          # cell, on a kernel forked by the zygote
     pidfile = root / "build" / "staging" / "91_slow" / "kernel.pid"
     deadline = time.monotonic() + 120
     while not pidfile.exists() and time.monotonic() < deadline and proc.poll() is None:
@@ -188,6 +192,9 @@ def test_a_signal_stops_the_build_and_its_kernel_and_leaves_no_debris(checkout, 
     time.sleep(0.3)
     kernel = int(pidfile.read_text())
     assert _alive(kernel)
+    proc_dir = Path("/proc")
+    zygote = int((proc_dir / str(kernel) / "stat").read_text().rsplit(")", 1)[1].split()[1])
+    assert b"nite.pipeline.warmkernel\0serve" in (proc_dir / str(zygote) / "cmdline").read_bytes()
     os.killpg(proc.pid, sig)                           # what a terminal's Ctrl-C does
     proc.communicate(timeout=60)
     assert proc.returncode != 0
@@ -195,7 +202,7 @@ def test_a_signal_stops_the_build_and_its_kernel_and_leaves_no_debris(checkout, 
     deadline = time.monotonic() + 10
     while _alive(kernel) and time.monotonic() < deadline:
         time.sleep(0.2)
-    assert not _alive(kernel)
+    assert not _alive(kernel) and not _alive(zygote)
     assert {k: v for k, v in tree(root / "reports").items() if "90_tiny" not in k} == before
     left = [p for p in (root / "build").rglob("*")
             if ".running" in p.name or p.name.endswith(".tmp") or "staging/" in str(p)]
