@@ -6,7 +6,11 @@ STAMP   := $(VENV)/.installed-stamp
 JOBS    ?= $(shell nproc 2>/dev/null || echo 2)
 
 NOTEBOOKS := $(sort $(basename $(notdir $(wildcard notebooks/[0-9]*.ipynb))))
-EXECUTED  := $(NOTEBOOKS:%=build/executed/%.ipynb)
+# make -jN starts prerequisites in the order listed: the longest last run first, so that the
+# slots finish together (the same set of notebooks; sorted when the order cannot be had)
+ORDER     := $(shell $(BIN)/python -m nite.pipeline.build order 2>/dev/null)
+NB_ORDER  := $(if $(filter-out $(NOTEBOOKS),$(ORDER))$(filter-out $(ORDER),$(NOTEBOOKS)),$(NOTEBOOKS),$(ORDER))
+EXECUTED  := $(NB_ORDER:%=build/executed/%.ipynb)
 # what an executed notebook depends on: the science (nite/*.py, the numba kernel's sources
 # among them) and the pipeline modules a notebook imports -- not the reference data, the
 # report or its template (editing those re-renders, it never re-executes)
@@ -37,12 +41,16 @@ help:
 	@echo "make bench    - benchmarks, written to reports/bench.json"
 	@echo "make lint | make clean"
 
-# The environment: re-made only when pyproject.toml changes; idempotent.
+# The environment: re-made only when pyproject.toml changes; idempotent. A .venv that is a
+# link to another checkout's environment is that checkout's to re-install: an editable
+# install from here would point the shared environment at this tree.
 $(STAMP): pyproject.toml
-	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
-	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e '.[notebooks,dev]'
-	@touch $(STAMP)
+	@if [ -L $(VENV) ]; then \
+	  echo "make: $(VENV) links to a shared environment; not re-installing it from here" \
+	       "(run make install in the checkout that owns it)"; exit 0; fi; \
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV); \
+	set -x; $(BIN)/python -m pip install --quiet --upgrade pip && \
+	$(BIN)/python -m pip install --quiet -e '.[notebooks,dev]' && touch $(STAMP)
 
 install: $(STAMP)
 

@@ -1,0 +1,171 @@
+"""nite.pipeline.warmkernel: kernels forked from a warmed zygote compute what cold kernels
+compute, see their launcher's environment, and leave no process behind."""
+
+import json
+import os
+import signal
+import sys
+import time
+from pathlib import Path
+
+import nbformat
+import pytest
+
+from nite.pipeline import build
+from nite.pipeline.warmkernel import ENV, Zygote
+
+pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"),
+                                reason="the zygote forks and reads /proc")
+
+PROBE = ("import os, sys, json\nimport numpy as np\n"
+         "print(json.dumps({'pid': os.getpid(), 'ppid': os.getppid(), 'cwd': os.getcwd(),"
+         " 'hash': hash('nite'), 'marker': os.environ.get('NITE_TEST_MARKER'),"
+         " 'path': sys.path[:4], 'sum': float(np.sum(np.arange(10) ** 0.5)),"
+         " 'numba_loaded': 'nite.simulation' in sys.modules}))")
+
+
+@pytest.fixture(autouse=True)
+def _jupyter_path_restored(monkeypatch):
+    """ensure_kernel puts its folder first on JUPYTER_PATH: undone after each test."""
+    monkeypatch.setenv("JUPYTER_PATH", os.environ.get("JUPYTER_PATH", ""))
+
+
+def _run_probe(tmp_path, name):
+    import papermill as pm
+
+    nb = nbformat.v4.new_notebook()
+    nb.cells = [nbformat.v4.new_code_cell(PROBE)]
+    src = tmp_path / f"{name}.ipynb"
+    nbformat.write(nb, src)
+    out = pm.execute_notebook(str(src), str(tmp_path / f"{name}.out.ipynb"),
+                              kernel_name=build.ensure_kernel(tmp_path / "jupyter"),
+                              cwd=str(tmp_path), progress_bar=False, log_output=False,
+                              shutdown_kernel="immediate")
+    return json.loads(out.cells[0].outputs[0]["text"])
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"
+
+
+def _gone(pid: int, within: float = 10.0) -> bool:
+    deadline = time.monotonic() + within
+    while _alive(pid) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    return not _alive(pid)
+
+
+def test_a_forked_kernel_computes_and_sees_what_a_cold_kernel_does(tmp_path, monkeypatch):
+    monkeypatch.setenv("NITE_TEST_MARKER", "cold")
+    monkeypatch.delenv(ENV, raising=False)
+    cold = _run_probe(tmp_path, "cold")
+    assert cold["numba_loaded"] is False and cold["ppid"] == os.getpid()
+    env = build._zygote_environ(dict(os.environ))
+    with Zygote(env) as z:
+        assert os.environ[ENV] == z.address
+        monkeypatch.setenv("NITE_TEST_MARKER", "warm")     # the launcher's env, not the zygote's
+        warm = _run_probe(tmp_path, "warm")
+        zygote = z.proc.pid
+        assert warm["ppid"] == zygote and warm["numba_loaded"] is True   # a fork, warmed
+        assert warm["marker"] == "warm"
+        assert (warm["cwd"], warm["hash"], warm["path"], warm["sum"]) == \
+            (cold["cwd"], cold["hash"], cold["path"], cold["sum"])
+        assert _gone(warm["pid"]), "the kernel outlived its shutdown"
+    assert ENV not in os.environ and _gone(zygote), "the zygote outlived the block"
+
+
+def test_a_killed_launcher_takes_its_forked_kernel_with_it(tmp_path):
+    """Jupyter kills the process it started (the launcher); the zygote then kills the
+    kernel's process group."""
+    import subprocess
+
+    conn = tmp_path / "kernel.json"
+    with Zygote(build._zygote_environ(dict(os.environ))) as z:
+        launcher = subprocess.Popen([sys.executable, "-m", "nite.pipeline.warmkernel", "-f",
+                                     str(conn)], env=os.environ.copy(), cwd=tmp_path,
+                                    stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        deadline = time.monotonic() + 60
+        kernel = None
+        while kernel is None and time.monotonic() < deadline:
+            kids = [int(p.parent.name) for p in Path("/proc").glob("[0-9]*/stat")
+                    if _ppid(p) == z.proc.pid]
+            kernel = kids[0] if kids else None
+            time.sleep(0.1)
+        assert kernel is not None, "the zygote forked no kernel"
+        launcher.send_signal(signal.SIGKILL)
+        launcher.wait(10)
+        assert _gone(kernel), "the forked kernel outlived its launcher"
+
+
+def _ppid(stat: Path):
+    try:
+        return int(stat.read_text().rsplit(")", 1)[1].split()[1])
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+def test_without_a_zygote_the_launcher_is_ipykernel(tmp_path, monkeypatch):
+    monkeypatch.delenv(ENV, raising=False)
+    name = build.ensure_kernel(tmp_path / "jupyter")
+    spec = json.loads((tmp_path / "jupyter" / "kernels" / name / "kernel.json").read_text())
+    assert spec["argv"][:3] == [sys.executable, "-m", "nite.pipeline.warmkernel"]
+    monkeypatch.setenv("NITE_TEST_MARKER", "plain")
+    out = _run_probe(tmp_path, "plain")
+    assert out["ppid"] == os.getpid() and out["marker"] == "plain"   # exec'd, not forked
+
+
+def test_an_interrupt_reaches_a_forked_kernel(tmp_path):
+    """Jupyter interrupts a kernel with SIGINT to the process it started: the launcher
+    passes it on, and the running cell stops with KeyboardInterrupt."""
+    from jupyter_client.manager import KernelManager
+
+    with Zygote(build._zygote_environ(dict(os.environ))):
+        km = KernelManager(kernel_name=build.ensure_kernel(tmp_path / "jupyter"))
+        km.start_kernel(cwd=str(tmp_path))
+        kc = km.client()
+        kc.start_channels()
+        try:
+            kc.wait_for_ready(timeout=60)
+            msg_id = kc.execute("import time; time.sleep(60)")
+            time.sleep(1.0)
+            km.interrupt_kernel()
+            reply = kc.get_shell_msg(timeout=30)
+            while reply["parent_header"].get("msg_id") != msg_id:   # kernel_info's reply
+                reply = kc.get_shell_msg(timeout=30)
+            assert reply["content"]["status"] == "error"
+            assert reply["content"]["ename"] == "KeyboardInterrupt"
+        finally:
+            kc.stop_channels()
+            km.shutdown_kernel(now=True)
+
+
+def test_a_kernel_ends_when_the_process_that_started_it_dies(tmp_path):
+    """A cold ipykernel ends when its parent (Jupyter's process) dies; a forked one too:
+    its launcher notices the parent gone and ends, and the zygote kills the kernel."""
+    import subprocess
+
+    conn = tmp_path / "kernel.json"
+    parent_code = ("import subprocess, sys, time\n"
+                   "p = subprocess.Popen([sys.executable, '-m', 'nite.pipeline.warmkernel', '-f',"
+                   f" {str(conn)!r}], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)\n"
+                   "print(p.pid, flush=True)\np.wait()")
+    with Zygote(build._zygote_environ(dict(os.environ))) as z:
+        parent = subprocess.Popen([sys.executable, "-c", parent_code], env=os.environ.copy(),
+                                  cwd=tmp_path, stdout=subprocess.PIPE, text=True)
+        launcher = int(parent.stdout.readline())
+        deadline = time.monotonic() + 60
+        kernel = None
+        while kernel is None and time.monotonic() < deadline:
+            kids = [int(p.parent.name) for p in Path("/proc").glob("[0-9]*/stat")
+                    if _ppid(p) == z.proc.pid]
+            kernel = kids[0] if kids else None
+            time.sleep(0.1)
+        assert kernel is not None, "the zygote forked no kernel"
+        parent.kill()
+        parent.wait(10)
+        assert _gone(launcher), "the launcher outlived the process that started it"
+        assert _gone(kernel), "the forked kernel outlived the process that started it"
