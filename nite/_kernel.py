@@ -67,7 +67,7 @@ import numpy as np
 from ._philox import _log_open, _sincos_turn, philox4x32_10, uniform_pm1
 from .noise import Noise
 
-__all__ = ["kernel_for", "kernel_source", "kernel_dir", "structure", "Structure",
+__all__ = ["kernel_for", "kernel_source", "kernel_dir", "is_cached", "structure", "Structure",
            "sparse_rows", "Plant", "Exogenous", "Config", "State", "GIVEN", "KERNEL_SOURCES",
            "source_hash"]
 
@@ -744,6 +744,15 @@ def kernel_for(P: Plant, cfg: Config):
         if hit is None:
             hit = _KERNELS[S] = _load(S)
     return hit
+
+
+def is_cached(dispatcher) -> bool:
+    """Whether numba's disk cache holds machine code for ``dispatcher`` (a kernel of
+    :func:`kernel_for`) under the current sources: its first call then only loads it."""
+    try:
+        return bool(dispatcher._cache._cache_file._load_index())
+    except Exception:  # noqa: BLE001 - a numba with another cache layout: say no
+        return False
 
 
 def _load(S: Structure):

@@ -57,7 +57,7 @@ from .stats import ci95
 from .validate import finite_array, flag, integer, number, show
 
 __all__ = ["simulate", "SimulationResult", "piecewise", "noise_samples", "NOISE_MODELS",
-           "memory_estimate"]
+           "memory_estimate", "warm_up"]
 
 NOISE_MODELS = tuple(k.label for k in Noise)
 #: realizations per kernel call (lanes)
@@ -711,6 +711,41 @@ def _execute(p: _Plan, workers: int, progress):
             f"{state['diverged'] * p.dt:.6g} s: the loop is unstable for these inputs (check "
             "Assumption 1, the limits and the disturbance), or dt is too coarse")
     return error, fold_err, fold_y, recs
+
+
+def warm_up(system, t_final: float, dt: float | None = None, **kw) -> bool:
+    """Load the compiled step kernel ``simulate(system, t_final, dt, **kw)`` would use, if
+    numba's disk cache holds it -- never compile it -- by running that (short) simulation.
+
+    For a process that forks others (the build's warm kernels): they find the kernel in
+    memory instead of each loading it again.
+
+    Parameters
+    ----------
+    system, t_final, dt, **kw
+        As for :func:`simulate`.
+
+    Returns
+    -------
+    bool
+        Whether the kernel was cached (and is now loaded).
+
+    Raises
+    ------
+    NiteError
+        As :func:`simulate` does for these arguments.
+    """
+    p, _ = _plan(system, t_final, dt, kw.get("r", 1.0), kw.get("d", 0.0), kw.get("d_time"),
+                 kw.get("noise", "gaussian"), kw.get("sigma", 0.0), kw.get("runs", 1),
+                 kw.get("seed", 0), kw.get("window"), kw.get("averaged", False),
+                 kw.get("averaged_noise"), kw.get("record_every"), kw.get("keep"),
+                 kw.get("noise_hold", 1), kw.get("threads"), kw.get("x0"))
+    from ._kernel import is_cached
+
+    if not is_cached(p.kernel):
+        return False
+    simulate(system, t_final, dt, **kw)
+    return True
 
 
 def simulate(system, t_final: float, dt: float | None = None, *, r=1.0, d=0.0,

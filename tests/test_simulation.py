@@ -363,3 +363,30 @@ def test_a_disturbance_after_the_horizon_is_refused(loop3):
     with pytest.raises(SimulationError, match="would never act"):
         simulate(loop3, 2.0, 1e-3, d=0.4, d_time=3.0, sigma=0.04)
     simulate(loop3, 2.0, 1e-3, d=0.0, d_time=3.0)      # no disturbance: nothing to drop
+
+
+WARM = (
+    "import json; from nite import paper, timing; from nite.simulation import warm_up, simulate; "
+    "loop = paper.eq3_q3(); kw = dict(sigma=0.02, runs=2, noise_hold=7); "
+    "first = warm_up(loop, 0.05, 1e-3, **kw); c = timing.compile_seconds(); "
+    "simulate(loop, 0.05, 1e-3, **kw); print(json.dumps([first, c]))"
+)
+
+
+def test_warm_up_loads_a_cached_kernel_and_never_compiles(tmp_path):
+    import json
+    import os
+    import subprocess
+    import sys
+
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path)}
+
+    def run():
+        out = subprocess.run([sys.executable, "-c", WARM], env=env, capture_output=True,
+                             text=True, check=True, timeout=600)
+        return json.loads(out.stdout.strip().splitlines()[-1])
+
+    first, compiled = run()
+    assert first is False and compiled == 0.0      # an empty cache: nothing compiled
+    again, compiled = run()                        # the simulate above filled the cache
+    assert again is True and compiled == 0.0       # loaded, still nothing compiled

@@ -60,6 +60,9 @@ def _gone(pid: int, within: float = 10.0) -> bool:
 
 
 def test_a_forked_kernel_computes_and_sees_what_a_cold_kernel_does(tmp_path, monkeypatch):
+    # the kernels' start-up environment, as the build gives it to both kinds (PYTHONPATH...)
+    for k, v in build._zygote_environ(dict(os.environ)).items():
+        monkeypatch.setenv(k, v)
     monkeypatch.setenv("NITE_TEST_MARKER", "cold")
     monkeypatch.delenv(ENV, raising=False)
     cold = _run_probe(tmp_path, "cold")

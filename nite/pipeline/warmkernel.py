@@ -158,35 +158,22 @@ def _die_with_parent() -> None:
             ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGKILL))  # PR_SET_PDEATHSIG
 
 
-def _kernel_cached() -> bool:
-    """Whether numba's on-disk cache holds a compiled simulation kernel for these sources
-    (then the warm-up only loads it). Reads numba's cache index; False when it cannot."""
-    try:
-        from nite import _kernel
-
-        return bool(_kernel.run_chunk._cache._cache_file._load_index())
-    except Exception:               # noqa: BLE001 - another numba: no warm simulation
-        return False
-
-
 def _warm() -> None:
-    """Import :data:`PRELOAD` and load the compiled simulation kernel (a tiny run of each
-    kind the notebooks use), so that forked kernels find it in memory."""
+    """Import :data:`PRELOAD` and load the compiled simulation kernels the notebooks use
+    most (Eq. 3: noise-free, noisy, averaged), when numba's cache holds them, so that forked
+    kernels find them in memory. Nothing is compiled here: compiling is the first
+    simulating notebook's (most notebooks of a test build never simulate, and would wait)."""
     import importlib
 
     for name in PRELOAD:
         with contextlib.suppress(ImportError):
             importlib.import_module(name)
-    if not _kernel_cached():
-        return          # compiling is the first simulating notebook's (most notebooks of
-        #                 a test build never simulate, and would wait for a compile)
     from nite import paper
-    from nite.simulation import simulate
+    from nite.simulation import warm_up
 
     loop = paper.eq3()
-    simulate(loop, 0.01, 1e-3)
-    simulate(loop, 0.01, 1e-3, sigma=0.04, runs=2, seed=0, threads=1)
-    simulate(loop, 0.01, 1e-3, sigma=0.04, averaged=True)
+    for kw in ({}, {"sigma": 0.04, "runs": 2, "threads": 1}, {"sigma": 0.04, "averaged": True}):
+        warm_up(loop, 0.01, 1e-3, **kw)
 
 
 def _read_request(conn: socket.socket):
