@@ -52,10 +52,12 @@ import hashlib
 import importlib.util
 import math
 import os
+import pickle
 import shutil
 import sys
 import tempfile
 import threading
+import warnings
 from pathlib import Path
 from typing import NamedTuple
 
@@ -351,19 +353,24 @@ def _cols(ptr, col):
 #: this a loop runs the row-by-row kernel, whose source does not depend on the pattern
 #: (one compile per feature set, whatever the loop's size), at about a third of the speed.
 FUSED_MAX_TERMS = 160
+#: the most states + actuators + outputs for the unrolled step (its source also has lines
+#: per signal: 400 all-zero states took 44 s to compile)
+FUSED_MAX_SIGNALS = 64
 
 
 def structure(P: Plant, cfg: Config) -> Structure:
     """The :class:`Structure` of a run: its loop's nonzero pattern and its features.
 
-    A loop with more than :data:`FUSED_MAX_TERMS` nonzero terms gets the row-by-row
-    structure (``fused=False``, no pattern: its kernel reads the pattern at run time).
+    A loop with more than :data:`FUSED_MAX_TERMS` nonzero terms or more than
+    :data:`FUSED_MAX_SIGNALS` states, actuators and outputs gets the row-by-row structure
+    (``fused=False``, no pattern: its kernel reads the pattern at run time).
     """
     code = int(cfg.noise_code)
     noise = ("given" if code == GIVEN else "drawn" if code in (_GAUSSIAN, _UNIFORM)
              else "none")
     sensor = "hall" if cfg.hall_edges > 0 else "reads" if cfg.sensor_reads else "noise"
-    if P.y_col.size + P.u_col.size + P.x_col.size > FUSED_MAX_TERMS:
+    if (P.y_col.size + P.u_col.size + P.x_col.size > FUSED_MAX_TERMS
+            or P.A.shape[0] + P.Cu.shape[0] + P.Cy.shape[0] > FUSED_MAX_SIGNALS):
         return Structure(0, 0, 0, (), (), (), noise, sensor, int(cfg.nl_kind), fused=False)
     return Structure(P.A.shape[0], P.Cu.shape[0], P.Cy.shape[0], _cols(P.y_ptr, P.y_col),
                      _cols(P.u_ptr, P.u_col), _cols(P.x_ptr, P.x_col), noise, sensor,
@@ -660,6 +667,12 @@ def source_hash() -> str:
     return h.hexdigest()
 
 
+#: :func:`source_hash` of the sources this process imported, taken once at import: a kernel
+#: compiled here is compiled from them, whatever happens to the files afterwards (a hash
+#: read later would file code of the old sources under the edited sources' name)
+SOURCE_HASH = source_hash()
+
+
 def _stamp_cache(dispatcher, stamp: str | None = None) -> None:
     """Key ``dispatcher``'s on-disk cache index on ``stamp`` (default :func:`source_hash`;
     see the module doc) instead of its file's time stamp and size.
@@ -669,7 +682,7 @@ def _stamp_cache(dispatcher, stamp: str | None = None) -> None:
     """
     cache_file = getattr(getattr(dispatcher, "_cache", None), "_cache_file", None)
     if cache_file is not None and hasattr(cache_file, "_source_stamp"):
-        cache_file._source_stamp = ("nite-sources-sha256", stamp or source_hash())
+        cache_file._source_stamp = ("nite-sources-sha256", stamp or SOURCE_HASH)
     else:  # pragma: no cover - a numba with another cache layout
         from numba.core.caching import NullCache
         dispatcher._cache = NullCache()
@@ -749,6 +762,7 @@ def kernel_for(P: Plant, cfg: Config):
 def is_cached(dispatcher) -> bool:
     """Whether numba's disk cache holds machine code for ``dispatcher`` (a kernel of
     :func:`kernel_for`) under the current sources: its first call then only loads it."""
+    dispatcher = getattr(dispatcher, "dispatcher", dispatcher)
     try:
         return bool(dispatcher._cache._cache_file._load_index())
     except Exception:  # noqa: BLE001 - a numba with another cache layout: say no
@@ -757,15 +771,16 @@ def is_cached(dispatcher) -> bool:
 
 def _load(S: Structure):
     src = kernel_source(S)
-    digest = hashlib.sha256((source_hash() + "\0" + src).encode()).hexdigest()
+    digest = hashlib.sha256((SOURCE_HASH + "\0" + src).encode()).hexdigest()
     name = f"nite_kernel_{digest[:20]}"
     d = kernel_dir()
     path = d / f"{name}.py"
-    if not (path.is_file() and path.read_text() == src):
+    data = src.encode("utf-8")
+    if not (path.is_file() and path.read_bytes() == data):
         fd, tmp = tempfile.mkstemp(dir=d, prefix=f".{name}.", suffix=".tmp")
         try:
-            with os.fdopen(fd, "w") as f:
-                f.write(src)
+            with os.fdopen(fd, "wb") as f:
+                f.write(data)
             os.chmod(tmp, 0o644)
             os.replace(tmp, path)
         except BaseException:
@@ -777,4 +792,36 @@ def _load(S: Structure):
     sys.modules[name] = module
     spec.loader.exec_module(module)
     _stamp_cache(module.run_chunk, digest)
-    return module.run_chunk
+    return _Recovering(module.run_chunk)
+
+
+class _Recovering:
+    """A kernel whose first call, if numba's cache of it is unreadable (a truncated or
+    corrupt file: the load raises), forgets that cache and compiles it again, once."""
+
+    __slots__ = ("dispatcher", "__weakref__")
+
+    def __init__(self, dispatcher):
+        self.dispatcher = dispatcher
+
+    @property
+    def stats(self):
+        return self.dispatcher.stats
+
+    def __call__(self, *args):
+        try:
+            return self.dispatcher(*args)
+        except (EOFError, OSError, ValueError, TypeError, AttributeError, ImportError,
+                pickle.UnpicklingError) as exc:
+            if self.dispatcher.signatures:     # it runs: this is not about its cache
+                raise
+            cache = self.dispatcher._cache
+            try:
+                cache.flush()
+            except Exception:  # noqa: BLE001 - cannot even clear it: compile uncached
+                from numba.core.caching import NullCache
+                self.dispatcher._cache = NullCache()
+            warnings.warn(f"nite: numba's cache of a simulation kernel could not be read "
+                          f"({type(exc).__name__}); compiling it again", RuntimeWarning,
+                          stacklevel=2)
+            return self.dispatcher(*args)

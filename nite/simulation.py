@@ -402,9 +402,16 @@ def _window(window, t_final, dt, nsteps):
 def _given_noise(noise, runs, ny, nsteps):
     """Validate noise the caller gives: an array (runs, ny, nsteps) / (ny, nsteps) or a
     callable; returns the array (float64) or the callable."""
+    if isinstance(noise, type):
+        raise NiteTypeError(f"noise must be gaussian, uniform, none, an array of samples "
+                            f"or a callable noise(run, k0, n), got the class {noise.__name__}")
     if callable(noise):
         return noise
-    arr = np.asarray(noise) if not isinstance(noise, np.ndarray) else noise
+    try:
+        arr = np.asarray(noise) if not isinstance(noise, np.ndarray) else noise
+    except ValueError:   # a ragged list
+        raise SimulationError(f"noise array must have shape (runs, ny, nsteps) = "
+                              f"{(runs, ny, nsteps)}: its rows have different lengths") from None
     if arr.dtype == object or arr.dtype.kind not in "iuf":
         raise NiteTypeError(f"noise must be gaussian, uniform, none, an array of samples "
                             f"or a callable, got {show(noise)}")
@@ -446,6 +453,7 @@ def _plan(system, t_final, dt, r, d, d_time, noise, sigma, runs, seed, window, a
                    fix="a seed is a whole number 0 .. 2**64-1")
     noise_hold = integer("noise_hold", noise_hold, minimum=1,
                          fix="noise_hold is a whole number of steps >= 1")
+    noise_hold = min(noise_hold, 2 ** 62)   # >= nsteps all hold one sample; the kernel's int64
     averaged = flag("averaged", averaged)
     if threads is not None:
         threads = integer("threads", threads, minimum=1,

@@ -27,7 +27,8 @@ event.register("numba:compile", _COMPILE)
 
 
 def compile_seconds() -> float:
-    """Seconds numba has spent compiling or loading compiled code in this process."""
+    """Seconds numba has spent compiling in this process (loading from its cache is not
+    compiling)."""
     return _COMPILE.duration if _COMPILE.done else 0.0
 
 

@@ -131,3 +131,50 @@ def test_a_loop_too_large_to_unroll_runs_row_by_row_and_agrees():
     given = simulate(R, 0.5, 1e-3, noise=noise, runs=3, keep=3, record_every=1)
     assert np.array_equal(big.y, given.y) and np.array_equal(big.error, given.error)
     assert np.isfinite(big.y).all() and np.ptp(big.y) > 0
+
+
+def test_many_signals_run_row_by_row_even_with_few_terms():
+    # 70 outputs of the echo loop: 140 terms, but 141 signals: its source would be long
+    res = simulate(_echo_loop(70), 0.01, r=[0.0] * 70, sigma=[0.1] * 70, runs=1, keep=1,
+                   record_every=1, seed=3)
+    expect = noise_samples(3, 0, 10, ny=70, sigma=[0.1] * 70)
+    assert np.array_equal(res.y[0, :, 1:], expect[:, :-1])
+    assert any(not S.fused and S.sensor == "noise" for S in _kernel._KERNELS)
+
+
+def test_a_corrupt_numba_cache_is_compiled_again_not_fatal(tmp_path):
+    code = ("import sys, json, warnings; warnings.simplefilter('always'); "
+            "from nite import paper, simulate; "
+            "r = simulate(paper.eq3_q3(), 1.0, 1e-3, sigma=0.03, runs=2, seed=8, "
+            "noise_hold=3); print(json.dumps(r.error.ravel().tolist()))")
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path)}
+
+    def run():
+        out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
+                             text=True, timeout=600)
+        assert out.returncode == 0, out.stderr[-2000:]
+        return out.stdout.strip().splitlines()[-1], out.stderr
+
+    first, _ = run()
+    data = [p for p in tmp_path.rglob("*.nbc") if "nite_kernel_" in p.name]
+    assert data
+    for p in data:
+        p.write_bytes(p.read_bytes()[:40])          # truncated
+    again, err = run()
+    assert again == first and "compiling it again" in err
+
+
+def test_noise_hold_beyond_the_steps_holds_one_sample():
+    kw = dict(sigma=0.04, runs=2, keep=2, record_every=1, seed=2)
+    a = simulate(paper.eq3(), 0.2, 1e-3, noise_hold=2 ** 63, **kw)
+    b = simulate(paper.eq3(), 0.2, 1e-3, noise_hold=200, **kw)
+    assert np.array_equal(a.y, b.y)
+
+
+@pytest.mark.parametrize("noise, says", [([[0.1, 0.2], [0.3]], "different lengths"),
+                                         (np.ndarray, "the class ndarray")])
+def test_noise_that_is_not_samples_is_refused_in_one_line(noise, says):
+    from nite.errors import NiteError
+    with pytest.raises(NiteError, match=says) as exc:
+        simulate(paper.eq3(), 0.002, 1e-3, noise=noise)
+    assert "\n" not in str(exc.value)
