@@ -60,6 +60,11 @@ def test_results_carry_no_wall_clock_and_provenance_is_beside_them(tmp_path):
     assert r.save().read_bytes() == first                 # a rerun: the same bytes
     prov = json.loads((tmp_path / "00_demo.provenance.json").read_text())
     assert prov["runtime_s"] >= 0 and "date" in prov and "commit" in prov
+    # the cells' split: this process's simulate and numba totals, and the figures' time
+    from nite import timing
+    split = prov["within_cells"]
+    assert split["plotting"] == prov["figures_s"]
+    assert split.get("simulation", 0.0) <= timing.totals().get("simulation", 0.0)
     loaded = load_results(tmp_path)
     assert list(loaded) == ["00_demo"]                    # the provenance is no notebook
     assert loaded["00_demo"]["provenance"] == prov

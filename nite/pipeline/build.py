@@ -505,6 +505,9 @@ def execute(notebook: str, params: dict | None = None, out_dir: Path | None = No
     prov = stage / "results" / f"{notebook}.provenance.json"
     if prov.exists():                  # the time split beside the run's other provenance
         record = json.loads(prov.read_text())
+        within = record.get("within_cells") or {}
+        timing["phases"].update({k: within[k] for k in ("compile", "simulation", "plotting")
+                                 if isinstance(within.get(k), (int, float))})
         record.update(timing)
         _write_atomic(prov, json.dumps(record, indent=2) + "\n")
     with _signals_interrupt():

@@ -302,7 +302,11 @@ def _provenance_html(results, executed: dict, notebooks_dir) -> str:
 <li>{html.escape(versions)}</li></ul>
 <p>Times in seconds: <i>execution</i> is the whole notebook run (papermill), <i>compute</i>
 the time between the notebook's results recorder starting and saving; the remaining
-columns split the run into phases.{phase_note}</p>
+columns split the run into phases: the build process starting, the kernel starting, the
+first code cell (<i>imports</i>), the other cells and the shutdown, and within the cells
+<i>compile</i> (numba compiling a kernel; loading one from the disk cache is not
+compiling), <i>simulation</i> (simulate's step loops) and <i>plotting</i> (saving and
+showing the figures).{phase_note}</p>
 <table class="nite-summary nite-provenance"><colgroup><col style="width:13%"/>
 <col style="width:8%"/><col style="width:8%"/>{phase_cols}<col/></colgroup>
 <thead><tr><th>notebook</th><th>execution</th>

@@ -121,9 +121,13 @@ class Results:
         self.dir.mkdir(parents=True, exist_ok=True)
         out = {"notebook": self.notebook, "params": self.params, "results": self.values,
                "figures": self.figures}
+        from .. import timing
+
         prov = {"notebook": self.notebook,
                 "runtime_s": round(time.perf_counter() - self._t0, 3),
                 "figures_s": round(self.figure_seconds, 3),
+                # where the cells' time went: numba compiling, simulate's step loop, figures
+                "within_cells": {**timing.totals(), "plotting": round(self.figure_seconds, 3)},
                 "nite_version": __version__, **git_state(),
                 "date": time.strftime("%Y-%m-%d %H:%M:%S")}
         path = self.dir / f"{self.notebook}.json"
