@@ -19,6 +19,7 @@ from pathlib import Path
 
 import pytest
 from notebook_factory import notebook
+from procs import alive
 
 from nite.pipeline import paths
 
@@ -154,14 +155,6 @@ def test_a_failing_section_leaves_the_outputs_as_they_were(checkout):
     assert "section 91_slow ran" not in r.stdout
 
 
-def _alive(pid: int) -> bool:
-    try:
-        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
-    except OSError:
-        return False
-    return state != "Z"
-
-
 def _wait_unlocked(lock: Path, seconds: float) -> bool:
     fd = os.open(lock, os.O_RDWR | os.O_CREAT)
     try:
@@ -191,7 +184,7 @@ def test_a_signal_stops_the_build_and_its_kernel_and_leaves_no_debris(checkout, 
     assert pidfile.exists(), proc.communicate()[1]
     time.sleep(0.3)
     kernel = int(pidfile.read_text())
-    assert _alive(kernel)
+    assert alive(kernel)
     proc_dir = Path("/proc")
     zygote = int((proc_dir / str(kernel) / "stat").read_text().rsplit(")", 1)[1].split()[1])
     assert b"nite.pipeline.warmkernel\0serve" in (proc_dir / str(zygote) / "cmdline").read_bytes()
@@ -200,9 +193,9 @@ def test_a_signal_stops_the_build_and_its_kernel_and_leaves_no_debris(checkout, 
     assert proc.returncode != 0
     assert _wait_unlocked(root / "build" / "build.lock", 30)     # the driver has finished
     deadline = time.monotonic() + 10
-    while _alive(kernel) and time.monotonic() < deadline:
+    while alive(kernel) and time.monotonic() < deadline:
         time.sleep(0.2)
-    assert not _alive(kernel) and not _alive(zygote)
+    assert not alive(kernel) and not alive(zygote)
     assert {k: v for k, v in tree(root / "reports").items() if "90_tiny" not in k} == before
     left = [p for p in (root / "build").rglob("*")
             if ".running" in p.name or p.name.endswith(".tmp") or "staging/" in str(p)]

@@ -6,10 +6,10 @@ import os
 import signal
 import sys
 import time
-from pathlib import Path
 
 import nbformat
 import pytest
+from procs import first_child, gone
 
 from nite.pipeline import build
 from nite.pipeline.warmkernel import ENV, Zygote
@@ -44,21 +44,6 @@ def _run_probe(tmp_path, name):
     return json.loads(out.cells[0].outputs[0]["text"])
 
 
-def _alive(pid: int) -> bool:
-    try:
-        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
-    except OSError:
-        return False
-    return state != "Z"
-
-
-def _gone(pid: int, within: float = 10.0) -> bool:
-    deadline = time.monotonic() + within
-    while _alive(pid) and time.monotonic() < deadline:
-        time.sleep(0.1)
-    return not _alive(pid)
-
-
 def test_a_forked_kernel_computes_and_sees_what_a_cold_kernel_does(tmp_path, monkeypatch):
     # the kernels' start-up environment, as the build gives it to both kinds (PYTHONPATH...)
     for k, v in build._zygote_environ(dict(os.environ)).items():
@@ -77,8 +62,8 @@ def test_a_forked_kernel_computes_and_sees_what_a_cold_kernel_does(tmp_path, mon
         assert warm["marker"] == "warm"
         assert (warm["cwd"], warm["hash"], warm["path"], warm["sum"]) == \
             (cold["cwd"], cold["hash"], cold["path"], cold["sum"])
-        assert _gone(warm["pid"]), "the kernel outlived its shutdown"
-    assert ENV not in os.environ and _gone(zygote), "the zygote outlived the block"
+        assert gone(warm["pid"]), "the kernel outlived its shutdown"
+    assert ENV not in os.environ and gone(zygote), "the zygote outlived the block"
 
 
 def test_a_killed_launcher_takes_its_forked_kernel_with_it(tmp_path):
@@ -91,24 +76,11 @@ def test_a_killed_launcher_takes_its_forked_kernel_with_it(tmp_path):
         launcher = subprocess.Popen([sys.executable, "-m", "nite.pipeline.warmkernel", "-f",
                                      str(conn)], env=os.environ.copy(), cwd=tmp_path,
                                     stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        deadline = time.monotonic() + 60
-        kernel = None
-        while kernel is None and time.monotonic() < deadline:
-            kids = [int(p.parent.name) for p in Path("/proc").glob("[0-9]*/stat")
-                    if _ppid(p) == z.proc.pid]
-            kernel = kids[0] if kids else None
-            time.sleep(0.1)
+        kernel = first_child(z.proc.pid)
         assert kernel is not None, "the zygote forked no kernel"
         launcher.send_signal(signal.SIGKILL)
         launcher.wait(10)
-        assert _gone(kernel), "the forked kernel outlived its launcher"
-
-
-def _ppid(stat: Path):
-    try:
-        return int(stat.read_text().rsplit(")", 1)[1].split()[1])
-    except (OSError, ValueError, IndexError):
-        return None
+        assert gone(kernel), "the forked kernel outlived its launcher"
 
 
 def test_without_a_zygote_the_launcher_is_ipykernel(tmp_path, monkeypatch):
@@ -160,15 +132,9 @@ def test_a_kernel_ends_when_the_process_that_started_it_dies(tmp_path):
         parent = subprocess.Popen([sys.executable, "-c", parent_code], env=os.environ.copy(),
                                   cwd=tmp_path, stdout=subprocess.PIPE, text=True)
         launcher = int(parent.stdout.readline())
-        deadline = time.monotonic() + 60
-        kernel = None
-        while kernel is None and time.monotonic() < deadline:
-            kids = [int(p.parent.name) for p in Path("/proc").glob("[0-9]*/stat")
-                    if _ppid(p) == z.proc.pid]
-            kernel = kids[0] if kids else None
-            time.sleep(0.1)
+        kernel = first_child(z.proc.pid)
         assert kernel is not None, "the zygote forked no kernel"
         parent.kill()
         parent.wait(10)
-        assert _gone(launcher), "the launcher outlived the process that started it"
-        assert _gone(kernel), "the forked kernel outlived the process that started it"
+        assert gone(launcher), "the launcher outlived the process that started it"
+        assert gone(kernel), "the forked kernel outlived the process that started it"
