@@ -580,10 +580,8 @@ class _Progress:
             self.bar.close()
 
 
-def _run_block(p: _Plan, bi: int, stop, prog):
-    """Run block ``bi``; returns (errors (ny, w), ymean, ym2, recordings) or ("diverged", k)."""
-    first = bi * BLOCK
-    width = min(BLOCK, p.runs - first)
+def _block_state(p: _Plan, first: int, width: int) -> State:
+    """The kernel's state for runs ``first .. first + width - 1`` at t = 0."""
     ny, nv = p.disc.ny, p.disc.nv
     x = np.repeat(p.x_init[:, None], width, axis=1)
     hall = np.zeros((3, ny, width))
@@ -600,9 +598,35 @@ def _run_block(p: _Plan, bi: int, stop, prog):
     given_buf = np.zeros((p.chunk if p.given is not None else 0, ny, width))
     zbuf = np.empty((_zbuf_rows(ny) if p.cfg.noise_code in _DRAWN else 4, width))
     work = np.empty((2 * ny + 3 * nv + 2 * p.disc.nx, width))
-    st = State(x, np.zeros((ny, width)), hall, work, zbuf,
-               np.arange(first, first + width, dtype=np.int64), given_buf, *rec,
-               np.zeros((p.nrec, ny)), np.zeros((p.nrec, ny)))
+    return State(x, np.zeros((ny, width)), hall, work, zbuf,
+                 np.arange(first, first + width, dtype=np.int64), given_buf, *rec,
+                 np.zeros((p.nrec, ny)), np.zeros((p.nrec, ny)))
+
+
+def _prepare_kernel(p: _Plan, progress) -> None:
+    """Compile (or load) the step kernel before the run starts, so a progress bar measures
+    the run alone; say so in one line on stderr when it compiles (once per loop structure)
+    and someone is watching: ``progress`` asked for, or an interactive terminal."""
+    from ._kernel import is_cached, kernel_dir
+
+    if p.kernel.dispatcher.signatures:
+        return                                   # compiled or loaded in this process
+    if not is_cached(p.kernel):
+        from .progress import bar_wanted
+
+        if bar_wanted(progress) or (progress is None and os.environ.get("NITE_BATCH") != "1"
+                                    and sys.stderr.isatty()):
+            print(f"nite: compiling the simulator for this loop's structure (once; about "
+                  f"5-15 s; cached in {kernel_dir()})", file=sys.stderr, flush=True)
+    p.kernel(p.plant, p.exo, p.cfg, _block_state(p, 0, 1), 0, 0, 1)   # zero steps
+
+
+def _run_block(p: _Plan, bi: int, stop, prog):
+    """Run block ``bi``; returns (errors (ny, w), ymean, ym2, recordings) or ("diverged", k)."""
+    first = bi * BLOCK
+    width = min(BLOCK, p.runs - first)
+    st = _block_state(p, first, width)
+    ny, given_buf, rec = p.disc.ny, st.given, [st.rec_y, st.rec_u, st.rec_v]
     k = 0
     while k < p.nsteps:
         if stop.is_set():
@@ -645,6 +669,7 @@ def _execute(p: _Plan, workers: int, progress):
     recs = []
     fold_err, fold_y = _Fold(ny), _Fold((p.nrec, ny))
     stop = threading.Event()
+    _prepare_kernel(p, progress)
     prog = _Progress(progress, p.nsteps * p.runs)
     state = {"next": 0, "fold": 0, "pending": {}, "diverged": None, "error": None}
     cond = threading.Condition()

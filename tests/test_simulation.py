@@ -390,3 +390,25 @@ def test_warm_up_loads_a_cached_kernel_and_never_compiles(tmp_path):
     assert first is False and compiled == 0.0      # an empty cache: nothing compiled
     again, compiled = run()                        # the simulate above filled the cache
     assert again is True and compiled == 0.0       # loaded, still nothing compiled
+
+
+def test_compiling_says_so_in_one_line_when_watched_and_never_in_batch(tmp_path):
+    import os
+    import subprocess
+    import sys
+
+    code = ("import sys; from nite import paper, simulate; "
+            "simulate(paper.eq3_q3(), 0.05, 1e-3, sigma=0.02, runs=2, noise_hold=11, "
+            "progress=sys.argv[1] == 'bar')")
+    env = {k: v for k, v in os.environ.items() if k != "NITE_BATCH"}
+
+    def stderr(mode, cache):
+        out = subprocess.run([sys.executable, "-c", code, mode], capture_output=True,
+                             text=True, timeout=600, check=True,
+                             env={**env, "NUMBA_CACHE_DIR": str(tmp_path / cache)})
+        return [line for line in out.stderr.splitlines() if "compiling" in line]
+
+    said = stderr("bar", "a")
+    assert len(said) == 1 and "once" in said[0] and str(tmp_path / "a") in said[0]
+    assert stderr("bar", "a") == []            # cached now: loading is not compiling
+    assert stderr("quiet", "b") == []          # progress=False, not a terminal: silent
