@@ -301,7 +301,8 @@ def test_provenance_shows_the_time_split_and_slowest_cells():
         "top_cells": [{"cell": 6, "seconds": 6.5, "first_line": "dd = np.linspace(-1, 1)"}]}}
     text = report._provenance_html({"06_unstable": rec}, {"06_unstable": nb}, None)
     heads = re.findall(r"<th>([^<]+)</th>", text)
-    assert heads[3:8] == ["startup", "kernel start", "imports", "cells", "shutdown"]
+    assert heads[3:8] == ["build step start", "Jupyter kernel start", "first cell",
+                          "other cells", "shutdown"]
     assert ">1.2<" in text or ">1.3<" in text
     assert ">7.5<" in text and "06_unstable cell 6, 6.5 s" in text
 

@@ -1,6 +1,7 @@
 """nite.pipeline.warmkernel: kernels forked from a warmed zygote compute what cold kernels
 compute, see their launcher's environment, and leave no process behind."""
 
+import contextlib
 import json
 import os
 import signal
@@ -76,11 +77,15 @@ def test_a_killed_launcher_takes_its_forked_kernel_with_it(tmp_path):
         launcher = subprocess.Popen([sys.executable, "-m", "nite.pipeline.warmkernel", "-f",
                                      str(conn)], env=os.environ.copy(), cwd=tmp_path,
                                     stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        kernel = first_child(z.proc.pid)
-        assert kernel is not None, "the zygote forked no kernel"
-        launcher.send_signal(signal.SIGKILL)
-        launcher.wait(10)
-        assert gone(kernel), "the forked kernel outlived its launcher"
+        try:
+            kernel = first_child(z.proc.pid)
+            assert kernel is not None, "the zygote forked no kernel"
+            launcher.send_signal(signal.SIGKILL)
+            launcher.wait(10)
+            assert gone(kernel), "the forked kernel outlived its launcher"
+        finally:              # a failure must not leave a kernel (a cold one, say) running
+            launcher.kill()
+            launcher.wait(10)
 
 
 def test_without_a_zygote_the_launcher_is_ipykernel(tmp_path, monkeypatch):
@@ -132,9 +137,15 @@ def test_a_kernel_ends_when_the_process_that_started_it_dies(tmp_path):
         parent = subprocess.Popen([sys.executable, "-c", parent_code], env=os.environ.copy(),
                                   cwd=tmp_path, stdout=subprocess.PIPE, text=True)
         launcher = int(parent.stdout.readline())
-        kernel = first_child(z.proc.pid)
-        assert kernel is not None, "the zygote forked no kernel"
-        parent.kill()
-        parent.wait(10)
-        assert gone(launcher), "the launcher outlived the process that started it"
-        assert gone(kernel), "the forked kernel outlived the process that started it"
+        try:
+            kernel = first_child(z.proc.pid)
+            assert kernel is not None, "the zygote forked no kernel"
+            parent.kill()
+            parent.wait(10)
+            assert gone(launcher), "the launcher outlived the process that started it"
+            assert gone(kernel), "the forked kernel outlived the process that started it"
+        finally:              # a failure must not leave the launcher (or its kernel) running
+            parent.kill()
+            parent.wait(10)
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(launcher, signal.SIGKILL)

@@ -318,7 +318,10 @@ def phases(nb, t_start: float, t_call: float, t_done: float) -> dict:
         else:
             cellsum += dur
         src = c.source.strip().splitlines()
-        timed.append((dur, i, src[0][:60] if src else ""))
+        # the cell's first line that does something (not an import or a comment)
+        doing = [ln for ln in src if ln.strip() and not ln.lstrip().startswith(
+            ("import ", "from ", "#", "%"))]
+        timed.append((dur, i, (doing or src or [""])[0][:60]))
     split = {
         "startup": round(t_call - t_start, 3),
         "kernel_start": round((first - t_call) if first else 0.0, 3),

@@ -81,8 +81,13 @@ VERDICT_CLASS = {"pass": "v-pass", "fail": "v-fail", "missing": "v-missing", "n/
 FAILING = ("fail", "missing")
 READER_KINDS = ("paper", "claim", "theory")
 #: the time phases of a notebook run, in the order the provenance table shows them
-PHASES = ("startup", "kernel_start", "imports", "compile", "simulation", "plotting", "cells",
-          "shutdown", "other")
+PHASES = ("startup", "kernel_start", "imports", "cells", "shutdown", "compile", "simulation",
+          "plotting", "other")
+#: how the provenance table heads each phase
+PHASE_LABELS = {"startup": "build step start", "kernel_start": "Jupyter kernel start",
+                "imports": "first cell", "cells": "other cells",
+                "compile": "of which: numba compiling", "simulation": "of which: simulation",
+                "plotting": "of which: plotting"}
 _MATHJAX_PLACEHOLDER = "/*nite-mathjax*/"
 
 
@@ -277,11 +282,12 @@ def _provenance_html(results, executed: dict, notebooks_dir) -> str:
         nb_rows.append(
             f"<tr class='prov{' changed' if changed else ''}'><td>{html.escape(name)}</td>"
             f"<td class='num'>{'' if duration is None else f'{duration:.1f}'}</td>"
-            f"<td class='num'>{'' if runtime is None else html.escape(_fmt(runtime))}</td>"
+            f"<td class='num'>{'' if runtime is None else f'{float(runtime):.1f}'}</td>"
             f"{cells}<td class='params'>{shown}</td></tr>")
     dirty = {True: "yes (uncommitted changes)", False: "no", None: "unknown"}[state["dirty"]]
     phase_cols = "<col style='width:7%'/>" * len(shown_phases)
-    phase_head = "".join(f"<th>{html.escape(k.replace('_', ' '))}</th>" for k in shown_phases)
+    phase_head = "".join(f"<th>{html.escape(PHASE_LABELS.get(k, k.replace('_', ' ')))}</th>"
+                         for k in shown_phases)
     phase_note = ("" if shown_phases else " The build recorded no time split (kernel start, "
                   "imports, compilation, simulation, plotting) for these runs.")
     slow = []
@@ -301,12 +307,15 @@ def _provenance_html(results, executed: dict, notebooks_dir) -> str:
 {html.escape(platform.platform())}, Python {sys.version.split()[0]}</li>
 <li>{html.escape(versions)}</li></ul>
 <p>Times in seconds: <i>execution</i> is the whole notebook run (papermill), <i>compute</i>
-the time between the notebook's results recorder starting and saving; the remaining
-columns split the run into phases: the build process starting, the kernel starting, the
-first code cell (<i>imports</i>), the other cells and the shutdown, and within the cells
-<i>compile</i> (numba compiling a kernel; loading one from the disk cache is not
-compiling), <i>simulation</i> (simulate's step loops) and <i>plotting</i> (saving and
-showing the figures).{phase_note}</p>
+the time between the notebook's results recorder starting and saving. <i>Execution</i> is
+the Jupyter kernel start, the first code cell (the imports and set-up), the other cells and
+the shutdown; the <i>build step start</i> comes before it (the first notebooks of a build
+wait there while the warm-kernel process imports the libraries once for all). The
+<i>of which</i> columns are parts of the cells: numba compiling a simulator (loading one
+from the disk cache is not compiling; blank: nothing compiled), simulate's step loops and
+saving and showing the figures; they are summed over threads, so they can exceed the
+cells' wall time when a sweep runs on several. <code>make report</code> prints the
+report's own render time (HTML, PDF) when it finishes.{phase_note}</p>
 <table class="nite-summary nite-provenance"><colgroup><col style="width:13%"/>
 <col style="width:8%"/><col style="width:8%"/>{phase_cols}<col/></colgroup>
 <thead><tr><th>notebook</th><th>execution</th>
