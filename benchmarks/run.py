@@ -72,22 +72,23 @@ def bench_single(horizon=150.0, pc_horizon=20.0, rk_horizon=4.0, dt=1e-3, quick=
     loop = paper.eq3()
     D = loop.realization().discretize(dt)
     n = int(round(horizon / dt))
-    kw = dict(window=(2 * horizon / 3, horizon), keep=1, **EQ3)
+    kw = dict(window=(2 * horizon / 3, horizon), keep=1, **{**EQ3, "d_time": horizon / 3})
     simulate(loop, horizon, dt, **kw)                                  # warm
     t_nite, res = timed(lambda: simulate(loop, horizon, dt, **kw), repeat=5 if quick else 20)
     # python-control, the same discrete loop, the same noise samples (run 0's stream)
     m = int(round(pc_horizon / dt))
     noise = noise_samples(0, 0, m, sigma=EQ3["sigma"])
     k = np.arange(m)
-    dist = np.where(k * dt >= EQ3["d_time"] * pc_horizon / horizon, EQ3["d"], 0.0)
+    dist = np.where(k * dt >= pc_horizon / 3, EQ3["d"], 0.0)
+    # timed as nite is (the median of several runs), so one stall does not set the ratio
     t_pc, y_pc = timed(lambda: python_control_discrete_response(D, m, np.ones(m), dist, noise),
-                       repeat=1)
-    same = simulate(loop, pc_horizon, dt, noise=noise, d=EQ3["d"],
-                    d_time=EQ3["d_time"] * pc_horizon / horizon, record_every=1)
+                       repeat=3)
+    same = simulate(loop, pc_horizon, dt, noise=noise, d=EQ3["d"], d_time=pc_horizon / 3,
+                    record_every=1)
     agree = float(np.max(np.abs(same.y[0, 0] - y_pc[0])))
     assert agree < 1e-12, f"python-control and nite disagree by {agree:g}"
     seeded = simulate(loop, pc_horizon, dt, d=EQ3["d"], sigma=EQ3["sigma"], seed=0,
-                      d_time=EQ3["d_time"] * pc_horizon / horizon, record_every=1)
+                      d_time=pc_horizon / 3, record_every=1)
     assert np.array_equal(seeded.y, same.y), "the documented stream is not what nite draws"
     pc_step = t_pc / m
     nite_step = t_nite / n
@@ -122,14 +123,14 @@ _FIRST_CALL = (
 
 
 def first_call_seconds():
-    """Import + first simulation in a fresh process: with an empty numba cache (compiles
-    everything) and with the project's warm cache. Their difference is the compile time."""
+    """Import + first simulation in a fresh process, twice on one new, empty numba cache
+    (and kernel folder): the first compiles everything, the second loads what the first
+    cached. Their difference is the compile time."""
     with tempfile.TemporaryDirectory() as empty:
         env = {**os.environ, "NUMBA_CACHE_DIR": empty}
-        cold = float(subprocess.run([sys.executable, "-c", _FIRST_CALL], env=env, check=True,
-                                    capture_output=True, text=True).stdout)
-    warm = float(subprocess.run([sys.executable, "-c", _FIRST_CALL], check=True,
-                                capture_output=True, text=True).stdout)
+        cold, warm = (float(subprocess.run([sys.executable, "-c", _FIRST_CALL], env=env,
+                                           check=True, capture_output=True,
+                                           text=True).stdout) for _ in range(2))
     return cold, warm
 
 
@@ -167,7 +168,8 @@ def bench_monte_carlo(runs=1024, horizon=150.0, dt=1e-3, quick=False):
     if quick:
         runs, horizon = 128, 15.0
     loop = paper.eq3()
-    kw = dict(runs=runs, keep=0, window=(2 * horizon / 3, horizon), **EQ3)
+    kw = dict(runs=runs, keep=0, window=(2 * horizon / 3, horizon),
+              **{**EQ3, "d_time": horizon / 3})
     compile_s, cached_s = first_call_seconds()
     simulate(loop, 1.0, dt, **{**kw, "runs": 64, "window": None, "d_time": 0.5})  # warm
     t_mc, res = timed(lambda: simulate(loop, horizon, dt, **kw), repeat=3)
@@ -186,9 +188,11 @@ def bench_monte_carlo(runs=1024, horizon=150.0, dt=1e-3, quick=False):
         "compile_s": compile_s - cached_s, "threads": res.info["threads"],
         "kernel_only_steps_per_s": kernel_rate, "rng_normals_per_s": rng,
         "bound_steps_per_s": bound, "fraction_of_bound": rate / bound,
-        "bound_note": "bound = 1/(1/rng + 1/kernel): the kernel's generator alone on all "
-                      "cores (one normal per realization-step for Eq. 3) plus the loop "
-                      "arithmetic alone (sigma = 0), both measured here",
+        "bound_note": "bound = 1/(1/rng + 1/kernel): the time of the kernel's generator "
+                      "alone on all cores (one normal per realization-step for Eq. 3) plus "
+                      "that of the loop arithmetic alone (sigma = 0), both measured here; "
+                      "the two run one after the other in each thread, but a fraction above "
+                      "100 % is possible where the CPU overlaps one with the other",
     }
 
 
@@ -298,14 +302,23 @@ def main(argv=None):
         "date": time.strftime("%Y-%m-%d %H:%M:%S"),
         "note": "wall-clock timings; noisy when other processes share the cores",
     }
+    def stage(text):
+        print(f"bench: {text} ...", file=sys.stderr, flush=True)
+
+    stage("1/5 one realization against python-control (RK45 included: about 2 minutes)")
     out["single_realization"] = s = bench_single(quick=args.quick)
+    stage("2/5 Monte Carlo, the generator and the loop alone, compile time")
     out["monte_carlo"] = m = bench_monte_carlo(quick=args.quick)
     m["ratio_per_step_batched"] = (s["python_control_us_per_step"] * 1e-6
                                    * m["realization_steps_per_s"])
+    stage("   scaling against runs and horizon")
     out["scaling"] = bench_scaling(quick=args.quick)
+    stage("3/5 Theorem 1 curves")
     out["theorem_curves"] = t = bench_theorem()
+    stage("4/5 the sweep: serial, local pool, Dask (about 1 minute)")
     sweep_res = _optional("sweep_bench")
     out["sweep"] = sweep_res if sweep_res is not None else bench_sweep()
+    stage("5/5 start-up of the command line")
     start = _optional("startup")
     if start is not None:
         out["startup"] = start
@@ -329,13 +342,32 @@ def main(argv=None):
           f"{m['first_call_s_warm_cache']:.1f} s warm)")
     for row in out["scaling"]:
         print(f"   runs {row['runs']:>6} x {row['horizon_s']:>6g} s: "
-              f"{row['realization_steps_per_s']:.3g} realization-steps/s, peak traced memory "
-              f"{row['peak_traced_bytes'] / 2**20:.2f} MiB")
+              f"{row['realization_steps_per_s']:.3g} realization-steps/s, peak Python heap "
+              f"(tracemalloc) {row['peak_traced_bytes'] / 2**20:.2f} MiB")
     print(f"3. Theorem 1, {t['points']} points: {t['seconds']*1e3:.1f} ms (goal <= 50 ms), "
           f"{t['speedup']:.0f}x a scalar brentq loop")
-    print(f"4. sweep: {json.dumps(out['sweep'])[:300]}")
+    sw = out["sweep"]
+    print(f"4. sweep, {sw.get('points')} points x {sw.get('runs_per_point')} runs: serial "
+          f"{sw['serial']['seconds']:.2f} s ({sw['serial']['ns_per_realization_step']:.1f} "
+          f"ns per realization-step)")
+    for name in ("local", "dask_local_cluster", "dask_external_cluster"):
+        b = sw.get(name)
+        if isinstance(b, dict):
+            print(f"   {name.replace('_', ' ')}"
+                  f"{' (' + b['kind'] + ')' if 'kind' in b else ''}: {b['seconds']:.2f} s, "
+                  f"{b['speedup_over_serial']:.2f}x serial on {b['workers']} workers "
+                  f"(efficiency {b['efficiency']:.2f}; scaling constant "
+                  f"{b['ns_per_realization_step_per_worker']:.1f} ns per realization-step "
+                  f"per worker); identical to serial: "
+                  f"{sw.get('identical_to_serial', {}).get(name)}")
+    if sw.get("startup"):
+        print("   start-up, apart: " + ", ".join(f"{k} {v:.2f} s"
+                                               for k, v in sw["startup"].items()))
     if "startup" in out:
-        print(f"5. start-up: {json.dumps(out['startup'])[:300]}")
+        st = out["startup"]
+        print("5. start-up: " + ", ".join(f"{k} {v:.3f} s" for k, v in st["seconds"].items())
+              + "; against import numpy: " + ", ".join(
+                  f"{k} {v:.2f}x (goal <= {st['goals'][k]:g}x)" for k, v in st["ratios"].items()))
     print(f"written: {target}   (load average at start: "
           f"{out['machine']['load_average_at_start'][0]:.1f})")
 

@@ -164,8 +164,10 @@ def run(npoints: int = 12, runs: int = 64, t_final: float = 110.0, dt: float = 1
                                      workers=workers))
     out["startup"]["local_pool_s"] = t_pool
     t_local, local = _timed(lambda: sweep(monte_carlo_point, pts, workers=workers))
-    out["local_processes"] = _backend(t_local, workers, steps, t_serial)
-    out["identical_to_serial"]["local_processes"] = _identical(local, serial)
+    # a task whose kernel releases the GIL runs on threads of this process (nite.sweep)
+    kind = "threads" if getattr(monte_carlo_point, "releases_gil", False) else "processes"
+    out["local"] = {**_backend(t_local, workers, steps, t_serial), "kind": kind}
+    out["identical_to_serial"]["local"] = _identical(local, serial)
 
     try:
         from dask.distributed import Client, LocalCluster
@@ -218,7 +220,7 @@ def main(argv=None):
     print(f"sweep {out['points']} points x {out['runs_per_point']} runs "
           f"({out['realization_steps']:.3g} realization-steps), {out['workers']} workers; "
           f"serial {s['seconds']:.2f} s ({s['ns_per_realization_step']:.1f} ns/step)")
-    for name in ("local_processes", "dask_local_cluster", "dask_external_cluster"):
+    for name in ("local", "dask_local_cluster", "dask_external_cluster"):
         if name in out:
             b = out[name]
             print(f"  {name:22s} {b['seconds']:7.2f} s  {b['speedup_over_serial']:5.2f}x serial  "
