@@ -747,6 +747,25 @@ def kernel_for(P: Plant, cfg: Config):
     it (two passes). It returns the global step at which the state first left +-1e12 or
     became NaN, else -1. The noise of step ``k`` is ``st.given[k - k0]`` as is (given noise),
     or draw ``(k // hold) ny + j`` of each lane's stream times ``P.scale[j]``.
+
+    Parameters
+    ----------
+    P : Plant
+        The discretized loop (its nonzero pattern decides the structure).
+    cfg : Config
+        The run's scalars (its noise, sensor and nonlinearity decide the features).
+
+    Returns
+    -------
+    callable
+        ``run_chunk``; the numba dispatcher is its ``dispatcher`` attribute. Its first call
+        compiles it, or loads it from numba's disk cache; an unreadable cache is compiled
+        again, with a RuntimeWarning.
+
+    Raises
+    ------
+    OSError
+        The kernel folder cannot be written after all (it was tested writable).
     """
     S = structure(P, cfg)
     hit = _KERNELS.get(S)

@@ -160,6 +160,30 @@ def noise_samples(seed: int, realization: int, nsteps: int, ny: int = 1,
     Computed with numpy from the documented Philox stream (:mod:`nite._philox`), apart from
     the compiled kernel, so it proves what the kernel draws: passing it back as
     ``simulate(..., noise=<this array>)`` reproduces the seeded run bit for bit.
+
+    Parameters
+    ----------
+    seed, realization : int
+        The run's seed (0 .. 2**64-1) and its index (>= 0), as in :func:`simulate`.
+    nsteps, ny : int
+        Steps (>= 1) and measured outputs (>= 1).
+    noise : "gaussian" or "uniform"
+        The kind of noise.
+    sigma : float or sequence
+        Std per output (1 by default: the standard draws; :func:`simulate`'s default is 0,
+        no noise).
+    noise_hold : int
+        Steps each sample is held, as in :func:`simulate`.
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(ny, nsteps)`` float64, in output units.
+
+    Raises
+    ------
+    NiteError
+        An argument of the wrong type or value, or more samples than memory allows.
     """
     seed = integer("seed", seed, minimum=0, maximum=_MAX_SEED)
     realization = integer("realization", realization, minimum=0)
@@ -168,6 +192,10 @@ def noise_samples(seed: int, realization: int, nsteps: int, ny: int = 1,
     noise_hold = integer("noise_hold", noise_hold, minimum=1)
     kind = noise_kind(noise, allow_none=False)
     sig = _sigma(sigma, ny)
+    if 4 * nsteps * ny * 8 > MEMORY_LIMIT:     # the draws, their words and the result
+        raise SimulationError(
+            f"{nsteps} x {ny} noise samples need about {4 * nsteps * ny * 8 / 2**30:.1f} GiB, "
+            f"more than the {MEMORY_LIMIT / 2**30:.0f} GiB allowed: ask for fewer steps")
     rows = (nsteps - 1) // noise_hold + 1
     draw = _philox.standard_normals if kind is Noise.GAUSSIAN else _philox.standard_uniforms
     z = draw(seed, realization, rows * ny).reshape(rows, ny)

@@ -57,7 +57,8 @@ def totals() -> dict[str, float]:
     Returns
     -------
     dict
-        Each phase timed so far; ``compile`` only when numba compiled or loaded anything.
+        Each phase timed so far; ``compile`` only when numba compiled anything (loading
+        from its disk cache is not compiling).
     """
     with _LOCK:
         out = dict(_TOTALS)

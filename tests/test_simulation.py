@@ -412,3 +412,11 @@ def test_compiling_says_so_in_one_line_when_watched_and_never_in_batch(tmp_path)
     assert len(said) == 1 and "once" in said[0] and str(tmp_path / "a") in said[0]
     assert stderr("bar", "a") == []            # cached now: loading is not compiling
     assert stderr("quiet", "b") == []          # progress=False, not a terminal: silent
+
+
+def test_noise_samples_beyond_memory_is_refused_in_one_line():
+    from nite.errors import NiteError
+
+    with pytest.raises(NiteError, match="GiB allowed: ask for fewer steps") as exc:
+        noise_samples(0, 0, 10 ** 12)
+    assert "\n" not in str(exc.value)
