@@ -396,6 +396,10 @@ def kernel_source(S: Structure) -> str:
     the loop. Each sum is the fused multiply-add chain ``acc = fma(a_t, z_t, acc)`` from
     ``acc = w0`` over the row's nonzero terms in column order, the order the generic loop
     of earlier versions used, so every lane computes the same bits (tests/test_kernel_identity).
+    A structure with ``fused=False`` (a loop too large to unroll, see :func:`structure`) gets
+    the row-by-row step of :func:`_rows` instead, with the same chains.
+
+    Only integers of the pattern and fixed names reach the text: nothing a user types.
     """
     L = []   # (indent, text)
 
