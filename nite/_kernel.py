@@ -210,36 +210,13 @@ def _row(out, i, w0, ptr, col, val, z):
     The terms go in groups of up to four per pass over the lanes, so the accumulator is
     loaded and stored once per four terms instead of once per term; the lane loop is
     innermost and vectorises. The rounding sequence of each lane is unchanged.
+    (Used by the row-by-row kernel only, for loops too large to unroll.)
     """
     B = out.shape[1]
     t = ptr[i]
     end = ptr[i + 1]
-    n = min(end - t, 4)
-    if n == 4:
-        a0, a1, a2, a3 = val[t], val[t + 1], val[t + 2], val[t + 3]
-        r0, r1, r2, r3 = col[t], col[t + 1], col[t + 2], col[t + 3]
-        for b in range(B):
-            out[i, b] = _fma(a3, z[r3, b], _fma(a2, z[r2, b], _fma(a1, z[r1, b],
-                                                              _fma(a0, z[r0, b], w0))))
-    elif n == 3:
-        a0, a1, a2 = val[t], val[t + 1], val[t + 2]
-        r0, r1, r2 = col[t], col[t + 1], col[t + 2]
-        for b in range(B):
-            out[i, b] = _fma(a2, z[r2, b], _fma(a1, z[r1, b], _fma(a0, z[r0, b], w0)))
-    elif n == 2:
-        a0, a1 = val[t], val[t + 1]
-        r0, r1 = col[t], col[t + 1]
-        for b in range(B):
-            out[i, b] = _fma(a1, z[r1, b], _fma(a0, z[r0, b], w0))
-    elif n == 1:
-        a0 = val[t]
-        r0 = col[t]
-        for b in range(B):
-            out[i, b] = _fma(a0, z[r0, b], w0)
-    else:
-        for b in range(B):
-            out[i, b] = w0
-    t += n
+    for b in range(B):           # acc = w0: fma(a, z, w0) and fma(a, z, acc) are the same bits
+        out[i, b] = w0
     while t < end:
         n = min(end - t, 4)
         if n == 4:
