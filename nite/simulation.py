@@ -774,6 +774,12 @@ def _execute(p: _Plan, workers: int, progress):
     return error, fold_err, fold_y, recs
 
 
+#: simulate's arguments that _plan takes, in its order
+_PLAN_ARGS = ("system", "t_final", "dt", "r", "d", "d_time", "noise", "sigma", "runs", "seed",
+              "window", "averaged", "averaged_noise", "record_every", "keep", "noise_hold",
+              "threads", "x0")
+
+
 def warm_up(system, t_final: float, dt: float | None = None, **kw) -> bool:
     """Load the compiled step kernel ``simulate(system, t_final, dt, **kw)`` would use, if
     numba's disk cache holds it -- never compile it -- by running that (short) simulation.
@@ -796,12 +802,15 @@ def warm_up(system, t_final: float, dt: float | None = None, **kw) -> bool:
     NiteError
         As :func:`simulate` does for these arguments.
     """
-    p, _ = _plan(system, t_final, dt, kw.get("r", 1.0), kw.get("d", 0.0), kw.get("d_time"),
-                 kw.get("noise", "gaussian"), kw.get("sigma", 0.0), kw.get("runs", 1),
-                 kw.get("seed", 0), kw.get("window"), kw.get("averaged", False),
-                 kw.get("averaged_noise"), kw.get("record_every"), kw.get("keep"),
-                 kw.get("noise_hold", 1), kw.get("threads"), kw.get("x0"))
+    import inspect
+
     from ._kernel import is_cached
+
+    # simulate's own signature gives the defaults (one place for them)
+    bound = inspect.signature(simulate).bind(system, t_final, dt, **kw)
+    bound.apply_defaults()
+    a = bound.arguments
+    p, _ = _plan(*(a[k] for k in _PLAN_ARGS))
 
     if not is_cached(p.kernel):
         return False
