@@ -675,27 +675,19 @@ def selftest_figure_schema(figure_reference_dir=None, notebooks_dir=None) -> lis
     NiteError
         A hostile figure reference was accepted.
     """
-    import shutil
-    import tempfile
-
-    from .reference import ReferenceError
+    from .reference import expect_refused
 
     src = Path(figure_reference_dir) if figure_reference_dir else paths.FIGURE_REFERENCE
     refs = load_figure_reference(src, notebooks_dir)
     name = sorted(refs)[0]
     lines = []
+    def spoil(d, case):
+        data = json.loads((d / f"{name}.json").read_text())
+        data["series"][0] = _hostile_series(data["series"][0], case)
+        (d / f"{name}.json").write_text(json.dumps(data))
+
     for what, case in FIGURE_HOSTILE.items():
-        with tempfile.TemporaryDirectory() as tmp:
-            d = Path(tmp) / "figures"
-            shutil.copytree(src, d)
-            data = json.loads((d / f"{name}.json").read_text())
-            data["series"][0] = _hostile_series(data["series"][0], case)
-            (d / f"{name}.json").write_text(json.dumps(data))
-            try:
-                load_figure_reference(d, notebooks_dir)
-            except ReferenceError as exc:
-                msg = str(exc).replace(str(d), "data/reference/figures")
-                lines.append(f"figure reference with {what}: refused -- {msg}")
-                continue
-            raise NiteError(f"selftest: a figure reference with {what} was accepted")
+        lines.append("figure reference with " + expect_refused(
+            src, "data/reference/figures", lambda d, case=case: spoil(d, case),
+            lambda d: load_figure_reference(d, notebooks_dir), what))
     return lines

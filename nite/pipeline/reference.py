@@ -752,26 +752,42 @@ def _hostile_files(ref_dir: Path, nb: str, case):
 def selftest_schema(reference_dir=None, notebooks_dir=None) -> list[str]:
     """Feed every :data:`HOSTILE` reference to the loader (in a temporary copy) and require a
     :class:`ReferenceError`; returns one line per case."""
-    import shutil
-    import tempfile
 
     src = Path(reference_dir) if reference_dir else paths.REFERENCE
     refs = load_reference(src, notebooks_dir)
     nb = sorted(refs)[0]
     lines = []
     for what, case in HOSTILE.items():
-        with tempfile.TemporaryDirectory() as tmp:
-            d = Path(tmp) / "reference"
-            shutil.copytree(src, d, ignore=shutil.ignore_patterns("figures", "quick"))
-            _hostile_files(d, nb, case)
-            try:
-                load_reference(d, notebooks_dir)
-            except ReferenceError as exc:
-                msg = str(exc).replace(str(d), "data/reference")
-                lines.append(f"{what}: refused -- {msg}")
-                continue
-            raise NiteError(f"selftest: a reference with {what} was accepted")
+        lines.append(expect_refused(
+            src, "data/reference", lambda d, case=case: _hostile_files(d, nb, case),
+            lambda d: load_reference(d, notebooks_dir), what,
+            ignore=("figures", "quick")))
     return lines
+
+
+def expect_refused(src: Path, shown: str, spoil, load, what: str, ignore=()) -> str:
+    """Copy the reference folder ``src`` to a temporary one, let ``spoil(folder)`` damage
+    it, and require ``load(folder)`` to raise a :class:`ReferenceError` (the selftests of
+    the numbers and of the figures); returns the line saying so, the folder shown as
+    ``shown``.
+
+    Raises
+    ------
+    NiteError
+        The damaged reference was accepted.
+    """
+    import shutil
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as tmp:
+        d = Path(tmp) / Path(shown).name
+        shutil.copytree(src, d, ignore=shutil.ignore_patterns(*ignore))
+        spoil(d)
+        try:
+            load(d)
+        except ReferenceError as exc:
+            return f"{what}: refused -- {str(exc).replace(str(d), shown)}"
+    raise NiteError(f"selftest: a reference with {what} was accepted")
 
 
 def selftest(results_dir=None, reference_dir=None, notebooks_dir=None, figures_dir=None,
