@@ -18,6 +18,7 @@ hash salt, no date, no software version) and the data it plots as ``<name>.json`
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import subprocess
@@ -182,9 +183,11 @@ def save_figure(fig, name: str, figures_dir=None) -> list[Path]:
     """Save ``fig`` as ``<figures_dir>/<name>.png``, ``.svg`` and the data it plots as
     ``.json`` (e.g. name = "fig03"); return the three paths.
 
-    The files are byte-identical on a rerun of the same code: the SVG's hash salt is the
-    figure's name and it carries no date; neither file names the matplotlib version. Each
-    is written to a temporary name and moved into place.
+    The PNG is drawn once and cropped to the tight box (:func:`_png_one_draw`); the SVG
+    shows the same box. The files are byte-identical on a rerun of the same code: the SVG's
+    hash salt is the figure's name and it carries no date; neither file names the
+    matplotlib version. Each is written to a temporary name and moved into place once both
+    are written.
 
     Raises
     ------
@@ -206,20 +209,115 @@ def save_figure(fig, name: str, figures_dir=None) -> list[Path]:
     data = figure_data(fig, name, notebook=current.notebook if current else None,
                        quick=bool(current.params.get("quick")) if current else None)
     out = []
-    with matplotlib.rc_context({"svg.hashsalt": f"nite-{name}"}):
-        for ext, meta in (("png", {"Software": None}), ("svg", {"Date": None, "Creator": None})):
-            p = d / f"{name}.{ext}"
-            tmp = d / f".{name}.tmp.{ext}"
-            fig.savefig(tmp, format=ext, dpi=PNG_DPI if ext == "png" else None,
-                        bbox_inches="tight", metadata=meta)
-            tmp.replace(p)
-            out.append(p)
+    png, svg = d / f"{name}.png", d / f"{name}.svg"
+    tmp_png, tmp_svg = d / f".{name}.tmp.png", d / f".{name}.tmp.svg"
+    try:
+        bbox = _png_one_draw(fig, tmp_png)
+        if bbox is None:                 # see _png_one_draw: savefig's own two draws
+            fig.savefig(tmp_png, format="png", dpi=PNG_DPI, bbox_inches="tight",
+                        metadata={"Software": None})
+            bbox = "tight"
+        with matplotlib.rc_context({"svg.hashsalt": f"nite-{name}"}), _no_placeholder(fig):
+            fig.savefig(tmp_svg, format="svg", bbox_inches=bbox,
+                        metadata={"Date": None, "Creator": None})
+    except BaseException:
+        for tmp in (tmp_png, tmp_svg):
+            tmp.unlink(missing_ok=True)
+        raise
+    for tmp, p in ((tmp_png, png), (tmp_svg, svg)):
+        tmp.replace(p)
+        out.append(p)
     p = d / f"{name}.json"
     _atomic_write(p, json.dumps(data, separators=(",", ":")) + "\n")
     out.append(p)
     if current is not None and name not in current.figures:
         current.figures.append(name)
     return out
+
+
+def _png_one_draw(fig, path: Path):
+    """Write ``fig`` as a tight PNG at :data:`PNG_DPI` from one draw; return the box drawn,
+    in inches (for the SVG), or None when this cannot be done (the caller then saves as
+    usual).
+
+    ``savefig(bbox_inches="tight")`` draws a figure twice: once with drawing disabled, to
+    lay it out and measure the tight box, and once into a canvas of that box's size. Here
+    the figure is drawn once, at full size; the tight box is measured on that same draw,
+    padded by ``savefig.pad_inches`` and rounded out to whole pixels, and the PNG is those
+    pixels (where the padding reaches past the canvas: the figure's background, as
+    ``savefig`` fills it). The same figure and the same pixels up to the sub-pixel
+    position of the crop (whole pixels here, the box's fraction there), for about a
+    quarter less of a figure's saving time. The SVG is then cropped to the same box, so
+    both files show the same extent.
+
+    Returns None (nothing written) unless the canvas is Agg's, no layout engine runs (the
+    place-holder ``tight_layout()`` leaves does nothing),
+    ``savefig``'s colours are the figure's own (``"auto"``, not transparent, an opaque
+    background) and everything drawn lies within the canvas: otherwise ``savefig``'s own
+    path is the faithful one.
+    """
+    import matplotlib
+    import matplotlib.colors
+    import matplotlib.image
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.layout_engine import PlaceHolderLayoutEngine
+    from matplotlib.transforms import Bbox
+
+    rc = matplotlib.rcParams
+    face = matplotlib.colors.to_rgba(fig.patch.get_facecolor())
+    if (not isinstance(fig.canvas, FigureCanvasAgg) or rc["savefig.transparent"]
+            or rc["savefig.facecolor"] != "auto" or rc["savefig.edgecolor"] != "auto"
+            or not isinstance(fig.get_layout_engine(), (type(None), PlaceHolderLayoutEngine))
+            or face[3] != 1.0):
+        return None
+    dpi = fig.dpi
+    fig.set_dpi(PNG_DPI)
+    try:
+        fig.canvas.draw()
+        tight = fig.get_tightbbox(fig.canvas.get_renderer())
+        canvas = np.asarray(fig.canvas.buffer_rgba())
+    finally:
+        fig.set_dpi(dpi)
+    rows, cols = canvas.shape[:2]
+
+    def pixels(box):            # (x0, y0, x1, y1), rounded out, y up from the bottom
+        return (math.floor(box.x0 * PNG_DPI), math.floor(box.y0 * PNG_DPI),
+                math.ceil(box.x1 * PNG_DPI), math.ceil(box.y1 * PNG_DPI))
+
+    ux0, uy0, ux1, uy1 = pixels(tight)
+    if ux0 < 0 or uy0 < 0 or ux1 > cols or uy1 > rows or ux1 <= ux0 or uy1 <= uy0:
+        return None                                  # drawn beyond the canvas
+    x0, y0, x1, y1 = pixels(tight.padded(rc["savefig.pad_inches"]))
+    # the background: a canvas corner outside everything drawn, checked against the colour
+    corner = next(((r, c) for r, c in ((0, 0), (0, cols - 1), (rows - 1, 0),
+                                       (rows - 1, cols - 1))
+                   if not (ux0 <= c < ux1 and uy0 <= rows - 1 - r < uy1)), None)
+    if corner is None or tuple(canvas[corner]) != tuple(round(255 * v) for v in face):
+        return None
+    out = np.empty((y1 - y0, x1 - x0, 4), dtype=np.uint8)
+    out[...] = canvas[corner]
+    cx0, cy0, cx1, cy1 = max(x0, 0), max(y0, 0), min(x1, cols), min(y1, rows)
+    out[y1 - cy1:y1 - cy0, cx0 - x0:cx1 - x0] = canvas[rows - cy1:rows - cy0, cx0:cx1]
+    matplotlib.image.imsave(path, out, format="png", dpi=PNG_DPI, metadata={"Software": None})
+    return Bbox([[x0 / PNG_DPI, y0 / PNG_DPI], [x1 / PNG_DPI, y1 / PNG_DPI]])
+
+
+@contextlib.contextmanager
+def _no_placeholder(fig):
+    """Without the place-holder layout engine ``fig.tight_layout()`` leaves behind: with
+    any engine set, ``savefig`` lays the figure out again in a draw of its own before
+    drawing it, and this one lays out nothing."""
+    from matplotlib.layout_engine import PlaceHolderLayoutEngine
+
+    engine = fig.get_layout_engine()
+    if not isinstance(engine, PlaceHolderLayoutEngine):
+        yield
+        return
+    fig.set_layout_engine("none")
+    try:
+        yield
+    finally:
+        fig.set_layout_engine(engine)
 
 
 def _caption_of(fig) -> str:
