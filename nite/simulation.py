@@ -62,6 +62,10 @@ __all__ = ["simulate", "SimulationResult", "piecewise", "noise_samples", "NOISE_
 NOISE_MODELS = tuple(k.label for k in Noise)
 #: realizations per kernel call (lanes)
 BLOCK = 64
+#: a block of at least PAD_FROM runs is padded to a multiple of LANE_MULTIPLE lanes (see
+#: :func:`_lanes`)
+LANE_MULTIPLE = 16
+PAD_FROM = 4
 #: steps per kernel call with the noise drawn inside (progress and Ctrl-C granularity)
 CHUNK = 1 << 15
 #: steps per kernel call with noise the caller gives (the chunk buffer is held per thread)
@@ -608,26 +612,46 @@ class _Progress:
             self.bar.close()
 
 
+def _lanes(width: int) -> int:
+    """Lanes of a kernel call for ``width`` runs: ``width`` itself below :data:`PAD_FROM`,
+    else rounded up to a multiple of :data:`LANE_MULTIPLE`.
+
+    LLVM vectorises the kernel's lane loops 8 doubles wide, some of them two vectors at a
+    time, and does the lanes left over one by one: 8 runs of the Hall-sensor loop (Eq. 16)
+    cost 800 ns a step, 16 runs 360 ns; 4 runs of Eq. (3) 220 ns, 16 runs 180 ns (2-core
+    AVX-512 Xeon). The lanes added repeat the block's first run exactly (its state, its
+    noise stream, its Hall phase) and are never read: a lane's result does not depend on
+    the lanes beside it (``tests/test_kernel_identity.py``), and a copy diverges only
+    where its original does.
+    """
+    if width < PAD_FROM:
+        return width
+    return -(-width // LANE_MULTIPLE) * LANE_MULTIPLE
+
+
 def _block_state(p: _Plan, first: int, width: int) -> State:
-    """The kernel's state for runs ``first .. first + width - 1`` at t = 0."""
+    """The kernel's state for runs ``first .. first + width - 1`` at t = 0, in
+    :func:`_lanes` lanes (those past ``width`` repeat run ``first``)."""
     ny, nv = p.disc.ny, p.disc.nv
-    x = np.repeat(p.x_init[:, None], width, axis=1)
-    hall = np.zeros((3, ny, width))
+    lanes = _lanes(width)
+    x = np.repeat(p.x_init[:, None], lanes, axis=1)
+    hall = np.zeros((3, ny, lanes))
     hall[2] = (p.disc.Cy @ p.x_init)[:, None]   # the sensor's last reading: the initial speed
     if p.cfg.hall_edges:   # the rotor's Hall phase at t = 0 is unknown: uniform, per run
-        hall[0] = np.array([_philox.setup_uniforms(p.seed, first + b, ny)
-                            for b in range(width)]).T
+        hall[0] = np.array([_philox.setup_uniforms(p.seed, first + (b if b < width else 0), ny)
+                            for b in range(lanes)]).T
         # ticks since the last edge, consistent with that phase at the initial speed
         per_step = np.abs(hall[2]) * p.cfg.hall_edges / 60.0 * p.dt
         hall[1] = np.where(per_step > 0, np.floor(hall[0] / np.where(per_step > 0, per_step,
                                                                      1.0)), 0.0)
     nk = min(p.keep - first, width) if first < p.keep else 0
     rec = [np.zeros((p.nrec if nk else 0, m, nk)) for m in (ny, nv, nv)]
-    given_buf = np.zeros((p.chunk if p.given is not None else 0, ny, width))
-    zbuf = np.empty((_zbuf_rows(ny) if p.cfg.noise_code in _DRAWN else 4, width))
-    work = np.empty((2 * ny + 3 * nv + 2 * p.disc.nx, width))
-    return State(x, np.zeros((ny, width)), hall, work, zbuf,
-                 np.arange(first, first + width, dtype=np.int64), given_buf, *rec,
+    given_buf = np.zeros((p.chunk if p.given is not None else 0, ny, lanes))
+    zbuf = np.empty((_zbuf_rows(ny) if p.cfg.noise_code in _DRAWN else 4, lanes))
+    work = np.empty((2 * ny + 3 * nv + 2 * p.disc.nx, lanes))
+    runs = np.full(lanes, first, dtype=np.int64)
+    runs[:width] = np.arange(first, first + width)
+    return State(x, np.zeros((ny, lanes)), hall, work, zbuf, runs, given_buf, *rec,
                  np.zeros((p.nrec, ny)), np.zeros((p.nrec, ny)))
 
 
@@ -667,13 +691,15 @@ def _run_block(p: _Plan, bi: int, stop, prog):
                         f"noise({first + b}, {k}, {n})", p.given(first + b, k, n), (ny, n),
                         fix="the noise callable returns an array (ny, n)").T
             else:
-                given_buf[:n] = p.given[first:first + width, :, k:k + n].transpose(2, 1, 0)
+                given_buf[:n, :, :width] = p.given[first:first + width, :, k:k + n].transpose(
+                    2, 1, 0)
+            given_buf[:n, :, width:] = given_buf[:n, :, :1]      # the padding lanes
         bad = p.kernel(p.plant, p.exo, p.cfg, st, k, n, width)
         if bad >= 0:
             return ("diverged", bad)
         prog.add(n * width)
         k += n
-    return st.acc / (p.win[1] - p.win[0]), st.ymean, st.ym2, rec, width
+    return st.acc[:, :width] / (p.win[1] - p.win[0]), st.ymean, st.ym2, rec, width
 
 
 class _Fold:

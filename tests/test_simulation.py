@@ -156,6 +156,48 @@ def test_bldc_runs_at_its_own_rate():
         simulate(R, 0.2, 1e-3)
 
 
+def test_lanes_pad_a_block_of_four_or_more_runs_to_a_multiple_of_sixteen():
+    from nite.simulation import _lanes
+    assert [_lanes(w) for w in (1, 2, 3, 4, 8, 16, 17, 36, 64)] == [1, 2, 3, 16, 16, 16, 32,
+                                                                    48, 64]
+
+
+@pytest.mark.parametrize("case", ["bldc_hall", "given_array", "given_callable", "diverging"])
+def test_padding_lanes_change_no_run(case, monkeypatch):
+    """A block padded with copies of its first run (simulation._lanes) gives every run, the
+    window errors and the streamed statistics bit for bit as unpadded lanes do: the Hall
+    sensor's per-run phase, noise the caller gives (array and callable) and a divergence."""
+    from nite import simulation
+    if case == "bldc_hall":
+        R = paper.bldc_testbed("p")
+        x0 = R.equilibrium(2000.0, 0.0)
+        run = lambda: simulate(R, 0.3, r=2000.0, d=-7.0, d_time=0.1, x0=x0, runs=9,  # noqa: E731
+                               seed=5, keep=9, window=(0.2, 0.3), record_every=30)
+    elif case == "given_array":
+        noise = 0.04 * np.random.default_rng(3).standard_normal((6, 1, 3000))
+        run = lambda: simulate(paper.eq3(), 3.0, 1e-3, noise=noise, runs=6, keep=6,  # noqa: E731
+                               d=0.5, d_time=1.0)
+    elif case == "given_callable":
+        def noise(r, k0, n):
+            return 0.03 * np.sin(0.1 * np.arange(k0, k0 + n) + r)[None, :]
+        run = lambda: simulate(paper.eq3(), 3.0, 1e-3, noise=noise, runs=5, keep=5,  # noqa: E731
+                               d=0.5, d_time=1.0)
+    else:
+        def run():
+            with pytest.raises(DivergenceError) as info:
+                simulate(paper.eq17(), 100, 1e-3, d=3.0, d_time=1.0, sigma=0.02, runs=6)
+            return str(info.value)
+    padded = run()
+    monkeypatch.setattr(simulation, "PAD_FROM", 10 ** 9)
+    plain = run()
+    if case == "diverging":
+        assert padded == plain
+        return
+    for f in ("y", "u", "v", "error", "y_mean", "y_std"):
+        assert np.array_equal(np.asarray(getattr(padded, f)), np.asarray(getattr(plain, f)),
+                              equal_nan=True), f
+
+
 def test_divergence_is_reported_with_time(loop17):
     """Eq. 17 has a pole at +1; a disturbance beyond the limits (|d| > 2) cannot be countered."""
     with pytest.raises(DivergenceError, match=r"diverged .* by t = (\d+\.?\d*) s") as info:
