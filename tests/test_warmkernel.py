@@ -149,3 +149,14 @@ def test_a_kernel_ends_when_the_process_that_started_it_dies(tmp_path):
             parent.wait(10)
             with contextlib.suppress(ProcessLookupError):
                 os.kill(launcher, signal.SIGKILL)
+
+
+def test_a_zygote_stopped_during_its_warm_up_ends_at_once_without_debris():
+    """A build that will run no notebook stops the zygote it started speculatively within
+    its first second: SIGTERM then ends it at once (killed by the signal, exit -15), not
+    after the seconds of warm-up (a zygote that had finished warming up exits 0)."""
+    z = Zygote(build._zygote_environ(build._clean_env()))
+    with z:
+        assert os.environ.get(ENV) == z.address
+    assert z.proc.returncode == -signal.SIGTERM
+    assert ENV not in os.environ and not os.path.exists(os.path.dirname(z.address))

@@ -646,17 +646,23 @@ def _notebooks_to_run(make_vars: list[str]) -> bool:
     return "nite.pipeline.build execute" in out
 
 
-@contextlib.contextmanager
-def _warm_kernels(jobs: int, make_vars: list[str]):
-    """A warm zygote (:mod:`nite.pipeline.warmkernel`) for the notebooks make will run,
-    when it will run any and ``NITE_WARM_KERNEL`` is not ``0``."""
-    if os.environ.get("NITE_WARM_KERNEL", "1") == "0" or not _notebooks_to_run(make_vars):
-        yield
-        return
-    from .warmkernel import Zygote
+def _warm_wanted() -> bool:
+    """Whether builds fork their kernels from a warm zygote (``NITE_WARM_KERNEL`` not 0)."""
+    return os.environ.get("NITE_WARM_KERNEL", "1") != "0"
 
-    with Zygote(_zygote_environ(_clean_env())):
-        yield
+
+def _warm_kernels() -> contextlib.ExitStack:
+    """A warm zygote (:mod:`nite.pipeline.warmkernel`) for the notebooks make will run,
+    unless ``NITE_WARM_KERNEL`` is ``0``: started at once, before the build has found out
+    whether it will run any notebook (its warm-up, about 4 s, is the first notebooks'
+    wait; the dry run of make that answers takes a quarter of a second). The caller closes
+    the stack when no notebook will run, and in any case after make."""
+    stack = contextlib.ExitStack()
+    if _warm_wanted():
+        from .warmkernel import Zygote
+
+        stack.enter_context(Zygote(_zygote_environ(_clean_env())))
+    return stack
 
 
 def _drive(cmd: str, jobs: int, make_vars: list[str]) -> int:
@@ -670,14 +676,16 @@ def _drive(cmd: str, jobs: int, make_vars: list[str]) -> int:
         params = parse_params(section, os.environ.get("NITE_PARAMS", ""))
     with build_lock():
         stop_orphaned_build(say=lambda m: print(m, file=sys.stderr))
-        clean_debris(say=lambda m: print(m, file=sys.stderr))
-        before = {}
-        for name in names:                  # everything else runs with its defaults
-            pf = paths.PARAMS / f"{name}.json"
-            if pf.exists():
-                before[name] = (pf.read_bytes(), pf.stat().st_mtime_ns)
-            write_params(name, params if name == section else {})
-        with _warm_kernels(jobs, make_vars):
+        with _warm_kernels() as zygote:
+            clean_debris(say=lambda m: print(m, file=sys.stderr))
+            before = {}
+            for name in names:                  # everything else runs with its defaults
+                pf = paths.PARAMS / f"{name}.json"
+                if pf.exists():
+                    before[name] = (pf.read_bytes(), pf.stat().st_mtime_ns)
+                write_params(name, params if name == section else {})
+            if _warm_wanted() and not _notebooks_to_run(make_vars):
+                zygote.close()
             rc = _run_make("reports/report.html", jobs, make_vars)
         if rc != 0:
             _restore_params(before)

@@ -250,7 +250,9 @@ def serve(address: str) -> None:
     if sys.path and sys.path[0] == os.getcwd():      # as ipykernel_launcher does
         del sys.path[0]
     stopping = []
-    signal.signal(signal.SIGTERM, lambda s, f: stopping.append(s))
+    # SIGTERM during the warm-up ends the zygote at once (it has no kernels yet: a build
+    # that runs no notebook, or is stopped in its first seconds, does not wait for it)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
     listener = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
     with contextlib.suppress(FileNotFoundError):
         os.unlink(address)
@@ -262,6 +264,7 @@ def serve(address: str) -> None:
     except Exception as exc:         # noqa: BLE001 - the kernels will import for themselves
         print(f"build: the warm kernel's warm-up failed ({type(exc).__name__}: "
               f"{str(exc)[:200]}); its kernels import on their own", file=sys.stderr)
+    signal.signal(signal.SIGTERM, lambda s, f: stopping.append(s))
     kernels: dict[int, socket.socket] = {}          # pid -> its launcher's connection
     try:
         while not stopping:
