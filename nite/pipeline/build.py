@@ -655,8 +655,32 @@ def _warm_kernels(jobs: int, make_vars: list[str]):
         return
     from .warmkernel import Zygote
 
-    with Zygote(_zygote_environ(_clean_env())):
+    with Zygote(_zygote_environ(_clean_env())), _report_parts():
         yield
+
+
+@contextlib.contextmanager
+def _report_parts():
+    """The report's parts rendered while the notebooks run (``nite.pipeline.report
+    --watch``: each executed notebook's share of the HTML as soon as it is there; the
+    report step then finds them ready); stopped on exit. ``NITE_REPORT_PARTS=0``: not."""
+    if os.environ.get("NITE_REPORT_PARTS") == "0":
+        yield
+        return
+    proc = subprocess.Popen([sys.executable, "-m", "nite.pipeline.report", "--watch"],
+                            env=_clean_env(), stdin=subprocess.DEVNULL, cwd=str(paths.ROOT),
+                            start_new_session=True)
+    os.environ["NITE_REPORT_PARTS"] = str(proc.pid)
+    try:
+        yield
+    finally:
+        del os.environ["NITE_REPORT_PARTS"]
+        proc.terminate()
+        try:
+            proc.wait(10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
 
 
 def _drive(cmd: str, jobs: int, make_vars: list[str]) -> int:

@@ -36,6 +36,8 @@ found, one PDF.
 from __future__ import annotations
 
 import base64
+import contextlib
+import hashlib
 import html
 import importlib.util
 import io
@@ -65,7 +67,8 @@ from .results import git_state, load_results
 __all__ = ["BROWSERS", "PAPER", "MARGIN_MM", "TocEntry", "Rendered", "render", "render_html",
            "mathjax_js", "page_resources", "print_pdf", "find_chromium", "dump_dom",
            "mathjax_errors", "add_outline", "pdf_outline", "pdf_words", "text_overflow",
-           "stale_pdf_path", "main"]
+           "stale_pdf_path", "render_part", "render_page", "write_part", "sources_key",
+           "warm", "watch", "WATCH_ENV", "main"]
 
 PACKAGES = ("numpy", "scipy", "control", "cvxpy", "clarabel", "numba", "matplotlib",
             "papermill", "nbconvert")
@@ -517,9 +520,15 @@ def _flatten(toc):
 # ---- rendering -------------------------------------------------------------------------
 
 def render_html(executed_dir=None, results_dir=None, notebooks_dir=None, reference_dir=None,
-                figures_dir=None, figure_reference_dir=None):
+                figures_dir=None, figure_reference_dir=None, parts_dir=None):
     """The report's HTML as a string, the checks it summarises, the figure-data check rows
     and the table of contents.
+
+    The notebooks' part of the page comes from the parts :func:`render_part` stored in
+    ``parts_dir`` (default: ``html`` beside ``executed_dir``, i.e. ``build/html``) where
+    one is valid for the executed notebook and the report's sources as they are now; the
+    others are rendered here. Either way the page is the same, byte for byte, as rendering
+    every notebook here in one go (which is what happens when no part can be used).
 
     Returns
     -------
@@ -530,27 +539,48 @@ def render_html(executed_dir=None, results_dir=None, notebooks_dir=None, referen
     NiteError
         No executed notebooks, or the reference data is invalid.
     """
-    from bs4 import BeautifulSoup
-
     executed_dir = Path(executed_dir or paths.EXECUTED)
     files = sorted(executed_dir.glob("[0-9]*.ipynb"))
     if not files:
         raise NiteError(f"no executed notebooks in {executed_dir}: run `make report`")
-    executed = {p.stem: nbformat.read(p, as_version=4) for p in files}
+    parts_dir = Path(parts_dir) if parts_dir is not None else executed_dir.parent / "html"
+    data = {p.stem: p.read_bytes() for p in files}
+    sources = sources_key()
+    stored = _wait_for_parts(parts_dir, data, sources)
+    page = _stored_page(parts_dir, sources)
     checks = run_checks(results_dir, reference_dir, notebooks_dir)
     results = load_results(results_dir)
     figures_dir = Path(figures_dir or paths.FIGURES)
     fig_ref = Path(figure_reference_dir or paths.FIGURE_REFERENCE)
     fig_rows = _figure_checks(figures_dir, fig_ref, results_dir, notebooks_dir)
 
-    # every figure the notebooks show (from their captions) - known before rendering so that
-    # checks can link to them
-    shown = set()
-    for nb in executed.values():
-        for cell in nb.cells:
-            for out in cell.get("outputs", []):
-                text = out.get("data", {}).get("text/markdown", "")
-                shown.update(re.findall(r"nite-caption.*?<code>\[(\w+)\]</code>", text))
+    if page is None and not any(stored.values()):
+        executed = {name: nbformat.reads(raw.decode("utf-8"), as_version=4)
+                    for name, raw in data.items()}
+        return _render_whole(executed, checks, results, fig_rows, figures_dir, fig_ref,
+                             notebooks_dir)
+    exporter = None
+    parts = {}
+    for name, raw in data.items():
+        if stored[name] is None:
+            exporter = exporter or _exporter()
+            stored[name] = render_part(name, nbformat.reads(raw.decode("utf-8"),
+                                                            as_version=4), exporter)
+        parts[name] = stored[name]
+    if page is None:
+        page = render_page(exporter or _exporter())
+    if not _parts_fit(parts):
+        executed = {name: nbformat.reads(raw.decode("utf-8"), as_version=4)
+                    for name, raw in data.items()}
+        return _render_whole(executed, checks, results, fig_rows, figures_dir, fig_ref,
+                             notebooks_dir)
+    return _assemble(page, parts, checks, results, fig_rows, figures_dir, fig_ref,
+                     notebooks_dir)
+
+
+def _links(checks, fig_rows, figures_dir, fig_ref, notebooks_dir, shown):
+    """The ids of the check rows, the figure of each check, the drift overlays and the
+    function that writes a figure's links to its checks."""
     ids, used = {}, set()
     for c in checks:
         base = f"check-{_slug(c.notebook)}-{c.kind}-{_slug(c.name)}"
@@ -591,7 +621,28 @@ def render_html(executed_dir=None, results_dir=None, notebooks_dir=None, referen
                 parts.append(f"<a href='#overlay-{name}'>drift drawn against the reference</a>")
         return "; ".join(parts) if parts else "none (no number or curve is locked for it)"
 
-    # the summary is put in after navigation (it links the notebook titles found there)
+    return ids, fig_ids, fig_of, overlays, fig_checks_of
+
+
+def _shown(nb) -> set[str]:
+    """Every figure a notebook shows (from its captions)."""
+    shown = set()
+    for cell in nb.cells:
+        for out in cell.get("outputs", []):
+            text = out.get("data", {}).get("text/markdown", "")
+            shown.update(re.findall(r"nite-caption.*?<code>\[(\w+)\]</code>", text))
+    return shown
+
+
+_SUMMARY_IDS = [("summary", "Reproduction summary"), ("claims", "The paper's claims"),
+                ("figure-checks", "Figure data"), ("regression-checks", "Regression checks"),
+                ("provenance", "Provenance")]
+
+
+def _combined(executed: dict, end: bool = False):
+    """The notebook nbconvert renders: the summary's placeholder cell, then per notebook a
+    marker cell and its cells (without the injected parameters); with ``end`` a last
+    marker cell (where a part ends)."""
     combined = nbformat.v4.new_notebook()
     # fixed cell ids: nbformat would draw random ones, and the HTML must not change
     combined.cells.append(nbformat.v4.new_markdown_cell("<!--nite-summary-->",
@@ -604,7 +655,50 @@ def render_html(executed_dir=None, results_dir=None, notebooks_dir=None, referen
             if "injected-parameters" in cell.metadata.get("tags", []):
                 continue
             combined.cells.append(cell)
-    combined.metadata["title"] = "nite — Na, Jo & Eun (2019) reproduced"
+    if end:
+        combined.cells.append(nbformat.v4.new_markdown_cell("<!--nite-end-->", id="nite-end"))
+    combined.metadata["title"] = _TITLE
+    return combined
+
+
+def _summary_soup(checks, results, fig_rows, overlays, ids, fig_ids, fig_of, sections, toc,
+                  executed, notebooks_dir):
+    from bs4 import BeautifulSoup
+
+    summary_html = (_summary_html(checks, fig_rows, overlays, ids, fig_ids, fig_of, sections)
+                    + _provenance_html(results, executed, notebooks_dir))
+    top = BeautifulSoup(summary_html, "html.parser")
+    nav = top.find("nav", id="contents")
+    nav.append(BeautifulSoup(_toc_html(toc), "html.parser"))
+    return top
+
+
+def _summary_holder(soup):
+    marker = soup.find(string=lambda s: isinstance(s, str) and "nite-summary" in s
+                       and s.strip() == "nite-summary")
+    holder = marker.find_parent("div", class_="jp-RenderedMarkdown") if marker else None
+    if holder is None:
+        raise NiteError("report template: the summary placeholder was not rendered")
+    return holder
+
+
+def _with_mathjax(body: str) -> str:
+    head, sep, tail = body.partition(_MATHJAX_PLACEHOLDER)
+    if not sep:
+        raise NiteError("report template: the MathJax placeholder was not rendered")
+    return head + mathjax_js() + tail
+
+
+def _render_whole(executed, checks, results, fig_rows, figures_dir, fig_ref, notebooks_dir):
+    """The page rendered in one go: every notebook through nbconvert and the parser at
+    once (what the parts of :func:`render_part` and :func:`_assemble` reproduce)."""
+    from bs4 import BeautifulSoup
+
+    shown = set().union(*(_shown(nb) for nb in executed.values()))
+    ids, fig_ids, fig_of, overlays, fig_checks_of = _links(checks, fig_rows, figures_dir,
+                                                           fig_ref, notebooks_dir, shown)
+    # the summary is put in after navigation (it links the notebook titles found there)
+    combined = _combined(executed)
     # the figures (half the page) go through the template and the HTML parser as short
     # placeholders and are put back into the finished text: parsing and writing out
     # megabytes of base64 twice was a third of the render
@@ -615,28 +709,335 @@ def render_html(executed_dir=None, results_dir=None, notebooks_dir=None, referen
     body, code = _code_out(body)
     soup = BeautifulSoup(body, "html.parser")
     _accessibility(soup)
-    summary_ids = [("summary", "Reproduction summary"), ("claims", "The paper's claims"),
-                   ("figure-checks", "Figure data"), ("regression-checks", "Regression checks"),
-                   ("provenance", "Provenance")]
-    toc, figures, sections = _navigation(soup, summary_ids, fig_checks_of)
-    summary_html = (_summary_html(checks, fig_rows, overlays, ids, fig_ids, fig_of, sections)
-                    + _provenance_html(results, executed, notebooks_dir))
-    top = BeautifulSoup(summary_html, "html.parser")
-    nav = top.find("nav", id="contents")
-    nav.append(BeautifulSoup(_toc_html(toc), "html.parser"))
-    marker = soup.find(string=lambda s: isinstance(s, str) and "nite-summary" in s
-                       and s.strip() == "nite-summary")
-    holder = marker.find_parent("div", class_="jp-RenderedMarkdown") if marker else None
-    if holder is None:
-        raise NiteError("report template: the summary placeholder was not rendered")
+    toc, figures, sections = _navigation(soup, _SUMMARY_IDS, fig_checks_of)
+    top = _summary_soup(checks, results, fig_rows, overlays, ids, fig_ids, fig_of, sections,
+                        toc, executed, notebooks_dir)
+    holder = _summary_holder(soup)
     holder.clear()
     holder.append(top)
-    body = str(soup)
-    head, sep, tail = body.partition(_MATHJAX_PLACEHOLDER)
-    if not sep:
-        raise NiteError("report template: the MathJax placeholder was not rendered")
-    body = _images_in(_code_in(head + mathjax_js() + tail, code), images)
+    body = _images_in(_code_in(_with_mathjax(str(soup)), code), images)
     return body, checks, fig_rows, toc
+
+
+# ---- the page in parts -------------------------------------------------------------------
+# Each notebook's share of the page (nbconvert, pygments, the parser: most of the render)
+# depends only on the executed notebook and on the report's sources, so `make` renders it
+# (``--part NB``, into build/html/NB.json) as soon as the notebook has run, while the
+# others still run; the report step then only adds the checks, the summary, the contents
+# and MathJax. A part is used only when its key says it was made from these very bytes of
+# the executed notebook by these very sources; the page is the same byte for byte.
+
+_PART_VERSION = 1
+_PART_PACKAGES = ("nbconvert", "nbformat", "beautifulsoup4", "pygments", "mistune", "jinja2",
+                  "jupyterlab_pygments", "markupsafe", "traitlets")
+_FIGCHECKS_TOKEN = "nite-figchecks-placeholder-{:d}-5c1f0d"
+_FIGCHECKS_TOKEN_RE = re.compile(r"nite-figchecks-placeholder-(\d+)-5c1f0d")
+_SUMMARY_TOKEN = "nite-summary-placeholder-5c1f0d"
+_PARTS_TOKEN = "nite-parts-placeholder-5c1f0d"
+#: this module's text as it was imported (the code that renders, whatever the file says now)
+_MODULE_DIGEST = hashlib.sha256(Path(__file__).read_bytes()).hexdigest()
+
+
+def sources_key() -> str:
+    """A digest of what a part is made from besides its notebook: this module (as
+    imported), the report template (as it is now: take it before rendering, so that a
+    template edited meanwhile makes the part invalid, never valid) and the versions of the
+    libraries that render it."""
+    h = hashlib.sha256(f"nite-report-part {_PART_VERSION} {sys.version} "
+                       f"{_MODULE_DIGEST}".encode())
+    for p in sorted(q for q in paths.TEMPLATES.rglob("*") if q.is_file()):
+        data = p.read_bytes()
+        h.update(f"\0{p.relative_to(paths.TEMPLATES)}\0{len(data)}\0".encode() + data)
+    for pkg in _PART_PACKAGES:
+        h.update(f"\0{pkg} {_version(pkg)}".encode())
+    return h.hexdigest()
+
+
+def _part_key(name: str, raw: bytes, sources: str | None = None) -> str:
+    """The key of ``name``'s part made from the executed notebook's bytes ``raw``."""
+    return hashlib.sha256(f"{sources or sources_key()}\0{name}\0".encode()
+                          + raw).hexdigest()
+
+
+def _cell_start(body: str, cell_id: str) -> int:
+    """Where the cell ``cell_id``'s element starts in nbconvert's page."""
+    at = body.find(f' id="cell-id={cell_id}"')
+    start = body.rfind("<div", 0, at) if at >= 0 else -1
+    if start < 0:
+        raise NiteError(f"report template: the cell {cell_id} was not rendered")
+    return start
+
+
+# what a part is parsed inside: the elements open around the cells in the whole page
+_PART_OPEN = '<body class="jp-Notebook"><main>'
+_PART_END = '<i id="nite-part-end-5c1f0d"></i>'
+
+
+def render_part(name: str, nb, exporter=None) -> dict:
+    """One notebook's share of the report: its cells as they come out of nbconvert, the
+    parser, :func:`_accessibility` and :func:`_navigation` in the whole page, with each
+    figure's links to its checks as a placeholder; its table-of-contents entries, section,
+    figures shown and metadata (what the summary and provenance need); its key.
+
+    ``fits`` is False when the part could not be cut out of the page so that it parses on
+    its own as it parses in the whole page (its markup closes an element it did not open,
+    or leaves one open); the report is then rendered in one go.
+    """
+    from bs4 import BeautifulSoup
+
+    combined, images = _images_out(_combined({name: nb}, end=True))
+    body, _ = (exporter or _exporter()).from_notebook_node(
+        combined, resources=page_resources(_MATHJAX_PLACEHOLDER))
+    text = body[_cell_start(body, f"nite-notebook-{_slug(name)}"):
+                _cell_start(body, "nite-end")]
+    text, code = _code_out(text)
+    soup = BeautifulSoup(_PART_OPEN + text + _PART_END + "</main></body>", "html.parser")
+    main, end = soup.find("main"), soup.find("i", id="nite-part-end-5c1f0d")
+    fits = (end is not None and main is not None and end.parent is main
+            and main.parent is soup.find("body") and soup.find("body").parent is soup
+            and end.next_sibling is None)
+    part = {"version": _PART_VERSION, "name": name, "fits": fits,
+            "shown": sorted(_shown(nb)), "metadata": nb.metadata}
+    if not fits:
+        return part
+    end.decompose()
+    _accessibility(soup)
+    figs: list[str] = []
+
+    def token(fig):
+        figs.append(fig)
+        return _FIGCHECKS_TOKEN.format(len(figs) - 1)
+
+    toc, _, sections = _navigation(soup, [], token)
+    part.update(html=_images_in(_code_in(main.decode_contents(), code), images),
+                figchecks=figs, toc=[_toc_dict(e) for e in toc],
+                section=list(sections.get(name) or ()) or None)
+    return part
+
+
+def _toc_dict(e: TocEntry) -> dict:
+    return {"id": e.id, "title": e.title, "html": e.html, "level": e.level, "kind": e.kind,
+            "children": [_toc_dict(c) for c in e.children]}
+
+
+def _toc_entry(d: dict) -> TocEntry:
+    return TocEntry(d["id"], d["title"], d["html"], d["level"], d["kind"],
+                    [_toc_entry(c) for c in d["children"]])
+
+
+def render_page(exporter=None) -> dict:
+    """The page around the notebooks' parts: nbconvert's page of the summary's cell alone,
+    parsed as the whole page is, cut where the summary and the parts go."""
+    from bs4 import BeautifulSoup
+
+    body, _ = (exporter or _exporter()).from_notebook_node(
+        _combined({}, end=True), resources=page_resources(_MATHJAX_PLACEHOLDER))
+    start = _cell_start(body, "nite-end")
+    close = body.find("</main>", start)
+    if close < 0:
+        raise NiteError("report template: the page has no <main> element")
+    body, code = _code_out(body[:start] + _PART_END + body[close:])
+    soup = BeautifulSoup(body, "html.parser")
+    _accessibility(soup)
+    holder = _summary_holder(soup)
+    holder.clear()
+    holder.append(soup.new_string(_SUMMARY_TOKEN))
+    soup.find("i", id="nite-part-end-5c1f0d").replace_with(soup.new_string(_PARTS_TOKEN))
+    text = _code_in(str(soup), code)
+    head, _, rest = text.partition(_SUMMARY_TOKEN)
+    middle, _, tail = rest.partition(_PARTS_TOKEN)
+    return {"version": _PART_VERSION, "head": head, "middle": middle, "tail": tail}
+
+
+def _parts_fit(parts: dict) -> bool:
+    """Whether the parts join into the page rendering them at once gives: each parses on
+    its own, starts with its notebook's title (no entry of the contents hangs under the
+    previous notebook's), and no id is given in two of them."""
+    seen = set()
+    for part in parts.values():
+        if not part.get("fits"):
+            return False
+        toc = [_toc_entry(d) for d in part["toc"]]
+        if any(e.level != 0 for e in toc):
+            return False
+        ids = [e.id for e in _flatten(toc)]
+        if seen & set(ids):
+            return False
+        seen.update(ids)
+    return True
+
+
+def _assemble(page, parts, checks, results, fig_rows, figures_dir, fig_ref, notebooks_dir):
+    """The page from its parts (see :func:`render_part`)."""
+    from bs4 import BeautifulSoup
+
+    shown = set().union(*(set(p["shown"]) for p in parts.values()))
+    ids, fig_ids, fig_of, overlays, fig_checks_of = _links(checks, fig_rows, figures_dir,
+                                                           fig_ref, notebooks_dir, shown)
+    toc = [TocEntry(i, t, html.escape(t), 0) for i, t in _SUMMARY_IDS]
+    sections = {}
+    for name, part in parts.items():
+        toc += [_toc_entry(d) for d in part["toc"]]
+        if part["section"]:
+            sections[name] = tuple(part["section"])
+    executed = {name: nbformat.from_dict({"metadata": part["metadata"], "cells": []})
+                for name, part in parts.items()}
+    top = _summary_soup(checks, results, fig_rows, overlays, ids, fig_ids, fig_of, sections,
+                        toc, executed, notebooks_dir)
+    links = {}
+
+    def body_of(part):
+        figs = part["figchecks"]
+        for fig in figs:
+            if fig not in links:
+                links[fig] = str(BeautifulSoup(fig_checks_of(fig), "html.parser"))
+        return _FIGCHECKS_TOKEN_RE.sub(lambda m: links[figs[int(m.group(1))]], part["html"])
+
+    body = (_with_mathjax(page["head"]) + str(top) + page["middle"]
+            + "".join(body_of(p) for p in parts.values()) + page["tail"])
+    return body, checks, fig_rows, toc
+
+
+def _read_json(path: Path):
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+
+
+def _stored_part(parts_dir: Path, name: str, raw: bytes, sources: str) -> dict | None:
+    """The part stored for ``name`` if it was made from exactly ``raw`` and the sources
+    whose key is ``sources``."""
+    part = _read_json(parts_dir / f"{name}.json")
+    if not isinstance(part, dict) or part.get("key") != _part_key(name, raw, sources) \
+            or part.get("version") != _PART_VERSION or part.get("name") != name:
+        return None
+    return part
+
+
+def _stored_page(parts_dir: Path, sources: str) -> dict | None:
+    """The page stored around the parts if it was made by the sources ``sources``."""
+    page = _read_json(parts_dir / "page.json")
+    if not isinstance(page, dict) or page.get("key") != sources \
+            or page.get("version") != _PART_VERSION:
+        return None
+    return page
+
+
+def write_part(name: str | None, executed_dir=None, parts_dir=None) -> Path:
+    """Render and store one notebook's part (``name``), or the page around them (None), in
+    ``parts_dir`` (default ``build/html``), atomically; what was stored for it before is
+    removed first, so a failed render leaves nothing that could be used.
+
+    Raises
+    ------
+    NiteError
+        No such executed notebook.
+    """
+    executed_dir = Path(executed_dir or paths.EXECUTED)
+    parts_dir = Path(parts_dir) if parts_dir is not None else executed_dir.parent / "html"
+    target = parts_dir / f"{'page' if name is None else name}.json"
+    parts_dir.mkdir(parents=True, exist_ok=True)
+    target.unlink(missing_ok=True)
+    key = sources_key()             # before rendering: see sources_key
+    if name is None:
+        part = render_page()
+        part["key"] = key
+    else:
+        paths.check_notebook(name)
+        src = executed_dir / f"{name}.ipynb"
+        if not src.is_file():
+            raise NiteError(f"no executed notebook {src}: run `make report`")
+        raw = src.read_bytes()
+        part = render_part(name, nbformat.reads(raw.decode("utf-8"), as_version=4))
+        part["key"] = _part_key(name, raw, key)
+    tmp = _tmp_beside(target, ".json")
+    try:
+        tmp.write_text(json.dumps(part), encoding="utf-8")
+        tmp.replace(target)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return target
+
+
+#: the environment variable naming the process of :func:`watch` during a build
+WATCH_ENV = "NITE_REPORT_PARTS"
+
+
+def watch(executed_dir=None, parts_dir=None, poll: float = 0.1) -> None:
+    """Render each executed notebook's part as soon as it is there (``python -m
+    nite.pipeline.report --watch``, run by the build driver beside the notebooks): set up
+    once (:func:`warm`), store the page, then every ``poll`` seconds store the part of any
+    executed notebook that has no valid one. Runs until it is stopped (SIGTERM)."""
+    def stop(signum, frame):
+        raise KeyboardInterrupt       # a part being written is removed on the way out
+
+    signal.signal(signal.SIGTERM, stop)
+    if sys.platform.startswith("linux"):      # and stop with the build driver, however it ends
+        with contextlib.suppress(OSError, AttributeError):
+            import ctypes
+            ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGTERM))
+    executed_dir = Path(executed_dir or paths.EXECUTED)
+    parts_dir = Path(parts_dir) if parts_dir is not None else executed_dir.parent / "html"
+    # what a watcher killed outright left (the build lock is held: no other is running)
+    for tmp in parts_dir.glob(".*.tmp.json"):
+        tmp.unlink(missing_ok=True)
+    warm()
+    if _stored_page(parts_dir, sources_key()) is None:
+        write_part(None, executed_dir, parts_dir)
+    failed: dict[str, bytes] = {}
+    while True:
+        sources = sources_key()
+        for src in sorted(executed_dir.glob("[0-9]*.ipynb")):
+            try:
+                raw = src.read_bytes()
+            except OSError:
+                continue
+            if failed.get(src.stem) == raw or _stored_part(parts_dir, src.stem, raw,
+                                                           sources) is not None:
+                continue
+            try:
+                write_part(src.stem, executed_dir, parts_dir)
+            except Exception as exc:  # noqa: BLE001 - the report step renders it itself
+                failed[src.stem] = raw
+                print(f"report: part {src.stem} not stored ({type(exc).__name__}: "
+                      f"{str(exc)[:200]}); the report step renders it", file=sys.stderr)
+        time.sleep(poll)
+
+
+def _wait_for_parts(parts_dir: Path, data: dict, sources: str, timeout: float = 5.0):
+    """The stored parts, waiting up to ``timeout`` seconds for those :func:`watch` (named in
+    ``$NITE_REPORT_PARTS``, still running) has yet to store."""
+    stored = {name: _stored_part(parts_dir, name, raw, sources) for name, raw in data.items()}
+    try:
+        pid = int(os.environ.get(WATCH_ENV, ""))
+    except ValueError:
+        return stored
+    if pid <= 0:
+        return stored
+    deadline = time.monotonic() + timeout
+    while not all(stored.values()) and time.monotonic() < deadline:
+        try:
+            os.kill(pid, 0)
+        except OSError:
+            break
+        time.sleep(0.05)
+        stored = {name: part or _stored_part(parts_dir, name, data[name], sources)
+                  for name, part in stored.items()}
+    return stored
+
+
+def warm() -> None:
+    """Import and set up what rendering a part or the report needs (for a process that
+    forks the renders: they then start with it in memory)."""
+    import bs4  # noqa: F401
+    import pypdf  # noqa: F401
+
+    nb = nbformat.v4.new_notebook()
+    nb.cells += [nbformat.v4.new_markdown_cell("# warm $x$\n\n*a*"),
+                 nbformat.v4.new_code_cell("import numpy as np\nx = np.ones(2)  # c")]
+    render_part("00_warm", nb)
+    render_page()
 
 
 # placeholders for the embedded figures: a token no notebook text contains
@@ -1500,15 +1901,30 @@ def main(argv=None) -> int:
     ap.add_argument("--html", default=None)
     ap.add_argument("--pdf", default=None)
     ap.add_argument("--no-pdf", action="store_true")
+    ap.add_argument("--parts", default=None, help="where the notebooks' parts are stored "
+                    "(default: html beside the executed notebooks)")
+    ap.add_argument("--part", default=None, metavar="NB", help="only render and store the "
+                    "part of notebook NB (or 'page': the page around the parts)")
+    ap.add_argument("--watch", action="store_true", help="render each executed notebook's "
+                    "part as soon as it is there, until stopped (the build runs it)")
     ns = ap.parse_args(argv)
     t0 = time.perf_counter()
+    if ns.part is not None:
+        return _part_main(ns)
+    if ns.watch:
+        try:
+            watch(ns.executed, ns.parts)
+        except KeyboardInterrupt:
+            pass
+        return 0
     try:
         if ns.html:
             paths.output_dir(Path(ns.html).parent, "--html folder")
         if ns.pdf:
             paths.output_dir(Path(ns.pdf).parent, "--pdf folder")
         r = render(ns.html, ns.pdf, pdf=False if ns.no_pdf else None,
-                   executed_dir=ns.executed, results_dir=ns.results, figures_dir=ns.figures)
+                   executed_dir=ns.executed, results_dir=ns.results, figures_dir=ns.figures,
+                   parts_dir=ns.parts)
     except NiteError as exc:
         print(f"report: error: {exc}", file=sys.stderr)
         return 2
@@ -1538,6 +1954,28 @@ def main(argv=None) -> int:
         print("report: no checks were run: a report that checks nothing fails",
               file=sys.stderr)
     return _exit_code(list(r.checks) + list(r.figure_checks))
+
+
+def _part_main(ns) -> int:
+    """``--part NB``: store one part. A part is only a head start: when it cannot be made,
+    nothing is stored, one line says why, and the report step renders that notebook
+    itself (exit 0; a notebook or template the report cannot render fails there)."""
+    try:
+        if ns.parts:
+            paths.output_dir(Path(ns.parts), "--parts folder")
+        if ns.part != "page":
+            paths.check_notebook(ns.part)
+    except NiteError as exc:
+        print(f"report: error: {exc}", file=sys.stderr)
+        return 2
+    try:
+        write_part(None if ns.part == "page" else ns.part, ns.executed, ns.parts)
+    except NiteError as exc:
+        print(f"report: part {ns.part[:80]!r} not stored: {exc}", file=sys.stderr)
+    except Exception as exc:          # noqa: BLE001 - the report step renders it instead
+        print(f"report: part {ns.part[:80]!r} not stored ({type(exc).__name__}: "
+              f"{str(exc)[:200]}); the report step renders it", file=sys.stderr)
+    return 0
 
 
 def _exit_code(rows) -> int:
