@@ -1,0 +1,85 @@
+"""The report in parts (nite.pipeline.report.render_part/_assemble): the page assembled from
+stored parts is the page rendered at once, byte for byte; a part is used only for the very
+executed notebook and sources it was made from; a part that cannot stand alone is not used."""
+
+import shutil
+import time
+
+import nbformat
+import pytest
+
+from nite.pipeline import report
+
+
+@pytest.fixture()
+def build(quick_build, tmp_path, monkeypatch):
+    """A copy of the quick build's executed notebooks (parts are stored beside them) with
+    its results and figures, and a fixed clock (the provenance line says when)."""
+    shutil.copytree(quick_build / "executed", tmp_path / "executed")
+    monkeypatch.setattr(time, "strftime", lambda fmt, *a: "2026-01-01 00:00:00 UTC")
+    dirs = dict(executed_dir=tmp_path / "executed", results_dir=quick_build / "results",
+                figures_dir=quick_build / "figures")
+    return tmp_path, dirs
+
+
+def _store_all(tmp_path):
+    names = sorted(p.stem for p in (tmp_path / "executed").glob("[0-9]*.ipynb"))
+    for name in names:
+        report.write_part(name, tmp_path / "executed", tmp_path / "html")
+    report.write_part(None, tmp_path / "executed", tmp_path / "html")
+    return names
+
+
+def test_assembled_page_is_the_page_rendered_at_once(build):
+    tmp_path, dirs = build
+    whole, checks, fig_rows, toc = report.render_html(**dirs, parts_dir=tmp_path / "none")
+    assert not (tmp_path / "none").exists()
+    names = _store_all(tmp_path)
+    assert len(names) >= 8
+    assembled, checks2, fig_rows2, toc2 = report.render_html(**dirs)
+    assert assembled == whole
+    assert [e.id for e in report._flatten(toc2)] == [e.id for e in report._flatten(toc)]
+    assert len(checks2) == len(checks) and len(fig_rows2) == len(fig_rows)
+
+
+def test_a_part_is_used_only_for_its_notebook_and_sources(build, monkeypatch):
+    tmp_path, dirs = build
+    names = _store_all(tmp_path)
+    whole, *_ = report.render_html(**dirs, parts_dir=tmp_path / "none")
+    part = tmp_path / "html" / f"{names[0]}.json"
+    text = part.read_text()
+    # a marked part with a valid key is used (so the parts are really what is assembled)
+    marked = text.replace('class=\\"nite-notebook\\"', 'class=\\"nite-notebook\\" data-x=\\"1\\"',
+                          1)
+    assert marked != text
+    part.write_text(marked)
+    assert 'data-x="1"' in report.render_html(**dirs)[0]
+    # the executed notebook changed by one byte: its part is not used
+    nb_file = tmp_path / "executed" / f"{names[0]}.ipynb"
+    nb_file.write_bytes(nb_file.read_bytes() + b"\n")
+    assert report.render_html(**dirs)[0] == whole
+    # the sources changed (the template, the module): no part is used
+    nb_file.write_bytes(nb_file.read_bytes()[:-1])
+    monkeypatch.setattr(report, "_MODULE_DIGEST", "0" * 64)
+    assert report.render_html(**dirs)[0] == whole
+
+
+def test_a_part_whose_markup_leaves_its_place_is_not_used(tmp_path):
+    nb = nbformat.v4.new_notebook()
+    nb.cells += [nbformat.v4.new_markdown_cell("# A title", id="a"),
+                 nbformat.v4.new_markdown_cell("text </main> more", id="b")]
+    assert report.render_part("01_x", nb)["fits"] is False
+    nb.cells[1].source = "<div>left open"
+    assert report.render_part("01_x", nb)["fits"] is False
+    nb.cells[1].source = "<div>closed</div> $x$"
+    part = report.render_part("01_x", nb)
+    assert part["fits"] is True and report._parts_fit({"01_x": part})
+    assert [e["id"] for e in part["toc"]] == ["sec-01_x"]
+    # a part that starts below its title would hang under the previous notebook's: not used
+    nb.cells.insert(0, nbformat.v4.new_markdown_cell("## before the title", id="c"))
+    assert not report._parts_fit({"01_x": report.render_part("01_x", nb)})
+
+
+def test_part_cli_refuses_an_unknown_notebook(capsys):
+    assert report.main(["--part", "no_such_nb"]) == 2
+    assert "no notebook" in capsys.readouterr().err
