@@ -652,9 +652,10 @@ def _warm_wanted() -> bool:
 
 
 def _warm_kernels() -> contextlib.ExitStack:
-    """A warm zygote (:mod:`nite.pipeline.warmkernel`) for the notebooks make will run,
-    unless ``NITE_WARM_KERNEL`` is ``0``: started at once, before the build has found out
-    whether it will run any notebook (its warm-up, about 4 s, is the first notebooks'
+    """A warm zygote (:mod:`nite.pipeline.warmkernel`) for the notebooks make will run, and
+    beside it the report's parts rendered as they finish (:func:`_report_parts`), unless
+    ``NITE_WARM_KERNEL`` is ``0``: started at once, before the build has found out whether
+    it will run any notebook (the zygote's warm-up, about 4 s, is the first notebooks'
     wait; the dry run of make that answers takes a quarter of a second). The caller closes
     the stack when no notebook will run, and in any case after make."""
     stack = contextlib.ExitStack()
@@ -662,7 +663,32 @@ def _warm_kernels() -> contextlib.ExitStack:
         from .warmkernel import Zygote
 
         stack.enter_context(Zygote(_zygote_environ(_clean_env())))
+        stack.enter_context(_report_parts())
     return stack
+
+
+@contextlib.contextmanager
+def _report_parts():
+    """The report's parts rendered while the notebooks run (``nite.pipeline.report
+    --watch``: each executed notebook's share of the HTML as soon as it is there; the
+    report step then finds them ready); stopped on exit. ``NITE_REPORT_PARTS=0``: not."""
+    if os.environ.get("NITE_REPORT_PARTS") == "0":
+        yield
+        return
+    proc = subprocess.Popen([sys.executable, "-m", "nite.pipeline.report", "--watch"],
+                            env=_clean_env(), stdin=subprocess.DEVNULL, cwd=str(paths.ROOT),
+                            start_new_session=True)
+    os.environ["NITE_REPORT_PARTS"] = str(proc.pid)
+    try:
+        yield
+    finally:
+        del os.environ["NITE_REPORT_PARTS"]
+        proc.terminate()
+        try:
+            proc.wait(10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
 
 
 def _drive(cmd: str, jobs: int, make_vars: list[str]) -> int:
