@@ -13,6 +13,7 @@ import pytest
 from procs import first_child, gone
 
 from nite.pipeline import build
+from nite.pipeline.kernelclient import HandshakeKernelManager
 from nite.pipeline.warmkernel import ENV, Zygote
 
 pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"),
@@ -22,7 +23,9 @@ PROBE = ("import os, sys, json\nimport numpy as np\n"
          "print(json.dumps({'pid': os.getpid(), 'ppid': os.getppid(), 'cwd': os.getcwd(),"
          " 'hash': hash('nite'), 'marker': os.environ.get('NITE_TEST_MARKER'),"
          " 'path': sys.path[:4], 'sum': float(np.sum(np.arange(10) ** 0.5)),"
-         " 'numba_loaded': 'nite.simulation' in sys.modules}))")
+         " 'numba_loaded': 'nite.simulation' in sys.modules,"
+         " 'frame_eval': os.environ.get('PYDEVD_USE_FRAME_EVAL'),"
+         " 'hist': get_ipython().history_manager.hist_file}))")
 
 
 @pytest.fixture(autouse=True)
@@ -41,7 +44,8 @@ def _run_probe(tmp_path, name):
     out = pm.execute_notebook(str(src), str(tmp_path / f"{name}.out.ipynb"),
                               kernel_name=build.ensure_kernel(tmp_path / "jupyter"),
                               cwd=str(tmp_path), progress_bar=False, log_output=False,
-                              shutdown_kernel="immediate")
+                              shutdown_kernel="immediate",
+                              kernel_manager_class=HandshakeKernelManager)   # as the build
     return json.loads(out.cells[0].outputs[0]["text"])
 
 
@@ -61,8 +65,10 @@ def test_a_forked_kernel_computes_and_sees_what_a_cold_kernel_does(tmp_path, mon
         zygote = z.proc.pid
         assert warm["ppid"] == zygote and warm["numba_loaded"] is True   # a fork, warmed
         assert warm["marker"] == "warm"
-        assert (warm["cwd"], warm["hash"], warm["path"], warm["sum"]) == \
-            (cold["cwd"], cold["hash"], cold["path"], cold["sum"])
+        same = ("cwd", "hash", "path", "sum", "frame_eval", "hist")
+        assert [warm[k] for k in same] == [cold[k] for k in same]
+        # what the zygote's import of the debugger set, the kernel has, as a cold one has
+        assert warm["frame_eval"] == "NO" and warm["hist"] == ":memory:"
         assert gone(warm["pid"]), "the kernel outlived its shutdown"
     assert ENV not in os.environ and gone(zygote), "the zygote outlived the block"
 
@@ -149,3 +155,46 @@ def test_a_kernel_ends_when_the_process_that_started_it_dies(tmp_path):
             parent.wait(10)
             with contextlib.suppress(ProcessLookupError):
                 os.kill(launcher, signal.SIGKILL)
+
+
+KERNEL_INIT = """
+import importlib, json, os, sys, tempfile, threading
+from nite.pipeline import warmkernel
+for name in warmkernel.PRELOAD:
+    importlib.import_module(name)
+warmkernel._warm_kernel_imports()
+log = sys.modules["_pydev_bundle.pydev_log"]._LoggingGlobals
+state = {"threads": threading.active_count(), "trace": sys.gettrace() is not None,
+         "log_initialised": log._debug_stream_initialized,
+         "imported_env": warmkernel._IMPORTED_ENV}
+from jupyter_client import write_connection_file
+cf, _ = write_connection_file(tempfile.mktemp(suffix=".json"))
+before = set(sys.modules)
+out = os.fdopen(os.dup(1), "w")
+from ipykernel import kernelapp
+app = kernelapp.IPKernelApp.instance()
+app.initialize(["-f", cf, "--HistoryManager.hist_file=:memory:"])
+state["new"] = sorted(set(sys.modules) - before)
+out.write("STATE:" + json.dumps(state))
+out.close()
+os.unlink(cf)
+os._exit(0)
+"""
+
+
+def test_the_zygote_imports_what_a_kernel_start_imports_and_stays_single_threaded(tmp_path):
+    """After the zygote's imports a kernel's initialisation imports nothing more (before:
+    148 modules, debugpy's among them, 0.3 s of CPU); they start no thread, set no trace
+    function, print nothing, and leave pydevd's log stream for the kernel to open."""
+    import subprocess
+
+    env = {k: v for k, v in os.environ.items() if k != "PYDEVD_USE_FRAME_EVAL"}
+    done = subprocess.run([sys.executable, "-c", KERNEL_INIT], env=env, cwd=tmp_path,
+                          capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    state = json.loads(done.stdout.split("STATE:", 1)[1])
+    assert state["new"] == [], f"a kernel's start still imports {state['new']}"
+    assert state["threads"] == 1 and state["trace"] is False
+    assert state["log_initialised"] is False
+    assert state["imported_env"] == {"PYDEVD_USE_FRAME_EVAL": "NO"}
+    assert "Debugger warning" not in done.stderr

@@ -43,7 +43,7 @@ import signal
 import socket
 import sys
 
-__all__ = ["ENV", "PRELOAD", "launch", "Zygote", "serve"]
+__all__ = ["ENV", "PRELOAD", "KERNEL_PRELOAD", "launch", "Zygote", "serve"]
 
 #: the environment variable naming the zygote's socket
 ENV = "NITE_ZYGOTE"
@@ -54,7 +54,25 @@ PRELOAD = ("numpy", "matplotlib", "matplotlib.pyplot", "IPython.display", "ipyke
            "cvxpy", "nite", "nite.paper", "nite.simulation", "nite.theory", "nite.stability",
            "nite.sweep", "nite.plotting", "nite.mimo", "nite.guidelines", "nite.local",
            "nite.pipeline.results", "nite.pipeline.figures", "nite.pipeline.parameters",
-           "nbformat", "papermill", "nite.pipeline.build")
+           "nbformat", "papermill", "nite.pipeline.build", "nite.pipeline.kernelclient")
+
+#: what ipykernel's own start-up (``IPKernelApp.initialize``) imports on first use, which the
+#: zygote imports too (measured: 0.30 s of CPU of a forked kernel's 0.33 s initialisation):
+#: the debugger (``ipykernel.debugger`` loads debugpy and its vendored pydevd, 120 modules),
+#: ``pdb`` and IPython's debugger, IPython's history (``sqlite3``) and completer, ipykernel's
+#: I/O set-up (``faulthandler``) and the rest. Importing them starts no thread and sets no
+#: trace function; what they change beyond their own modules is the same in a cold kernel
+#: (``sys.breakpointhook``) or is carried over to each kernel (:func:`_warm_kernel_imports`).
+KERNEL_PRELOAD = ("ipykernel.debugger", "pdb", "IPython.core.debugger",
+                  "IPython.core.completerlib", "IPython.core.oinspect",
+                  "IPython.extensions.storemagic", "IPython.utils.wildcard",
+                  "tornado.platform.asyncio", "sqlite3", "psutil", "faulthandler", "pwd",
+                  "resource")
+
+#: the environment variables the zygote's imports set (pydevd sets
+#: ``PYDEVD_USE_FRAME_EVAL=NO`` when it is not set): each kernel gets them, as a cold kernel
+#: gets them from its own imports, unless its launcher's environment names them
+_IMPORTED_ENV: dict = {}
 
 _FORWARDED = (signal.SIGINT, signal.SIGTERM, signal.SIGQUIT, signal.SIGHUP, signal.SIGUSR1,
               signal.SIGUSR2)
@@ -168,12 +186,41 @@ def _warm() -> None:
     for name in PRELOAD:
         with contextlib.suppress(ImportError):
             importlib.import_module(name)
+    _warm_kernel_imports()
     from nite import paper
     from nite.simulation import warm_up
 
     loop = paper.eq3()
     for kw in ({}, {"sigma": 0.04, "runs": 2, "threads": 1}, {"sigma": 0.04, "averaged": True}):
         warm_up(loop, 0.01, 1e-3, **kw)
+
+
+def _warm_kernel_imports() -> None:
+    """Import :data:`KERNEL_PRELOAD`, leaving the process as a cold kernel would find it.
+
+    pydevd, on import, warns on ``sys.stderr`` that Python uses frozen modules: in a cold
+    kernel that goes to ipykernel's captured stderr before any cell (Jupyter shows it to no
+    notebook); here it is swallowed, and pydevd's log stream, which the warning initialised,
+    is reset so that its next message goes to the kernel's ``sys.stderr`` as in a cold
+    kernel. The environment variables the imports set are kept in :data:`_IMPORTED_ENV`.
+    """
+    import importlib
+    import io
+
+    before = dict(os.environ)
+    swallowed = io.StringIO()
+    with contextlib.redirect_stderr(swallowed):
+        for name in KERNEL_PRELOAD:
+            with contextlib.suppress(ImportError):
+                importlib.import_module(name)
+    log = sys.modules.get("_pydev_bundle.pydev_log")
+    constants = sys.modules.get("_pydevd_bundle.pydevd_constants")
+    holder = getattr(log, "_LoggingGlobals", None)
+    if holder is not None and getattr(holder, "_debug_stream", None) is swallowed:
+        holder._debug_stream = getattr(constants, "NULL", None)
+        holder._debug_stream_filename = None
+        holder._debug_stream_initialized = False
+    _IMPORTED_ENV.update({k: v for k, v in os.environ.items() if before.get(k) != v})
 
 
 def _read_request(conn: socket.socket):
@@ -221,6 +268,8 @@ def _become_kernel(request: dict, fds: list[int]) -> int:
             import traceback
             traceback.print_exc()
             return 1
+    for k, v in _IMPORTED_ENV.items():   # what a cold kernel's own imports would have set
+        os.environ.setdefault(k, v)
     if request["env"].get("JPY_PARENT_PID"):
         # ipykernel read JPY_PARENT_PID when the zygote imported it: name the parent here
         # (the zygote, with which the kernel dies) as a cold kernel names Jupyter
