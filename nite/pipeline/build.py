@@ -451,6 +451,8 @@ def execute(notebook: str, params: dict | None = None, out_dir: Path | None = No
     import nbformat
     import papermill as pm
 
+    from .kernelclient import HandshakeKernelManager
+
     nb_dir = Path(notebooks_dir or paths.NOTEBOOKS)
     src = paths.notebook_path(notebook, nb_dir)
     if not src.exists():
@@ -478,6 +480,8 @@ def execute(notebook: str, params: dict | None = None, out_dir: Path | None = No
             pm.execute_notebook(str(src), str(staged_nb), parameters=run, kernel_name=kernel,
                                 cwd=str(src.parent), progress_bar=False, log_output=False,
                                 execution_timeout=timeout,
+                                # ready at the kernel's handshake, not after 0.2 s of silence
+                                kernel_manager_class=HandshakeKernelManager,
                                 # every cell has run and the notebook is written: a
                                 # graceful shutdown only waits (about 3 s a notebook here)
                                 shutdown_kernel="immediate")
