@@ -19,13 +19,14 @@ from nite.pipeline.warmkernel import ENV, Zygote
 pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"),
                                 reason="the zygote forks and reads /proc")
 
-PROBE = ("import os, sys, json\nimport numpy as np\n"
+PROBE = ("import gc, os, sys, json\nimport numpy as np\n"
          "print(json.dumps({'pid': os.getpid(), 'ppid': os.getppid(), 'cwd': os.getcwd(),"
          " 'hash': hash('nite'), 'marker': os.environ.get('NITE_TEST_MARKER'),"
          " 'path': sys.path[:4], 'sum': float(np.sum(np.arange(10) ** 0.5)),"
          " 'numba_loaded': 'nite.simulation' in sys.modules,"
          " 'frame_eval': os.environ.get('PYDEVD_USE_FRAME_EVAL'),"
-         " 'hist': get_ipython().history_manager.hist_file}))")
+         " 'hist': get_ipython().history_manager.hist_file,"
+         " 'frozen': gc.get_freeze_count()}))")
 
 
 @pytest.fixture(autouse=True)
@@ -57,6 +58,7 @@ def test_a_forked_kernel_computes_and_sees_what_a_cold_kernel_does(tmp_path, mon
     monkeypatch.delenv(ENV, raising=False)
     cold = _run_probe(tmp_path, "cold")
     assert cold["numba_loaded"] is False and cold["ppid"] == os.getpid()
+    assert cold["frozen"] == 0
     env = build._zygote_environ(dict(os.environ))
     with Zygote(env) as z:
         assert os.environ[ENV] == z.address
@@ -69,6 +71,8 @@ def test_a_forked_kernel_computes_and_sees_what_a_cold_kernel_does(tmp_path, mon
         assert [warm[k] for k in same] == [cold[k] for k in same]
         # what the zygote's import of the debugger set, the kernel has, as a cold one has
         assert warm["frame_eval"] == "NO" and warm["hist"] == ":memory:"
+        # the zygote's objects are out of the kernel's garbage collector's way
+        assert warm["frozen"] > 100_000
         assert gone(warm["pid"]), "the kernel outlived its shutdown"
     assert ENV not in os.environ and gone(zygote), "the zygote outlived the block"
 

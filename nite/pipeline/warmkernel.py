@@ -311,6 +311,14 @@ def serve(address: str) -> None:
     except Exception as exc:         # noqa: BLE001 - the kernels will import for themselves
         print(f"build: the warm kernel's warm-up failed ({type(exc).__name__}: "
               f"{str(exc)[:200]}); its kernels import on their own", file=sys.stderr)
+    # what the warm-up made lives as long as the process: out of the cyclic collector's way
+    # (its garbage collected first). A full collection in a kernel otherwise walks -- and,
+    # writing their headers, copies out of the pages shared with the zygote -- the zygote's
+    # 260 000 objects: 0.25 s of CPU each time (07_mimo's kernel runs one; now 0.05 s).
+    import gc
+
+    gc.collect()
+    gc.freeze()
     kernels: dict[int, socket.socket] = {}          # pid -> its launcher's connection
     try:
         while not stopping:
