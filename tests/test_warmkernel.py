@@ -202,3 +202,19 @@ def test_the_zygote_imports_what_a_kernel_start_imports_and_stays_single_threade
     assert state["log_initialised"] is False
     assert state["imported_env"] == {"PYDEVD_USE_FRAME_EVAL": "NO"}
     assert "Debugger warning" not in done.stderr
+
+
+def test_the_matplotlib_warm_up_leaves_no_style_and_no_figure():
+    """The zygote draws a figure in the notebooks' style to fill matplotlib's caches: the
+    style is undone and pyplot knows no figure (a notebook that sets no style, or counts
+    its figures, finds matplotlib as a cold kernel does)."""
+    import matplotlib
+    import matplotlib.pyplot as plt
+
+    from nite.pipeline import warmkernel
+
+    before = dict(matplotlib.rcParams)
+    figures = plt.get_fignums()
+    warmkernel._warm_matplotlib()
+    assert dict(matplotlib.rcParams) == before
+    assert plt.get_fignums() == figures

@@ -187,6 +187,7 @@ def _warm() -> None:
         with contextlib.suppress(ImportError):
             importlib.import_module(name)
     _warm_kernel_imports()
+    _warm_matplotlib()
     from nite import paper
     from nite.simulation import warm_up
 
@@ -221,6 +222,35 @@ def _warm_kernel_imports() -> None:
         holder._debug_stream_filename = None
         holder._debug_stream_initialized = False
     _IMPORTED_ENV.update({k: v for k, v in os.environ.items() if before.get(k) != v})
+
+
+def _warm_matplotlib() -> None:
+    """Draw one throw-away figure in the notebooks' style, to PNG and SVG, with mathtext:
+    matplotlib builds its mathtext parser (a pyparsing grammar) and looks its fonts up on
+    first use, which each notebook's first figure paid (0.1 s of CPU). Made with the
+    object API (no pyplot: no figure number, no backend state), under ``rc_context`` (the
+    style is undone): the caches it fills hold parsed grammar and fonts, not figures."""
+    import io
+
+    import matplotlib
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    from nite import plotting
+
+    with matplotlib.rc_context():
+        plotting.style()
+        fig = Figure(figsize=(4, 3))
+        FigureCanvasAgg(fig)
+        ax = fig.subplots()
+        ax.plot([0.0, 1.0, 2.0], [1.0, 3.0, 2.0], label=r"$\sigma = 0.04$, $e_\infty$")
+        ax.set_xlabel(r"time $t$ [s]")
+        ax.set_ylabel(r"$|u(t)| \leq \bar{u}$")
+        ax.legend()
+        ax.set_title("warm-up")
+        fig.suptitle(r"$\hat{d}$ and $\omega$")
+        for fmt in ("png", "svg"):
+            fig.savefig(io.BytesIO(), format=fmt, bbox_inches="tight")
 
 
 def _read_request(conn: socket.socket):
