@@ -27,6 +27,11 @@ Nothing is left behind
 * the zygote stopped or killed: its kernels die with it (``PR_SET_PDEATHSIG``), and the
   zygote dies with the build driver that started it.
 
+Besides the notebooks' imports the zygote makes what ipykernel's own start makes on first
+use (its debugger's debugpy, ``pdb``, IPython's history: :data:`KERNEL_PRELOAD`), fills
+matplotlib's mathtext and font caches with a throw-away figure, and freezes its objects out
+of the garbage collector's way (``gc.freeze``), so that a kernel neither walks nor copies them.
+
 A kernel forked from the zygote computes what a fresh one computes: the same interpreter,
 hash seed (``PYTHONHASHSEED=0``), environment and modules; only their import is shared.
 The build checks it: ``make check`` compares every recorded number, and the figures are
