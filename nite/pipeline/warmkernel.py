@@ -27,6 +27,11 @@ Nothing is left behind
 * the zygote stopped or killed: its kernels die with it (``PR_SET_PDEATHSIG``), and the
   zygote dies with the build driver that started it.
 
+Besides the notebooks' imports the zygote makes what ipykernel's own start makes on first
+use (its debugger's debugpy, ``pdb``, IPython's history: :data:`KERNEL_PRELOAD`), fills
+matplotlib's mathtext and font caches with a throw-away figure, and freezes its objects out
+of the garbage collector's way (``gc.freeze``), so that a kernel neither walks nor copies them.
+
 A kernel forked from the zygote computes what a fresh one computes: the same interpreter,
 hash seed (``PYTHONHASHSEED=0``), environment and modules; only their import is shared.
 The build checks it: ``make check`` compares every recorded number, and the figures are
@@ -43,7 +48,7 @@ import signal
 import socket
 import sys
 
-__all__ = ["ENV", "PRELOAD", "launch", "Zygote", "serve"]
+__all__ = ["ENV", "PRELOAD", "KERNEL_PRELOAD", "launch", "Zygote", "serve"]
 
 #: the environment variable naming the zygote's socket
 ENV = "NITE_ZYGOTE"
@@ -54,7 +59,25 @@ PRELOAD = ("numpy", "matplotlib", "matplotlib.pyplot", "IPython.display", "ipyke
            "cvxpy", "nite", "nite.paper", "nite.simulation", "nite.theory", "nite.stability",
            "nite.sweep", "nite.plotting", "nite.mimo", "nite.guidelines", "nite.local",
            "nite.pipeline.results", "nite.pipeline.figures", "nite.pipeline.parameters",
-           "nbformat", "papermill", "nite.pipeline.build")
+           "nbformat", "papermill", "nite.pipeline.build", "nite.pipeline.kernelclient")
+
+#: what ipykernel's own start-up (``IPKernelApp.initialize``) imports on first use, which the
+#: zygote imports too (measured: 0.30 s of CPU of a forked kernel's 0.33 s initialisation):
+#: the debugger (``ipykernel.debugger`` loads debugpy and its vendored pydevd, 120 modules),
+#: ``pdb`` and IPython's debugger, IPython's history (``sqlite3``) and completer, ipykernel's
+#: I/O set-up (``faulthandler``) and the rest. Importing them starts no thread and sets no
+#: trace function; what they change beyond their own modules is the same in a cold kernel
+#: (``sys.breakpointhook``) or is carried over to each kernel (:func:`_warm_kernel_imports`).
+KERNEL_PRELOAD = ("ipykernel.debugger", "pdb", "IPython.core.debugger",
+                  "IPython.core.completerlib", "IPython.core.oinspect",
+                  "IPython.extensions.storemagic", "IPython.utils.wildcard",
+                  "tornado.platform.asyncio", "sqlite3", "psutil", "faulthandler", "pwd",
+                  "resource")
+
+#: the environment variables the zygote's imports set (pydevd sets
+#: ``PYDEVD_USE_FRAME_EVAL=NO`` when it is not set): each kernel gets them, as a cold kernel
+#: gets them from its own imports, unless its launcher's environment names them
+_IMPORTED_ENV: dict = {}
 
 _FORWARDED = (signal.SIGINT, signal.SIGTERM, signal.SIGQUIT, signal.SIGHUP, signal.SIGUSR1,
               signal.SIGUSR2)
@@ -168,12 +191,71 @@ def _warm() -> None:
     for name in PRELOAD:
         with contextlib.suppress(ImportError):
             importlib.import_module(name)
+    _warm_kernel_imports()
+    _warm_matplotlib()
     from nite import paper
     from nite.simulation import warm_up
 
     loop = paper.eq3()
     for kw in ({}, {"sigma": 0.04, "runs": 2, "threads": 1}, {"sigma": 0.04, "averaged": True}):
         warm_up(loop, 0.01, 1e-3, **kw)
+
+
+def _warm_kernel_imports() -> None:
+    """Import :data:`KERNEL_PRELOAD`, leaving the process as a cold kernel would find it.
+
+    pydevd, on import, warns on ``sys.stderr`` that Python uses frozen modules: in a cold
+    kernel that goes to ipykernel's captured stderr before any cell (Jupyter shows it to no
+    notebook); here it is swallowed, and pydevd's log stream, which the warning initialised,
+    is reset so that its next message goes to the kernel's ``sys.stderr`` as in a cold
+    kernel. The environment variables the imports set are kept in :data:`_IMPORTED_ENV`.
+    """
+    import importlib
+    import io
+
+    before = dict(os.environ)
+    swallowed = io.StringIO()
+    with contextlib.redirect_stderr(swallowed):
+        for name in KERNEL_PRELOAD:
+            with contextlib.suppress(ImportError):
+                importlib.import_module(name)
+    log = sys.modules.get("_pydev_bundle.pydev_log")
+    constants = sys.modules.get("_pydevd_bundle.pydevd_constants")
+    holder = getattr(log, "_LoggingGlobals", None)
+    if holder is not None and getattr(holder, "_debug_stream", None) is swallowed:
+        holder._debug_stream = getattr(constants, "NULL", None)
+        holder._debug_stream_filename = None
+        holder._debug_stream_initialized = False
+    _IMPORTED_ENV.update({k: v for k, v in os.environ.items() if before.get(k) != v})
+
+
+def _warm_matplotlib() -> None:
+    """Draw one throw-away figure in the notebooks' style, to PNG and SVG, with mathtext:
+    matplotlib builds its mathtext parser (a pyparsing grammar) and looks its fonts up on
+    first use, which each notebook's first figure paid (0.1 s of CPU). Made with the
+    object API (no pyplot: no figure number, no backend state), under ``rc_context`` (the
+    style is undone): the caches it fills hold parsed grammar and fonts, not figures."""
+    import io
+
+    import matplotlib
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    from nite import plotting
+
+    with matplotlib.rc_context():
+        plotting.style()
+        fig = Figure(figsize=(4, 3))
+        FigureCanvasAgg(fig)
+        ax = fig.subplots()
+        ax.plot([0.0, 1.0, 2.0], [1.0, 3.0, 2.0], label=r"$\sigma = 0.04$, $e_\infty$")
+        ax.set_xlabel(r"time $t$ [s]")
+        ax.set_ylabel(r"$|u(t)| \leq \bar{u}$")
+        ax.legend()
+        ax.set_title("warm-up")
+        fig.suptitle(r"$\hat{d}$ and $\omega$")
+        for fmt in ("png", "svg"):
+            fig.savefig(io.BytesIO(), format=fmt, bbox_inches="tight")
 
 
 def _read_request(conn: socket.socket):
@@ -221,6 +303,8 @@ def _become_kernel(request: dict, fds: list[int]) -> int:
             import traceback
             traceback.print_exc()
             return 1
+    for k, v in _IMPORTED_ENV.items():   # what a cold kernel's own imports would have set
+        os.environ.setdefault(k, v)
     if request["env"].get("JPY_PARENT_PID"):
         # ipykernel read JPY_PARENT_PID when the zygote imported it: name the parent here
         # (the zygote, with which the kernel dies) as a cold kernel names Jupyter
@@ -264,6 +348,14 @@ def serve(address: str) -> None:
     except Exception as exc:         # noqa: BLE001 - the kernels will import for themselves
         print(f"build: the warm kernel's warm-up failed ({type(exc).__name__}: "
               f"{str(exc)[:200]}); its kernels import on their own", file=sys.stderr)
+    # what the warm-up made lives as long as the process: out of the cyclic collector's way
+    # (its garbage collected first). A full collection in a kernel otherwise walks -- and,
+    # writing their headers, copies out of the pages shared with the zygote -- the zygote's
+    # 260 000 objects: 0.25 s of CPU each time (07_mimo's kernel runs one; now 0.05 s).
+    import gc
+
+    gc.collect()
+    gc.freeze()
     signal.signal(signal.SIGTERM, lambda s, f: stopping.append(s))
     kernels: dict[int, socket.socket] = {}          # pid -> its launcher's connection
     try:
