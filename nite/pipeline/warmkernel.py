@@ -47,6 +47,7 @@ import select
 import signal
 import socket
 import sys
+import time
 
 __all__ = ["ENV", "PRELOAD", "KERNEL_PRELOAD", "launch", "Zygote", "serve"]
 
@@ -181,24 +182,48 @@ def _die_with_parent() -> None:
             ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGKILL))  # PR_SET_PDEATHSIG
 
 
-def _warm() -> None:
-    """Import :data:`PRELOAD` and load the compiled simulation kernels the notebooks use
-    most (Eq. 3: noise-free, noisy, averaged), when numba's cache holds them, so that forked
-    kernels find them in memory. Nothing is compiled here: compiling is the first
-    simulating notebook's (most notebooks of a test build never simulate, and would wait)."""
+def _warm_imports() -> None:
+    """Import :data:`PRELOAD` and :data:`KERNEL_PRELOAD`: what every notebook's kernel and
+    build step import. The first kernels are forked once this is done."""
     import importlib
 
     for name in PRELOAD:
         with contextlib.suppress(ImportError):
             importlib.import_module(name)
     _warm_kernel_imports()
-    _warm_matplotlib()
+
+
+def _warm_simulation() -> None:
+    """Load the compiled simulation kernels the notebooks use most (Eq. 3: noise-free,
+    noisy, averaged), when numba's cache holds them, so that forked kernels find them in
+    memory. Nothing is compiled here: compiling is the first simulating notebook's (most
+    notebooks of a test build never simulate, and would wait)."""
     from nite import paper
     from nite.simulation import warm_up
 
     loop = paper.eq3()
     for kw in ({}, {"sigma": 0.04, "runs": 2, "threads": 1}, {"sigma": 0.04, "averaged": True}):
         warm_up(loop, 0.01, 1e-3, **kw)
+
+
+def _freeze() -> None:
+    """What the zygote holds lives as long as it: out of the cyclic collector's way (its
+    garbage collected first). A full collection in a kernel otherwise walks -- and, writing
+    their headers, copies out of the pages shared with the zygote -- the zygote's 260 000
+    objects: 0.25 s of CPU each time (07_mimo's kernel runs one; 0.05 s frozen)."""
+    import gc
+
+    gc.collect()
+    gc.freeze()
+
+
+#: what the zygote does once the first kernels are forked, one step at a time while no
+#: request waits (each step is a head start for the kernels forked after it, not a need:
+#: about 1 s that the first notebooks, which use neither, no longer wait for)
+LATER = ("_warm_matplotlib", "_warm_simulation", "_freeze")
+#: seconds without a request before the zygote takes the next LATER step (a build step
+#: forked now asks for its kernel within a few tenths of a second)
+QUIET = 0.5
 
 
 def _warm_kernel_imports() -> None:
@@ -343,26 +368,31 @@ def serve(address: str) -> None:
     listener.bind(address)
     listener.listen(16)              # launchers arriving during the warm-up wait in line
     print("listening", flush=True)
-    try:
-        _warm()
-    except Exception as exc:         # noqa: BLE001 - the kernels will import for themselves
-        print(f"build: the warm kernel's warm-up failed ({type(exc).__name__}: "
-              f"{str(exc)[:200]}); its kernels import on their own", file=sys.stderr)
-    # what the warm-up made lives as long as the process: out of the cyclic collector's way
-    # (its garbage collected first). A full collection in a kernel otherwise walks -- and,
-    # writing their headers, copies out of the pages shared with the zygote -- the zygote's
-    # 260 000 objects: 0.25 s of CPU each time (07_mimo's kernel runs one; now 0.05 s).
-    import gc
+    def step(fn) -> None:
+        try:
+            fn()
+        except Exception as exc:     # noqa: BLE001 - the kernels will do it for themselves
+            print(f"build: the warm kernel's warm-up failed in {fn.__name__} "
+                  f"({type(exc).__name__}: {str(exc)[:200]}); its kernels do it on their "
+                  "own", file=sys.stderr)
 
-    gc.collect()
-    gc.freeze()
+    step(_warm_imports)
+    step(_freeze)
     signal.signal(signal.SIGTERM, lambda s, f: stopping.append(s))
+    later = [globals()[name] for name in LATER]
+    quiet_since = time.monotonic()
     kernels: dict[int, socket.socket] = {}          # pid -> its launcher's connection
     try:
         while not stopping:
             conns = list(kernels.values())
+            if later and time.monotonic() - quiet_since >= QUIET:
+                step(later.pop(0))
+                continue
             with contextlib.suppress(InterruptedError):
-                ready, _, _ = select.select([listener, *conns], [], [], 0.2)
+                ready, _, _ = select.select([listener, *conns], [], [],
+                                            QUIET / 5 if later else 0.2)
+                if listener in ready:
+                    quiet_since = time.monotonic()
                 for r in ready:
                     if r is listener:
                         conn, _ = listener.accept()
