@@ -99,8 +99,10 @@ build/params/%.json:
 build/executed/%.ipynb: notebooks/%.ipynb build/params/%.json $(SCIENCE) $(NB_PIPELINE) $(STAMP)
 	@$(BIN)/python -m nite.pipeline.build execute $*
 
+# (run as a fork of the build's warm zygote when there is one; else it is the same command
+# as `python -m nite.pipeline.report`)
 reports/report.html: $(EXECUTED) $(REFERENCE) $(REPORT_SRC) $(NB_PIPELINE)
-	@$(BIN)/python -m nite.pipeline.report
+	@$(BIN)/python -m nite.pipeline.warmkernel report
 
 check: $(STAMP)
 	@$(BIN)/python -m nite.pipeline.reference check

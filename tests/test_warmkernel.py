@@ -229,3 +229,28 @@ def test_the_matplotlib_warm_up_leaves_no_style_and_no_figure():
     warmkernel._warm_matplotlib()
     assert dict(matplotlib.rcParams) == before
     assert plt.get_fignums() == figures
+
+
+def test_the_report_step_runs_through_the_launcher_with_and_without_a_zygote():
+    """``python -m nite.pipeline.warmkernel report ARGS`` (the Makefile's report rule) is
+    ``python -m nite.pipeline.report ARGS``: forked by the zygote when there is one (cold,
+    from the files, before the zygote has read them), itself otherwise."""
+    import subprocess
+
+    cmd = [sys.executable, "-m", "nite.pipeline.warmkernel", "report", "--help"]
+    env = {k: v for k, v in os.environ.items() if k != ENV}
+    cold = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=120)
+    assert cold.returncode == 0 and "--watch" in cold.stdout
+    with Zygote(build._zygote_environ(build._clean_env())):
+        warm = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    assert warm.returncode == 0 and warm.stdout == cold.stdout
+
+
+def test_a_report_module_edited_after_the_zygote_read_it_runs_the_report_cold(monkeypatch):
+    from nite.pipeline import warmkernel
+    monkeypatch.setattr(warmkernel, "_REPORT_DIGESTS", {})
+    assert not warmkernel._report_current()              # not read yet: cold
+    warmkernel._warm_report()
+    assert warmkernel._report_current()
+    monkeypatch.setitem(warmkernel._REPORT_DIGESTS, "nite.pipeline.report", "0" * 64)
+    assert not warmkernel._report_current()              # the file differs now: cold

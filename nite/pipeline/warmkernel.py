@@ -88,10 +88,13 @@ _MAX_REQUEST = 1 << 20
 # ---- the launcher: what Jupyter starts -----------------------------------------------------
 
 def _cold(mode: str, argv: list[str]):
-    """What runs without a zygote: this process becomes ipykernel (``mode="kernel"``), or
-    returns None for the caller to run the build step itself."""
+    """What runs without a zygote: this process becomes ipykernel (``mode="kernel"``) or
+    the report step (``mode="report"``), or returns None for the caller to run the build
+    step itself."""
     if mode == "kernel":
         os.execv(sys.executable, [sys.executable, "-m", "ipykernel_launcher", *argv])
+    if mode == "report":
+        os.execv(sys.executable, [sys.executable, "-m", "nite.pipeline.report", *argv])
     return None
 
 
@@ -206,6 +209,48 @@ def _warm_simulation() -> None:
         warm_up(loop, 0.01, 1e-3, **kw)
 
 
+#: the report step's own modules (what editing re-renders, REPORT_SRC in the Makefile) and
+#: the digests of their files when the zygote read them
+_REPORT_MODULES = ("nite.pipeline.reference", "nite.pipeline.report")
+_REPORT_DIGESTS: dict[str, str] = {}
+
+
+def _file_digest(path) -> str:
+    import hashlib
+
+    with open(path, "rb") as f:
+        return hashlib.sha256(f.read()).hexdigest()
+
+
+def _warm_report() -> None:
+    """Import the report step (``make``'s ``reports/report.html`` rule, run through
+    ``python -m nite.pipeline.warmkernel report``): forked from here it starts with its
+    modules in memory (0.7 s of imports after the last notebook). Each module's file is
+    read before it is imported: see :func:`_report_current`."""
+    import importlib
+    import importlib.util
+
+    for name in _REPORT_MODULES:
+        spec = importlib.util.find_spec(name)
+        if spec is None or spec.origin is None:
+            return
+        _REPORT_DIGESTS[name] = _file_digest(spec.origin)
+        importlib.import_module(name)
+    import bs4  # noqa: F401
+    import pypdf  # noqa: F401
+
+
+def _report_current() -> bool:
+    """Whether the report modules this process holds are the files as they are now (an
+    edit during the build runs the report step cold, from the edited files)."""
+    try:
+        return bool(_REPORT_DIGESTS) and all(
+            name in sys.modules and _file_digest(sys.modules[name].__file__) == digest
+            for name, digest in _REPORT_DIGESTS.items())
+    except OSError:
+        return False
+
+
 def _freeze() -> None:
     """What the zygote holds lives as long as it: out of the cyclic collector's way (its
     garbage collected first). A full collection in a kernel otherwise walks -- and, writing
@@ -220,7 +265,7 @@ def _freeze() -> None:
 #: what the zygote does once the first kernels are forked, one step at a time while no
 #: request waits (each step is a head start for the kernels forked after it, not a need:
 #: about 1 s that the first notebooks, which use neither, no longer wait for)
-LATER = ("_warm_matplotlib", "_warm_simulation", "_freeze")
+LATER = ("_warm_matplotlib", "_warm_simulation", "_warm_report", "_freeze")
 #: seconds without a request before the zygote takes the next LATER step (a build step
 #: forked now asks for its kernel within a few tenths of a second)
 QUIET = 0.5
@@ -316,6 +361,20 @@ def _become_kernel(request: dict, fds: list[int]) -> int:
     os.environ.clear()
     os.environ.update(request["env"])
     argv = list(request["argv"])
+    if request.get("mode") == "report":
+        if not _report_current():
+            _cold("report", argv)        # its sources changed since the zygote read them
+        sys.argv = [sys.argv[0], *argv]
+        try:
+            from . import report
+
+            return report.main(argv)
+        except SystemExit as exc:
+            return exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
+        except BaseException:           # noqa: BLE001 - a crash is its exit status
+            import traceback
+            traceback.print_exc()
+            return 1
     if request.get("mode") == "execute":
         sys.argv = [sys.argv[0], "execute", *argv]
         try:
@@ -514,5 +573,7 @@ class Zygote:
 if __name__ == "__main__":  # pragma: no cover - run as a process
     if sys.argv[1:2] == ["serve"]:
         serve(sys.argv[2])
+    elif sys.argv[1:2] == ["report"]:
+        raise SystemExit(launch(sys.argv[2:], mode="report"))
     else:
         raise SystemExit(launch(sys.argv[1:]))
