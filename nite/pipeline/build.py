@@ -12,10 +12,14 @@ nite.pipeline.build report|section``), which
    change: make re-executes exactly what changed) — for ``section`` the ``NB`` and
    ``PARAMS`` make passed as data in the environment (``NITE_NB``, ``NITE_PARAMS``), checked
    by :func:`nite.pipeline.parameters.parse_params`;
-4. when make will execute notebooks, starts a warm zygote
-   (:mod:`nite.pipeline.warmkernel`): the notebooks' kernels are forks of one process that
-   has imported the science and loaded the compiled simulation kernel once
-   (``NITE_WARM_KERNEL=0`` starts cold kernels instead);
+4. starts a warm zygote (:mod:`nite.pipeline.warmkernel`) at once, and stops it (and the
+   watcher below) again when a dry run of make finds no notebook to execute: the
+   notebooks' kernels are forks of one process that has imported the science and loaded
+   the compiled simulation kernel once. Beside it a watcher (``python -m
+   nite.pipeline.report --watch``) renders each executed notebook's share of the report's
+   HTML into ``build/html/`` as soon as it appears. ``NITE_WARM_KERNEL=0`` starts neither
+   (cold kernels; the report step renders what no stored part covers);
+   ``NITE_REPORT_PARTS=0`` starts the zygote but no watcher;
 5. runs ``make reports/report.html`` in a clean environment (no command-line variables
    reach it) in its own process group, and on SIGINT/SIGTERM stops it, the notebooks'
    kernels and their workers, and cleans up. Make starts the notebooks longest last run

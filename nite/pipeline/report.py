@@ -1041,8 +1041,9 @@ def _wait_for_parts(parts_dir: Path, data: dict, sources: str, timeout: float = 
 
 
 def warm() -> None:
-    """Import and set up what rendering a part or the report needs (for a process that
-    forks the renders: they then start with it in memory)."""
+    """Import and set up once what rendering a part or the page needs (nbconvert's
+    exporter, the parser, pypdf) by rendering a throw-away notebook, so that the first part
+    :func:`watch` stores does not also pay for that set-up."""
     import bs4  # noqa: F401
     import pypdf  # noqa: F401
 

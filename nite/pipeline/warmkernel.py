@@ -34,8 +34,11 @@ of the garbage collector's way (``gc.freeze``), so that a kernel neither walks n
 
 A kernel forked from the zygote computes what a fresh one computes: the same interpreter,
 hash seed (``PYTHONHASHSEED=0``), environment and modules; only their import is shared.
-The build checks it: ``make check`` compares every recorded number, and the figures are
-byte-identical to a cold build's.
+``tests/test_warmkernel.py`` checks that a forked kernel sees what a cold one sees
+(working folder, hash seed, ``sys.path``, a numpy sum, the settings pydevd and
+IPython's history take from the environment); ``make check`` compares every
+recorded number with the references (within their tolerances). No build compares its
+figures with a cold build's (``NITE_WARM_KERNEL=0``) byte for byte: run both to see it.
 """
 
 from __future__ import annotations
