@@ -1,5 +1,6 @@
 """nite.pipeline.build: the kernel, staged outputs, promotion, the lock, debris, timings."""
 
+import datetime as _dt
 import json
 import os
 import subprocess
@@ -194,3 +195,35 @@ def test_notebooks_start_longest_last_run_first(tmp_path):
     out = subprocess.run([sys.executable, "-m", "nite.pipeline.build", "order"],
                          capture_output=True, text=True, timeout=60)
     assert out.returncode == 0 and sorted(out.stdout.split()) == paths.notebook_names()
+
+
+def test_the_time_split_adds_up_to_the_execution_and_names_the_slow_cells():
+    """kernel start + set-up cell + other cells (with the gaps between cells) + shutdown is
+    papermill's call to its return; the slowest cell is named by the line that simulates
+    and by Jupyter's execution count."""
+    import nbformat
+
+    from nite.pipeline.build import phases
+
+    def cell(src, start, end, tags=(), n=None):
+        c = nbformat.v4.new_code_cell(src)
+        c.metadata["papermill"] = {"start_time": f"2026-01-01T00:00:{start:06.3f}Z",
+                                   "end_time": f"2026-01-01T00:00:{end:06.3f}Z",
+                                   "duration": end - start}
+        c.metadata["tags"] = list(tags)
+        c.execution_count = n
+        return c
+
+    nb = nbformat.v4.new_notebook()
+    nb.cells = [cell("sigma = 0.1", 1.0, 1.1, ["parameters"], 1),
+                cell("import numpy as np\nstyle()", 1.2, 2.0, n=2),
+                cell("x = 1\nres = simulate(loop, 10)\n", 2.3, 7.3, n=3),
+                cell("y = 2", 7.5, 7.6, n=4)]
+    t0 = _dt.datetime(2026, 1, 1, tzinfo=_dt.UTC).timestamp()
+    split = phases(nb, t0 + 0.2, t0 + 0.5, t0 + 8.0)
+    p = split["phases"]
+    assert p["kernel_start"] == pytest.approx(0.5) and p["imports"] == pytest.approx(0.8)
+    assert p["shutdown"] == pytest.approx(0.4)
+    assert p["kernel_start"] + p["imports"] + p["cells"] + p["shutdown"] == pytest.approx(7.5)
+    assert split["top_cells"][0] == {"cell": 2, "in": 3, "seconds": 5.0,
+                                     "first_line": "res = simulate(loop, 10)"}

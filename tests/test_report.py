@@ -296,15 +296,22 @@ def test_provenance_shows_the_time_split_and_slowest_cells():
 
     nb = nbformat.v4.new_notebook()
     rec = {"params": {}, "provenance": {
-        "runtime_s": 3.0, "phases": {"startup": 1.25, "kernel_start": 0.5, "imports": 2.0,
-                                     "cells": 7.5, "shutdown": 0.25},
-        "top_cells": [{"cell": 6, "seconds": 6.5, "first_line": "dd = np.linspace(-1, 1)"}]}}
+        "runtime_s": 3.0, "total": 11.5,
+        "phases": {"startup": 1.25, "kernel_start": 0.5, "imports": 2.0, "cells": 7.5,
+                   "shutdown": 0.25},
+        "top_cells": [{"cell": 6, "in": 4, "seconds": 6.5,
+                       "first_line": "dd = np.linspace(-1, 1)"},
+                      {"cell": 3, "seconds": 2.0, "first_line": "style()"}]}}
     text = report._provenance_html({"06_unstable": rec}, {"06_unstable": nb}, None)
     heads = re.findall(r"<th>([^<]+)</th>", text)
-    assert heads[3:8] == ["build step start", "Jupyter kernel start", "first cell",
-                          "other cells", "shutdown"]
-    assert ">1.2<" in text or ">1.3<" in text
-    assert ">7.5<" in text and "06_unstable cell 6, 6.5 s" in text
+    assert heads[1:7] == ["execution", "Jupyter kernel start", "set-up cell", "other cells",
+                          "shutdown", "waiting to start"]
+    row = re.findall(r"<td class='num'>([^<]*)</td>", text)
+    # execution is the build's total less the wait, and its parts add up to it
+    assert row[:5] == ["10.2", "0.5", "2.0", "7.5", "0.2"] and float(row[0]) == pytest.approx(
+        sum(float(x) for x in row[1:5]), abs=0.06)
+    assert row[5] in ("1.2", "1.3")
+    assert "06_unstable In [4], 6.5 s" in text and "06_unstable cell 3, 2.0 s" in text
 
 
 def test_the_report_is_readable_by_others(rendered):

@@ -47,6 +47,7 @@ import errno
 import hashlib
 import json
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -291,11 +292,15 @@ def phases(nb, t_start: float, t_call: float, t_done: float) -> dict:
       imports of papermill/nbformat);
     * ``kernel_start``: papermill's call to the first cell starting (kernel launch and
       handshake);
-    * ``imports``: the first code cell after the parameters (the notebook's imports and
-      setup; numba loads or compiles the kernel on first use, which lands in whichever cell
-      calls the simulator first);
-    * ``cells``: every other cell;
+    * ``imports``: the set-up cell, the first code cell after the parameters (the
+      notebook's imports and set-up, and whatever else it runs: in some notebooks the first
+      simulations; numba loads or compiles a kernel on first use, in whichever cell calls
+      the simulator first);
+    * ``cells``: every other cell and the gaps between cells;
     * ``shutdown``: the last cell's end to papermill returning (kernel shutdown, writing).
+
+    ``kernel_start + imports + cells + shutdown`` is the step's execution, papermill's call
+    to its return (what the build prints as "executed NB in ... s").
 
     Papermill's per-cell ``metadata.papermill.start_time``/``duration`` are the source.
 
@@ -303,7 +308,8 @@ def phases(nb, t_start: float, t_call: float, t_done: float) -> dict:
     -------
     dict
         ``{"phases": {phase: seconds}, "total": seconds, "top_cells": [the slowest five
-        cells: {"cell": index, "seconds": s, "first_line": text}]}``.
+        cells: {"cell": index among all cells, "in": Jupyter's execution count,
+        "seconds": s, "first_line": text}]}``.
     """
     meta = [(i, c, c.metadata.get("papermill", {})) for i, c in enumerate(nb.cells)
             if c.cell_type == "code"]
@@ -322,19 +328,22 @@ def phases(nb, t_start: float, t_call: float, t_done: float) -> dict:
         else:
             cellsum += dur
         src = c.source.strip().splitlines()
-        # the cell's first line that does something (not an import or a comment)
+        # the cell's first line that simulates, else the first that does something (not
+        # an import or a comment)
         doing = [ln for ln in src if ln.strip() and not ln.lstrip().startswith(
             ("import ", "from ", "#", "%"))]
-        timed.append((dur, i, (doing or src or [""])[0][:60]))
+        sims = [ln for ln in doing if re.search(r"\b(simulate|sweep|monte_carlo_point)\(",
+                                                ln)]
+        timed.append((dur, i, (sims or doing or src or [""])[0][:60], c.get("execution_count")))
     split = {
         "startup": round(t_call - t_start, 3),
         "kernel_start": round((first - t_call) if first else 0.0, 3),
         "imports": round(imports, 3),
-        "cells": round(cellsum, 3),
+        "cells": round((last - first - imports) if first and last else cellsum, 3),
         "shutdown": round((t_done - last) if last else 0.0, 3),
     }
-    top = [{"cell": i, "seconds": round(d, 3), "first_line": line}
-           for d, i, line in sorted(timed, reverse=True)[:5]]
+    top = [{"cell": i, "seconds": round(d, 3), "first_line": line, "in": n}
+           for d, i, line, n in sorted(timed, key=lambda t: (-t[0], t[1]))[:5]]
     return {"phases": split, "total": round(t_done - t_start, 3), "top_cells": top}
 
 
@@ -642,16 +651,17 @@ def _restore_params(before: dict) -> None:
             tmp.replace(pf)
 
 
-def _notebooks_to_run(make_vars: list[str]) -> bool:
-    """Whether ``make reports/report.html`` would execute a notebook (``make -n``)."""
+def _notebooks_to_run(make_vars: list[str]) -> int:
+    """How many notebooks ``make reports/report.html`` would execute (``make -n``; 1 when
+    that cannot be told)."""
     cmd = [os.environ.get("NITE_MAKE", "make"), "--no-print-directory", "-n", "-C",
            str(paths.ROOT), *make_vars, "reports/report.html"]
     try:
         out = subprocess.run(cmd, env=_clean_env(), capture_output=True, text=True,
                              timeout=60).stdout
     except (OSError, subprocess.SubprocessError):
-        return True
-    return "nite.pipeline.build execute" in out
+        return 1
+    return out.count("nite.pipeline.build execute")
 
 
 def _warm_wanted() -> bool:
@@ -718,7 +728,12 @@ def _drive(cmd: str, jobs: int, make_vars: list[str]) -> int:
                 if pf.exists():
                     before[name] = (pf.read_bytes(), pf.stat().st_mtime_ns)
                 write_params(name, params if name == section else {})
-            if _warm_wanted() and not _notebooks_to_run(make_vars):
+            to_run = _notebooks_to_run(make_vars)
+            if to_run:
+                print(f"build: executing {to_run} notebook{'s' * (to_run > 1)}, {jobs} at a "
+                      "time (a first build in a fresh checkout also compiles the "
+                      "simulators: minutes)", file=sys.stderr)
+            elif _warm_wanted():
                 zygote.close()
             rc = _run_make("reports/report.html", jobs, make_vars)
         if rc != 0:

@@ -87,8 +87,8 @@ READER_KINDS = ("paper", "claim", "theory")
 PHASES = ("startup", "kernel_start", "imports", "cells", "shutdown", "compile", "simulation",
           "plotting", "other")
 #: how the provenance table heads each phase
-PHASE_LABELS = {"startup": "build step start", "kernel_start": "Jupyter kernel start",
-                "imports": "first cell", "cells": "other cells",
+PHASE_LABELS = {"startup": "waiting to start", "kernel_start": "Jupyter kernel start",
+                "imports": "set-up cell", "cells": "other cells",
                 "compile": "of which: numba compiling", "simulation": "of which: simulation",
                 "plotting": "of which: plotting"}
 _MATHJAX_PLACEHOLDER = "/*nite-mathjax*/"
@@ -262,14 +262,20 @@ def _provenance_html(results, executed: dict, notebooks_dir) -> str:
     versions = ", ".join(f"{p} {_version(p)}" for p in PACKAGES)
     phases = {name: _phases_of(results.get(name, {}), nb) for name, nb in executed.items()}
     extra = sorted({k for p in phases.values() for k in p} - set(PHASES))
-    shown_phases = [k for k in PHASES if any(k in p for p in phases.values())] + extra
+    # the parts of the execution first (they add up to it), then the wait before it
+    order = [k for k in PHASES if k != "startup"] + ["startup"]
+    shown_phases = [k for k in order if any(k in p for p in phases.values())] + extra
     nb_rows = []
     for name, nb in executed.items():
         rec = results.get(name, {})
         params = rec.get("params", {})
         changed = non_default_params(name, params, notebooks_dir) if params else {}
-        duration = nb.metadata.get("papermill", {}).get("duration")
-        runtime = (rec.get("provenance") or {}).get("runtime_s", rec.get("runtime_s"))
+        prov = rec.get("provenance") or {}
+        split = prov.get("phases") or {}
+        try:            # the build's own clock: the sum of the split, as the build prints it
+            duration = float(prov["total"]) - float(split.get("startup", 0.0))
+        except (KeyError, TypeError, ValueError):
+            duration = nb.metadata.get("papermill", {}).get("duration")
 
         def show(k, v, changed=changed):
             text = f"{html.escape(k)}={html.escape(_fmt(v))}"
@@ -285,7 +291,6 @@ def _provenance_html(results, executed: dict, notebooks_dir) -> str:
         nb_rows.append(
             f"<tr class='prov{' changed' if changed else ''}'><td>{html.escape(name)}</td>"
             f"<td class='num'>{'' if duration is None else f'{duration:.1f}'}</td>"
-            f"<td class='num'>{'' if runtime is None else f'{float(runtime):.1f}'}</td>"
             f"{cells}<td class='params'>{shown}</td></tr>")
     dirty = {True: "yes (uncommitted changes)", False: "no", None: "unknown"}[state["dirty"]]
     phase_cols = "<col style='width:7%'/>" * len(shown_phases)
@@ -299,8 +304,12 @@ def _provenance_html(results, executed: dict, notebooks_dir) -> str:
         top = prov.get("top_cells") or nb.metadata.get("nite", {}).get("top_cells") or []
         slow += [(float(c.get("seconds", 0)), name, c) for c in top if isinstance(c, dict)]
     slow.sort(key=lambda t: (-t[0], t[1]))
+    def where(c):       # Jupyter's In [n] when recorded, else the index among all cells
+        n = c.get("in")
+        return f"In [{n}]" if isinstance(n, int) else f"cell {c.get('cell', '?')}"
+
     slow_html = "" if not slow else "<p>Slowest cells: " + "; ".join(
-        f"{html.escape(n)} cell {html.escape(str(c.get('cell', '?')))}, {sec:.1f} s: "
+        f"{html.escape(n)} {html.escape(where(c))}, {sec:.1f} s: "
         f"<code>{html.escape(str(c.get('first_line', ''))[:70])}</code>"
         for sec, n, c in slow[:5]) + ".</p>"
     return f"""
@@ -309,20 +318,24 @@ def _provenance_html(results, executed: dict, notebooks_dir) -> str:
 <li class="nite-date">built {time.strftime('%Y-%m-%d %H:%M:%S %Z')} on
 {html.escape(platform.platform())}, Python {sys.version.split()[0]}</li>
 <li>{html.escape(versions)}</li></ul>
-<p>Times in seconds: <i>execution</i> is the whole notebook run (papermill), <i>compute</i>
-the time between the notebook's results recorder starting and saving. <i>Execution</i> is
-the Jupyter kernel start, the first code cell (the imports and set-up), the other cells and
-the shutdown; the <i>build step start</i> comes before it (the first notebooks of a build
-wait there while the warm-kernel process imports the libraries once for all). The
-<i>of which</i> columns are parts of the cells: numba compiling a simulator (loading one
-from the disk cache is not compiling; blank: nothing compiled), simulate's step loops and
-saving and showing the figures; they are summed over threads, so they can exceed the
-cells' wall time when a sweep runs on several. <code>make report</code> prints the
+<p>Wall-clock times in seconds of each notebook's last run (after <code>make
+section</code> or a partial rebuild, rows come from different builds). <i>Execution</i> is
+the notebook's run, as the build prints it ("executed NB in ... s"): the Jupyter kernel
+start, the set-up cell (the first code cell: imports and set-up, in some notebooks also the
+first simulations), the other cells (and the gaps between cells) and the shutdown, which
+add up to it. <i>Waiting to start</i> comes before it: the build step's own start, and for
+the first notebooks of a build the wait while the warm-kernel process imports the
+libraries once for all. The <i>of which</i> columns are parts of the cells: numba compiling
+a simulator (loading one from the disk cache is not compiling; blank: nothing compiled;
+a first build in a fresh checkout compiles every simulator, minutes on this machine),
+simulate's step loops, and saving and showing the figures. They are wall-clock too and
+summed over threads, so they can exceed the cells' time when a sweep runs on several
+threads, or when notebooks share a loaded machine. <code>make report</code> prints the
 report's own render time (HTML, PDF) when it finishes.{phase_note}</p>
 <table class="nite-summary nite-provenance"><colgroup><col style="width:13%"/>
-<col style="width:8%"/><col style="width:8%"/>{phase_cols}<col/></colgroup>
+<col style="width:8%"/>{phase_cols}<col/></colgroup>
 <thead><tr><th>notebook</th><th>execution</th>
-<th>compute</th>{phase_head}<th>parameters (non-defaults in bold)</th></tr></thead>
+{phase_head}<th>parameters (non-defaults in bold)</th></tr></thead>
 <tbody>{''.join(nb_rows)}</tbody></table>
 {slow_html}
 """

@@ -245,10 +245,11 @@ def _png_one_draw(fig, path: Path):
     the figure is drawn once, at full size; the tight box is measured on that same draw,
     padded by ``savefig.pad_inches`` and rounded out to whole pixels, and the PNG is those
     pixels (where the padding reaches past the canvas: the figure's background, as
-    ``savefig`` fills it). The same figure and the same pixels up to the sub-pixel
-    position of the crop (whole pixels here, the box's fraction there), for about a
-    quarter less of a figure's saving time. The SVG is then cropped to the same box, so
-    both files show the same extent.
+    ``savefig`` fills it). The same figure, but not byte for byte ``savefig``'s PNG: this
+    crops the one full-size draw at whole pixels, where ``savefig`` draws again shifted by
+    the box's fractional offset, so anti-aliased edges differ by a sub-pixel shift (reruns
+    are byte-identical). About 40 % less of a figure's saving time. The SVG is then
+    cropped to the same box, so both files show the same extent.
 
     Returns None (nothing written) unless the canvas is Agg's, no layout engine runs (the
     place-holder ``tight_layout()`` leaves does nothing),

@@ -7,6 +7,14 @@ simulation kernel from its cache -- about 3 s of CPU a notebook, a third of a bu
 once the simulations are fast. Here a *zygote* process pays it once and forks a kernel per
 notebook; a fork shares the loaded modules and the compiled kernel, copy on write.
 
+The zygote forks its first kernels as soon as it has imported what every kernel imports
+(:data:`PRELOAD`, :data:`KERNEL_PRELOAD`); the rest of its warm-up (:data:`LATER`:
+matplotlib's first figure, Eq. 3's simulators, the report step's modules) follows in the
+quiet moments after, for the kernels forked later. The build's other steps are forks too:
+each notebook's ``execute`` step, and the report step (``python -m nite.pipeline.warmkernel
+report``, the Makefile's report rule), which runs cold from the files when a report module
+changed since the zygote read it.
+
 How it fits Jupyter, unchanged
 ------------------------------
 The project's kernelspec runs ``python -m nite.pipeline.warmkernel -f {connection_file}``
@@ -266,8 +274,9 @@ def _freeze() -> None:
 
 
 #: what the zygote does once the first kernels are forked, one step at a time while no
-#: request waits (each step is a head start for the kernels forked after it, not a need:
-#: about 1 s that the first notebooks, which use neither, no longer wait for)
+#: request waits: each step is a head start for the kernels forked after it, not a need
+#: (the first two notebooks, 06 and 07, simulate other loops than Eq. 3 and draw their
+#: figures well after their start: about 1.5 s of warm-up they no longer wait for)
 LATER = ("_warm_matplotlib", "_warm_simulation", "_warm_report", "_freeze")
 #: seconds without a request before the zygote takes the next LATER step (a build step
 #: forked now asks for its kernel within a few tenths of a second)
