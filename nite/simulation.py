@@ -619,10 +619,10 @@ def _lanes(width: int) -> int:
     LLVM vectorises the kernel's lane loops 8 doubles wide, some of them two vectors at a
     time, and does the lanes left over one by one: a step of a whole block of 8 runs of the
     Hall-sensor loop (Eq. 16) cost 800 ns, of 16 runs 360 ns; of 4 runs of Eq. (3) 220 ns,
-    of 16 runs 180 ns (2-core AVX-512 Xeon). The lanes added repeat the block's first run exactly (its state, its
-    noise stream, its Hall phase) and are never read: a lane's result does not depend on
-    the lanes beside it (``tests/test_kernel_identity.py``), and a copy diverges only
-    where its original does.
+    of 16 runs 180 ns (2-core AVX-512 Xeon). The lanes added repeat the block's first run
+    exactly (its state, its noise stream, its Hall phase) and are never read: a lane's
+    result does not depend on the lanes beside it (``tests/test_kernel_identity.py``), and
+    a copy diverges only where its original does.
     """
     if width < PAD_FROM:
         return width
