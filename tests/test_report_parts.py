@@ -119,3 +119,15 @@ def test_the_watcher_stores_each_notebook_as_it_appears_and_stops_clean(build):
         code = proc.wait(60)
     assert code == 0
     assert not list(html.glob(".*"))
+
+
+def test_a_notebook_quoting_a_figure_check_placeholder_is_not_cut_into_a_part():
+    """Its text would be taken for the placeholder when the parts are joined (replaced by a
+    figure's check links, or an IndexError for a number past the part's figures)."""
+    def part_of(text):
+        nb = nbformat.v4.new_notebook()
+        nb.cells += [nbformat.v4.new_markdown_cell("# A title", id="t"),
+                     nbformat.v4.new_markdown_cell(text, id="x")]
+        return report.render_part("01_x", nb)
+    assert part_of("plain words")["fits"] is True
+    assert part_of("quoted nite-figchecks-placeholder-7-5c1f0d here")["fits"] is False

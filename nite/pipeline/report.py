@@ -782,7 +782,8 @@ def render_part(name: str, nb, exporter=None) -> dict:
 
     ``fits`` is False when the part could not be cut out of the page so that it parses on
     its own as it parses in the whole page (its markup closes an element it did not open,
-    or leaves one open); the report is then rendered in one go.
+    or leaves one open), or when the notebook's text holds a figure-check placeholder; the
+    report is then rendered in one go.
     """
     from bs4 import BeautifulSoup
 
@@ -791,10 +792,13 @@ def render_part(name: str, nb, exporter=None) -> dict:
         combined, resources=page_resources(_MATHJAX_PLACEHOLDER))
     text = body[_cell_start(body, f"nite-notebook-{_slug(name)}"):
                 _cell_start(body, "nite-end")]
+    # a notebook whose text holds a figure-check placeholder itself: _assemble would
+    # replace it (or fail on its number); the page is then rendered in one go
+    literal = _FIGCHECKS_TOKEN_RE.search(text) is not None
     text, code = _code_out(text)
     soup = BeautifulSoup(_PART_OPEN + text + _PART_END + "</main></body>", "html.parser")
     main, end = soup.find("main"), soup.find("i", id="nite-part-end-5c1f0d")
-    fits = (end is not None and main is not None and end.parent is main
+    fits = (not literal and end is not None and main is not None and end.parent is main
             and main.parent is soup.find("body") and soup.find("body").parent is soup
             and end.next_sibling is None)
     part = {"version": _PART_VERSION, "name": name, "fits": fits,
