@@ -2,6 +2,7 @@
 stored parts is the page rendered at once, byte for byte; a part is used only for the very
 executed notebook and sources it was made from; a part that cannot stand alone is not used."""
 
+import json
 import shutil
 import time
 
@@ -131,3 +132,32 @@ def test_a_notebook_quoting_a_figure_check_placeholder_is_not_cut_into_a_part():
         return report.render_part("01_x", nb)
     assert part_of("plain words")["fits"] is True
     assert part_of("quoted nite-figchecks-placeholder-7-5c1f0d here")["fits"] is False
+
+
+def test_only_the_builds_watcher_is_waited_for(build, monkeypatch):
+    """The report step waits for missing parts only while the process the build named
+    (NITE_REPORT_WATCHER) is a live watcher: not for any live pid (init, itself), and the
+    user's switch NITE_REPORT_PARTS plays no part in it."""
+    import os
+
+    from nite.pipeline import build as build_mod
+    assert build_mod._WATCH_ENV == report.WATCH_ENV
+    tmp_path, _ = build
+    data = {p.stem: p.read_bytes() for p in (tmp_path / "executed").glob("[0-9]*.ipynb")}
+    for pid in ("1", str(os.getpid())):
+        monkeypatch.setenv(report.WATCH_ENV, pid)
+        monkeypatch.setattr(time, "sleep", lambda s: pytest.fail("waited for a non-watcher"))
+        stored = report._wait_for_parts(tmp_path / "html", data, report.sources_key())
+        assert not any(stored.values())
+
+
+def test_a_part_with_its_key_but_not_its_shape_falls_back_to_the_whole_page(build):
+    tmp_path, dirs = build
+    whole = report.render_html(**dirs, parts_dir=tmp_path / "none")[0]
+    _store_all(tmp_path)
+    victim = sorted((tmp_path / "html").glob("0*.json"))[0]
+    good = json.loads(victim.read_text())
+    for field in ("figchecks", "toc", "html", "section"):
+        part = {k: v for k, v in good.items() if k != field}   # keyed as valid, shaped wrong
+        victim.write_text(json.dumps(part))
+        assert report.render_html(**dirs)[0] == whole, field

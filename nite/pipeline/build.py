@@ -685,6 +685,10 @@ def _warm_kernels() -> contextlib.ExitStack:
     return stack
 
 
+#: report.WATCH_ENV (not imported: the report module's imports would delay the driver)
+_WATCH_ENV = "NITE_REPORT_WATCHER"
+
+
 @contextlib.contextmanager
 def _report_parts():
     """The report's parts rendered while the notebooks run (``nite.pipeline.report
@@ -696,11 +700,11 @@ def _report_parts():
     proc = subprocess.Popen([sys.executable, "-m", "nite.pipeline.report", "--watch"],
                             env=_clean_env(), stdin=subprocess.DEVNULL, cwd=str(paths.ROOT),
                             start_new_session=True)
-    os.environ["NITE_REPORT_PARTS"] = str(proc.pid)
+    os.environ[_WATCH_ENV] = str(proc.pid)        # what the report step waits for
     try:
         yield
     finally:
-        del os.environ["NITE_REPORT_PARTS"]
+        del os.environ[_WATCH_ENV]
         proc.terminate()
         try:
             proc.wait(10)

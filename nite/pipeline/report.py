@@ -587,8 +587,16 @@ def render_html(executed_dir=None, results_dir=None, notebooks_dir=None, referen
                     for name, raw in data.items()}
         return _render_whole(executed, checks, results, fig_rows, figures_dir, fig_ref,
                              notebooks_dir)
-    return _assemble(page, parts, checks, results, fig_rows, figures_dir, fig_ref,
-                     notebooks_dir)
+    try:
+        return _assemble(page, parts, checks, results, fig_rows, figures_dir, fig_ref,
+                         notebooks_dir)
+    except (KeyError, TypeError, IndexError, AttributeError, ValueError):
+        # a part with its key but not its shape (written by something else than
+        # write_part): the page rendered in one go, as when no part is there
+        executed = {name: nbformat.reads(raw.decode("utf-8"), as_version=4)
+                    for name, raw in data.items()}
+        return _render_whole(executed, checks, results, fig_rows, figures_dir, fig_ref,
+                             notebooks_dir)
 
 
 def _links(checks, fig_rows, figures_dir, fig_ref, notebooks_dir, shown):
@@ -870,7 +878,15 @@ def render_page(exporter=None) -> dict:
 def _parts_fit(parts: dict) -> bool:
     """Whether the parts join into the page rendering them at once gives: each parses on
     its own, starts with its notebook's title (no entry of the contents hangs under the
-    previous notebook's), and no id is given in two of them."""
+    previous notebook's), and no id is given in two of them (and each has the shape
+    :func:`render_part` gives it)."""
+    try:
+        return _parts_join(parts)
+    except (KeyError, TypeError, IndexError, AttributeError, ValueError):
+        return False
+
+
+def _parts_join(parts: dict) -> bool:
     seen = set()
     for part in parts.values():
         if not part.get("fits"):
@@ -979,7 +995,7 @@ def write_part(name: str | None, executed_dir=None, parts_dir=None) -> Path:
 
 
 #: the environment variable naming the process of :func:`watch` during a build
-WATCH_ENV = "NITE_REPORT_PARTS"
+WATCH_ENV = "NITE_REPORT_WATCHER"
 
 
 def watch(executed_dir=None, parts_dir=None, poll: float = 0.1) -> None:
@@ -1035,15 +1051,25 @@ def watch(executed_dir=None, parts_dir=None, poll: float = 0.1) -> None:
         time.sleep(poll)
 
 
+def _is_watcher(pid: int) -> bool:
+    """Whether process ``pid`` is a ``report --watch`` (Linux: its command line; elsewhere
+    taken on trust)."""
+    try:
+        cmd = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
+    except OSError:
+        return not sys.platform.startswith("linux")
+    return b"nite.pipeline.report" in cmd and b"--watch" in cmd
+
+
 def _wait_for_parts(parts_dir: Path, data: dict, sources: str, timeout: float = 5.0):
     """The stored parts, waiting up to ``timeout`` seconds for those :func:`watch` (named in
-    ``$NITE_REPORT_PARTS``, still running) has yet to store."""
+    ``$NITE_REPORT_WATCHER`` by the build, still running) has yet to store."""
     stored = {name: _stored_part(parts_dir, name, raw, sources) for name, raw in data.items()}
     try:
         pid = int(os.environ.get(WATCH_ENV, ""))
     except ValueError:
         return stored
-    if pid <= 0:
+    if pid <= 0 or not _is_watcher(pid):
         return stored
     deadline = time.monotonic() + timeout
     while not all(stored.values()) and time.monotonic() < deadline:
