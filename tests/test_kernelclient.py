@@ -125,38 +125,23 @@ def test_iopub_connecting_late_is_retried_until_an_idle_of_the_handshake_arrives
     assert others <= set(asked) | {None}
 
 
-def test_a_kernel_that_dies_while_starting_is_reported(kernel_name, tmp_path, monkeypatch):
+@pytest.mark.parametrize("code, timeout, error", [
+    ("raise SystemExit(3)", 60, "Kernel died before replying"),     # exits at once
+    ("import time; time.sleep(60)", 1, "didn't respond in 1 seconds"),   # never answers
+], ids=["dies while starting", "does not answer"])
+def test_a_kernel_that_never_answers_is_reported(kernel_name, tmp_path, monkeypatch, code,
+                                                 timeout, error):
     monkeypatch.setattr(kernelclient, "NO_REPLY_RETRY", 0.2)
 
     async def run():
         km = HandshakeKernelManager(kernel_name=kernel_name)
-        # a kernel whose command exits at once: it never answers
-        km.kernel_spec.argv = [km.kernel_spec.argv[0], "-c", "raise SystemExit(3)"]
+        km.kernel_spec.argv = [km.kernel_spec.argv[0], "-c", code]
         await km.start_kernel(cwd=str(tmp_path))
         kc = km.client()
         kc.start_channels()
         try:
-            with pytest.raises(RuntimeError, match="Kernel died before replying"):
-                await kc.wait_for_ready(timeout=60)
-        finally:
-            kc.stop_channels()
-            await km.shutdown_kernel(now=True)
-
-    asyncio.run(run())
-
-
-def test_a_kernel_that_does_not_answer_times_out(kernel_name, tmp_path, monkeypatch):
-    monkeypatch.setattr(kernelclient, "NO_REPLY_RETRY", 0.2)
-
-    async def run():
-        km = HandshakeKernelManager(kernel_name=kernel_name)
-        km.kernel_spec.argv = [km.kernel_spec.argv[0], "-c", "import time; time.sleep(60)"]
-        await km.start_kernel(cwd=str(tmp_path))
-        kc = km.client()
-        kc.start_channels()
-        try:
-            with pytest.raises(RuntimeError, match="didn't respond in 1 seconds"):
-                await kc.wait_for_ready(timeout=1)
+            with pytest.raises(RuntimeError, match=error):
+                await kc.wait_for_ready(timeout=timeout)
         finally:
             kc.stop_channels()
             await km.shutdown_kernel(now=True)
