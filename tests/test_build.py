@@ -190,8 +190,12 @@ def test_notebooks_start_longest_last_run_first(tmp_path):
     for name, total in (("01_a", 5.0), ("02_b", 20.0), ("03_c", 5.0)):
         (tmp_path / f"{name}.provenance.json").write_text(json.dumps({"total": total}))
     (tmp_path / "05_e.provenance.json").write_text("not json")
-    names = ["01_a", "02_b", "03_c", "04_d", "05_e"]
-    assert build.longest_first(names, tmp_path) == ["04_d", "05_e", "02_b", "01_a", "03_c"]
+    # a run that waited 12 s for the warm zygote counts for what it ran: 8 s
+    (tmp_path / "06_f.provenance.json").write_text(json.dumps(
+        {"total": 20.0, "phases": {"startup": 12.0}}))
+    names = ["01_a", "02_b", "03_c", "04_d", "05_e", "06_f"]
+    assert build.longest_first(names, tmp_path) == ["04_d", "05_e", "02_b", "06_f", "01_a",
+                                                    "03_c"]
     out = subprocess.run([sys.executable, "-m", "nite.pipeline.build", "order"],
                          capture_output=True, text=True, timeout=60)
     assert out.returncode == 0 and sorted(out.stdout.split()) == paths.notebook_names()

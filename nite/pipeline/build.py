@@ -751,14 +751,15 @@ def _drive(cmd: str, jobs: int, make_vars: list[str]) -> int:
 
 def longest_first(names=None, results_dir: Path = paths.RESULTS) -> list[str]:
     """The notebooks in the order make should start them: the longest last run first (its
-    ``total`` in ``<nb>.provenance.json``), a notebook never run before ahead of all, ties
-    by name. With ``-j2`` the two slots then finish together instead of one waiting for a
+    ``total`` in ``<nb>.provenance.json`` less the wait before it started, which only the
+    first notebooks of a build have), a notebook never run before ahead of all, ties by
+    name. With ``-j2`` the two slots then finish together instead of one waiting for a
     long notebook started last (longest processing time first)."""
     def last_total(name):
         try:
-            return float(json.loads((results_dir / f"{name}.provenance.json").read_text())
-                         ["total"])
-        except (OSError, ValueError, KeyError, TypeError):
+            rec = json.loads((results_dir / f"{name}.provenance.json").read_text())
+            return float(rec["total"]) - float((rec.get("phases") or {}).get("startup", 0.0))
+        except (OSError, ValueError, KeyError, TypeError, AttributeError):
             return float("inf")
 
     names = list(names if names is not None else paths.notebook_names())
