@@ -249,8 +249,8 @@ def _png_one_draw(fig, path: Path):
     crops the one full-size draw at whole pixels, where ``savefig`` draws again shifted by
     the box's fractional offset, so anti-aliased edges differ by a sub-pixel shift (reruns
     are byte-identical). About a fifth less CPU for the two files (Fig. 3's panels: 0.77
-    -> 0.60 s). The SVG is then
-    cropped to the same box, so both files show the same extent.
+    -> 0.60 s). The SVG is then cropped to the same box, so both files show the same
+    extent.
 
     Returns None (nothing written) unless the canvas is Agg's, no layout engine runs (the
     place-holder ``tight_layout()`` leaves does nothing),
