@@ -39,6 +39,9 @@ help:
 	@echo "make lab      - JupyterLab on the notebooks, with the project's kernel"
 	@echo "make test     - the test suite (executes every notebook in quick mode)"
 	@echo "make bench    - benchmarks, written to reports/bench.json"
+	@echo "make course   - the course kit: student notebooks, instructor pages, a session plan"
+	@echo "make test-oldest - the library tests on the oldest declared versions (own venv)"
+	@echo "make install  - (re)create .venv; make test and make report do it when needed"
 	@echo "make lint | make clean"
 
 # The environment: re-made only when pyproject.toml changes; idempotent. A .venv that is a
