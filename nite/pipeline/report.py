@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import base64
 import contextlib
+import functools
 import hashlib
 import html
 import importlib.util
@@ -770,9 +771,16 @@ def sources_key() -> str:
     for p in sorted(q for q in paths.TEMPLATES.rglob("*") if q.is_file()):
         data = p.read_bytes()
         h.update(f"\0{p.relative_to(paths.TEMPLATES)}\0{len(data)}\0".encode() + data)
-    for pkg in _PART_PACKAGES:
-        h.update(f"\0{pkg} {_version(pkg)}".encode())
+    h.update(_libraries_key().encode())
     return h.hexdigest()
+
+
+@functools.cache
+def _libraries_key() -> str:
+    """The versions of the libraries that render a part, read once: the code this process
+    runs is the code it imported (reading the 9 packages' metadata took 5 ms, which the
+    watcher paid every tenth of a second)."""
+    return "".join(f"\0{pkg} {_version(pkg)}" for pkg in _PART_PACKAGES)
 
 
 def _part_key(name: str, raw: bytes, sources: str | None = None) -> str:

@@ -360,7 +360,8 @@ def _read_request(conn: socket.socket):
 
 def _become_kernel(request: dict, fds: list[int]) -> int:
     """In the forked child: take the launcher's streams, folder and environment, run
-    ipykernel (or the build's ``execute`` step); return its exit status."""
+    ipykernel (or the build's ``execute`` step, or the report step); return its exit
+    status."""
     os.setpgid(0, 0)               # its own group: the kernel and what it starts
     _die_with_parent()
     for s in (*_FORWARDED, signal.SIGCHLD, signal.SIGPIPE):
@@ -377,28 +378,18 @@ def _become_kernel(request: dict, fds: list[int]) -> int:
         if not _report_current():
             _cold("report", argv)        # its sources changed since the zygote read them
         sys.argv = [sys.argv[0], *argv]
-        try:
-            from . import report
 
+        def run():
+            from . import report
             return report.main(argv)
-        except SystemExit as exc:
-            return exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
-        except BaseException:           # noqa: BLE001 - a crash is its exit status
-            import traceback
-            traceback.print_exc()
-            return 1
+        return _exit_status(run)
     if request.get("mode") == "execute":
         sys.argv = [sys.argv[0], "execute", *argv]
-        try:
-            from . import build
 
+        def run():
+            from . import build
             return build.main(["execute", *argv])
-        except SystemExit as exc:
-            return exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
-        except BaseException:           # noqa: BLE001 - a crash is its exit status
-            import traceback
-            traceback.print_exc()
-            return 1
+        return _exit_status(run)
     for k, v in _IMPORTED_ENV.items():   # what a cold kernel's own imports would have set
         os.environ.setdefault(k, v)
     if request["env"].get("JPY_PARENT_PID"):
@@ -406,14 +397,22 @@ def _become_kernel(request: dict, fds: list[int]) -> int:
         # (the zygote, with which the kernel dies) as a cold kernel names Jupyter
         argv.append(f"--IPKernelApp.parent_handle={os.getppid()}")
     sys.argv = [sys.argv[0], *argv]
-    try:
-        from ipykernel import kernelapp
 
+    def run():
+        from ipykernel import kernelapp
         kernelapp.launch_new_instance(argv=argv)
         return 0
+    return _exit_status(run)
+
+
+def _exit_status(run) -> int:
+    """``run()``'s exit status: its return value, a ``SystemExit``'s code, or 1 for a crash
+    (its traceback printed), as the process it stands for would exit."""
+    try:
+        return run()
     except SystemExit as exc:
         return exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
-    except BaseException:           # noqa: BLE001 - a kernel crash is its exit status
+    except BaseException:           # noqa: BLE001 - a crash is its exit status
         import traceback
         traceback.print_exc()
         return 1
