@@ -8,12 +8,17 @@ error, Monte Carlo points), so the figure data that the report's drift check com
 
 from __future__ import annotations
 
+import functools
+import inspect
+
+import matplotlib
 import matplotlib.pyplot as plt
 import numpy as np
 
 from .stats import Z95
 
-__all__ = ["response_panels", "add_ensemble", "add_monte_carlo", "style", "tag"]
+__all__ = ["response_panels", "add_ensemble", "add_monte_carlo", "style", "tag",
+           "share_mathtext_parses"]
 
 
 def tag(artist, kind: str, stderr=None):
@@ -30,12 +35,81 @@ def tag(artist, kind: str, stderr=None):
 
 
 def style():
-    """A plain, print-friendly style used by every notebook."""
+    """A plain, print-friendly style used by every notebook; also makes matplotlib's
+    mathtext parses one cache for the process (:func:`share_mathtext_parses`)."""
+    share_mathtext_parses()
     plt.rcParams.update({
         "figure.dpi": 100, "savefig.dpi": 110, "axes.grid": True, "grid.alpha": 0.3,
         "axes.spines.top": False, "axes.spines.right": False, "font.size": 10,
         "legend.fontsize": 9, "legend.frameon": False, "svg.fonttype": "none",
     })
+
+
+#: the rcParams a mathtext parse reads (fonts, the math font set and its defaults, hinting)
+_MATHTEXT_RC = ("mathtext.", "font.", "text.")
+
+
+@functools.cache
+def _mathtext_rc_names() -> tuple[str, ...]:
+    return tuple(k for k in sorted(matplotlib.rcParams) if k.startswith(_MATHTEXT_RC))
+
+
+def _mathtext_rc() -> tuple:
+    """The values of those rcParams, hashable (a list becomes a tuple)."""
+    get = dict.__getitem__            # the stored value, as rcParams[k] returns it
+    rc = matplotlib.rcParams
+    return tuple(tuple(v) if isinstance(v := get(rc, k), list) else v
+                 for k in _mathtext_rc_names())
+
+
+def share_mathtext_parses(maxsize: int = 1024) -> bool:
+    """Make matplotlib's mathtext parses one cache for the process (idempotent).
+
+    Matplotlib caches a parse (``MathTextParser._parse_cached``, a pyparsing run of 5-20 ms
+    a formula) per parser, and every renderer makes its own parser: an Agg canvas one per
+    size and dpi, an SVG ``savefig`` one per call. So each figure, and each of its two
+    files, parsed its formulas again: 100 parses of 8 formulas, 0.4 s of notebook 07's 4 s.
+    Here a parse is cached by what matplotlib keys it on (output kind, formula, dpi, a
+    copy of the font properties, antialiasing, hinting) plus the rcParams a parse reads
+    (``mathtext.*``, ``font.*``, ``text.*``, which matplotlib's own cache does not key on),
+    and the result is the one the parser returns: the figures are byte for byte the same.
+
+    Parameters
+    ----------
+    maxsize : int
+        Parses kept (least recently used first out); matplotlib keeps 50.
+
+    Returns
+    -------
+    bool
+        Whether the cache is in place (False when this matplotlib's parser does not have
+        the method, or its signature, that this replaces).
+    """
+    from matplotlib.mathtext import MathTextParser
+
+    current = MathTextParser.__dict__.get("_parse_cached")
+    if getattr(current, "_nite_shared", False):
+        return True
+    parse = getattr(current, "__wrapped__", None)
+    if parse is None or list(inspect.signature(parse).parameters) != [
+            "self", "s", "dpi", "prop", "antialiased", "load_glyph_flags"]:
+        return False
+
+    parsers = {"vector": MathTextParser("path"), "raster": MathTextParser("agg")}
+
+    @functools.lru_cache(maxsize=maxsize)
+    def cached(output, s, dpi, prop, antialiased, load_glyph_flags, rc):
+        return parse(parsers[output], s, dpi, prop, antialiased, load_glyph_flags)
+
+    def _parse_cached(self, s, dpi, prop, antialiased, load_glyph_flags):
+        return cached(self._output_type, s, dpi, prop, antialiased, load_glyph_flags,
+                      _mathtext_rc())
+
+    _parse_cached._nite_shared = True
+    _parse_cached._nite_original = current
+    _parse_cached.cache_info = cached.cache_info
+    MathTextParser._parse_cached = _parse_cached
+    return True
 
 
 def response_panels(res, title: str, output: int = 0, run: int = 0, u_lim=None,
