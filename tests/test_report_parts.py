@@ -161,3 +161,27 @@ def test_a_part_with_its_key_but_not_its_shape_falls_back_to_the_whole_page(buil
         part = {k: v for k, v in good.items() if k != field}   # keyed as valid, shaped wrong
         victim.write_text(json.dumps(part))
         assert report.render_html(**dirs)[0] == whole, field
+
+
+def test_parts_from_one_reused_exporter_are_those_of_fresh_exporters(build, monkeypatch):
+    """The watcher renders every part with one exporter (templates compiled once): each
+    part, in any order, is byte for byte the part a fresh exporter renders; a part rendered
+    under sources that have changed since is keyed on the old ones and not used."""
+    tmp_path, _ = build
+    names = _store_all(tmp_path)                      # a fresh exporter for each
+    sources, exporter = report.sources_key(), report._exporter()
+    report.warm(exporter)
+    shared = tmp_path / "shared"
+    for name in [None, *reversed(names)]:
+        report.write_part(name, tmp_path / "executed", shared, exporter, sources)
+    fresh = sorted(p.name for p in (tmp_path / "html").glob("*.json"))
+    assert fresh == sorted(p.name for p in shared.glob("*.json")) and len(fresh) == len(names) + 1
+    for name in fresh:
+        assert (shared / name).read_bytes() == (tmp_path / "html" / name).read_bytes(), name
+    # the sources change (a template or this module edited): what the old exporter renders
+    # under the key taken before is never valid for the new sources
+    monkeypatch.setattr(report, "_MODULE_DIGEST", "0" * 64)
+    report.write_part(names[0], tmp_path / "executed", shared, exporter, sources)
+    raw = (tmp_path / "executed" / f"{names[0]}.ipynb").read_bytes()
+    assert report._stored_part(shared, names[0], raw, sources) is not None
+    assert report._stored_part(shared, names[0], raw, report.sources_key()) is None

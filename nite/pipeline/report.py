@@ -966,10 +966,16 @@ def _stored_page(parts_dir: Path, sources: str) -> dict | None:
     return page
 
 
-def write_part(name: str | None, executed_dir=None, parts_dir=None) -> Path:
+def write_part(name: str | None, executed_dir=None, parts_dir=None, exporter=None,
+               sources: str | None = None) -> Path:
     """Render and store one notebook's part (``name``), or the page around them (None), in
     ``parts_dir`` (default ``build/html``), atomically; what was stored for it before is
     removed first, so a failed render leaves nothing that could be used.
+
+    ``exporter`` is one from :func:`_exporter` to reuse (its templates compiled once: 0.15
+    s of a part's 0.3 s), with ``sources``, the :func:`sources_key` taken before that
+    exporter first rendered: the part is keyed on it, so a template edited since makes the
+    part invalid, never valid. Default: a new exporter, and the key taken now.
 
     Raises
     ------
@@ -981,9 +987,9 @@ def write_part(name: str | None, executed_dir=None, parts_dir=None) -> Path:
     target = parts_dir / f"{'page' if name is None else name}.json"
     parts_dir.mkdir(parents=True, exist_ok=True)
     target.unlink(missing_ok=True)
-    key = sources_key()             # before rendering: see sources_key
+    key = sources or sources_key()      # before rendering: see sources_key
     if name is None:
-        part = render_page()
+        part = render_page(exporter)
         part["key"] = key
     else:
         paths.check_notebook(name)
@@ -991,7 +997,7 @@ def write_part(name: str | None, executed_dir=None, parts_dir=None) -> Path:
         if not src.is_file():
             raise NiteError(f"no executed notebook {src}: run `make report`")
         raw = src.read_bytes()
-        part = render_part(name, nbformat.reads(raw.decode("utf-8"), as_version=4))
+        part = render_part(name, nbformat.reads(raw.decode("utf-8"), as_version=4), exporter)
         part["key"] = _part_key(name, raw, key)
     tmp = _tmp_beside(target, ".json")
     try:
@@ -1024,9 +1030,20 @@ def watch(executed_dir=None, parts_dir=None, poll: float = 0.1) -> None:
     # what a watcher killed outright left (the build lock is held: no other is running)
     for tmp in parts_dir.glob(".*.tmp.json"):
         tmp.unlink(missing_ok=True)
-    warm()
-    if _stored_page(parts_dir, sources_key()) is None:
-        write_part(None, executed_dir, parts_dir)
+    # one exporter while the sources stay as they are: a template edited during the build
+    # gets a new one (and the parts keyed on the old sources are not used)
+    exporters: dict[str, object] = {}
+
+    def exporter_for(sources):
+        if sources not in exporters:
+            exporters.clear()
+            exporters[sources] = _exporter()
+        return exporters[sources]
+
+    sources = sources_key()
+    warm(exporter_for(sources))
+    if _stored_page(parts_dir, sources) is None:
+        write_part(None, executed_dir, parts_dir, exporter_for(sources), sources)
     failed: dict[str, bytes] = {}
     # what was last looked at: (sources, the file's inode, size and mtime) -> nothing to do
     # (hashing the eight notebooks every tenth of a second would cost a fifth of a core,
@@ -1051,7 +1068,7 @@ def watch(executed_dir=None, parts_dir=None, poll: float = 0.1) -> None:
                 looked[src.stem] = seen
                 continue
             try:
-                write_part(src.stem, executed_dir, parts_dir)
+                write_part(src.stem, executed_dir, parts_dir, exporter_for(sources), sources)
             except Exception as exc:  # noqa: BLE001 - the report step renders it itself
                 failed[src.stem] = raw
                 print(f"report: part {src.stem} not stored ({type(exc).__name__}: "
@@ -1091,18 +1108,19 @@ def _wait_for_parts(parts_dir: Path, data: dict, sources: str, timeout: float = 
     return stored
 
 
-def warm() -> None:
+def warm(exporter=None) -> None:
     """Import and set up once what rendering a part or the page needs (nbconvert's
     exporter, the parser, pypdf) by rendering a throw-away notebook, so that the first part
-    :func:`watch` stores does not also pay for that set-up."""
+    :func:`watch` stores does not also pay for that set-up; with ``exporter`` (from
+    :func:`_exporter`), that one's templates are compiled."""
     import bs4  # noqa: F401
     import pypdf  # noqa: F401
 
     nb = nbformat.v4.new_notebook()
     nb.cells += [nbformat.v4.new_markdown_cell("# warm $x$\n\n*a*"),
                  nbformat.v4.new_code_cell("import numpy as np\nx = np.ones(2)  # c")]
-    render_part("00_warm", nb)
-    render_page()
+    render_part("00_warm", nb, exporter)
+    render_page(exporter)
 
 
 # placeholders for the embedded figures: a token no notebook text contains
