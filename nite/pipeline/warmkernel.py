@@ -9,11 +9,11 @@ notebook; a fork shares the loaded modules and the compiled kernel, copy on writ
 
 The zygote forks its first kernels as soon as it has imported what every kernel imports
 (:data:`PRELOAD`, :data:`KERNEL_PRELOAD`); the rest of its warm-up (:data:`LATER`:
-matplotlib's first figure, Eq. 3's simulators, the report step's modules) follows in the
-quiet moments after, for the kernels forked later. The build's other steps are forks too:
-each notebook's ``execute`` step, and the report step (``python -m nite.pipeline.warmkernel
-report``, the Makefile's report rule), which runs cold from the files when a report module
-changed since the zygote read it.
+nbformat's validator, matplotlib's first figure, Eq. 3's simulators, the report step's
+modules) follows in the quiet moments after, for the kernels forked later. The build's
+other steps are forks too: each notebook's ``execute`` step, and the report step (``python
+-m nite.pipeline.warmkernel report``, the Makefile's report rule), which runs cold from the
+files when a report module changed since the zygote read it.
 
 How it fits Jupyter, unchanged
 ------------------------------
@@ -277,7 +277,7 @@ def _freeze() -> None:
 #: request waits: each step is a head start for the kernels forked after it, not a need
 #: (the first two notebooks, 06 and 07, simulate other loops than Eq. 3 and draw their
 #: figures well after their start: about 1.5 s of warm-up they no longer wait for)
-LATER = ("_warm_matplotlib", "_warm_simulation", "_warm_report", "_freeze")
+LATER = ("_warm_nbformat", "_warm_matplotlib", "_warm_simulation", "_warm_report", "_freeze")
 #: seconds without a request before the zygote takes the next LATER step (a build step
 #: forked now asks for its kernel within a few tenths of a second)
 QUIET = 0.5
@@ -309,6 +309,15 @@ def _warm_kernel_imports() -> None:
         holder._debug_stream_filename = None
         holder._debug_stream_initialized = False
     _IMPORTED_ENV.update({k: v for k, v in os.environ.items() if before.get(k) != v})
+
+
+def _warm_nbformat() -> None:
+    """Compile nbformat's schema validator: fastjsonschema generates and compiles it on a
+    process's first validation (0.07 s), which each notebook's execute step paid (papermill
+    validates the notebook on every save)."""
+    import nbformat
+
+    nbformat.validate(nbformat.v4.new_notebook())
 
 
 def _warm_matplotlib() -> None:
