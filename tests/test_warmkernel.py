@@ -231,6 +231,29 @@ def test_the_matplotlib_warm_up_leaves_no_style_and_no_figure():
     assert plt.get_fignums() == figures
 
 
+def test_the_nbformat_warm_up_compiles_the_validator_the_execute_step_uses(monkeypatch):
+    """After ``_warm_nbformat`` (in the zygote, so in every execute step forked from it),
+    papermill's save of a notebook and the build's read of one compile no schema."""
+    import fastjsonschema
+    import nbformat.validator
+
+    from nite.pipeline import paths, warmkernel
+
+    monkeypatch.setattr(nbformat.validator, "validators", {})     # as in a fresh process
+    warmkernel._warm_nbformat()
+    compiled = []
+    real = fastjsonschema.compile
+    monkeypatch.setattr(fastjsonschema, "compile",
+                        lambda *a, **k: compiled.append(1) or real(*a, **k))
+    nb = nbformat.read(paths.NOTEBOOKS / "01_motivation.ipynb", as_version=4)
+    nbformat.writes(nb)                          # papermill's write_ipynb validates
+    nbformat.validate(nb)
+    assert compiled == []
+    monkeypatch.setattr(nbformat.validator, "validators", {})     # and the check can fail
+    nbformat.validate(nb)
+    assert compiled == [1]
+
+
 def test_the_report_step_runs_through_the_launcher_with_and_without_a_zygote():
     """``python -m nite.pipeline.warmkernel report ARGS`` (the Makefile's report rule) is
     ``python -m nite.pipeline.report ARGS``: forked by the zygote when there is one (cold,
