@@ -163,6 +163,28 @@ def test_without_a_browser_html_is_written_and_old_pdf_marked_stale(quick_build,
     assert sorted(p.name for p in tmp_path.iterdir() if ".tmp" in p.name) == []
 
 
+def test_an_html_written_elsewhere_leaves_the_reports_pdf_alone(quick_build, tmp_path,
+                                                                monkeypatch):
+    """``--html elsewhere`` without ``--pdf``: the PDF's place is beside that HTML, so an old
+    PDF there is marked stale and the report's own PDF is neither renamed nor replaced."""
+    from nite.pipeline import paths
+
+    reports, elsewhere = tmp_path / "reports", tmp_path / "elsewhere"
+    reports.mkdir()
+    elsewhere.mkdir()
+    monkeypatch.setattr(paths, "REPORT_HTML", reports / "report.html")
+    monkeypatch.setattr(paths, "REPORT_PDF", reports / "report.pdf")
+    (reports / "report.pdf").write_bytes(b"%PDF-1.4 the current report")
+    (elsewhere / "r.pdf").write_bytes(b"%PDF-1.4 an old copy")
+    monkeypatch.setenv("NITE_EXTRA_OUTPUT", str(tmp_path))
+    assert report.main(["--executed", str(quick_build / "executed"), "--results",
+                        str(quick_build / "results"), "--figures", str(quick_build / "figures"),
+                        "--html", str(elsewhere / "r.html"), "--no-pdf"]) == 0
+    assert sorted(p.name for p in reports.iterdir()) == ["report.pdf"]
+    assert (reports / "report.pdf").read_bytes() == b"%PDF-1.4 the current report"
+    assert sorted(p.name for p in elsewhere.iterdir()) == ["r.html", "r.stale.pdf"]
+
+
 def test_two_renders_at_once_do_not_collide(quick_build, tmp_path):
     errors = []
 

@@ -1880,7 +1880,8 @@ def render(html_out=None, pdf_out=None, pdf: bool | None = None, **kw) -> Render
     Parameters
     ----------
     html_out, pdf_out : path, optional
-        Targets (default ``reports/report.html`` and ``.pdf``).
+        Targets (default ``reports/report.html``; the PDF by default beside the HTML, with
+        its name and ``.pdf``: ``reports/report.pdf``).
     pdf : bool or None
         None: print the PDF when a browser is found; True: require it; False: skip it.
     **kw
@@ -1898,7 +1899,9 @@ def render(html_out=None, pdf_out=None, pdf: bool | None = None, **kw) -> Render
         be printed (the HTML is written all the same).
     """
     html_out = Path(html_out or paths.REPORT_HTML)
-    pdf_target = Path(pdf_out or paths.REPORT_PDF)
+    # the PDF goes beside its HTML unless named: an HTML written elsewhere never touches
+    # (or renames as stale) the report's own PDF
+    pdf_target = Path(pdf_out) if pdf_out else html_out.with_suffix(".pdf")
     html_out.parent.mkdir(parents=True, exist_ok=True)
     found = find_chromium()
     want = (found is not None) if pdf is None else pdf
@@ -1981,8 +1984,10 @@ def main(argv=None) -> int:
     ap.add_argument("--executed", default=None)
     ap.add_argument("--results", default=None)
     ap.add_argument("--figures", default=None)
-    ap.add_argument("--html", default=None)
-    ap.add_argument("--pdf", default=None)
+    ap.add_argument("--html", default=None, help="the HTML report (default: "
+                    "reports/report.html)")
+    ap.add_argument("--pdf", default=None, help="the PDF (default: beside the HTML, with its "
+                    "name)")
     ap.add_argument("--no-pdf", action="store_true")
     ap.add_argument("--parts", default=None, help="where the notebooks' parts are stored "
                     "(default: html beside the executed notebooks)")
