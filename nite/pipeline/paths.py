@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import os
 import re
+import shutil
+import tempfile
 from pathlib import Path
 
 __all__ = [
@@ -17,6 +19,7 @@ __all__ = [
     "QUICK_REFERENCE", "REPORTS", "FIGURES", "RESULTS", "COURSE", "REPORT_HTML", "REPORT_PDF",
     "BENCH_JSON", "BUILD", "EXECUTED", "FAILED", "PARAMS", "STAGING", "JUPYTER", "LOCK",
     "notebook_path", "notebook_names", "check_notebook", "staging_dir", "output_dir",
+    "scratch_dir", "sweep_scratch",
 ]
 
 
@@ -127,3 +130,61 @@ def output_dir(path, what: str = "output folder") -> Path:
         raise NiteError(f"{what} {str(p)[:200]} is outside reports/ and build/: outputs stay "
                         "inside the build's own folders")
     return p
+
+
+# ---- scratch folders in the system's temporary folder --------------------------------------
+# A process's own scratch (the zygote's socket, the browser's throw-away profile) goes to
+# ``$TMPDIR/nite-<kind>-<pid>-XXXXXXXX``: the name says which process made it, so what a
+# process killed outright (SIGKILL, OOM) could not remove is removed by the next of its kind.
+
+_SCRATCH_KINDS = ("zygote", "chromium")
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:          # another user's process
+        return True
+    except (OverflowError, ValueError):
+        return False
+    return True
+
+
+def sweep_scratch(kind: str) -> list[Path]:
+    """Remove the scratch folders of ``kind`` whose process is gone; return them.
+
+    Only folders named as :func:`scratch_dir` names them, owned by this user, not links, and
+    whose process id names no live process (a live process of another user counts as
+    live; a reused id only leaves a folder for later).
+
+    Raises
+    ------
+    ValueError
+        ``kind`` is not one of the scratch kinds.
+    """
+    if kind not in _SCRATCH_KINDS:
+        raise ValueError(f"scratch kind {kind!r} is not one of {', '.join(_SCRATCH_KINDS)}")
+    removed = []
+    pattern = re.compile(rf"nite-{kind}-(\d{{1,10}})-[A-Za-z0-9_]+")
+    for p in Path(tempfile.gettempdir()).glob(f"nite-{kind}-*"):
+        m = pattern.fullmatch(p.name)
+        try:
+            st = p.lstat()
+        except OSError:
+            continue
+        if (m is None or not p.is_dir() or p.is_symlink() or st.st_uid != os.getuid()
+                or _alive(int(m.group(1)))):
+            continue
+        shutil.rmtree(p, ignore_errors=True)
+        removed.append(p)
+    return removed
+
+
+def scratch_dir(kind: str) -> Path:
+    """A new private folder (mode 0700) for this process's scratch files of ``kind``
+    (``"zygote"``, ``"chromium"``), made after :func:`sweep_scratch` has removed the ones
+    left by processes of that kind that are gone. The caller removes it when done."""
+    sweep_scratch(kind)
+    return Path(tempfile.mkdtemp(prefix=f"nite-{kind}-{os.getpid()}-"))

@@ -1327,7 +1327,7 @@ class _Browser:
                             "chromium) or point $CHROME at one")
         self.deadline = time.monotonic() + timeout
         self.timeout = timeout
-        self._profile = tempfile.TemporaryDirectory(prefix="nite-chromium-")
+        self._profile = paths.scratch_dir("chromium")      # a killed run's: see scratch_dir
         self._stderr = tempfile.TemporaryFile()
         to_chrome_r, self._to_chrome = os.pipe()
         self._from_chrome, from_chrome_w = os.pipe()
@@ -1339,7 +1339,7 @@ class _Browser:
 
         try:
             self.proc = subprocess.Popen(
-                [chromium, *_CHROMIUM_FLAGS, f"--user-data-dir={self._profile.name}",
+                [chromium, *_CHROMIUM_FLAGS, f"--user-data-dir={self._profile}",
                  "--remote-debugging-pipe", "about:blank"],
                 stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=self._stderr,
                 preexec_fn=fds, close_fds=False, start_new_session=True)
@@ -1491,7 +1491,7 @@ class _Browser:
                     pass
                 setattr(self, fd, None)
         self._stderr.close()
-        self._profile.cleanup()
+        shutil.rmtree(self._profile, ignore_errors=True)
 
     def __enter__(self):
         return self

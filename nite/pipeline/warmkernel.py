@@ -551,9 +551,10 @@ class Zygote:
 
     def __enter__(self):
         import subprocess
-        import tempfile
 
-        self._dir = tempfile.mkdtemp(prefix="nite-zygote-")
+        from . import paths
+
+        self._dir = str(paths.scratch_dir("zygote"))
         self.address = os.path.join(self._dir, "sock")
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "nite.pipeline.warmkernel", "serve", self.address],
