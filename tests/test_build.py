@@ -231,3 +231,37 @@ def test_the_time_split_adds_up_to_the_execution_and_names_the_slow_cells():
     assert p["kernel_start"] + p["imports"] + p["cells"] + p["shutdown"] == pytest.approx(7.5)
     assert split["top_cells"][0] == {"cell": 2, "in": 3, "seconds": 5.0,
                                      "first_line": "res = simulate(loop, 10)"}
+
+
+_INTERRUPT_ON_IMPORT = """
+import os, runpy, signal, sys
+WHEN = sys.argv[1]
+class Hook:                                  # Ctrl-C as the driver imports this module
+    def find_spec(self, name, path=None, target=None):
+        if name == WHEN:
+            os.kill(os.getpid(), signal.SIGINT)
+        return None
+sys.meta_path.insert(0, Hook())
+sys.argv = ["build", "order"]
+runpy.run_module("nite.pipeline.build", run_name="__main__")
+"""
+
+
+@pytest.mark.parametrize("module", ["nite.pipeline.parameters", "argparse"])
+def test_ctrl_c_while_the_driver_starts_ends_it_without_a_traceback(module):
+    """SIGINT while the driver imports its modules (at the top of build.py, or main()'s
+    first import) ends it as a SIGINT ends a program: no traceback, nothing started. Once
+    main() runs, a Ctrl-C is one line and exit 130 (the next test)."""
+    out = subprocess.run([sys.executable, "-c", _INTERRUPT_ON_IMPORT, module],
+                         capture_output=True, text=True, timeout=120)
+    assert (out.returncode, out.stdout, out.stderr) == (-2, "", "")
+
+
+def test_a_plain_keyboard_interrupt_in_the_driver_is_one_line(monkeypatch, capsys):
+    def interrupted(*a, **k):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(build, "_drive", interrupted)
+    assert build.main(["report", "-j1"]) == 130
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["build: stopped by SIGINT; the last good outputs are kept"]

@@ -231,6 +231,22 @@ def test_the_matplotlib_warm_up_leaves_no_style_and_no_figure():
     assert plt.get_fignums() == figures
 
 
+def test_a_zygote_whose_build_is_gone_before_it_listens_ends_quietly(tmp_path):
+    """The build stopped (its end of the pipe closed) before the zygote could say it
+    listens: the zygote ends with status 0 and no traceback, not a BrokenPipeError."""
+    import subprocess
+
+    r, w = os.pipe()
+    os.close(r)
+    try:
+        proc = subprocess.run([sys.executable, "-m", "nite.pipeline.warmkernel", "serve",
+                               str(tmp_path / "sock")], stdout=w, stderr=subprocess.PIPE,
+                              text=True, timeout=120)
+    finally:
+        os.close(w)
+    assert (proc.returncode, proc.stderr) == (0, "")
+
+
 def test_the_nbformat_warm_up_compiles_the_validator_the_execute_step_uses(monkeypatch):
     """After ``_warm_nbformat`` (in the zygote, so in every execute step forked from it),
     papermill's save of a notebook and the build's read of one compile no schema."""

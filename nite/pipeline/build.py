@@ -41,6 +41,13 @@ whatever kernels the machine has registered, the notebooks run on the project's 
 
 from __future__ import annotations
 
+import signal
+
+if __name__ == "__main__":
+    # Ctrl-C while the driver is still importing: it ends as a SIGINT ends a program (make
+    # says "Interrupt"), not with a traceback; nothing has started. main() takes over.
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
 import contextlib
 import datetime as _dt
 import errno
@@ -49,7 +56,6 @@ import json
 import os
 import re
 import shutil
-import signal
 import subprocess
 import sys
 import time
@@ -775,6 +781,9 @@ def digest(root: Path = paths.REPORTS) -> dict[str, str]:
 def main(argv=None) -> int:
     import argparse
 
+    # from here on Ctrl-C is Python's KeyboardInterrupt, caught below: one line, exit 130
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+
     ap = argparse.ArgumentParser(prog="python -m nite.pipeline.build")
     sub = ap.add_subparsers(dest="cmd", required=True)
     e = sub.add_parser("execute", help="execute one notebook (what make runs)")
@@ -831,8 +840,9 @@ def main(argv=None) -> int:
             return 1 if differ else 0
         vars_ok = [v for v in ns.make_vars if v.split("=", 1)[0] in ("BIN", "STAMP")]
         return _drive(ns.cmd, max(1, ns.jobs), vars_ok)
-    except Interrupted as exc:
-        print(f"build: stopped by {exc}; the last good outputs are kept", file=sys.stderr)
+    except KeyboardInterrupt as exc:       # Interrupted (SIGINT, SIGTERM) or a plain one
+        print(f"build: stopped by {str(exc) or 'SIGINT'}; the last good outputs are kept",
+              file=sys.stderr)
         return 130
     except NiteError as exc:
         what = f"make {ns.cmd}" if ns.cmd in ("report", "section") else "build"

@@ -446,7 +446,11 @@ def serve(address: str) -> None:
         os.unlink(address)
     listener.bind(address)
     listener.listen(16)              # launchers arriving during the warm-up wait in line
-    print("listening", flush=True)
+    try:
+        print("listening", flush=True)
+    except BrokenPipeError:          # the build stopped before it could read this: so do we
+        listener.close()
+        os._exit(0)
     def step(fn) -> None:
         try:
             fn()
