@@ -113,6 +113,11 @@ def _pairs(value, width: int, name: str):
     return out
 
 
+#: the largest |r| or |d| simulate takes: the tracking error's sum of squares over the runs
+#: and steps must stay within 64-bit floats (1.8e308)
+LARGEST_SIGNAL = 1e150
+
+
 def piecewise(value, width: int, name: str, t_step: float | None = None):
     """A piecewise-constant signal as (times, values[nseg, width]).
 
@@ -124,7 +129,8 @@ def piecewise(value, width: int, name: str, t_step: float | None = None):
     ------
     NiteError, NiteTypeError
         A value or time that is not a finite number, a negative or repeated time, a vector
-        of the wrong length, ``t_step`` together with a list of pairs.
+        of the wrong length, ``t_step`` together with a list of pairs, a value beyond
+        :data:`LARGEST_SIGNAL`.
     """
     if isinstance(value, (list, tuple)) and value and isinstance(value[0], (list, tuple)):
         if t_step is not None:
@@ -154,6 +160,10 @@ def piecewise(value, width: int, name: str, t_step: float | None = None):
         pairs.insert(0, (0.0, np.zeros(width)))
     times = np.array([p[0] for p in pairs])
     vals = np.array([p[1] for p in pairs], dtype=float)
+    if np.any(np.abs(vals) > LARGEST_SIGNAL):
+        raise NiteError(f"{name} = {show(float(vals.flat[np.argmax(np.abs(vals))]))} is beyond "
+                        f"+-{LARGEST_SIGNAL:g}, where the error's sum of squares leaves 64-bit "
+                        "floats: express the loop in other units")
     return times, vals
 
 
@@ -222,6 +232,10 @@ def _sigma(sigma, ny):
     if np.any(sig < 0):
         raise SimulationError(f"sigma must be finite and >= 0 (a standard deviation), "
                               f"got {show(sigma)}")
+    if np.any(sig > LARGEST_SIGNAL):
+        raise SimulationError(f"sigma = {show(sigma)} is beyond {LARGEST_SIGNAL:g}, where the "
+                              "error's sum of squares leaves 64-bit floats: express the loop "
+                              "in other units")
     return sig
 
 
@@ -710,9 +724,10 @@ class _Fold:
 
     def add(self, n, mean, m2):
         tot = self.n + n
-        delta = mean - self.mean
-        self.mean = self.mean + delta * (n / tot)
-        self.m2 = self.m2 + m2 + delta * delta * (self.n * n / tot)
+        with np.errstate(over="ignore", invalid="ignore"):    # checked by simulate
+            delta = mean - self.mean
+            self.mean = self.mean + delta * (n / tot)
+            self.m2 = self.m2 + m2 + delta * delta * (self.n * n / tot)
         self.n = tot
 
 
@@ -731,8 +746,9 @@ def _execute(p: _Plan, workers: int, progress):
     def fold(bi, out):
         err, ymean, ym2, rec, width = out
         error[bi * BLOCK:bi * BLOCK + width] = err.T
-        mean = err.mean(axis=1)
-        fold_err.add(width, mean, ((err - mean[:, None]) ** 2).sum(axis=1))
+        with np.errstate(over="ignore", invalid="ignore"):        # checked by simulate
+            mean = err.mean(axis=1)
+            fold_err.add(width, mean, ((err - mean[:, None]) ** 2).sum(axis=1))
         fold_y.add(width, ymean, ym2)
         if rec[0].shape[2]:
             recs.append(rec)
@@ -907,6 +923,11 @@ def simulate(system, t_final: float, dt: float | None = None, *, r=1.0, d=0.0,
     with timing.timed("simulation"):   # the provenance's split (numba compiling apart)
         error, fold_err, fold_y, recs = _execute(p, workers, progress)
     seconds = time.perf_counter() - t_start
+    if not (np.isfinite(error).all() and np.isfinite(fold_err.m2).all()):
+        raise SimulationError(
+            "the tracking error's statistics overflowed 64-bit floats (a mean or a sum of "
+            f"squares of r - y beyond 1.8e308; r = {show(r)}, d = {show(d)}): express the "
+            "loop in units where r, d and the noise are below about 1e150")
     ny, nv = p.disc.ny, p.disc.nv
 
     def stack(i, m):

@@ -462,3 +462,31 @@ def test_noise_samples_beyond_memory_is_refused_in_one_line():
     with pytest.raises(NiteError, match="GiB allowed: ask for fewer steps") as exc:
         noise_samples(0, 0, 10 ** 12)
     assert "\n" not in str(exc.value)
+
+
+@pytest.mark.parametrize("kw, name", [({"r": 1e308}, "r"), ({"r": [(0.0, 1.0), (1.0, -1e200)]},
+                                                               "r"),
+                                      ({"d": 1e151}, "d"), ({"sigma": 1e200}, "sigma")])
+def test_signals_whose_squares_leave_64_bit_floats_are_refused(kw, name):
+    """r, d or sigma beyond 1e150 would make the error's sum of squares infinite (an
+    infinite mean error came back for r = 1e308): refused up front, naming the value."""
+    with pytest.raises(NiteError, match=rf"^{name} = .*beyond .*1e\+150.*other units"):
+        simulate(paper.eq3(), 0.5, 1e-3, runs=2, seed=1, **{"sigma": 0.04, **kw})
+
+
+def test_the_largest_signal_taken_gives_finite_statistics(monkeypatch):
+    import warnings
+
+    from nite import simulation
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")                 # and no overflow on the way
+        res = simulate(paper.eq3(), 0.5, 1e-3, r=simulation.LARGEST_SIGNAL, sigma=0.04,
+                       runs=4, seed=1)
+    assert np.all(np.isfinite(res.error)) and res.mean_error[0] == pytest.approx(1e150)
+    # beyond the bound (here let through), the statistics overflow: an error, never inf
+    monkeypatch.setattr(simulation, "LARGEST_SIGNAL", 1e308)
+    with pytest.raises(simulation.SimulationError, match="overflowed 64-bit floats"), \
+            warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)     # r @ D overflows on the way
+        simulate(paper.eq3(), 0.5, 1e-3, r=1e308, sigma=0.04, runs=4, seed=1)
