@@ -9,11 +9,15 @@ from nite import paper, simulate, timing
 
 def test_simulation_time_is_counted_and_compiling_is_not_in_it():
     before = timing.totals()
-    res = simulate(paper.eq3(), 2.0, 1e-3, sigma=0.04, runs=3)
+    # 13 million realization-steps (tens of milliseconds or more), so that the share counted is
+    # well above the totals' rounding to 1 ms (3 runs of 2 s, 0.1 ms when the machine is
+    # fast, rounded to nothing)
+    res = simulate(paper.eq3(), 50.0, 1e-3, sigma=0.04, runs=256)
     after = timing.totals()
     spent = after["simulation"] - before.get("simulation", 0.0)
     # the run's own wall time (res.seconds, compiling included) bounds its share; 2 ms for
     # the rounding of both totals to 1 ms
+    assert res.seconds > 0.005
     assert 0.0 < spent <= res.seconds + 0.002
     assert np.isfinite(res.mean_error).all()
 
