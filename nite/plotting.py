@@ -35,8 +35,19 @@ def tag(artist, kind: str, stderr=None):
 
 
 def style():
-    """A plain, print-friendly style used by every notebook; also makes matplotlib's
-    mathtext parses one cache for the process (:func:`share_mathtext_parses`)."""
+    """Set the plain, print-friendly figure style every notebook uses (call it once, in the
+    set-up cell).
+
+    It updates the process's global ``plt.rcParams`` (dpi, grid, no top and right spines,
+    font sizes, no legend frame, SVG text kept as text); any rcParam you set after it wins,
+    for every later figure of the kernel (e.g. ``plt.rcParams["mathtext.fontset"] = "cm"``).
+    It also turns on :func:`share_mathtext_parses`, a speed-up only: figures with ``$...$``
+    in their text are drawn faster, and exactly as without it.
+
+    Returns
+    -------
+    None
+    """
     share_mathtext_parses()
     plt.rcParams.update({
         "figure.dpi": 100, "savefig.dpi": 110, "axes.grid": True, "grid.alpha": 0.3,
@@ -63,16 +74,23 @@ def _mathtext_rc() -> tuple:
 
 
 def share_mathtext_parses(maxsize: int = 1024) -> bool:
-    """Make matplotlib's mathtext parses one cache for the process (idempotent).
+    """Parse each ``$...$`` formula once per process instead of once per figure and file: a
+    speed-up of figure drawing only (idempotent; :func:`style` calls it).
 
-    Matplotlib caches a parse (``MathTextParser._parse_cached``, a pyparsing run of 5-20 ms
-    a formula) per parser, and every renderer makes its own parser: an Agg canvas one per
-    size and dpi, an SVG ``savefig`` one per call. So each figure, and each of its two
-    files, parsed its formulas again: 100 parses of 8 formulas, 0.4 s of notebook 07's 4 s.
-    Here a parse is cached by what matplotlib keys it on (output kind, formula, dpi, a
-    copy of the font properties, antialiasing, hinting) plus the rcParams a parse reads
-    (``mathtext.*``, ``font.*``, ``text.*``, which matplotlib's own cache does not key on),
-    and the result is the one the parser returns: the figures are byte for byte the same.
+    Why: matplotlib caches a parse (``MathTextParser._parse_cached``, a pyparsing run of
+    5-20 ms a formula) per parser, and every renderer makes its own parser: an Agg canvas one
+    per size and dpi, an SVG ``savefig`` one per call. So each figure, and each of its two
+    files (PNG and SVG), parsed its formulas again: in notebook 07, 100 parses of 8
+    formulas, 0.4 s of its 4 s.
+
+    How: this replaces that private method, for the whole process, by one shared cache
+    keyed on what matplotlib keys it on (output kind, formula, dpi, a copy of the font
+    properties, antialiasing, hinting) plus the rcParams a parse reads (``mathtext.*``,
+    ``font.*``, ``text.*``, which matplotlib's own cache does not key on: changing, say,
+    ``mathtext.fontset`` between figures gives the new font, not a stale parse). The cached
+    result is the one the parser returned, so the figures are byte for byte the same as
+    without it. When matplotlib's parser lacks that method or its signature, nothing is
+    replaced and matplotlib works as usual.
 
     Parameters
     ----------
