@@ -327,12 +327,16 @@ first simulations), the other cells (and the gaps between cells) and the shutdow
 add up to it. <i>Waiting to start</i> comes before it: the build step's own start, and for
 the first notebooks of a build the wait while the warm-kernel process imports the
 libraries once for all. The <i>of which</i> columns are parts of the cells: numba compiling
-a simulator (loading one from the disk cache is not compiling; blank: nothing compiled;
-a first build in a fresh checkout compiles every simulator, minutes on this machine),
-simulate's step loops, and saving and showing the figures. They are wall-clock too and
-summed over threads, so they can exceed the cells' time when a sweep runs on several
-threads, or when notebooks share a loaded machine. <code>make report</code> prints the
-report's own render time (HTML, PDF) when it finishes.{phase_note}</p>
+a simulator (loading one from the disk cache is not compiling; a blank cell: that notebook
+compiled nothing, and the column is left out when no notebook did; a first build in a
+fresh checkout compiles every simulator, minutes on this machine), simulate's step loops,
+and saving and showing the figures. They are summed over threads, so they can exceed the
+cells' time when a sweep runs on several threads, or when notebooks share a loaded
+machine. The notebooks run in parallel
+(<code>make report</code> prints how many at a time), so the executions add up to more
+than the build's wall time; and every column grows when other work shares the machine's
+cores, so compare builds made under the same load. <code>make report</code> prints the
+report's own render time (HTML, PDF) when it finishes; it is not in this table.{phase_note}</p>
 <table class="nite-summary nite-provenance"><colgroup><col style="width:13%"/>
 <col style="width:8%"/>{phase_cols}<col/></colgroup>
 <thead><tr><th>notebook</th><th>execution</th>
@@ -968,19 +972,42 @@ def _stored_page(parts_dir: Path, sources: str) -> dict | None:
 
 def write_part(name: str | None, executed_dir=None, parts_dir=None, exporter=None,
                sources: str | None = None) -> Path:
-    """Render and store one notebook's part (``name``), or the page around them (None), in
-    ``parts_dir`` (default ``build/html``), atomically; what was stored for it before is
-    removed first, so a failed render leaves nothing that could be used.
+    """Render one notebook's share of the report's HTML (its *part*) ahead of the report
+    step, and store it in ``parts_dir`` as ``<name>.json``; with ``name`` None, the *page*
+    around the parts (the HTML frame the summary and the parts go into) as ``page.json``.
 
-    ``exporter`` is one from :func:`_exporter` to reuse (its templates compiled once: 0.15
-    s of a part's 0.3 s), with ``sources``, the :func:`sources_key` taken before that
-    exporter first rendered: the part is keyed on it, so a template edited since makes the
-    part invalid, never valid. Default: a new exporter, and the key taken now.
+    Why: rendering a notebook with nbconvert takes about 0.3 s, so :func:`watch` calls this
+    for each notebook as soon as it has run, while the others still run; the report step
+    then only joins the stored parts. A part is used only if its key still matches: the
+    executed notebook's bytes and :func:`sources_key` (this module, the report template,
+    the libraries' versions); otherwise the report step renders that notebook itself, and
+    the page comes out byte for byte the same either way. The file is written atomically
+    and the old one is removed first, so a failed render leaves nothing that could be used.
+
+    Parameters
+    ----------
+    name : str or None
+        The notebook (e.g. ``"03_theorem"``), or None for the page.
+    executed_dir, parts_dir : path, optional
+        Where the executed notebooks are (default ``build/executed``) and where the part
+        goes (default: ``html`` beside ``executed_dir``, i.e. ``build/html``).
+    exporter : optional
+        An nbconvert exporter from :func:`_exporter` to reuse, its templates already
+        compiled (0.15 s of a part's 0.3 s); default: a new one.
+    sources : str, optional
+        The :func:`sources_key` taken before ``exporter`` first rendered; the part is keyed
+        on it, so a template edited since makes the part unusable, never wrongly usable.
+        Default: the key taken now.
+
+    Returns
+    -------
+    Path
+        The file written.
 
     Raises
     ------
     NiteError
-        No such executed notebook.
+        No such notebook, or it has not been executed.
     """
     executed_dir = Path(executed_dir or paths.EXECUTED)
     parts_dir = Path(parts_dir) if parts_dir is not None else executed_dir.parent / "html"
@@ -1013,10 +1040,29 @@ WATCH_ENV = "NITE_REPORT_WATCHER"
 
 
 def watch(executed_dir=None, parts_dir=None, poll: float = 0.1) -> None:
-    """Render each executed notebook's part as soon as it is there (``python -m
-    nite.pipeline.report --watch``, run by the build driver beside the notebooks): set up
-    once (:func:`warm`), store the page, then every ``poll`` seconds store the part of any
-    executed notebook that has no valid one. Runs until it is stopped (SIGTERM)."""
+    """Render the report's HTML one notebook at a time while the build runs, so the report
+    step at the end has little left to do (``python -m nite.pipeline.report --watch``).
+
+    The build driver starts it beside the notebooks and stops it (SIGTERM) after them; on
+    Linux it also stops when the driver dies. It sets up nbconvert once (:func:`warm`), stores the
+    page, then every ``poll`` seconds stores, with :func:`write_part`, the part of any
+    executed notebook in ``executed_dir`` that has no usable one in ``parts_dir``. It
+    changes nothing the report shows: a part that is missing, stale or failed is rendered
+    by the report step itself (``NITE_REPORT_PARTS=0`` or ``NITE_WARM_KERNEL=0`` turn the
+    watcher off; the page is the same byte for byte).
+
+    Parameters
+    ----------
+    executed_dir, parts_dir : path, optional
+        As for :func:`write_part` (defaults ``build/executed`` and ``build/html``).
+    poll : float
+        Seconds between looks at ``executed_dir``.
+
+    Returns
+    -------
+    None
+        It runs until it is stopped.
+    """
     def stop(signum, frame):
         raise KeyboardInterrupt       # a part being written is removed on the way out
 
