@@ -113,6 +113,15 @@ def test_figure_of_a_check_is_inferred_from_its_name_or_source():
     assert report._check_figure(c, figs) is None
 
 
+def test_plain_text_of_a_title_keeps_numeric_exponents_and_indices():
+    # a figure's alt text and PDF bookmark: sigma_n^2 used to read "σn2", h_{-2}^{2} "h-22"
+    assert report._plain(r"Fig. 2, $\sigma_n^2 = 0$") == "Fig. 2, σn² = 0"
+    assert report._plain(r"Q = 1/(0.1s+1)$^3$, $\sigma_n$ = 0.04") == "Q = 1/(0.1s+1)³, σn = 0.04"
+    assert report._plain(r"$h_{-2}^{2}$ against sat$_{-2}^{2}$") == "h₋₂² against sat₋₂²"
+    assert report._plain(r"$x^{-1}$, $A^\top$, $\sigma_{n,1}$") == "x⁻¹, Aᵀ, σn,1"
+    assert report._plain("no math: x^2_1") == "no math: x^2_1"
+
+
 def test_html_is_deterministic_apart_from_the_date(quick_build):
     a, *_ = report.render_html(**_dirs(quick_build))
     b, *_ = report.render_html(**_dirs(quick_build))

@@ -428,10 +428,23 @@ _TEX_WORDS = {"sigma": "σ", "omega": "ω", "kappa": "κ", "tau": "τ", "infty":
               "mathrm": "", "infty;": "∞"}
 
 
+_SUPERSCRIPT = str.maketrans("0123456789+-", "⁰¹²³⁴⁵⁶⁷⁸⁹⁺⁻")
+_SUBSCRIPT = str.maketrans("0123456789+-", "₀₁₂₃₄₅₆₇₈₉₊₋")
+#: a numeric exponent or index: ^2, ^{-1}, _{-2} (group 1: ^ or _, then the digits)
+_NUMERIC_SCRIPT = re.compile(r"([\^_])(?:\{([0-9+-]+)\}|([0-9]))")
+
+
 def _plain(text: str) -> str:
-    """Heading text without TeX markup, for a PDF bookmark: ``$\\sigma_n$`` -> ``σn``."""
+    """Heading text without TeX markup, for a PDF bookmark and a figure's alt text:
+    ``$\\sigma_n$`` -> ``σn``; numeric exponents and indices as Unicode super- and
+    subscripts, so that ``$\\sigma_n^2$`` reads ``σn²`` and ``$h_{-2}^{2}$`` ``h₋₂²``, not
+    ``σn2`` and ``h-22``."""
+    def script(e):
+        digits = e.group(2) or e.group(3)
+        return digits.translate(_SUPERSCRIPT if e.group(1) == "^" else _SUBSCRIPT)
+
     def math(m):
-        s = m.group(1)
+        s = _NUMERIC_SCRIPT.sub(script, m.group(1))
         s = re.sub(r"\\([A-Za-z]+)", lambda w: _TEX_WORDS.get(w.group(1), w.group(1)), s)
         return re.sub(r"[{}_^\\]", "", s)
     text = re.sub(r"\$\$?(.+?)\$\$?", math, text)
