@@ -231,3 +231,36 @@ def test_the_time_split_adds_up_to_the_execution_and_names_the_slow_cells():
     assert p["kernel_start"] + p["imports"] + p["cells"] + p["shutdown"] == pytest.approx(7.5)
     assert split["top_cells"][0] == {"cell": 2, "in": 3, "seconds": 5.0,
                                      "first_line": "res = simulate(loop, 10)"}
+
+
+def _stale_stamp_checkout(root, linked: bool):
+    """A checkout whose environment stamp is older than its pyproject.toml; its .venv is a
+    link to another checkout's environment (``linked``) or its own folder."""
+    env = root / ("shared-env" if linked else ".venv")
+    env.mkdir()
+    (env / ".installed-stamp").write_text("")
+    if linked:
+        (root / ".venv").symlink_to(env)
+    os.utime(env / ".installed-stamp", (1e9, 1e9))
+    (root / "pyproject.toml").write_text("")
+    (root / "notebooks").mkdir()
+    (root / "notebooks" / "01_a.ipynb").write_text("{}")
+    (root / "build" / "executed").mkdir(parents=True)
+    (root / "build" / "executed" / "01_a.ipynb").write_text("{}")   # newer than its source
+    (root / "Makefile").write_text(
+        "STAMP := .venv/.installed-stamp\n"
+        "$(STAMP): pyproject.toml\n\t@if [ -L .venv ]; then exit 0; fi; touch $(STAMP)\n"
+        "build/executed/%.ipynb: notebooks/%.ipynb $(STAMP)\n"
+        "\tpython -m nite.pipeline.build execute $*\n"
+        "reports/report.html: build/executed/01_a.ipynb\n\ttrue\n")
+
+
+@pytest.mark.parametrize("linked, expected", [(True, 0), (False, 1)])
+def test_dry_run_counts_no_notebook_for_a_linked_environments_stamp(tmp_path, monkeypatch,
+                                                                     linked, expected):
+    # a linked .venv's stamp is never re-made from here, so nothing runs on its account
+    # (the build used to say "executing 8 notebooks" on every build of such a clone); an
+    # own .venv with a stale stamp is re-installed, and then every notebook runs
+    _stale_stamp_checkout(tmp_path, linked)
+    monkeypatch.setattr(paths, "ROOT", tmp_path)
+    assert build._notebooks_to_run(["STAMP=.venv/.installed-stamp"]) == expected

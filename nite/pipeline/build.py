@@ -653,9 +653,22 @@ def _restore_params(before: dict) -> None:
 
 def _notebooks_to_run(make_vars: list[str]) -> int:
     """How many notebooks ``make reports/report.html`` would execute (``make -n``; 1 when
-    that cannot be told)."""
+    that cannot be told).
+
+    When the environment's stamp (``STAMP=`` in ``make_vars``) lies in a ``.venv`` that
+    links to another checkout's environment, the dry run is told not to remake it
+    (``make -o``): its recipe only says it will not re-install from here and leaves the stamp
+    as it is, so the real make executes nothing on its account, but a dry run, which cannot
+    know that, listed every notebook (every build said it was executing all of them)."""
+    old = []
+    for var in make_vars:
+        name, _, value = var.partition("=")
+        if name == "STAMP" and value:
+            stamp = Path(value) if Path(value).is_absolute() else paths.ROOT / value
+            if stamp.parent.is_symlink():
+                old = ["-o", value]
     cmd = [os.environ.get("NITE_MAKE", "make"), "--no-print-directory", "-n", "-C",
-           str(paths.ROOT), *make_vars, "reports/report.html"]
+           str(paths.ROOT), *old, *make_vars, "reports/report.html"]
     try:
         out = subprocess.run(cmd, env=_clean_env(), capture_output=True, text=True,
                              timeout=60).stdout
