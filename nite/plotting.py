@@ -78,10 +78,10 @@ def share_mathtext_parses(maxsize: int = 1024) -> bool:
     speed-up of figure drawing only (idempotent; :func:`style` calls it).
 
     Why: matplotlib caches a parse (``MathTextParser._parse_cached``, a pyparsing run of
-    5-20 ms a formula) per parser, and every renderer makes its own parser: an Agg canvas one
-    per size and dpi, an SVG ``savefig`` one per call. So each figure, and each of its two
-    files (PNG and SVG), parsed its formulas again: in notebook 07, 100 parses of 8
-    formulas, 0.4 s of its 4 s.
+    about 4 ms a formula) per parser, and every renderer makes its own parser: an Agg
+    canvas one per size and dpi, an SVG ``savefig`` one per call. So each figure, and each
+    of its two files (PNG and SVG), parsed its formulas again: in notebook 07, 100 parses
+    of 8 formulas, 0.4 s of its 4 s (32 parses with the shared cache).
 
     How: this replaces that private method, for the whole process, by one shared cache
     keyed on what matplotlib keys it on (output kind, formula, dpi, a copy of the font
