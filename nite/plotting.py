@@ -54,12 +54,45 @@ def _mathtext_rc_names() -> tuple[str, ...]:
     return tuple(k for k in sorted(matplotlib.rcParams) if k.startswith(_MATHTEXT_RC))
 
 
-def _mathtext_rc() -> tuple:
-    """The values of those rcParams, hashable (a list becomes a tuple)."""
+#: a value with no exact hashable form
+_NO_KEY = object()
+
+
+def _hashable(v):
+    """A value as a key: a list or tuple item by item, an array by its dtype, shape and
+    bytes; ``_NO_KEY`` for a value that has no exact hashable form."""
+    if isinstance(v, (list, tuple)):
+        items = tuple(_hashable(x) for x in v)
+        return _NO_KEY if any(x is _NO_KEY for x in items) else items
+    if isinstance(v, np.ndarray):
+        return ("ndarray", v.dtype.str, v.shape, v.tobytes())
+    try:
+        hash(v)
+    except TypeError:
+        return _NO_KEY
+    return v
+
+
+def _mathtext_rc() -> tuple | None:
+    """The values of those rcParams, hashable (a list becomes a tuple, an array its
+    bytes), and what the font manager knows (``addfont`` adds a font that a lookup made
+    before it could not find); None when a value cannot be a key (the parse is then not
+    shared). rcParams keep a value as given, so ``text.color`` may be a numpy array."""
+    from matplotlib import font_manager
+
     get = dict.__getitem__            # the stored value, as rcParams[k] returns it
     rc = matplotlib.rcParams
-    return tuple(tuple(v) if isinstance(v := get(rc, k), list) else v
-                 for k in _mathtext_rc_names())
+    fm = font_manager.fontManager
+    key = tuple(tuple(v) if isinstance(v := get(rc, k), list) else v
+                for k in _mathtext_rc_names()) + (
+        id(fm), id(fm.ttflist), len(fm.ttflist), id(fm.afmlist), len(fm.afmlist))
+    try:
+        hash(key)
+    except TypeError:
+        key = _hashable(key)
+        if key is _NO_KEY:
+            return None
+    return key
 
 
 def share_mathtext_parses(maxsize: int = 1024) -> bool:
@@ -71,8 +104,8 @@ def share_mathtext_parses(maxsize: int = 1024) -> bool:
     files, parsed its formulas again: 100 parses of 8 formulas, 0.4 s of notebook 07's 4 s.
     Here a parse is cached by what matplotlib keys it on (output kind, formula, dpi, a
     copy of the font properties, antialiasing, hinting) plus the rcParams a parse reads
-    (``mathtext.*``, ``font.*``, ``text.*``, which matplotlib's own cache does not key on),
-    and the result is the one the parser returns: the figures are byte for byte the same.
+    (``mathtext.*``, ``font.*``, ``text.*``, which matplotlib's own cache does not key on)
+    and the fonts the font manager knows, and the result is the one the parser returns: the figures are byte for byte the same.
 
     Parameters
     ----------
@@ -102,8 +135,10 @@ def share_mathtext_parses(maxsize: int = 1024) -> bool:
         return parse(parsers[output], s, dpi, prop, antialiased, load_glyph_flags)
 
     def _parse_cached(self, s, dpi, prop, antialiased, load_glyph_flags):
-        return cached(self._output_type, s, dpi, prop, antialiased, load_glyph_flags,
-                      _mathtext_rc())
+        if (rc := _mathtext_rc()) is None:
+            return parse(parsers[self._output_type], s, dpi, prop, antialiased,
+                         load_glyph_flags)
+        return cached(self._output_type, s, dpi, prop, antialiased, load_glyph_flags, rc)
 
     _parse_cached._nite_shared = True
     _parse_cached._nite_original = current

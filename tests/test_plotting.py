@@ -95,3 +95,44 @@ def test_tag_refuses_an_unknown_kind():
     assert plotting.tag(line, "ensemble", stderr=[0.1, 0.2])._nite_series["kind"] == "ensemble"
     with pytest.raises(ValueError, match="series kind 'spline'"):
         plotting.tag(line, "spline")
+
+
+def test_an_unhashable_rcparam_value_still_draws(shared, monkeypatch):
+    """rcParams keep a colour as given, so text.color may be a numpy array: matplotlib
+    draws the figure, and so must the shared cache (its key once raised TypeError)."""
+    with matplotlib.rc_context({"text.color": np.array([0.8, 0.1, 0.1])}):
+        assert isinstance(matplotlib.rcParams["text.color"], np.ndarray)
+        with_shared = _files()
+        monkeypatch.setattr(MathTextParser, "_parse_cached", shared._nite_original)
+        assert _files() == with_shared
+
+
+def test_a_font_added_after_a_parse_is_used_by_the_next_figure(shared, monkeypatch,
+                                                                tmp_path):
+    """fontManager.addfont clears matplotlib's font lookups, so a new figure finds the
+    new font; the shared cache must not give the parse made before it was there."""
+    fontTools = pytest.importorskip("fontTools.ttLib")
+    from matplotlib import font_manager
+
+    family = f"Nite Test {tmp_path.name}"   # a family no other test adds
+    font = fontTools.TTFont(font_manager.findfont("DejaVu Serif"))
+    for rec in font["name"].names:
+        if rec.nameID in (1, 4, 16):
+            rec.string = family
+        elif rec.nameID == 6:
+            rec.string = family.replace(" ", "")
+    path = tmp_path / "nitetest.ttf"
+    font.save(path)
+    title = r"$x + y$ and $\mathrm{sat}(u)$"
+    rc = {"mathtext.fontset": "custom", "mathtext.rm": family,
+          "mathtext.it": f"{family}:italic"}
+    monkeypatch.setattr(font_manager.fontManager, "ttflist",
+                        list(font_manager.fontManager.ttflist))   # undone after the test
+    with matplotlib.rc_context(rc):
+        missing = _files(title)               # the family is not there: a fallback font
+        font_manager.fontManager.addfont(path)
+        with_shared = _files(title)
+        monkeypatch.setattr(MathTextParser, "_parse_cached", shared._nite_original)
+        assert _files(title) == with_shared
+    font_manager.fontManager._findfont_cached.cache_clear()
+    assert with_shared != missing
