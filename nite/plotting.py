@@ -105,7 +105,11 @@ def share_mathtext_parses(maxsize: int = 1024) -> bool:
     Here a parse is cached by what matplotlib keys it on (output kind, formula, dpi, a
     copy of the font properties, antialiasing, hinting) plus the rcParams a parse reads
     (``mathtext.*``, ``font.*``, ``text.*``, which matplotlib's own cache does not key on)
-    and the fonts the font manager knows, and the result is the one the parser returns: the figures are byte for byte the same.
+    and the fonts the font manager knows, and the result is the one the parser returns: the
+    figures are byte for byte the same as a fresh figure's. One case differs on purpose: a
+    canvas drawn, then drawn again at the same size and dpi after a mathtext rcParam
+    changed, reuses its renderer, whose own cache gives matplotlib's old parse; here it is
+    parsed under the new setting, as a new figure would be.
 
     Parameters
     ----------

@@ -136,3 +136,24 @@ def test_a_font_added_after_a_parse_is_used_by_the_next_figure(shared, monkeypat
         assert _files(title) == with_shared
     font_manager.fontManager._findfont_cached.cache_clear()
     assert with_shared != missing
+
+
+def test_a_canvas_redrawn_after_an_rcparam_change_draws_as_a_new_figure(shared):
+    """The documented difference from matplotlib: its reused renderer keeps the old parse;
+    the shared cache parses under the new mathtext.default, as a fresh figure does."""
+    def png(fig):
+        buf = io.BytesIO()
+        fig.savefig(buf, format="png", dpi=100, metadata={"Software": None})
+        return buf.getvalue()
+
+    def figure():
+        fig = Figure(figsize=(3, 1), dpi=100)
+        FigureCanvasAgg(fig)
+        fig.suptitle(r"$x y$")
+        return fig
+
+    drawn = figure()
+    italic = png(drawn)
+    with matplotlib.rc_context({"mathtext.default": "rm"}):
+        redrawn, fresh = png(drawn), png(figure())
+    assert redrawn == fresh != italic
