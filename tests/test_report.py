@@ -326,3 +326,41 @@ def test_the_report_is_readable_by_others(rendered):
     for p in (r.html, r.pdf):
         if p is not None:
             assert stat.S_IMODE(p.stat().st_mode) == 0o666 & ~umask
+
+
+@needs_browser
+def test_a_report_stopped_by_sigterm_leaves_no_browser_profile_or_files(quick_build,
+                                                                        tmp_path):
+    """The build stops the report step with SIGTERM: its browser's profile (a folder in
+    the temporary directory) and its temporary files are removed on the way out, and the
+    browser does not outlive it."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    out = tmp_path / "out"
+    out.mkdir()
+    env = dict(os.environ, TMPDIR=str(tmp), NITE_EXTRA_OUTPUT=str(out))
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "nite.pipeline.report", "--executed",
+         str(quick_build / "executed"), "--results", str(quick_build / "results"),
+         "--figures", str(quick_build / "figures"), "--parts", str(tmp_path / "parts"),
+         "--html", str(out / "r.html"), "--pdf", str(out / "r.pdf")], env=env,
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    deadline = time.monotonic() + 120
+    while not list(tmp.glob("nite-chromium-*")) and proc.poll() is None:
+        assert time.monotonic() < deadline, "the browser never started"
+        time.sleep(0.05)
+    assert proc.poll() is None, proc.communicate()
+    time.sleep(0.3)                             # the browser is starting or rendering
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 128 + signal.SIGTERM, err
+    assert list(tmp.glob("nite-chromium-*")) == []
+    assert sorted(p.name for p in out.iterdir()) == []
+    ps = subprocess.run(["ps", "-eo", "args"], capture_output=True, text=True).stdout
+    assert str(tmp) not in ps                   # no browser with that profile is left

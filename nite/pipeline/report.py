@@ -1346,6 +1346,9 @@ class _Browser:
         except OSError as exc:
             self._cleanup()
             raise NiteError(f"the browser {chromium} could not be started: {exc}") from None
+        except BaseException:            # stopped while starting it: no profile left
+            self._cleanup()
+            raise
         finally:
             os.close(to_chrome_r)
             os.close(from_chrome_w)
@@ -1996,6 +1999,18 @@ def main(argv=None) -> int:
         except KeyboardInterrupt:
             pass
         return 0
+    # the build stops this step with SIGTERM: unwind, so that the browser is closed and its
+    # profile folder and the temporary files are removed on the way out (killed outright,
+    # every stop left a /tmp/nite-chromium-* profile of 2 MB). SystemExit, not
+    # KeyboardInterrupt: with a KeyboardInterrupt the process now and then (2 stops of 40)
+    # ended by SIGINT after main had returned
+    stopped = []
+
+    def stop(signum, frame):
+        stopped.append(signum)
+        raise SystemExit(128 + signum)
+
+    signal.signal(signal.SIGTERM, stop)
     try:
         if ns.html:
             paths.output_dir(Path(ns.html).parent, "--html folder")
@@ -2007,6 +2022,11 @@ def main(argv=None) -> int:
     except NiteError as exc:
         print(f"report: error: {exc}", file=sys.stderr)
         return 2
+    except (KeyboardInterrupt, SystemExit):
+        if not stopped and not isinstance(sys.exc_info()[1], KeyboardInterrupt):
+            raise
+        print("report: stopped; the last good report is kept", file=sys.stderr)
+        return 128 + (stopped[0] if stopped else signal.SIGINT)
     pages = ""
     if r.pdf:
         from pypdf import PdfReader
