@@ -131,9 +131,15 @@ def test_exit_code_follows_the_checks(quick_build, tmp_path, monkeypatch, capsys
 
     args = ["--executed", str(quick_build / "executed"), "--results",
             str(quick_build / "results"), "--figures", str(quick_build / "figures"),
-            "--html", str(tmp_path / "r.html"), "--no-pdf"]
+            "--html", str(tmp_path / "r.html"), "--pdf", str(tmp_path / "r.pdf"), "--no-pdf"]
+    # (--pdf too: with --no-pdf the PDF named is marked stale, and without --pdf that was
+    # the checkout's own reports/report.pdf)
     monkeypatch.setenv("NITE_EXTRA_OUTPUT", str(tmp_path))
+    import signal
+    before = signal.getsignal(signal.SIGTERM)
     assert report.main(args) == 0
+    assert signal.getsignal(signal.SIGTERM) is before     # its stop handler is not left
+    assert not (tmp_path / "r.pdf").exists() and not (tmp_path / "r.stale.pdf").exists()
     monkeypatch.setattr(report, "run_checks", one_failing)
     (tmp_path / "r.html").unlink()
     assert report.main(args) == 1                     # a failed check fails the build ...

@@ -2010,7 +2010,19 @@ def main(argv=None) -> int:
         stopped.append(signum)
         raise SystemExit(128 + signum)
 
-    signal.signal(signal.SIGTERM, stop)
+    import threading
+
+    own = threading.current_thread() is threading.main_thread()
+    before = signal.signal(signal.SIGTERM, stop) if own else None
+    try:
+        return _main_render(ns, t0, stopped)
+    finally:
+        if own:
+            signal.signal(signal.SIGTERM, before)     # main() called from Python: as it was
+
+
+def _main_render(ns, t0: float, stopped: list) -> int:
+    """:func:`main` rendering the report (not watching); see there."""
     try:
         if ns.html:
             paths.output_dir(Path(ns.html).parent, "--html folder")
