@@ -185,3 +185,60 @@ def test_parts_from_one_reused_exporter_are_those_of_fresh_exporters(build, monk
     raw = (tmp_path / "executed" / f"{names[0]}.ipynb").read_bytes()
     assert report._stored_part(shared, names[0], raw, sources) is not None
     assert report._stored_part(shared, names[0], raw, report.sources_key()) is None
+
+
+_EDIT_DURING_COMPILE = r'''
+import sys, time
+from pathlib import Path
+from nite.pipeline import paths, report
+paths.TEMPLATES = Path(sys.argv[1])
+tpl = paths.TEMPLATES / "nite_report" / "index.html.j2"
+orig = tpl.read_bytes()
+real_exporter, real_write = report._exporter, report.write_part
+
+def exporter():      # the template is edited just after the watcher took its key ...
+    tpl.write_bytes(orig.replace(b"<summary>code</summary>", b"<summary>EDITED</summary>"))
+    report._exporter = real_exporter
+    return real_exporter()
+
+def write_part(*a, **k):  # ... and put back before the first part is rendered
+    tpl.write_bytes(orig)
+    return real_write(*a, **k)
+
+def sleep(s):
+    raise KeyboardInterrupt
+
+report._exporter, report.write_part, time.sleep = exporter, write_part, sleep
+try:
+    report.watch(sys.argv[2], sys.argv[3])
+except KeyboardInterrupt:
+    pass
+'''
+
+
+def test_a_template_edited_and_put_back_while_the_exporter_compiles_is_not_kept(
+        build, monkeypatch):
+    """The watcher's exporter compiled a template edited after the key was taken; the edit
+    is undone before the parts are rendered, so the key is valid again: no part stored
+    under it holds the edited template's markup (the exporter was not kept)."""
+    import subprocess
+    import sys
+
+    tmp_path, _ = build
+    templates = tmp_path / "templates"
+    shutil.copytree(report.paths.TEMPLATES, templates)
+    parts = tmp_path / "parts"
+    proc = subprocess.run([sys.executable, "-c", _EDIT_DURING_COMPILE, str(templates),
+                           str(tmp_path / "executed"), str(parts)],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    monkeypatch.setattr(report.paths, "TEMPLATES", templates)
+    sources = report.sources_key()
+    assert b"<summary>code</summary>" in (templates / "nite_report/index.html.j2").read_bytes()
+    valid = 0
+    for nb in sorted((tmp_path / "executed").glob("[0-9]*.ipynb")):
+        part = report._stored_part(parts, nb.stem, nb.read_bytes(), sources)
+        if part is not None:
+            valid += 1
+            assert "EDITED" not in json.dumps(part), nb.stem
+    assert valid >= 8 and report._stored_page(parts, sources) is not None

@@ -1032,18 +1032,11 @@ def watch(executed_dir=None, parts_dir=None, poll: float = 0.1) -> None:
         tmp.unlink(missing_ok=True)
     # one exporter while the sources stay as they are: a template edited during the build
     # gets a new one (and the parts keyed on the old sources are not used)
-    exporters: dict[str, object] = {}
-
-    def exporter_for(sources):
-        if sources not in exporters:
-            exporters.clear()
-            exporters[sources] = _exporter()
-        return exporters[sources]
-
+    exporters = _Exporters()
     sources = sources_key()
-    warm(exporter_for(sources))
+    exporter = exporters.get(sources)
     if _stored_page(parts_dir, sources) is None:
-        write_part(None, executed_dir, parts_dir, exporter_for(sources), sources)
+        write_part(None, executed_dir, parts_dir, exporter, sources if exporter else None)
     failed: dict[str, bytes] = {}
     # what was last looked at: (sources, the file's inode, size and mtime) -> nothing to do
     # (hashing the eight notebooks every tenth of a second would cost a fifth of a core,
@@ -1068,12 +1061,41 @@ def watch(executed_dir=None, parts_dir=None, poll: float = 0.1) -> None:
                 looked[src.stem] = seen
                 continue
             try:
-                write_part(src.stem, executed_dir, parts_dir, exporter_for(sources), sources)
+                exporter = exporters.get(sources)
+                write_part(src.stem, executed_dir, parts_dir, exporter,
+                           sources if exporter else None)
             except Exception as exc:  # noqa: BLE001 - the report step renders it itself
                 failed[src.stem] = raw
                 print(f"report: part {src.stem} not stored ({type(exc).__name__}: "
                       f"{str(exc)[:200]}); the report step renders it", file=sys.stderr)
         time.sleep(poll)
+
+
+class _Exporters:
+    """The watcher's exporter: one (:func:`_exporter`) while the sources stay the same.
+
+    A new one has its templates compiled at once (:func:`warm`) and is kept only if the
+    sources are still those taken before: a template edited between the key and the
+    compile, and put back later (an editor saving in place, ``git stash``/``pop``), would
+    otherwise leave an exporter holding the other template under a key that is valid
+    again, and every part it rendered for the rest of the build would be used with the
+    wrong markup. Not kept, the caller renders with a new exporter and the key taken then
+    (as for one part before exporters were reused).
+    """
+
+    def __init__(self):
+        self.sources, self.exporter = None, None
+
+    def get(self, sources: str):
+        """The exporter for ``sources`` (a :func:`sources_key`), or None (see above)."""
+        if sources != self.sources:
+            self.sources, self.exporter = None, None
+            exporter = _exporter()
+            warm(exporter)
+            if sources_key() != sources:
+                return None
+            self.sources, self.exporter = sources, exporter
+        return self.exporter
 
 
 def _is_watcher(pid: int) -> bool:
