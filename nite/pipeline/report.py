@@ -1091,18 +1091,11 @@ def watch(executed_dir=None, parts_dir=None, poll: float = 0.1) -> None:
         tmp.unlink(missing_ok=True)
     # one exporter while the sources stay as they are: a template edited during the build
     # gets a new one (and the parts keyed on the old sources are not used)
-    exporters: dict[str, object] = {}
-
-    def exporter_for(sources):
-        if sources not in exporters:
-            exporters.clear()
-            exporters[sources] = _exporter()
-        return exporters[sources]
-
+    exporters = _Exporters()
     sources = sources_key()
-    warm(exporter_for(sources))
+    exporter = exporters.get(sources)
     if _stored_page(parts_dir, sources) is None:
-        write_part(None, executed_dir, parts_dir, exporter_for(sources), sources)
+        write_part(None, executed_dir, parts_dir, exporter, sources if exporter else None)
     failed: dict[str, bytes] = {}
     # what was last looked at: (sources, the file's inode, size and mtime) -> nothing to do
     # (hashing the eight notebooks every tenth of a second would cost a fifth of a core,
@@ -1127,12 +1120,41 @@ def watch(executed_dir=None, parts_dir=None, poll: float = 0.1) -> None:
                 looked[src.stem] = seen
                 continue
             try:
-                write_part(src.stem, executed_dir, parts_dir, exporter_for(sources), sources)
+                exporter = exporters.get(sources)
+                write_part(src.stem, executed_dir, parts_dir, exporter,
+                           sources if exporter else None)
             except Exception as exc:  # noqa: BLE001 - the report step renders it itself
                 failed[src.stem] = raw
                 print(f"report: part {src.stem} not stored ({type(exc).__name__}: "
                       f"{str(exc)[:200]}); the report step renders it", file=sys.stderr)
         time.sleep(poll)
+
+
+class _Exporters:
+    """The watcher's exporter: one (:func:`_exporter`) while the sources stay the same.
+
+    A new one has its templates compiled at once (:func:`warm`) and is kept only if the
+    sources are still those taken before: a template edited between the key and the
+    compile, and put back later (an editor saving in place, ``git stash``/``pop``), would
+    otherwise leave an exporter holding the other template under a key that is valid
+    again, and every part it rendered for the rest of the build would be used with the
+    wrong markup. Not kept, the caller renders with a new exporter and the key taken then
+    (as for one part before exporters were reused).
+    """
+
+    def __init__(self):
+        self.sources, self.exporter = None, None
+
+    def get(self, sources: str):
+        """The exporter for ``sources`` (a :func:`sources_key`), or None (see above)."""
+        if sources != self.sources:
+            self.sources, self.exporter = None, None
+            exporter = _exporter()
+            warm(exporter)
+            if sources_key() != sources:
+                return None
+            self.sources, self.exporter = sources, exporter
+        return self.exporter
 
 
 def _is_watcher(pid: int) -> bool:
@@ -1405,6 +1427,9 @@ class _Browser:
         except OSError as exc:
             self._cleanup()
             raise NiteError(f"the browser {chromium} could not be started: {exc}") from None
+        except BaseException:            # stopped while starting it: no profile left
+            self._cleanup()
+            raise
         finally:
             os.close(to_chrome_r)
             os.close(from_chrome_w)
@@ -2060,6 +2085,30 @@ def main(argv=None) -> int:
         except KeyboardInterrupt:
             pass
         return 0
+    # the build stops this step with SIGTERM: unwind, so that the browser is closed and its
+    # profile folder and the temporary files are removed on the way out (killed outright,
+    # every stop left a /tmp/nite-chromium-* profile of 2 MB). SystemExit, not
+    # KeyboardInterrupt: with a KeyboardInterrupt the process now and then (2 stops of 40)
+    # ended by SIGINT after main had returned
+    stopped = []
+
+    def stop(signum, frame):
+        stopped.append(signum)
+        raise SystemExit(128 + signum)
+
+    import threading
+
+    own = threading.current_thread() is threading.main_thread()
+    before = signal.signal(signal.SIGTERM, stop) if own else None
+    try:
+        return _main_render(ns, t0, stopped)
+    finally:
+        if own:
+            signal.signal(signal.SIGTERM, before)     # main() called from Python: as it was
+
+
+def _main_render(ns, t0: float, stopped: list) -> int:
+    """:func:`main` rendering the report (not watching); see there."""
     try:
         if ns.html:
             paths.output_dir(Path(ns.html).parent, "--html folder")
@@ -2071,6 +2120,11 @@ def main(argv=None) -> int:
     except NiteError as exc:
         print(f"report: error: {exc}", file=sys.stderr)
         return 2
+    except (KeyboardInterrupt, SystemExit):
+        if not stopped and not isinstance(sys.exc_info()[1], KeyboardInterrupt):
+            raise
+        print("report: stopped; the last good report is kept", file=sys.stderr)
+        return 128 + (stopped[0] if stopped else signal.SIGINT)
     pages = ""
     if r.pdf:
         from pypdf import PdfReader
