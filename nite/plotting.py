@@ -139,7 +139,7 @@ def share_mathtext_parses(maxsize: int = 1024) -> bool:
     -------
     bool
         Whether the cache is in place (False when this matplotlib's parser does not have
-        the method, or its signature, that this replaces).
+        the method that this replaces, or it takes other arguments first).
     """
     from matplotlib.mathtext import MathTextParser
 
@@ -147,21 +147,22 @@ def share_mathtext_parses(maxsize: int = 1024) -> bool:
     if getattr(current, "_nite_shared", False):
         return True
     parse = getattr(current, "__wrapped__", None)
-    if parse is None or list(inspect.signature(parse).parameters) != [
-            "self", "s", "dpi", "prop", "antialiased", "load_glyph_flags"]:
+    # (self, s, dpi, prop, antialiased, load_glyph_flags) since matplotlib 3.9, (self, s,
+    # dpi, prop) before: what follows prop is part of matplotlib's key, and so of this one
+    if parse is None or list(inspect.signature(parse).parameters)[:4] != [
+            "self", "s", "dpi", "prop"] or not hasattr(MathTextParser("agg"), "_output_type"):
         return False
 
     parsers = {"vector": MathTextParser("path"), "raster": MathTextParser("agg")}
 
     @functools.lru_cache(maxsize=maxsize)
-    def cached(output, s, dpi, prop, antialiased, load_glyph_flags, rc):
-        return parse(parsers[output], s, dpi, prop, antialiased, load_glyph_flags)
+    def cached(output, args, rc):
+        return parse(parsers[output], *args)
 
-    def _parse_cached(self, s, dpi, prop, antialiased, load_glyph_flags):
+    def _parse_cached(self, *args):
         if (rc := _mathtext_rc()) is None:
-            return parse(parsers[self._output_type], s, dpi, prop, antialiased,
-                         load_glyph_flags)
-        return cached(self._output_type, s, dpi, prop, antialiased, load_glyph_flags, rc)
+            return parse(parsers[self._output_type], *args)
+        return cached(self._output_type, args, rc)
 
     _parse_cached._nite_shared = True
     _parse_cached._nite_original = current

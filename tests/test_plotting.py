@@ -76,7 +76,7 @@ def test_a_parse_follows_the_rcparams_it_reads(shared, monkeypatch):
 def test_an_unknown_parser_is_left_as_it_is(monkeypatch):
     """A matplotlib whose parse method has another signature is not patched."""
     @functools.lru_cache(50)
-    def other(self, s, dpi, prop):
+    def other(self, text, size):
         return None
 
     monkeypatch.setattr(MathTextParser, "_parse_cached", other)
