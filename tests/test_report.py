@@ -120,6 +120,9 @@ def test_plain_text_of_a_title_keeps_numeric_exponents_and_indices():
     assert report._plain(r"$h_{-2}^{2}$ against sat$_{-2}^{2}$") == "h₋₂² against sat₋₂²"
     assert report._plain(r"$x^{-1}$, $A^\top$, $\sigma_{n,1}$") == "x⁻¹, Aᵀ, σn,1"
     assert report._plain("no math: x^2_1") == "no math: x^2_1"
+    # an accent over one letter stays on it (Fig. 6's alt text read "h₋₂²( u;κ)")
+    assert report._plain(r"$h_{-2}^{2}(\bar u;\kappa)$") == "h₋₂²(u\u0304;κ)"
+    assert report._plain(r"$\bar e_{ss}$, $\hat{d}$, $\bar{xy}$") == "e\u0304ss, d\u0302, xy"
 
 
 def test_html_is_deterministic_apart_from_the_date(quick_build):

@@ -432,19 +432,27 @@ _SUPERSCRIPT = str.maketrans("0123456789+-", "⁰¹²³⁴⁵⁶⁷⁸⁹⁺⁻"
 _SUBSCRIPT = str.maketrans("0123456789+-", "₀₁₂₃₄₅₆₇₈₉₊₋")
 #: a numeric exponent or index: ^2, ^{-1}, _{-2} (group 1: ^ or _, then the digits)
 _NUMERIC_SCRIPT = re.compile(r"([\^_])(?:\{([0-9+-]+)\}|([0-9]))")
+#: an accent over one letter (\bar u, \hat{d}): the letter and the combining mark
+_ACCENTS = {"bar": "\u0304", "hat": "\u0302", "tilde": "\u0303", "dot": "\u0307",
+            "vec": "\u20d7"}
+_ACCENTED = re.compile(r"\\(" + "|".join(_ACCENTS) + r")\s*(?:\{([A-Za-z])\}|([A-Za-z]))")
 
 
 def _plain(text: str) -> str:
     """Heading text without TeX markup, for a PDF bookmark and a figure's alt text:
     ``$\\sigma_n$`` -> ``σn``; numeric exponents and indices as Unicode super- and
     subscripts, so that ``$\\sigma_n^2$`` reads ``σn²`` and ``$h_{-2}^{2}$`` ``h₋₂²``, not
-    ``σn2`` and ``h-22``."""
+    ``σn2`` and ``h-22``; an accent over one letter as a combining mark (``$\\bar u$`` ->
+    ``ū``)."""
     def script(e):
         digits = e.group(2) or e.group(3)
         return digits.translate(_SUPERSCRIPT if e.group(1) == "^" else _SUBSCRIPT)
 
+    def accent(e):
+        return (e.group(2) or e.group(3)) + _ACCENTS[e.group(1)]
+
     def math(m):
-        s = _NUMERIC_SCRIPT.sub(script, m.group(1))
+        s = _ACCENTED.sub(accent, _NUMERIC_SCRIPT.sub(script, m.group(1)))
         s = re.sub(r"\\([A-Za-z]+)", lambda w: _TEX_WORDS.get(w.group(1), w.group(1)), s)
         return re.sub(r"[{}_^\\]", "", s)
     text = re.sub(r"\$\$?(.+?)\$\$?", math, text)
