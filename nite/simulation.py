@@ -160,11 +160,19 @@ def piecewise(value, width: int, name: str, t_step: float | None = None):
         pairs.insert(0, (0.0, np.zeros(width)))
     times = np.array([p[0] for p in pairs])
     vals = np.array([p[1] for p in pairs], dtype=float)
-    if np.any(np.abs(vals) > LARGEST_SIGNAL):
-        raise NiteError(f"{name} = {show(float(vals.flat[np.argmax(np.abs(vals))]))} is beyond "
-                        f"+-{LARGEST_SIGNAL:g}, where the error's sum of squares leaves 64-bit "
-                        "floats: express the loop in other units")
+    _within_largest(name, vals)
     return times, vals
+
+
+def _within_largest(name: str, values, error=NiteError) -> None:
+    """Raise ``error`` naming the largest of ``values`` if it is beyond
+    :data:`LARGEST_SIGNAL`."""
+    values = np.asarray(values, dtype=float).ravel()
+    if values.size and np.abs(values).max() > LARGEST_SIGNAL:
+        worst = float(values[np.argmax(np.abs(values))])
+        raise error(f"{name} = {show(worst)} is beyond +-{LARGEST_SIGNAL:g}, "
+                    "where the error's sum of squares leaves 64-bit floats: express the "
+                    "loop in other units")
 
 
 def noise_samples(seed: int, realization: int, nsteps: int, ny: int = 1,
@@ -232,10 +240,7 @@ def _sigma(sigma, ny):
     if np.any(sig < 0):
         raise SimulationError(f"sigma must be finite and >= 0 (a standard deviation), "
                               f"got {show(sigma)}")
-    if np.any(sig > LARGEST_SIGNAL):
-        raise SimulationError(f"sigma = {show(sigma)} is beyond {LARGEST_SIGNAL:g}, where the "
-                              "error's sum of squares leaves 64-bit floats: express the loop "
-                              "in other units")
+    _within_largest("sigma", sig, SimulationError)
     return sig
 
 
@@ -748,7 +753,8 @@ def _execute(p: _Plan, workers: int, progress):
         error[bi * BLOCK:bi * BLOCK + width] = err.T
         with np.errstate(over="ignore", invalid="ignore"):        # checked by simulate
             mean = err.mean(axis=1)
-            fold_err.add(width, mean, ((err - mean[:, None]) ** 2).sum(axis=1))
+            m2 = ((err - mean[:, None]) ** 2).sum(axis=1)
+        fold_err.add(width, mean, m2)
         fold_y.add(width, ymean, ym2)
         if rec[0].shape[2]:
             recs.append(rec)
