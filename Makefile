@@ -17,7 +17,7 @@ EXECUTED  := $(NB_ORDER:%=build/executed/%.ipynb)
 SCIENCE     := $(wildcard nite/*.py)
 NB_PIPELINE := $(wildcard $(addprefix nite/pipeline/,__init__.py paths.py parameters.py results.py))
 REPORT_SRC  := $(wildcard nite/pipeline/report.py nite/pipeline/reference.py \
-                 nite/pipeline/templates/*/* nite/pipeline/templates/*)
+                 nite/pipeline/build.py nite/pipeline/templates/*/* nite/pipeline/templates/*)
 REFERENCE   := $(wildcard data/reference/*.json data/reference/*/*.json)
 
 # What a user types is data. make expands a command-line variable wherever it is referenced

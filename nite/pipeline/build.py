@@ -67,7 +67,7 @@ from .parameters import check_params, parse_params
 
 __all__ = ["KERNEL_NAME", "ensure_kernel", "parse_params", "write_params", "execute",
            "build_lock", "clean_debris", "stop_orphaned_build", "phases", "digest",
-           "longest_first", "main"]
+           "longest_first", "execution_seconds", "main"]
 
 KERNEL_NAME = "nite-venv"
 JUPYTER_DIR = paths.JUPYTER
@@ -768,16 +768,28 @@ def _drive(cmd: str, jobs: int, make_vars: list[str]) -> int:
     return rc
 
 
+def execution_seconds(prov: dict) -> float:
+    """A notebook's execution from its provenance record (``<nb>.provenance.json``), as the
+    build printed it ("executed NB in ... s"): its ``total`` less the wait before it started
+    (``phases["startup"]``, which only the first notebooks of a build have).
+
+    Raises
+    ------
+    KeyError, TypeError, ValueError, AttributeError
+        The record holds no such numbers.
+    """
+    return float(prov["total"]) - float((prov.get("phases") or {}).get("startup", 0.0))
+
+
 def longest_first(names=None, results_dir: Path = paths.RESULTS) -> list[str]:
     """The notebooks in the order make should start them: the longest last run first (its
-    ``total`` in ``<nb>.provenance.json`` less the wait before it started, which only the
-    first notebooks of a build have), a notebook never run before ahead of all, ties by
-    name. With ``-j2`` the two slots then finish together instead of one waiting for a
-    long notebook started last (longest processing time first)."""
+    :func:`execution_seconds`), a notebook never run before ahead of all, ties by name.
+    With ``-j2`` the two slots then finish together instead of one waiting for a long
+    notebook started last (longest processing time first)."""
     def last_total(name):
         try:
-            rec = json.loads((results_dir / f"{name}.provenance.json").read_text())
-            return float(rec["total"]) - float((rec.get("phases") or {}).get("startup", 0.0))
+            return execution_seconds(json.loads(
+                (results_dir / f"{name}.provenance.json").read_text()))
         except (OSError, ValueError, KeyError, TypeError, AttributeError):
             return float("inf")
 

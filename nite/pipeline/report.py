@@ -60,6 +60,7 @@ import nbformat
 
 from ..errors import NiteError
 from . import figures, paths
+from .build import execution_seconds
 from .parameters import non_default_params
 from .reference import format_value as _fmt
 from .reference import run_checks
@@ -271,11 +272,9 @@ def _provenance_html(results, executed: dict, notebooks_dir) -> str:
         rec = results.get(name, {})
         params = rec.get("params", {})
         changed = non_default_params(name, params, notebooks_dir) if params else {}
-        prov = rec.get("provenance") or {}
-        split = prov.get("phases") or {}
         try:            # the build's own clock: the sum of the split, as the build prints it
-            duration = float(prov["total"]) - float(split.get("startup", 0.0))
-        except (KeyError, TypeError, ValueError):
+            duration = execution_seconds(rec.get("provenance") or {})
+        except (KeyError, TypeError, ValueError, AttributeError):
             duration = nb.metadata.get("papermill", {}).get("duration")
 
         def show(k, v, changed=changed):
@@ -582,7 +581,7 @@ def render_html(executed_dir=None, results_dir=None, notebooks_dir=None, referen
     files = sorted(executed_dir.glob("[0-9]*.ipynb"))
     if not files:
         raise NiteError(f"no executed notebooks in {executed_dir}: run `make report`")
-    parts_dir = Path(parts_dir) if parts_dir is not None else executed_dir.parent / "html"
+    parts_dir = _parts_dir(executed_dir, parts_dir)
     data = {p.stem: p.read_bytes() for p in files}
     sources = sources_key()
     stored = _wait_for_parts(parts_dir, data, sources)
@@ -593,36 +592,41 @@ def render_html(executed_dir=None, results_dir=None, notebooks_dir=None, referen
     fig_ref = Path(figure_reference_dir or paths.FIGURE_REFERENCE)
     fig_rows = _figure_checks(figures_dir, fig_ref, results_dir, notebooks_dir)
 
+    def whole():            # every notebook rendered here, in one go
+        return _render_whole({name: _notebook(raw) for name, raw in data.items()}, checks,
+                             results, fig_rows, figures_dir, fig_ref, notebooks_dir)
+
     if page is None and not any(stored.values()):
-        executed = {name: nbformat.reads(raw.decode("utf-8"), as_version=4)
-                    for name, raw in data.items()}
-        return _render_whole(executed, checks, results, fig_rows, figures_dir, fig_ref,
-                             notebooks_dir)
+        return whole()
     exporter = None
     parts = {}
     for name, raw in data.items():
         if stored[name] is None:
             exporter = exporter or _exporter()
-            stored[name] = render_part(name, nbformat.reads(raw.decode("utf-8"),
-                                                            as_version=4), exporter)
+            stored[name] = render_part(name, _notebook(raw), exporter)
         parts[name] = stored[name]
     if page is None:
         page = render_page(exporter or _exporter())
     if not _parts_fit(parts):
-        executed = {name: nbformat.reads(raw.decode("utf-8"), as_version=4)
-                    for name, raw in data.items()}
-        return _render_whole(executed, checks, results, fig_rows, figures_dir, fig_ref,
-                             notebooks_dir)
+        return whole()
     try:
         return _assemble(page, parts, checks, results, fig_rows, figures_dir, fig_ref,
                          notebooks_dir)
     except (KeyError, TypeError, IndexError, AttributeError, ValueError):
         # a part with its key but not its shape (written by something else than
         # write_part): the page rendered in one go, as when no part is there
-        executed = {name: nbformat.reads(raw.decode("utf-8"), as_version=4)
-                    for name, raw in data.items()}
-        return _render_whole(executed, checks, results, fig_rows, figures_dir, fig_ref,
-                             notebooks_dir)
+        return whole()
+
+
+def _parts_dir(executed_dir: Path, parts_dir=None) -> Path:
+    """Where the parts are stored: ``parts_dir``, default ``html`` beside the executed
+    notebooks (``build/html``)."""
+    return Path(parts_dir) if parts_dir is not None else executed_dir.parent / "html"
+
+
+def _notebook(raw: bytes):
+    """An executed notebook from its file's bytes (read once: they also key its part)."""
+    return nbformat.reads(raw.decode("utf-8"), as_version=4)
 
 
 def _links(checks, fig_rows, figures_dir, fig_ref, notebooks_dir, shown):
@@ -825,7 +829,8 @@ def _cell_start(body: str, cell_id: str) -> int:
 
 # what a part is parsed inside: the elements open around the cells in the whole page
 _PART_OPEN = '<body class="jp-Notebook"><main>'
-_PART_END = '<i id="nite-part-end-5c1f0d"></i>'
+_PART_END_ID = "nite-part-end-5c1f0d"
+_PART_END = f'<i id="{_PART_END_ID}"></i>'
 
 
 def render_part(name: str, nb, exporter=None) -> dict:
@@ -851,7 +856,7 @@ def render_part(name: str, nb, exporter=None) -> dict:
     literal = _FIGCHECKS_TOKEN_RE.search(text) is not None
     text, code = _code_out(text)
     soup = BeautifulSoup(_PART_OPEN + text + _PART_END + "</main></body>", "html.parser")
-    main, end = soup.find("main"), soup.find("i", id="nite-part-end-5c1f0d")
+    main, end = soup.find("main"), soup.find("i", id=_PART_END_ID)
     fits = (not literal and end is not None and main is not None and end.parent is main
             and main.parent is soup.find("body") and soup.find("body").parent is soup
             and end.next_sibling is None)
@@ -901,7 +906,7 @@ def render_page(exporter=None) -> dict:
     holder = _summary_holder(soup)
     holder.clear()
     holder.append(soup.new_string(_SUMMARY_TOKEN))
-    soup.find("i", id="nite-part-end-5c1f0d").replace_with(soup.new_string(_PARTS_TOKEN))
+    soup.find("i", id=_PART_END_ID).replace_with(soup.new_string(_PARTS_TOKEN))
     text = _code_in(str(soup), code)
     head, _, rest = text.partition(_SUMMARY_TOKEN)
     middle, _, tail = rest.partition(_PARTS_TOKEN)
@@ -1031,7 +1036,7 @@ def write_part(name: str | None, executed_dir=None, parts_dir=None, exporter=Non
         No such notebook, or it has not been executed.
     """
     executed_dir = Path(executed_dir or paths.EXECUTED)
-    parts_dir = Path(parts_dir) if parts_dir is not None else executed_dir.parent / "html"
+    parts_dir = _parts_dir(executed_dir, parts_dir)
     target = parts_dir / f"{'page' if name is None else name}.json"
     parts_dir.mkdir(parents=True, exist_ok=True)
     target.unlink(missing_ok=True)
@@ -1045,7 +1050,7 @@ def write_part(name: str | None, executed_dir=None, parts_dir=None, exporter=Non
         if not src.is_file():
             raise NiteError(f"no executed notebook {src}: run `make report`")
         raw = src.read_bytes()
-        part = render_part(name, nbformat.reads(raw.decode("utf-8"), as_version=4), exporter)
+        part = render_part(name, _notebook(raw), exporter)
         part["key"] = _part_key(name, raw, key)
     tmp = _tmp_beside(target, ".json")
     try:
@@ -1065,9 +1070,9 @@ def watch(executed_dir=None, parts_dir=None, poll: float = 0.1) -> None:
     step at the end has little left to do (``python -m nite.pipeline.report --watch``).
 
     The build driver starts it beside the notebooks and stops it (SIGTERM) after them; on
-    Linux it also stops when the driver dies. It sets up nbconvert once (:func:`warm`), stores the
-    page, then every ``poll`` seconds stores, with :func:`write_part`, the part of any
-    executed notebook in ``executed_dir`` that has no usable one in ``parts_dir``. It
+    Linux it also stops when the driver dies. It sets up nbconvert once (:func:`warm`),
+    stores the page, then every ``poll`` seconds stores, with :func:`write_part`, the part
+    of any executed notebook in ``executed_dir`` that has no usable one in ``parts_dir``. It
     changes nothing the report shows: a part that is missing, stale or failed is rendered
     by the report step itself (``NITE_REPORT_PARTS=0`` or ``NITE_WARM_KERNEL=0`` turn the
     watcher off; the page is the same byte for byte).
@@ -1093,17 +1098,21 @@ def watch(executed_dir=None, parts_dir=None, poll: float = 0.1) -> None:
             import ctypes
             ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGTERM))
     executed_dir = Path(executed_dir or paths.EXECUTED)
-    parts_dir = Path(parts_dir) if parts_dir is not None else executed_dir.parent / "html"
+    parts_dir = _parts_dir(executed_dir, parts_dir)
     # what a watcher killed outright left (the build lock is held: no other is running)
     for tmp in parts_dir.glob(".*.tmp.json"):
         tmp.unlink(missing_ok=True)
     # one exporter while the sources stay as they are: a template edited during the build
     # gets a new one (and the parts keyed on the old sources are not used)
     exporters = _Exporters()
+
+    def store(name, sources):
+        exporter = exporters.get(sources)
+        write_part(name, executed_dir, parts_dir, exporter, sources if exporter else None)
+
     sources = sources_key()
-    exporter = exporters.get(sources)
     if _stored_page(parts_dir, sources) is None:
-        write_part(None, executed_dir, parts_dir, exporter, sources if exporter else None)
+        store(None, sources)
     failed: dict[str, bytes] = {}
     # what was last looked at: (sources, the file's inode, size and mtime) -> nothing to do
     # (hashing the eight notebooks every tenth of a second would cost a fifth of a core,
@@ -1128,9 +1137,7 @@ def watch(executed_dir=None, parts_dir=None, poll: float = 0.1) -> None:
                 looked[src.stem] = seen
                 continue
             try:
-                exporter = exporters.get(sources)
-                write_part(src.stem, executed_dir, parts_dir, exporter,
-                           sources if exporter else None)
+                store(src.stem, sources)
             except Exception as exc:  # noqa: BLE001 - the report step renders it itself
                 failed[src.stem] = raw
                 print(f"report: part {src.stem} not stored ({type(exc).__name__}: "

@@ -222,7 +222,7 @@ def _warm_simulation() -> None:
 
 #: the report step's own modules (what editing re-renders, REPORT_SRC in the Makefile) and
 #: the digests of their files when the zygote read them
-_REPORT_MODULES = ("nite.pipeline.reference", "nite.pipeline.report")
+_REPORT_MODULES = ("nite.pipeline.reference", "nite.pipeline.build", "nite.pipeline.report")
 _REPORT_DIGESTS: dict[str, str] = {}
 
 
