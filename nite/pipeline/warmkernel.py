@@ -203,7 +203,10 @@ def _warm_imports() -> None:
 
     for name in PRELOAD:
         with contextlib.suppress(ImportError):
-            importlib.import_module(name)
+            if name in _REPORT_MODULES:
+                _import_read(name)
+            else:
+                importlib.import_module(name)
     _warm_kernel_imports()
 
 
@@ -238,17 +241,25 @@ def _warm_report() -> None:
     ``python -m nite.pipeline.warmkernel report``): forked from here it starts with its
     modules in memory (0.7 s of imports after the last notebook). Each module's file is
     read before it is imported: see :func:`_report_current`."""
+    for name in _REPORT_MODULES:
+        if name not in _REPORT_DIGESTS and not _import_read(name):
+            return
+    import bs4  # noqa: F401
+    import pypdf  # noqa: F401
+
+
+def _import_read(name: str) -> bool:
+    """Import the report module ``name``, its file's digest read just before
+    (:data:`_REPORT_DIGESTS`); False when it has no file."""
     import importlib
     import importlib.util
 
-    for name in _REPORT_MODULES:
-        spec = importlib.util.find_spec(name)
-        if spec is None or spec.origin is None:
-            return
-        _REPORT_DIGESTS[name] = _file_digest(spec.origin)
-        importlib.import_module(name)
-    import bs4  # noqa: F401
-    import pypdf  # noqa: F401
+    spec = importlib.util.find_spec(name)
+    if spec is None or spec.origin is None:
+        return False
+    _REPORT_DIGESTS[name] = _file_digest(spec.origin)
+    importlib.import_module(name)
+    return True
 
 
 def _report_current() -> bool:
