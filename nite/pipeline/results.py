@@ -253,10 +253,9 @@ def _png_one_draw(fig, path: Path):
     extent.
 
     Returns None (nothing written) unless the canvas is Agg's, no layout engine runs (the
-    place-holder ``tight_layout()`` leaves does nothing),
-    ``savefig``'s colours are the figure's own (``"auto"``, not transparent, an opaque
-    background) and everything drawn lies within the canvas: otherwise ``savefig``'s own
-    path is the faithful one.
+    place-holder ``tight_layout()`` leaves does nothing), ``savefig``'s colours are the
+    figure's own (``"auto"``, not transparent, an opaque background) and everything drawn
+    lies within the canvas: otherwise ``savefig``'s own path is the faithful one.
     """
     import matplotlib
     import matplotlib.colors
