@@ -19,6 +19,7 @@ from __future__ import annotations
 import ast
 import math
 import numbers
+from fractions import Fraction
 
 import numpy as np
 
@@ -34,34 +35,49 @@ MAX_LITERAL = 40      # characters of one numeric literal
 MAX_POWER = 32        # largest whole exponent
 MAX_DEGREE = 64       # degree of numerator or denominator after expansion
 
-# A coefficient produced by + or - that is below this fraction of the operands' largest
-# coefficient is round-off of a cancellation (0.1 + 0.2 - 0.3) and is set to exactly 0.
-_CANCEL_RTOL = 1e-14
+def _exact(c) -> tuple:
+    """Coefficients as exact Fractions (a float's exact binary value), leading zeros off."""
+    from ._exact import poly_trim
+
+    return poly_trim(Fraction(x) if isinstance(x, (int, Fraction)) else Fraction(float(x))
+                     for x in np.atleast_1d(np.asarray(c, dtype=object)).ravel())
 
 
-def _trim(c) -> np.ndarray:
-    c = np.trim_zeros(np.atleast_1d(np.asarray(c, dtype=float)), "f")
-    return c if c.size else np.zeros(1)
+def _rounded(q: tuple) -> np.ndarray:
+    try:
+        out = np.array([float(x) for x in q], dtype=float)
+    except OverflowError:
+        out = np.array([math.inf])
+    if not np.all(np.isfinite(out)):
+        raise ExpressionError("a coefficient overflowed to infinity after expansion: "
+                              "use smaller numbers or rescale s")
+    if any(x != 0 and v == 0.0 for x, v in zip(q, out)):
+        raise ExpressionError("a coefficient underflows to 0 in double precision after "
+                              "expansion: use larger numbers or rescale s")
+    return out
 
 
 class Rational:
-    """A SISO rational function num(s)/den(s); coefficients highest power first (numpy).
+    """A SISO rational function num(s)/den(s); coefficients highest power first.
 
-    Arithmetic with numbers and other :class:`Rational` never cancels common factors: a
-    cancellation is information (an unstable one is a hidden mode, :mod:`nite.local`), so
-    it is kept until a realization is made minimal. Calling it evaluates it at ``s``.
+    The coefficients are held exactly (``qnum``, ``qden``: tuples of
+    :class:`fractions.Fraction`; a decimal literal of an expression is its exact decimal
+    value, ``0.1`` is 1/10) and, rounded once to float64, as numpy arrays (``num``,
+    ``den``). Arithmetic is exact, so its result has the same bits on every machine.
+    Arithmetic never cancels common factors: a cancellation is information (an unstable
+    one is a hidden mode, :mod:`nite.local`), so it is kept until :meth:`cancel` is asked
+    for (exactly, by the polynomials' greatest common divisor). Calling it evaluates it at
+    ``s``.
     """
 
-    __slots__ = ("num", "den")
+    __slots__ = ("num", "den", "qnum", "qden")
 
-    def __init__(self, num, den=(1.0,)):
-        num, den = _trim(num), _trim(den)
-        if not np.any(den):
+    def __init__(self, num, den=(1,)):
+        qnum, qden = _exact(num), _exact(den)
+        if not any(qden):
             raise ExpressionError("a transfer function needs a nonzero denominator")
-        if not (np.all(np.isfinite(num)) and np.all(np.isfinite(den))):
-            raise ExpressionError("a coefficient overflowed to infinity after expansion: "
-                                  "use smaller numbers or rescale s")
-        self.num, self.den = num, den
+        self.qnum, self.qden = qnum, qden
+        self.num, self.den = _rounded(qnum), _rounded(qden)
 
     # ---- structure ---------------------------------------------------------------
     @property
@@ -122,6 +138,8 @@ class Rational:
     def _lift(other) -> Rational:
         if isinstance(other, Rational):
             return other
+        if isinstance(other, Fraction):
+            return Rational([other])
         if isinstance(other, numbers.Real) and not isinstance(other, bool):
             return Rational([float(other)])
         return NotImplemented
@@ -135,32 +153,24 @@ class Rational:
             raise ExpressionError(f"the expression expands to degree {d}, above the limit "
                                   f"{MAX_DEGREE}: simplify it or lower the exponents")
 
-    @staticmethod
-    def _add_poly(a, b):
-        n = max(a.size, b.size)
-        a2 = np.concatenate([np.zeros(n - a.size), a])
-        b2 = np.concatenate([np.zeros(n - b.size), b])
-        out = a2 + b2
-        scale = max(np.max(np.abs(a2)), np.max(np.abs(b2)))
-        out[np.abs(out) <= _CANCEL_RTOL * scale] = 0.0
-        return out
-
     def __add__(self, other):
+        from ._exact import poly_add, poly_mul
+
         other = self._lift(other)
         if other is NotImplemented:
             return other
-        if np.array_equal(self.den, other.den):
-            return Rational(self._add_poly(self.num, other.num), self.den)
+        if self.qden == other.qden:
+            return Rational(poly_add(self.qnum, other.qnum), self.qden)
         self._checked_degree(self.num.size + other.den.size - 2,
                              other.num.size + self.den.size - 2,
                              self.den.size + other.den.size - 2)
-        num = self._add_poly(np.polymul(self.num, other.den), np.polymul(other.num, self.den))
-        return Rational(num, np.polymul(self.den, other.den))
+        num = poly_add(poly_mul(self.qnum, other.qden), poly_mul(other.qnum, self.qden))
+        return Rational(num, poly_mul(self.qden, other.qden))
 
     __radd__ = __add__
 
     def __neg__(self):
-        return Rational(-self.num, self.den)
+        return Rational(tuple(-x for x in self.qnum), self.qden)
 
     def __pos__(self):
         return self
@@ -178,12 +188,14 @@ class Rational:
         return other + (-self)
 
     def __mul__(self, other):
+        from ._exact import poly_mul
+
         other = self._lift(other)
         if other is NotImplemented:
             return other
         self._checked_degree(self.num.size + other.num.size - 2,
                              self.den.size + other.den.size - 2)
-        return Rational(np.polymul(self.num, other.num), np.polymul(self.den, other.den))
+        return Rational(poly_mul(self.qnum, other.qnum), poly_mul(self.qden, other.qden))
 
     __rmul__ = __mul__
 
@@ -193,7 +205,7 @@ class Rational:
             return other
         if other.is_zero:
             raise ExpressionError("division by an expression that is zero")
-        return self * Rational(other.den, other.num)
+        return self * Rational(other.qden, other.qnum)
 
     def __rtruediv__(self, other):
         other = self._lift(other)
@@ -201,12 +213,21 @@ class Rational:
             return other
         return other / self
 
+    def cancel(self) -> Rational:
+        """The same function with every common factor of numerator and denominator
+        cancelled, exactly (their greatest common divisor over the rationals; no root is
+        compared with a tolerance). The denominator keeps its leading coefficient's sign."""
+        from ._exact import poly_cancel
+
+        num, den, _ = poly_cancel(self.qnum, self.qden)
+        return Rational(num, den)
+
     def __pow__(self, n):
         if isinstance(n, bool) or not isinstance(n, numbers.Integral) or not 0 <= n <= MAX_POWER:
             raise ExpressionError(f"an exponent must be a whole number from 0 to {MAX_POWER}")
         n = int(n)
         self._checked_degree(n * (self.num.size - 1), n * (self.den.size - 1), limit=MAX_DEGREE)
-        out = Rational([1.0])
+        out = Rational([1])
         for _ in range(n):
             out = out * self
         return out
@@ -242,7 +263,7 @@ class Rational:
         return cls(num, den)
 
 
-_S = Rational([1.0, 0.0])
+_S = Rational([1, 0])
 
 
 def _where(expr: str, node: ast.AST) -> str:
@@ -252,7 +273,7 @@ def _where(expr: str, node: ast.AST) -> str:
     return f" at column {col + 1}:\n    {expr}\n    {' ' * col}^"
 
 
-def _literal(node: ast.Constant, expr: str) -> float:
+def _literal(node: ast.Constant, expr: str) -> Fraction:
     value = node.value
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise ExpressionError(
@@ -261,17 +282,24 @@ def _literal(node: ast.Constant, expr: str) -> float:
     if len(src) > MAX_LITERAL:
         raise ExpressionError(f"a number of {len(src)} characters (limit {MAX_LITERAL}): "
                               f"write it in e-notation, e.g. 1.5e30{_where(expr, node)}")
+    if isinstance(value, int):
+        exact = Fraction(value)
+    else:
+        try:     # the literal's exact decimal value: 0.1 is 1/10, not the double nearest it
+            exact = Fraction(src.replace("_", "")) if src else Fraction(value)
+        except (ValueError, ZeroDivisionError):
+            exact = Fraction(value) if math.isfinite(value) else None
     try:
-        out = float(value)
+        out = float(exact) if exact is not None else math.inf
     except OverflowError:
         out = math.inf
     if not math.isfinite(out):
         raise ExpressionError(f"non-finite number {src or show(value)}: it overflows a "
                               f"double{_where(expr, node)}")
-    if out == 0.0 and any(ch in "123456789" for ch in src.split("e")[0].split("E")[0]):
+    if out == 0.0 and exact != 0:
         raise ExpressionError(f"the number {src} underflows to 0 in double precision: "
                               f"rescale the expression{_where(expr, node)}")
-    return out
+    return exact
 
 
 _ALLOWED = (ast.Expression, ast.Constant, ast.Name, ast.UnaryOp, ast.BinOp, ast.Load,
@@ -299,7 +327,7 @@ def _check_tree(tree: ast.AST, expr: str):
 
 
 def _apply(node: ast.AST, vals: list, expr: str):
-    """Value of ``node`` given the values of its operands (floats or Rationals)."""
+    """Value of ``node`` given the values of its operands (exact Fractions or Rationals)."""
     if isinstance(node, ast.UnaryOp):
         (val,) = vals
         return -val if isinstance(node.op, ast.USub) else val
@@ -312,15 +340,13 @@ def _apply(node: ast.AST, vals: list, expr: str):
                                       f"{MAX_POWER}{_where(expr, node.right)}")
             out = left ** int(right)
         elif isinstance(op, ast.Div):
-            if (isinstance(right, float) and right == 0.0) or \
+            if (isinstance(right, Fraction) and right == 0) or \
                     (isinstance(right, Rational) and right.is_zero):
                 raise ExpressionError(f"division by zero (the divisor is identically 0)"
                                       f"{_where(expr, node.right)}")
             out = left / right
         elif isinstance(op, (ast.Add, ast.Sub)):
             out = left + right if isinstance(op, ast.Add) else left - right
-            if isinstance(out, float) and abs(out) <= _CANCEL_RTOL * max(abs(left), abs(right)):
-                out = 0.0        # round-off of a cancellation, as in Rational._add_poly
         else:
             out = left * right
     except OverflowError:
@@ -331,9 +357,17 @@ def _apply(node: ast.AST, vals: list, expr: str):
     if isinstance(out, Rational) and out.degree > MAX_DEGREE:
         raise ExpressionError(f"the expression expands to degree {out.degree}, above the limit "
                               f"{MAX_DEGREE}: simplify it{_where(expr, node)}")
-    if isinstance(out, float) and not math.isfinite(out):
-        raise ExpressionError(f"a non-finite number after arithmetic{_where(expr, node)}: "
-                              "use smaller numbers")
+    if isinstance(out, Fraction):
+        from ._exact import MAX_BITS
+
+        try:
+            finite = (max(out.numerator.bit_length(), out.denominator.bit_length()) <= MAX_BITS
+                      and math.isfinite(float(out)))
+        except OverflowError:
+            finite = False
+        if not finite:
+            raise ExpressionError(f"a non-finite number after arithmetic{_where(expr, node)}: "
+                                  "use smaller numbers")
     return out
 
 
@@ -396,7 +430,7 @@ def parse_rational(expr: str) -> Rational:
                               "simplify it") from None
     _check_tree(tree, text)
     value = _evaluate(tree, text)
-    if isinstance(value, float):
+    if isinstance(value, Fraction):
         value = Rational([value])
     return value
 

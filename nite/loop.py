@@ -37,6 +37,22 @@ def _ss(sys, name, inputs, outputs, dt=None):
                       inputs=inputs, outputs=outputs, name=name)
 
 
+def _c2d(sys, dt, method):
+    """``control.c2d`` for "zoh" and "tustin", computed by :mod:`nite._exact`: the same bits
+    on every CPU (scipy's expm and solve run on OpenBLAS kernels chosen per CPU)."""
+    import control
+
+    from ._exact import tustin, zoh
+
+    sys = control.ss(sys)
+    A, B, C, D = (np.asarray(m, dtype=float) for m in (sys.A, sys.B, sys.C, sys.D))
+    if method == "zoh":
+        (Ad, Bd), Cd, Dd = zoh(A, B, dt), C, D
+    else:
+        Ad, Bd, Cd, Dd = tustin(A, B, C, D, dt)
+    return control.ss(Ad, Bd, Cd, Dd, dt)
+
+
 def _sum(inputs, output, name):
     import control
 
@@ -214,10 +230,9 @@ class DOBLoop:
 
     @cached_property
     def W(self):
-        """W(s) = Q(s) / Pn(s) (Fig. 5), with common factors cancelled (python-control)."""
-        import control
-
-        return control.minreal(self.W_rational.tf(), verbose=False)
+        """W(s) = Q(s) / Pn(s) (Fig. 5), with common factors cancelled exactly (a python-control
+        TransferFunction)."""
+        return self.W_rational.cancel().tf()
 
     @cached_property
     def P0(self) -> float:
@@ -262,19 +277,30 @@ class DOBLoop:
         return origin_poles(self.blocks["P"]) > 0
 
     @cached_property
-    def loop_gain(self):
-        """L(s) = C P + W P - Q, so that H = L / (1 + L)."""
-        import control
+    def loop_gain_rational(self) -> Rational:
+        """L(s) = C P + W P - Q as a :class:`Rational`, common factors cancelled exactly."""
+        b = self.blocks
+        return ((b["C"] + self.W_rational.cancel()) * b["P"] - b["Q"]).cancel()
 
-        return control.minreal((self.C + self.W) * self.P - self.Q, verbose=False)
+    @cached_property
+    def loop_gain(self):
+        """L(s) = C P + W P - Q, so that H = L / (1 + L) (a python-control TransferFunction)."""
+        return self.loop_gain_rational.tf()
 
     @cached_property
     def H(self):
-        """Sector form of Fig. 8, Eq. (6): H = (CP + WP - Q) / (1 + CP + WP - Q), minimal."""
+        """Sector form of Fig. 8, Eq. (6): H = (CP + WP - Q) / (1 + CP + WP - Q), minimal.
+
+        Common factors are cancelled exactly, on the exact coefficients the expression parser
+        keeps (:meth:`nite.expr.Rational.cancel`), not by comparing numeric roots with a
+        tolerance: the triple pole of (0.1s+1)^3 in Eq. 3's Q3 variant cancels whatever the
+        CPU, where python-control's ``minreal`` kept or dropped it by the last bit.
+        """
         import control
 
-        H = control.minreal(control.feedback(self.loop_gain, 1), verbose=False)
-        return control.ss(H)
+        L = self.loop_gain_rational
+        H = (L / (1 + L)).cancel()
+        return control.ss(H.tf())
 
     # ---- realizations ------------------------------------------------------------------
     def realization(self):
@@ -319,10 +345,10 @@ class DOBLoop:
 
         fs = number("sample rate fs", fs, positive=True)
         dt = 1.0 / fs
-        Pd = control.c2d(control.ss(self.P), dt, method="zoh")
-        Cd = control.c2d(control.ss(self.C), dt, method="tustin")
-        Wd = control.c2d(control.ss(self.W), dt, method="tustin")
-        Qd = control.c2d(control.ss(self.Q), dt, method="tustin")
+        Pd = _c2d(self.P, dt, "zoh")
+        Cd = _c2d(self.C, dt, "tustin")
+        Wd = _c2d(self.W, dt, "tustin")
+        Qd = _c2d(self.Q, dt, "tustin")
         delay = control.ss([[0.0]], [[1.0]], [[1.0]], [[0.0]], dt)
         blocks = [
             _ss(Pd, "P", "vp", "y", dt),

@@ -134,16 +134,16 @@ class LoopRealization:
                     f"simulate it with dt={self.dt:g} or leave dt unset"
                 )
             return self
-        # exp([[A, B], [0, 0]] dt) = [[Ad, Bd], [0, I]]: what scipy.signal.cont2discrete's
-        # "zoh" computes, through scipy.linalg alone (scipy.signal costs 1.7 s to import)
-        from scipy.linalg import expm
+        cache = self.__dict__.setdefault("_zoh", {})
+        if float(dt) not in cache:
+            # exp([[A, B], [0, 0]] dt) = [[Ad, Bd], [0, I]], in 60 digits and rounded once:
+            # the same bits on every CPU (scipy's expm goes through OpenBLAS, whose kernels
+            # move entries by an ulp from one CPU to the next). Once per step size.
+            from ._exact import zoh
 
-        B = np.hstack([self.Bv, self.Br, self.Bd, self.Bs])
-        nx, nb = self.nx, B.shape[1]
-        block = np.zeros((nx + nb, nx + nb))
-        block[:nx, :nx], block[:nx, nx:] = self.A, B
-        E = expm(block * dt)
-        Ad, Bd = E[:nx, :nx], E[:nx, nx:]
+            B = np.hstack([self.Bv, self.Br, self.Bd, self.Bs])
+            cache[float(dt)] = zoh(self.A, B, dt)
+        Ad, Bd = cache[float(dt)]
         nv, ny = self.nv, self.ny
         cuts = np.cumsum([nv, ny, nv])
         Bv, Br, Bdd, Bs = np.split(Bd, cuts, axis=1)
@@ -153,8 +153,9 @@ class LoopRealization:
         """The noise-free steady state with every actuator in its linear region (v = u).
 
         Solves for (x, v) in  x = A x + Bv v + Br r + Bd d + Bs Cs x  (discrete; 0 = ... for a
-        continuous realization) and  v = Cu x + Dur r + Dus Cs x  by least squares (minimum
-        norm where integrators leave directions free); with ``track`` also  Cy x = r.
+        continuous realization) and  v = Cu x + Dur r + Dus Cs x  by least squares, exactly
+        (:func:`nite._exact.solve`; minimum norm where integrators leave directions free);
+        with ``track`` also  Cy x = r.
         Returns (x, v).
         """
         nx, nv, ny = self.nx, self.nv, self.ny
@@ -167,7 +168,11 @@ class LoopRealization:
             rows.append([self.Cy, np.zeros((ny, nv))])
             rhs.append(r)
         M, rhs = np.block(rows), np.concatenate(rhs)
-        sol, *_ = np.linalg.lstsq(M, rhs, rcond=None)
+        # exactly (the BLDC loop's M has a condition number of 1e12 at 30 kHz: lstsq moved
+        # its small components by up to 86 % from one BLAS kernel to another)
+        from ._exact import solve
+
+        sol = solve(M, rhs)
         if np.max(np.abs(M @ sol - rhs)) > (1e-6 if track else 1e-8) * max(1.0, np.max(
                 np.abs(rhs))):
             raise LoopError("no operating point with y = r for this r and d (the loop cannot "

@@ -9,9 +9,14 @@ callable, averaged runs, ``noise_hold`` > 1, one run, several blocks with a part
 one and two threads) with ``tests/data/kernel_identity.npz`` using ``np.array_equal`` (no
 tolerance, NaN equal to NaN).
 
-The fixture was made by ``python tests/test_kernel_identity.py --write`` at commit 3b052ae
-(the Philox kernel as first written: ``_accumulate`` per coefficient, ``_fill`` per block of
-draws), on the 2-core AVX-512 Xeon of the project. Never regenerate it to make a change
+The fixture was made by ``python tests/test_kernel_identity.py --write`` at the commit that
+made the steps before the kernel exact (the zero-order hold in 60 digits, Tustin and the
+equilibrium in exact rationals, common factors cancelled exactly: :mod:`nite._exact`),
+and verified bit for bit under ``OPENBLAS_CORETYPE`` = Prescott, Nehalem, Sandybridge,
+Haswell and SkylakeX, ``NUMBA_CPU_NAME=generic`` and ``NPY_DISABLE_CPU_FEATURES`` dropping
+X86_V3 and X86_V4 (AVX2, FMA3, AVX-512), on a 2-core AVX-512 AMD EPYC. The earlier fixture
+(commit 3b052ae) held scipy's expm as the AVX-512 OpenBLAS kernel computed it, 1-7 ulp from
+the true value, and failed on every other kernel. Never regenerate it to make a change
 pass: a change that moves a bit is a change of the results (and of every locked reference).
 """
 
@@ -30,14 +35,22 @@ FIXTURE = Path(__file__).parent / "data" / "kernel_identity.npz"
 FIELDS = ("y", "u", "v", "error", "y_mean", "y_std")
 
 
+# The given noises are made with IEEE-exact operations only (integers, +, -, *, /, fmod,
+# abs): numpy's float64 sin/cos/exp/log give other last bits under AVX-512 (numpy issue
+# 23523), and a draw that differed by an ulp would move the locked bits on such a CPU.
 def _given(runs, ny, nsteps):
     rng = np.random.default_rng(7)
-    return 0.05 * rng.standard_normal((runs, ny, nsteps))
+    return 0.05 * (rng.integers(-1000, 1001, size=(runs, ny, nsteps)) / 1000.0)
+
+
+def _triangle(x):
+    """A triangle wave of period 2 in [-1, 1], from exact operations."""
+    return 2.0 * np.abs(np.fmod(np.abs(x), 2.0) - 1.0) - 1.0
 
 
 def _callable_noise(run, k0, n):
     k = np.arange(k0, k0 + n)
-    return np.stack([0.03 * np.sin(0.37 * k + run), 0.02 * np.cos(0.11 * k * (run + 1))])
+    return np.stack([0.03 * _triangle(0.037 * k + run), 0.02 * _triangle(0.011 * k * (run + 1))])
 
 
 def _cases():
@@ -169,7 +182,8 @@ def test_block_size_does_not_change_a_run(locked, monkeypatch):
                 block, f)
 
 
-if __name__ == "__main__" and sys.argv[1:] == ["--write"]:
-    FIXTURE.parent.mkdir(exist_ok=True)
-    np.savez_compressed(FIXTURE, **_arrays())
-    print(FIXTURE, FIXTURE.stat().st_size, "bytes")
+if __name__ == "__main__" and sys.argv[1:2] == ["--write"]:
+    out = Path(sys.argv[2]) if len(sys.argv) > 2 else FIXTURE
+    out.parent.mkdir(exist_ok=True)
+    np.savez_compressed(out, **_arrays())
+    print(out, out.stat().st_size, "bytes")
