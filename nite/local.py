@@ -39,6 +39,8 @@ __all__ = ["Finding", "LocalStability", "internal_findings", "local_stability", 
 
 # a root with real part >= -_RHP_TOL * max(1, |root|) counts as unstable or marginal
 _RHP_TOL = 1e-9
+# a decision's number within this factor of its threshold is "undetermined"
+_UNDETERMINED_FACTOR = 10.0
 # two roots closer than this (relative to max(1, |root|)) are the same factor
 _MATCH_RTOL = 1e-6
 
@@ -145,6 +147,10 @@ class LocalStability:
     findings: tuple = field(default_factory=tuple)
     hidden: tuple = field(default_factory=tuple)   # unstable poles the slope cannot move
     reason: str = ""
+    #: the decision's number: min over poles of -Re(p) / max(1, |p|), against +-_RHP_TOL
+    margin: float = float("inf")
+    #: False when the margin is within a factor 10 of its threshold (too close to call)
+    determined: bool = True
 
     def as_dict(self) -> dict:
         return {
@@ -153,7 +159,7 @@ class LocalStability:
             "slope": self.slope, "u_ss": self.u_ss, "kappa": self.kappa,
             "internally_stable": self.internally_stable,
             "findings": [f.as_dict() for f in self.findings],
-            "reason": self.reason,
+            "reason": self.reason, "margin": self.margin, "determined": self.determined,
         }
 
 
@@ -229,12 +235,22 @@ def local_stability(loop: DOBLoop, r=1.0, d=0.0, sigma=0.0, noise: str = "gaussi
     # each root against its own size (a pole at 1e9 must not make -0.45 look marginal)
     margin = -poles.real / np.maximum(1.0, np.abs(poles)) if poles.size else np.ones(1)
     stable_poles = bool(np.all(margin > _RHP_TOL))
+    worst_margin = float(np.min(margin))
+    # a margin within a factor 10 of the threshold +-_RHP_TOL is too close to call
+    near = (worst_margin != 0 and max(abs(worst_margin) / _RHP_TOL,
+                                      _RHP_TOL / abs(worst_margin)) < _UNDETERMINED_FACTOR)
     # unstable poles the slope does not move are hidden modes of the blocks' interconnection
     open_loop = _roots(characteristic_polynomial(loop, 0.5 * slope))
     hidden = tuple(complex(z) for z in _common(_unstable(poles), open_loop))
-    ok = stable_poles and not findings
+    ok = stable_poles and not findings and not near
     if findings:
         reason = "not internally stable: " + "; ".join(f.message for f in findings)
+    elif near:
+        worst = complex(poles[int(np.argmin(margin))])
+        reason = (f"undetermined: the slowest pole {worst.real:.4g}{worst.imag:+.4g}j has a "
+                  f"relative margin {worst_margin:.3g}, within a factor "
+                  f"{_UNDETERMINED_FACTOR:g} of the threshold {_RHP_TOL:g} that separates "
+                  "stable from marginal: too close to call in double precision")
     elif not stable_poles:
         kind = "unstable" if np.any(margin < -_RHP_TOL) else "only marginally stable"
         worst = complex(poles[int(np.argmin(margin))])
@@ -251,4 +267,5 @@ def local_stability(loop: DOBLoop, r=1.0, d=0.0, sigma=0.0, noise: str = "gaussi
                   f"{-1.0 / slowest.real:.3g} s)")
     return LocalStability(locally_stable=ok, slowest_pole=slowest, poles=poles, slope=slope,
                           u_ss=float(u_ss), kappa=kappa, internally_stable=not findings,
-                          findings=findings, hidden=hidden, reason=reason)
+                          findings=findings, hidden=hidden, reason=reason,
+                          margin=worst_margin, determined=not near)

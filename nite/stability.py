@@ -14,6 +14,7 @@ make (7) infeasible (Remark 2).
 
 from __future__ import annotations
 
+import math
 import warnings
 from dataclasses import dataclass
 
@@ -24,9 +25,12 @@ import numpy as np
 from .errors import NiteError
 from .loop import DOBLoop
 
-__all__ = ["LMIResult", "assumption1", "lmi_matrix", "frequency_check"]
+__all__ = ["LMIResult", "assumption1", "lmi_matrix", "frequency_check", "UNDETERMINED_FACTOR"]
 
 _SOLVERS = ("CLARABEL", "SCS")
+
+#: a margin closer than this factor to a threshold of the verdict is "undetermined"
+UNDETERMINED_FACTOR = 10.0
 
 
 @dataclass(frozen=True)
@@ -40,6 +44,13 @@ class LMIResult:
     is of the marginal kind. Both checks are independent of the solver's status: numpy
     eigenvalues of the certificate and the frequency-domain form of Eq. (7) by the KYP
     lemma, sup_w Re H(jw) < 1 (with D = 0).
+
+    The verdict is a decision on the margin t against the thresholds ±``tol``; a margin
+    within a factor :data:`UNDETERMINED_FACTOR` of a threshold (``tol/10 < |t| < 10 tol``)
+    is ``"undetermined"``: an interior-point solver's last digits (which move with the
+    BLAS kernel and the solver's release) could put it on either side. ``tol`` and
+    ``threshold_factor`` (how far the margin is from the nearest threshold, as a factor
+    >= 1) are kept with the result.
     """
 
     verdict: str
@@ -53,6 +64,8 @@ class LMIResult:
     fdi_max: float            # sup_w Re H(jw), on a dense log grid plus w = 0
     fdi_at: float             # the frequency (rad/s) where it is attained
     reason: str               # one line saying why, for reports
+    tol: float = 1e-7         # the thresholds of the verdict: t > tol strict, |t| <= tol marginal
+    threshold_factor: float = math.inf   # max(|t|/tol, tol/|t|): distance to the threshold
 
     @property
     def feasible(self) -> bool:
@@ -152,7 +165,13 @@ def assumption1(loop: DOBLoop | control.StateSpace, solver: str | None = None,
     max_eig = float(np.max(np.linalg.eigvalsh(lmi_matrix(A, B, C, D, Mv, Nv))))
     min_eig_M = float(np.min(np.linalg.eigvalsh(Mv)))
     certificate = min_eig_M > 0.5 * mu and Nv > 0.5 * mu
-    if certificate and margin > tol and max_eig < -0.5 * tol and fdi_max < 1:
+    factor = (max(abs(margin) / tol, tol / abs(margin)) if margin != 0 else math.inf)
+    if factor < UNDETERMINED_FACTOR:
+        verdict = "undetermined"
+        reason = (f"undetermined: the margin {margin:.3g} is within a factor {factor:.3g} of "
+                  f"the threshold {'+' if margin > 0 else '-'}{tol:g} (strict above +tol, "
+                  "marginal within ±tol, infeasible below -tol): too close to call")
+    elif certificate and margin > tol and max_eig < -0.5 * tol and fdi_max < 1:
         verdict = "strict"
         reason = (f"strict: verified certificate, margin {margin:.3g}, "
                   f"sup Re H(jw) = {fdi_max:.4g} < 1")
@@ -164,9 +183,9 @@ def assumption1(loop: DOBLoop | control.StateSpace, solver: str | None = None,
         verdict = "infeasible"
         reason = (f"infeasible: best margin {margin:.3g}; sup Re H(jw) = {fdi_max:.4g} > 1 "
                   f"at w = {fdi_at:.3g} rad/s")
-    keep = verdict != "infeasible"
+    keep = verdict in ("strict", "marginal")
     # the certificate in the coordinates of H as given: V = x_b' M_b x_b, x_b = T^-1 x
     Ti = np.linalg.inv(T)
     M_h = Ti.T @ Mv @ Ti
     return LMIResult(verdict, margin, M_h if keep else None, Nv if keep else None, name,
-                     prob.status, max_eig, min_eig_M, fdi_max, fdi_at, reason)
+                     prob.status, max_eig, min_eig_M, fdi_max, fdi_at, reason, tol, factor)

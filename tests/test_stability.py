@@ -70,3 +70,17 @@ def test_assumption1_names_a_wrong_argument(bad):
 
     with pytest.raises(NiteTypeError, match="loop must be a nite.DOBLoop"):
         assumption1(bad)
+
+
+def test_a_margin_near_its_threshold_is_undetermined():
+    """Eq. 3's margin is about -8.5e-10: 'marginal' at tol = 1e-7 (118x inside the band),
+    'undetermined' at tol = 1e-9 (a factor 1.2 from the threshold), never a verdict."""
+    from nite import paper
+    from nite.stability import UNDETERMINED_FACTOR, assumption1
+
+    clear = assumption1(paper.eq3())
+    assert clear.verdict == "marginal" and clear.threshold_factor > 100
+    near = assumption1(paper.eq3(), tol=1e-9)
+    assert near.verdict == "undetermined" and not near.feasible
+    assert 1.0 <= near.threshold_factor < UNDETERMINED_FACTOR
+    assert near.M is None and "too close to call" in near.reason
