@@ -118,8 +118,41 @@ def _draws():
     return out
 
 
+def _loop_bits():
+    """What the kernel is handed: the discretized loops, the sector form H of Eq. 6 (its
+    cancellations), the sampled BLDC loops and their starting states (the exact steps of
+    nite._exact)."""
+    out = {}
+    for name, loop in (("eq3", paper.eq3()), ("eq3_pi", paper.eq3_pi()),
+                       ("eq3_q3", paper.eq3_q3()), ("eq17", paper.eq17())):
+        D = loop.realization().discretize(1e-3)
+        for key in ("A", "Bv", "Br", "Bd", "Bs", "Cu", "Dur", "Dus"):
+            out[f"loop.{name}.{key}"] = getattr(D, key)
+        for key in ("A", "B", "C", "D"):
+            out[f"loop.{name}.H{key}"] = np.asarray(getattr(loop.H, key), float)
+    D = paper.mimo_eq18_23().discretize(1e-3)
+    for key in ("A", "Bv", "Bs", "Cu", "Dus"):
+        out[f"loop.mimo.{key}"] = getattr(D, key)
+    for v in ("p", "pi", "q3"):
+        R = paper.bldc_testbed(v)
+        for key in ("A", "Bv", "Bs", "Cu", "Dus"):
+            out[f"loop.bldc_{v}.{key}"] = getattr(R, key)
+        out[f"loop.bldc_{v}.x0"] = R.equilibrium(2000.0, 0.0)
+        out[f"loop.bldc_{v}.x0_load"] = R.equilibrium(2000.0, -7.0)
+    return out
+
+
+def test_loops_are_bit_identical(locked):
+    for name, got in _loop_bits().items():
+        want = locked[name]
+        assert got.shape == want.shape, name
+        assert np.array_equal(got.view(np.uint64), want.view(np.uint64)), (
+            f"{name} differs from the lock by up to "
+            f"{np.max(np.abs(got - want) / np.spacing(np.abs(want) + 1e-300)):.0f} ulp")
+
+
 def _arrays():
-    arrays = {}
+    arrays = dict(_loop_bits())
     for name, thunk in _cases().items():
         res = thunk()
         for f in FIELDS:
