@@ -28,13 +28,14 @@ unexport NB PARAMS
 MAKEOVERRIDES :=
 
 .PHONY: help install test test-oldest bench lint clean report check accept accept-quick section lab \
-        course chromium
+        course chromium sensitivity
 
 help:
 	@echo "make report   - run the notebooks that changed (in parallel), write reports/report.html and .pdf"
 	@echo "make check    - compare reports/results with data/reference; non-zero on drift"
 	@echo "make accept   - re-lock the 'regression' references to the recorded results"
 	@echo "make accept-quick - re-lock the quick-mode references (what make test compares)"
+	@echo "make sensitivity - measure each regression number's spread under rounding-level changes (minutes)"
 	@echo "make section NB=03_theorem PARAMS=\"sigma=0.06 d=0.5\" - one notebook with other parameters"
 	@echo "make lab      - JupyterLab on the notebooks, with the project's kernel"
 	@echo "make test     - the test suite (executes every notebook in quick mode)"
@@ -112,6 +113,13 @@ check: $(STAMP)
 
 accept: $(STAMP)
 	@$(BIN)/python -m nite.pipeline.reference accept
+
+# the spread of every regression number over runs perturbed at the rounding level (BLAS
+# core types, numpy/numba dispatch, one-ulp parameter nudges), written beside each value:
+# its tolerance then is 10 x that spread. Minutes; never run by make test or CI. A subset:
+# .venv/bin/python -m nite.pipeline.reference sensitivity 03_theorem 04_guidelines
+sensitivity: $(STAMP)
+	@$(BIN)/python -m nite.pipeline.reference sensitivity
 
 # the quick-mode references (what `make test` compares): every notebook in quick mode into
 # build/quick, then locked from there

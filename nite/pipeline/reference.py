@@ -76,6 +76,12 @@ TOL_FRACTION = 0.25
 #: an ``abs_below`` bound is at most this fraction of the file's scale max(1, largest |number|)
 ABS_BELOW_FRACTION = 0.25
 COMPARISONS = ("value", "equals", "less_than", "greater_than", "abs_below")
+#: a check with a measured sensitivity passes within this many times the ensemble's spread
+SPREAD_MULTIPLE = 10
+#: ... and at least this many ulp of the value (the tolerance of a spread of 0)
+FLOOR_ULPS = 4
+#: the fewest runs a sensitivity may be measured from
+MIN_ENSEMBLE = 3
 SCHEMA_PATH = Path(__file__).resolve().with_name("reference.schema.json")
 #: verdicts that fail the build
 FAILING = ("fail", "missing")
@@ -311,6 +317,75 @@ def tolerance_problem(c: dict, ref=None, scale: float = 1.0) -> str | None:
     return None
 
 
+# ---- tolerances measured by make sensitivity ---------------------------------------------
+
+def sensitivity_tolerance(c: dict) -> tuple[float, str]:
+    """The tolerance of a check with a ``sensitivity`` (written by ``make sensitivity``,
+    :mod:`nite.pipeline.sensitivity`): :data:`SPREAD_MULTIPLE` times the spread of the
+    result over the ensemble, at least :data:`FLOOR_ULPS` ulp of the value (a spread of 0
+    means the ensemble was bit-identical: the check then asks for the same number to a few
+    ulp). Returns the tolerance and the text the check table shows."""
+    s = c["sensitivity"]
+    floor = FLOOR_ULPS * math.ulp(abs(float(c["value"])))
+    tol = SPREAD_MULTIPLE * s["spread"]
+    runs = f"over {s['ensemble']} runs"
+    if tol >= floor and s["spread"] > 0:
+        return tol, f"{SPREAD_MULTIPLE:g} × spread {runs}"
+    return floor, f"{FLOOR_ULPS} ulp; spread {s['spread']:.2g} {runs}"
+
+
+def sensitivity_problem(c: dict) -> str | None:
+    """What is wrong with check ``c``'s ``sensitivity`` (None if nothing, or if it has
+    none): it belongs to a ``regression`` check of a number, in place of abs/rel; its
+    ensemble has at least :data:`MIN_ENSEMBLE` runs, one setting named per run; spread =
+    max - min; the tolerance it licenses obeys the cap of :func:`tolerance_problem`; and the
+    locked value lies within [min, max] widened by that tolerance (else the spread was
+    measured on other code than the value was locked from: it is stale)."""
+    s = c.get("sensitivity")
+    if s is None:
+        return None
+    fix = "fix: rerun make sensitivity (python -m nite.pipeline.reference sensitivity)"
+    v = c.get("value")
+    if c.get("kind") != "regression" or not isinstance(v, (int, float)) or isinstance(v, bool):
+        return ("a sensitivity belongs only to a regression check of a number; fix: remove it "
+                "or make the check a regression value")
+    if "abs" in c or "rel" in c:
+        return ("a check with a sensitivity takes its tolerance from the spread, not from "
+                "abs/rel beside it; fix: remove abs and rel, or the sensitivity")
+    if s["ensemble"] < MIN_ENSEMBLE or len(s["settings"]) != s["ensemble"]:
+        return (f"the ensemble has {s['ensemble']} runs and {len(s['settings'])} settings "
+                f"(needs at least {MIN_ENSEMBLE} runs, one setting each); {fix}")
+    if not s["min"] <= s["max"] or s["spread"] != s["max"] - s["min"]:
+        return f"spread {s['spread']!r} is not max - min of the ensemble; {fix}"
+    tol, why = sensitivity_tolerance(c)
+    cap = TOL_FRACTION * max(abs(v), 1.0)
+    if tol > cap:
+        return (f"spread {s['spread']:.3g} over {s['ensemble']} runs licenses a tolerance of "
+                f"{tol:.3g} ({why}), above the cap {cap:.3g} ({TOL_FRACTION:g} x max(|{v:.6g}|,"
+                " 1)): rounding moves this result too far for a regression check; fix: check "
+                "what it claims instead (a claim entry, or its figure's envelope) and remove "
+                "the sensitivity")
+    if not s["min"] - tol <= v <= s["max"] + tol:
+        return (f"the locked value {v:.17g} lies outside the ensemble's range [{s['min']:.17g}, "
+                f"{s['max']:.17g}] widened by its tolerance {tol:.3g}: the spread was measured "
+                f"on other code than the value was locked from; {fix}")
+    return None
+
+
+def _keep_sensitivity(c: dict, new_value) -> str:
+    """When ``make accept`` re-locks check ``c`` to ``new_value``: keep its sensitivity if the
+    ensemble saw that value (within [min, max]); else drop it, restore the abs/rel it had
+    replaced, and say so ("" when there was nothing to do)."""
+    s = c.get("sensitivity")
+    if s is None or (isinstance(new_value, (int, float)) and s["min"] <= new_value <= s["max"]):
+        return ""
+    c.pop("sensitivity")
+    c.update(s.get("replaces") or {"rel": 1e-6})
+    return (" (its sensitivity was measured on other code: dropped, tolerance back to "
+            f"{', '.join(f'{k} {v:g}' for k, v in (s.get('replaces') or {'rel': 1e-6}).items())}"
+            "; rerun make sensitivity)")
+
+
 def _file_scale(checks) -> float:
     """The largest |number| any check of a file compares with (``value``, ``equals``,
     ``less_than``, ``greater_than``), at least 1."""
@@ -332,7 +407,7 @@ def _check_bounds(data: dict, path):
     seen = {}
     for i, c in enumerate(data["checks"]):
         where = f"checks[{i}] ({str(c['name'])[:60]!r})"
-        problem = tolerance_problem(c, scale=scale)
+        problem = tolerance_problem(c, scale=scale) or sensitivity_problem(c)
         if problem:
             raise ReferenceError(f"{path}: {where}: {problem}")
         key = (c["name"], c["kind"], _operand_key(c))
@@ -341,6 +416,21 @@ def _check_bounds(data: dict, path):
                                  "kind and comparison) and would be counted twice; fix: "
                                  "remove one of them")
         seen[key] = i
+    _check_not_checked(data, path)
+
+
+def _check_not_checked(data: dict, path):
+    """A ``not_checked`` result is not also checked, and the check said to cover it exists."""
+    names = {c["name"] for c in data["checks"]}
+    for i, e in enumerate(data.get("not_checked", [])):
+        where = f"not_checked[{i}] ({str(e['name'])[:60]!r})"
+        if e["name"] in names:
+            raise ReferenceError(f"{path}: {where} is also checked; fix: remove it from "
+                                 "not_checked or remove its checks")
+        if e["checked_by"] not in names:
+            raise ReferenceError(f"{path}: {where} says it is checked by "
+                                 f"{str(e['checked_by'])[:60]!r}, which no check names; fix: "
+                                 "add that check or name an existing one")
 
 
 def _notebook_names(notebooks_dir=None) -> list[str]:
@@ -418,6 +508,10 @@ def _compare(c: dict, values: dict):
                                      f"{_fmt(ref)}): {problem}")
         if ref is None or isinstance(ref, (bool, str)):
             return False, text, "", None
+        if "sensitivity" in c:
+            tol, why = sensitivity_tolerance(c)
+            diff = ours - ref
+            return abs(diff) <= tol, text, f"±{tol:.3g} ({why})", diff
         tol = c.get("abs", 0.0) + c.get("rel", 0.0) * abs(ref)
         diff = ours - ref
         return abs(diff) <= tol, text, f"±{tol:.3g}", diff
@@ -601,7 +695,8 @@ def accept(results_dir=None, reference_dir=None, notebooks_dir=None, figures_dir
                 continue
             new = rec["results"][c["name"]]["value"]
             if new != c[key]:
-                changes.append(f"{p.stem}.{c['name']}: {_fmt(c[key])} -> {_fmt(new)}")
+                changes.append(f"{p.stem}.{c['name']}: {_fmt(c[key])} -> {_fmt(new)}"
+                               + _keep_sensitivity(c, new))
                 c[key] = new
                 c["locked"] = _lock_stamp(state)
                 dirty = True
@@ -612,6 +707,13 @@ def accept(results_dir=None, reference_dir=None, notebooks_dir=None, figures_dir
     changes += accept_figures(figures_dir, figure_reference_dir, results_dir, notebooks_dir,
                               state=state)
     return changes
+
+
+def _not_checked(data: dict) -> set[str]:
+    """The results a reference file lists under ``not_checked``: recorded for the reader
+    (a verdict label) and checked through the number it comes from, so ``accept --quick``
+    never locks them as an exact label."""
+    return {e["name"] for e in (data or {}).get("not_checked", [])}
 
 
 def _write_json(path: Path, data):
@@ -652,20 +754,30 @@ def accept_quick(results_dir, reference_dir=None, notebooks_dir=None, require_cl
             raise ReferenceError(f"accept --quick: {nb} was not run in quick mode with its "
                                  "default parameters; fix: pass the results of a quick build")
         p = d / f"{nb}.json"
-        old = {}
+        old, old_data = {}, {}
         if p.exists():
-            old = {c["name"]: c for c in json.loads(p.read_text()).get("checks", [])}
+            old_data = json.loads(p.read_text())
+            old = {c["name"]: c for c in old_data.get("checks", [])}
         checks = []
+        unchecked = _not_checked(old_data)
         for name, entry in rec["results"].items():
             v = entry["value"]
             prev = old.get(name, {})
+            if name in unchecked:
+                continue                     # checked through another result (not_checked)
+            note = ""
             if isinstance(v, bool) or isinstance(v, str):
                 c = {"name": name, "kind": "regression", "equals": v}
                 was = prev.get("equals")
             elif isinstance(v, (int, float)) and math.isfinite(v):
-                c = {"name": name, "kind": "regression", "value": v,
-                     "abs": prev.get("abs", 1e-9), "rel": prev.get("rel", 1e-6)}
+                c = {"name": name, "kind": "regression", "value": v}
                 was = prev.get("value")
+                if "sensitivity" in prev:
+                    c["sensitivity"] = prev["sensitivity"]
+                    if was != v:
+                        note = _keep_sensitivity(c, v)
+                if "sensitivity" not in c:
+                    c.update({"abs": prev.get("abs", 1e-9), "rel": prev.get("rel", 1e-6)})
             else:
                 continue                     # lists and NaN are not locked
             c.update(source=QUICK_SOURCE, note=prev.get("note", QUICK_NOTE))
@@ -674,11 +786,13 @@ def accept_quick(results_dir, reference_dir=None, notebooks_dir=None, require_cl
             else:
                 c["locked"] = _lock_stamp(state)
                 changes.append(f"quick/{nb}.{name}: "
-                               f"{'new' if not prev else _fmt(was)} -> {_fmt(v)}")
+                               f"{'new' if not prev else _fmt(was)} -> {_fmt(v)}{note}")
             checks.append(c)
         for name in sorted(set(old) - {c["name"] for c in checks}):
             changes.append(f"quick/{nb}.{name}: no longer recorded, dropped")
-        data = {"notebook": nb, "mode": "quick", "checks": checks}
+        data = {"notebook": nb, "mode": "quick", "checks": checks,
+                **({"not_checked": old_data["not_checked"]} if "not_checked" in old_data
+                   else {})}
         validate_reference(json.loads(json.dumps(data)), p, "checks_file")
         _write_json(p, data)
     return changes
@@ -839,6 +953,23 @@ def selftest(results_dir=None, reference_dir=None, notebooks_dir=None, figures_d
     return lines
 
 
+def _run_sensitivity(ns) -> int:
+    """``reference sensitivity [NB ...]``: the ensembles of :mod:`nite.pipeline.sensitivity`
+    (Ctrl-C stops the runs and removes their scratch folder: exit 130)."""
+    from .sensitivity import sensitivity
+
+    modes = (ns.only,) if ns.only else ("full", "quick")
+    try:
+        return sensitivity(ns.names or None, modes, ns.jobs,
+                           ns.reference, None if ns.reference is None else
+                           str(Path(ns.reference) / "quick"), ns.notebooks)
+    except KeyboardInterrupt as exc:
+        print(f"sensitivity: stopped by {str(exc) or 'SIGINT'}; the runs were stopped and "
+              "their scratch folder removed, no reference was written for the notebooks "
+              "not finished", file=sys.stderr)
+        return 130
+
+
 def _error(exc) -> int:
     print(f"check: error: {exc}", file=sys.stderr)
     return 2
@@ -852,7 +983,13 @@ def main(argv=None) -> int:
 
     ap = argparse.ArgumentParser(prog="python -m nite.pipeline.reference",
                                  description="Compare recorded results with data/reference.")
-    ap.add_argument("action", choices=("check", "accept", "selftest"))
+    ap.add_argument("action", choices=("check", "accept", "selftest", "sensitivity"))
+    ap.add_argument("names", nargs="*", metavar="NB",
+                    help="sensitivity: the notebooks to run (default all)")
+    ap.add_argument("--only", choices=("full", "quick"), default=None,
+                    help="sensitivity: only the full or only the quick ensembles")
+    ap.add_argument("--jobs", type=int, default=2,
+                    help="sensitivity: runs at a time (default 2)")
     ap.add_argument("--results", default=None, help="results folder (default reports/results)")
     ap.add_argument("--reference", default=None, help="reference folder (default data/reference)")
     ap.add_argument("--figures", default=None, help="figure data folder (default reports/figures)")
@@ -876,7 +1013,14 @@ def main(argv=None) -> int:
         ns.figure_reference = str(Path(ns.reference) / "figures")
     nbs = ns.notebooks
 
+    if ns.names and ns.action != "sensitivity":
+        return _error(f"{ns.action} takes no notebook names (got {ns.names[0][:40]!r}); "
+                      "fix: leave them out")
+    if ns.jobs < 1:
+        return _error(f"--jobs {ns.jobs}: give at least 1")
     try:
+        if ns.action == "sensitivity":
+            return _run_sensitivity(ns)
         if ns.action == "selftest":
             lines = selftest(ns.results, ns.reference, nbs, ns.figures, ns.figure_reference)
             print("\n".join(lines) + f"\nselftest: all {len(lines)} cases were caught (hostile "
