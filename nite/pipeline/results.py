@@ -30,7 +30,7 @@ import numpy as np
 from ..errors import NiteError
 from . import paths
 
-__all__ = ["Results", "save_figure", "show_figure", "git_state", "load_results",
+__all__ = ["Results", "save_figure", "show_figure", "git_state", "load_results", "record_lmi",
            "PROVENANCE_SUFFIX", "PNG_DPI"]
 
 #: ``<notebook>.provenance.json`` beside ``<notebook>.json``
@@ -136,6 +136,29 @@ class Results:
                       json.dumps(prov, indent=2) + "\n")
         _atomic_write(path, json.dumps(out, indent=2) + "\n")
         return path
+
+
+def record_lmi(results: Results, prefix: str, lmi):
+    """Record an Assumption 1 test (:func:`nite.stability.assumption1`) by the numbers its
+    verdict comes from: ``<prefix>lmi_margin``, the solver's optimal margin t (Eq. 7 <= -t I),
+    and ``lmi_tol``, the tolerance that separates "strict" (t > tol), "marginal" (|t| <=
+    tol) and "infeasible". A margin near a threshold can change verdict with a solver
+    release; the references check the margin, within the solver's tolerance, not the label
+    (which is recorded too, for the reader, as ``<prefix>lmi_verdict``). Returns ``lmi``."""
+    import inspect
+
+    tol = getattr(lmi, "tol", None)
+    if tol is None:
+        from ..stability import assumption1
+
+        tol = inspect.signature(assumption1).parameters["tol"].default
+    results.record(f"{prefix}lmi_verdict", lmi.verdict, "strict / marginal / infeasible "
+                   f"(from {prefix}lmi_margin against lmi_tol)")
+    results.record(f"{prefix}lmi_margin", float(lmi.margin), "the LMI's optimal margin t "
+                   "(Eq. 7 <= -t I), the number the verdict comes from")
+    results.record("lmi_tol", float(tol), "the tolerance between the verdicts: strict t > tol, "
+                   "marginal |t| <= tol")
+    return lmi
 
 
 def _atomic_write(path: Path, text: str):
