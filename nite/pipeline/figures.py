@@ -273,7 +273,7 @@ def _check_series_bounds(data: dict, path):
     from .reference import ReferenceError
 
     for i, s in enumerate(data["series"]):
-        problem = series_tolerance_problem(s)
+        problem = series_tolerance_problem(s) or switching_problem(s)
         if problem:
             raise ReferenceError(f"{path}: series[{i}] ({str(s['id'])[:60]!r}): {problem}")
 
@@ -390,11 +390,102 @@ def _compare_series(ref: dict, ours: dict | None):
             None if np.isnan(diff[i]) else float(diff[i]))
 
 
-def compare_figure(name: str, ref: dict, ours: dict | None, applicable: bool = True
+# ---- switching traces ---------------------------------------------------------------------
+
+def same_environment(locked: dict | None, now: dict | None) -> tuple[bool, str]:
+    """(True, why) when the results' environment fingerprint matches the one the figure was
+    locked in on everything that can move a number
+    (:func:`nite.environment.describe_difference` returns ""), else (False, why). Without
+    both fingerprints, or without :mod:`nite.environment`, nothing shows that the
+    environments match: (False, why)."""
+    if not locked:
+        return False, "the lock records no environment"
+    if not now:
+        return False, "the results record no environment"
+    try:
+        from ..environment import describe_difference
+    except ImportError:
+        return False, "nite.environment is not available to compare the environments"
+    diff = describe_difference(locked, now)
+    if diff:
+        return False, f"environment differs from the lock: {diff}"
+    return True, "environment matches the lock"
+
+
+def _window_stats(x, y, window):
+    x, y = _arr(x), _arr(y)
+    w = (x >= window[0]) & (x <= window[1]) & np.isfinite(y)
+    if not w.any():
+        return None
+    return float(np.mean(y[w])), float(np.min(y[w])), float(np.max(y[w])), int(w.sum())
+
+
+def _compare_switching(ref: dict, ours: dict | None, base: dict, why: str) -> FigureCheck:
+    """A ``switching`` series compared by what the figure claims: over the steady window,
+    the mean of y within ``mean_abs`` of the reference's, and the envelope (min and max of
+    y) each within ``band_abs`` of the reference's."""
+    sw = ref["switching"]
+    text = f"mean ±{sw['mean_abs']:g}, envelope ±{sw['band_abs']:g} over {sw['window']}"
+    kind = dict(base, kind="figure:switching")
+    if ours is None:
+        return FigureCheck(**kind, ours=None, reference="", tolerance=text, difference=None,
+                           verdict="missing", note="series missing from the figure data")
+    r = _window_stats(ref["x"], ref["y"], sw["window"])
+    o = _window_stats(ours["x"], ours["y"], sw["window"])
+    if o is None:
+        return FigureCheck(**kind, ours=None, reference="", tolerance=text, difference=None,
+                           verdict="fail", note=f"no point in the window {sw['window']}")
+    parts = [("mean", o[0] - r[0], sw["mean_abs"]), ("min", o[1] - r[1], sw["band_abs"]),
+             ("max", o[2] - r[2], sw["band_abs"])]
+    worst = max(parts, key=lambda t: abs(t[1]) / t[2])
+    ok = all(abs(d) <= tol for _, d, tol in parts)
+    shown = {"mean": (o[0], r[0]), "min": (o[1], r[1]), "max": (o[2], r[2])}[worst[0]]
+    return FigureCheck(
+        **kind, ours=shown[0], reference=f"{worst[0]} {shown[1]:.6g}",
+        tolerance=f"{text} (envelope: {why})", difference=worst[1],
+        verdict="pass" if ok else "fail",
+        note=(f"steady-state mean {o[0]:.6g} (ref {r[0]:.6g}), envelope [{o[1]:.6g}, "
+              f"{o[2]:.6g}] (ref [{r[1]:.6g}, {r[2]:.6g}]) over {o[3]} points"))
+
+
+def switching_problem(s: dict) -> str | None:
+    """What is wrong with a series' ``switching`` entry (None if nothing): a window inside
+    the series' x range holding at least 2 points, and margins within the cap of
+    :func:`series_tolerance_problem` (a quarter of the series' scale max|y|)."""
+    sw = s.get("switching")
+    if sw is None:
+        return None
+    lo, hi = sw["window"]
+    if not lo < hi:
+        return f"switching window {sw['window']} is empty; fix: give [start, end], start < end"
+    stats = _window_stats(s["x"], s["y"], sw["window"])
+    if stats is None or stats[3] < 2:
+        return (f"switching window {sw['window']} holds fewer than 2 points of the series; "
+                "fix: give a window inside its x range")
+    ry = _arr(s["y"])
+    scale = float(np.nanmax(np.abs(ry))) if np.isfinite(ry).any() else 0.0
+    cap = TOL_FRACTION * scale + ABS_FLOOR
+    for key in ("mean_abs", "band_abs"):
+        if sw[key] > cap:
+            return (f"switching {key} {sw[key]:.3g} exceeds {cap:.3g} ({TOL_FRACTION:g} x "
+                    f"max|y| = {scale:.3g}, + {ABS_FLOOR:g}) and would accept almost any "
+                    f"trace; fix: give {key} <= {cap:.3g}")
+    return None
+
+
+def compare_figure(name: str, ref: dict, ours: dict | None, applicable: bool = True,
+                   environment: dict | None = None, pointwise: bool = False
                    ) -> list[FigureCheck]:
     """One :class:`FigureCheck` per reference series (and one for each series the figure
-    draws that the reference does not lock)."""
+    draws that the reference does not lock). A ``switching`` series is compared point by
+    point only when ``environment`` (the results' fingerprint) matches the lock's
+    (:func:`same_environment`) or ``pointwise`` is set (``make accept``: a re-lock locks
+    every point); otherwise by its steady-state mean and envelope."""
     rows = []
+    why_envelope = "forced" if pointwise else ""
+    if not pointwise and any("switching" in s for s in ref["series"]):
+        pointwise, why_envelope = same_environment((ref.get("locked") or {}).get(
+            "environment"), environment)
     by_id = {s["id"]: s for s in (ours or {}).get("series", [])}
     for s in ref["series"]:
         base = dict(notebook=ref["notebook"], name=f"{name}/{s['id']}",
@@ -409,7 +500,12 @@ def compare_figure(name: str, ref: dict, ours: dict | None, applicable: bool = T
                                     note="" if applicable else "run in quick mode or with "
                                     "non-default parameters"))
             continue
+        if "switching" in s and not pointwise:
+            rows.append(_compare_switching(s, by_id.get(s["id"]), base, why_envelope))
+            continue
         ok, note, i, wx, oy, ry, tol, diff = _compare_series(s, by_id.get(s["id"]))
+        if "switching" in s:
+            tol_text = f"{tol_text}; pointwise: {why_envelope}"
         rows.append(FigureCheck(
             **base, ours=oy, reference="" if ry is None else f"{ry:.6g}",
             tolerance=tol_text if tol is None else f"±{tol:.3g} ({tol_text})",
@@ -458,7 +554,8 @@ def run_figure_checks(figures_dir=None, figure_reference_dir=None, results_dir=N
             nb, rec["params"], notebooks_dir)
 
     for name, ref in refs.items():
-        rows += compare_figure(name, ref, figs.get(name), applicable(ref["notebook"]))
+        env = (results.get(ref["notebook"]) or {}).get("environment")
+        rows += compare_figure(name, ref, figs.get(name), applicable(ref["notebook"]), env)
     for name, data in figs.items():
         if name not in refs and data.get("notebook") and not data.get("quick") and \
                 applicable(data["notebook"]):
@@ -574,8 +671,9 @@ def accept_figures(figures_dir=None, figure_reference_dir=None, results_dir=None
         new = lock_figure(data)
         p = d / f"{name}.json"
         old = json.loads(p.read_text()) if p.exists() else None
+        _keep_switching(new, old)
         if old is not None:
-            rows = compare_figure(name, old, data)
+            rows = compare_figure(name, old, data, pointwise=True)
             moved = [r for r in rows if r.verdict != "pass"]
             if not moved:
                 continue
@@ -591,6 +689,40 @@ def accept_figures(figures_dir=None, figure_reference_dir=None, results_dir=None
         validate_reference(json.loads(json.dumps(new)), p, "figure_file")
         _write_json(p, new)
     return changes
+
+
+def _selftest_switching(base, refs, figs, envs) -> list[str]:
+    """Every switching series compared by its envelope (``kind figure:switching``): its
+    trace within the steady window shifted by twice its ``mean_abs`` must fail."""
+    import copy
+
+    lines = []
+    for r in base:
+        if r.kind != "figure:switching" or r.verdict != "pass":
+            continue
+        ref = next(s for s in refs[r.figure]["series"] if s["id"] == r.series)
+        sw = ref["switching"]
+        data = copy.deepcopy(figs[r.figure])
+        s = next(s for s in data["series"] if s["id"] == r.series)
+        s["y"] = [y + 2 * sw["mean_abs"] if y is not None and sw["window"][0] <= x <=
+                  sw["window"][1] else y for x, y in zip(s["x"], s["y"], strict=True)]
+        hit = [x for x in compare_figure(r.figure, refs[r.figure], data,
+                                         environment=envs[r.figure]) if x.series == r.series]
+        if not hit or hit[0].verdict != "fail":
+            raise NiteError(f"selftest: shifting {r.figure}, {r.series} by 2 x mean_abs in its "
+                            "steady window did not fail its envelope check")
+        lines.append(f"figure {r.figure}, {r.series}: steady window shifted by "
+                     f"{2 * sw['mean_abs']:g} -> fail (as it must; envelope check)")
+    return lines
+
+
+def _keep_switching(new: dict, old: dict | None) -> None:
+    """A re-locked figure keeps the ``switching`` entries its old reference gave its series
+    (they say how the series is compared, not what it was)."""
+    marks = {s["id"]: s["switching"] for s in (old or {}).get("series", []) if "switching" in s}
+    for s in new["series"]:
+        if s["id"] in marks:
+            s["switching"] = marks[s["id"]]
 
 
 def selftest_figures(figures_dir=None, figure_reference_dir=None, results_dir=None,
@@ -621,6 +753,11 @@ def selftest_figures(figures_dir=None, figure_reference_dir=None, results_dir=No
         raise NiteError("selftest: no curve was compared (all n/a): run the full make report")
     refs = load_figure_reference(figure_reference_dir, notebooks_dir)
     figs = load_figure_data(figures_dir)
+    from .results import load_results
+
+    results = load_results(results_dir)
+    envs = {fig: (results.get(refs[fig]["notebook"]) or {}).get("environment") for fig in refs}
+    lines += _selftest_switching(base, refs, figs, envs)
     for fig, r in compared.items():
         data = copy.deepcopy(figs[fig])
         s = next(s for s in data["series"] if s["id"] == r.series)
@@ -630,7 +767,8 @@ def selftest_figures(figures_dir=None, figure_reference_dir=None, results_dir=No
         ref_series = next(x for x in refs[fig]["series"] if x["id"] == r.series)
         tol = float(_tolerance(ref_series, s)[i])
         s["y"][i] = s["y"][i] + 10 * max(tol, 1e-9)
-        hit = [x for x in compare_figure(fig, refs[fig], data) if x.series == r.series]
+        hit = [x for x in compare_figure(fig, refs[fig], data, environment=envs[fig])
+               if x.series == r.series]
         if not hit or hit[0].verdict != "fail" or hit[0].worst_index != i:
             raise NiteError(f"selftest: moving {fig}, {r.series} at point {i} did not fail "
                             "the curve check")
