@@ -348,7 +348,7 @@ def test_every_file_of_the_project_meets_the_tolerance_bounds():
 
 def test_selftest_refuses_hostile_references_perturbs_paper_values_and_moves_curves(tmp_path):
     ref, res, nbs = write(tmp_path, [PAPER], {"e": -0.4506})
-    lines = selftest(res, ref, nbs)
+    lines = selftest(res, ref, nbs, real_changes=False)
     from nite.pipeline.figures import FIGURE_HOSTILE
 
     assert len([ln for ln in lines if ": refused -- " in ln]) == len(HOSTILE) + len(FIGURE_HOSTILE)
@@ -357,7 +357,7 @@ def test_selftest_refuses_hostile_references_perturbs_paper_values_and_moves_cur
                         "(as it must)"
     ref, res, nbs = write(tmp_path, [PAPER], {"e": -0.47})
     with pytest.raises(NiteError, match="needs passing results"):
-        selftest(res, ref, nbs)
+        selftest(res, ref, nbs, real_changes=False)
 
 
 # ---- the project's own reference data ------------------------------------------------------

@@ -48,13 +48,33 @@ A check compares with ``value`` (within ``abs`` + ``rel``·|value|), ``equals``,
 notebook run with parameters other than its defaults makes its checks "n/a", and so does a
 quick run for the full references (and a full run for the quick ones).
 
-``python -m nite.pipeline.reference check|accept|selftest [--quick] [--results DIR]``.
+Measured tolerances (issue 16 §3). A ``regression`` value that cannot be bit-identical across
+machines may carry a ``sensitivity`` instead of abs/rel: the spread (max - min) of the result
+over an ensemble of runs perturbed at the rounding level, written by ``make sensitivity``
+(:mod:`nite.pipeline.sensitivity`). The check then passes within :data:`SPREAD_MULTIPLE`
+(10) times the spread, at least :data:`FLOOR_ULPS` (4) ulp of the value -- a spread of 0
+means the ensemble was bit-identical, and the check asks for the same number to a few ulp
+(:func:`sensitivity_tolerance`). The tolerance it licenses obeys the cap above; a
+sensitivity above it, one measured from fewer than :data:`MIN_ENSEMBLE` runs, one whose
+range no longer brackets the locked value (stale), or one beside abs/rel is refused
+(:func:`sensitivity_problem`). ``make accept`` keeps a spread whose range holds the new
+value and otherwise drops it, restoring the tolerance it replaced.
+
+A verdict label near a boundary (the LMI's "marginal" against "infeasible") is checked
+through its number (``lmi_margin`` within ``lmi_tol``, :func:`nite.pipeline.results.record_lmi`)
+and listed under the file's ``not_checked``, which ``accept --quick`` never locks. The
+selftest also reruns real changes in quick mode (:data:`REAL_CHANGES`: the BLDC gain and
+load, the noise level, each +1 %) and requires them to fail (:func:`selftest_real_changes`).
+
+``python -m nite.pipeline.reference check|accept|selftest|sensitivity [--quick] [--results
+DIR]``.
 """
 
 from __future__ import annotations
 
 import json
 import math
+import os
 import sys
 import time
 from dataclasses import dataclass
@@ -905,7 +925,7 @@ def expect_refused(src: Path, shown: str, spoil, load, what: str, ignore=()) -> 
 
 
 def selftest(results_dir=None, reference_dir=None, notebooks_dir=None, figures_dir=None,
-             figure_reference_dir=None) -> list[str]:
+             figure_reference_dir=None, real_changes: bool = True) -> list[str]:
     """Show that the check can fail: every hostile reference is refused; on the real
     recorded results (in a temporary copy) each ``paper`` value result perturbed by 10
     tolerances fails; a moved curve of every locked figure fails; and the untouched copy
@@ -950,6 +970,9 @@ def selftest(results_dir=None, reference_dir=None, notebooks_dir=None, figures_d
     from .figures import selftest_figures
 
     lines += selftest_figures(figures_dir, figure_reference_dir, src, notebooks_dir)
+    if real_changes:
+        lines += selftest_real_changes(None if reference_dir is None else
+                                       Path(reference_dir) / "quick", notebooks_dir)
     return lines
 
 
@@ -968,6 +991,100 @@ def _run_sensitivity(ns) -> int:
               "their scratch folder removed, no reference was written for the notebooks "
               "not finished", file=sys.stderr)
         return 130
+
+
+#: real changes the check must catch on any machine (issue 16 §3): (notebook, what, the
+#: papermill parameters that make the change, {recorded name: the name it replaces}); run in
+#: quick mode and compared with the quick references (data/reference/quick/), which are what
+#: make test checks
+REAL_CHANGES = (
+    ("05_bldc", "BLDC plant gain 22800 -> 23028 (+1 %)", {"plant": "23028/(s*(0.03*s+1))"},
+     {}),
+    ("05_bldc", "BLDC load 7 -> 7.07 V (+1 %)", {"loads": [7.07, 8.5]},
+     {"_7.07V": "_7V"}),
+    ("01_motivation", "noise level sigma 0.04 -> 0.0404 (+1 %)", {"sigma": 0.0404}, {}),
+)
+
+
+def selftest_real_changes(quick_reference_dir=None, notebooks_dir=None, jobs: int = 2,
+                          cases=REAL_CHANGES) -> list[str]:
+    """Rerun each notebook of :data:`REAL_CHANGES` in quick mode as is and with each change
+    (into ``build/selftest``, removed afterwards), and require: the run as is passes its
+    quick references, and each changed run fails a value check of them. The changed run's
+    results are relabelled with the default parameters first -- a change made in the code
+    leaves the parameters as they were, and otherwise its checks would only say "n/a" --
+    and a result whose name carries the changed parameter gets the name it replaces. Every
+    case counts; one that could not be run is an error, never a skip. Returns one line per
+    case.
+
+    Raises
+    ------
+    NiteError
+        A case's run as is does not pass, a changed run passes, or a case was not run.
+    """
+    import shutil
+
+    from .parameters import notebook_defaults
+    from .sensitivity import run_members
+
+    qdir = Path(quick_reference_dir) if quick_reference_dir else paths.QUICK_REFERENCE
+    nbs = sorted({c[0] for c in cases})
+    members = [(nb, "as-is", "as is", {}, {}) for nb in nbs]
+    members += [(nb, f"change{i}", what, {}, params)
+                for i, (nb, what, params, _) in enumerate(cases)]
+    scratch = paths.BUILD / "selftest" / f"run-{os.getpid()}"
+    try:
+        got, _ = run_members(members, True, scratch, jobs, notebooks_dir, say=lambda _: None)
+        lines = []
+        for (nb, tag, what, _, _), results in zip(members, got, strict=True):
+            case = None if tag == "as-is" else cases[int(tag[len("change"):])]
+            if case:
+                for new, old in case[3].items():
+                    results = {k.replace(new, old): v for k, v in results.items()}
+            d = scratch / "check" / tag
+            d.mkdir(parents=True)
+            params = {k: v for k, v in notebook_defaults(nb, notebooks_dir).items()
+                      if k not in ("results_dir", "figures_dir")}
+            (d / f"{nb}.json").write_text(json.dumps(
+                {"notebook": nb, "params": {**params, "quick": True}, "results": results}))
+            rows = [r for r in run_checks(d, qdir, notebooks_dir) if r.notebook == nb]
+            if not rows:
+                raise NiteError(f"selftest: {nb} has no quick checks; the case {what} checks "
+                                "nothing")
+            if case is None:
+                bad = [r for r in rows if r.verdict in FAILING]
+                if bad:
+                    raise NiteError(f"selftest: {nb} as is does not pass its quick references "
+                                    f"({bad[0].name}: {bad[0].verdict}); the real-change cases "
+                                    "would prove nothing: fix the references first")
+                continue
+            failed = [r for r in rows if r.verdict == "fail" and r.difference is not None]
+            if not failed:
+                raise NiteError(f"selftest: {what} passed every quick check of {nb}")
+
+            def ratio(r):
+                tol = _tolerance_number(r.tolerance)
+                return abs(r.difference) / tol if tol else math.inf
+
+            worst = max(failed, key=ratio)
+            lines.append(f"real change, {what}: {len(failed)} of {len(rows)} checks of "
+                         f"quick/{nb} fail (as they must); {worst.name} moved "
+                         f"{worst.difference:+.3g}, {ratio(worst):.3g} x its tolerance "
+                         f"{worst.tolerance}")
+        if len(lines) != len(cases):
+            raise NiteError(f"selftest: {len(cases) - len(lines)} real-change cases were not "
+                            "run")
+        return lines
+    finally:
+        shutil.rmtree(scratch, ignore_errors=True)
+
+
+def _tolerance_number(text: str) -> float:
+    """The number in a check row's tolerance text (``±1e-07 (...)``), 0 if none."""
+    try:
+        return float(text.lstrip("±").split()[0])
+    except (ValueError, IndexError):
+        return 0.0
 
 
 def _error(exc) -> int:

@@ -71,7 +71,7 @@ from ..errors import NiteError
 from . import paths
 
 __all__ = ["SETTINGS", "GRID_PARAMETER", "nudged_params", "numpy_dispatch_groups",
-           "ensemble", "run_ensemble", "spreads", "write_sensitivity", "main"]
+           "ensemble", "run_ensemble", "run_members", "spreads", "write_sensitivity", "main"]
 
 #: parameters that set the time grid or the averaging window: never nudged
 GRID_PARAMETER = re.compile(r"^(dt|t_final|t_end|window_start|window_end)$|(^|_)(dt|time)($|_)")
@@ -195,64 +195,77 @@ def run_ensemble(notebooks: list[str], quick: bool, scratch: Path, jobs: int = 2
     NiteError
         A run failed (naming the notebook, the setting and the error).
     """
-    todo = []
-    for nb in notebooks:
-        for i, m in enumerate(ensemble(nb, notebooks_dir)):
-            todo.append((nb, i, m))
-    running, done, seconds = [], {}, {}
-    procs = []
-    mode = "quick" if quick else "full"
+    members = [(nb, f"run{i}", m["setting"], m["env"], m["params"])
+               for nb in notebooks for i, m in enumerate(ensemble(nb, notebooks_dir))]
+    got, seconds = run_members(members, quick, scratch, jobs, notebooks_dir, say)
+    out = {}
+    for (nb, _, setting, _, _), results in zip(members, got, strict=True):
+        out.setdefault(nb, []).append((setting, results))
+    out["_seconds"] = seconds
+    return out
 
-    def start(nb, i, m):
-        out = scratch / mode / nb / f"run{i}"
+
+def run_members(members, quick: bool, scratch: Path, jobs: int = 2, notebooks_dir=None,
+                say=print) -> tuple[list[dict], dict]:
+    """Execute each ``(notebook, tag, setting, env, params)`` in its own process (its own
+    process group, ``env`` added to its environment, ``params`` as papermill parameters)
+    into ``scratch/<mode>/<notebook>/<tag>/``, ``jobs`` at a time; return each run's
+    results (in the order given) and the seconds per notebook. SIGINT/SIGTERM stop every
+    run's process group before the exception goes on.
+
+    Raises
+    ------
+    NiteError
+        A run failed (naming the notebook, the setting and the error).
+    """
+    mode = "quick" if quick else "full"
+    running, procs, seconds = [], [], {}
+    results: list = [None] * len(members)
+
+    def start(k):
+        nb, tag, _, env, params = members[k]
+        out = scratch / mode / nb / tag
         out.mkdir(parents=True, exist_ok=True)
-        spec = {"notebook": nb, "params": m["params"], "quick": quick, "out": str(out),
+        spec = {"notebook": nb, "params": params, "quick": quick, "out": str(out),
                 "notebooks_dir": str(notebooks_dir) if notebooks_dir else None}
         (out / "spec.json").write_text(json.dumps(spec))
-        log = open(out / "log.txt", "w")
-        p = subprocess.Popen([sys.executable, "-m", "nite.pipeline.sensitivity", "_member",
-                              str(out / "spec.json")], env=_member_env(m["env"]),
-                             stdout=log, stderr=subprocess.STDOUT, start_new_session=True,
-                             cwd=str(paths.ROOT))
-        log.close()
+        with open(out / "log.txt", "w") as log:
+            p = subprocess.Popen([sys.executable, "-m", "nite.pipeline.sensitivity",
+                                  "_member", str(out / "spec.json")], env=_member_env(env),
+                                 stdout=log, stderr=subprocess.STDOUT,
+                                 start_new_session=True, cwd=str(paths.ROOT))
         procs.append(p)
-        return p, time.time()
+        return k, p, time.time(), out
 
-    old = {s: signal.getsignal(s) for s in (signal.SIGTERM,)}
+    old = signal.getsignal(signal.SIGTERM)
 
     def on_term(signum, frame):
         raise KeyboardInterrupt("SIGTERM")
 
     signal.signal(signal.SIGTERM, on_term)
     try:
-        queue = list(todo)
+        queue = list(range(len(members)))
         while queue or running:
             while queue and len(running) < max(1, jobs):
-                nb, i, m = queue.pop(0)
-                running.append((nb, i, m, *start(nb, i, m)))
+                running.append(start(queue.pop(0)))
             time.sleep(0.2)
             for item in list(running):
-                nb, i, m, p, t0 = item
+                k, p, t0, out = item
                 if p.poll() is None:
                     continue
                 running.remove(item)
-                out = scratch / mode / nb / f"run{i}"
+                nb, tag, setting = members[k][:3]
                 if p.returncode != 0:
                     tail = (out / "log.txt").read_text(errors="replace").strip().splitlines()
-                    raise NiteError(f"sensitivity: {nb} ({mode}, {m['setting']}) failed: "
+                    raise NiteError(f"sensitivity: {nb} ({mode}, {setting}) failed: "
                                     f"{tail[-1][:300] if tail else p.returncode}")
-                rec = json.loads((out / "results" / f"{nb}.json").read_text())
-                done.setdefault(nb, []).append((i, m["setting"], rec["results"]))
+                results[k] = json.loads((out / "results" / f"{nb}.json").read_text())["results"]
                 seconds[nb] = seconds.get(nb, 0.0) + time.time() - t0
-                say(f"sensitivity: {nb} ({mode}) run {i + 1}: {m['setting']} "
-                    f"({time.time() - t0:.1f} s)")
+                say(f"sensitivity: {nb} ({mode}) {tag}: {setting} ({time.time() - t0:.1f} s)")
     finally:
         _stop(procs)
-        for s, h in old.items():
-            signal.signal(s, h)
-    out = {nb: [(s, r) for _, s, r in sorted(v, key=lambda t: t[0])] for nb, v in done.items()}
-    out["_seconds"] = seconds
-    return out
+        signal.signal(signal.SIGTERM, old)
+    return results, seconds
 
 
 def _member(spec_path: str) -> int:
