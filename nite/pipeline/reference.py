@@ -72,6 +72,7 @@ DIR]``.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -1041,7 +1042,7 @@ def selftest_real_changes(quick_reference_dir=None, notebooks_dir=None, jobs: in
             if case:
                 for new, old in case[3].items():
                     results = {k.replace(new, old): v for k, v in results.items()}
-            d = scratch / "check" / tag
+            d = scratch / "check" / nb / tag
             d.mkdir(parents=True)
             params = {k: v for k, v in notebook_defaults(nb, notebooks_dir).items()
                       if k not in ("results_dir", "figures_dir")}
@@ -1077,6 +1078,8 @@ def selftest_real_changes(quick_reference_dir=None, notebooks_dir=None, jobs: in
         return lines
     finally:
         shutil.rmtree(scratch, ignore_errors=True)
+        with contextlib.suppress(OSError):
+            scratch.parent.rmdir()
 
 
 def _tolerance_number(text: str) -> float:
