@@ -48,13 +48,34 @@ A check compares with ``value`` (within ``abs`` + ``rel``·|value|), ``equals``,
 notebook run with parameters other than its defaults makes its checks "n/a", and so does a
 quick run for the full references (and a full run for the quick ones).
 
-``python -m nite.pipeline.reference check|accept|selftest [--quick] [--results DIR]``.
+Measured tolerances (issue 16 §3). A ``regression`` value that cannot be bit-identical across
+machines may carry a ``sensitivity`` instead of abs/rel: the spread (max - min) of the result
+over an ensemble of runs perturbed at the rounding level, written by ``make sensitivity``
+(:mod:`nite.pipeline.sensitivity`). The check then passes within :data:`SPREAD_MULTIPLE`
+(10) times the spread, at least :data:`FLOOR_ULPS` (4) ulp of the value -- a spread of 0
+means the ensemble was bit-identical, and the check asks for the same number to a few ulp
+(:func:`sensitivity_tolerance`). The tolerance it licenses obeys the cap above; a
+sensitivity above it, one measured from fewer than :data:`MIN_ENSEMBLE` runs, one whose
+range no longer brackets the locked value (stale), or one beside abs/rel is refused
+(:func:`sensitivity_problem`). ``make accept`` keeps a spread whose range holds the new
+value and otherwise drops it, restoring the tolerance it replaced.
+
+A verdict label near a boundary (the LMI's "marginal" against "infeasible") is checked
+through its number (``lmi_margin`` within ``lmi_tol``, :func:`nite.pipeline.results.record_lmi`)
+and listed under the file's ``not_checked``, which ``accept --quick`` never locks. The
+selftest also reruns real changes in quick mode (:data:`REAL_CHANGES`: the BLDC gain and
+load, the noise level, each +1 %) and requires them to fail (:func:`selftest_real_changes`).
+
+``python -m nite.pipeline.reference check|accept|selftest|sensitivity [--quick] [--results
+DIR]``.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
+import os
 import sys
 import time
 from dataclasses import dataclass
@@ -76,6 +97,12 @@ TOL_FRACTION = 0.25
 #: an ``abs_below`` bound is at most this fraction of the file's scale max(1, largest |number|)
 ABS_BELOW_FRACTION = 0.25
 COMPARISONS = ("value", "equals", "less_than", "greater_than", "abs_below")
+#: a check with a measured sensitivity passes within this many times the ensemble's spread
+SPREAD_MULTIPLE = 10
+#: ... and at least this many ulp of the value (the tolerance of a spread of 0)
+FLOOR_ULPS = 4
+#: the fewest runs a sensitivity may be measured from
+MIN_ENSEMBLE = 3
 SCHEMA_PATH = Path(__file__).resolve().with_name("reference.schema.json")
 #: verdicts that fail the build
 FAILING = ("fail", "missing")
@@ -311,6 +338,75 @@ def tolerance_problem(c: dict, ref=None, scale: float = 1.0) -> str | None:
     return None
 
 
+# ---- tolerances measured by make sensitivity ---------------------------------------------
+
+def sensitivity_tolerance(c: dict) -> tuple[float, str]:
+    """The tolerance of a check with a ``sensitivity`` (written by ``make sensitivity``,
+    :mod:`nite.pipeline.sensitivity`): :data:`SPREAD_MULTIPLE` times the spread of the
+    result over the ensemble, at least :data:`FLOOR_ULPS` ulp of the value (a spread of 0
+    means the ensemble was bit-identical: the check then asks for the same number to a few
+    ulp). Returns the tolerance and the text the check table shows."""
+    s = c["sensitivity"]
+    floor = FLOOR_ULPS * math.ulp(abs(float(c["value"])))
+    tol = SPREAD_MULTIPLE * s["spread"]
+    runs = f"over {s['ensemble']} runs"
+    if tol >= floor and s["spread"] > 0:
+        return tol, f"{SPREAD_MULTIPLE:g} × spread {runs}"
+    return floor, f"{FLOOR_ULPS} ulp; spread {s['spread']:.2g} {runs}"
+
+
+def sensitivity_problem(c: dict) -> str | None:
+    """What is wrong with check ``c``'s ``sensitivity`` (None if nothing, or if it has
+    none): it belongs to a ``regression`` check of a number, in place of abs/rel; its
+    ensemble has at least :data:`MIN_ENSEMBLE` runs, one setting named per run; spread =
+    max - min; the tolerance it licenses obeys the cap of :func:`tolerance_problem`; and the
+    locked value lies within [min, max] widened by that tolerance (else the spread was
+    measured on other code than the value was locked from: it is stale)."""
+    s = c.get("sensitivity")
+    if s is None:
+        return None
+    fix = "fix: rerun make sensitivity (python -m nite.pipeline.reference sensitivity)"
+    v = c.get("value")
+    if c.get("kind") != "regression" or not isinstance(v, (int, float)) or isinstance(v, bool):
+        return ("a sensitivity belongs only to a regression check of a number; fix: remove it "
+                "or make the check a regression value")
+    if "abs" in c or "rel" in c:
+        return ("a check with a sensitivity takes its tolerance from the spread, not from "
+                "abs/rel beside it; fix: remove abs and rel, or the sensitivity")
+    if s["ensemble"] < MIN_ENSEMBLE or len(s["settings"]) != s["ensemble"]:
+        return (f"the ensemble has {s['ensemble']} runs and {len(s['settings'])} settings "
+                f"(needs at least {MIN_ENSEMBLE} runs, one setting each); {fix}")
+    if not s["min"] <= s["max"] or s["spread"] != s["max"] - s["min"]:
+        return f"spread {s['spread']!r} is not max - min of the ensemble; {fix}"
+    tol, why = sensitivity_tolerance(c)
+    cap = TOL_FRACTION * max(abs(v), 1.0)
+    if tol > cap:
+        return (f"spread {s['spread']:.3g} over {s['ensemble']} runs licenses a tolerance of "
+                f"{tol:.3g} ({why}), above the cap {cap:.3g} ({TOL_FRACTION:g} x max(|{v:.6g}|,"
+                " 1)): rounding moves this result too far for a regression check; fix: check "
+                "what it claims instead (a claim entry, or its figure's envelope) and remove "
+                "the sensitivity")
+    if not s["min"] - tol <= v <= s["max"] + tol:
+        return (f"the locked value {v:.17g} lies outside the ensemble's range [{s['min']:.17g}, "
+                f"{s['max']:.17g}] widened by its tolerance {tol:.3g}: the spread was measured "
+                f"on other code than the value was locked from; {fix}")
+    return None
+
+
+def _keep_sensitivity(c: dict, new_value) -> str:
+    """When ``make accept`` re-locks check ``c`` to ``new_value``: keep its sensitivity if the
+    ensemble saw that value (within [min, max]); else drop it, restore the abs/rel it had
+    replaced, and say so ("" when there was nothing to do)."""
+    s = c.get("sensitivity")
+    if s is None or (isinstance(new_value, (int, float)) and s["min"] <= new_value <= s["max"]):
+        return ""
+    c.pop("sensitivity")
+    c.update(s.get("replaces") or {"rel": 1e-6})
+    return (" (its sensitivity was measured on other code: dropped, tolerance back to "
+            f"{', '.join(f'{k} {v:g}' for k, v in (s.get('replaces') or {'rel': 1e-6}).items())}"
+            "; rerun make sensitivity)")
+
+
 def _file_scale(checks) -> float:
     """The largest |number| any check of a file compares with (``value``, ``equals``,
     ``less_than``, ``greater_than``), at least 1."""
@@ -332,7 +428,7 @@ def _check_bounds(data: dict, path):
     seen = {}
     for i, c in enumerate(data["checks"]):
         where = f"checks[{i}] ({str(c['name'])[:60]!r})"
-        problem = tolerance_problem(c, scale=scale)
+        problem = tolerance_problem(c, scale=scale) or sensitivity_problem(c)
         if problem:
             raise ReferenceError(f"{path}: {where}: {problem}")
         key = (c["name"], c["kind"], _operand_key(c))
@@ -341,6 +437,21 @@ def _check_bounds(data: dict, path):
                                  "kind and comparison) and would be counted twice; fix: "
                                  "remove one of them")
         seen[key] = i
+    _check_not_checked(data, path)
+
+
+def _check_not_checked(data: dict, path):
+    """A ``not_checked`` result is not also checked, and the check said to cover it exists."""
+    names = {c["name"] for c in data["checks"]}
+    for i, e in enumerate(data.get("not_checked", [])):
+        where = f"not_checked[{i}] ({str(e['name'])[:60]!r})"
+        if e["name"] in names:
+            raise ReferenceError(f"{path}: {where} is also checked; fix: remove it from "
+                                 "not_checked or remove its checks")
+        if e["checked_by"] not in names:
+            raise ReferenceError(f"{path}: {where} says it is checked by "
+                                 f"{str(e['checked_by'])[:60]!r}, which no check names; fix: "
+                                 "add that check or name an existing one")
 
 
 def _notebook_names(notebooks_dir=None) -> list[str]:
@@ -418,6 +529,10 @@ def _compare(c: dict, values: dict):
                                      f"{_fmt(ref)}): {problem}")
         if ref is None or isinstance(ref, (bool, str)):
             return False, text, "", None
+        if "sensitivity" in c:
+            tol, why = sensitivity_tolerance(c)
+            diff = ours - ref
+            return abs(diff) <= tol, text, f"±{tol:.3g} ({why})", diff
         tol = c.get("abs", 0.0) + c.get("rel", 0.0) * abs(ref)
         diff = ours - ref
         return abs(diff) <= tol, text, f"±{tol:.3g}", diff
@@ -601,7 +716,8 @@ def accept(results_dir=None, reference_dir=None, notebooks_dir=None, figures_dir
                 continue
             new = rec["results"][c["name"]]["value"]
             if new != c[key]:
-                changes.append(f"{p.stem}.{c['name']}: {_fmt(c[key])} -> {_fmt(new)}")
+                changes.append(f"{p.stem}.{c['name']}: {_fmt(c[key])} -> {_fmt(new)}"
+                               + _keep_sensitivity(c, new))
                 c[key] = new
                 c["locked"] = _lock_stamp(state)
                 dirty = True
@@ -612,6 +728,13 @@ def accept(results_dir=None, reference_dir=None, notebooks_dir=None, figures_dir
     changes += accept_figures(figures_dir, figure_reference_dir, results_dir, notebooks_dir,
                               state=state)
     return changes
+
+
+def _not_checked(data: dict) -> set[str]:
+    """The results a reference file lists under ``not_checked``: recorded for the reader
+    (a verdict label) and checked through the number it comes from, so ``accept --quick``
+    never locks them as an exact label."""
+    return {e["name"] for e in (data or {}).get("not_checked", [])}
 
 
 def _write_json(path: Path, data):
@@ -652,20 +775,30 @@ def accept_quick(results_dir, reference_dir=None, notebooks_dir=None, require_cl
             raise ReferenceError(f"accept --quick: {nb} was not run in quick mode with its "
                                  "default parameters; fix: pass the results of a quick build")
         p = d / f"{nb}.json"
-        old = {}
+        old, old_data = {}, {}
         if p.exists():
-            old = {c["name"]: c for c in json.loads(p.read_text()).get("checks", [])}
+            old_data = json.loads(p.read_text())
+            old = {c["name"]: c for c in old_data.get("checks", [])}
         checks = []
+        unchecked = _not_checked(old_data)
         for name, entry in rec["results"].items():
             v = entry["value"]
             prev = old.get(name, {})
+            if name in unchecked:
+                continue                     # checked through another result (not_checked)
+            note = ""
             if isinstance(v, bool) or isinstance(v, str):
                 c = {"name": name, "kind": "regression", "equals": v}
                 was = prev.get("equals")
             elif isinstance(v, (int, float)) and math.isfinite(v):
-                c = {"name": name, "kind": "regression", "value": v,
-                     "abs": prev.get("abs", 1e-9), "rel": prev.get("rel", 1e-6)}
+                c = {"name": name, "kind": "regression", "value": v}
                 was = prev.get("value")
+                if "sensitivity" in prev:
+                    c["sensitivity"] = prev["sensitivity"]
+                    if was != v:
+                        note = _keep_sensitivity(c, v)
+                if "sensitivity" not in c:
+                    c.update({"abs": prev.get("abs", 1e-9), "rel": prev.get("rel", 1e-6)})
             else:
                 continue                     # lists and NaN are not locked
             c.update(source=QUICK_SOURCE, note=prev.get("note", QUICK_NOTE))
@@ -674,11 +807,13 @@ def accept_quick(results_dir, reference_dir=None, notebooks_dir=None, require_cl
             else:
                 c["locked"] = _lock_stamp(state)
                 changes.append(f"quick/{nb}.{name}: "
-                               f"{'new' if not prev else _fmt(was)} -> {_fmt(v)}")
+                               f"{'new' if not prev else _fmt(was)} -> {_fmt(v)}{note}")
             checks.append(c)
         for name in sorted(set(old) - {c["name"] for c in checks}):
             changes.append(f"quick/{nb}.{name}: no longer recorded, dropped")
-        data = {"notebook": nb, "mode": "quick", "checks": checks}
+        data = {"notebook": nb, "mode": "quick", "checks": checks,
+                **({"not_checked": old_data["not_checked"]} if "not_checked" in old_data
+                   else {})}
         validate_reference(json.loads(json.dumps(data)), p, "checks_file")
         _write_json(p, data)
     return changes
@@ -791,7 +926,7 @@ def expect_refused(src: Path, shown: str, spoil, load, what: str, ignore=()) -> 
 
 
 def selftest(results_dir=None, reference_dir=None, notebooks_dir=None, figures_dir=None,
-             figure_reference_dir=None) -> list[str]:
+             figure_reference_dir=None, real_changes: bool = True) -> list[str]:
     """Show that the check can fail: every hostile reference is refused; on the real
     recorded results (in a temporary copy) each ``paper`` value result perturbed by 10
     tolerances fails; a moved curve of every locked figure fails; and the untouched copy
@@ -836,7 +971,123 @@ def selftest(results_dir=None, reference_dir=None, notebooks_dir=None, figures_d
     from .figures import selftest_figures
 
     lines += selftest_figures(figures_dir, figure_reference_dir, src, notebooks_dir)
+    if real_changes:
+        lines += selftest_real_changes(None if reference_dir is None else
+                                       Path(reference_dir) / "quick", notebooks_dir)
     return lines
+
+
+def _run_sensitivity(ns) -> int:
+    """``reference sensitivity [NB ...]``: the ensembles of :mod:`nite.pipeline.sensitivity`
+    (Ctrl-C stops the runs and removes their scratch folder: exit 130)."""
+    from .sensitivity import sensitivity
+
+    modes = (ns.only,) if ns.only else ("full", "quick")
+    try:
+        return sensitivity(ns.names or None, modes, ns.jobs,
+                           ns.reference, None if ns.reference is None else
+                           str(Path(ns.reference) / "quick"), ns.notebooks)
+    except KeyboardInterrupt as exc:
+        print(f"sensitivity: stopped by {str(exc) or 'SIGINT'}; the runs were stopped and "
+              "their scratch folder removed, no reference was written for the notebooks "
+              "not finished", file=sys.stderr)
+        return 130
+
+
+#: real changes the check must catch on any machine (issue 16 §3): (notebook, what, the
+#: papermill parameters that make the change, {recorded name: the name it replaces}); run in
+#: quick mode and compared with the quick references (data/reference/quick/), which are what
+#: make test checks
+REAL_CHANGES = (
+    ("05_bldc", "BLDC plant gain 22800 -> 23028 (+1 %)", {"plant": "23028/(s*(0.03*s+1))"},
+     {}),
+    ("05_bldc", "BLDC load 7 -> 7.07 V (+1 %)", {"loads": [7.07, 8.5]},
+     {"_7.07V": "_7V"}),
+    ("01_motivation", "noise level sigma 0.04 -> 0.0404 (+1 %)", {"sigma": 0.0404}, {}),
+)
+
+
+def selftest_real_changes(quick_reference_dir=None, notebooks_dir=None, jobs: int = 2,
+                          cases=REAL_CHANGES) -> list[str]:
+    """Rerun each notebook of :data:`REAL_CHANGES` in quick mode as is and with each change
+    (into ``build/selftest``, removed afterwards), and require: the run as is passes its
+    quick references, and each changed run fails a value check of them. The changed run's
+    results are relabelled with the default parameters first -- a change made in the code
+    leaves the parameters as they were, and otherwise its checks would only say "n/a" --
+    and a result whose name carries the changed parameter gets the name it replaces. Every
+    case counts; one that could not be run is an error, never a skip. Returns one line per
+    case.
+
+    Raises
+    ------
+    NiteError
+        A case's run as is does not pass, a changed run passes, or a case was not run.
+    """
+    import shutil
+
+    from .parameters import notebook_defaults
+    from .sensitivity import run_members
+
+    qdir = Path(quick_reference_dir) if quick_reference_dir else paths.QUICK_REFERENCE
+    nbs = sorted({c[0] for c in cases})
+    members = [(nb, "as-is", "as is", {}, {}) for nb in nbs]
+    members += [(nb, f"change{i}", what, {}, params)
+                for i, (nb, what, params, _) in enumerate(cases)]
+    scratch = paths.BUILD / "selftest" / f"run-{os.getpid()}"
+    try:
+        got, _ = run_members(members, True, scratch, jobs, notebooks_dir, say=lambda _: None)
+        lines = []
+        for (nb, tag, what, _, _), results in zip(members, got, strict=True):
+            case = None if tag == "as-is" else cases[int(tag[len("change"):])]
+            if case:
+                for new, old in case[3].items():
+                    results = {k.replace(new, old): v for k, v in results.items()}
+            d = scratch / "check" / nb / tag
+            d.mkdir(parents=True)
+            params = {k: v for k, v in notebook_defaults(nb, notebooks_dir).items()
+                      if k not in ("results_dir", "figures_dir")}
+            (d / f"{nb}.json").write_text(json.dumps(
+                {"notebook": nb, "params": {**params, "quick": True}, "results": results}))
+            rows = [r for r in run_checks(d, qdir, notebooks_dir) if r.notebook == nb]
+            if not rows:
+                raise NiteError(f"selftest: {nb} has no quick checks; the case {what} checks "
+                                "nothing")
+            if case is None:
+                bad = [r for r in rows if r.verdict in FAILING]
+                if bad:
+                    raise NiteError(f"selftest: {nb} as is does not pass its quick references "
+                                    f"({bad[0].name}: {bad[0].verdict}); the real-change cases "
+                                    "would prove nothing: fix the references first")
+                continue
+            failed = [r for r in rows if r.verdict == "fail" and r.difference is not None]
+            if not failed:
+                raise NiteError(f"selftest: {what} passed every quick check of {nb}")
+
+            def ratio(r):
+                tol = _tolerance_number(r.tolerance)
+                return abs(r.difference) / tol if tol else math.inf
+
+            worst = max(failed, key=ratio)
+            lines.append(f"real change, {what}: {len(failed)} of {len(rows)} checks of "
+                         f"quick/{nb} fail (as they must); {worst.name} moved "
+                         f"{worst.difference:+.3g}, {ratio(worst):.3g} x its tolerance "
+                         f"{worst.tolerance}")
+        if len(lines) != len(cases):
+            raise NiteError(f"selftest: {len(cases) - len(lines)} real-change cases were not "
+                            "run")
+        return lines
+    finally:
+        shutil.rmtree(scratch, ignore_errors=True)
+        with contextlib.suppress(OSError):
+            scratch.parent.rmdir()
+
+
+def _tolerance_number(text: str) -> float:
+    """The number in a check row's tolerance text (``±1e-07 (...)``), 0 if none."""
+    try:
+        return float(text.lstrip("±").split()[0])
+    except (ValueError, IndexError):
+        return 0.0
 
 
 def _error(exc) -> int:
@@ -852,7 +1103,13 @@ def main(argv=None) -> int:
 
     ap = argparse.ArgumentParser(prog="python -m nite.pipeline.reference",
                                  description="Compare recorded results with data/reference.")
-    ap.add_argument("action", choices=("check", "accept", "selftest"))
+    ap.add_argument("action", choices=("check", "accept", "selftest", "sensitivity"))
+    ap.add_argument("names", nargs="*", metavar="NB",
+                    help="sensitivity: the notebooks to run (default all)")
+    ap.add_argument("--only", choices=("full", "quick"), default=None,
+                    help="sensitivity: only the full or only the quick ensembles")
+    ap.add_argument("--jobs", type=int, default=2,
+                    help="sensitivity: runs at a time (default 2)")
     ap.add_argument("--results", default=None, help="results folder (default reports/results)")
     ap.add_argument("--reference", default=None, help="reference folder (default data/reference)")
     ap.add_argument("--figures", default=None, help="figure data folder (default reports/figures)")
@@ -876,7 +1133,14 @@ def main(argv=None) -> int:
         ns.figure_reference = str(Path(ns.reference) / "figures")
     nbs = ns.notebooks
 
+    if ns.names and ns.action != "sensitivity":
+        return _error(f"{ns.action} takes no notebook names (got {ns.names[0][:40]!r}); "
+                      "fix: leave them out")
+    if ns.jobs < 1:
+        return _error(f"--jobs {ns.jobs}: give at least 1")
     try:
+        if ns.action == "sensitivity":
+            return _run_sensitivity(ns)
         if ns.action == "selftest":
             lines = selftest(ns.results, ns.reference, nbs, ns.figures, ns.figure_reference)
             print("\n".join(lines) + f"\nselftest: all {len(lines)} cases were caught (hostile "
