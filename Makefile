@@ -3,6 +3,12 @@ PYTHON  ?= python3
 VENV    := .venv
 BIN     := $(VENV)/bin
 STAMP   := $(VENV)/.installed-stamp
+# the exact version and hashes of every package `make install` puts in .venv (from
+# pyproject.toml, Python 3.11 on Linux x86_64): what locked the references. `make lock`
+# refreshes it after a change to pyproject.toml, `make lock-upgrade` moves every pin to the
+# newest release; uv makes it (in a tool environment of its own), plain pip installs it
+LOCK    := requirements.lock
+LOCK_TOOL := build/lock-tool
 JOBS    ?= $(shell nproc 2>/dev/null || echo 2)
 
 NOTEBOOKS := $(sort $(basename $(notdir $(wildcard notebooks/[0-9]*.ipynb))))
@@ -27,7 +33,7 @@ REFERENCE   := $(wildcard data/reference/*.json data/reference/*/*.json)
 unexport NB PARAMS
 MAKEOVERRIDES :=
 
-.PHONY: help install test test-oldest bench lint clean report check accept accept-quick section lab \
+.PHONY: help install lock lock-upgrade test test-oldest bench lint clean report check accept accept-quick section lab \
         course chromium
 
 help:
@@ -41,21 +47,39 @@ help:
 	@echo "make bench    - benchmarks, written to reports/bench.json"
 	@echo "make course   - the course kit: student notebooks, instructor pages, a session plan"
 	@echo "make test-oldest - the library tests on the oldest declared versions (own venv)"
-	@echo "make install  - (re)create .venv; make test and make report do it when needed"
+	@echo "make install  - (re)create .venv from $(LOCK); make test and make report do it when needed"
+	@echo "make lock     - refresh $(LOCK) after editing pyproject.toml (make lock-upgrade: newest of all)"
 	@echo "make lint | make clean"
 
-# The environment: re-made only when pyproject.toml changes; idempotent. A .venv that is a
-# link to another checkout's environment is that checkout's to re-install: an editable
-# install from here would point the shared environment at this tree.
-$(STAMP): pyproject.toml
+# The environment: the lock's exact versions, each checked against its hashes, then nite
+# itself without dependencies; re-made only when pyproject.toml or the lock changes;
+# idempotent. A .venv that is a link to another checkout's environment is that checkout's
+# to re-install: an editable install from here would point the shared environment at this
+# tree.
+$(STAMP): pyproject.toml $(LOCK)
 	@if [ -L $(VENV) ]; then \
 	  echo "make: $(VENV) links to a shared environment; not re-installing it from here" \
 	       "(run make install in the checkout that owns it)"; exit 0; fi; \
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV); \
-	set -x; $(BIN)/python -m pip install --quiet --upgrade pip && \
-	$(BIN)/python -m pip install --quiet -e '.[notebooks,dev]' && touch $(STAMP)
+	set -x; $(BIN)/python -m pip install --quiet --require-hashes -r $(LOCK) && \
+	$(BIN)/python -m pip install --quiet --no-deps -e . && touch $(STAMP)
 
 install: $(STAMP)
+
+# uv resolves; its own environment under build/, never .venv (nothing installs uv there)
+UV_COMPILE = $(LOCK_TOOL)/bin/uv pip compile pyproject.toml --extra notebooks --extra dev \
+	--generate-hashes --python-version 3.11 --python-platform x86_64-unknown-linux-gnu \
+	--custom-compile-command "make lock" --quiet --output-file $(LOCK)
+$(LOCK_TOOL)/bin/uv:
+	$(PYTHON) -m venv $(LOCK_TOOL) && $(LOCK_TOOL)/bin/python -m pip install --quiet 'uv>=0.9'
+
+# keeps every pin that still satisfies pyproject.toml (a new or changed dependency moves
+# only what it must)
+lock: $(LOCK_TOOL)/bin/uv
+	$(UV_COMPILE)
+
+lock-upgrade: $(LOCK_TOOL)/bin/uv
+	$(UV_COMPILE) --upgrade
 
 # Chromium prints the PDF: Debian's package, installed when missing and run as root;
 # otherwise nothing happens here and the report says in one line that it skipped the PDF

@@ -50,6 +50,7 @@ def checkout(tmp_path):
     root.mkdir()
     shutil.copy2(paths.ROOT / "Makefile", root / "Makefile")
     shutil.copy2(paths.ROOT / "pyproject.toml", root / "pyproject.toml")
+    shutil.copy2(paths.ROOT / "requirements.lock", root / "requirements.lock")
     shutil.copytree(paths.PACKAGE.parent, root / "nite",
                     ignore=shutil.ignore_patterns("__pycache__", "*.nbi", "*.nbc"))
     (root / "notebooks").mkdir()
@@ -64,7 +65,7 @@ def checkout(tmp_path):
     (figs / "figA.svg").write_text("last good")
     (root / "reports" / "results").mkdir()
     stamp = tmp_path / "stamp"
-    stamp.touch()                     # newer than pyproject.toml: make installs nothing
+    stamp.touch()                     # newer than pyproject.toml and the lock: no install
     return root, stamp
 
 
