@@ -33,7 +33,7 @@ REFERENCE   := $(wildcard data/reference/*.json data/reference/*/*.json)
 unexport NB PARAMS
 MAKEOVERRIDES :=
 
-.PHONY: help install lock lock-upgrade test test-oldest bench lint clean report check accept accept-quick section lab \
+.PHONY: help install lock lock-upgrade test test-oldest test-latest bench lint clean report check accept accept-quick section lab \
         course chromium
 
 help:
@@ -47,6 +47,7 @@ help:
 	@echo "make bench    - benchmarks, written to reports/bench.json"
 	@echo "make course   - the course kit: student notebooks, instructor pages, a session plan"
 	@echo "make test-oldest - the library tests on the oldest declared versions (own venv)"
+	@echo "make test-latest - the library tests on the newest releases, not the lock (own venv)"
 	@echo "make install  - (re)create .venv from $(LOCK); make test and make report do it when needed"
 	@echo "make lock     - refresh $(LOCK) after editing pyproject.toml (make lock-upgrade: newest of all)"
 	@echo "make lint | make clean"
@@ -150,6 +151,11 @@ course: $(STAMP)
 # the library tests on the oldest versions pyproject declares, in a separate environment
 test-oldest:
 	@bash .ci/test-oldest
+
+# the library tests on the newest releases (floating: pyproject.toml's ranges, not the
+# lock), in a separate environment; tests of bits locked with the lock's versions skip
+test-latest:
+	@bash .ci/test-latest
 
 lab: $(STAMP)
 	@$(BIN)/python -c "from nite.pipeline.build import ensure_kernel; ensure_kernel()"

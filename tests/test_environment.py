@@ -226,3 +226,22 @@ def test_a_missing_or_empty_lock_is_one_line_naming_the_fix(tmp_path):
     (tmp_path / "empty.txt").write_text("# nothing\n")
     with pytest.raises(NiteError, match="pins no package.*make lock"):
         lockenv.lock_pins(tmp_path / "empty.txt")
+
+
+def test_locked_env_tests_skip_outside_the_lock_naming_the_difference(tmp_path):
+    """The marker of tests/conftest.py: with a lock that pins another numpy, the bit-identity
+    test of the kernel's draws skips and says why; the unmarked test beside it runs."""
+    lock = tmp_path / "other.lock"
+    lock.write_text("numpy==1.0\n")
+    code = ("import pathlib, sys, pytest\n"
+            "import nite.pipeline.environment as e\n"
+            f"e.LOCK_FILE = pathlib.Path({str(lock)!r})\n"
+            "sys.exit(pytest.main(['-q', '-rs', '-p', 'no:cacheprovider', "
+            "'tests/test_kernel_identity.py::test_noise_draws_are_bit_identical', "
+            "'tests/test_kernel_identity.py::test_one_thread_equals_two']))\n")
+    out = subprocess.run([sys.executable, "-c", code], cwd=paths.ROOT, capture_output=True,
+                         text=True, timeout=300)
+    assert out.returncode == 0, out.stdout + out.stderr
+    assert "1 passed, 1 skipped" in out.stdout
+    assert ("SKIPPED [1] tests/test_kernel_identity.py" in out.stdout and
+            f"this one differs: numpy {np.__version__} (the lock: 1.0)" in out.stdout)

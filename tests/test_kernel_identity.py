@@ -13,6 +13,9 @@ The fixture was made by ``python tests/test_kernel_identity.py --write`` at comm
 (the Philox kernel as first written: ``_accumulate`` per coefficient, ``_fill`` per block of
 draws), on the 2-core AVX-512 Xeon of the project. Never regenerate it to make a change
 pass: a change that moves a bit is a change of the results (and of every locked reference).
+The comparisons with the fixture are marked ``locked_env``: outside the versions
+requirements.lock pins (``make test-latest``, ``make test-oldest``) they skip, naming the
+versions that differ (``tests/conftest.py``).
 """
 
 from __future__ import annotations
@@ -121,6 +124,7 @@ def locked():
         return {k: z[k] for k in z.files}
 
 
+@pytest.mark.locked_env
 @pytest.mark.parametrize("name", list(_cases()))
 def test_simulation_is_bit_identical(locked, name):
     res = _cases()[name]()
@@ -137,6 +141,7 @@ ROW_BY_ROW = ("eq3_gauss", "eq3_hold", "eq3_nonoise", "eq3_averaged_uniform", "m
               "bldc_hall_noise", "bldc_ideal", "eq3_given", "mimo_callable")
 
 
+@pytest.mark.locked_env
 @pytest.mark.parametrize("name", ROW_BY_ROW)
 def test_the_row_by_row_kernel_is_bit_identical(locked, name, monkeypatch):
     """Loops too large to unroll run the row-by-row kernel: the same bits (forced here on
@@ -149,6 +154,7 @@ def test_the_row_by_row_kernel_is_bit_identical(locked, name, monkeypatch):
         assert np.array_equal(got.view(np.uint64), want.view(np.uint64)), f"{name}.{f}"
 
 
+@pytest.mark.locked_env
 def test_noise_draws_are_bit_identical(locked):
     for name, got in _draws().items():
         assert np.array_equal(got.view(np.uint64), locked[name].view(np.uint64)), name
@@ -159,6 +165,7 @@ def test_one_thread_equals_two(locked):
         assert np.array_equal(locked[f"eq3_two_threads.{f}"], locked[f"eq3_one_thread.{f}"])
 
 
+@pytest.mark.locked_env
 def test_block_size_does_not_change_a_run(locked, monkeypatch):
     """Per-run outputs do not depend on the block width (the lane count of a kernel call)."""
     for block in (1, 8, 13):
