@@ -116,7 +116,9 @@ def test_results_carry_no_wall_clock_and_provenance_is_beside_them(tmp_path):
     save_figure(_figure(), "demo_fig", tmp_path / "figs")
     first = r.save().read_bytes()
     rec = json.loads(first)
-    assert set(rec) == {"notebook", "params", "results", "figures"}
+    assert set(rec) == {"notebook", "params", "results", "figures", "environment"}
+    from nite.environment import fingerprint
+    assert rec["environment"] == fingerprint()            # what computed the numbers
     assert rec["params"] == {"sigma": 0.04, "ds": [0, 1]} and rec["figures"] == ["demo_fig"]
     assert rec["results"]["inf"]["value"] == "inf"
     assert r.save().read_bytes() == first                 # a rerun: the same bytes

@@ -3,9 +3,12 @@
 Notebooks never type numbers into prose or files by hand: they call :meth:`Results.record`
 and :meth:`Results.save`, which write
 
-* ``<notebook>.json``: the named values, the parameters the notebook ran with and the
-  figures it saved. It holds nothing that changes from run to run (no time, date or
-  commit), so a rerun of the same code writes the same bytes;
+* ``<notebook>.json``: the named values, the parameters the notebook ran with, the
+  figures it saved and the environment that computed them (``"environment"``:
+  :func:`nite.environment.fingerprint`: Python, the versions of the packages that can move
+  a number, the CPU, numpy's SIMD targets, numba's target CPU, the BLAS core type). It
+  holds nothing that changes from run to run (no time, date or commit), so a rerun of the
+  same code in the same environment writes the same bytes;
 * ``<notebook>.provenance.json``: the runtime, date, commit, dirty flag and nite version of
   that run. :func:`load_results` attaches it as ``rec["provenance"]`` (and, for older
   readers, as the top-level keys ``runtime_s``, ``date``, ``commit``, ``dirty``,
@@ -120,8 +123,10 @@ class Results:
         from .. import __version__
 
         self.dir.mkdir(parents=True, exist_ok=True)
+        from ..environment import fingerprint
+
         out = {"notebook": self.notebook, "params": self.params, "results": self.values,
-               "figures": self.figures}
+               "figures": self.figures, "environment": fingerprint()}
         from .. import timing
 
         prov = {"notebook": self.notebook,
