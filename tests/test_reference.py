@@ -216,6 +216,107 @@ def test_accept_relocks_regression_never_paper(tmp_path):
     assert data["checks"][1]["value"] == 2.0 and "locked" in data["checks"][1]
 
 
+ENV = {"python": "3.11.7", "packages": {"numpy": "2.4.5", "scipy": "1.17.1"},
+       "cpu": {"model": "Intel Xeon"},
+       "numpy_simd": {"baseline": ["X86_V2"], "dispatched": ["X86_V3", "AVX512_SKX"]},
+       "blas": [{"package": "numpy", "internal_api": "openblas", "version": "0.3.30",
+                 "architecture": "SkylakeX", "threading_layer": "pthreads",
+                 "num_threads": 2}],
+       "numba": {"cpu_name": "skylake-avx512", "from": "host"}, "env": {}}
+
+
+def _with_environment(res, env):
+    p = res / f"{NB}.json"
+    rec = json.loads(p.read_text())
+    rec["environment"] = env
+    p.write_text(json.dumps(rec))
+
+
+def test_accept_stamps_each_lock_with_the_environment_of_the_results_it_locks(tmp_path):
+    """The environment comes from the results record being locked (never the process that
+    runs accept); a record without one gives a stamp without one, and such a file loads."""
+    reg = {"name": "g", "kind": "regression", "value": 1.0, "rel": 1e-6, "source": "nite"}
+    ref, res, nbs = write(tmp_path, [PAPER, reg], {"e": -0.4506, "g": 2.0})
+    accept(res, ref, nbs, require_clean=False)
+    stamp = json.loads((ref / f"{NB}.json").read_text())["checks"][1]["locked"]
+    assert set(stamp) == {"date", "commit", "dirty"}               # an older record
+    assert load_reference(ref, nbs)
+    _with_environment(res, ENV)
+    r = json.loads((res / f"{NB}.json").read_text())
+    r["results"]["g"]["value"] = 3.0
+    (res / f"{NB}.json").write_text(json.dumps(r))
+    moved = {**FIG, "series": [{**FIG["series"][0], "y": [1.0, 2.5, 3.0]}]}
+    (tmp_path / "figures" / "demo.json").write_text(json.dumps(moved))
+    accept(res, ref, nbs, require_clean=False)
+    assert json.loads((ref / f"{NB}.json").read_text())["checks"][1]["locked"][
+        "environment"] == ENV
+    assert json.loads((ref / "figures" / "demo.json").read_text())["locked"][
+        "environment"] == ENV
+    assert load_reference(ref, nbs)                                 # the schema takes it
+    quick = tmp_path / "quick"
+    r["params"]["quick"] = True
+    (res / f"{NB}.json").write_text(json.dumps(r))
+    accept_quick(res, quick, nbs, require_clean=False)
+    data = json.loads((quick / f"{NB}.json").read_text())
+    assert all(c["locked"]["environment"] == ENV for c in data["checks"])
+
+
+def test_an_environment_of_the_wrong_shape_in_a_lock_is_refused(tmp_path):
+    reg = {"name": "g", "kind": "regression", "value": 1.0, "rel": 1e-6, "source": "nite",
+           "locked": {"date": "2026-01-01", "commit": None, "environment": {"python": 3}}}
+    ref, _, nbs = write(tmp_path, [reg], {"g": 1.0})
+    with pytest.raises(ReferenceError, match=r"checks\[0\] \('g'\)\.locked\.environment"):
+        load_reference(ref, nbs)
+
+
+def _drifted(tmp_path, locked_env, results_env):
+    stamp = {"date": "2026-01-01", "commit": "abc", "dirty": False}
+    if locked_env is not None:
+        stamp["environment"] = locked_env
+    reg = {"name": "g", "kind": "regression", "value": 1.0, "rel": 1e-6, "source": "nite",
+           "locked": stamp}
+    ref, res, nbs = write(tmp_path, [PAPER, reg], {"e": -0.4506, "g": 1.5})
+    if results_env is not None:
+        _with_environment(res, results_env)
+    return ref, res, nbs
+
+
+def test_a_failed_check_says_how_the_environment_differs_from_the_locks(tmp_path, capsys):
+    now = json.loads(json.dumps(ENV))
+    now["packages"]["numpy"] = "2.4.6"
+    now["numpy_simd"]["dispatched"] = ["X86_V3"]
+    now["blas"][0]["architecture"] = "Haswell"
+    assert cli(*_drifted(tmp_path, ENV, now)) == 1
+    out = capsys.readouterr().out
+    assert ("00_demo: environment differs from the lock's: locked on numpy 2.4.5 with "
+            "AVX512_SKX, OpenBLAS 0.3.30 SkylakeX 2 threads; this run: numpy 2.4.6 with "
+            "X86_V3, OpenBLAS 0.3.30 Haswell 2 threads") in out
+
+
+def test_a_failed_check_in_the_locks_environment_says_it_is_no_platform_difference(
+        tmp_path, capsys):
+    assert cli(*_drifted(tmp_path, ENV, {**ENV, "cpu": {"model": "AMD EPYC"}})) == 1
+    assert ("00_demo: same environment as the lock in everything that can move a number, so "
+            "the drift is no platform difference") in capsys.readouterr().out
+
+
+def test_a_failed_check_whose_lock_records_no_environment_says_so(tmp_path, capsys):
+    assert cli(*_drifted(tmp_path, None, ENV)) == 1
+    assert ("00_demo: the lock records no environment; re-lock with make accept to record "
+            "one") in capsys.readouterr().out
+    assert cli(*_drifted(tmp_path, ENV, None)) == 1
+    assert "00_demo: its results record no environment" in capsys.readouterr().out
+
+
+def test_a_passing_check_prints_no_environment(tmp_path, capsys):
+    ref, res, nbs = _drifted(tmp_path, ENV, {**ENV, "python": "3.12.0"})
+    r = json.loads((res / f"{NB}.json").read_text())
+    r["results"]["g"]["value"] = 1.0
+    (res / f"{NB}.json").write_text(json.dumps(r))
+    assert cli(ref, res, nbs) == 0
+    assert "Environment" not in capsys.readouterr().out
+
+
 def test_accept_says_which_curve_moved(tmp_path):
     ref, res, nbs = write(tmp_path, [PAPER], {"e": -0.4506})
     moved = {**FIG, "series": [{**FIG["series"][0], "y": [1.0, 2.5, 3.0]}]}

@@ -345,6 +345,8 @@ class FigureCheck:
     worst_index: int | None = None
     worst_x: float | None = None
     points: int = 0
+    #: the figure reference's lock stamp (date, commit, environment), if it has one
+    locked: dict | None = None
 
 
 def _arr(v):
@@ -458,7 +460,9 @@ def run_figure_checks(figures_dir=None, figure_reference_dir=None, results_dir=N
             nb, rec["params"], notebooks_dir)
 
     for name, ref in refs.items():
-        rows += compare_figure(name, ref, figs.get(name), applicable(ref["notebook"]))
+        for r in compare_figure(name, ref, figs.get(name), applicable(ref["notebook"])):
+            r.locked = ref.get("locked")
+            rows.append(r)
     for name, data in figs.items():
         if name not in refs and data.get("notebook") and not data.get("quick") and \
                 applicable(data["notebook"]):
@@ -554,10 +558,8 @@ def accept_figures(figures_dir=None, figure_reference_dir=None, results_dir=None
                    notebooks_dir=None, state=None) -> list[str]:
     """Re-lock every figure of a full default run; return one line per figure that moved
     (the series, its worst point and by how many tolerances) or is new."""
-    import time
-
     from .parameters import non_default_params
-    from .reference import _write_json, validate_reference
+    from .reference import _lock_stamp, _write_json, validate_reference
     from .results import load_results
 
     d = Path(figure_reference_dir) if figure_reference_dir else paths.FIGURE_REFERENCE
@@ -585,9 +587,8 @@ def accept_figures(figures_dir=None, figure_reference_dir=None, results_dir=None
                 changes.append(f"figure {name}, {r.series}: moved{where}")
         else:
             changes.append(f"figure {name}: new, {len(new['series'])} series locked")
-        if state:
-            new["locked"] = {"date": time.strftime("%Y-%m-%d"), "commit": state["commit"],
-                             "dirty": state["dirty"]}
+        if state:       # the environment of the run whose figure data is locked
+            new["locked"] = _lock_stamp(state, rec.get("environment"))
         validate_reference(json.loads(json.dumps(new)), p, "figure_file")
         _write_json(p, new)
     return changes

@@ -67,7 +67,8 @@ from .parameters import non_default_params
 from .results import git_state, load_results
 
 __all__ = ["Check", "ReferenceError", "SCHEMA_PATH", "load_reference", "read_reference_json",
-           "validate_reference", "tolerance_problem", "run_checks", "verdict_exit_code",
+           "validate_reference", "tolerance_problem", "run_checks", "environment_notes",
+           "verdict_exit_code",
            "format_table", "format_value", "accept", "accept_quick", "selftest", "main"]
 
 KINDS = ("paper", "claim", "theory", "regression")
@@ -97,6 +98,8 @@ class Check:
     verdict: str          # "pass", "fail", "n/a", "missing", "not reproduced"
     source: str
     note: str = ""
+    #: the entry's lock stamp (date, commit, environment), if it has one
+    locked: dict | None = None
 
 
 class _NonFinite:
@@ -468,7 +471,8 @@ def run_checks(results_dir=None, reference_dir=None, notebooks_dir=None) -> list
             note = c.get("note", "")
             if c.get("expect") == "fail":
                 note = f"not reproduced: {c['why']}"
-            base = dict(notebook=nb, name=c["name"], kind=c["kind"], source=src_text, note=note)
+            base = dict(notebook=nb, name=c["name"], kind=c["kind"], source=src_text, note=note,
+                        locked=c.get("locked"))
             if rec is None or c["name"] not in rec["results"]:
                 rows.append(Check(**base, ours=None, reference="", tolerance="",
                                   difference=None, verdict="n/a" if changed else "missing"))
@@ -497,6 +501,57 @@ def run_checks(results_dir=None, reference_dir=None, notebooks_dir=None) -> list
         raise ReferenceError(f"no checks loaded from {reference_dir or paths.REFERENCE}; fix: "
                              "a drift check that checks nothing cannot pass")
     return rows
+
+
+def _lock_environment(rows) -> dict | None:
+    """The environment of the newest lock stamp among ``rows`` that records one."""
+    stamps = [r.locked for r in rows if isinstance(getattr(r, "locked", None), dict)
+              and isinstance(r.locked.get("environment"), dict)]
+    if not stamps:
+        return None
+    return max(stamps, key=lambda s: str(s.get("date", "")))["environment"]
+
+
+def environment_notes(rows, results_dir=None) -> list[str]:
+    """For each notebook with a failing check, one line: whether the environment that
+    produced its results differs from the one its reference was locked in, and how
+    (:func:`nite.environment.describe_difference`), so that a reader can tell a platform
+    difference from a code change.
+
+    The lock's environment is that of the newest lock stamp among the notebook's failing
+    checks that records one, else among all its checks (a ``paper`` or ``theory`` entry
+    carries no stamp).
+    """
+    from ..environment import describe_difference
+
+    bad_nbs = sorted({r.notebook for r in rows if r.verdict in FAILING})
+    if not bad_nbs:
+        return []
+    try:
+        results = load_results(results_dir)
+    except NiteError:
+        results = {}
+    out = []
+    for nb in bad_nbs:
+        mine = [r for r in rows if r.notebook == nb]
+        locked = _lock_environment([r for r in mine if r.verdict in FAILING]) or \
+            _lock_environment(mine)
+        now = (results.get(nb) or {}).get("environment")
+        if locked is None:
+            out.append(f"{nb}: the lock records no environment; re-lock with make accept to "
+                       "record one")
+        elif nb not in results:
+            out.append(f"{nb}: no results recorded, so no environment to compare with the "
+                       "lock's; run make report")
+        elif not isinstance(now, dict):
+            out.append(f"{nb}: its results record no environment (written by an older nite); "
+                       "rerun make report to record one")
+        else:
+            diff = describe_difference(locked, now)
+            out.append(f"{nb}: environment differs from the lock's: {diff}" if diff else
+                       f"{nb}: same environment as the lock in everything that can move a "
+                       "number, so the drift is no platform difference (look at the code)")
+    return out
 
 
 def verdict_exit_code(checks) -> int:
@@ -557,9 +612,15 @@ def _require_clean(root=None, results=None):
     return state
 
 
-def _lock_stamp(state) -> dict:
-    return {"date": time.strftime("%Y-%m-%d"), "commit": state["commit"],
-            "dirty": state["dirty"]}
+def _lock_stamp(state, environment=None) -> dict:
+    """The ``locked`` stamp of an entry: date, commit, dirty flag and the environment of the
+    results being locked (their record's ``environment``; a record of an older nite has
+    none, and the stamp then has none either: the current process did not compute them)."""
+    stamp = {"date": time.strftime("%Y-%m-%d"), "commit": state["commit"],
+             "dirty": state["dirty"]}
+    if isinstance(environment, dict) and environment:
+        stamp["environment"] = environment
+    return stamp
 
 
 def accept(results_dir=None, reference_dir=None, notebooks_dir=None, figures_dir=None,
@@ -603,7 +664,7 @@ def accept(results_dir=None, reference_dir=None, notebooks_dir=None, figures_dir
             if new != c[key]:
                 changes.append(f"{p.stem}.{c['name']}: {_fmt(c[key])} -> {_fmt(new)}")
                 c[key] = new
-                c["locked"] = _lock_stamp(state)
+                c["locked"] = _lock_stamp(state, rec.get("environment"))
                 dirty = True
         if dirty:
             _write_json(p, data)
@@ -669,10 +730,11 @@ def accept_quick(results_dir, reference_dir=None, notebooks_dir=None, require_cl
             else:
                 continue                     # lists and NaN are not locked
             c.update(source=QUICK_SOURCE, note=prev.get("note", QUICK_NOTE))
+            stamp = _lock_stamp(state, rec.get("environment"))
             if prev and was == v:
-                c["locked"] = prev.get("locked", _lock_stamp(state))
+                c["locked"] = prev.get("locked", stamp)
             else:
-                c["locked"] = _lock_stamp(state)
+                c["locked"] = stamp
                 changes.append(f"quick/{nb}.{name}: "
                                f"{'new' if not prev else _fmt(was)} -> {_fmt(v)}")
             checks.append(c)
@@ -934,6 +996,8 @@ def main(argv=None) -> int:
             from .figures import format_figure_table
 
             print(format_figure_table(fig_bad))
+        print("\nEnvironment (this run's results against the reference's lock):")
+        print("\n".join(environment_notes(allrows, ns.results)))
     return verdict_exit_code(allrows)
 
 
