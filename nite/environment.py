@@ -48,7 +48,7 @@ from functools import lru_cache
 from importlib import metadata
 
 __all__ = ["PACKAGES", "ENV_VARS", "fingerprint", "package_versions", "describe_difference",
-           "differences", "summary"]
+           "differences", "summary", "table"]
 
 #: the packages whose release can move a number nite computes
 PACKAGES = ("numpy", "scipy", "numba", "llvmlite", "control", "cvxpy", "clarabel",
@@ -334,3 +334,42 @@ def summary(fp: dict) -> str:
     parts += [f"{k}={v}" for k, v in sorted((fp.get("env") or {}).items())]
     cpu = (fp.get("cpu") or {}).get("model")
     return ", ".join(parts) + (f" on {cpu}" if cpu else "")
+
+
+def table(fp: dict) -> list[tuple[str, str]]:
+    """A fingerprint as (label, text) rows for a reader (the report's provenance): Python,
+    packages, CPU, numpy SIMD, BLAS, numba's target CPU, variables. A part the fingerprint
+    does not record is left out."""
+    fp = fp or {}
+    rows = []
+    if fp.get("python"):
+        extra = ", ".join(str(fp[k]) for k in ("implementation", "libc", "machine") if fp.get(k))
+        rows.append(("Python", fp["python"] + (f" ({extra})" if extra else "")))
+    if isinstance(fp.get("packages"), dict):
+        rows.append(("packages", ", ".join(f"{k} {v or 'not installed'}"
+                                           for k, v in fp["packages"].items())))
+    if (fp.get("cpu") or {}).get("model"):
+        rows.append(("CPU", str(fp["cpu"]["model"])))
+    simd = fp.get("numpy_simd")
+    if isinstance(simd, dict):
+        rows.append(("numpy SIMD", f"baseline {' '.join(simd.get('baseline') or []) or 'none'}"
+                     f"; dispatched {' '.join(simd.get('dispatched') or []) or 'none'}"))
+    if isinstance(fp.get("blas"), list):
+        libs = []
+        for b in fp["blas"]:
+            api = _BLAS_NAMES.get(str(b.get("internal_api")), str(b.get("internal_api")))
+            words = [api] + [str(b[k]) for k in ("version", "architecture") if b.get(k)]
+            more = [str(b["threading_layer"])] if b.get("threading_layer") else []
+            if b.get("num_threads") is not None:
+                more.append(f"{b['num_threads']} threads")
+            libs.append(f"{b.get('package')}: {' '.join(words)}"
+                        + (f" ({', '.join(more)})" if more else ""))
+        rows.append(("BLAS (core type)", "; ".join(libs) or "none found"))
+    numba = fp.get("numba")
+    if isinstance(numba, dict) and "cpu_name" in numba:
+        how = "NUMBA_CPU_NAME" if numba.get("from") == "NUMBA_CPU_NAME" else "the host's"
+        rows.append(("numba target CPU", f"{numba['cpu_name']} ({how})"))
+    if isinstance(fp.get("env"), dict):
+        rows.append(("variables", ", ".join(f"{k}={v}" for k, v in sorted(fp["env"].items()))
+                     or "none of " + ", ".join(ENV_VARS) + " set"))
+    return rows

@@ -1,6 +1,7 @@
 """The report (nite.pipeline.report): navigation, summary, PDF layout, exit code, atomic and
 concurrent writes, the no-browser route. Rendered from the shared quick build."""
 
+import html
 import re
 import shutil
 import threading
@@ -352,6 +353,33 @@ def test_provenance_shows_the_time_split_and_slowest_cells():
         sum(float(x) for x in row[1:5]), abs=0.06)
     assert row[5] in ("1.2", "1.3")
     assert "06_unstable In [4], 6.5 s" in text and "06_unstable cell 3, 2.0 s" in text
+
+
+def test_provenance_shows_the_environment_that_computed_the_results():
+    import nbformat
+
+    from nite.environment import fingerprint
+
+    fp = fingerprint()
+    other = {**fp, "packages": {**fp["packages"], "numpy": "2.0.0"}}
+    nb = nbformat.v4.new_notebook()
+    results = {"01_a": {"params": {}, "environment": fp}, "02_b": {"params": {}},
+               "03_c": {"params": {}, "environment": fp}}
+    text = report._provenance_html(results, {k: nb for k in results}, None)
+    assert text.count("nite-environment") == 1 and "(01_a, 03_c)" in text
+    assert f"<td>packages</td><td>numpy {fp['packages']['numpy']}, scipy " in text
+    assert f"<td>CPU</td><td>{html.escape(fp['cpu']['model'])}</td>" in text
+    assert "<td>numpy SIMD</td><td>baseline " in text and "<td>BLAS (core type)</td>" in text
+    assert f"<td>numba target CPU</td><td>{fp['numba']['cpu_name']}" in text
+    assert "The results of 02_b record no environment" in text
+    results = {"01_a": {"params": {}, "environment": fp},
+               "03_c": {"params": {}, "environment": other}}
+    text = report._provenance_html(results, {k: nb for k in results}, None)
+    assert text.count("nite-environment") == 2 and "(01_a)" in text and "(03_c)" in text
+    assert "numpy 2.0.0, scipy" in text and "record no environment" not in text
+    results = {"01_a": {"params": {}, "environment": fp}}
+    text = report._provenance_html(results, {"01_a": nb}, None)
+    assert "(every notebook)" in text
 
 
 def test_the_report_is_readable_by_others(rendered):

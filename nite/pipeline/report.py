@@ -259,6 +259,41 @@ def _phases_of(rec: dict, nb) -> dict:
     return {}
 
 
+def _environment_html(results, executed: dict) -> str:
+    """The environment that computed the results (each record's ``environment``): one table
+    when every notebook ran in the same one, else one per environment, naming its
+    notebooks."""
+    from ..environment import table
+
+    groups: list[tuple[dict, list[str]]] = []
+    missing = []
+    for name in executed:
+        env = (results.get(name) or {}).get("environment")
+        if not isinstance(env, dict):
+            missing.append(name)
+            continue
+        for fp, names in groups:
+            if fp == env:
+                names.append(name)
+                break
+        else:
+            groups.append((env, [name]))
+    out = []
+    for fp, names in groups:
+        who = "every notebook" if len(names) == len(executed) else ", ".join(names)
+        rows = "".join(f"<tr><td>{html.escape(k)}</td><td>{html.escape(v)}</td></tr>"
+                       for k, v in table(fp))
+        out.append(f"<p>The environment that computed the results ({html.escape(who)}): what "
+                   "can move a number.</p><table class='nite-summary nite-environment'>"
+                   "<colgroup><col style='width:18%'/><col/></colgroup>"
+                   f"<tbody>{rows}</tbody></table>")
+    if missing:
+        out.append(f"<p>The results of {html.escape(', '.join(missing))} record no "
+                   "environment (written by an older nite): rerun <code>make report</code> "
+                   "to record it.</p>")
+    return "".join(out)
+
+
 def _provenance_html(results, executed: dict, notebooks_dir) -> str:
     state = git_state()
     versions = ", ".join(f"{p} {_version(p)}" for p in PACKAGES)
@@ -318,6 +353,7 @@ def _provenance_html(results, executed: dict, notebooks_dir) -> str:
 <li class="nite-date">built {time.strftime('%Y-%m-%d %H:%M:%S %Z')} on
 {html.escape(platform.platform())}, Python {sys.version.split()[0]}</li>
 <li>{html.escape(versions)}</li></ul>
+{_environment_html(results, executed)}
 <p>Wall-clock times in seconds of each notebook's last run (after <code>make
 section</code> or a partial rebuild, rows come from different builds). <i>Execution</i> is
 the notebook's run, as the build prints it ("executed NB in ... s"): the Jupyter kernel
