@@ -104,6 +104,18 @@ def _solve_exact(a, b):
 
 
 # ---- discretization -----------------------------------------------------------------
+def _context():
+    """A private mpmath context at :data:`DIGITS` digits. mpmath's global ``mp`` (and its
+    ``workdps``) is one object for every thread: two threads discretizing at once (a sweep
+    on local threads) reset each other's precision, and one of them then computed its
+    exponential at 15 digits. A context per call shares nothing."""
+    from mpmath.ctx_mp import MPContext
+
+    ctx = MPContext()
+    ctx.dps = DIGITS
+    return ctx
+
+
 def expm(a) -> np.ndarray:
     """exp(a) for a float64 square matrix, computed in :data:`DIGITS` digits and rounded.
 
@@ -117,17 +129,14 @@ def expm(a) -> np.ndarray:
     numpy.ndarray
         exp(a) rounded to float64 entry by entry: the same bits on every machine.
     """
-    import mpmath
-
     a = np.asarray(a, dtype=float)
     n = a.shape[0]
     if n == 0:
         return np.zeros((0, 0))
-    with mpmath.workdps(DIGITS):
-        m = mpmath.matrix([[mpmath.mpf(float(x)) for x in row] for row in a])
-        e = mpmath.expm(m)
-        return round_array(np.array([[e[i, j] for j in range(n)] for i in range(n)],
-                                    dtype=object))
+    mp = _context()
+    m = mp.matrix([[mp.mpf(float(x)) for x in row] for row in a])
+    e = mp.expm(m)
+    return round_array(np.array([[e[i, j] for j in range(n)] for i in range(n)], dtype=object))
 
 
 def zoh(a, b, dt: float):
@@ -148,23 +157,21 @@ def zoh(a, b, dt: float):
     (numpy.ndarray, numpy.ndarray)
         Ad (n, n) and Bd (n, m).
     """
-    import mpmath
-
     a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
     n, m = a.shape[0], b.shape[1]
     if n == 0:
         return np.zeros((0, 0)), np.zeros((0, m))
-    with mpmath.workdps(DIGITS):
-        h = mpmath.mpf(float(dt))
-        block = mpmath.zeros(n + m, n + m)
-        for i in range(n):
-            for j in range(n):
-                block[i, j] = mpmath.mpf(float(a[i, j])) * h
-            for j in range(m):
-                block[i, n + j] = mpmath.mpf(float(b[i, j])) * h
-        e = mpmath.expm(block)
-        full = np.array([[e[i, j] for j in range(n + m)] for i in range(n)], dtype=object)
-    full = round_array(full)
+    mp = _context()
+    h = mp.mpf(float(dt))
+    block = mp.zeros(n + m, n + m)
+    for i in range(n):
+        for j in range(n):
+            block[i, j] = mp.mpf(float(a[i, j])) * h
+        for j in range(m):
+            block[i, n + j] = mp.mpf(float(b[i, j])) * h
+    e = mp.expm(block)
+    full = round_array(np.array([[e[i, j] for j in range(n + m)] for i in range(n)],
+                                dtype=object))
     return full[:, :n], full[:, n:]
 
 

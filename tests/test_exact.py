@@ -121,3 +121,17 @@ def test_coefficients_are_bounded():
 
     with pytest.raises(ExpressionError, match="non-finite|200000 bits"):
         parse_rational("((1e40**32)**32)**32")
+
+
+def test_concurrent_discretizations_do_not_share_precision():
+    """Threads discretizing at once get the bits of a lone call (mpmath's global context
+    would let one thread reset another's precision mid-exponential)."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    R = paper.eq3_q3().realization()
+    B = np.hstack([R.Bv, R.Br, R.Bd, R.Bs])
+    alone = _exact.zoh(R.A, B, 2e-3)
+    with ThreadPoolExecutor(4) as pool:
+        outs = list(pool.map(lambda _: _exact.zoh(R.A, B, 2e-3), range(8)))
+    for Ad, Bd in outs:
+        assert np.array_equal(Ad, alone[0]) and np.array_equal(Bd, alone[1])

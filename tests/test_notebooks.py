@@ -35,8 +35,10 @@ def test_notebook_is_stripped_and_parameterised(nb):
 def test_notebook_runs_and_records_every_referenced_result(quick_build, nb):
     rec = json.loads((quick_build / "results" / f"{nb}.json").read_text())
     assert rec["notebook"] == nb and rec["params"]["quick"] is True
-    # nothing that changes from run to run in the compared file; that is in the provenance
-    assert set(rec) == {"notebook", "params", "results", "figures"}
+    # nothing that changes from run to run in the compared file (that is in the provenance);
+    # the environment that computed it is named (it changes only with the machine)
+    assert set(rec) == {"notebook", "params", "results", "figures", "environment"}
+    assert rec["environment"]["packages"]["numpy"]
     prov = load_results(quick_build / "results")[nb]["provenance"]
     assert prov["runtime_s"] > 0 and prov["commit"] is not None and prov["date"]
     refs = load_reference().get(nb, {"checks": []})
