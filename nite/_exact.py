@@ -14,9 +14,12 @@ bits of its float64 inputs alone, by one of two routes:
 * **in 60-digit arithmetic** (mpmath), where it is not: the matrix exponential of the
   zero-order hold.
 
-and is rounded to float64 once, to nearest. The result is then the same on every machine
-(the 60-digit result is within 1e-50 of the true value, so it rounds to the correctly
-rounded float64 except in cases of probability about 1e-34 per entry).
+and is rounded to float64 once, to nearest. The result is then the same on every machine:
+a function of the inputs' bits alone. The exact routes give the correctly rounded result;
+the 60-digit exponential is within about 1e-58 of the true value relative to the matrix's
+norm, so an entry that is not far smaller than the largest (say within 1e-40 of it) rounds
+to the correctly rounded float64, except in cases of probability about 1e-40; a much
+smaller entry is deterministic but may not be the nearest double.
 
 Every function takes and returns float64 numpy arrays (or tuples of Fractions for the
 polynomial helpers); nothing here is on a hot path: it runs once per loop and step.
@@ -24,6 +27,7 @@ polynomial helpers); nothing here is on a hot path: it runs once per loop and st
 
 from __future__ import annotations
 
+import math
 from fractions import Fraction
 
 import numpy as np
@@ -33,6 +37,12 @@ __all__ = ["DIGITS", "expm", "zoh", "tustin", "solve", "to_fractions", "round_ar
 
 #: decimal digits of the working precision for the matrix exponential
 DIGITS = 60
+
+#: the largest matrix (states plus inputs) the exact steps take
+MAX_DIM = 40
+
+#: the largest ||A dt|| (infinity norm) of a zero-order hold: e^700 is near a double's range
+MAX_NORM_DT = 700.0
 
 #: a coefficient of more bits than this is refused (a hostile expression cannot make the
 #: exact arithmetic slow: 40-character literals to the 32nd power stay far below it)
@@ -54,8 +64,25 @@ def round_array(q) -> np.ndarray:
     q = np.asarray(q, dtype=object)
     out = np.empty(q.shape, dtype=float)
     for idx, x in np.ndenumerate(q):
-        out[idx] = float(_as_fraction(x))
+        try:
+            out[idx] = _round_one(x)
+        except OverflowError:
+            out[idx] = math.copysign(math.inf, x)
+    if not np.all(np.isfinite(out)):
+        from .errors import NiteError
+
+        raise NiteError("a result overflows a double (its magnitude is above 1.8e308): "
+                        "rescale the loop or shorten the step")
     return out
+
+
+def _check_size(n: int, what: str):
+    if n > MAX_DIM:
+        from .errors import LoopError
+
+        raise LoopError(f"{what} has size {n}, above the {MAX_DIM} that nite's exact "
+                        "discretization handles (it costs seconds there and grows as n^3): "
+                        "lower the order of the blocks")
 
 
 def _as_fraction(x) -> Fraction:
@@ -68,6 +95,16 @@ def _as_fraction(x) -> Fraction:
         raise ValueError(f"not a finite number: {x}")
     value = Fraction(int(man)) * (Fraction(2) ** int(exp))
     return -value if sign else value
+
+
+def _round_one(x) -> float:
+    """One number to the nearest float64: a Fraction exactly, an mpmath mpf by mpmath's own
+    round-to-nearest (no Fraction of a 2**-1e10 is ever built)."""
+    if isinstance(x, (Fraction, int)):
+        return float(x)
+    from mpmath.libmp import round_nearest, to_float
+
+    return to_float(x._mpf_, rnd=round_nearest)
 
 
 def _mat_mul(a, b):
@@ -161,6 +198,20 @@ def zoh(a, b, dt: float):
     n, m = a.shape[0], b.shape[1]
     if n == 0:
         return np.zeros((0, 0)), np.zeros((0, m))
+    _check_size(n + m, "the zero-order hold's block matrix [[A, B], [0, 0]]")
+    if not (math.isfinite(float(dt)) and float(dt) > 0):
+        from .errors import SimulationError
+
+        raise SimulationError(f"the step dt = {float(dt):g} s must be positive and finite "
+                              "(a sample rate fs gives dt = 1/fs): give a smaller step or a "
+                              "larger rate")
+    norm = float(np.max(np.sum(np.abs(a), axis=1))) * float(dt)
+    if not norm <= MAX_NORM_DT:
+        from .errors import SimulationError
+
+        raise SimulationError(f"the step dt = {float(dt):g} s is too coarse for this loop "
+                              f"(||A|| dt = {norm:.3g}, above {MAX_NORM_DT:g}): use a step "
+                              f"below {MAX_NORM_DT / max(norm / float(dt), 1e-300):.3g} s")
     mp = _context()
     h = mp.mpf(float(dt))
     block = mp.zeros(n + m, n + m)
@@ -189,6 +240,7 @@ def tustin(a, b, c, d, dt: float):
     """
     A, B, C, D = (to_fractions(np.atleast_2d(x)) for x in (a, b, c, d))
     n = np.asarray(a).shape[0]
+    _check_size(n, "the Tustin map's state matrix")
     if n == 0:
         return (np.zeros((0, 0)), np.zeros((0, B.shape[1])), np.zeros((C.shape[0], 0)),
                 round_array(D))
@@ -218,8 +270,18 @@ def solve(m, rhs) -> np.ndarray:
     numpy.linalg.LinAlgError
         ``m`` does not have full column rank (exactly).
     """
-    M = to_fractions(np.atleast_2d(m))
-    r = to_fractions(np.asarray(rhs, dtype=float).reshape(-1, 1))
+    m = np.atleast_2d(np.asarray(m, dtype=float))
+    rhs = np.asarray(rhs, dtype=float).reshape(-1)
+    if m.shape[0] != rhs.shape[0]:
+        raise ValueError(f"solve: {m.shape[0]} equations but {rhs.shape[0]} right-hand sides")
+    if not (np.all(np.isfinite(m)) and np.all(np.isfinite(rhs))):
+        from .errors import NiteError
+
+        raise NiteError("a linear system with a non-finite entry (nan or inf): check the "
+                        "loop's numbers and the operating point r, d")
+    _check_size(m.shape[1], "the equilibrium's linear system")
+    M = to_fractions(m)
+    r = to_fractions(rhs.reshape(-1, 1))
     Mt = M.T
     G, g = _mat_mul(Mt, M), _mat_mul(Mt, r)
     try:
@@ -317,15 +379,102 @@ def _poly_divmod(a, b):
     return poly_trim(q), poly_trim(a[len(q):] or [Fraction(0)])
 
 
+#: primes for the modular coprimality test of :func:`poly_gcd` (2**61 - 1 and 2**31 - 1)
+_PRIMES = (2**61 - 1, 2**31 - 1)
+
+
+def _mod_degree(a, b, p: int):
+    """deg gcd(a mod p, b mod p), or None when p divides a denominator or a leading
+    coefficient (an unlucky prime: it says nothing)."""
+    def reduce(poly):
+        out = []
+        for x in poly:
+            if x.denominator % p == 0:
+                return None
+            out.append(x.numerator * pow(x.denominator, -1, p) % p)
+        return out if out and out[0] else None
+
+    u, v = reduce(a), reduce(b)
+    if u is None or v is None:
+        return None
+    while any(v):
+        while v and v[0] == 0:
+            v = v[1:]
+        if len(u) < len(v):
+            u, v = v, u
+            continue
+        inv = pow(v[0], -1, p)
+        while len(u) >= len(v) and any(u):
+            f = u[0] * inv % p
+            u = [(x - f * y) % p for x, y in zip(u, v + [0] * (len(u) - len(v)))][1:]
+            while u and u[0] == 0:
+                u = u[1:]
+        u, v = v, u
+    return len(u) - 1
+
+
+def _primitive(poly) -> list[int]:
+    """The polynomial times the lcm of its denominators, divided by its content: integers."""
+    lcm = 1
+    for x in poly:
+        lcm = lcm * x.denominator // math.gcd(lcm, x.denominator)
+    ints = [int(x * lcm) for x in poly]
+    g = 0
+    for c in ints:
+        g = math.gcd(g, c)
+    return [c // g for c in ints] if g > 1 else ints
+
+
 def poly_gcd(a, b) -> tuple:
-    """The monic greatest common divisor of two polynomials over the rationals (Euclid)."""
+    """The monic greatest common divisor of two polynomials over the rationals.
+
+    A modular test first (the degree of the gcd modulo a large prime bounds the true one:
+    0 there means coprime, which is the usual case and costs microseconds); otherwise
+    Euclid on primitive integer polynomials (pseudo-remainders with their content divided
+    out, which keeps the coefficients small where Euclid over the rationals swells).
+
+    Raises
+    ------
+    ExpressionError
+        A coefficient grows beyond :data:`MAX_BITS` bits.
+    """
     a, b = poly_trim(a), poly_trim(b)
-    while not (len(b) == 1 and b[0] == 0):
-        _, rem = _poly_divmod(a, b)
-        a, b = b, _bounded(rem)
+    if len(b) == 1 and b[0] == 0:
+        a, b = b, a
     if len(a) == 1 and a[0] == 0:
+        return (Fraction(1),) if len(b) == 1 else tuple(x / b[0] for x in b)
+    if len(a) == 1 or len(b) == 1:
         return (Fraction(1),)
-    return tuple(x / a[0] for x in a)
+    for p in _PRIMES:
+        if _mod_degree(a, b, p) == 0:
+            return (Fraction(1),)
+    u, v = _primitive(a), _primitive(b)
+    if len(u) < len(v):
+        u, v = v, u
+    while len(v) > 1 or v[0] == 0:
+        if not any(v):
+            break
+        # pseudo-remainder: lead(v)**(deg u - deg v + 1) * u mod v, in integers
+        r = list(u)
+        lead = v[0]
+        while len(r) >= len(v) and any(r):
+            f = r[0]
+            r = [lead * x - f * y for x, y in zip(r, v + [0] * (len(r) - len(v)))][1:]
+            while len(r) > 1 and r[0] == 0:
+                r = r[1:]
+        if not any(r):
+            u = v
+            break
+        g = 0
+        for c in r:
+            g = math.gcd(g, c)
+        r = [c // g for c in r]
+        if max(abs(c) for c in r).bit_length() > MAX_BITS:
+            _bounded((Fraction(2) ** (MAX_BITS + 1),))
+        u, v = v, r
+        if len(v) == 1:
+            return (Fraction(1),)
+    return tuple(Fraction(x, u[0]) for x in u)
 
 
 def poly_divexact(a, b) -> tuple:

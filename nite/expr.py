@@ -141,7 +141,11 @@ class Rational:
         if isinstance(other, Fraction):
             return Rational([other])
         if isinstance(other, numbers.Real) and not isinstance(other, bool):
-            return Rational([float(other)])
+            try:
+                return Rational([float(other)])
+            except OverflowError:
+                raise ExpressionError(f"the number {show(other)} overflows a double: give a "
+                                      "finite number") from None
         return NotImplemented
 
     @staticmethod
@@ -247,6 +251,10 @@ class Rational:
         if isinstance(sys, control.StateSpace):
             if sys.ninputs != 1 or sys.noutputs != 1:
                 raise ExpressionError(f"{name} must be SISO, got {sys.noutputs}x{sys.ninputs}")
+            if not all(np.all(np.isfinite(np.asarray(m, dtype=float)))
+                       for m in (sys.A, sys.B, sys.C, sys.D)):
+                raise ExpressionError(f"{name} has a non-finite entry (nan or inf) in A, B, C "
+                                      "or D: give finite matrices")
             if not sys.isctime():
                 raise ExpressionError(f"{name} must be a continuous-time system (dt=0)")
             sys = control.ss2tf(sys)
@@ -282,24 +290,27 @@ def _literal(node: ast.Constant, expr: str) -> Fraction:
     if len(src) > MAX_LITERAL:
         raise ExpressionError(f"a number of {len(src)} characters (limit {MAX_LITERAL}): "
                               f"write it in e-notation, e.g. 1.5e30{_where(expr, node)}")
-    if isinstance(value, int):
-        exact = Fraction(value)
-    else:
-        try:     # the literal's exact decimal value: 0.1 is 1/10, not the double nearest it
-            exact = Fraction(src.replace("_", "")) if src else Fraction(value)
-        except (ValueError, ZeroDivisionError):
-            exact = Fraction(value) if math.isfinite(value) else None
+    # the range is checked on the double first: Fraction("1e-99999999") would compute
+    # 10**99999999 before any check could refuse it
     try:
-        out = float(exact) if exact is not None else math.inf
+        out = float(value)
     except OverflowError:
         out = math.inf
     if not math.isfinite(out):
         raise ExpressionError(f"non-finite number {src or show(value)}: it overflows a "
                               f"double{_where(expr, node)}")
-    if out == 0.0 and exact != 0:
-        raise ExpressionError(f"the number {src} underflows to 0 in double precision: "
-                              f"rescale the expression{_where(expr, node)}")
-    return exact
+    mantissa = src.lower().split("e")[0]
+    if out == 0.0:
+        if any(ch in "123456789" for ch in mantissa):
+            raise ExpressionError(f"the number {src} underflows to 0 in double precision: "
+                                  f"rescale the expression{_where(expr, node)}")
+        return Fraction(0)
+    if isinstance(value, int):
+        return Fraction(value)
+    try:     # the literal's exact decimal value: 0.1 is 1/10, not the double nearest it
+        return Fraction(src.replace("_", "")) if src else Fraction(value)
+    except (ValueError, ZeroDivisionError):
+        return Fraction(value)
 
 
 _ALLOWED = (ast.Expression, ast.Constant, ast.Name, ast.UnaryOp, ast.BinOp, ast.Load,
@@ -456,9 +467,13 @@ def as_rational(obj, name: str = "transfer function") -> Rational:
     if isinstance(obj, np.ndarray) and obj.ndim == 0:
         obj = obj.item()
     if isinstance(obj, numbers.Real) and not isinstance(obj, (bool, np.bool_)):
-        value = float(obj)
+        try:
+            value = float(obj)
+        except OverflowError:
+            value = math.inf
         if not math.isfinite(value):
-            raise ExpressionError(f"{name}: non-finite gain {show(obj)}")
+            raise ExpressionError(f"{name}: non-finite gain {show(obj)}: it overflows a "
+                                  "double; give a finite number")
         return Rational([value])
     mod = type(obj).__module__ or ""
     if mod.startswith("control"):

@@ -33,13 +33,16 @@ def poly(sys) -> tuple[np.ndarray, np.ndarray]:
     return num, den
 
 
-def _trailing_zeros(c: np.ndarray) -> int:
+def _trailing_zeros(c: np.ndarray, exact: bool = False) -> int:
+    """Zero roots of a polynomial: trailing coefficients that are 0 (``exact``: the
+    coefficients are a Rational's, rounded from exact values, so a zero is a true zero and
+    1e-13 is not one) or below 1e-12 of the largest (python-control's float coefficients)."""
     scale = np.max(np.abs(c)) if c.size else 0.0
     if scale == 0.0:
         return 0
     k = 0
     for value in c[::-1]:
-        if abs(value) > _RTOL * scale:
+        if (value != 0.0) if exact else (abs(value) > _RTOL * scale):
             break
         k += 1
     return k
@@ -50,7 +53,8 @@ def origin_poles(sys) -> int:
     num, den = poly(sys)
     if not np.any(num):
         return 0
-    return _trailing_zeros(den) - _trailing_zeros(num)
+    exact = hasattr(sys, "qnum")
+    return _trailing_zeros(den, exact) - _trailing_zeros(num, exact)
 
 
 def dc_gain(sys) -> float:
@@ -58,7 +62,8 @@ def dc_gain(sys) -> float:
     num, den = poly(sys)
     if not np.any(num):
         return 0.0
-    kn, kd = _trailing_zeros(num), _trailing_zeros(den)
+    exact = hasattr(sys, "qnum")
+    kn, kd = _trailing_zeros(num, exact), _trailing_zeros(den, exact)
     lead_n, lead_d = num[len(num) - 1 - kn], den[len(den) - 1 - kd]
     if kn > kd:
         return 0.0

@@ -135,3 +135,71 @@ def test_concurrent_discretizations_do_not_share_precision():
         outs = list(pool.map(lambda _: _exact.zoh(R.A, B, 2e-3), range(8)))
     for Ad, Bd in outs:
         assert np.array_equal(Ad, alone[0]) and np.array_equal(Bd, alone[1])
+
+
+def test_poly_gcd_finds_a_planted_factor_and_proves_coprimality():
+    """Random rational cofactors times a planted (s + 1/3)(s - 2/7)^2: the gcd is exactly
+    the planted factor (monic); without it, the modular test proves them coprime."""
+    import random
+
+    rnd = random.Random(4)
+
+    def rand_poly(deg):
+        return tuple(Fraction(rnd.randint(1, 99), rnd.randint(1, 99)) for _ in range(deg + 1))
+
+    planted = _exact.poly_mul((Fraction(1), Fraction(1, 3)),
+                              _exact.poly_mul((Fraction(1), Fraction(-2, 7)),
+                                              (Fraction(1), Fraction(-2, 7))))
+    for _ in range(20):
+        a, b = rand_poly(rnd.randint(1, 9)), rand_poly(rnd.randint(1, 9))
+        assert _exact.poly_gcd(a, b) == (Fraction(1),)
+        g = _exact.poly_gcd(_exact.poly_mul(a, planted), _exact.poly_mul(b, planted))
+        assert g == planted
+
+
+def test_a_large_coprime_cancellation_is_fast_enough_to_be_bounded():
+    """24 terms of 36-digit decimals: the modular test answers 'coprime' at once (Euclid
+    over the rationals did not finish in 60 s)."""
+    import random
+
+    rnd = random.Random(1)
+    text = "+".join(f"{rnd.random():.34f}/(s+{rnd.random():.34f})" for _ in range(24))
+    r = parse_rational(text).cancel()
+    assert len(r.qden) == 25
+
+
+@pytest.mark.parametrize("expr, fragment", [
+    ("1e-99999999*s+1", "underflows to 0"),
+    ("1e999999999999999999999999999999999999", "overflows a double"),
+])
+def test_a_literal_with_a_huge_exponent_is_refused_at_once(expr, fragment):
+    """Fraction('1e-99999999') would compute 10**99999999 before any check; the double's
+    range is checked first."""
+    from nite.errors import ExpressionError
+
+    with pytest.raises(ExpressionError, match=fragment):
+        parse_rational(expr)
+    assert parse_rational("0e99999999999999999999999999999999999999*s+1").degree == 0
+
+
+@pytest.mark.parametrize("dt", [1e9, 1e300, float("inf")])
+def test_a_step_too_coarse_for_the_exact_hold_is_refused(dt):
+    from nite.errors import SimulationError
+
+    with pytest.raises(SimulationError, match="dt = "):
+        paper.eq3().realization().discretize(dt)
+
+
+def test_a_loop_too_large_for_the_exact_steps_is_refused():
+    from nite.errors import LoopError
+
+    with pytest.raises(LoopError, match="above the 40"):
+        _exact.zoh(np.eye(41) * -1.0, np.ones((41, 1)), 1e-3)
+
+
+def test_gains_count_exact_zeros_only():
+    """A pole at 1e-13 is not a pole at the origin (the dc gain is 1e13)."""
+    from nite.gains import dc_gain, origin_poles
+
+    r = parse_rational("1/(s**2+s+1e-13)")
+    assert origin_poles(r) == 0 and dc_gain(r) == pytest.approx(1e13, rel=1e-12)
