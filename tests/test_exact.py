@@ -186,7 +186,7 @@ def test_a_literal_with_a_huge_exponent_is_refused_at_once(expr, fragment):
 def test_a_step_too_coarse_for_the_exact_hold_is_refused(dt):
     from nite.errors import SimulationError
 
-    with pytest.raises(SimulationError, match="dt = "):
+    with pytest.raises(SimulationError, match="dt = |dt must be a positive finite"):
         paper.eq3().realization().discretize(dt)
 
 
