@@ -1626,6 +1626,7 @@ class _Browser:
                     pass
                 setattr(self, fd, None)
         self._stderr.close()
+        _kill_strays(str(self._profile))
         shutil.rmtree(self._profile, ignore_errors=True)
 
     def __enter__(self):
@@ -1633,6 +1634,20 @@ class _Browser:
 
     def __exit__(self, *exc):
         self.close()
+
+
+def _kill_strays(profile: str) -> None:
+    """End every process still running with ``profile`` in its command line: Chromium's
+    crash handler leaves the browser's process group (its own session), outlives a killed
+    browser and writes into the profile after it was removed."""
+    me = os.getpid()
+    for entry in Path("/proc").glob("[0-9]*"):
+        try:
+            pid = int(entry.name)
+            if pid != me and profile.encode() in (entry / "cmdline").read_bytes():
+                os.kill(pid, signal.SIGKILL)
+        except (OSError, ValueError):
+            continue
 
 
 def dump_dom(html_path: Path, timeout=180) -> str:
