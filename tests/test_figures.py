@@ -8,7 +8,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 from nite import plotting  # noqa: E402
-from nite.pipeline import figures  # noqa: E402
+from nite.pipeline import figures, paths  # noqa: E402
 from nite.pipeline.figures import MAX_POINTS, compare_figure, draw_overlay, figure_data, lock_figure  # noqa: E402
 from nite.stats import Z95  # noqa: E402
 
@@ -163,3 +163,114 @@ def test_series_bounds_edges():
     assert series_tolerance_problem(band) is None              # 10 x 0.05 = 0.5
     band["stderr"] = [0.051, 0.05]
     assert "stderr band" in series_tolerance_problem(band)
+
+
+# ---- issue 17: a Monte Carlo tolerance cannot be widened by editing the reference ------------
+
+def _fig09_as_run():
+    """fig09's locked reference, and figure data of a run that reproduces it exactly (the
+    data a default run writes: the same points and the same standard errors)."""
+    ref = json.loads((paths.FIGURE_REFERENCE / "fig09.json").read_text())
+    ours = {"figure": ref["figure"], "name": "fig09", "notebook": ref["notebook"],
+            "quick": False, "series": [{k: s[k] for k in ("id", "label", "axes", "kind", "x",
+                                                         "y", "stderr") if k in s}
+                                       for s in ref["series"]]}
+    j = next(j for j, s in enumerate(ref["series"]) if s["kind"] == "monte_carlo")
+    return ref, ours, j
+
+
+def test_the_attack_inflated_error_bars_on_a_moved_monte_carlo_reference_are_refused():
+    """Before: fig09's Monte Carlo points moved by 15 % passed once their stored stderr was
+    inflated to 0.04 max|y|."""
+    from nite.pipeline.reference import ReferenceError
+
+    ref, ours, j = _fig09_as_run()
+    assert all(r.verdict == "pass" for r in compare_figure("fig09", ref, ours))
+    s = ref["series"][j]
+    moved = dict(s, y=[None if y is None else 1.15 * y for y in s["y"]])
+    spoiled = dict(ref, series=[*ref["series"][:j], moved, *ref["series"][j + 1:]])
+    row = next(r for r in compare_figure("fig09", spoiled, ours) if r.series == s["id"])
+    assert row.verdict == "fail"                     # moved by 15 %: fails on its own bars
+    big = 0.04 * max(abs(y) for y in s["y"] if y is not None)
+    spoiled["series"][j] = dict(moved, stderr=[big] * len(s["y"]))
+    assert figures.series_tolerance_problem(spoiled["series"][j]) is None   # the old cap let it
+    with pytest.raises(ReferenceError, match=r"series\[0\] \('0/0: Monte Carlo, 95%'\): stored "
+                       r"stderr 0.00736 at x = 0 \(point 2\) is 130 x this run's 5.67e-05 for "
+                       r"the same point and run count; .* at most 2 x the run's own .*fix: "
+                       r"restore it \(git checkout -- data/reference/figures/fig09.json\)") as e:
+        compare_figure("fig09", spoiled, ours)
+    assert "\n" not in str(e.value)
+
+
+def test_stored_error_bars_up_to_twice_the_runs_own_are_accepted():
+    from nite.pipeline.reference import ReferenceError
+
+    ref, ours, j = _fig09_as_run()
+    se = ours["series"][j]["stderr"]
+    ref["series"][j]["stderr"] = [None if v is None else 2.0 * v for v in se]
+    assert all(r.verdict == "pass" for r in compare_figure("fig09", ref, ours))
+    ref["series"][j]["stderr"] = [None if v is None else 2.01 * v for v in se]
+    with pytest.raises(ReferenceError, match="2.01 x this run's"):
+        compare_figure("fig09", ref, ours)
+    # below the series' own abs + rel*max|y|, standard errors are rounding noise (an ensemble
+    # deterministic to rounding: 5e-10 against 7e-18 in your_loop_simulated) and not compared
+    ref2, ours2 = _ref_and_ours(kind="ensemble", se=7e-18)
+    ref2["series"][0]["stderr"] = [5e-10] * 3
+    assert compare_figure("f", ref2, ours2)[0].verdict == "pass"
+
+
+def test_the_check_command_exits_2_on_inflated_error_bars(tmp_path, capsys):
+    from test_reference import NB, write
+
+    from nite.pipeline.reference import main
+
+    ref, res, nbs = write(tmp_path, [{"name": "e", "kind": "paper", "value": -0.4506,
+                                      "abs": 5e-5, "source": "p. 3931"}], {"e": -0.4506})
+    data = {"figure": "F", "name": "demo", "notebook": NB, "quick": False,
+            "series": [{"id": "0/0: mc", "kind": "monte_carlo", "label": "mc", "axes": "",
+                        "x": [0.0, 1.0, 2.0], "y": [0.5, 0.6, 0.7], "stderr": [0.01] * 3}]}
+    locked = lock_figure(data)
+    locked["series"][0]["y"] = [0.575, 0.69, 0.805]                # moved by 15 %
+    locked["series"][0]["stderr"] = [0.028] * 3                   # 0.04 x max|y|
+    (tmp_path / "figures" / "demo.json").write_text(json.dumps(data))
+    (ref / "figures" / "demo.json").write_text(json.dumps(locked))
+    args = ["check", "--results", str(res), "--reference", str(ref), "--notebooks", str(nbs)]
+    assert main(args) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "demo.json: series[0] ('0/0: mc'): stored stderr " \
+        "0.028 at x = 0 (point 0) is 2.8 x this run's 0.01" in err
+
+
+def test_accept_relocks_only_the_series_that_moved_and_counts_the_others(tmp_path):
+    from test_reference import NB, write
+
+    from nite.pipeline.reference import accept
+
+    ref, res, nbs = write(tmp_path, [{"name": "e", "kind": "paper", "value": -0.4506,
+                                      "abs": 5e-5, "source": "p. 3931"}], {"e": -0.4506},
+                          fig=False)
+    stamp = {"date": "2026-01-01", "commit": "c0ffee", "dirty": False}
+    data = {"figure": "F", "name": "demo", "notebook": NB, "quick": False, "series": [
+        {"id": f"0/{i}: c", "kind": "curve", "label": "c", "axes": "", "x": [0.0, 1.0],
+         "y": [1.0, 2.0]} for i in range(3)]}
+    locked = dict(lock_figure(data), locked=stamp)
+    (ref / "figures" / "demo.json").write_text(json.dumps(locked))
+    now = json.loads(json.dumps(data))
+    now["series"][0]["y"][1] = 2.0 * (1 + 1e-9)                   # last place: within rel 1e-6
+    (tmp_path / "figures" / "demo.json").write_text(json.dumps(now))
+    lines = accept(res, ref, nbs, require_clean=False)
+    assert lines[-1].startswith("accept: 0 moved beyond their tolerance and re-locked (listed "
+                                "above); 1 changed within their tolerance")
+    assert json.loads((ref / "figures" / "demo.json").read_text()) == locked   # untouched
+    now["series"][2]["y"][1] = 2.5                                # one series really moves
+    (tmp_path / "figures" / "demo.json").write_text(json.dumps(now))
+    lines = accept(res, ref, nbs, require_clean=False)
+    assert lines[0] == "figure demo, 0/2: c: moved at x = 1: 2.5 (was 2, tolerance ±2e-06 (rel " \
+                       "1e-06))"
+    assert lines[-1].startswith("accept: 1 moved beyond their tolerance and re-locked (listed "
+                                "above); 1 changed within their tolerance")
+    new = json.loads((ref / "figures" / "demo.json").read_text())
+    kept, same, moved = new["series"]
+    assert kept["y"] == [1.0, 2.0] and kept["locked"] == stamp     # its old data and stamp
+    assert "locked" not in same and moved["y"] == [1.0, 2.5]
+    assert new["locked"]["commit"] is None                        # require_clean=False

@@ -208,9 +208,9 @@ def test_zero_checks_is_a_failure():
 
 def test_accept_relocks_regression_never_paper(tmp_path):
     reg = {"name": "g", "kind": "regression", "value": 1.0, "rel": 1e-6, "source": "nite"}
-    ref, res, nbs = write(tmp_path, [PAPER, reg], {"e": -0.9, "g": 2.0})
+    ref, res, nbs = write(tmp_path, [PAPER, reg], {"e": -0.45063, "g": 2.0})
     changes = accept(res, ref, nbs, require_clean=False)
-    assert changes == ["00_demo.g: 1 -> 2"]
+    assert changes[0] == "00_demo.g: 1 -> 2 (moved +1, tolerance ±1e-06)"
     data = json.loads((ref / f"{NB}.json").read_text())
     assert data["checks"][0]["value"] == -0.4506          # paper entry untouched
     assert data["checks"][1]["value"] == 2.0 and "locked" in data["checks"][1]
@@ -239,7 +239,8 @@ def test_accept_stamps_each_lock_with_the_environment_of_the_results_it_locks(tm
     ref, res, nbs = write(tmp_path, [PAPER, reg], {"e": -0.4506, "g": 2.0})
     accept(res, ref, nbs, require_clean=False)
     stamp = json.loads((ref / f"{NB}.json").read_text())["checks"][1]["locked"]
-    assert set(stamp) == {"date", "commit", "dirty"}               # an older record
+    # an older record (no environment); require_clean=False names no commit
+    assert set(stamp) == {"date", "commit"} and stamp["commit"] is None
     assert load_reference(ref, nbs)
     _with_environment(res, ENV)
     r = json.loads((res / f"{NB}.json").read_text())
@@ -322,10 +323,11 @@ def test_accept_says_which_curve_moved(tmp_path):
     moved = {**FIG, "series": [{**FIG["series"][0], "y": [1.0, 2.5, 3.0]}]}
     (tmp_path / "figures" / "demo.json").write_text(json.dumps(moved))
     changes = accept(res, ref, nbs, require_clean=False)
-    assert changes == ["figure demo, 0/0: theory: moved at x = 1: 2.5 (was 2, ±3e-06 (rel "
-                       "1e-06))"]
+    assert changes[:-1] == ["figure demo, 0/0: theory: moved at x = 1: 2.5 (was 2, tolerance "
+                            "±3e-06 (rel 1e-06))"]
+    assert changes[-1].startswith("accept: 1 moved beyond their tolerance and re-locked")
     assert json.loads((ref / "figures" / "demo.json").read_text())["series"][0]["y"][1] == 2.5
-    assert accept(res, ref, nbs, require_clean=False) == []
+    assert accept(res, ref, nbs, require_clean=False)[:-1] == []
 
 
 def _git(root, *args):
@@ -349,7 +351,8 @@ def test_accept_refuses_a_dirty_tree_and_results_of_a_dirty_tree(tmp_path, capsy
     with pytest.raises(ReferenceError, match="computed from a dirty tree"):
         accept(res, ref, nbs, root=tmp_path)
     (res / f"{NB}.provenance.json").write_text(json.dumps({"dirty": False, "commit": "abc"}))
-    assert accept(res, ref, nbs, root=tmp_path) == ["00_demo.g: 1 -> 2"]
+    assert accept(res, ref, nbs, root=tmp_path)[0] == "00_demo.g: 1 -> 2 (moved +1, tolerance " \
+                                                      "±1e-06)"
     # the command line has no way round it: main() exits 2 with one line on a dirty tree
     assert "--allow-dirty" not in json.dumps(main.__doc__)
 
@@ -360,8 +363,9 @@ def test_accept_quick_locks_every_recorded_value_and_check_then_passes(tmp_path)
                           params={"x": 1, "quick": True})
     quick = tmp_path / "quick"
     changes = accept_quick(res, quick, nbs, require_clean=False)
-    assert sorted(changes) == ["quick/00_demo.b: new -> True", "quick/00_demo.e: new -> -0.45",
-                               "quick/00_demo.s: new -> marginal"]
+    assert sorted(changes[:-1]) == ["quick/00_demo.b: new -> True",
+                                    "quick/00_demo.e: new -> -0.45",
+                                    "quick/00_demo.s: new -> marginal"]
     data = json.loads((quick / f"{NB}.json").read_text())
     assert data["mode"] == "quick"
     assert all(c["source"] == "regression, quick mode" and c["kind"] == "regression"
@@ -372,8 +376,8 @@ def test_accept_quick_locks_every_recorded_value_and_check_then_passes(tmp_path)
     r["results"]["e"]["value"] = -0.4501
     (res / f"{NB}.json").write_text(json.dumps(r))
     assert [r.verdict for r in run_checks(res, quick, nbs)] == ["fail", "pass", "pass"]
-    assert accept_quick(res, quick, nbs, require_clean=False) == [
-        "quick/00_demo.e: -0.45 -> -0.4501"]
+    assert accept_quick(res, quick, nbs, require_clean=False)[:-1] == [
+        "quick/00_demo.e: -0.45 -> -0.4501 (moved -0.0001, tolerance ±4.51e-07)"]
     with pytest.raises(ReferenceError, match="not run in quick mode"):
         accept_quick(*write(tmp_path, [PAPER], {"e": 1.0})[1:2], quick, nbs,
                      require_clean=False)
@@ -447,18 +451,296 @@ def test_every_file_of_the_project_meets_the_tolerance_bounds():
 
 # ---- selftest ------------------------------------------------------------------------------
 
-def test_selftest_refuses_hostile_references_perturbs_paper_values_and_moves_curves(tmp_path):
+def test_selftest_refuses_hostile_references_mutates_every_check_and_moves_curves(tmp_path):
     ref, res, nbs = write(tmp_path, [PAPER], {"e": -0.4506})
     lines = selftest(res, ref, nbs, real_changes=False)
     from nite.pipeline.figures import FIGURE_HOSTILE
 
     assert len([ln for ln in lines if ": refused -- " in ln]) == len(HOSTILE) + len(FIGURE_HOSTILE)
-    assert "00_demo.e: +10 x 5e-05 -> fail (as it must)" in lines
-    assert lines[-1] == "figure demo, 0/0: theory: point 1 moved by 10 tolerances -> fail " \
-                        "(as it must)"
+    assert "00_demo.e (paper, checks[0]): +10 x 5e-05 -> fail (as it must)" in lines
+    assert "figure demo, 0/0: theory: point 1 moved by 10 tolerances -> fail (as it must)" in lines
+    assert lines[-1] == ("selftest: 2 checks mutated and caught, of 2 loaded (1 number checks, "
+                         "1 curve checks); none skipped")
     ref, res, nbs = write(tmp_path, [PAPER], {"e": -0.47})
     with pytest.raises(NiteError, match="needs passing results"):
         selftest(res, ref, nbs, real_changes=False)
+
+
+#: one check of every comparison and kind, and a documented failure: each must be mutated
+#: and caught (issue 17: the selftest mutated only paper values, 60 of 230 checks)
+EVERY_KIND = [
+    PAPER,
+    {"name": "u", "kind": "claim", "less_than": "e", "source": "Fig. 4, p. 3925"},
+    {"name": "z", "kind": "claim", "abs_below": 0.001, "source": "p. 3924"},
+    {"name": "g", "kind": "claim", "greater_than": 0.1, "source": "p. 3927"},
+    {"name": "t", "kind": "theory", "value": "e", "abs": 0.01, "source": "nite"},
+    {"name": "f", "kind": "regression", "equals": True, "source": "nite"},
+    {"name": "v", "kind": "regression", "equals": "marginal", "source": "nite"},
+    {"name": "k", "kind": "regression", "value": 104.0, "rel": 1e-12, "source": "nite"},
+    {"name": "q", "kind": "claim", "greater_than": 1.0, "source": "Fig. 15, p. 3937",
+     "expect": "fail", "why": "the sensor's bias"},
+]
+EVERY_VALUE = {"e": -0.45063, "u": -0.62, "z": 1e-13, "g": 0.42, "t": -0.452, "f": True,
+               "v": "marginal", "k": 104.0, "q": 0.65}
+
+
+def test_selftest_mutates_every_number_check_and_every_curve_and_counts_them(tmp_path):
+    ref, res, nbs = write(tmp_path, EVERY_KIND, EVERY_VALUE)
+    lines = selftest(res, ref, nbs, real_changes=False)
+    caught = [ln for ln in lines if ln.endswith("-> fail (as it must)")]
+    assert len(caught) == len(EVERY_KIND) + 1                    # every number check, 1 curve
+    for c in EVERY_KIND:
+        assert any(ln.startswith(f"00_demo.{c['name']} ({c['kind']}") for ln in caught), c
+    assert "00_demo.u (claim, checks[1]): mirrored across its bound -0.45063 (now -0.28126)" \
+           " -> fail (as it must)" in caught
+    assert "00_demo.q (claim, checks[8]): mirrored across its bound 1 (now 1.35) -> fail (as " \
+           "it must)" in caught                  # a documented failure made to pass is drift
+    assert lines[-1] == ("selftest: 10 checks mutated and caught, of 10 loaded (9 number "
+                         "checks, 1 curve checks); none skipped")
+
+
+def test_selftest_fails_when_a_mutated_check_does_not_fail(tmp_path, monkeypatch):
+    from nite.pipeline import reference as R
+
+    ref, res, nbs = write(tmp_path, EVERY_KIND, EVERY_VALUE)
+    monkeypatch.setattr(R, "_mutation", lambda c, values: (values[c["name"]]["value"], "none"))
+    with pytest.raises(NiteError, match=r"00_demo.e \(paper, checks\[0\]\) mutated \(none\) "
+                       r"did not fail: pass; a check that cannot fail is a defect"):
+        selftest(res, ref, nbs, real_changes=False)
+
+
+# ---- issue 17: a reference must be able to fail --------------------------------------------
+
+def _real(tmp_path, nb, edit):
+    import shutil
+
+    ref = tmp_path / "reference"
+    shutil.copytree(paths.REFERENCE, ref, ignore=shutil.ignore_patterns("figures", "quick"))
+    p = ref / f"{nb}.json"
+    data = json.loads(p.read_text())
+    edit(data)
+    p.write_text(json.dumps(data, indent=2))
+    return ref
+
+
+def _named(data, name):
+    return next(c for c in data["checks"] if c["name"] == name)
+
+
+def test_the_attack_a_paper_check_that_names_itself_is_refused(tmp_path, capsys):
+    """Before: passed check with diff +0, and the selftest silently skipped it."""
+    ref = _real(tmp_path, "03_theorem",
+                lambda d: _named(d, "e_ss_d0.4_s0.04").update(value="e_ss_d0.4_s0.04"))
+    with pytest.raises(ReferenceError) as exc:
+        load_reference(ref)
+    msg = str(exc.value)
+    assert "03_theorem.json: checks[0] ('e_ss_d0.4_s0.04'): compares 'e_ss_d0.4_s0.04' with " \
+           "itself: it passes whatever the notebook computes; fix: compare with a number" in msg
+    assert "\n" not in msg
+    assert main(["check", "--reference", str(ref)]) == 2
+    assert len(capsys.readouterr().err.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize("checks, problem", [
+    ([{"name": "p", "kind": "claim", "greater_than": "p_lo", "source": "p. 1"}],
+     "compares 'p' with 'p_lo', a statistic derived from the same result 'p'"),
+    ([{"name": "p_hi", "kind": "claim", "greater_than": "p_lo", "source": "p. 1"}],
+     "compares 'p_hi' with 'p_lo', a statistic derived from the same result 'p'"),
+    ([{"name": "p", "kind": "theory", "value": "p_stderr", "abs": 0.1, "source": "nite"}],
+     "a statistic derived from the same result 'p'"),
+    ([{"name": "a", "kind": "theory", "value": "b", "abs": 0.01, "source": "nite"},
+      {"name": "b", "kind": "theory", "value": "a", "abs": 0.01, "source": "nite"}],
+     "compares 'a' with itself through the chain a -> b -> a"),
+    ([{"name": "a", "kind": "theory", "value": "b", "abs": 0.01, "source": "nite"},
+      {"name": "b", "kind": "claim", "less_than": "c", "source": "p. 1"},
+      {"name": "c", "kind": "claim", "greater_than": "a_hi", "source": "p. 1"}],
+     "compares 'a' with itself through the chain a -> b -> c -> a_hi"),
+])
+def test_a_check_against_a_value_derived_from_itself_is_refused(tmp_path, checks, problem):
+    vals = {"p": 1.0, "p_lo": 0.9, "p_hi": 1.1, "p_stderr": 0.05, "a": 1.0, "a_hi": 1.2,
+            "b": 1.0, "c": 2.0}
+    with pytest.raises(ReferenceError, match=re.escape(problem)) as exc:
+        verdicts(tmp_path, checks, vals)
+    assert "fix: compare with a number" in str(exc.value) and "\n" not in str(exc.value)
+
+
+def test_independent_results_may_be_compared_by_name(tmp_path):
+    """The project's own comparisons by name stay: other results (05_bldc's P error at 8.5 V
+    above the one at 7 V, each with its own _lo/_hi), a chain that does not come back."""
+    checks = [{"name": "p_8_lo", "kind": "claim", "greater_than": "p_7_hi", "source": "p. 1"},
+              {"name": "s", "kind": "claim", "value": "a", "abs": 0.01, "source": "p. 1"},
+              {"name": "a", "kind": "theory", "value": "t", "abs": 0.001, "source": "nite"}]
+    assert verdicts(tmp_path, checks, {"p_8_lo": 9.3, "p_7_hi": 2.5, "s": 0.45, "a": 0.451,
+                                       "t": 0.4512}) == ["pass"] * 3
+
+
+def test_the_attack_a_bound_that_no_result_can_violate_is_refused(tmp_path):
+    """Before: greater_than -1e300 passed, and inflated the file's scale so that abs_below
+    1e299 beside it was accepted."""
+    ref = _real(tmp_path, "03_theorem", lambda d: _named(d, "lmi_margin").update(
+        greater_than=-1e300))
+    with pytest.raises(ReferenceError, match=r"checks\[2\] \('lmi_margin'\): greater_than "
+                       r"-1e\+300 lies beyond the file's scale 104 .*fix: give a bound within "
+                       r"\+-104"):
+        load_reference(ref)
+
+    def both(d):
+        _named(d, "lmi_margin").update(greater_than=-1e300)
+        _named(d, "mc_max_dev_fig9").update(abs_below=1e299)
+
+    ref = _real(tmp_path / "2", "03_theorem", both)
+    with pytest.raises(ReferenceError, match="lies beyond the file's scale 104"):
+        load_reference(ref)
+    ref = _real(tmp_path / "3", "03_theorem",
+                lambda d: _named(d, "mc_max_dev_fig9").update(abs_below=1e299))
+    with pytest.raises(ReferenceError, match=r"abs_below 1e\+299 exceeds 26 \(0.25 x the file's "
+                       r"scale max\(1, largest \|number\| it locks\), 104\)"):
+        load_reference(ref)
+
+
+def test_the_files_scale_comes_from_locked_values_never_from_bounds(tmp_path):
+    from nite.pipeline.reference import _file_scale
+
+    bounds = [{"name": "a", "kind": "claim", "greater_than": -1e300, "source": "p. 1"},
+              {"name": "b", "kind": "claim", "less_than": 1e6, "source": "p. 1"},
+              {"name": "c", "kind": "claim", "abs_below": 1e299, "source": "p. 1"}]
+    assert _file_scale(bounds) == 1.0
+    assert _file_scale([*bounds, PAPER, {"name": "k", "kind": "regression", "value": -104.0,
+                                         "rel": 1e-6, "source": "nite"}]) == 104.0
+    near0 = {"name": "z", "kind": "claim", "abs_below": 0.3, "source": "p. 1"}
+    with pytest.raises(ReferenceError, match=r"checks\[1\] \('z'\): abs_below 0.3 exceeds 0.25"):
+        verdicts(tmp_path, [dict(bounds[0], greater_than=-1.0), near0], {"a": 0.5, "z": 0.1})
+    # a bound on the file's scale is a claim that can fail: |bound| <= max(1, scale)
+    g = {"name": "g", "kind": "claim", "greater_than": -1.0, "source": "p. 1"}
+    assert verdicts(tmp_path, [g], {"g": -0.5}) == ["pass"]
+    assert verdicts(tmp_path, [g], {"g": -1.5}) == ["fail"]
+    with pytest.raises(ReferenceError, match="greater_than -1.01 lies beyond the file's scale 1"):
+        verdicts(tmp_path, [dict(g, greater_than=-1.01)], {"g": -0.5})
+
+
+# ---- issue 17: make accept tells the truth ------------------------------------------------
+
+STAMP = {"date": "2026-01-01", "commit": "c0ffee", "dirty": False}
+
+
+def test_accept_relocks_what_moved_beyond_its_tolerance_and_counts_last_place_changes(tmp_path):
+    """Before: 19 changes printed, 12 of them `-0.452787 -> -0.452787` and re-locked with a
+    new date and commit; the one real move lost among them."""
+    regs = [{"name": f"r{i}", "kind": "regression", "value": -0.452787, "rel": 1e-6,
+             "source": "nite", "locked": STAMP} for i in range(3)]
+    moved = {"name": "uniform_e_ss", "kind": "regression", "value": -0.620533, "rel": 1e-6,
+             "source": "nite", "locked": STAMP}
+    values = {"e": -0.4506, "r0": -0.452787 * (1 + 1e-12), "r1": -0.452787 + 1e-16,
+              "r2": -0.452787, "uniform_e_ss": -0.622334}
+    ref, res, nbs = write(tmp_path, [PAPER, *regs, moved], values)
+    before = json.loads((ref / f"{NB}.json").read_text())
+    lines = accept(res, ref, nbs, require_clean=False)
+    assert lines == ["00_demo.uniform_e_ss: -0.620533 -> -0.622334 (moved -0.0018, tolerance "
+                     "±6.21e-07)",
+                     "accept: 1 moved beyond their tolerance and re-locked (listed above); 2 "
+                     "changed within their tolerance (last-place changes, counted, not "
+                     "re-locked: each lock keeps its value, date and commit)"]
+    after = json.loads((ref / f"{NB}.json").read_text())
+    assert after["checks"][1:4] == before["checks"][1:4]            # value, date, commit kept
+    assert after["checks"][4]["value"] == -0.622334 and after["checks"][4]["locked"] != STAMP
+    assert [r.verdict for r in run_checks(res, ref, nbs)] == ["pass"] * 5
+
+
+def test_moved_values_are_shown_with_the_digits_that_tell_them_apart(tmp_path):
+    reg = {"name": "g", "kind": "regression", "value": -0.4527871, "rel": 1e-9,
+           "source": "nite"}
+    ref, res, nbs = write(tmp_path, [reg], {"g": -0.4527874})
+    assert accept(res, ref, nbs, require_clean=False)[0] == \
+        "00_demo.g: -0.4527871 -> -0.4527874 (moved -3e-07, tolerance ±4.53e-10)"
+
+
+@pytest.mark.parametrize("values, said", [
+    ({"e": -0.9, "g": 2.0}, "00_demo.e (paper, FAIL: -0.9 against -0.4506)"),
+    ({"g": 2.0}, "00_demo.e (paper, MISSING)"),
+    ({"e": -0.4506}, "00_demo.g (regression, MISSING)"),
+])
+def test_accept_refuses_while_a_paper_claim_or_theory_check_fails_or_any_is_missing(
+        tmp_path, capsys, values, said):
+    """Before: accept exited 0 without saying that a paper check was MISSING."""
+    reg = {"name": "g", "kind": "regression", "value": 1.0, "rel": 1e-6, "source": "nite"}
+    ref, res, nbs = write(tmp_path, [PAPER, reg], values)
+    before = (ref / f"{NB}.json").read_text()
+    with pytest.raises(ReferenceError, match=re.escape(said)) as exc:
+        accept(res, ref, nbs, require_clean=False)
+    assert "accept: refused: 1 checks fail or are missing that accept does not re-lock" in \
+        str(exc.value) and "fix: make them pass first" in str(exc.value)
+    assert (ref / f"{NB}.json").read_text() == before                # nothing written
+    for c in ({"name": "c", "kind": "claim", "less_than": 0.1, "source": "p. 1"},
+              {"name": "c", "kind": "theory", "value": "g", "abs": 0.01, "source": "nite"}):
+        ref, res, nbs = write(tmp_path, [c, reg], {"c": 0.5, "g": 2.0})
+        with pytest.raises(ReferenceError, match=f"00_demo.c \\({c['kind']}, FAIL"):
+            accept(res, ref, nbs, require_clean=False)
+
+
+def test_accept_cannot_write_a_dirty_lock_and_the_schema_refuses_one(tmp_path, capsys):
+    from nite.pipeline.reference import _lock_stamp
+
+    with pytest.raises(ReferenceError, match="refusing to stamp a lock from a dirty tree"):
+        _lock_stamp({"commit": "abc", "dirty": True})
+    assert _lock_stamp({"commit": "abc", "dirty": False})["dirty"] is False
+    reg = {"name": "g", "kind": "regression", "value": 1.0, "rel": 1e-6, "source": "nite"}
+    ref, res, nbs = write(tmp_path, [reg], {"g": 2.0})
+    accept(res, ref, nbs, require_clean=False)              # the tests' way: names no commit
+    assert "dirty" not in json.loads((ref / f"{NB}.json").read_text())["checks"][0]["locked"]
+    accept_quick(*write(tmp_path, [reg], {"g": 3.0}, params={"x": 1, "quick": True})[1:2],
+                 tmp_path / "quick", nbs, require_clean=False)
+    assert '"dirty": true' not in (tmp_path / "quick" / f"{NB}.json").read_text()
+    dirty = dict(reg, locked={"date": "2026-01-01", "commit": "abc", "dirty": True})
+    ref, res, nbs = write(tmp_path, [dirty], {"g": 1.0})
+    with pytest.raises(ReferenceError, match=r"checks\[0\] \('g'\)\.locked\.dirty: is true, "
+                       r"must be false; fix: write \"dirty\": false"):
+        load_reference(ref, nbs)
+    assert cli(ref, res, nbs) == 2
+
+
+def test_no_committed_lock_says_dirty():
+    hits = [str(p) for p in paths.REFERENCE.rglob("*.json") if '"dirty": true' in p.read_text()]
+    assert hits == []
+
+
+def test_accept_quick_keeps_last_place_changes_and_hand_set_tolerances(tmp_path):
+    params = {"x": 1, "quick": True}
+    ref, res, nbs = write(tmp_path, [PAPER], {"e": -0.45, "m": -8.5e-10}, params=params)
+    quick = tmp_path / "quick"
+    accept_quick(res, quick, nbs, require_clean=False)
+    p = quick / f"{NB}.json"
+    data = json.loads(p.read_text())
+    m = next(c for c in data["checks"] if c["name"] == "m")
+    m.pop("rel")
+    m["abs"] = 1e-7                                          # hand-set: the solver's tolerance
+    m["locked"] = STAMP
+    next(c for c in data["checks"] if c["name"] == "e")["locked"] = STAMP
+    p.write_text(json.dumps(data, indent=2))
+    before = p.read_text()
+    ref, res, nbs = write(tmp_path, [PAPER], {"e": -0.45 * (1 + 1e-9), "m": -8.6e-10},
+                          params=params)
+    lines = accept_quick(res, quick, nbs, require_clean=False)
+    assert lines == ["accept --quick: 0 moved beyond their tolerance and re-locked (listed "
+                     "above); 2 changed within their tolerance (last-place changes, counted, "
+                     "not re-locked: each lock keeps its value, date and commit)"]
+    assert p.read_text() == before
+    ref, res, nbs = write(tmp_path, [PAPER], {"e": -0.46, "m": -3e-7}, params=params)
+    lines = accept_quick(res, quick, nbs, require_clean=False)
+    assert lines[:2] == ["quick/00_demo.e: -0.45 -> -0.46 (moved -0.01, tolerance ±4.51e-07)",
+                         "quick/00_demo.m: -8.5e-10 -> -3e-07 (moved -2.99e-07, tolerance "
+                         "±1e-07)"]
+    m = next(c for c in json.loads(p.read_text())["checks"] if c["name"] == "m")
+    assert m["abs"] == 1e-7 and "rel" not in m and m["value"] == -3e-7
+
+
+def test_drift_exits_1_and_bad_reference_data_2_through_python(tmp_path, capsys):
+    ref, res, nbs = write(tmp_path, [PAPER], {"e": -0.4506})
+    assert cli(ref, res, nbs) == 0
+    ref, res, nbs = write(tmp_path, [PAPER], {"e": -0.46})
+    assert cli(ref, res, nbs) == 1
+    ref, res, nbs = write(tmp_path, [dict(PAPER, value="e")], {"e": -0.46})
+    assert cli(ref, res, nbs) == 2
+    assert len(capsys.readouterr().err.strip().splitlines()) == 1
 
 
 # ---- the project's own reference data ------------------------------------------------------

@@ -98,8 +98,10 @@ def test_accept_keeps_a_spread_that_saw_the_new_value_and_drops_a_stale_one(tmp_
     ref, res, nbs = write(tmp_path, [c], {"x_err": V + 0.4e-12}, fig=False)
     changes = accept(res, ref, nbs, require_clean=False)
     kept = json.loads((ref / f"{NB}.json").read_text())["checks"][0]
-    assert "sensitivity" in kept and kept["value"] == V + 0.4e-12
+    # within 10 x spread: a last-place change, not re-locked (issue 17); the spread stays
+    assert "sensitivity" in kept and kept["value"] == V and kept == c
     assert not any("dropped" in line for line in changes)
+    assert "0 moved beyond their tolerance" in changes[-1] and "1 changed within" in changes[-1]
     ref, res, nbs = write(tmp_path, [c], {"x_err": 0.6}, fig=False)
     changes = accept(res, ref, nbs, require_clean=False)
     dropped = json.loads((ref / f"{NB}.json").read_text())["checks"][0]

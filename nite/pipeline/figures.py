@@ -60,6 +60,9 @@ K_STDERR_MAX = 10.0
 TOL_FRACTION = 0.25
 #: ... plus this (so an all-zero series can keep a tight absolute tolerance)
 ABS_FLOOR = 1e-9
+#: a stored standard error may be at most this multiple of the current run's at the same
+#: point (the same run count: a default run's); a larger one only widens the band
+STDERR_PLAUSIBLE = 2.0
 SERIES_KINDS = ("curve", "realization", "ensemble", "monte_carlo")
 TIGHT_REL = 1e-6
 TIGHT_ABS = 1e-12
@@ -475,14 +478,58 @@ def switching_problem(s: dict) -> str | None:
     return None
 
 
+def stderr_problem(ref: dict, ours: dict | None, name: str = "") -> str | None:
+    """What is wrong with the standard errors a band series' reference stores (None if
+    nothing, or if there is nothing to compare them with): at no point more than
+    :data:`STDERR_PLAUSIBLE` times the standard error this run computed from its own
+    recorded runs for the same point (figure data carry it). Compared only for a run the
+    reference applies to (the notebook's default parameters, its run count among them), so
+    the run count is the lock's. An error bar inflated in the reference would widen the
+    band ``k_stderr * sqrt(se_ours^2 + se_ref^2)`` without any change of the run. Below the
+    series' own abs + rel*max|y| (where an ensemble is deterministic to rounding, its
+    standard errors are rounding noise: 5e-10 against 7e-18) a stored error bar widens
+    nothing the tolerance does not already allow, and is not compared."""
+    if "k_stderr" not in ref["tolerance"] or ours is None or "stderr" not in ref:
+        return None
+    rse, ose = _arr(ref["stderr"]), _arr(ours.get("stderr", []))
+    if len(ose) != len(rse):
+        return None                  # the point-by-point comparison fails on the length
+    ry = _arr(ref["y"])
+    scale = float(np.nanmax(np.abs(ry))) if np.isfinite(ry).any() else 0.0
+    spec = ref["tolerance"]
+    floor = spec.get("abs", 0.0) + spec.get("rel", 0.0) * scale     # the series' own tolerance
+    both = np.isfinite(rse) & np.isfinite(ose)
+    over = both & (rse > STDERR_PLAUSIBLE * ose + floor)
+    if not over.any():
+        return None
+    i = int(np.argmax(np.where(over, rse - STDERR_PLAUSIBLE * ose, -np.inf)))
+    x = _arr(ref["x"])[i]
+    times = f"{rse[i] / ose[i]:.3g} x this run's {ose[i]:.3g}" if ose[i] > 0 else \
+        "while this run's is 0"
+    where = f"data/reference/figures/{name}.json" if name else "the file"
+    return (f"stored stderr {rse[i]:.3g} at x = {x:.6g} (point {i}) is {times} for the same "
+            f"point and run count; a stored error bar may be at most {STDERR_PLAUSIBLE:g} x "
+            "the run's own (from its recorded runs), a larger one only widens the band; fix: "
+            f"restore it (git checkout -- {where}) or re-lock it with make accept")
+
+
 def compare_figure(name: str, ref: dict, ours: dict | None, applicable: bool = True,
-                   environment: dict | None = None, pointwise: bool = False
-                   ) -> list[FigureCheck]:
+                   environment: dict | None = None, pointwise: bool = False,
+                   check_stderr: bool = True) -> list[FigureCheck]:
     """One :class:`FigureCheck` per reference series (and one for each series the figure
     draws that the reference does not lock). A ``switching`` series is compared point by
     point only when ``environment`` (the results' fingerprint) matches the lock's
     (:func:`same_environment`) or ``pointwise`` is set (``make accept``: a re-lock locks
-    every point); otherwise by its steady-state mean and envelope."""
+    every point); otherwise by its steady-state mean and envelope.
+
+    Raises
+    ------
+    ReferenceError
+        A band series' stored standard errors are implausible against this run's
+        (:func:`stderr_problem`; ``check_stderr=False``, for ``make accept``, skips it).
+    """
+    from .reference import ReferenceError
+
     rows = []
     why_envelope = "forced" if pointwise else ""
     if not pointwise and any("switching" in s for s in ref["series"]):
@@ -502,6 +549,10 @@ def compare_figure(name: str, ref: dict, ours: dict | None, applicable: bool = T
                                     note="" if applicable else "run in quick mode or with "
                                     "non-default parameters"))
             continue
+        problem = stderr_problem(s, by_id.get(s["id"]), name) if check_stderr else None
+        if problem:
+            raise ReferenceError(f"series[{ref['series'].index(s)}] ({str(s['id'])[:60]!r}): "
+                                 f"{problem}")
         if "switching" in s and not pointwise:
             rows.append(_compare_switching(s, by_id.get(s["id"]), base, why_envelope))
             continue
@@ -538,7 +589,8 @@ def run_figure_checks(figures_dir=None, figure_reference_dir=None, results_dir=N
     Raises
     ------
     ReferenceError
-        The figure references fail validation.
+        The figure references fail validation, or a stored error bar is implausible against
+        this run's (:func:`stderr_problem`).
     """
     from .parameters import non_default_params
     from .results import load_results
@@ -555,9 +607,17 @@ def run_figure_checks(figures_dir=None, figure_reference_dir=None, results_dir=N
         return not rec["params"].get("quick") and not non_default_params(
             nb, rec["params"], notebooks_dir)
 
+    from .reference import ReferenceError
+
+    rdir = Path(figure_reference_dir) if figure_reference_dir else paths.FIGURE_REFERENCE
     for name, ref in refs.items():
         env = (results.get(ref["notebook"]) or {}).get("environment")
-        for r in compare_figure(name, ref, figs.get(name), applicable(ref["notebook"]), env):
+        try:
+            compared = compare_figure(name, ref, figs.get(name), applicable(ref["notebook"]),
+                                      env)
+        except ReferenceError as exc:
+            raise ReferenceError(f"{rdir / (name + '.json')}: {exc}") from None
+        for r in compared:
             r.locked = ref.get("locked")
             rows.append(r)
     for name, data in figs.items():
@@ -651,10 +711,20 @@ def draw_overlay(figure: str, figures_dir=None, figure_reference_dir=None, out_d
     return path
 
 
+def _same_data(a: dict, b: dict | None) -> bool:
+    return b is not None and all(a.get(k) == b.get(k) for k in ("x", "y", "stderr"))
+
+
 def accept_figures(figures_dir=None, figure_reference_dir=None, results_dir=None,
-                   notebooks_dir=None, state=None) -> list[str]:
-    """Re-lock every figure of a full default run; return one line per figure that moved
-    (the series, its worst point and by how many tolerances) or is new."""
+                   notebooks_dir=None, state=None) -> tuple[list[str], int]:
+    """Re-lock every figure of a full default run whose data moved beyond its tolerance.
+    Returns (one line per series that moved: where, ours, the reference and the tolerance;
+    or per new figure) and the number of series that changed within their tolerance, which
+    are not re-locked: a figure none of whose series moved keeps its file as it was, and in a
+    figure that is re-locked each series within tolerance keeps its old data, with the old
+    figure's lock stamp beside it when its data differs from this run's. A series whose
+    stored error bars are implausible against this run's (:func:`stderr_problem`) counts as
+    moved and is re-locked from this run."""
     from .parameters import non_default_params
     from .reference import _lock_stamp, _write_json, validate_reference
     from .results import load_results
@@ -663,7 +733,7 @@ def accept_figures(figures_dir=None, figure_reference_dir=None, results_dir=None
     figs = load_figure_data(figures_dir)
     results = load_results(results_dir)
     d.mkdir(parents=True, exist_ok=True)
-    changes = []
+    changes, within = [], 0
     for name, data in figs.items():
         nb = data.get("notebook")
         rec = results.get(nb) if nb else None
@@ -675,46 +745,40 @@ def accept_figures(figures_dir=None, figure_reference_dir=None, results_dir=None
         old = json.loads(p.read_text()) if p.exists() else None
         _keep_switching(new, old)
         if old is not None:
-            rows = compare_figure(name, old, data, pointwise=True)
+            by_id = {s["id"]: s for s in data["series"]}
+            rows = compare_figure(name, old, data, pointwise=True, check_stderr=False)
             moved = [r for r in rows if r.verdict != "pass"]
-            if not moved:
+            implausible = [(s["id"], stderr_problem(s, by_id.get(s["id"]), name))
+                           for s in old["series"]]
+            implausible = [(sid, why) for sid, why in implausible if why]
+            moved_ids = {r.series for r in moved} | {sid for sid, _ in implausible}
+            old_by_id = {s["id"]: s for s in old["series"]}
+            kept = {s["id"] for s in new["series"] if s["id"] in old_by_id
+                    and s["id"] not in moved_ids and not _same_data(s, old_by_id[s["id"]])}
+            within += len(kept)
+            if not moved_ids:
                 continue
             for r in moved:
                 where = f" at x = {r.worst_x:.6g}: {r.ours:.6g} (was {r.reference}, " \
-                        f"{r.tolerance})" if r.ours is not None else f" ({r.note})"
+                        f"tolerance {r.tolerance})" if r.ours is not None else f" ({r.note})"
                 changes.append(f"figure {name}, {r.series}: moved{where}")
+            for sid, why in implausible:
+                if sid not in {r.series for r in moved}:
+                    changes.append(f"figure {name}, {sid}: stored error bars implausible "
+                                   f"({why.split('; fix')[0]}): re-locked from this run")
+            for i, s in enumerate(new["series"]):
+                if s["id"] in old_by_id and s["id"] not in moved_ids:
+                    keep = dict(old_by_id[s["id"]])
+                    if s["id"] in kept and old.get("locked") and "locked" not in keep:
+                        keep["locked"] = old["locked"]
+                    new["series"][i] = keep
         else:
             changes.append(f"figure {name}: new, {len(new['series'])} series locked")
         if state:       # the environment of the run whose figure data is locked
             new["locked"] = _lock_stamp(state, rec.get("environment"))
         validate_reference(json.loads(json.dumps(new)), p, "figure_file")
         _write_json(p, new)
-    return changes
-
-
-def _selftest_switching(base, refs, figs, envs) -> list[str]:
-    """Every switching series compared by its envelope (``kind figure:switching``): its
-    trace within the steady window shifted by twice its ``mean_abs`` must fail."""
-    import copy
-
-    lines = []
-    for r in base:
-        if r.kind != "figure:switching" or r.verdict != "pass":
-            continue
-        ref = next(s for s in refs[r.figure]["series"] if s["id"] == r.series)
-        sw = ref["switching"]
-        data = copy.deepcopy(figs[r.figure])
-        s = next(s for s in data["series"] if s["id"] == r.series)
-        s["y"] = [y + 2 * sw["mean_abs"] if y is not None and sw["window"][0] <= x <=
-                  sw["window"][1] else y for x, y in zip(s["x"], s["y"], strict=True)]
-        hit = [x for x in compare_figure(r.figure, refs[r.figure], data,
-                                         environment=envs[r.figure]) if x.series == r.series]
-        if not hit or hit[0].verdict != "fail":
-            raise NiteError(f"selftest: shifting {r.figure}, {r.series} by 2 x mean_abs in its "
-                            "steady window did not fail its envelope check")
-        lines.append(f"figure {r.figure}, {r.series}: steady window shifted by "
-                     f"{2 * sw['mean_abs']:g} -> fail (as it must; envelope check)")
-    return lines
+    return changes, within
 
 
 def _keep_switching(new: dict, old: dict | None) -> None:
@@ -726,56 +790,107 @@ def _keep_switching(new: dict, old: dict | None) -> None:
             s["switching"] = marks[s["id"]]
 
 
+def _moved_point(s: dict, ref_series: dict, what: str) -> tuple[dict, int]:
+    """A copy of figure-data series ``s`` and the point to move: the one nearest the middle
+    where both it and the reference have a number."""
+    n = len(s["y"])
+    for i in sorted(range(n), key=lambda j: (abs(j - n // 2), j)):
+        if s["y"][i] is not None and i < len(ref_series["y"]) and \
+                ref_series["y"][i] is not None:
+            return dict(s, y=list(s["y"])), i
+    raise NiteError(f"selftest: {what} has no point with a number in both the figure data and "
+                    "the reference, so its check cannot fail; fix: re-lock it with make accept")
+
+
 def selftest_figures(figures_dir=None, figure_reference_dir=None, results_dir=None,
                      notebooks_dir=None) -> list[str]:
-    """Move one curve of every locked figure (a copy of its figure data: the first compared
-    series shifted by 10 tolerances at its middle point) and require the curve check
-    (:func:`compare_figure`, what :func:`run_figure_checks` runs) to fail there; require
-    the untouched data to pass. Returns one line per figure.
+    """Move every curve check's series (in a copy of its figure data): a series compared
+    point by point gets its middle point moved by 10 tolerances and must fail there; a
+    switching series compared by its envelope gets its steady window shifted by twice its
+    ``mean_abs`` and must fail. The check run is :func:`compare_figure`, what
+    :func:`run_figure_checks` runs; the untouched data must pass first. Also: hostile
+    tolerances are refused at load (:data:`FIGURE_HOSTILE`), and a Monte Carlo reference
+    moved by 15 % with its error bars inflated to 0.04 x max|y| is refused at check time.
+    Returns one line per case; the mutated series' lines end in "-> fail (as it must)".
 
     Raises
     ------
     NiteError
-        A moved curve passed, or the untouched data does not pass.
+        A moved series passed, a series could not be moved, or the untouched data does not
+        pass.
     """
-    import copy
+    from .reference import ReferenceError
+    from .results import load_results
 
     lines = selftest_figure_schema(figure_reference_dir, notebooks_dir)
     base = run_figure_checks(figures_dir, figure_reference_dir, results_dir, notebooks_dir)
-    bad = [r for r in base if r.verdict in ("fail", "missing")]
+    bad = [r for r in base if r.verdict != "pass"]
     if bad:
-        raise NiteError(f"selftest needs passing figure data first ({bad[0].name} is "
-                        f"{bad[0].verdict}): run make report and make check")
-    compared = {}
-    for r in base:
-        if r.verdict == "pass" and r.figure not in compared and r.worst_index is not None:
-            compared[r.figure] = r
-    if not compared:
-        raise NiteError("selftest: no curve was compared (all n/a): run the full make report")
+        raise NiteError(f"selftest needs passing figure data of the default parameters first "
+                        f"({bad[0].name} is {bad[0].verdict}): run make report and make check")
     refs = load_figure_reference(figure_reference_dir, notebooks_dir)
     figs = load_figure_data(figures_dir)
-    from .results import load_results
-
     results = load_results(results_dir)
     envs = {fig: (results.get(refs[fig]["notebook"]) or {}).get("environment") for fig in refs}
-    lines += _selftest_switching(base, refs, figs, envs)
-    for fig, r in compared.items():
-        data = copy.deepcopy(figs[fig])
-        s = next(s for s in data["series"] if s["id"] == r.series)
-        i = len(s["y"]) // 2
-        while s["y"][i] is None and i + 1 < len(s["y"]):
-            i += 1
-        ref_series = next(x for x in refs[fig]["series"] if x["id"] == r.series)
-        tol = float(_tolerance(ref_series, s)[i])
-        s["y"][i] = s["y"][i] + 10 * max(tol, 1e-9)
-        hit = [x for x in compare_figure(fig, refs[fig], data, environment=envs[fig])
-               if x.series == r.series]
-        if not hit or hit[0].verdict != "fail" or hit[0].worst_index != i:
-            raise NiteError(f"selftest: moving {fig}, {r.series} at point {i} did not fail "
-                            "the curve check")
-        lines.append(f"figure {fig}, {r.series}: point {i} moved by 10 tolerances -> fail "
-                     "(as it must)")
+    lines += _selftest_inflated_stderr(refs, figs, envs)
+    for r in base:
+        ref = refs[r.figure]
+        ref_series = next(x for x in ref["series"] if x["id"] == r.series)
+        data = dict(figs[r.figure], series=list(figs[r.figure]["series"]))
+        k = next(j for j, x in enumerate(data["series"]) if x["id"] == r.series)
+        if r.kind == "figure:switching":
+            sw = ref_series["switching"]
+            s = data["series"][k]
+            data["series"][k] = dict(s, y=[y + 2 * sw["mean_abs"] if y is not None and
+                                           sw["window"][0] <= x <= sw["window"][1] else y
+                                           for x, y in zip(s["x"], s["y"], strict=True)])
+            how, where = f"steady window shifted by {2 * sw['mean_abs']:g} (envelope)", None
+        else:
+            s, i = _moved_point(data["series"][k], ref_series, r.name)
+            tol = float(_tolerance(ref_series, s)[i])
+            s["y"][i] = s["y"][i] + 10 * max(tol, 1e-9)
+            data["series"][k] = s
+            how, where = f"point {i} moved by 10 tolerances", i
+        try:
+            hit = [x for x in compare_figure(r.figure, ref, data, environment=envs[r.figure])
+                   if x.series == r.series]
+        except ReferenceError as exc:
+            raise NiteError(f"selftest: moving {r.name} raised instead of failing: {exc}") \
+                from None
+        if not hit or hit[0].verdict != "fail" or (where is not None and
+                                                   hit[0].worst_index != where):
+            raise NiteError(f"selftest: {r.name}: {how} did not fail the curve check; a check "
+                            "that cannot fail is a defect")
+        lines.append(f"figure {r.figure}, {r.series}: {how} -> fail (as it must)")
     return lines
+
+
+def _selftest_inflated_stderr(refs, figs, envs) -> list[str]:
+    """The attack of issue 17: a Monte Carlo reference moved by 15 % passed when its stored
+    error bars were inflated to 0.04 x max|y|. Applied to the first monte_carlo series (else
+    ensemble) that has figure data; it must be refused (a ReferenceError)."""
+    from .reference import ReferenceError
+
+    for kind in ("monte_carlo", "ensemble"):
+        for fig, ref in refs.items():
+            if fig not in figs:
+                continue
+            for j, s in enumerate(ref["series"]):
+                if s["kind"] != kind or "k_stderr" not in s["tolerance"]:
+                    continue
+                big = 0.04 * float(np.nanmax(np.abs(_arr(s["y"]))))
+                hostile = dict(s, y=[None if y is None else 1.15 * y for y in s["y"]],
+                               stderr=[big] * len(s["y"]))
+                spoiled = dict(ref, series=[*ref["series"][:j], hostile, *ref["series"][j + 1:]])
+                try:
+                    rows = compare_figure(fig, spoiled, figs[fig], environment=envs[fig])
+                except ReferenceError as exc:
+                    return [f"figure reference {fig} with {s['id']} moved by 15 % and its error "
+                            f"bars inflated to 0.04 x max|y|: refused -- {exc}"]
+                verdict = next(r.verdict for r in rows if r.series == s["id"])
+                raise NiteError(f"selftest: {fig}, {s['id']} moved by 15 % with inflated error "
+                                f"bars was not refused (verdict {verdict})")
+    return []
 
 
 #: hostile figure-reference tolerances the selftest feeds the loader (on the first series of

@@ -98,6 +98,11 @@ TOL_FRACTION = 0.25
 #: an ``abs_below`` bound is at most this fraction of the file's scale max(1, largest |number|)
 ABS_BELOW_FRACTION = 0.25
 COMPARISONS = ("value", "equals", "less_than", "greater_than", "abs_below")
+#: a numeric less_than/greater_than bound lies within this multiple of the file's scale
+BOUND_SCALE = 1.0
+#: the name endings of a statistic of a recorded result (its 95 % ends, its standard error):
+#: ``x_lo`` is derived from ``x``, and a check of ``x`` against it cannot fail
+DERIVED_SUFFIXES = ("_lo", "_hi", "_stderr")
 #: a check with a measured sensitivity passes within this many times the ensemble's spread
 SPREAD_MULTIPLE = 10
 #: ... and at least this many ulp of the value (the tolerance of a spread of 0)
@@ -204,6 +209,8 @@ def _problem(error) -> str:
         return f"{inst!r} is below the allowed {bound} {error.validator_value}"
     if v == "minItems":
         return "is empty"
+    if v == "const":
+        return f"is {json.dumps(inst)}, must be {json.dumps(error.validator_value)}"
     if v == "then" or (v == "anyOf" and "abs" in json.dumps(error.validator_value)):
         return "a numeric value needs a tolerance"
     if v == "oneOf":
@@ -336,7 +343,7 @@ def tolerance_problem(c: dict, ref=None, scale: float = 1.0) -> str | None:
         cap = ABS_BELOW_FRACTION * max(scale, 1.0)
         if c["abs_below"] > cap:
             return (f"abs_below {c['abs_below']:.3g} exceeds {cap:.3g} ({ABS_BELOW_FRACTION:g} "
-                    f"x the file's scale max(1, largest |number| compared), {max(scale, 1.0):.3g}"
+                    f"x the file's scale max(1, largest |number| it locks), {max(scale, 1.0):.3g}"
                     f") and would accept almost any value; fix: give a bound <= {cap:.3g}")
     return None
 
@@ -411,11 +418,90 @@ def _keep_sensitivity(c: dict, new_value) -> str:
 
 
 def _file_scale(checks) -> float:
-    """The largest |number| any check of a file compares with (``value``, ``equals``,
-    ``less_than``, ``greater_than``), at least 1."""
-    nums = [abs(c[k]) for c in checks for k in ("value", "equals", "less_than", "greater_than")
+    """The file's scale: the largest |number| it locks (a numeric ``value`` or ``equals``),
+    at least 1. Never a bound (``less_than``, ``greater_than``, ``abs_below``): a scale taken
+    from a bound would license the very bound it came from (``greater_than: -1e300`` made
+    ``abs_below: 1e299`` beside it pass)."""
+    nums = [abs(c[k]) for c in checks for k in ("value", "equals")
             if isinstance(c.get(k), (int, float)) and not isinstance(c.get(k), bool)]
     return max([1.0, *nums])
+
+
+def bound_problem(c: dict, scale: float = 1.0) -> str | None:
+    """What is wrong with a numeric ``less_than``/``greater_than`` bound of check ``c`` (None
+    if nothing): it lies within the file's scale, ``|bound| <= max(1, scale)``
+    (:func:`_file_scale`, from locked values only). A bound beyond every number the file
+    locks is one no result on that scale can violate (``greater_than: -1e300``)."""
+    for key in ("less_than", "greater_than"):
+        b = c.get(key)
+        if isinstance(b, (int, float)) and not isinstance(b, bool):
+            cap = BOUND_SCALE * max(scale, 1.0)
+            if abs(b) > cap:
+                return (f"{key} {b:.3g} lies beyond the file's scale {cap:.3g} (max(1, largest "
+                        f"|number| it locks)): no result on that scale can violate it; fix: "
+                        f"give a bound within +-{cap:.3g}, or lock the quantity's value in a "
+                        "check beside it")
+    return None
+
+
+def result_stem(name: str) -> str:
+    """The result a recorded name is a statistic of: the name without a trailing
+    :data:`DERIVED_SUFFIXES` (``p_error_7V_lo`` -> ``p_error_7V``)."""
+    for suffix in DERIVED_SUFFIXES:
+        if name.endswith(suffix) and len(name) > len(suffix):
+            return name[: -len(suffix)]
+    return name
+
+
+def _operand_name(c: dict):
+    """The result a check compares with by name (``value``/``less_than``/``greater_than``
+    given as a string), else None."""
+    for k in ("value", "less_than", "greater_than"):
+        if isinstance(c.get(k), str):
+            return c[k]
+    return None
+
+
+def reference_problem(c: dict, checks) -> str | None:
+    """What is wrong with the result check ``c`` compares with by name (None if nothing, or
+    if it compares with a number). Refused: its own name; a result derived from it (the same
+    :func:`result_stem`: its ``_lo``/``_hi``/``_stderr``, or it the stem of its sibling); and
+    a chain of string references (check A compares with B, a check of B with C, ...) that
+    comes back to it or to a result derived from it. Such a check passes (or fails) by
+    construction, whatever the notebook computes."""
+    own = c["name"]
+    first = _operand_name(c)
+    if first is None:
+        return None
+    edges = {}
+    for other in checks:
+        if isinstance(other, dict) and isinstance(other.get("name"), str):
+            op = _operand_name(other)
+            if op is not None:
+                edges.setdefault(other["name"], []).append(op)
+    chain, seen, stack = {first: [own, first]}, {first}, [first]
+    while stack:                         # each name visited once: bounded by the file
+        node = stack.pop()
+        path = chain[node]
+        if result_stem(node) == result_stem(own):
+            fix = ("fix: compare with a number (a locked value or the paper's) or with an "
+                   "independent result")
+            if len(path) == 2 and node == own:
+                return (f"compares {own!r} with itself: it passes whatever the notebook "
+                        f"computes; {fix}")
+            if len(path) == 2:
+                return (f"compares {own!r} with {node!r}, a statistic derived from the same "
+                        f"result {result_stem(own)!r}: it holds (or fails) by construction, "
+                        f"whatever the notebook computes; {fix}")
+            return (f"compares {own!r} with itself through the chain {' -> '.join(path)}: "
+                    "around a loop the results are checked only against each other, and the "
+                    f"loop's last check adds nothing the others do not; {fix}")
+        for nxt in edges.get(node, ()):
+            if nxt not in seen:
+                seen.add(nxt)
+                chain[nxt] = [*path, nxt]
+                stack.append(nxt)
+    return None
 
 
 def _operand_key(c: dict):
@@ -431,7 +517,8 @@ def _check_bounds(data: dict, path):
     seen = {}
     for i, c in enumerate(data["checks"]):
         where = f"checks[{i}] ({str(c['name'])[:60]!r})"
-        problem = tolerance_problem(c, scale=scale) or sensitivity_problem(c)
+        problem = (reference_problem(c, data["checks"]) or tolerance_problem(c, scale=scale)
+                   or bound_problem(c, scale) or sensitivity_problem(c))
         if problem:
             raise ReferenceError(f"{path}: {where}: {problem}")
         key = (c["name"], c["kind"], _operand_key(c))
@@ -572,7 +659,18 @@ def run_checks(results_dir=None, reference_dir=None, notebooks_dir=None) -> list
         The reference data fails validation, or no check was loaded.
     """
     refs = load_reference(reference_dir, notebooks_dir)
-    results = load_results(results_dir)
+    rows = check_rows(refs, load_results(results_dir), notebooks_dir, reference_dir)
+    if not rows:
+        raise ReferenceError(f"no checks loaded from {reference_dir or paths.REFERENCE}; fix: "
+                             "a drift check that checks nothing cannot pass")
+    return rows
+
+
+def check_rows(refs: dict, results: dict, notebooks_dir=None, reference_dir=None
+               ) -> list[Check]:
+    """What :func:`run_checks` computes, on reference files already loaded and validated
+    (:func:`load_reference`) and results already read (:func:`load_results`): one row per
+    check, in each file's order (the selftest feeds it mutated results in memory)."""
     rows = []
     for nb, ref in refs.items():
         rec = results.get(nb)
@@ -612,9 +710,6 @@ def run_checks(results_dir=None, reference_dir=None, notebooks_dir=None) -> list
                 verdict = "pass" if ok else "fail"
             rows.append(Check(**base, ours=ours, reference=ref_text, tolerance=tol_text,
                               difference=diff, verdict=verdict))
-    if not rows:
-        raise ReferenceError(f"no checks loaded from {reference_dir or paths.REFERENCE}; fix: "
-                             "a drift check that checks nothing cannot pass")
     return rows
 
 
@@ -728,67 +823,175 @@ def _require_clean(root=None, results=None):
 
 
 def _lock_stamp(state, environment=None) -> dict:
-    """The ``locked`` stamp of an entry: date, commit, dirty flag and the environment of the
-    results being locked (their record's ``environment``; a record of an older nite has
-    none, and the stamp then has none either: the current process did not compute them)."""
-    stamp = {"date": time.strftime("%Y-%m-%d"), "commit": state["commit"],
-             "dirty": state["dirty"]}
+    """The ``locked`` stamp of an entry: date, commit, ``"dirty": false`` and the
+    environment of the results being locked (their record's ``environment``; a record of an
+    older nite has none, and the stamp then has none either: the current process did not
+    compute them). A state without a commit (``require_clean=False``, for the tests) gives
+    a stamp that names none and no dirty flag.
+
+    Raises
+    ------
+    ReferenceError
+        The state is a dirty tree: no lock may say ``"dirty": true`` (it would name a
+        commit that did not compute the locked numbers).
+    """
+    if state.get("dirty"):
+        raise ReferenceError("accept: refusing to stamp a lock from a dirty tree (it would "
+                             "name a commit that did not compute the numbers); fix: commit or "
+                             "discard the changes, rerun make report, then make accept")
+    stamp = {"date": time.strftime("%Y-%m-%d"), "commit": state.get("commit")}
+    if stamp["commit"] is not None:
+        stamp["dirty"] = False
     if isinstance(environment, dict) and environment:
         stamp["environment"] = environment
     return stamp
 
 
+#: a stamp that names no commit: what ``require_clean=False`` (a library parameter for the
+#: tests) locks with
+NO_COMMIT = {"commit": None, "dirty": None}
+
+
+def entry_tolerance(c: dict, locked) -> tuple[float, str]:
+    """The tolerance of regression entry ``c`` around its locked number: its sensitivity's
+    (:func:`sensitivity_tolerance`) or abs + rel*|locked|; (0, "exact") for ``equals``."""
+    if "equals" in c or not _is_number(locked):
+        return 0.0, "exact"
+    if "sensitivity" in c:
+        tol, why = sensitivity_tolerance(c)
+        return tol, f"±{tol:.3g} ({why})"
+    tol = c.get("abs", 0.0) + c.get("rel", 0.0) * abs(locked)
+    return tol, f"±{tol:.3g}"
+
+
+def _moved_text(old, new) -> str:
+    """``old -> new`` with as many digits as it takes to tell them apart (6 at least)."""
+    if _is_number(old) and _is_number(new) and not isinstance(old, int | bool):
+        for digits in range(6, 18):
+            a, b = f"{old:.{digits}g}", f"{new:.{digits}g}"
+            if a != b:
+                return f"{a} -> {b}"
+    return f"{_fmt(old)} -> {_fmt(new)}"
+
+
+def relock(c: dict, key: str, new) -> tuple[str, str]:
+    """Whether regression entry ``c`` (compared by ``key``: value or equals) re-locks to the
+    recorded ``new``: ("same", ""), ("within", "") for a change within its tolerance (not
+    re-locked: the lock keeps its value, date and commit), or ("moved", text) for one
+    beyond it, the text naming old, new, the change and the tolerance."""
+    old = c[key]
+    if new == old and type(new) is type(old):
+        return "same", ""
+    tol, tol_text = entry_tolerance(c, old)
+    if key == "value" and _is_number(new) and _is_number(old) and abs(new - old) <= tol:
+        return "within", ""
+    change = f"moved {new - old:+.3g}, " if _is_number(new) and _is_number(old) and \
+        key == "value" else ""
+    return "moved", f"{_moved_text(old, new)} ({change}tolerance {tol_text})"
+
+
+def _accept_blockers(rows, what: str):
+    """Refuse to re-lock while a check accept never re-locks (paper, claim, theory) fails or
+    is missing, or while any check is missing (a result no longer recorded cannot be
+    re-locked), naming them (one line)."""
+    bad = [r for r in rows if r.verdict == "missing" or (r.verdict == "fail" and
+                                                         r.kind != "regression")]
+    if not bad:
+        return
+    shown = ", ".join(
+        f"{r.notebook}.{r.name} ({r.kind}, {r.verdict.upper()}"
+        + (f": {_fmt(r.ours)} against {r.reference}" if r.verdict == "fail" else "") + ")"
+        for r in bad[:6]) + (f" and {len(bad) - 6} more" if len(bad) > 6 else "")
+    raise ReferenceError(f"{what}: refused: {len(bad)} checks fail or are missing that accept "
+                         f"does not re-lock -- {shown}; fix: make them pass first (run make "
+                         "report; make check shows each; a result no longer recorded needs its "
+                         "entry removed by hand), then accept re-locks the regression values")
+
+
+def _summary(what: str, moved: int, within: int) -> str:
+    return (f"{what}: {moved} moved beyond their tolerance and re-locked (listed above); "
+            f"{within} changed within their tolerance (last-place changes, counted, not "
+            "re-locked: each lock keeps its value, date and commit)")
+
+
 def accept(results_dir=None, reference_dir=None, notebooks_dir=None, figures_dir=None,
            figure_reference_dir=None, require_clean: bool = True, root=None) -> list[str]:
-    """Re-lock every ``regression`` entry to the recorded value, and every figure's curves
-    (:func:`nite.pipeline.figures.accept_figures`); return what changed.
+    """Re-lock every ``regression`` entry whose recorded value moved beyond its tolerance,
+    and every figure's series that did (:func:`nite.pipeline.figures.accept_figures`).
+    Returns the lines to print: each result that moved (old, new, the change, the
+    tolerance), first the numbers then the curves; notebooks not accepted; and last a
+    summary that counts the changes within tolerance, which are not re-locked (the lock
+    keeps its value, date and commit).
 
-    Paper, claim and theory entries are never touched. ``require_clean`` (a library
-    parameter for the tests, not a command-line flag) refuses a dirty git tree.
+    Paper, claim and theory entries are never touched, and while one of them fails or is
+    missing (or any check is missing) nothing is re-locked (:func:`_accept_blockers`).
+    ``require_clean`` (a library parameter for the tests, not a command-line flag) refuses a
+    dirty git tree; without it the locks name no commit. No lock says ``"dirty": true``.
 
     Raises
     ------
     ReferenceError
-        The tree (or the results' provenance) is dirty, or the reference data is invalid.
+        The tree (or the results' provenance) is dirty, a check accept does not re-lock
+        fails or is missing, or the reference data is invalid.
     """
+    from .figures import accept_figures, load_figure_data, load_figure_reference
+
     figures_dir, figure_reference_dir = _beside(results_dir, reference_dir, figures_dir,
                                                 figure_reference_dir)
     d = Path(reference_dir) if reference_dir else paths.REFERENCE
-    load_reference(d, notebooks_dir)                 # validate before touching anything
+    refs = load_reference(d, notebooks_dir)          # validate before touching anything
     results = load_results(results_dir)
-    state = _require_clean(root, results) if require_clean else git_state()
-    changes = []
+    state = _require_clean(root, results) if require_clean else NO_COMMIT
+    rows = check_rows(refs, results, notebooks_dir, d)
+    figs = load_figure_data(figures_dir)
+    fdir = Path(figure_reference_dir) if figure_reference_dir else paths.FIGURE_REFERENCE
+    frefs = load_figure_reference(fdir, notebooks_dir) if fdir.is_dir() and any(
+        fdir.glob("*.json")) else {}                 # none yet: accept locks the first ones
+    for name, fref in frefs.items():
+        rec = results.get(fref["notebook"])
+        if name not in figs and rec is not None and not rec["params"].get("quick") and \
+                not non_default_params(fref["notebook"], rec["params"], notebooks_dir):
+            rows.append(Check(fref["notebook"], f"figure {name}", "regression", None, "", "",
+                              None, "missing", fref.get("source", "")))
+    _accept_blockers(rows, "accept")
+    moved, notes, within = [], [], 0
     for p in sorted(d.glob("*.json")):
         data = json.loads(p.read_text())
         rec = results.get(p.stem)
         if rec is None:
             continue
         if non_default_params(p.stem, rec["params"], notebooks_dir) or rec["params"].get("quick"):
-            changes.append(f"{p.stem}: ran in quick mode or with non-default parameters, "
-                           "nothing accepted")
+            notes.append(f"{p.stem}: ran in quick mode or with non-default parameters, "
+                         "nothing accepted")
             continue
-        dirty = False
+        changed = False
         for c in data["checks"]:
             if (c["kind"] != "regression" or c["name"] not in rec["results"]):
                 continue
-            key = "value" if isinstance(c.get("value"), (int, float)) else \
+            key = "value" if _is_number(c.get("value")) else \
                 "equals" if "equals" in c else None
             if key is None:
                 continue
             new = rec["results"][c["name"]]["value"]
-            if new != c[key]:
-                changes.append(f"{p.stem}.{c['name']}: {_fmt(c[key])} -> {_fmt(new)}"
-                               + _keep_sensitivity(c, new))
-                c[key] = new
-                c["locked"] = _lock_stamp(state, rec.get("environment"))
-                dirty = True
-        if dirty:
+            how, text = relock(c, key, new)
+            within += how == "within"
+            if how != "moved":
+                continue
+            if key == "value" and not _is_number(new):
+                raise ReferenceError(f"accept: {p.stem}.{c['name']} recorded {_fmt(new)}, not "
+                                     "a finite number, so it cannot be locked; fix: the "
+                                     "notebook's result, then make report")
+            moved.append(f"{p.stem}.{c['name']}: {text}" + _keep_sensitivity(c, new))
+            c[key] = new
+            c["locked"] = _lock_stamp(state, rec.get("environment"))
+            changed = True
+        if changed:
+            validate_reference(json.loads(json.dumps(data)), p, "checks_file")
             _write_json(p, data)
-    from .figures import accept_figures
-
-    changes += accept_figures(figures_dir, figure_reference_dir, results_dir, notebooks_dir,
-                              state=state)
-    return changes
+    fig_moved, fig_within = accept_figures(figures_dir, figure_reference_dir, results_dir,
+                                           notebooks_dir, state=state)
+    return moved + fig_moved + notes + [_summary("accept", len(moved) + len(fig_moved),
+                                                 within + fig_within)]
 
 
 def _not_checked(data: dict) -> set[str]:
@@ -815,70 +1018,85 @@ def accept_quick(results_dir, reference_dir=None, notebooks_dir=None, require_cl
     """Lock ``data/reference/quick/<notebook>.json`` from quick-mode results: every recorded
     number (``value`` with rel 1e-6, abs 1e-9), string and boolean (``equals``), kind
     ``regression``, source "regression, quick mode". A tolerance edited by hand in an
-    existing entry is kept. Returns what changed.
+    existing entry is kept. As :func:`accept`: an entry whose recorded value moved within
+    its tolerance is not re-locked (it keeps its value, date and commit; counted), one that
+    moved beyond it is listed first with old, new and the tolerance; a non-regression entry
+    of a quick file is kept as it is, and while one fails or is missing nothing is locked.
+    Returns the lines to print, a summary last.
 
     Raises
     ------
     ReferenceError
-        The tree is dirty, or the results were not run in quick mode.
+        The tree is dirty, the results were not run in quick mode, or a quick file's
+        non-regression check fails or is missing.
     """
     d = Path(reference_dir) if reference_dir else paths.QUICK_REFERENCE
     results = load_results(results_dir)
     if not results:
         raise ReferenceError(f"accept --quick: no results in {results_dir}; fix: pass the "
                              "results folder of a quick build")
-    state = _require_clean(root, results) if require_clean else git_state()
-    d.mkdir(parents=True, exist_ok=True)
-    changes = []
+    state = _require_clean(root, results) if require_clean else NO_COMMIT
     for nb, rec in sorted(results.items()):
         if not rec["params"].get("quick") or non_default_params(nb, rec["params"],
                                                                  notebooks_dir):
             raise ReferenceError(f"accept --quick: {nb} was not run in quick mode with its "
                                  "default parameters; fix: pass the results of a quick build")
+    if d.is_dir() and all((d / f"{nb}.json").exists() for nb in _notebook_names(notebooks_dir)):
+        refs = load_reference(d, notebooks_dir)       # validate before touching anything
+        _accept_blockers([r for r in check_rows(refs, results, notebooks_dir, d)
+                          if r.kind != "regression"], "accept --quick")
+    d.mkdir(parents=True, exist_ok=True)
+    moved, within = [], 0
+    for nb, rec in sorted(results.items()):
         p = d / f"{nb}.json"
         old, old_data = {}, {}
         if p.exists():
             old_data = json.loads(p.read_text())
-            old = {c["name"]: c for c in old_data.get("checks", [])}
-        checks = []
+            old = {c["name"]: c for c in old_data.get("checks", [])
+                   if c.get("kind") == "regression"}
+        checks = [c for c in old_data.get("checks", []) if c.get("kind") != "regression"]
         unchecked = _not_checked(old_data)
         for name, entry in rec["results"].items():
             v = entry["value"]
             prev = old.get(name, {})
             if name in unchecked:
                 continue                     # checked through another result (not_checked)
-            note = ""
             if isinstance(v, bool) or isinstance(v, str):
-                c = {"name": name, "kind": "regression", "equals": v}
-                was = prev.get("equals")
+                key = "equals"
             elif isinstance(v, (int, float)) and math.isfinite(v):
-                c = {"name": name, "kind": "regression", "value": v}
-                was = prev.get("value")
-                if "sensitivity" in prev:
-                    c["sensitivity"] = prev["sensitivity"]
-                    if was != v:
-                        note = _keep_sensitivity(c, v)
-                if "sensitivity" not in c:
-                    c.update({"abs": prev.get("abs", 1e-9), "rel": prev.get("rel", 1e-6)})
+                # a number an entry checks exactly (equals, set by hand) stays exact
+                key = "equals" if _is_number(prev.get("equals")) else "value"
             else:
                 continue                     # lists and NaN are not locked
+            how, text = relock(prev, key, v) if key in prev else (
+                "moved", f"{_fmt(prev.get('value', prev.get('equals')))} -> {_fmt(v)} (was "
+                         f"{'a number' if 'value' in prev else 'exact'})")
+            if how != "moved":
+                within += how == "within"
+                checks.append(prev)          # as locked: value, date, commit
+                continue
+            note = ""
+            c = {"name": name, "kind": "regression", key: v}
+            if key == "value":
+                if "sensitivity" in prev:
+                    c["sensitivity"] = prev["sensitivity"]
+                    note = _keep_sensitivity(c, v)
+                if "sensitivity" not in c:     # a hand-set abs/rel is kept as it was given
+                    given = {k: prev[k] for k in ("abs", "rel") if k in prev}
+                    c.update(given or {"abs": 1e-9, "rel": 1e-6})
             c.update(source=QUICK_SOURCE, note=prev.get("note", QUICK_NOTE))
-            stamp = _lock_stamp(state, rec.get("environment"))
-            if prev and was == v:
-                c["locked"] = prev.get("locked", stamp)
-            else:
-                c["locked"] = stamp
-                changes.append(f"quick/{nb}.{name}: "
-                               f"{'new' if not prev else _fmt(was)} -> {_fmt(v)}{note}")
+            c["locked"] = _lock_stamp(state, rec.get("environment"))
+            moved.append(f"quick/{nb}.{name}: {text if prev else 'new -> ' + _fmt(v)}{note}")
             checks.append(c)
         for name in sorted(set(old) - {c["name"] for c in checks}):
-            changes.append(f"quick/{nb}.{name}: no longer recorded, dropped")
+            moved.append(f"quick/{nb}.{name}: no longer recorded, dropped")
         data = {"notebook": nb, "mode": "quick", "checks": checks,
                 **({"not_checked": old_data["not_checked"]} if "not_checked" in old_data
                    else {})}
         validate_reference(json.loads(json.dumps(data)), p, "checks_file")
-        _write_json(p, data)
-    return changes
+        if data != old_data:
+            _write_json(p, data)
+    return moved + [_summary("accept --quick", len(moved), within)]
 
 
 #: hostile reference files the selftest feeds the loader: each must be refused (exit 2)
@@ -987,55 +1205,145 @@ def expect_refused(src: Path, shown: str, spoil, load, what: str, ignore=()) -> 
     raise NiteError(f"selftest: a reference with {what} was accepted")
 
 
-def selftest(results_dir=None, reference_dir=None, notebooks_dir=None, figures_dir=None,
-             figure_reference_dir=None, real_changes: bool = True) -> list[str]:
-    """Show that the check can fail: every hostile reference is refused; on the real
-    recorded results (in a temporary copy) each ``paper`` value result perturbed by 10
-    tolerances fails; a moved curve of every locked figure fails; and the untouched copy
-    passes. Returns one line per case.
+def _is_number(x) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+
+
+def _away(x: float, b: float, sign: float) -> float:
+    """A number on the ``sign`` side of bound ``b``, as far from it as ``x`` is on the other
+    (``x`` mirrored across ``b``), and never ``b`` itself."""
+    d = abs(x - b) or max(abs(b) * 1e-6, 1e-12)
+    y = b + sign * d
+    return y if y != b else b + sign * max(abs(b) * 1e-6, 1e-12)
+
+
+def _mutation(c: dict, values: dict) -> tuple[object, str]:
+    """The recorded value of check ``c``'s result that must turn its verdict to "fail",
+    and what was done: a value moved by 10 tolerances, an exact value changed, a bound
+    crossed (the result mirrored across it), |x| put at 1.5 x its abs_below. For an
+    expected failure (a documented non-reproduction) the mutation makes it pass, which is
+    drift.
 
     Raises
     ------
     NiteError
-        A case the check should have caught passed (or the real results do not pass).
+        The check's result is not a number the comparison could be moved by.
     """
-    import shutil
-    import tempfile
+    name = c["name"]
+    ours = _num(values[name]["value"])
+    expect_fail = c.get("expect") == "fail"
+    if "equals" in c:
+        v = c["equals"]
+        if expect_fail:
+            return v, "set to its exact value"
+        new = (not v if isinstance(v, bool) else f"{v} (mutated)" if isinstance(v, str)
+               else v + max(1.0, abs(v)) if _is_number(v) else 0.0)
+        return new, f"{_fmt(v)} changed to {_fmt(new)} (exact)"
+    if not _is_number(ours):
+        raise NiteError(f"selftest: cannot mutate {name}: its recorded value {_fmt(ours)} is "
+                        "not a finite number")
+
+    def operand(key):
+        ref = c[key]
+        return _num(values[ref]["value"]) if isinstance(ref, str) else ref
+
+    if "value" in c:
+        ref = operand("value")
+        if "sensitivity" in c:
+            tol = sensitivity_tolerance(c)[0]
+        else:
+            tol = c.get("abs", 0.0) + c.get("rel", 0.0) * abs(ref)
+        if expect_fail:
+            return ref, "set to its reference (a documented failure made to pass)"
+        step = 10 * max(tol, FLOOR_ULPS * math.ulp(abs(ref)), 1e-300)
+        return ref + math.copysign(step, (ours - ref) or 1.0), f"+10 x {tol:.3g}"
+    if "abs_below" in c:
+        b = c["abs_below"]
+        new = math.copysign((0.5 if expect_fail else 1.5) * b, ours or 1.0)
+        return new, f"|x| set to {0.5 if expect_fail else 1.5:g} x its bound {_fmt(b)}"
+    key = "less_than" if "less_than" in c else "greater_than"
+    b = operand(key)
+    passing_side = -1.0 if key == "less_than" else 1.0
+    new = _away(ours, b, passing_side if expect_fail else -passing_side)
+    return new, f"mirrored across its bound {_fmt(b)} (now {_fmt(new)})"
+
+
+def selftest_numbers(refs: dict, results: dict, notebooks_dir=None, reference_dir=None
+                     ) -> list[str]:
+    """Mutate the recorded result of every number check, one check at a time (in memory:
+    :func:`check_rows` on the mutated results, what :func:`run_checks` runs), and require
+    that check to fail; every check counts, none is skipped. Returns one line per check.
+
+    Raises
+    ------
+    NiteError
+        A mutated check did not fail, a check could not be mutated, or a check is not
+        applicable (n/a: nothing to mutate).
+    """
+    lines = []
+    for nb, ref in refs.items():
+        rec = results.get(nb)
+        for i, c in enumerate(ref["checks"]):
+            label = f"{nb}.{c['name']} ({c['kind']}, checks[{i}])"
+            if rec is None or c["name"] not in rec["results"]:
+                raise NiteError(f"selftest: {label} has no recorded result to mutate: run make "
+                                "report")
+            new, how = _mutation(c, rec["results"])
+            mutated = {**rec, "results": {**rec["results"],
+                                          c["name"]: {**rec["results"][c["name"]],
+                                                      "value": new}}}
+            rows = check_rows({nb: ref}, {nb: mutated}, notebooks_dir, reference_dir)
+            if len(rows) != len(ref["checks"]) or rows[i].verdict != "fail":
+                raise NiteError(f"selftest: {label} mutated ({how}) did not fail: "
+                                f"{rows[i].verdict if len(rows) > i else 'no row'}; a check "
+                                "that cannot fail is a defect")
+            lines.append(f"{label}: {how} -> fail (as it must)")
+    return lines
+
+
+def selftest(results_dir=None, reference_dir=None, notebooks_dir=None, figures_dir=None,
+             figure_reference_dir=None, real_changes: bool = True) -> list[str]:
+    """Show that the check can fail: every hostile reference is refused; on the real
+    recorded results (mutated in memory) every number check's result is mutated and the
+    check must fail (:func:`selftest_numbers`), every curve check's series is moved and must
+    fail (:func:`nite.pipeline.figures.selftest_figures`), and the untouched results pass.
+    The last line counts the checks mutated and caught, which must be every check loaded.
+    Returns one line per case.
+
+    Raises
+    ------
+    NiteError
+        A case the check should have caught passed, a check was skipped, or the real results
+        do not pass.
+    """
+    from .figures import run_figure_checks, selftest_figures
 
     figures_dir, figure_reference_dir = _beside(results_dir, reference_dir, figures_dir,
                                                 figure_reference_dir)
     src = Path(results_dir) if results_dir else paths.RESULTS
     base = run_checks(src, reference_dir, notebooks_dir)
-    if any(r.verdict in FAILING for r in base):
-        raise NiteError("selftest needs passing results first: run `make report` and `make check`")
+    bad = [r for r in base if r.verdict in FAILING or r.verdict == "n/a"]
+    if bad:
+        raise NiteError(f"selftest needs passing results of the default parameters first "
+                        f"({bad[0].notebook}.{bad[0].name} is {bad[0].verdict}): run `make "
+                        "report` and `make check`")
     lines = selftest_schema(reference_dir, notebooks_dir)
     refs = load_reference(reference_dir, notebooks_dir)
-    for nb, ref in refs.items():
-        for c in ref["checks"]:
-            if c["kind"] != "paper" or not isinstance(c.get("value"), (int, float)):
-                continue
-            tol = c.get("abs", 0.0) + c.get("rel", 0.0) * abs(c["value"])
-            with tempfile.TemporaryDirectory() as tmp:
-                shutil.copytree(src, tmp, dirs_exist_ok=True)
-                p = Path(tmp) / f"{nb}.json"
-                data = json.loads(p.read_text())
-                if c["name"] not in data["results"]:
-                    continue
-                data["results"][c["name"]]["value"] = c["value"] + 10 * max(tol, 1e-12)
-                p.write_text(json.dumps(data))
-                rows = run_checks(tmp, reference_dir, notebooks_dir)
-                hit = [r for r in rows if r.notebook == nb and r.name == c["name"]
-                       and r.kind == "paper"]
-                if not hit or hit[0].verdict != "fail":
-                    raise NiteError(f"selftest: perturbing {nb}.{c['name']} by 10 tolerances "
-                                    "did not fail the check")
-                lines.append(f"{nb}.{c['name']}: +10 x {tol:.3g} -> fail (as it must)")
-    from .figures import selftest_figures
-
-    lines += selftest_figures(figures_dir, figure_reference_dir, src, notebooks_dir)
+    numbers = selftest_numbers(refs, load_results(src), notebooks_dir, reference_dir)
+    curves = selftest_figures(figures_dir, figure_reference_dir, src, notebooks_dir)
+    figs = run_figure_checks(figures_dir, figure_reference_dir, src, notebooks_dir)
+    caught = [ln for ln in curves if ln.endswith("-> fail (as it must)")]
+    if len(numbers) != len(base) or len(caught) != len(figs):
+        raise NiteError(f"selftest: {len(numbers)} of {len(base)} number checks and "
+                        f"{len(caught)} of {len(figs)} curve checks were mutated; every check "
+                        "must be")
+    lines += numbers + curves
     if real_changes:
         lines += selftest_real_changes(None if reference_dir is None else
                                        Path(reference_dir) / "quick", notebooks_dir)
+    lines.append(f"selftest: {len(numbers) + len(caught)} checks mutated and caught, of "
+                 f"{len(base) + len(figs)} loaded ({len(numbers)} number checks, "
+                 f"{len(caught)} curve checks); none skipped")
     return lines
 
 
@@ -1205,9 +1513,9 @@ def main(argv=None) -> int:
             return _run_sensitivity(ns)
         if ns.action == "selftest":
             lines = selftest(ns.results, ns.reference, nbs, ns.figures, ns.figure_reference)
-            print("\n".join(lines) + f"\nselftest: all {len(lines)} cases were caught (hostile "
-                  "references refused, perturbed values and moved curves failed) and the "
-                  "recorded results passed")
+            print("\n".join(lines) + f"\nselftest: all {len(lines) - 1} cases were caught "
+                  "(hostile references refused, every check mutated failed) and the recorded "
+                  "results passed")
             return 0
         if ns.action == "accept":
             if ns.quick:
@@ -1217,8 +1525,7 @@ def main(argv=None) -> int:
             else:
                 changes = accept(ns.results, ns.reference, nbs, ns.figures,
                                  ns.figure_reference)
-            print("\n".join(changes) if changes else "accept: every regression entry already "
-                  "matches the recorded results; nothing changed")
+            print("\n".join(changes))
             return 0
         if ns.quick:
             rows = run_checks(ns.results, ns.reference or paths.QUICK_REFERENCE, nbs)
