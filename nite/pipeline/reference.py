@@ -16,9 +16,18 @@ after the schema every tolerance is bounded (:func:`tolerance_problem`):
 * ``value`` with a number v: ``rel <= 0.25`` and ``abs + rel*|v| <= 0.25*max(|v|, 1)``
   (:data:`TOL_FRACTION`); with the name of another result the same rule is applied to that
   result's recorded value when the check runs;
-* ``abs_below``: at most ``0.25*max(1, |x|)`` where x is the largest number any check of the
-  same file compares with (the file's scale: a claim "is about zero" is only a claim on the
-  scale of the numbers beside it).
+* ``abs_below``: at most ``0.25*max(1, |x|)`` where x is the largest number the same file
+  locks as a ``value`` or ``equals`` (the file's scale: a claim "is about zero" is only a
+  claim on the scale of the numbers beside it; never taken from a bound, which would
+  license the bound it came from);
+* a numeric ``less_than``/``greater_than``: within the file's scale (:func:`bound_problem`).
+
+A check must be able to fail (issue 17): one compared by name with itself, with a statistic
+of its own result (``_lo``/``_hi``/``_stderr``) or through a chain of by-name comparisons
+back to it is refused (:func:`reference_problem`), and the selftest mutates every check and
+requires each to fail (:func:`selftest_numbers`). ``make accept`` re-locks only what moved
+beyond its tolerance (:func:`relock`), refuses while a paper, claim or theory check fails or
+any check is missing, and never writes a lock that says ``"dirty": true``.
 
 The data these bounds were chosen from (every file under ``data/reference/``, quick ones
 included): the loosest ``value`` tolerance is 0.01 on -0.4506 (``01_motivation``
