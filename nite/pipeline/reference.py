@@ -72,8 +72,8 @@ value and otherwise drops it, restoring the tolerance it replaced.
 A verdict label near a boundary (the LMI's "marginal" against "infeasible") is checked
 through its number (``lmi_margin`` within ``lmi_tol``, :func:`nite.pipeline.results.record_lmi`)
 and listed under the file's ``not_checked``, which ``accept --quick`` never locks. The
-selftest also reruns real changes in quick mode (:data:`REAL_CHANGES`: the BLDC gain and
-load, the noise level, each +1 %) and requires them to fail (:func:`selftest_real_changes`).
+selftest also reruns real changes in quick mode (:data:`REAL_CHANGES`: the BLDC speed
+reference and load, the noise level, each +1 %) and requires them to fail (:func:`selftest_real_changes`).
 
 ``python -m nite.pipeline.reference check|accept|selftest|sensitivity [--quick] [--results
 DIR]``.
@@ -1376,9 +1376,11 @@ def _run_sensitivity(ns) -> int:
 #: real changes the check must catch on any machine (issue 16 §3): (notebook, what, the
 #: papermill parameters that make the change, {recorded name: the name it replaces}); run in
 #: quick mode and compared with the quick references (data/reference/quick/), which are what
-#: make test checks
+#: make test checks. The BLDC plant gain is no case: the DOB makes the steady state blind to
+#: it (a +1 % gain moves no 05 error by more than 0.04 rpm, within the errors' sampling
+#: noise), which is the disturbance observer doing its job, not a check too weak to see it
 REAL_CHANGES = (
-    ("05_bldc", "BLDC plant gain 22800 -> 23028 (+1 %)", {"plant": "23028/(s*(0.03*s+1))"},
+    ("05_bldc", "BLDC speed reference 2000 -> 2020 rpm (+1 %)", {"reference_rpm": 2020.0},
      {}),
     ("05_bldc", "BLDC load 7 -> 7.07 V (+1 %)", {"loads": [7.07, 8.5]},
      {"_7.07V": "_7V"}),
