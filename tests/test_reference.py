@@ -1,4 +1,5 @@
 import json
+import math
 import re
 import subprocess
 
@@ -799,7 +800,22 @@ def test_project_regression_entries_are_locked_with_a_commit_and_a_tolerance():
             continue
         assert c.get("locked", {}).get("commit"), f"{nb}.{c['name']} names no locking commit"
         if isinstance(c.get("value"), (int, float)):
-            assert 0 < c.get("rel", 0) + c.get("abs", 0) <= 1e-3 * max(1.0, abs(c["value"])), \
+            if "sensitivity" in c:
+                # measured: 10 x the spread over the ensemble (at least 4 ulp), within the
+                # cap every tolerance obeys; a chaotic BLDC error's spread may exceed 1e-3
+                from nite.pipeline.reference import (
+                    SPREAD_MULTIPLE,
+                    sensitivity_tolerance,
+                    tolerance_problem,
+                )
+
+                tol = sensitivity_tolerance(c)[0]
+                assert tol == max(SPREAD_MULTIPLE * c["sensitivity"]["spread"],
+                                  4 * math.ulp(abs(c["value"]))), f"{nb}.{c['name']}"
+                assert tolerance_problem({**c, "abs": tol}) is None, f"{nb}.{c['name']}"
+                continue
+            tol = c.get("rel", 0) * abs(c["value"]) + c.get("abs", 0)
+            assert 0 < tol <= 1e-3 * max(1.0, abs(c["value"])), \
                 f"{nb}.{c['name']}: a regression tolerance should be tight"
 
 

@@ -328,6 +328,13 @@ def write_sensitivity(path: Path, found: dict[str, dict], state: dict,
             continue
         f = found.get(c["name"])
         where = f"{Path(path).parent.name}/{Path(path).name} {c['name']}"
+        if "abs" in c and "sensitivity" not in c:
+            # a hand-set absolute tolerance (the LMI margin's: the solver's tolerance) says
+            # how far the number may honestly move with another solver release; a spread
+            # over this machine's dispatch settings would be far tighter than that
+            wrote.append(f"{where}: kept its stated tolerance ±{_fmt(c['abs'])} "
+                         f"(spread {_fmt(f['spread']) if f and 'spread' in f else 'n/a'})")
+            continue
         if f is None:
             refused.append(f"{where}: not recorded by the runs; nothing written")
             continue
