@@ -17,6 +17,8 @@ import re
 import sys
 import warnings
 
+from .errors import entry_point
+
 __all__ = ["main", "build_parser"]
 
 _MAX_ARG = 2000     # characters of one expression argument (nite.expr.MAX_LENGTH)
@@ -307,6 +309,7 @@ def _one_line(text: str) -> str:
     return first if len(first) <= 400 else first[:380] + "... (cut)"
 
 
+@entry_point("nite")        # a venv missing a package: one line, "run make install", exit 2
 def main(argv=None) -> int:
     parser = build_parser()
     ns = parser.parse_args(argv)

@@ -28,7 +28,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from ..errors import NiteError
+from ..errors import NiteError, entry_point
 from . import paths
 
 __all__ = ["SOLUTION_TAG", "lab_names", "student_version", "feedbacks", "lab_plan",
@@ -391,6 +391,7 @@ def build(out_dir: Path | None = None, labs_dir: Path | None = None, say=print) 
     return done
 
 
+@entry_point("course")
 def main(argv=None) -> int:
     """``python -m nite.pipeline.course``: build the course kit; exit 1 on failure."""
     import argparse

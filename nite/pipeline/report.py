@@ -56,15 +56,19 @@ from dataclasses import dataclass, field
 from importlib import metadata
 from pathlib import Path
 
-import nbformat
+from ..errors import EnvironmentFailure, NiteError, entry_point, exit_on_import_failure, writing
 
-from ..errors import NiteError
-from . import figures, paths
-from .build import execution_seconds
-from .parameters import non_default_params
-from .reference import format_value as _fmt
-from .reference import run_checks
-from .results import git_state, load_results
+try:                    # a venv missing a package: one line and "run make install", exit 2
+    import nbformat
+
+    from . import figures, paths
+    from .build import execution_seconds
+    from .parameters import non_default_params
+    from .reference import format_value as _fmt
+    from .reference import run_checks
+    from .results import git_state, load_results
+except ImportError as _exc:
+    raise exit_on_import_failure(_exc, "report", __name__) from None
 
 __all__ = ["BROWSERS", "PAPER", "MARGIN_MM", "TocEntry", "Rendered", "render", "render_html",
            "mathjax_js", "page_resources", "print_pdf", "find_chromium", "dump_dom",
@@ -1088,12 +1092,16 @@ def write_part(name: str | None, executed_dir=None, parts_dir=None, exporter=Non
         raw = src.read_bytes()
         part = render_part(name, _notebook(raw), exporter)
         part["key"] = _part_key(name, raw, key)
-    tmp = _tmp_beside(target, ".json")
+    text = json.dumps(part)
+    tmp = None
     try:
-        tmp.write_text(json.dumps(part), encoding="utf-8")
-        tmp.replace(target)
+        with writing(target):
+            tmp = _tmp_beside(target, ".json")
+            tmp.write_text(text, encoding="utf-8")
+            tmp.replace(target)
     finally:
-        tmp.unlink(missing_ok=True)
+        if tmp is not None:
+            tmp.unlink(missing_ok=True)
     return target
 
 
@@ -2037,7 +2045,8 @@ def render(html_out=None, pdf_out=None, pdf: bool | None = None, **kw) -> Render
     # the PDF goes beside its HTML unless named: an HTML written elsewhere never touches
     # (or renames as stale) the report's own PDF
     pdf_target = Path(pdf_out) if pdf_out else html_out.with_suffix(".pdf")
-    html_out.parent.mkdir(parents=True, exist_ok=True)
+    with writing(html_out):
+        html_out.parent.mkdir(parents=True, exist_ok=True)
     found = find_chromium()
     want = (found is not None) if pdf is None else pdf
     # the browser starts while the HTML is rendered (its start-up is half a second)
@@ -2069,32 +2078,22 @@ def _render(html_out: Path, pdf_target: Path, pdf, want: bool, browser, start_er
         result.pdf_skipped = _no_browser_reason()
     elif pdf is False:
         result.pdf_skipped = "--no-pdf"
-    tmp_html = _tmp_beside(html_out, ".html")
-    tmp_files = [tmp_html]
+    tmp_files = []
     error = None
     try:
-        tmp_html.write_text(body, encoding="utf-8")
+        # a full disk or an unwritable folder, here or for the PDF: one line naming the file
+        # and the fix (EnvironmentFailure), nothing replaced, the temporary files removed
+        with writing(html_out):
+            tmp_html = _tmp_beside(html_out, ".html")
+            tmp_files.append(tmp_html)
+            tmp_html.write_text(body, encoding="utf-8")
         if want:
-            pdf_target.parent.mkdir(parents=True, exist_ok=True)
-            printed = _tmp_beside(pdf_target, ".pdf")
-            final_pdf = _tmp_beside(pdf_target, ".pdf")
-            tmp_files += [printed, final_pdf]
-            try:
-                t1 = time.perf_counter()
-                if start_error is not None:
-                    raise start_error
-                math = print_pdf(tmp_html, printed, math=True, browser=browser)
-                result.mathjax_errors = mathjax_errors(math)
-                t2 = time.perf_counter()
-                result.seconds["pdf"] = t2 - t1
-                result.bookmarks = add_outline(printed, final_pdf, toc)
-                result.seconds["outline"] = time.perf_counter() - t2
-            except NiteError as exc:
-                error = exc
-                result.pdf_skipped = str(exc)
-            else:
+            with writing(pdf_target):
+                error = _print_into(tmp_html, pdf_target, toc, browser, start_error, result,
+                                    tmp_files)
+            if error is None:
                 tmp_html.replace(html_out)
-                final_pdf.replace(pdf_target)
+                tmp_files[-1].replace(pdf_target)
                 result.pdf = pdf_target
         if result.pdf is None:
             tmp_html.replace(html_out)
@@ -2110,6 +2109,35 @@ def _render(html_out: Path, pdf_target: Path, pdf, want: bool, browser, start_er
     return result
 
 
+def _print_into(tmp_html: Path, pdf_target: Path, toc, browser, start_error, result,
+                tmp_files: list) -> NiteError | None:
+    """Print ``tmp_html`` to a temporary PDF beside ``pdf_target`` with its outline (the
+    last of ``tmp_files``, appended here); the NiteError that kept it from being printed,
+    or None."""
+    pdf_target.parent.mkdir(parents=True, exist_ok=True)
+    printed = _tmp_beside(pdf_target, ".pdf")
+    tmp_files.append(printed)
+    final_pdf = _tmp_beside(pdf_target, ".pdf")
+    tmp_files.append(final_pdf)
+    try:
+        t1 = time.perf_counter()
+        if start_error is not None:
+            raise start_error
+        math = print_pdf(tmp_html, printed, math=True, browser=browser)
+        result.mathjax_errors = mathjax_errors(math)
+        t2 = time.perf_counter()
+        result.seconds["pdf"] = t2 - t1
+        result.bookmarks = add_outline(printed, final_pdf, toc)
+        result.seconds["outline"] = time.perf_counter() - t2
+    except EnvironmentFailure:
+        raise                   # a full disk is not "no PDF this time": nothing is replaced
+    except NiteError as exc:
+        result.pdf_skipped = str(exc)
+        return exc
+    return None
+
+
+@entry_point("report")
 def main(argv=None) -> int:
     """``python -m nite.pipeline.report``: exit 0 when every check passes, 1 when a check
     failed or is missing (the report is written and shows it), 2 on an error."""
