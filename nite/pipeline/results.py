@@ -28,10 +28,11 @@ import subprocess
 import time
 from pathlib import Path
 
-import numpy as np
-
-from ..errors import NiteError
+from ..errors import NiteError, importing, writing
 from . import paths
+
+with importing():       # a venv missing numpy: one line, "run make install"
+    import numpy as np
 
 __all__ = ["Results", "save_figure", "show_figure", "git_state", "load_results", "record_lmi",
            "PROVENANCE_SUFFIX", "PNG_DPI"]
@@ -122,7 +123,8 @@ class Results:
         the path of the first."""
         from .. import __version__
 
-        self.dir.mkdir(parents=True, exist_ok=True)
+        with writing(self.dir / f"{self.notebook}.json"):
+            self.dir.mkdir(parents=True, exist_ok=True)
         from ..environment import fingerprint
 
         out = {"notebook": self.notebook, "params": self.params, "results": self.values,
@@ -167,9 +169,16 @@ def record_lmi(results: Results, prefix: str, lmi):
 
 
 def _atomic_write(path: Path, text: str):
+    """``text`` into ``path`` through a temporary file beside it: ``path`` is the old file or
+    the new one, never a part. A write that fails (a full disk, an unwritable folder: one
+    line naming ``path`` and the fix) leaves the old file as it was and no temporary file."""
     tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text, encoding="utf-8")
-    tmp.replace(path)
+    try:
+        with writing(path):
+            tmp.write_text(text, encoding="utf-8")
+            tmp.replace(path)
+    finally:
+        tmp.unlink(missing_ok=True)
 
 
 def _read_record(p: Path) -> dict:
@@ -214,50 +223,59 @@ def save_figure(fig, name: str, figures_dir=None) -> list[Path]:
     The PNG is drawn once and cropped to the tight box (:func:`_png_one_draw`); the SVG
     shows the same box. The files are byte-identical on a rerun of the same code: the SVG's
     hash salt is the figure's name and it carries no date; neither file names the
-    matplotlib version. Each is written to a temporary name and moved into place once both
-    are written.
+    matplotlib version. Each is written to a temporary name and the three are moved into
+    place once all are written: a write that fails (a full disk, an unwritable folder: one
+    line naming the file and the fix) leaves the old three as they were and no temporary
+    file.
 
     Raises
     ------
     NiteError
-        ``name`` is not a plain file name (letters, digits, ``_``, ``-``).
+        ``name`` is not a plain file name (letters, digits, ``_``, ``-``); or (an
+        :class:`~nite.errors.EnvironmentFailure`) no space is left or the folder is not
+        writable.
     """
     import re
 
-    import matplotlib
+    with importing():
+        import matplotlib
 
-    from .figures import figure_data
+        from .figures import figure_data
 
     if not isinstance(name, str) or not re.fullmatch(r"[A-Za-z0-9_-]{1,64}", name):
         raise NiteError(f"figure name {str(name)[:80]!r} must be letters, digits, _ or - "
                         "(e.g. fig03)")
     d = Path(figures_dir) if figures_dir else paths.FIGURES
-    d.mkdir(parents=True, exist_ok=True)
+    with writing(d / f"{name}.png"):
+        d.mkdir(parents=True, exist_ok=True)
     current = _current[0] if _current else None
     data = figure_data(fig, name, notebook=current.notebook if current else None,
                        quick=bool(current.params.get("quick")) if current else None)
     out = []
     png, svg = d / f"{name}.png", d / f"{name}.svg"
-    tmp_png, tmp_svg = d / f".{name}.tmp.png", d / f".{name}.tmp.svg"
+    js = d / f"{name}.json"
+    tmps = {png: d / f".{name}.tmp.png", svg: d / f".{name}.tmp.svg",
+            js: d / f".{name}.tmp.json"}
     try:
-        bbox = _png_one_draw(fig, tmp_png)
-        if bbox is None:                 # see _png_one_draw: savefig's own two draws
-            fig.savefig(tmp_png, format="png", dpi=PNG_DPI, bbox_inches="tight",
-                        metadata={"Software": None})
-            bbox = "tight"
-        with matplotlib.rc_context({"svg.hashsalt": f"nite-{name}"}), _no_placeholder(fig):
-            fig.savefig(tmp_svg, format="svg", bbox_inches=bbox,
+        with writing(png):
+            bbox = _png_one_draw(fig, tmps[png])
+            if bbox is None:                 # see _png_one_draw: savefig's own two draws
+                fig.savefig(tmps[png], format="png", dpi=PNG_DPI, bbox_inches="tight",
+                            metadata={"Software": None})
+                bbox = "tight"
+        with writing(svg), matplotlib.rc_context({"svg.hashsalt": f"nite-{name}"}), \
+                _no_placeholder(fig):
+            fig.savefig(tmps[svg], format="svg", bbox_inches=bbox,
                         metadata={"Date": None, "Creator": None})
-    except BaseException:
-        for tmp in (tmp_png, tmp_svg):
+        with writing(js):
+            tmps[js].write_text(json.dumps(data, separators=(",", ":")) + "\n",
+                                encoding="utf-8")
+        for p, tmp in tmps.items():      # all three written: now move them into place
+            tmp.replace(p)
+            out.append(p)
+    finally:
+        for tmp in tmps.values():
             tmp.unlink(missing_ok=True)
-        raise
-    for tmp, p in ((tmp_png, png), (tmp_svg, svg)):
-        tmp.replace(p)
-        out.append(p)
-    p = d / f"{name}.json"
-    _atomic_write(p, json.dumps(data, separators=(",", ":")) + "\n")
-    out.append(p)
     if current is not None and name not in current.figures:
         current.figures.append(name)
     return out
@@ -386,8 +404,9 @@ def show_figure(fig, name: str, figures_dir=None, caption: str | None = None):
     """
     import base64
 
-    import matplotlib.pyplot as plt
-    from IPython.display import Markdown, display
+    with importing():
+        import matplotlib.pyplot as plt
+        from IPython.display import Markdown, display
 
     t0 = time.perf_counter()
     png = save_figure(fig, name, figures_dir)[0].read_bytes()
