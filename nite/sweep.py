@@ -6,8 +6,11 @@ the order of ``points``. By default it runs on a local process pool (or, for a t
 share its loaded numba kernel instead of each loading it again); given ``scheduler`` (an
 address such as ``"tcp://10.0.0.5:8786"``, a ``dask.distributed.Client``, or a cluster
 object) it runs on that Dask cluster. A worker lost mid-sweep costs time, not results: Dask
-recomputes its tasks elsewhere, and since every point is seeded the result is identical,
-bit for bit, to the local one.
+recomputes its tasks elsewhere (or on the worker its nanny restarts), and since every point
+is seeded the result is identical, bit for bit, to the local one. A cluster left with no
+worker at all for ``WORKERLESS_TIMEOUT_S`` (120 s) fails the sweep with a NiteError naming
+the scheduler's address, how many workers were lost and which points were not computed; a
+point that kills every worker that runs it (Dask's ``KilledWorker``) is one naming the point.
 
 Progress and interruption
 -------------------------
@@ -40,6 +43,7 @@ import re
 import signal
 import sys
 import threading
+import time
 import uuid
 from collections.abc import Iterable, Mapping
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, ThreadPoolExecutor, wait
@@ -59,6 +63,11 @@ MAX_POINTS = 1_000_000
 MAX_WORKERS = 256
 #: seconds to wait for a Dask scheduler to answer
 CONNECT_TIMEOUT_S = 30
+#: seconds a Dask sweep waits with no worker in the cluster (all lost, none joined) before
+#: it fails; a nanny restarts a lost worker within seconds, an adaptive cluster starts one
+WORKERLESS_TIMEOUT_S = 120
+#: seconds between looks at a Dask cluster's workers while waiting for results
+_POLL_S = 1.0
 #: seconds a terminated local worker gets to exit before it is killed
 _GRACE_S = 5.0
 
@@ -156,7 +165,9 @@ def sweep(task, points, *, scheduler=None, workers: int | None = None,
     NiteError
         A point fails ``task.check_point`` (the message names its index), ``workers`` is
         given with a Dask scheduler, the scheduler address is malformed or unreachable, or
-        dask.distributed is not installed.
+        dask.distributed is not installed; on Dask, the cluster had no worker for
+        ``WORKERLESS_TIMEOUT_S``, the scheduler stopped answering or cancelled the tasks,
+        or a point's workers died running it (``KilledWorker``).
     Exception
         The first error a task raised (the other points are cancelled).
     KeyboardInterrupt
@@ -407,24 +418,96 @@ def _dask_client(scheduler):
 
 
 def _run_dask(task, points, scheduler, bar) -> list:
-    from dask.distributed import as_completed
-
     with _dask_client(scheduler) as client:
         token = uuid.uuid4().hex[:8]
         keys = [f"sweep-{getattr(task, '__name__', 'task')}-{token}-{i}"
                 for i in range(len(points))]
         futures = client.map(_call, [task] * len(points), points, key=keys)
         try:
-            for f in as_completed(futures, loop=client.loop):
-                if f.status == "error":
-                    f.result()        # the first error a task raised, now
-                if bar is not None:
-                    bar.update(1)
+            _wait_dask(client, futures, bar)
             return client.gather(futures)
         except BaseException:
             with _signals_held():
                 client.cancel(futures)
             raise
+
+
+def _wait_dask(client, futures, bar) -> None:
+    """Wait for ``futures`` (one per point, in order) with Dask's ``as_completed``, raising
+    the first error a task raised; and raise a NiteError when the cluster has had no worker
+    (``client.scheduler_info()``) for :data:`WORKERLESS_TIMEOUT_S` (all of them lost, or
+    none ever joined), naming the scheduler's address, how many workers it had and the
+    points not computed.
+
+    A worker lost while others remain (or replaced: a nanny restarts its worker) costs
+    nothing here: the scheduler itself resubmits the tasks it held, up to its
+    ``distributed.scheduler.allowed-failures``; a point that more workers than that died
+    running is Dask's ``KilledWorker``, raised as a NiteError naming the point.
+    (``distributed.wait(timeout=)`` would do for the waiting, but it waits through the
+    process's default client, and the sweep's own client is not made the default.)"""
+    from dask.distributed import as_completed
+
+    index = {f.key: i for i, f in enumerate(futures)}
+    address = client.scheduler.address
+    most = _worker_count(client, address)
+    workerless_since = None if most else time.monotonic()
+    next_look = time.monotonic() + _POLL_S
+    ac = as_completed(futures, loop=client.loop)
+    while not ac.is_empty():
+        done = ac.next_batch(block=False)
+        for f in done:
+            if f.cancelled():      # not by us: the scheduler dropped them (a restart)
+                raise NiteError(f"the Dask scheduler at {address} cancelled the sweep's "
+                                "tasks (restarted?); rerun the sweep")
+            if f.status == "error":
+                _raise_task_error(f, index[f.key], address)
+        if bar is not None and done:
+            bar.update(len(done))
+        if ac.is_empty():
+            return
+        if not done:
+            time.sleep(0.1)        # as as_completed's own blocking wait polls
+        if time.monotonic() < next_look:
+            continue
+        next_look = time.monotonic() + _POLL_S
+        workers = _worker_count(client, address)
+        most = max(most, workers)
+        if workers:
+            workerless_since = None
+        elif workerless_since is None:
+            workerless_since = time.monotonic()
+        elif time.monotonic() - workerless_since >= WORKERLESS_TIMEOUT_S:
+            lost = sorted(index[f.key] for f in futures if not f.done())
+            shown = ", ".join(f"points[{i}]" for i in lost[:8]) + (", ..." if len(lost) > 8
+                                                                   else "")
+            had = (f"all {most} workers of the Dask cluster at {address} were lost"
+                   if most else f"the Dask cluster at {address} has no workers")
+            raise NiteError(f"{had} and none joined within {WORKERLESS_TIMEOUT_S:g} s; "
+                            f"{len(lost)} of {len(futures)} points not computed ({shown}): "
+                            f"start workers (dask worker {address}) and rerun, or run "
+                            "locally (scheduler=None)")
+
+
+def _worker_count(client, address) -> int:
+    try:
+        return len(client.scheduler_info(n_workers=-1)["workers"])
+    except (OSError, TimeoutError) as exc:
+        raise NiteError(f"the Dask scheduler at {address} stopped answering "
+                        f"({type(exc).__name__}); restart it and rerun the sweep") from None
+
+
+def _raise_task_error(future, i: int, address: str):
+    """The error of point ``i``'s task: Dask's KilledWorker (the point's workers died) as a
+    NiteError naming the point, anything else as the task raised it."""
+    from dask.distributed import KilledWorker
+
+    exc = future.exception()
+    if isinstance(exc, KilledWorker):
+        raise NiteError(f"points[{i}]: {exc.allowed_failures + 1} workers of the Dask cluster "
+                        f"at {address} died running it (the last {exc.last_worker.address}; "
+                        "out of memory, or a crash in the task?): run that point locally "
+                        "(scheduler=None) to see why, and see the workers' logs") from None
+    future.result()            # the first error a task raised, now
 
 
 # --- the validation sweeps' task ---------------------------------------------------------

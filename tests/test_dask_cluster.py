@@ -9,6 +9,7 @@ the reason, when dask.distributed is not installed.
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -53,12 +54,13 @@ def _deadline_wait(predicate, timeout, what, poll=0.1):
 class _Cluster:
     """A `dask scheduler` and `dask worker` processes, each in its own process group."""
 
-    def __init__(self, folder: Path):
+    def __init__(self, folder: Path, **env):
         self.folder = folder
         self.file = folder / "scheduler.json"
         self.procs: list[subprocess.Popen] = []
         self.workers: dict[str, subprocess.Popen] = {}     # name -> process
-        self.env = {**os.environ, "PYTHONPATH": str(ROOT), "DASK_LOGGING__DISTRIBUTED": "warning"}
+        self.env = {**os.environ, "PYTHONPATH": str(ROOT), "DASK_LOGGING__DISTRIBUTED": "warning",
+                    **env}
 
     def _spawn(self, name, *args):
         log = open(self.folder / f"{name}.log", "w")
@@ -73,7 +75,10 @@ class _Cluster:
         path = self.folder / f"{name}.log"
         return path.read_text()[-1500:] if path.exists() else ""
 
-    def start(self, n_workers: int) -> str:
+    def start(self, n_workers: int, nanny: bool = False) -> str:
+        """Start the scheduler and ``n_workers`` workers (with ``nanny``, each worker is a
+        nanny process that restarts its worker process when it dies; ``pids`` are then
+        the worker processes', the nannies' children)."""
         sched = self._spawn("scheduler", "scheduler", "--host", "127.0.0.1", "--port", "0",
                             "--no-dashboard", "--scheduler-file", str(self.file))
 
@@ -92,7 +97,8 @@ class _Cluster:
             name = f"w{i}"
             self.workers[name] = self._spawn(
                 name, "worker", "--scheduler-file", str(self.file), "--nthreads", "1",
-                "--nworkers", "1", "--no-nanny", "--no-dashboard", "--host", "127.0.0.1",
+                "--nworkers", "1", "--nanny" if nanny else "--no-nanny", "--no-dashboard",
+                "--host", "127.0.0.1",
                 "--name", name, "--local-directory", str(self.folder / name),
                 "--death-timeout", "60")
         with distributed.Client(self.address, timeout="60s", set_as_default=False) as c:
@@ -102,7 +108,8 @@ class _Cluster:
                 logs = " | ".join(self.log(n) for n in self.workers)
                 pytest.fail(f"workers did not join: {logs}")
             self.pids = c.run(os.getpid)                     # worker address -> pid
-        assert sorted(self.pids.values()) == sorted(p.pid for p in self.workers.values())
+        if not nanny:
+            assert sorted(self.pids.values()) == sorted(p.pid for p in self.workers.values())
         return self.address
 
     def stop(self):
@@ -221,6 +228,107 @@ def test_a_worker_killed_mid_sweep_changes_nothing(cluster):
     _same(on_cluster, local)
     print(f"killed {killed['worker']} holding {killed['keys']} of 6 points, "
           f"t_final = {t_final:g} s x 16 runs")
+
+
+def _sweep_in_thread(*args, **kwargs):
+    """``sweep(*args, **kwargs)`` in a daemon thread: a sweep that hangs fails the test
+    (``join`` with a deadline) instead of hanging it. Returns (thread, outcome)."""
+    outcome = {}
+
+    def run():
+        try:
+            outcome["result"] = sweep(*args, **kwargs)
+        except BaseException as exc:  # noqa: BLE001 - handed to the test
+            outcome["error"] = exc
+
+    thread = threading.Thread(target=run, daemon=True)
+    thread.start()
+    return thread, outcome
+
+
+def _sweep_keys(c):
+    return c.run_on_scheduler(lambda dask_scheduler: [str(k) for k in dask_scheduler.tasks
+                                                      if str(k).startswith("sweep-")])
+
+
+def test_a_sweep_whose_workers_all_die_fails_in_bounded_time(cluster, monkeypatch):
+    """SIGKILL both workers (no nanny: nothing restarts them) while each holds a point. The
+    sweep does not wait for workers that never come: after WORKERLESS_TIMEOUT_S (3 s here)
+    of an empty cluster it raises, naming the scheduler, the workers lost and the points
+    not computed, and its tasks are released on the scheduler. The same on a cluster that
+    never had a worker."""
+    monkeypatch.setattr("nite.sweep.WORKERLESS_TIMEOUT_S", 3)
+    address = cluster.start(n_workers=2)
+
+    def slow(i):
+        time.sleep(120)
+        return i
+
+    thread, outcome = _sweep_in_thread(slow, [{"i": i} for i in range(4)], scheduler=address)
+    with distributed.Client(address, timeout="30s", set_as_default=False) as c:
+        def both_busy():
+            return sum(any(str(k).startswith("sweep-") for k in ks)
+                       for ks in c.processing().values()) == 2
+
+        _deadline_wait(both_busy, 60, "both workers running a point")
+        for pid in cluster.pids.values():
+            os.kill(pid, signal.SIGKILL)
+        thread.join(timeout=90)              # "raised, not hung": 3 s + a poll, in fact
+        assert not thread.is_alive(), "the sweep hung after all its workers died"
+        err = outcome.get("error")
+        assert isinstance(err, NiteError), outcome
+        msg = str(err)
+        assert "\n" not in msg
+        assert f"all 2 workers of the Dask cluster at {address} were lost" in msg, msg
+        assert "none joined within 3 s; 4 of 4 points not computed (points[0], points[1], "\
+               "points[2], points[3])" in msg, msg
+        assert f"start workers (dask worker {address})" in msg, msg
+        _deadline_wait(lambda: _sweep_keys(c) == [], 30, "the sweep's tasks to be released")
+
+        thread, outcome = _sweep_in_thread(lambda x: x * x, [{"x": 2}], scheduler=address)
+        thread.join(timeout=90)
+        assert not thread.is_alive(), "a sweep on a cluster with no workers hung"
+        assert isinstance(outcome.get("error"), NiteError), outcome
+        assert f"the Dask cluster at {address} has no workers and none joined within 3 s; " \
+               "1 of 1 points not computed (points[0])" in str(outcome["error"])
+
+
+def test_with_a_nanny_a_lost_worker_is_replaced_and_its_point_resubmitted(tmp_path):
+    """With a nanny, a worker that dies running a point is restarted and the scheduler
+    resubmits the point: the sweep's result is complete. A point that kills every worker
+    that runs it (more than the scheduler's allowed-failures, 1 here) is Dask's
+    KilledWorker, raised as one line naming the point."""
+    c = _Cluster(tmp_path, DASK_DISTRIBUTED__SCHEDULER__ALLOWED_FAILURES="1")
+    try:
+        address = c.start(n_workers=1, nanny=True)
+        marker = tmp_path / "killed-once"
+
+        def dies_once(i):
+            if i == 1 and not marker.exists():
+                marker.write_text(str(os.getpid()))
+                os.kill(os.getpid(), signal.SIGKILL)
+            return i * i
+
+        thread, outcome = _sweep_in_thread(dies_once, [{"i": i} for i in range(3)],
+                                           scheduler=address)
+        thread.join(timeout=120)
+        assert not thread.is_alive(), "the sweep hung after its worker was restarted"
+        assert outcome.get("result") == [0, 1, 4], outcome
+        assert int(marker.read_text()) == next(iter(c.pids.values()))    # it really died
+
+        def always_dies(i):
+            os.kill(os.getpid(), signal.SIGKILL)
+
+        thread, outcome = _sweep_in_thread(always_dies, [{"i": 0}, {"i": 1}],
+                                           scheduler=address)
+        thread.join(timeout=120)
+        assert not thread.is_alive(), "the sweep hung on a point that kills its workers"
+        err = outcome.get("error")
+        assert isinstance(err, NiteError), outcome
+        assert re.fullmatch(rf"points\[[01]\]: 2 workers of the Dask cluster at {address} "
+                            r"died running it \(the last tcp://127\.0\.0\.1:\d+; .*", str(err)), err
+    finally:
+        c.stop()
 
 
 _DASK_SCRIPT = textwrap.dedent("""
