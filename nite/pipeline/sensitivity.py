@@ -328,8 +328,9 @@ def write_sensitivity(path: Path, found: dict[str, dict], state: dict,
             continue
         f = found.get(c["name"])
         where = f"{Path(path).parent.name}/{Path(path).name} {c['name']}"
-        if "abs" in c and "sensitivity" not in c:
-            # a hand-set absolute tolerance (the LMI margin's: the solver's tolerance) says
+        if "abs" in c and not c.get("rel") and "sensitivity" not in c:
+            # a hand-set absolute tolerance (abs alone: the LMI margin's, the solver's
+            # tolerance; the quick BLDC errors', their measured sampling error) says
             # how far the number may honestly move with another solver release; a spread
             # over this machine's dispatch settings would be far tighter than that
             wrote.append(f"{where}: kept its stated tolerance ±{_fmt(c['abs'])} "
