@@ -4,11 +4,17 @@ Both closed forms are written through the ramp expectation E[(m + noise)^+] and 
 identities  sat(x) = alpha + (x - alpha)^+ - (x - beta)^+ = beta - (beta - x)^+ + (alpha - x)^+ ;
 the first is used below the midpoint, the second above, so no term ever grows with |u|
 and nothing cancels catastrophically for |u|/kappa large.
+
+``erfc`` and ``exp`` are :mod:`nite._libm`'s (IEEE-exact operations only), not libm's:
+glibc picks an FMA or a non-FMA variant of them by CPU, which moved the averaged loop's
+last bits on a CPU without FMA/AVX2.
 """
 
 import math
 
 import numba
+
+from nite._libm import erfc, exp, stamp_caches
 
 __all__ = ["sat_scalar", "h_gauss_scalar", "h_unif_scalar", "nonlin_scalar",
            "dh_gauss_scalar", "dh_unif_scalar"]
@@ -34,7 +40,7 @@ def _ramp_gauss(m, kappa):
     if m < -38.0 * kappa:
         return 0.0
     z = m / kappa
-    return m * 0.5 * math.erfc(-z / _SQRT2) + kappa * _INV_SQRT2PI * math.exp(-0.5 * z * z)
+    return m * 0.5 * erfc(-z / _SQRT2) + kappa * _INV_SQRT2PI * exp(-0.5 * z * z)
 
 
 @jit
@@ -73,8 +79,8 @@ def dh_gauss_scalar(u, alpha, beta, kappa):
     """d h / d u = P(alpha < u - c n < beta) for Gaussian noise."""
     if kappa <= 0.0:
         return 1.0 if alpha < u < beta else 0.0
-    return 0.5 * (math.erfc((alpha - u) / (_SQRT2 * kappa))
-                  - math.erfc((beta - u) / (_SQRT2 * kappa)))
+    return 0.5 * (erfc((alpha - u) / (_SQRT2 * kappa))
+                  - erfc((beta - u) / (_SQRT2 * kappa)))
 
 
 @jit
@@ -96,3 +102,9 @@ def nonlin_scalar(kind, u, alpha, beta, kappa):
     if kind == 1:
         return h_gauss_scalar(u, alpha, beta, kappa)
     return h_unif_scalar(u, alpha, beta, kappa)
+
+
+# they inline nite._libm's erfc and exp (and its nite._philox bit casts)
+stamp_caches((sat_scalar, _ramp_gauss, _ramp_unif, h_gauss_scalar, h_unif_scalar,
+              dh_gauss_scalar, dh_unif_scalar, nonlin_scalar),
+             ("_hfun.py", "_libm.py", "_philox.py"))

@@ -23,7 +23,7 @@ one realization from 260 to 81 ns a step.
 ``nite_kernel_<hash>.py`` in :func:`kernel_dir` (beside the package when it is writable,
 where numba's own cache goes), and numba caches its machine code beside it. Numba keys a cached
 function on its file's time stamp and size only, while the kernel inlines code from this
-module, :mod:`nite._hfun` and :mod:`nite._philox` (and reads the codes of
+module, :mod:`nite._hfun`, :mod:`nite._libm` and :mod:`nite._philox` (and reads the codes of
 :mod:`nite.noise`): so the hash in the file name covers the generated text and a SHA-256 of
 all those sources and numba's version (:func:`source_hash`), and the cache index is stamped
 with it (:func:`_stamp_cache`). Any edit of any of them gives new kernels, compiled on first
@@ -38,11 +38,12 @@ locked regression value. Instead the matrix rows use an explicit fused multiply-
 software) and the saturation is written with selects (which map to vector blends without
 ``nnan``/``nsz``). Every lane then does the same IEEE operations in the same order whatever
 the vector width, and the noise uses only +, -, *, / and sqrt (:mod:`nite._philox`), so a
-stochastic run is bit-identical on any x86-64 CPU. (The averaged loop's h calls libm's
-``erfc``/``exp``, whose last bit may differ between libm builds; they are not in the noise
-path.) Cost, measured on this machine (CPU time per thread, loaded): dropping the flags
-alone took the generic loop from about 1.05e8 to 0.75e8 realization-steps/s; the explicit
-FMA and the select-based saturation brought it back to about 1.0e8.
+stochastic run is bit-identical on any x86-64 CPU. The averaged loop's h takes ``erfc`` and
+``exp`` from :mod:`nite._libm`, made of the same exact operations (glibc's pick an FMA or a
+non-FMA variant by CPU and moved its last bits without FMA/AVX2). Cost, measured on this
+machine (CPU time per thread, loaded): dropping the flags alone took the generic loop from
+about 1.05e8 to 0.75e8 realization-steps/s; the explicit FMA and the select-based
+saturation brought it back to about 1.0e8.
 """
 
 from __future__ import annotations
@@ -636,7 +637,7 @@ if (kk & 127) == 127 or kk == nsteps - 1:
 
 
 #: every source whose code ends up inside the compiled kernel
-KERNEL_SOURCES = ("_kernel.py", "_hfun.py", "_philox.py", "noise.py")
+KERNEL_SOURCES = ("_kernel.py", "_hfun.py", "_libm.py", "_philox.py", "noise.py")
 
 
 def source_hash() -> str:

@@ -16,11 +16,17 @@ and verified bit for bit under ``OPENBLAS_CORETYPE`` = Prescott, Nehalem, Sandyb
 Haswell and SkylakeX, ``NUMBA_CPU_NAME=generic`` and ``NPY_DISABLE_CPU_FEATURES`` dropping
 X86_V3 and X86_V4 (AVX2, FMA3, AVX-512), on a 2-core AVX-512 AMD EPYC. The earlier fixture
 (commit 3b052ae) held scipy's expm as the AVX-512 OpenBLAS kernel computed it, 1-7 ulp from
-the true value, and failed on every other kernel. Never regenerate it to make a change
-pass: a change that moves a bit is a change of the results (and of every locked reference).
-The comparisons with the fixture are marked ``locked_env``: outside the versions
-requirements.lock pins (``make test-latest``, ``make test-oldest``) they skip, naming the
-versions that differ (``tests/conftest.py``).
+the true value, and failed on every other kernel. It was regenerated once more when the
+averaged loop's h stopped calling glibc's ``erfc``/``exp`` (glibc picks an FMA or a non-FMA
+variant by CPU: ``GLIBC_TUNABLES=glibc.cpu.hwcaps=-FMA`` moved ``eq3_averaged``'s v by
+2.2e-16) for :mod:`nite._libm`'s, made of exact operations: only ``eq3_averaged``'s y, u, v
+and y_mean changed (by up to 1.5e-14, in u), every other array kept its bits, and the new
+fixture passes under every setting of ``.ci/dispatch`` (now also
+``GLIBC_TUNABLES=glibc.cpu.hwcaps=-AVX2,-FMA,-AVX512F``) and under ``-FMA`` alone. Never
+regenerate it to make a change pass: a change that moves a bit is a change of the results
+(and of every locked reference). The comparisons with the fixture are marked
+``locked_env``: outside the versions requirements.lock pins (``make test-latest``,
+``make test-oldest``) they skip, naming the versions that differ (``tests/conftest.py``).
 """
 
 from __future__ import annotations
