@@ -20,7 +20,7 @@ import numpy as np
 from .errors import NiteError, NiteTypeError
 
 __all__ = ["show", "integer", "number", "choice", "flag", "finite_array", "broadcast",
-           "like_default", "MAX_ARRAY"]
+           "like_default", "declared", "describe_kind", "MAX_ARRAY"]
 
 _SHOW_MAX = 60
 #: the most entries an array argument may have (10 million doubles, 80 MB)
@@ -209,3 +209,59 @@ def like_default(name: str, value, default):
         return value
     raise NiteTypeError(f"{name} has a default of type {type(default).__name__}, which cannot "
                         "be set from outside")
+
+
+def describe_kind(kind) -> str:
+    """A declared kind (see :func:`declared`) as a reader would write it: ``int``,
+    ``list[float]``, ``str | None``, ``one of gaussian, uniform``."""
+    tag = kind[0]
+    if tag == "list":
+        return f"list[{describe_kind(kind[1])}]"
+    if tag == "optional":
+        return f"{describe_kind(kind[1])} | None"
+    if tag == "choice":
+        return f"one of {', '.join(kind[2])}"
+    return tag
+
+
+def declared(name: str, value, kind):
+    """Check ``value`` against a declared kind (a notebook parameter's annotation, read by
+    :func:`nite.pipeline.parameters.declared_kinds`; never evaluated):
+
+    * ``("bool",)``, ``("int",)``, ``("float",)``, ``("str",)``: as :func:`like_default`
+      with a default of that type;
+    * ``("list", kind)``: a list whose every item is of ``kind``;
+    * ``("optional", kind)``: None, or of ``kind``;
+    * ``("choice", what, options)``: one of ``options`` (strings), e.g. the noise kinds of
+      :class:`nite.noise.Noise`.
+
+    Returns the value, with an int promoted to float where a float is declared.
+
+    Raises
+    ------
+    NiteTypeError
+        ``value`` is not of the declared type (the message names ``name`` and the type).
+    NiteError
+        ``value`` is not one of a choice's options, or not finite.
+    """
+    tag = kind[0]
+    if tag == "bool":
+        return flag(name, value)
+    if tag == "int":
+        return integer(name, value)
+    if tag == "float":
+        return number(name, value)
+    if tag == "str":
+        if not isinstance(value, str):
+            raise NiteTypeError(f"{name} must be a string (str), got {show(value)}")
+        return value
+    if tag == "list":
+        if not isinstance(value, (list, tuple)):
+            raise NiteTypeError(f"{name} must be a list ({describe_kind(kind)}), "
+                                f"got {show(value)}")
+        return [declared(f"{name}[{i}]", v, kind[1]) for i, v in enumerate(value)]
+    if tag == "optional":
+        return None if value is None else declared(name, value, kind[1])
+    if tag == "choice":
+        return choice(name, value, kind[2])
+    raise NiteTypeError(f"{name} is declared as {tag!r}, which nite cannot check")

@@ -1,5 +1,7 @@
 """nite.pipeline.parameters: PARAMS text read as data, checked against the parameters cell."""
 
+import json
+
 import pytest
 
 from nite.errors import NiteError, NiteTypeError
@@ -41,7 +43,7 @@ def test_a_string_default_takes_the_text_as_typed():
     ("sigma=1e999", NiteError, "finite"),
     ("points=3.5", NiteTypeError, "whole number"),
     ("show_uniform=1", NiteTypeError, "True or False"),
-    ("fig9_sigmas=0.1", NiteTypeError, "must be a list like"),
+    ("fig9_sigmas=0.1", NiteTypeError, r"must be a list \(list\[float\]\)"),
     ("fig9_sigmas='[0.1, \"a\"]'", NiteTypeError, r"fig9_sigmas\[1\] must be a number"),
     ("sigmaa=0.06", NiteError, "no parameter 'sigmaa'; valid parameters: .*sigma"),
     ("sigma", NiteError, "NAME=VALUE"),
@@ -82,3 +84,65 @@ def test_science_defaults_exclude_the_build_parameters():
     d = science_defaults("03_theorem")
     assert not set(BUILD_PARAMETERS) & set(d)
     assert d["sigma"] == 0.04 and d["fig9_sigmas"] == [0.01, 0.04, 0.06]
+
+
+def test_a_list_typed_with_spaces_is_one_item():
+    # PARAMS="limits=[-1, 1]": the shell-like split gives 'limits=[-1,' and '1]'
+    assert parse_params("08_your_loop", "limits=[-1, 1]") == {"limits": [-1.0, 1.0]}
+    assert parse_params("08_your_loop", "limits=[ -2 ,  2 ] sigma=0.1") == \
+        {"limits": [-2.0, 2.0], "sigma": 0.1}
+    assert parse_params("03_theorem", "mc_ds=[0.1, 0.2, 0.3] points=10") == \
+        {"mc_ds": [0.1, 0.2, 0.3], "points": 10}
+    with pytest.raises(NiteError, match="NAME=VALUE"):      # not inside a bracket
+        parse_params("08_your_loop", "sigma=0.1 1]")
+    with pytest.raises(NiteTypeError, match="limits must be a list"):
+        parse_params("08_your_loop", "limits=[-1, sigma=0.1")
+
+
+def test_an_enumerated_parameter_takes_only_the_librarys_choices():
+    from nite.noise import KINDS
+
+    assert parse_params("08_your_loop", "noise=uniform") == {"noise": "uniform"}
+    for bad in ("'gaussiän'", "Gaussian", "none", "1"):
+        with pytest.raises(NiteError, match=f"noise must be one of {', '.join(KINDS)}"):
+            parse_params("08_your_loop", f"noise={bad}")
+
+
+def _with_cell(tmp_path, name, cell):
+    from notebook_factory import notebook
+
+    (tmp_path / f"{name}.ipynb").write_text(json.dumps(notebook(["pass"], cell)))
+    return tmp_path
+
+
+@pytest.mark.parametrize("cell, match", [
+    ('runs: int = "32"\nquick: bool = False', r"runs must be a whole number, got '32' "
+     r"\(declared runs: int\)"),
+    ('runs = "32"\nquick: bool = False', "runs has no declared type"),
+    ("runs: int = 32\nnoise: Noise = 'gaussiän'", "noise must be one of gaussian, uniform"),
+    ("xs: list[float] = [1.0, 'a']", r"xs\[1\] must be a number"),
+    ("x: dict = {}", "the type 'dict' cannot be checked"),
+])
+def test_a_parameters_cell_whose_default_is_not_its_declared_type_is_refused(tmp_path, cell,
+                                                                             match):
+    nbs = _with_cell(tmp_path, "99_nb", cell)
+    with pytest.raises(NiteError, match=match) as info:
+        check_params("99_nb", {}, nbs)
+    assert "99_nb" in str(info.value) and "\n" not in str(info.value)
+
+
+def test_declared_types_check_what_a_user_sets(tmp_path):
+    nbs = _with_cell(tmp_path, "99_nb", "runs: int = 32\nsigma: float = 0.1\n"
+                                        "where: str | None = None")
+    assert check_params("99_nb", {"runs": 8.0, "sigma": 1, "where": "tcp://h:1"}, nbs) == \
+        {"runs": 8, "sigma": 1.0, "where": "tcp://h:1"}
+    with pytest.raises(NiteTypeError, match="99_nb: runs must be a whole number"):
+        check_params("99_nb", {"runs": "8"}, nbs)
+
+
+def test_every_section_notebook_declares_every_parameter():
+    from nite.pipeline import paths
+    from nite.pipeline.parameters import declared_kinds
+
+    for name in paths.notebook_names():
+        assert set(declared_kinds(name)) == set(notebook_defaults(name)), name
