@@ -249,9 +249,9 @@ def parse_params(notebook: str, text: str, notebooks_dir=None) -> dict:
     PARAMS=...`` typed, read as data and checked by :func:`check_params`.
 
     The text is split like a shell would split it (:func:`shlex.split`, which runs
-    nothing; a list typed with spaces, ``limits=[-1, 1]``, is one item) and each value read with :func:`ast.literal_eval` (literals only, nothing is
-    evaluated). Where the default is a string, an unquoted value is taken as its text
-    (``plant=1/(s+1)``).
+    nothing; a list typed with spaces, ``limits=[-1, 1]``, is one item) and each value
+    read with :func:`ast.literal_eval` (literals only, nothing is evaluated). Where the
+    default is a string, an unquoted value is taken as its text (``plant=1/(s+1)``).
 
     Raises
     ------
