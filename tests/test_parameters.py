@@ -146,3 +146,10 @@ def test_every_section_notebook_declares_every_parameter():
 
     for name in paths.notebook_names():
         assert set(declared_kinds(name)) == set(notebook_defaults(name)), name
+        # ... in the forms papermill reads (else it warns "Passed unknown parameter")
+        from papermill.translators import PythonTranslator
+
+        cell = next(c for c in json.loads(paths.notebook_path(name).read_text())["cells"]
+                    if "parameters" in c["metadata"].get("tags", []))
+        seen = {p.name for p in PythonTranslator.inspect({"source": "".join(cell["source"])})}
+        assert seen == set(notebook_defaults(name)), name

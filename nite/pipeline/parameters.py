@@ -4,7 +4,8 @@ This is a leaf module (it imports nothing else from the pipeline), so the result
 reference check and the build all read parameter cells the same way.
 
 The cell is plain assignments of literals (``sigma = 0.04``), each of which may declare its
-type (``runs: int = 64``, ``scheduler: str | None = None``, ``noise: Noise = "gaussian"``).
+type (``runs: int = 64``, ``scheduler: Optional[str] = None``, ``noise: Noise =
+"gaussian"``; papermill reads these forms, not ``str | None``).
 A cell that declares any type declares every one: the declarations are what a value is
 checked against (:func:`declared_kinds`, :func:`nite.validate.declared`), so that a
 default edited into the wrong type (``runs = "32"``) is refused by the build at that
@@ -55,15 +56,16 @@ def _kind(node, where: str):
         what, options = ENUMERATIONS[node.id]
         return ("choice", what, tuple(options()))
     if isinstance(node, ast.Subscript) and isinstance(node.value, ast.Name) \
-            and node.value.id == "list":
-        return ("list", _kind(node.slice, where))
+            and node.value.id in ("list", "Optional"):
+        inner = _kind(node.slice, where)
+        return ("list", inner) if node.value.id == "list" else ("optional", inner)
     if isinstance(node, ast.BinOp) and isinstance(node.op, ast.BitOr):
         sides = [node.left, node.right]
         nones = [n for n in sides if isinstance(n, ast.Constant) and n.value is None]
         if len(nones) == 1:
             other = next(n for n in sides if n is not nones[0])
             return ("optional", _kind(other, where))
-    known = ", ".join([*_SIMPLE, *ENUMERATIONS, "list[...]", "... | None"])
+    known = ", ".join([*_SIMPLE, *ENUMERATIONS, "list[...]", "Optional[...]"])
     raise NiteError(f"{where}: the type {ast.unparse(node)[:40]!r} cannot be checked; "
                     f"declare one of {known}")
 
