@@ -14,7 +14,7 @@ JOBS    ?= $(shell nproc 2>/dev/null || echo 2)
 NOTEBOOKS := $(sort $(basename $(notdir $(wildcard notebooks/[0-9]*.ipynb))))
 # make -jN starts prerequisites in the order listed: the longest last run first, so that the
 # slots finish together (the same set of notebooks; sorted when the order cannot be had)
-ORDER     := $(shell $(BIN)/python -m nite.pipeline.build order 2>/dev/null)
+ORDER     := $(shell "$(BIN)/python" -m nite.pipeline.build order 2>/dev/null)
 NB_ORDER  := $(if $(filter-out $(NOTEBOOKS),$(ORDER))$(filter-out $(ORDER),$(NOTEBOOKS)),$(NOTEBOOKS),$(ORDER))
 EXECUTED  := $(NB_ORDER:%=build/executed/%.ipynb)
 # what an executed notebook depends on: the science (nite/*.py, the numba kernel's sources
@@ -32,6 +32,23 @@ REFERENCE   := $(wildcard data/reference/*.json data/reference/*/*.json)
 # (their raw text, unexpanded), never exported under their own names, and not passed on.
 unexport NB PARAMS
 MAKEOVERRIDES :=
+
+# The exit status is the verdict: 0 every check passes, 1 a check failed or is missing
+# (drift), 2 bad input, bad reference data or an error -- the same as the Python commands
+# (python -m nite.pipeline.build report|section, python -m nite.pipeline.reference check).
+# make itself exits 2 whenever a recipe fails, whatever the recipe's status; in question
+# mode (-q) it runs only the recipe lines marked `+` and exits with their status. So when
+# every goal is one of these (and no -n, -t or -q was given), make runs in question mode
+# and these goals and their prerequisites ($(STAMP), chromium) mark their lines with $(RUN).
+VERDICT_GOALS := report section check
+ifneq ($(MAKECMDGOALS),)
+ifeq ($(filter-out $(VERDICT_GOALS),$(MAKECMDGOALS)),)
+ifeq ($(findstring n,$(firstword -$(MAKEFLAGS)))$(findstring t,$(firstword -$(MAKEFLAGS)))$(findstring q,$(firstword -$(MAKEFLAGS))),)
+MAKEFLAGS += -q
+RUN := +
+endif
+endif
+endif
 
 .PHONY: help install lock lock-upgrade test test-oldest test-latest bench lint clean report check accept accept-quick section lab \
         course chromium sensitivity
@@ -59,12 +76,12 @@ help:
 # to re-install: an editable install from here would point the shared environment at this
 # tree.
 $(STAMP): pyproject.toml $(LOCK)
-	@if [ -L $(VENV) ]; then \
+	$(RUN)@if [ -L "$(VENV)" ]; then \
 	  echo "make: $(VENV) links to a shared environment; not re-installing it from here" \
 	       "(run make install in the checkout that owns it)"; exit 0; fi; \
-	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV); \
-	set -x; $(BIN)/python -m pip install --quiet --require-hashes -r $(LOCK) && \
-	$(BIN)/python -m pip install --quiet --no-deps -e . && touch $(STAMP)
+	test -x "$(BIN)/python" || "$(PYTHON)" -m venv "$(VENV)"; \
+	set -x; "$(BIN)/python" -m pip install --quiet --require-hashes -r "$(LOCK)" && \
+	"$(BIN)/python" -m pip install --quiet --no-deps -e . && touch "$(STAMP)"
 
 install: $(STAMP)
 
@@ -87,7 +104,7 @@ lock-upgrade: $(LOCK_TOOL)/bin/uv
 # otherwise nothing happens here and the report says in one line that it skipped the PDF
 # (poppler-utils: pdftotext, with which the tests measure the PDF's layout)
 chromium:
-	@if [ "$$(id -u)" = 0 ]; then \
+	$(RUN)@if [ "$$(id -u)" = 0 ]; then \
 	  want=""; command -v chromium >/dev/null 2>&1 || want=" chromium"; \
 	  command -v pdftotext >/dev/null 2>&1 || want="$$want poppler-utils"; \
 	  if [ -n "$$want" ]; then \
@@ -98,63 +115,64 @@ chromium:
 	fi
 
 test: $(STAMP) chromium
-	$(BIN)/python -m pytest
+	"$(BIN)/python" -m pytest
 
 bench: $(STAMP)
-	$(BIN)/python benchmarks/run.py
+	"$(BIN)/python" benchmarks/run.py
 
 lint: $(STAMP)
-	$(BIN)/ruff check nite tests benchmarks
+	"$(BIN)/ruff" check nite tests benchmarks
 
 # ---- the report ------------------------------------------------------------------------
 # `make report` and `make section` run nite.pipeline.build's driver: it takes the build lock
 # (a second build waits), cleans what an interrupted build left, writes each notebook's
 # parameters to build/params/NB.json (rewritten only when they change) and runs the rules
 # below in a clean environment; SIGINT/SIGTERM stop the build and its kernels.
-DRIVER = $(BIN)/python -m nite.pipeline.build
+DRIVER = "$(BIN)/python" -m nite.pipeline.build
 
 report: $(STAMP) chromium
-	@$(DRIVER) report -j$(JOBS) BIN=$(BIN) STAMP=$(STAMP)
+	$(RUN)@$(DRIVER) report -j$(JOBS) "BIN=$(BIN)" "STAMP=$(STAMP)"
 
 # NB and PARAMS reach the driver as data: the raw text, in the environment
 section: export NITE_NB = $(value NB)
 section: export NITE_PARAMS = $(value PARAMS)
 section: $(STAMP) chromium
-	@$(DRIVER) section -j$(JOBS) BIN=$(BIN) STAMP=$(STAMP)
+	$(RUN)@$(DRIVER) section -j$(JOBS) "BIN=$(BIN)" "STAMP=$(STAMP)"
 
 build/params/%.json:
-	@mkdir -p build/params && echo '{}' > $@
+	@mkdir -p build/params && echo '{}' > "$@"
 
 build/executed/%.ipynb: notebooks/%.ipynb build/params/%.json $(SCIENCE) $(NB_PIPELINE) $(STAMP)
-	@$(BIN)/python -m nite.pipeline.build execute $*
+	@"$(BIN)/python" -m nite.pipeline.build execute $*
 
 # (run as a fork of the build's warm zygote when there is one; else it is the same command
-# as `python -m nite.pipeline.report`)
+# as `python -m nite.pipeline.report`); it records the checks' verdict for this report in
+# build/verdict.json, which the driver re-reads when nothing is rebuilt
 reports/report.html: $(EXECUTED) $(REFERENCE) $(REPORT_SRC) $(NB_PIPELINE)
-	@$(BIN)/python -m nite.pipeline.warmkernel report
+	@"$(BIN)/python" -m nite.pipeline.build render
 
 check: $(STAMP)
-	@$(BIN)/python -m nite.pipeline.reference check
+	$(RUN)@"$(BIN)/python" -m nite.pipeline.reference check
 
 accept: $(STAMP)
-	@$(BIN)/python -m nite.pipeline.reference accept
+	@"$(BIN)/python" -m nite.pipeline.reference accept
 
 # the spread of every regression number over runs perturbed at the rounding level (BLAS
 # core types, numpy/numba dispatch, one-ulp parameter nudges), written beside each value:
 # its tolerance then is 10 x that spread. Minutes; never run by make test or CI. A subset:
 # .venv/bin/python -m nite.pipeline.reference sensitivity 03_theorem 04_guidelines
 sensitivity: $(STAMP)
-	@$(BIN)/python -m nite.pipeline.reference sensitivity
+	@"$(BIN)/python" -m nite.pipeline.reference sensitivity
 
 # the quick-mode references (what `make test` compares): every notebook in quick mode into
 # build/quick, then locked from there
 accept-quick: $(STAMP)
-	@$(BIN)/python -m nite.pipeline.build quick build/quick
-	@$(BIN)/python -m nite.pipeline.reference accept --quick --results build/quick/results
+	@"$(BIN)/python" -m nite.pipeline.build quick build/quick
+	@"$(BIN)/python" -m nite.pipeline.reference accept --quick --results build/quick/results
 
 # the course kit: student notebooks (solutions removed), instructor pages, a session plan
 course: $(STAMP)
-	@$(BIN)/python -m nite.pipeline.course
+	@"$(BIN)/python" -m nite.pipeline.course
 
 # the library tests on the oldest versions pyproject declares, in a separate environment
 test-oldest:
@@ -166,8 +184,8 @@ test-latest:
 	@bash .ci/test-latest
 
 lab: $(STAMP)
-	@$(BIN)/python -c "from nite.pipeline.build import ensure_kernel; ensure_kernel()"
-	JUPYTER_PATH=$(CURDIR)/build/jupyter $(BIN)/jupyter lab notebooks/ $(if $(filter 0,$(shell id -u)),--allow-root)
+	@"$(BIN)/python" -c "from nite.pipeline.build import ensure_kernel; ensure_kernel()"
+	JUPYTER_PATH="$(CURDIR)/build/jupyter" "$(BIN)/jupyter" lab notebooks/ $(if $(filter 0,$(shell id -u)),--allow-root)
 
 clean:
 	rm -rf build .pytest_cache .ruff_cache reports/figures reports/results reports/report.stale.pdf

@@ -67,7 +67,9 @@ from .parameters import check_params, parse_params
 
 __all__ = ["KERNEL_NAME", "ensure_kernel", "parse_params", "write_params", "execute",
            "build_lock", "clean_debris", "stop_orphaned_build", "phases", "digest",
-           "longest_first", "execution_seconds", "main"]
+           "longest_first", "execution_seconds", "manifest_path", "output_problems",
+           "verify_outputs", "read_verdict", "render_step", "missing_modules",
+           "os_error_line", "main"]
 
 KERNEL_NAME = "nite-venv"
 JUPYTER_DIR = paths.JUPYTER
@@ -119,9 +121,46 @@ def ensure_kernel(jupyter_dir: Path = JUPYTER_DIR) -> str:
 
 
 def _write_atomic(path: Path, text: str) -> None:
+    """Write ``path`` whole or not at all (a temporary file beside it, renamed; removed when
+    the write fails, e.g. on a full disk)."""
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(text, encoding="utf-8")
-    tmp.replace(path)
+    try:
+        tmp.write_text(text, encoding="utf-8")
+        tmp.replace(path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _shown(path: Path) -> str:
+    """``path`` relative to the checkout when it lies inside, else as it is."""
+    try:
+        return str(Path(path).relative_to(paths.ROOT))
+    except ValueError:
+        return str(path)
+
+
+def os_error_line(exc: OSError) -> str:
+    """An ``OSError`` as one line with the fix: a full disk, a folder or file this user may
+    not write, a read-only file system."""
+    where = _shown(Path(exc.filename)) if exc.filename else "a file of the build"
+    what = exc.strerror or str(exc)
+    if exc.errno in (errno.ENOSPC, errno.EDQUOT):
+        return (f"no space left on the device while writing {where} ({what}): free some "
+                "space (make clean removes the build's products; the report stays) and "
+                "rerun; the last good outputs are kept")
+    if exc.errno in (errno.EACCES, errno.EPERM, errno.EROFS):
+        return (f"cannot write {where} ({what}): make it writable for this user (ls -ld "
+                f"'{where}'; chown or chmod u+w it) and rerun; the last good outputs are kept")
+    return f"{what}: {where}; the last good outputs are kept"
 
 
 def write_params(notebook: str, text_or_params, params_dir: Path = paths.PARAMS) -> Path:
@@ -178,14 +217,153 @@ def _finish_promotion(stage: Path) -> int:
     return moved
 
 
-def _staged_plan(stage: Path, executed: Path, results: Path, figures: Path):
+def _staged_plan(stage: Path, executed: Path, results: Path, figures: Path,
+                 manifest: Path | None = None):
+    """What to move where: the figures, the results, the manifest (when given: written
+    into the stage by :func:`_write_manifest`) and last the executed notebook."""
     plan = []
     for sub, dest in (("figures", figures), ("results", results)):
         for f in sorted((stage / sub).glob("*")):
             if f.is_file() and not f.name.endswith(".tmp"):
                 plan.append((f, dest / f.name))
+    if manifest is not None:
+        plan.append((stage / "manifest.json", manifest))
     plan.append((stage / executed.name, executed))
     return plan
+
+
+# ---- what a notebook wrote: its manifest, verified before make trusts an output --------------
+
+def manifest_path(notebook: str, out_dir: Path | None = None) -> Path:
+    """``build/manifests/<nb>.json`` (beside ``out_dir``'s executed folder when given)."""
+    base = paths.MANIFESTS if out_dir is None else Path(out_dir).parent / "manifests"
+    return base / f"{notebook}.json"
+
+
+def _write_manifest(stage: Path, notebook: str, plan) -> None:
+    """Record each file the promotion will put in place, with its sha256, in the stage
+    (promoted with them, atomically, before the executed notebook)."""
+    files = [{"path": _shown(dest), "sha256": _sha256(src), "bytes": src.stat().st_size}
+             for src, dest in plan if src.name != "manifest.json"]
+    _write_atomic(stage / "manifest.json", json.dumps(
+        {"notebook": notebook, "files": files}, indent=1) + "\n")
+
+
+def _parses(path: Path) -> bool:
+    try:
+        json.loads(path.read_bytes())
+        return True
+    except (OSError, ValueError):
+        return False
+
+
+def output_problems(notebook: str) -> list[str]:
+    """What is wrong with ``notebook``'s last outputs (the default folders): empty when its
+    executed notebook, results and figures are all there as its manifest records them, or
+    when it has never been executed (make executes it anyway).
+
+    Each problem is a short phrase: ``reports/results/03_theorem.json is missing``,
+    ``build/executed/03_theorem.ipynb is corrupt (not JSON)``, ``reports/figures/fig09.json
+    is not what the build wrote``, ``no record of what it wrote``.
+    """
+    executed = paths.EXECUTED / f"{notebook}.ipynb"
+    mpath = manifest_path(notebook)
+    try:
+        record = json.loads(mpath.read_bytes())
+        files = [(Path(f["path"]), str(f["sha256"])) for f in record["files"]]
+        if record.get("notebook") != notebook or not files:
+            raise ValueError("not this notebook's")
+    except FileNotFoundError:
+        return [f"no record of what it wrote ({_shown(mpath)} is missing)"] \
+            if executed.exists() else []
+    except (OSError, ValueError, KeyError, TypeError):
+        return [f"its record {_shown(mpath)} is corrupt"]
+    problems = []
+    for path, sha in files:
+        if not path.is_absolute():
+            path = paths.ROOT / path
+        if not path.is_file():
+            problems.append(f"{_shown(path)} is missing")
+            continue
+        try:
+            same = _sha256(path) == sha
+        except OSError as exc:
+            problems.append(f"{_shown(path)} cannot be read ({exc.strerror})")
+            continue
+        if not same:
+            corrupt = path.suffix in (".json", ".ipynb") and not _parses(path)
+            problems.append(f"{_shown(path)} is "
+                            + ("corrupt (not JSON)" if corrupt else "not what the build wrote"))
+    return problems
+
+
+def _make_stale(path: Path) -> None:
+    """Make ``path`` older than anything (make then remakes it); its content stays."""
+    with contextlib.suppress(FileNotFoundError):
+        os.utime(path, ns=(0, 0))
+
+
+def verify_outputs(names, say=print) -> list[str]:
+    """Before make decides what is up to date: every notebook whose outputs are missing or
+    corrupt (:func:`output_problems`) is made to re-execute (its executed notebook made
+    stale; nothing is deleted), with one line each saying what was found. Returns those
+    notebooks."""
+    redo = []
+    for name in names:
+        problems = output_problems(name)
+        if problems:
+            _make_stale(paths.EXECUTED / f"{name}.ipynb")
+            say(f"build: {name}: {'; '.join(problems)[:400]}: re-executing it")
+            redo.append(name)
+    return redo
+
+
+# ---- the verdict: the report's checks, recorded with the report ------------------------------
+
+def read_verdict() -> dict | None:
+    """The recorded verdict (``build/verdict.json``) if it belongs to the report as it is
+    now (its digest matches), else None."""
+    try:
+        rec = json.loads(paths.VERDICT.read_bytes())
+        rc = rec["rc"]
+        if not isinstance(rc, int) or isinstance(rc, bool):
+            return None
+        if rec.get("html") != _sha256(paths.REPORT_HTML):
+            return None
+        return rec
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+
+
+def _record_verdict(rc: int) -> None:
+    """After the report step: its exit status beside the report's digest (removed instead
+    when the step was stopped, so that the next build renders again)."""
+    paths.VERDICT.parent.mkdir(parents=True, exist_ok=True)
+    if rc >= 128 or not paths.REPORT_HTML.exists():
+        paths.VERDICT.unlink(missing_ok=True)
+        return
+    _write_atomic(paths.VERDICT, json.dumps({
+        "rc": rc, "html": _sha256(paths.REPORT_HTML),
+        "run": os.environ.get(_RUN_ENV, ""),
+        "written": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")}) + "\n")
+
+
+#: the build run's id, in the environment of the inner make (the report step records it)
+_RUN_ENV = "NITE_BUILD_RUN"
+
+
+def render_step(argv) -> int:
+    """``make``'s report rule: the report step (forked from the warm zygote when there is
+    one, else in this process), its exit status recorded as the report's verdict."""
+    from .warmkernel import launch
+
+    rc = launch(list(argv), mode="report", cold=False)
+    if rc is None:
+        from . import report
+
+        rc = report.main(list(argv))
+    _record_verdict(int(rc))
+    return int(rc)
 
 
 # ---- the lock and the debris -----------------------------------------------------------
@@ -203,8 +381,17 @@ def build_lock(lock: Path = paths.LOCK, wait: bool = True):
     """
     import fcntl
 
-    lock.parent.mkdir(parents=True, exist_ok=True)
-    fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        lock.parent.mkdir(parents=True, exist_ok=True)
+        fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)
+    except PermissionError as exc:
+        owner = ""
+        with contextlib.suppress(OSError, KeyError, ImportError):
+            import pwd
+
+            owner = f", owned by {pwd.getpwuid(lock.stat().st_uid).pw_name}"
+        raise NiteError(f"cannot open the build lock {_shown(lock)} ({exc.strerror}{owner}): "
+                        f"remove it (rm -f '{_shown(lock)}') or build as its owner") from None
     try:
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
@@ -229,7 +416,9 @@ def _debris() -> list[Path]:
                         (paths.REPORTS, (".*.tmp*", "*.tmp")),
                         (paths.FIGURES, (".*.tmp", "*.tmp")),
                         (paths.RESULTS, (".*.tmp", "*.tmp")),
-                        (paths.PARAMS, (".*.tmp",))):
+                        (paths.PARAMS, (".*.tmp",)),
+                        (paths.MANIFESTS, (".*.tmp",)),
+                        (paths.BUILD, (".verdict.json.*.tmp",))):
         if d.is_dir():
             for pat in patterns:
                 found += [p for p in d.glob(pat) if p.is_file()]
@@ -467,10 +656,13 @@ def execute(notebook: str, params: dict | None = None, out_dir: Path | None = No
     Interrupted
         SIGINT or SIGTERM; kernels stopped, staging removed, outputs as they were.
     """
-    import nbformat
-    import papermill as pm
+    try:
+        import nbformat  # noqa: F401 - the step needs it (a missing one: one line)
+        import papermill as pm
 
-    from .kernelclient import HandshakeKernelManager
+        from .kernelclient import HandshakeKernelManager
+    except ImportError as exc:
+        raise NiteError(_not_installed(exc)) from None
 
     nb_dir = Path(notebooks_dir or paths.NOTEBOOKS)
     src = paths.notebook_path(notebook, nb_dir)
@@ -524,10 +716,40 @@ def execute(notebook: str, params: dict | None = None, out_dir: Path | None = No
         raise NiteError(f"notebook {notebook} {where}  -- the partial run is in {failed}; "
                         "the last good outputs are untouched") from None
     t_done = time.time()
+    try:
+        with _signals_interrupt():
+            _finish_stage(stage, staged_nb, notebook, t_start, t_call, t_done)
+            plan = _staged_plan(stage, executed, results, figures,
+                                manifest_path(notebook, out_dir))
+            _write_manifest(stage, notebook, plan)
+    except BaseException as exc:          # a full disk, an interrupt: nothing was promoted
+        shutil.rmtree(stage, ignore_errors=True)
+        if isinstance(exc, OSError):
+            raise NiteError(f"notebook {notebook} ran, but its outputs could not be written: "
+                            f"{os_error_line(exc)}") from None
+        raise
+    try:
+        with _signals_interrupt():
+            _promote(stage, plan)
+    except OSError as exc:
+        # the plan stays in the stage: the next build finishes the promotion (every file
+        # in it is complete), once the folder can be written
+        raise NiteError(f"notebook {notebook} ran, but its outputs could not be put in "
+                        f"place: {os_error_line(exc)}") from None
+    print(f"executed {notebook} in {t_done - t_call:.1f} s", file=sys.stderr)
+    return executed
+
+
+def _finish_stage(stage: Path, staged_nb: Path, notebook: str, t_start: float, t_call: float,
+                  t_done: float) -> None:
+    """The time split into the staged executed notebook and its provenance record."""
+    import nbformat
+
     nb = nbformat.read(staged_nb, as_version=4)
     timing = phases(nb, t_start, t_call, t_done)
     nb.metadata.setdefault("nite", {}).update(timing)
-    nbformat.write(nb, staged_nb)
+    text = nbformat.writes(nb)
+    _write_atomic(staged_nb, text if text.endswith("\n") else text + "\n")
     prov = stage / "results" / f"{notebook}.provenance.json"
     if prov.exists():                  # the time split beside the run's other provenance
         record = json.loads(prov.read_text())
@@ -536,10 +758,31 @@ def execute(notebook: str, params: dict | None = None, out_dir: Path | None = No
                                  if isinstance(within.get(k), (int, float))})
         record.update(timing)
         _write_atomic(prov, json.dumps(record, indent=2) + "\n")
-    with _signals_interrupt():
-        _promote(stage, _staged_plan(stage, executed, results, figures))
-    print(f"executed {notebook} in {t_done - t_call:.1f} s", file=sys.stderr)
-    return executed
+
+
+#: what the notebooks need beyond the library (the ``notebooks`` extra)
+NOTEBOOK_MODULES = ("papermill", "nbformat", "nbconvert", "ipykernel", "jupyter_client")
+
+
+def _not_installed(exc: ImportError) -> str:
+    name = getattr(exc, "name", None) or str(exc)
+    return (f"the environment lacks {name} ({sys.executable}): run make install "
+            "(it reinstalls .venv from requirements.lock)")
+
+
+def missing_modules(names=NOTEBOOK_MODULES) -> list[str]:
+    """Which of ``names`` this interpreter cannot import (looked up, not imported)."""
+    import importlib.util
+
+    out = []
+    for name in names:
+        try:
+            found = importlib.util.find_spec(name) is not None
+        except (ImportError, ValueError):
+            found = False
+        if not found:
+            out.append(name)
+    return out
 
 
 # ---- the driver: make report / make section -----------------------------------------------
@@ -741,16 +984,28 @@ def _drive(cmd: str, jobs: int, make_vars: list[str]) -> int:
             raise NiteError(f"give NB=<notebook>, one of: {', '.join(names)}")
         section = paths.check_notebook(nb)
         params = parse_params(section, os.environ.get("NITE_PARAMS", ""))
+    missing = missing_modules()
+    if missing:
+        raise NiteError(f"the environment lacks {', '.join(missing)} ({sys.executable}): "
+                        "run make install (it reinstalls .venv from requirements.lock)")
+    say = lambda m: print(m, file=sys.stderr)          # noqa: E731
     with build_lock():
-        stop_orphaned_build(say=lambda m: print(m, file=sys.stderr))
+        stop_orphaned_build(say=say)
         with _warm_kernels() as zygote:
-            clean_debris(say=lambda m: print(m, file=sys.stderr))
+            clean_debris(say=say)
             before = {}
             for name in names:                  # everything else runs with its defaults
                 pf = paths.PARAMS / f"{name}.json"
                 if pf.exists():
                     before[name] = (pf.read_bytes(), pf.stat().st_mtime_ns)
                 write_params(name, params if name == section else {})
+            verify_outputs(names, say=say)
+            if paths.REPORT_HTML.exists() and read_verdict() is None:
+                say(f"build: {_shown(paths.REPORT_HTML)} has no recorded verdict of its "
+                    "checks (or changed since): rendering it again")
+                _make_stale(paths.REPORT_HTML)
+            run_id = f"{os.getpid()}-{time.time_ns()}"
+            os.environ[_RUN_ENV] = run_id
             to_run = _notebooks_to_run(make_vars)
             if to_run:
                 print(f"build: executing {to_run} notebook{'s' * (to_run > 1)}, {jobs} at a "
@@ -758,14 +1013,42 @@ def _drive(cmd: str, jobs: int, make_vars: list[str]) -> int:
                       "simulators: minutes)", file=sys.stderr)
             elif _warm_wanted():
                 zygote.close()
+            _ran[0] = True
             rc = _run_make("reports/report.html", jobs, make_vars)
+            os.environ.pop(_RUN_ENV, None)
         if rc != 0:
             _restore_params(before)
+        rc = _verdict(rc, run_id)
     if rc == 0 and section:
         shown = " ".join(f"{k}={v!r}" for k, v in params.items()) or "its defaults"
         print(f"section {section} ran with: {shown[:300]} (its checks show n/a; plain "
               "'make report' restores the defaults)")
     return rc
+
+
+def _verdict(make_rc: int, run_id: str) -> int:
+    """The build's exit status: the report step's verdict when it ran in this build (0 all
+    pass, 1 a check failed or is missing, 2 an error), else, when make had nothing to do,
+    the verdict recorded with the report as it is (a failure stays a failure until a
+    build makes it pass); 2 when a notebook failed; a signal's 128 + n as it is."""
+    if make_rc >= 128:
+        return make_rc
+    rec = read_verdict()
+    if rec is not None and rec.get("run") == run_id:
+        return min(int(rec["rc"]), 2) if rec["rc"] else 0
+    if make_rc != 0:
+        return 2                              # a notebook (or the set-up) failed
+    if rec is None:
+        print(f"build: {_shown(paths.REPORT_HTML)} has no recorded verdict: run make report "
+              "again (it renders the report and its checks)", file=sys.stderr)
+        return 2
+    if rec["rc"]:
+        print(f"build: nothing changed since {_shown(paths.REPORT_HTML)} was rendered "
+              f"({rec.get('written', '?')}), and its checks failed then (exit {rec['rc']}): "
+              "make check lists them; make report exits non-zero until they pass",
+              file=sys.stderr)
+        return min(int(rec["rc"]), 2)
+    return 0
 
 
 def execution_seconds(prov: dict) -> float:
@@ -821,6 +1104,8 @@ def main(argv=None) -> int:
     q = sub.add_parser("quick", help="every notebook in quick mode into a build/ folder")
     q.add_argument("folder", nargs="?", default=str(paths.BUILD / "quick"))
     sub.add_parser("order", help="the notebooks, longest last run first (for make)")
+    r = sub.add_parser("render", help="the report step (what make runs), its verdict recorded")
+    r.add_argument("report_args", nargs=argparse.REMAINDER)
     g = sub.add_parser("digest", help="sha256 of every file under reports/ (JSON)")
     g.add_argument("--against", default=None, help="a digest file: list what differs")
     ns = ap.parse_args(argv)
@@ -851,6 +1136,8 @@ def main(argv=None) -> int:
         if ns.cmd == "order":
             print(" ".join(longest_first()))
             return 0
+        if ns.cmd == "render":
+            return render_step(ns.report_args)
         if ns.cmd == "digest":
             now = digest()
             if ns.against is None:
@@ -869,12 +1156,22 @@ def main(argv=None) -> int:
         print(f"build: stopped by {str(exc) or 'SIGINT'}; the last good outputs are kept",
               file=sys.stderr)
         return 130
-    except NiteError as exc:
+    except (NiteError, OSError, ImportError) as exc:
         what = f"make {ns.cmd}" if ns.cmd in ("report", "section") else "build"
-        tail = "; nothing ran" if ns.cmd == "section" else ""
-        print(f"{what}: error: {exc}{tail}", file=sys.stderr)
-        return 2 if ns.cmd in ("section", "report", "digest") else 1
+        if isinstance(exc, OSError):
+            line = os_error_line(exc)
+        elif isinstance(exc, ImportError):
+            line = _not_installed(exc)
+        else:
+            line = str(exc)
+        tail = "; nothing ran" if ns.cmd == "section" and not _ran[0] else ""
+        print(f"{what}: error: {line}{tail}", file=sys.stderr)
+        return 2
     return 0
+
+
+#: whether the driver has started make (a section's error then is not "nothing ran")
+_ran = [False]
 
 
 if __name__ == "__main__":  # pragma: no cover

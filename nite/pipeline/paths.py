@@ -18,6 +18,7 @@ __all__ = [
     "ROOT", "PACKAGE", "TEMPLATES", "NOTEBOOKS", "LABS", "DATA", "REFERENCE", "FIGURE_REFERENCE",
     "QUICK_REFERENCE", "REPORTS", "FIGURES", "RESULTS", "COURSE", "REPORT_HTML", "REPORT_PDF",
     "BENCH_JSON", "BUILD", "EXECUTED", "FAILED", "PARAMS", "STAGING", "JUPYTER", "LOCK",
+    "MANIFESTS", "VERDICT",
     "notebook_path", "notebook_names", "check_notebook", "staging_dir", "output_dir",
     "scratch_dir", "sweep_scratch",
 ]
@@ -59,6 +60,10 @@ PARAMS = BUILD / "params"
 STAGING = BUILD / "staging"
 JUPYTER = BUILD / "jupyter"
 LOCK = BUILD / "build.lock"
+#: what each notebook's last successful execution wrote, with digests (``<nb>.json``)
+MANIFESTS = BUILD / "manifests"
+#: the checks' verdict of the report last rendered (its exit status and the report's digest)
+VERDICT = BUILD / "verdict.json"
 
 
 #: what a notebook's name looks like: ``03_theorem`` (no separators, no dots, bounded)

@@ -109,7 +109,7 @@ def _cold(mode: str, argv: list[str]):
     return None
 
 
-def launch(argv: list[str], mode: str = "kernel"):
+def launch(argv: list[str], mode: str = "kernel", cold: bool = True):
     """Run a kernel for Jupyter with ``argv`` (``-f connection_file ...``), or with
     ``mode="execute"`` the build's ``execute NB`` step, forked by the zygote named in
     ``NITE_ZYGOTE`` when there is one; else a kernel is ``ipykernel_launcher`` itself.
@@ -118,8 +118,9 @@ def launch(argv: list[str], mode: str = "kernel"):
     -------
     int or None
         The exit status of what ran in the zygote; None when there is no zygote and
-        ``mode="execute"`` (the caller runs the step itself). Without a zygote a kernel
-        launcher becomes ipykernel and does not return.
+        ``mode="execute"``, or ``cold=False`` (the caller runs the step itself). Without a
+        zygote (and with ``cold``) a kernel launcher becomes ipykernel, a report step the
+        report, and does not return.
     """
     address = os.environ.get(ENV)
     conn = None
@@ -128,7 +129,7 @@ def launch(argv: list[str], mode: str = "kernel"):
             conn = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
             conn.connect(address)
     if conn is None:
-        return _cold(mode, argv)
+        return _cold(mode, argv) if cold else None
     parent = os.getppid()
     request = json.dumps({"argv": argv, "env": dict(os.environ), "cwd": os.getcwd(),
                           "mode": mode}).encode()
@@ -163,7 +164,8 @@ def launch(argv: list[str], mode: str = "kernel"):
         conn.close()
         if os.getppid() != parent:
             return 1
-        return _cold(mode, argv)          # the zygote refused or is going away: cold
+        # the zygote refused or is going away: cold
+        return _cold(mode, argv) if cold else None
     pid = int(answer["pid"])
 
     def forward(signum, frame):
