@@ -1,6 +1,7 @@
 """nite.pipeline.build: the kernel, staged outputs, promotion, the lock, debris, timings."""
 
 import datetime as _dt
+import errno
 import json
 import os
 import subprocess
@@ -115,7 +116,9 @@ def layout(tmp_path, monkeypatch):
              "EXECUTED": root / "build" / "executed", "PARAMS": root / "build" / "params",
              "FAILED": root / "build" / "failed", "LOCK": root / "build" / "build.lock",
              "REPORTS": root / "reports", "FIGURES": root / "reports" / "figures",
-             "RESULTS": root / "reports" / "results"}
+             "RESULTS": root / "reports" / "results", "MANIFESTS": root / "build" / "manifests",
+             "VERDICT": root / "build" / "verdict.json",
+             "REPORT_HTML": root / "reports" / "report.html"}
     for k, v in names.items():
         monkeypatch.setattr(paths, k, v)
     for k in ("EXECUTED", "PARAMS", "FIGURES", "RESULTS"):
@@ -298,3 +301,143 @@ def test_dry_run_counts_no_notebook_for_a_linked_environments_stamp(tmp_path, mo
     _stale_stamp_checkout(tmp_path, linked)
     monkeypatch.setattr(paths, "ROOT", tmp_path)
     assert build._notebooks_to_run(["STAMP=.venv/.installed-stamp"]) == expected
+
+
+# ---- outputs verified, the verdict recorded, every failure one line ------------------------
+
+def test_outputs_are_verified_against_their_manifest(layout, tmp_path):
+    nbs = tmp_path / "nbs"
+    nbs.mkdir()
+    (nbs / "99_nb.ipynb").write_text(json.dumps(notebook([SAVE], PARAMS)))
+    execute("99_nb", {"x": 5}, notebooks_dir=nbs)
+    record = json.loads((layout["MANIFESTS"] / "99_nb.json").read_text())
+    assert [f["path"] for f in record["files"]] == [
+        "reports/figures/figA.svg", "reports/results/99_nb.json", "build/executed/99_nb.ipynb"]
+    assert build.output_problems("99_nb") == []
+    said = []
+    assert build.verify_outputs(["99_nb"], say=said.append) == [] and said == []
+    ex = layout["EXECUTED"] / "99_nb.ipynb"
+    ex.write_bytes(ex.read_bytes()[:50])
+    (layout["RESULTS"] / "99_nb.json").unlink()
+    (layout["FIGURES"] / "figA.svg").write_text("edited")
+    assert build.verify_outputs(["99_nb"], say=said.append) == ["99_nb"]
+    assert said == ["build: 99_nb: reports/figures/figA.svg is not what the build wrote; "
+                    "reports/results/99_nb.json is missing; build/executed/99_nb.ipynb is "
+                    "corrupt (not JSON): re-executing it"]
+    assert ex.stat().st_mtime == 0 and ex.read_bytes()          # stale for make, not deleted
+    (layout["MANIFESTS"] / "99_nb.json").unlink()
+    assert build.output_problems("99_nb") == [
+        "no record of what it wrote (build/manifests/99_nb.json is missing)"]
+    ex.unlink()                                                  # never built: make builds it
+    assert build.output_problems("99_nb") == []
+
+
+def test_the_report_steps_verdict_is_recorded_and_reread(layout, monkeypatch, capsys):
+    from nite.pipeline import report, warmkernel
+
+    monkeypatch.setattr(warmkernel, "launch", lambda argv, mode, cold: None)
+
+    def fake_report(rc):
+        def main(argv):
+            layout["REPORT_HTML"].parent.mkdir(parents=True, exist_ok=True)
+            layout["REPORT_HTML"].write_text(f"report {rc}")
+            return rc
+        return main
+
+    monkeypatch.setattr(report, "main", fake_report(1))
+    monkeypatch.setenv(build._RUN_ENV, "run-1")
+    assert build.render_step([]) == 1
+    assert build.read_verdict()["rc"] == 1
+    assert build._verdict(2, "run-1") == 1          # make's 2 for the step's 1: drift
+    capsys.readouterr()
+    assert build._verdict(0, "run-2") == 1          # nothing rebuilt: still a failure
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "its checks failed then (exit 1): make check lists them" in err[0]
+    assert build._verdict(2, "run-2") == 2          # a notebook failed in this run
+    layout["REPORT_HTML"].write_text("someone else's report")
+    assert build.read_verdict() is None              # the verdict is not this report's
+    assert build._verdict(0, "run-2") == 2
+    monkeypatch.setattr(report, "main", fake_report(0))
+    assert build.render_step([]) == 0 and build._verdict(0, "run-3") == 0
+
+
+def _enospc(*args, **kwargs):
+    raise OSError(errno.ENOSPC, "No space left on device", "reports/results/99_nb.json")
+
+
+def test_a_full_disk_while_writing_the_outputs_is_one_line_and_keeps_the_last_good(
+        folders, monkeypatch):
+    (folders["notebooks_dir"] / "99_nb.ipynb").write_text(json.dumps(notebook([SAVE], PARAMS)))
+    monkeypatch.setattr(build, "_write_manifest", _enospc)
+    with pytest.raises(NiteError) as info:
+        execute("99_nb", {"x": 2}, **folders)
+    msg = str(info.value)
+    assert "\n" not in msg and "no space left on the device while writing " \
+        "reports/results/99_nb.json" in msg and "make clean" in msg
+    assert (folders["figures_dir"] / "figA.svg").read_text() == "last good"
+    assert (folders["results_dir"] / "99_nb.json").read_text() == "last good"
+    assert not (folders["out_dir"] / "99_nb.ipynb").exists()
+    assert not (folders["out_dir"] / ".staging" / "99_nb").exists()
+
+
+def test_a_full_disk_during_the_promotion_is_finished_by_the_next_build(layout, tmp_path,
+                                                                        monkeypatch):
+    nbs = tmp_path / "nbs"
+    nbs.mkdir()
+    (nbs / "99_nb.ipynb").write_text(json.dumps(notebook([SAVE], PARAMS)))
+    real_move = build._move
+    monkeypatch.setattr(build, "_move", _enospc)
+    with pytest.raises(NiteError, match="could not be put in place: no space left"):
+        execute("99_nb", {"x": 7}, notebooks_dir=nbs)
+    monkeypatch.setattr(build, "_move", real_move)
+    assert clean_debris(say=lambda m: None) == ["finished promoting 99_nb (4 files)"]
+    assert build.output_problems("99_nb") == []
+    assert (layout["FIGURES"] / "figA.svg").read_text() == "new 7"
+
+
+def test_a_lock_file_of_another_user_is_one_line(layout, monkeypatch):
+    real_open = os.open
+
+    def refuse(path, *a, **k):
+        if str(path) == str(layout["LOCK"]):
+            raise PermissionError(errno.EACCES, "Permission denied", str(path))
+        return real_open(path, *a, **k)
+
+    monkeypatch.setattr(os, "open", refuse)
+    with pytest.raises(NiteError) as info:
+        with build_lock(layout["LOCK"]):
+            pass
+    assert str(info.value).startswith("cannot open the build lock build/build.lock "
+                                      "(Permission denied")
+    assert "rm -f 'build/build.lock'" in str(info.value)
+
+
+@pytest.mark.parametrize("err, fix", [
+    (OSError(errno.ENOSPC, "No space left on device", "build/params/.03.json.1.tmp"),
+     "no space left on the device while writing build/params/.03.json.1.tmp"),
+    (PermissionError(errno.EACCES, "Permission denied", "reports/results"),
+     "cannot write reports/results (Permission denied): make it writable"),
+    (OSError(errno.EROFS, "Read-only file system", "build"), "cannot write build"),
+])
+def test_an_os_error_in_the_driver_is_one_line_and_exit_2(monkeypatch, capsys, err, fix):
+    def fail(*a, **k):
+        raise err
+
+    monkeypatch.setattr(build, "_drive", fail)
+    assert build.main(["report", "-j1"]) == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"make report: error: {fix}"), lines
+
+
+def test_a_venv_without_papermill_says_run_make_install():
+    code = ("import sys; sys.modules['papermill'] = None\n"
+            "from nite.pipeline import build\n"
+            "sys.exit(build.main(sys.argv[1:]))")
+    for args in (["report", "-j1"], ["execute", "01_motivation"]):
+        env = {k: v for k, v in os.environ.items() if k != "NITE_ROOT"}  # execute() sets it
+        out = subprocess.run([sys.executable, "-c", code, *args], capture_output=True,
+                             text=True, timeout=120, env=env, cwd=paths.ROOT)
+        lines = out.stderr.strip().splitlines()
+        assert out.returncode == 2 and len(lines) == 1, out.stderr
+        assert "lacks papermill" in lines[0] and lines[0].endswith(
+            "run make install (it reinstalls .venv from requirements.lock)")

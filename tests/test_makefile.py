@@ -252,3 +252,133 @@ def test_without_root_the_chromium_target_does_nothing_and_succeeds():
         assert not (top / "MARK_apt").exists()
     finally:
         shutil.rmtree(top, ignore_errors=True)
+
+
+# ---- the verdict and the outputs: what a rerun finds ---------------------------------------
+
+FIGURE = ("import pathlib, shutil\n"
+          "shutil.copy2(pathlib.Path('..', 'data', 'reference', 'figures', 'figT.json'), "
+          "pathlib.Path(figures_dir, 'figT.json'))")
+
+
+def _reference(root: Path, n: int) -> None:
+    """90_tiny's reference: its ``n`` locked at ``n`` (the notebook records 3), and a figure
+    whose data it writes as locked (a copy of a real figure's reference); 91_slow, which
+    records nothing to check, is removed."""
+    (root / "notebooks" / "91_slow.ipynb").unlink(missing_ok=True)
+    (root / "notebooks" / "90_tiny.ipynb").write_text(json.dumps(
+        notebook([RECORD, FIGURE], TINY)))
+    figs = root / "data" / "reference" / "figures"
+    figs.mkdir(exist_ok=True)
+    fig = json.loads((paths.FIGURE_REFERENCE / "fig02.json").read_text())
+    fig.update(name="figT", notebook="90_tiny")
+    (figs / "figT.json").write_text(json.dumps(fig))
+    (root / "data" / "reference" / "90_tiny.json").write_text(json.dumps(
+        {"notebook": "90_tiny", "checks": [{"name": "n", "kind": "regression", "value": n,
+                                            "abs": 0.5, "source": "test"}]}) + "\n")
+
+
+def _lines(r) -> list[str]:
+    return [ln for ln in (r.stdout + r.stderr).splitlines() if ln.strip()]
+
+
+def test_a_failed_check_stays_failed_when_the_build_is_rerun(checkout):
+    root = checkout[0]
+    _reference(root, 99)                                   # drift: n is 3
+    first = make(checkout, "report")
+    assert first.returncode == 1, first.stderr
+    assert "1 number checks and 0 figure checks failed" in first.stderr
+    again = make(checkout, "report")                       # nothing to rebuild
+    assert again.returncode == 1, again.stderr
+    assert "its checks failed then (exit 1): make check lists them" in again.stderr
+    assert "executed" not in again.stderr
+    for _ in range(2):                                     # n=3 is the default: judged
+        section = make(checkout, "section", "NB=90_tiny", "PARAMS=n=3")
+        assert section.returncode == 1, section.stderr
+    check = make(checkout, "check")
+    assert check.returncode == 1 and "FAIL" in check.stdout and "Error" not in check.stderr
+    # a lost verdict is not a pass: the report is rendered (and checked) again
+    (root / "build" / "verdict.json").unlink()
+    lost = make(checkout, "report")
+    assert lost.returncode == 1 and "has no recorded verdict" in lost.stderr
+    _reference(root, 3)                                    # fixed: passes, and stays so
+    fixed = make(checkout, "report")
+    assert fixed.returncode == 0, fixed.stderr
+    assert make(checkout, "report").returncode == 0
+    assert make(checkout, "check").returncode == 0
+
+
+def _damage(root: Path, how: str) -> str:
+    """Damage 90_tiny's outputs; return the phrase the build must say about it."""
+    ex = root / "build" / "executed" / "90_tiny.ipynb"
+    res = root / "reports" / "results" / "90_tiny.json"
+    if how == "truncated notebook":
+        ex.write_bytes(ex.read_bytes()[:100])
+        return "build/executed/90_tiny.ipynb is corrupt (not JSON)"
+    if how == "truncated results":
+        res.write_bytes(res.read_bytes()[:20])
+        return "reports/results/90_tiny.json is corrupt (not JSON)"
+    if how == "edited results":
+        res.write_text(res.read_text().replace('"value": 3', '"value": 4'))
+        return "reports/results/90_tiny.json is not what the build wrote"
+    if how == "deleted results":
+        res.unlink()
+        return "reports/results/90_tiny.json is missing"
+    if how == "emptied reports":
+        shutil.rmtree(root / "reports")
+        (root / "reports").mkdir()
+        return "reports/results/90_tiny.json is missing"
+    if how == "lost manifest":
+        (root / "build" / "manifests" / "90_tiny.json").unlink()
+        return "no record of what it wrote"
+    raise AssertionError(how)
+
+
+@pytest.mark.parametrize("how", ["truncated notebook", "truncated results", "edited results",
+                                 "deleted results", "emptied reports", "lost manifest"])
+def test_lost_or_corrupt_outputs_are_rebuilt_by_the_next_report(checkout, how):
+    root = checkout[0]
+    _reference(root, 3)
+    assert make(checkout, "report").returncode == 0
+    said = _damage(root, how)
+    r = make(checkout, "report")
+    assert r.returncode == 0, r.stderr
+    found = [ln for ln in r.stderr.splitlines() if ln.startswith("build: 90_tiny:")]
+    assert len(found) == 1 and said in found[0] and found[0].endswith(": re-executing it"), \
+        r.stderr
+    assert "executed 90_tiny" in r.stderr and "Traceback" not in r.stderr
+    assert json.loads((root / "reports" / "results" / "90_tiny.json").read_text())
+    again = make(checkout, "report")                        # and now it is up to date
+    assert again.returncode == 0 and "executed" not in again.stderr
+    assert "build: 90_tiny" not in again.stderr
+
+
+def test_a_parameters_cell_of_the_wrong_type_fails_at_that_notebook(checkout):
+    root = checkout[0]
+    # the cell declares its types; someone typed n's default as text
+    typed = "\n".join(['NOTEBOOK: str = "90_tiny"', 'label: str = "x"', 'n: int = "3"',
+                       "xs: list[float] = [1.0, 2.0]", "quick: bool = False",
+                       "results_dir: str | None = None", "figures_dir: str | None = None"])
+    (root / "notebooks" / "90_tiny.ipynb").write_text(json.dumps(notebook([RECORD], typed)))
+    r = make(checkout, "report")
+    assert r.returncode == 2
+    assert "90_tiny (parameters cell of 90_tiny.ipynb): n must be a whole number, got '3' " \
+           "(declared n: int); fix the default in the cell" in r.stderr
+    rest = r.stderr.strip().splitlines()[1:]              # make's own "*** ... Error 2"
+    assert len(rest) <= 1 and all(ln.startswith("make: *** ") for ln in rest)
+    assert not (root / "build" / "executed").exists()
+
+
+def test_an_enumerated_value_and_a_list_with_spaces(checkout):
+    root = checkout[0]
+    shutil.copy2(paths.NOTEBOOKS / "08_your_loop.ipynb", root / "notebooks")
+    r = make(checkout, "section", "NB=08_your_loop", "PARAMS=noise='gaussiän'")
+    assert r.returncode == 2
+    assert r.stderr.strip().splitlines()[0] == (
+        "make section: error: 08_your_loop: noise must be one of gaussian, uniform; "
+        "got 'gaussiän'; nothing ran")
+    assert not (root / "build" / "executed").exists()
+    (root / "notebooks" / "08_your_loop.ipynb").unlink()
+    ok = make(checkout, "section", "NB=90_tiny", "PARAMS=xs=[3, 4] n=5")
+    rec = json.loads((root / "reports" / "results" / "90_tiny.json").read_text())
+    assert rec["results"]["xs"]["value"] == [3.0, 4.0], ok.stderr
