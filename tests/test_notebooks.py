@@ -3,6 +3,7 @@ every result its reference file checks; notebooks are committed stripped; the re
 renders with every figure and the summary."""
 
 import json
+import re
 
 import pytest
 
@@ -27,8 +28,8 @@ def test_notebook_is_stripped_and_parameterised(nb):
     tagged = [c for c in code if "parameters" in c.get("metadata", {}).get("tags", [])]
     assert len(tagged) == 1
     src = "".join(tagged[0]["source"])
-    for knob in ("quick", "results_dir", "figures_dir"):
-        assert f"{knob} =" in src
+    for knob in ("quick", "results_dir", "figures_dir"):      # declared: quick: bool = False
+        assert re.search(rf"^{knob}(: [^=]+)? = ", src, re.M), knob
 
 
 @pytest.mark.parametrize("nb", NOTEBOOKS)
