@@ -121,22 +121,33 @@ def _mat_mul(a, b):
     return out
 
 
+def _rref(m: np.ndarray, ncols: int | None = None):
+    """Reduced row echelon form of an object array of Fractions, in place, pivoting on the
+    first ``ncols`` columns (default all); returns the pivot columns."""
+    rows = m.shape[0]
+    pivots, r = [], 0
+    for c in range(m.shape[1] if ncols is None else ncols):
+        piv = next((i for i in range(r, rows) if m[i, c] != 0), None)
+        if piv is None:
+            continue
+        m[[r, piv]] = m[[piv, r]]
+        inv = 1 / m[r, c]
+        m[r] = [x * inv for x in m[r]]
+        for i in range(rows):
+            if i != r and m[i, c] != 0:
+                f = m[i, c]
+                m[i] = [x - f * y for x, y in zip(m[i], m[r], strict=True)]
+        pivots.append(c)
+        r += 1
+    return pivots
+
+
 def _solve_exact(a, b):
     """Gauss-Jordan elimination in Fractions: ``a x = b`` for a square, nonsingular ``a``."""
     n = a.shape[0]
     m = np.concatenate([a, b], axis=1).astype(object)
-    for col in range(n):
-        piv = next((r for r in range(col, n) if m[r, col] != 0), None)
-        if piv is None:
-            raise np.linalg.LinAlgError("singular matrix")
-        if piv != col:
-            m[[col, piv]] = m[[piv, col]]
-        inv = 1 / m[col, col]
-        m[col] = [x * inv for x in m[col]]
-        for r in range(n):
-            if r != col and m[r, col] != 0:
-                f = m[r, col]
-                m[r] = [x - f * y for x, y in zip(m[r], m[col])]
+    if len(_rref(m, n)) < n:
+        raise np.linalg.LinAlgError("singular matrix")
     return m[:, n:]
 
 
@@ -301,21 +312,8 @@ def solve(m, rhs) -> np.ndarray:
 def _nullspace(g) -> np.ndarray:
     """A basis (columns) of the exact null space of ``g``, by reduced row echelon form."""
     m = g.copy()
-    rows, cols = m.shape
-    pivots, r = [], 0
-    for c in range(cols):
-        piv = next((i for i in range(r, rows) if m[i, c] != 0), None)
-        if piv is None:
-            continue
-        m[[r, piv]] = m[[piv, r]]
-        inv = 1 / m[r, c]
-        m[r] = [x * inv for x in m[r]]
-        for i in range(rows):
-            if i != r and m[i, c] != 0:
-                f = m[i, c]
-                m[i] = [x - f * y for x, y in zip(m[i], m[r])]
-        pivots.append(c)
-        r += 1
+    cols = m.shape[1]
+    pivots = _rref(m)
     free = [c for c in range(cols) if c not in pivots]
     basis = np.full((cols, len(free)), Fraction(0), dtype=object)
     for k, f in enumerate(free):
@@ -361,7 +359,7 @@ def poly_add(a, b) -> tuple:
     n = max(len(a), len(b))
     a = (Fraction(0),) * (n - len(a)) + tuple(a)
     b = (Fraction(0),) * (n - len(b)) + tuple(b)
-    return _bounded(poly_trim(x + y for x, y in zip(a, b)))
+    return _bounded(poly_trim(x + y for x, y in zip(a, b, strict=True)))
 
 
 def _poly_divmod(a, b):
@@ -406,7 +404,8 @@ def _mod_degree(a, b, p: int):
         inv = pow(v[0], -1, p)
         while len(u) >= len(v) and any(u):
             f = u[0] * inv % p
-            u = [(x - f * y) % p for x, y in zip(u, v + [0] * (len(u) - len(v)))][1:]
+            pad = v + [0] * (len(u) - len(v))
+            u = [(x - f * y) % p for x, y in zip(u, pad, strict=True)][1:]
             while u and u[0] == 0:
                 u = u[1:]
         u, v = v, u
@@ -459,7 +458,8 @@ def poly_gcd(a, b) -> tuple:
         lead = v[0]
         while len(r) >= len(v) and any(r):
             f = r[0]
-            r = [lead * x - f * y for x, y in zip(r, v + [0] * (len(r) - len(v)))][1:]
+            pad = v + [0] * (len(r) - len(v))
+            r = [lead * x - f * y for x, y in zip(r, pad, strict=True)][1:]
             while len(r) > 1 and r[0] == 0:
                 r = r[1:]
         if not any(r):

@@ -51,7 +51,7 @@ def _rounded(q: tuple) -> np.ndarray:
     if not np.all(np.isfinite(out)):
         raise ExpressionError("a coefficient overflowed to infinity after expansion: "
                               "use smaller numbers or rescale s")
-    if any(x != 0 and v == 0.0 for x, v in zip(q, out)):
+    if any(x != 0 and v == 0.0 for x, v in zip(q, out, strict=True)):
         raise ExpressionError("a coefficient underflows to 0 in double precision after "
                               "expansion: use larger numbers or rescale s")
     return out

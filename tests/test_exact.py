@@ -60,10 +60,10 @@ def test_tustin_is_exact_and_agrees_with_scipy():
         ref = (M * (eye + mA * (h / 2)), M * mB * h, mC * M, mD + mC * M * mB * (h / 2))
         ref = [np.array([[float(_exact._as_fraction(x[i, j])) for j in range(x.cols)]
                          for i in range(x.rows)]) for x in ref]
-    for a, b in zip(ours, ref):
+    for a, b in zip(ours, ref, strict=True):
         assert np.array_equal(a, b)
     theirs = cont2discrete((A, B, C, D), dt, method="bilinear")[:4]
-    for a, b in zip(ours, theirs):
+    for a, b in zip(ours, theirs, strict=True):
         np.testing.assert_allclose(a, b, rtol=1e-10, atol=0)
 
 

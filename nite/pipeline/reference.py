@@ -73,7 +73,8 @@ A verdict label near a boundary (the LMI's "marginal" against "infeasible") is c
 through its number (``lmi_margin`` within ``lmi_tol``, :func:`nite.pipeline.results.record_lmi`)
 and listed under the file's ``not_checked``, which ``accept --quick`` never locks. The
 selftest also reruns real changes in quick mode (:data:`REAL_CHANGES`: the BLDC speed
-reference and load, the noise level, each +1 %) and requires them to fail (:func:`selftest_real_changes`).
+reference and load, the noise level, each +1 %) and requires them to fail
+(:func:`selftest_real_changes`).
 
 ``python -m nite.pipeline.reference check|accept|selftest|sensitivity [--quick] [--results
 DIR]``.
