@@ -90,7 +90,11 @@ def number(name: str, value, *, minimum: float | None = None, maximum: float | N
             value = value.item()
         else:
             raise NiteTypeError(f"{name} must be a number, got {show(value)}{hint}")
-    value = float(value)
+    try:
+        value = float(value)
+    except OverflowError:       # an int of hundreds of digits
+        raise NiteError(f"{name} is too large for a double (|x| > 1.8e308), got "
+                        f"{show(value)}{hint}") from None
     if math.isnan(value) or (finite and math.isinf(value)):
         raise NiteError(f"{name} must be a finite number, got {value!r}{hint}")
     if positive and not value > 0:

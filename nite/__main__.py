@@ -1,0 +1,7 @@
+"""``python -m nite``: the command line (:func:`nite.cli.main`), as ``.venv/bin/nite``."""
+
+import sys
+
+from .cli import main
+
+sys.exit(main())
