@@ -66,3 +66,15 @@ def test_finite_array_refuses_what_is_not_real_numbers(value):
 def test_finite_array_bounds_its_size():
     with pytest.raises(NiteError, match="at most 10"):
         finite_array("x", np.zeros(11), max_size=10)
+
+
+def test_a_number_too_large_for_a_double_is_one_line():
+    """An int of 400 digits (typed into PARAMS or passed from Python) is a NiteError naming
+    the parameter, not an OverflowError (which exited 1, the drift code)."""
+    import pytest
+
+    from nite.errors import NiteError
+    from nite.validate import number
+
+    with pytest.raises(NiteError, match="sigma is too large for a double"):
+        number("sigma", 10**400)
