@@ -123,6 +123,11 @@ def layout(tmp_path, monkeypatch):
         monkeypatch.setattr(paths, k, v)
     for k in ("EXECUTED", "PARAMS", "FIGURES", "RESULTS"):
         names[k].mkdir(parents=True)
+    # execute() puts its kernels' variables into os.environ (NITE_ROOT: this temporary
+    # root); saved here so that they are restored after the test and no later test's
+    # subprocess inherits a root that no longer exists
+    for k, v in build._kernel_environ(os.environ).items():
+        monkeypatch.setenv(k, os.environ.get(k, v))
     return names
 
 
