@@ -32,7 +32,7 @@ from fractions import Fraction
 
 import numpy as np
 
-__all__ = ["DIGITS", "expm", "zoh", "tustin", "solve", "to_fractions", "round_array",
+__all__ = ["DIGITS", "zoh", "tustin", "solve", "to_fractions", "round_array",
            "poly_mul", "poly_add", "poly_trim", "poly_gcd", "poly_divexact", "poly_cancel"]
 
 #: decimal digits of the working precision for the matrix exponential
@@ -162,29 +162,6 @@ def _context():
     ctx = MPContext()
     ctx.dps = DIGITS
     return ctx
-
-
-def expm(a) -> np.ndarray:
-    """exp(a) for a float64 square matrix, computed in :data:`DIGITS` digits and rounded.
-
-    Parameters
-    ----------
-    a : array_like, shape (n, n)
-        A real matrix (float64).
-
-    Returns
-    -------
-    numpy.ndarray
-        exp(a) rounded to float64 entry by entry: the same bits on every machine.
-    """
-    a = np.asarray(a, dtype=float)
-    n = a.shape[0]
-    if n == 0:
-        return np.zeros((0, 0))
-    mp = _context()
-    m = mp.matrix([[mp.mpf(float(x)) for x in row] for row in a])
-    e = mp.expm(m)
-    return round_array(np.array([[e[i, j] for j in range(n)] for i in range(n)], dtype=object))
 
 
 def zoh(a, b, dt: float):
