@@ -50,7 +50,7 @@ endif
 endif
 endif
 
-.PHONY: help install lock lock-upgrade test test-oldest test-latest bench lint clean report check accept accept-quick section lab \
+.PHONY: help install lock lock-upgrade test test-all test-oldest test-latest bench lint clean report check accept accept-quick section lab \
         course chromium sensitivity
 
 help:
@@ -61,7 +61,8 @@ help:
 	@echo "make sensitivity - measure each regression number's spread under rounding-level changes (minutes)"
 	@echo "make section NB=03_theorem PARAMS=\"sigma=0.06 d=0.5\" - one notebook with other parameters"
 	@echo "make lab      - JupyterLab on the notebooks, with the project's kernel"
-	@echo "make test     - the test suite (executes every notebook in quick mode)"
+	@echo "make test     - the fast tests: library, pipeline logic, quick-mode checks (minutes)"
+	@echo "make test-all - every test, the slow ones too (notebooks, clusters, browser; what CI runs)"
 	@echo "make bench    - benchmarks, written to reports/bench.json"
 	@echo "make course   - the course kit: student notebooks, instructor pages, a session plan"
 	@echo "make test-oldest - the library tests on the oldest declared versions (own venv)"
@@ -114,7 +115,13 @@ chromium:
 	  fi; \
 	fi
 
+# make test: the library, the pipeline's logic and the quick-mode checks, in minutes;
+# make test-all adds the slow tests (every notebook executed, Dask clusters, the browser,
+# signals), as CI does
 test: $(STAMP) chromium
+	"$(BIN)/python" -m pytest -m "not slow"
+
+test-all: $(STAMP) chromium
 	"$(BIN)/python" -m pytest
 
 bench: $(STAMP)
