@@ -8,8 +8,11 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 from nite import plotting  # noqa: E402
-from nite.pipeline import figures, paths  # noqa: E402
-from nite.pipeline.figures import MAX_POINTS, compare_figure, draw_overlay, figure_data, lock_figure  # noqa: E402
+from nite.pipeline import paths  # noqa: E402
+from nite.pipeline import reference as figures  # noqa: E402
+from nite.pipeline.reference import compare_figure, draw_overlay, lock_figure  # noqa: E402
+from nite.pipeline.reference.selftest import FIGURE_HOSTILE  # noqa: E402
+from nite.pipeline.results import MAX_POINTS, figure_data  # noqa: E402
 from nite.stats import Z95  # noqa: E402
 
 
@@ -123,7 +126,7 @@ def _fig09_copy(tmp_path):
 
 
 def test_the_breakers_absurd_fig09_tolerance_is_refused(tmp_path):
-    from nite.pipeline.figures import load_figure_reference
+    from nite.pipeline.reference import load_figure_reference
     from nite.pipeline.reference import ReferenceError
 
     d = _fig09_copy(tmp_path)
@@ -137,10 +140,10 @@ def test_the_breakers_absurd_fig09_tolerance_is_refused(tmp_path):
     assert "\n" not in str(exc.value)
 
 
-@pytest.mark.parametrize("what", sorted(__import__("nite.pipeline.figures",
-                                                   fromlist=["FIGURE_HOSTILE"]).FIGURE_HOSTILE))
+@pytest.mark.parametrize("what", sorted(FIGURE_HOSTILE))
 def test_every_hostile_series_tolerance_is_refused(what):
-    from nite.pipeline.figures import FIGURE_HOSTILE, _hostile_series, series_tolerance_problem
+    from nite.pipeline.reference import series_tolerance_problem
+    from nite.pipeline.reference.selftest import _hostile_series
 
     s = {"id": "0/0", "kind": "ensemble", "x": [0.0, 1.0], "y": [0.4, -0.5],
          "stderr": [0.001, 0.002],
@@ -150,7 +153,7 @@ def test_every_hostile_series_tolerance_is_refused(what):
 
 
 def test_series_bounds_edges():
-    from nite.pipeline.figures import series_tolerance_problem
+    from nite.pipeline.reference import series_tolerance_problem
 
     s = {"id": "0/0", "kind": "curve", "x": [0.0, 1.0], "y": [0.0, -2.0],
          "tolerance": {"abs": 0.5, "why": "edge"}}
@@ -222,7 +225,7 @@ def test_stored_error_bars_up_to_twice_the_runs_own_are_accepted():
 def test_the_check_command_exits_2_on_inflated_error_bars(tmp_path, capsys):
     from test_reference import NB, write
 
-    from nite.pipeline.reference import main
+    from nite.pipeline.reference.__main__ import main
 
     ref, res, nbs = write(tmp_path, [{"name": "e", "kind": "paper", "value": -0.4506,
                                       "abs": 5e-5, "source": "p. 3931"}], {"e": -0.4506})

@@ -8,17 +8,15 @@ import pytest
 from nite.errors import NiteError
 from nite.pipeline import paths
 from nite.pipeline.reference import (
-    HOSTILE,
     ReferenceError,
-    _hostile_files,
     accept,
     accept_quick,
     load_reference,
-    main,
     run_checks,
-    selftest,
     verdict_exit_code,
 )
+from nite.pipeline.reference.__main__ import main
+from nite.pipeline.reference.selftest import HOSTILE, _hostile_files, selftest
 
 NB = "00_demo"
 FIG = {"figure": "Demo", "name": "demo", "notebook": NB, "quick": False,
@@ -29,7 +27,7 @@ FIG = {"figure": "Demo", "name": "demo", "notebook": NB, "quick": False,
 def write(tmp, checks, values, params=None, defaults="x = 1\nquick = False\n", fig=True):
     """A one-notebook project: reference (numbers and one locked figure), results, figure
     data and the notebook's parameters cell."""
-    from nite.pipeline.figures import lock_figure
+    from nite.pipeline.reference import lock_figure
 
     ref, res, nbs, figs = tmp / "ref", tmp / "res", tmp / "nbs", tmp / "figures"
     for d in (ref, res, nbs, figs, ref / "figures"):
@@ -443,7 +441,7 @@ def test_the_same_check_twice_is_refused_but_two_claims_on_one_result_are_not(tm
 
 
 def test_every_file_of_the_project_meets_the_tolerance_bounds():
-    from nite.pipeline.figures import load_figure_reference
+    from nite.pipeline.reference import load_figure_reference
 
     assert load_reference(paths.REFERENCE)
     assert load_reference(paths.QUICK_REFERENCE)
@@ -455,7 +453,7 @@ def test_every_file_of_the_project_meets_the_tolerance_bounds():
 def test_selftest_refuses_hostile_references_mutates_every_check_and_moves_curves(tmp_path):
     ref, res, nbs = write(tmp_path, [PAPER], {"e": -0.4506})
     lines = selftest(res, ref, nbs, real_changes=False)
-    from nite.pipeline.figures import FIGURE_HOSTILE
+    from nite.pipeline.reference.selftest import FIGURE_HOSTILE
 
     assert len([ln for ln in lines if ": refused -- " in ln]) == len(HOSTILE) + len(FIGURE_HOSTILE)
     assert "00_demo.e (paper, checks[0]): +10 x 5e-05 -> fail (as it must)" in lines
@@ -501,7 +499,7 @@ def test_selftest_mutates_every_number_check_and_every_curve_and_counts_them(tmp
 
 
 def test_selftest_fails_when_a_mutated_check_does_not_fail(tmp_path, monkeypatch):
-    from nite.pipeline import reference as R
+    from nite.pipeline.reference import selftest as R
 
     ref, res, nbs = write(tmp_path, EVERY_KIND, EVERY_VALUE)
     monkeypatch.setattr(R, "_mutation", lambda c, values: (values[c["name"]]["value"], "none"))
@@ -600,7 +598,7 @@ def test_the_attack_a_bound_that_no_result_can_violate_is_refused(tmp_path):
 
 
 def test_the_files_scale_comes_from_locked_values_never_from_bounds(tmp_path):
-    from nite.pipeline.reference import _file_scale
+    from nite.pipeline.reference.data import _file_scale
 
     bounds = [{"name": "a", "kind": "claim", "greater_than": -1e300, "source": "p. 1"},
               {"name": "b", "kind": "claim", "less_than": 1e6, "source": "p. 1"},
@@ -679,7 +677,7 @@ def test_accept_refuses_while_a_paper_claim_or_theory_check_fails_or_any_is_miss
 
 
 def test_accept_cannot_write_a_dirty_lock_and_the_schema_refuses_one(tmp_path, capsys):
-    from nite.pipeline.reference import _lock_stamp
+    from nite.pipeline.reference.data import lock_stamp as _lock_stamp
 
     with pytest.raises(ReferenceError, match="refusing to stamp a lock from a dirty tree"):
         _lock_stamp({"commit": "abc", "dirty": True})
@@ -825,7 +823,7 @@ def test_project_expected_failures_say_why():
 
 
 def test_project_figure_and_quick_references_are_valid_and_small():
-    from nite.pipeline.figures import load_figure_reference
+    from nite.pipeline.reference import load_figure_reference
 
     figs = load_figure_reference()
     assert len(figs) >= 20

@@ -39,45 +39,23 @@ def test_a_second_figure_with_the_same_content_differs_only_by_its_salt(tmp_path
     assert a == b                                         # a fresh figure, same bytes
 
 
-def _pixels(data: bytes) -> np.ndarray:
-    import io
-
-    from PIL import Image
-    return np.asarray(Image.open(io.BytesIO(data)).convert("RGB"), dtype=float)
-
-
 def _svg_size_pt(svg: str) -> tuple[float, float]:
     import re
     w, h = (float(re.search(rf'{k}="([0-9.]+)pt"', svg).group(1)) for k in ("width", "height"))
     return w, h
 
 
-def test_the_png_drawn_once_is_savefigs_tight_png_up_to_the_crops_sub_pixel_position(tmp_path):
-    """One draw at full size, cropped to the tight box rounded out to whole pixels, against
-    savefig(bbox_inches="tight") (two draws, the box at its fractional position): at most
-    two pixels more each way, and the same picture. Compared blurred over 5 x 5 pixels (a
-    sub-pixel shift moves every thin line's anti-aliasing), on the pixels with ink, at the
-    best whole-pixel alignment, they differ by 3.8 of 255 on average; with one curve
-    missing by 11.6, with the crop 3 pixels off by 30, upside down by 45."""
-    from scipy.ndimage import uniform_filter
-
-    from nite.pipeline.results import PNG_DPI, _png_one_draw, _png_size
+def test_the_png_is_savefigs_own_tight_png(tmp_path):
+    """No PNG code of our own: the file is matplotlib's savefig(bbox_inches="tight")."""
+    from nite.pipeline.results import PNG_DPI
     fig = _figure()
-    fig.suptitle(r"with mathtext: $\sigma_n$ = 0.04")   # the padding reaches past the top
-    assert _png_one_draw(fig, tmp_path / "probe.png") is not None     # the one-draw path
+    fig.suptitle(r"with mathtext: $\sigma_n$ = 0.04")
+    fig.text(1.3, 0.5, "a note right of the figure")     # drawn beyond the canvas: kept
     ours = save_figure(fig, "f1", tmp_path)[0].read_bytes()
     theirs = tmp_path / "tight.png"
-    fig.savefig(theirs, format="png", dpi=PNG_DPI, bbox_inches="tight")
-    (w, h), (tw, th) = _png_size(ours), _png_size(theirs.read_bytes())
-    assert 0 <= w - tw <= 2 and 0 <= h - th <= 2
-    a, b = (uniform_filter(_pixels(x).mean(axis=2), 5) for x in (ours, theirs.read_bytes()))
-
-    def differ(dy, dx):
-        aa = a[dy:dy + th, dx:dx + tw]
-        ink = (aa < 250) | (b < 250)
-        return np.abs(aa - b)[ink].mean()
-
-    assert min(differ(dy, dx) for dy in range(h - th + 1) for dx in range(w - tw + 1)) < 6.0
+    fig.savefig(theirs, format="png", dpi=PNG_DPI, bbox_inches="tight",
+                metadata={"Software": None})
+    assert ours == theirs.read_bytes()
 
 
 def test_the_svg_shows_the_same_extent_as_the_png(tmp_path):
@@ -85,20 +63,23 @@ def test_the_svg_shows_the_same_extent_as_the_png(tmp_path):
     png, svg = save_figure(_figure(), "f1", tmp_path)[:2]
     w, h = _png_size(png.read_bytes())
     sw, sh = _svg_size_pt(svg.read_text())
-    assert sw == pytest.approx(w / PNG_DPI * 72, abs=1e-3)
-    assert sh == pytest.approx(h / PNG_DPI * 72, abs=1e-3)
+    one_pixel = 72 / PNG_DPI                    # the PNG's box is rounded to whole pixels
+    assert sw == pytest.approx(w / PNG_DPI * 72, abs=one_pixel)
+    assert sh == pytest.approx(h / PNG_DPI * 72, abs=one_pixel)
 
 
-def test_a_figure_drawn_beyond_its_canvas_is_saved_by_savefig_whole(tmp_path):
-    """Text outside the figure: no crop of the canvas holds it, so savefig's own tight
-    path saves it (the PNG is wider than the figure)."""
-    from nite.pipeline.results import PNG_DPI, _png_one_draw, _png_size
-    fig = _figure()
-    fig.text(1.3, 0.5, "a note right of the figure")
-    assert _png_one_draw(fig, tmp_path / "x.png") is None
-    assert not (tmp_path / "x.png").exists()
-    png = save_figure(fig, "wide", tmp_path)[0].read_bytes()
-    assert _png_size(png)[0] > fig.get_figwidth() * 1.3 * PNG_DPI
+def test_start_sets_the_style_and_reads_the_parameters(tmp_path, monkeypatch):
+    """The notebooks' one set-up call: the figure style, then Results.for_notebook."""
+    from nite.pipeline import parameters, results
+
+    monkeypatch.setattr(parameters, "notebook_defaults", lambda nb: {"sigma": 0.04, "quick": False,
+                                                                   "results_dir": None})
+    with matplotlib.rc_context({"savefig.dpi": 72}):
+        r = results.start("00_demo", {"sigma": 0.05, "quick": True, "other": 1,
+                                      "results_dir": str(tmp_path)})
+        assert matplotlib.rcParams["savefig.dpi"] == 110
+    assert r.notebook == "00_demo" and r.params == {"sigma": 0.05, "quick": True}
+    assert r.dir == tmp_path
 
 
 @pytest.mark.parametrize("name", ["../x", "a/b", "", "x" * 65, "f;rm"])

@@ -9,7 +9,7 @@ import types
 import pytest
 from test_reference import NB, write
 
-from nite.pipeline import figures as F
+from nite.pipeline import reference as F
 from nite.pipeline import paths
 from nite.pipeline.reference import (
     FLOOR_ULPS,
@@ -22,7 +22,7 @@ from nite.pipeline.reference import (
     run_checks,
     sensitivity_tolerance,
 )
-from nite.pipeline.sensitivity import (
+from nite.pipeline.reference.sensitivity import (
     GRID_PARAMETER,
     SETTINGS,
     nudged_params,
@@ -158,6 +158,7 @@ def test_the_ensemble_nudges_science_floats_by_one_ulp_never_the_time_grid():
     assert len(names) == 8 and "OPENBLAS_CORETYPE=Prescott" in names
 
 
+@pytest.mark.slow      # a Python subprocess per setting
 def test_numpy_accepts_the_dispatch_settings(monkeypatch):
     """numpy refuses, at import, to disable a baseline feature: the names the ensemble
     disables are ones this numpy dispatches on."""
@@ -277,8 +278,6 @@ def test_the_bldc_speed_and_control_traces_are_marked_switching():
 # ---- LMI verdicts by their number ---------------------------------------------------------
 
 def test_lmi_verdicts_are_checked_by_their_margin_not_their_label():
-    from nite.pipeline.reference import _not_checked
-
     for d in (paths.REFERENCE, paths.QUICK_REFERENCE):
         refs = load_reference(d)
         for nb, ref in refs.items():
@@ -294,7 +293,7 @@ def test_lmi_verdicts_are_checked_by_their_margin_not_their_label():
                 assert any(c["name"] == "lmi_tol" and c.get("equals") == 1e-7
                            for c in ref["checks"]), nb
                 assert {c["name"].replace("margin", "verdict") for c in margins} <= \
-                    _not_checked(ref), nb
+                    {e["name"] for e in ref.get("not_checked", [])}, nb
 
 
 def test_a_margin_moved_by_more_than_the_solver_tolerance_fails(tmp_path):
@@ -345,9 +344,18 @@ def test_record_lmi_records_the_margin_and_the_tolerance(tmp_path):
     from nite.pipeline.results import Results, record_lmi
 
     res = Results(NB, {}, results_dir=tmp_path)
-    lmi = types.SimpleNamespace(verdict="marginal", margin=-8.5e-10)
+    lmi = types.SimpleNamespace(verdict="marginal", margin=-8.5e-10, tol=1e-7)
     record_lmi(res, "q3_", lmi)
     assert res["q3_lmi_margin"] == -8.5e-10 and res["q3_lmi_verdict"] == "marginal"
-    assert res["lmi_tol"] == 1e-7            # assumption1's default tolerance
+    assert res["lmi_tol"] == 1e-7
     record_lmi(res, "", types.SimpleNamespace(verdict="strict", margin=0.1, tol=1e-6))
     assert res["lmi_tol"] == 1e-6            # an LMIResult that carries its own tolerance
+
+
+@pytest.mark.slow      # imports the LMI solver
+def test_record_lmi_takes_assumption1s_default_tolerance(tmp_path):
+    from nite.pipeline.results import Results, record_lmi
+
+    res = Results(NB, {}, results_dir=tmp_path)
+    record_lmi(res, "q3_", types.SimpleNamespace(verdict="marginal", margin=-8.5e-10))
+    assert res["lmi_tol"] == 1e-7            # assumption1's default tolerance

@@ -1,27 +1,21 @@
-"""Recorded results: what each executed notebook writes to ``reports/results/``.
+"""Saving what a notebook computes: its named results and its figures (``reports/``).
 
-Notebooks never type numbers into prose or files by hand: they call :meth:`Results.record`
-and :meth:`Results.save`, which write
+Notebooks never type numbers into prose or files by hand. :func:`start` (the set-up cell)
+sets the figure style and returns the notebook's :class:`Results`; :meth:`Results.record`
+and :meth:`Results.save` write
 
-* ``<notebook>.json``: the named values, the parameters the notebook ran with, the
-  figures it saved and the environment that computed them (``"environment"``:
-  :func:`nite.environment.fingerprint`: Python, the versions of the packages that can move
-  a number, the CPU, numpy's SIMD targets, numba's target CPU, the BLAS core type). It
-  holds nothing that changes from run to run (no time, date or commit), so a rerun of the
-  same code in the same environment writes the same bytes;
-* ``<notebook>.provenance.json``: the runtime, date, commit, dirty flag and nite version of
-  that run. :func:`load_results` attaches it as ``rec["provenance"]`` (and, for older
-  readers, as the top-level keys ``runtime_s``, ``date``, ``commit``, ``dirty``,
-  ``nite_version``).
+* ``results/<notebook>.json``: the named values, the parameters, the figures saved and the
+  environment that computed them (:func:`nite.environment.fingerprint`); nothing that
+  changes from run to run, so a rerun of the same code writes the same bytes;
+* ``results/<notebook>.provenance.json``: runtime, date, commit, dirty flag, nite version.
 
-:func:`save_figure` writes each figure as PNG and SVG (byte-identical on a rerun: fixed SVG
-hash salt, no date, no software version) and the data it plots as ``<name>.json``
-(:mod:`nite.pipeline.figures`).
+:func:`show_figure` / :func:`save_figure` write each figure as PNG and SVG and the data it
+plots as JSON (:func:`figure_data`), which the figure-data checks compare
+(:mod:`nite.pipeline.reference`; this module imports none of the checks).
 """
 
 from __future__ import annotations
 
-import contextlib
 import json
 import math
 import subprocess
@@ -34,22 +28,62 @@ from . import paths
 with importing():       # a venv missing numpy: one line, "run make install"
     import numpy as np
 
-__all__ = ["Results", "save_figure", "show_figure", "git_state", "load_results", "record_lmi",
-           "PROVENANCE_SUFFIX", "PNG_DPI"]
+__all__ = ["start", "Results", "save_figure", "show_figure", "git_state", "load_results",
+           "record_lmi", "figure_data", "load_figure_data", "PROVENANCE_SUFFIX", "PNG_DPI",
+           "MAX_POINTS"]
 
 #: ``<notebook>.provenance.json`` beside ``<notebook>.json``
 PROVENANCE_SUFFIX = ".provenance"
 PROVENANCE_KEYS = ("runtime_s", "date", "commit", "dirty", "nite_version")
 #: the resolution of every saved PNG (dots per inch)
 PNG_DPI = 110
+#: figure-data series longer than this are decimated (every k-th sample, the last kept)
+MAX_POINTS = 400
+_SIG = 10          # significant digits of figure data (far below every tolerance)
 
 #: the Results of the notebook now running (set by Results.__init__), so that save_figure
 #: can name the notebook a figure belongs to and the results can list their figures
 _current: list = []
 
 
+def start(notebook: str, namespace: dict) -> Results:
+    """The set-up of a section notebook: the figure style (:func:`nite.plotting.style`) and
+    the notebook's :class:`Results` (:meth:`Results.for_notebook`).
+
+    Parameters
+    ----------
+    notebook : str
+        The notebook's name (its ``NOTEBOOK`` parameter).
+    namespace : dict
+        The notebook's ``globals()``: its parameters are read from it.
+
+    Returns
+    -------
+    Results
+
+    Examples
+    --------
+    >>> results = start(NOTEBOOK, globals())       # doctest: +SKIP
+    """
+    from ..plotting import style
+
+    style()
+    return Results.for_notebook(notebook, namespace)
+
+
 def git_state(root: Path = paths.ROOT) -> dict:
-    """The commit and whether the tree was dirty (``None`` outside a git checkout)."""
+    """The commit and whether the tree has uncommitted changes.
+
+    Parameters
+    ----------
+    root : path
+        The checkout (default the project's).
+
+    Returns
+    -------
+    dict
+        ``{"commit": str, "dirty": bool}``; both None outside a git checkout.
+    """
     try:
         commit = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], check=True,
                                 capture_output=True, text=True, timeout=10).stdout.strip()
@@ -218,29 +252,38 @@ def load_results(results_dir=None) -> dict[str, dict]:
 
 def save_figure(fig, name: str, figures_dir=None) -> list[Path]:
     """Save ``fig`` as ``<figures_dir>/<name>.png``, ``.svg`` and the data it plots as
-    ``.json`` (e.g. name = "fig03"); return the three paths.
+    ``.json`` (:func:`figure_data`; e.g. name = "fig03").
 
-    The PNG is drawn once and cropped to the tight box (:func:`_png_one_draw`); the SVG
-    shows the same box. The files are byte-identical on a rerun of the same code: the SVG's
-    hash salt is the figure's name and it carries no date; neither file names the
-    matplotlib version. Each is written to a temporary name and the three are moved into
-    place once all are written: a write that fails (a full disk, an unwritable folder: one
-    line naming the file and the fix) leaves the old three as they were and no temporary
-    file.
+    Both images are cropped to the tight box (matplotlib's ``bbox_inches="tight"``) and
+    byte-identical on a rerun of the same code: the SVG's hash salt is the figure's name,
+    neither file carries a date or the matplotlib version. The three files are written to
+    temporary names and moved into place once all are written: a write that fails (a full
+    disk, an unwritable folder) leaves the old three as they were and no temporary file.
+
+    Parameters
+    ----------
+    fig : matplotlib.figure.Figure
+        The figure.
+    name : str
+        Its file name without extension (letters, digits, ``_``, ``-``).
+    figures_dir : path, optional
+        Where the files go (default ``reports/figures``).
+
+    Returns
+    -------
+    list of pathlib.Path
+        The PNG, SVG and JSON paths.
 
     Raises
     ------
     NiteError
-        ``name`` is not a plain file name (letters, digits, ``_``, ``-``); or (an
-        :class:`~nite.errors.EnvironmentFailure`) no space is left or the folder is not
-        writable.
+        ``name`` is not a plain file name; or (an :class:`~nite.errors.EnvironmentFailure`)
+        no space is left or the folder is not writable.
     """
     import re
 
     with importing():
         import matplotlib
-
-        from .figures import figure_data
 
     if not isinstance(name, str) or not re.fullmatch(r"[A-Za-z0-9_-]{1,64}", name):
         raise NiteError(f"figure name {str(name)[:80]!r} must be letters, digits, _ or - "
@@ -251,28 +294,21 @@ def save_figure(fig, name: str, figures_dir=None) -> list[Path]:
     current = _current[0] if _current else None
     data = figure_data(fig, name, notebook=current.notebook if current else None,
                        quick=bool(current.params.get("quick")) if current else None)
-    out = []
-    png, svg = d / f"{name}.png", d / f"{name}.svg"
-    js = d / f"{name}.json"
-    tmps = {png: d / f".{name}.tmp.png", svg: d / f".{name}.tmp.svg",
-            js: d / f".{name}.tmp.json"}
+    out = [d / f"{name}.png", d / f"{name}.svg", d / f"{name}.json"]
+    tmps = {p: d / f".{name}.tmp{p.suffix}" for p in out}
+    png, svg, js = out
     try:
         with writing(png):
-            bbox = _png_one_draw(fig, tmps[png])
-            if bbox is None:                 # see _png_one_draw: savefig's own two draws
-                fig.savefig(tmps[png], format="png", dpi=PNG_DPI, bbox_inches="tight",
-                            metadata={"Software": None})
-                bbox = "tight"
-        with writing(svg), matplotlib.rc_context({"svg.hashsalt": f"nite-{name}"}), \
-                _no_placeholder(fig):
-            fig.savefig(tmps[svg], format="svg", bbox_inches=bbox,
+            fig.savefig(tmps[png], format="png", dpi=PNG_DPI, bbox_inches="tight",
+                        metadata={"Software": None})
+        with writing(svg), matplotlib.rc_context({"svg.hashsalt": f"nite-{name}"}):
+            fig.savefig(tmps[svg], format="svg", bbox_inches="tight",
                         metadata={"Date": None, "Creator": None})
         with writing(js):
             tmps[js].write_text(json.dumps(data, separators=(",", ":")) + "\n",
                                 encoding="utf-8")
-        for p, tmp in tmps.items():      # all three written: now move them into place
-            tmp.replace(p)
-            out.append(p)
+        for p in out:                    # all three written: now move them into place
+            tmps[p].replace(p)
     finally:
         for tmp in tmps.values():
             tmp.unlink(missing_ok=True)
@@ -281,100 +317,151 @@ def save_figure(fig, name: str, figures_dir=None) -> list[Path]:
     return out
 
 
-def _png_one_draw(fig, path: Path):
-    """Write ``fig`` as a tight PNG at :data:`PNG_DPI` from one draw; return the box drawn,
-    in inches (for the SVG), or None when this cannot be done (the caller then saves as
-    usual).
+# ---- figure data ------------------------------------------------------------------------
 
-    ``savefig(bbox_inches="tight")`` draws a figure twice: once with drawing disabled, to
-    lay it out and measure the tight box, and once into a canvas of that box's size. Here
-    the figure is drawn once, at full size; the tight box is measured on that same draw,
-    padded by ``savefig.pad_inches`` and rounded out to whole pixels, and the PNG is those
-    pixels (where the padding reaches past the canvas: the figure's background, as
-    ``savefig`` fills it). The same figure, but not byte for byte ``savefig``'s PNG: this
-    crops the one full-size draw at whole pixels, where ``savefig`` draws again shifted by
-    the box's fractional offset, so anti-aliased edges differ by a sub-pixel shift (reruns
-    are byte-identical). About a fifth less CPU for the two files (Fig. 3's panels: 0.77
-    -> 0.60 s). The SVG is then cropped to the same box, so both files show the same
-    extent.
+def _num(v):
+    v = float(v)
+    return float(f"{v:.{_SIG}g}") if math.isfinite(v) else None
 
-    Returns None (nothing written) unless the canvas is Agg's, no layout engine runs (the
-    place-holder ``tight_layout()`` leaves does nothing), ``savefig``'s colours are the
-    figure's own (``"auto"``, not transparent, an opaque background) and everything drawn
-    lies within the canvas: otherwise ``savefig``'s own path is the faithful one.
+
+def _series(sid, label, ax, title, kind, x, y, stderr=None) -> dict | None:
+    try:
+        x, y = (np.ma.filled(np.ma.asarray(a, dtype=float), np.nan).ravel() for a in (x, y))
+    except (TypeError, ValueError):
+        return None
+    if len(x) != len(y) or len(y) == 0:
+        return None
+    idx, how = np.arange(len(y)), None
+    if len(y) > MAX_POINTS:                  # every k-th sample and the last
+        k = math.ceil(len(y) / MAX_POINTS)
+        idx = np.arange(0, len(y), k)
+        if idx[-1] != len(y) - 1:
+            idx = np.append(idx, len(y) - 1)
+        how = {"from": len(y), "every": k, "how": "every k-th sample and the last"}
+    out = {"id": sid, "label": label, "axes": title, "kind": kind,
+           "x": [_num(v) for v in x[idx]], "y": [_num(v) for v in y[idx]]}
+    if stderr is not None:
+        se = np.broadcast_to(np.asarray(stderr, float), y.shape)
+        out["stderr"] = [_num(v) for v in se[idx]]
+    if how:
+        out["downsampled"] = how
+    out["xlabel"], out["ylabel"] = ax.get_xlabel(), ax.get_ylabel()
+    return out
+
+
+def _axes_title(ax) -> str:
+    return next((t for loc in ("center", "left", "right") if (t := ax.get_title(loc=loc))), "")
+
+
+def figure_title(fig) -> str:
+    """A figure's suptitle, else its first axes title ("" if none).
+
+    Parameters
+    ----------
+    fig : matplotlib.figure.Figure
+
+    Returns
+    -------
+    str
     """
-    import matplotlib
-    import matplotlib.colors
-    import matplotlib.image
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.layout_engine import PlaceHolderLayoutEngine
-    from matplotlib.transforms import Bbox
-
-    rc = matplotlib.rcParams
-    face = matplotlib.colors.to_rgba(fig.patch.get_facecolor())
-    if (not isinstance(fig.canvas, FigureCanvasAgg) or rc["savefig.transparent"]
-            or rc["savefig.facecolor"] != "auto" or rc["savefig.edgecolor"] != "auto"
-            or not isinstance(fig.get_layout_engine(), (type(None), PlaceHolderLayoutEngine))
-            or face[3] != 1.0):
-        return None
-    dpi = fig.dpi
-    fig.set_dpi(PNG_DPI)
-    try:
-        fig.canvas.draw()
-        tight = fig.get_tightbbox(fig.canvas.get_renderer())
-        canvas = np.asarray(fig.canvas.buffer_rgba())
-    finally:
-        fig.set_dpi(dpi)
-    rows, cols = canvas.shape[:2]
-
-    def pixels(box):            # (x0, y0, x1, y1), rounded out, y up from the bottom
-        return (math.floor(box.x0 * PNG_DPI), math.floor(box.y0 * PNG_DPI),
-                math.ceil(box.x1 * PNG_DPI), math.ceil(box.y1 * PNG_DPI))
-
-    ux0, uy0, ux1, uy1 = pixels(tight)
-    if ux0 < 0 or uy0 < 0 or ux1 > cols or uy1 > rows or ux1 <= ux0 or uy1 <= uy0:
-        return None                                  # drawn beyond the canvas
-    x0, y0, x1, y1 = pixels(tight.padded(rc["savefig.pad_inches"]))
-    # the background: a canvas corner outside everything drawn, checked against the colour
-    corner = next(((r, c) for r, c in ((0, 0), (0, cols - 1), (rows - 1, 0),
-                                       (rows - 1, cols - 1))
-                   if not (ux0 <= c < ux1 and uy0 <= rows - 1 - r < uy1)), None)
-    if corner is None or tuple(canvas[corner]) != tuple(round(255 * v) for v in face):
-        return None
-    out = np.empty((y1 - y0, x1 - x0, 4), dtype=np.uint8)
-    out[...] = canvas[corner]
-    cx0, cy0, cx1, cy1 = max(x0, 0), max(y0, 0), min(x1, cols), min(y1, rows)
-    out[y1 - cy1:y1 - cy0, cx0 - x0:cx1 - x0] = canvas[rows - cy1:rows - cy0, cx0:cx1]
-    matplotlib.image.imsave(path, out, format="png", dpi=PNG_DPI, metadata={"Software": None})
-    return Bbox([[x0 / PNG_DPI, y0 / PNG_DPI], [x1 / PNG_DPI, y1 / PNG_DPI]])
-
-
-@contextlib.contextmanager
-def _no_placeholder(fig):
-    """Without the place-holder layout engine ``fig.tight_layout()`` leaves behind: with
-    any engine set, ``savefig`` lays the figure out again in a draw of its own before
-    drawing it, and this one lays out nothing."""
-    from matplotlib.layout_engine import PlaceHolderLayoutEngine
-
-    engine = fig.get_layout_engine()
-    if not isinstance(engine, PlaceHolderLayoutEngine):
-        yield
-        return
-    fig.set_layout_engine("none")
-    try:
-        yield
-    finally:
-        fig.set_layout_engine(engine)
-
-
-def _caption_of(fig) -> str:
     sup = getattr(fig, "_suptitle", None)
     if sup is not None and sup.get_text():
         return sup.get_text()
-    for ax in fig.axes:
-        if ax.get_title():
-            return ax.get_title()
-    return ""
+    return next((t for ax in fig.axes if (t := _axes_title(ax))), "")
+
+
+def figure_data(fig, name: str = "", notebook: str | None = None, quick=None) -> dict:
+    """The data a figure plots, for the figure-data checks.
+
+    Per axes, in order: error bars (``monte_carlo``, standard error = half-width / 1.96),
+    lines (``curve`` unless tagged by :func:`nite.plotting.tag`), scatter points. Lines of
+    an error bar are not repeated; filled bands are no series (an ``ensemble``'s band is
+    its ``stderr``). Series longer than :data:`MAX_POINTS` are decimated.
+
+    Parameters
+    ----------
+    fig : matplotlib.figure.Figure
+    name : str
+        The figure's file name.
+    notebook : str, optional
+        The notebook that drew it.
+    quick : bool, optional
+        Whether that notebook ran in quick mode.
+
+    Returns
+    -------
+    dict
+        ``{"figure", "name", "notebook", "quick", "series": [{"id": "<axes>/<n>: <label>",
+        "label", "axes", "kind", "x", "y", ["stderr"], "xlabel", "ylabel"}]}``.
+    """
+    from matplotlib.collections import PathCollection
+    from matplotlib.container import ErrorbarContainer
+
+    from ..stats import Z95
+
+    series = []
+    for ai, ax in enumerate(fig.axes):
+        title, found, consumed = _axes_title(ax), [], set()
+
+        def add(kind, artist, x, y, stderr=None, label=None):
+            lab = label if label is not None else artist.get_label()
+            lab = None if not lab or lab.startswith("_") else lab
+            s = _series(f"{ai}/{len(found)}: {lab or kind}", lab, ax, title, kind, x, y, stderr)
+            if s is not None:
+                found.append(s)
+
+        for cont in ax.containers:
+            if not isinstance(cont, ErrorbarContainer):
+                continue
+            data_line, caplines, barcols = cont.lines
+            consumed |= {id(a) for a in (data_line, *caplines) if a is not None}
+            if data_line is None:
+                continue
+            y = data_line.get_ydata()
+            half = np.zeros(len(np.atleast_1d(y)))
+            if cont.has_yerr and barcols:
+                segs = barcols[-1].get_segments()
+                if len(segs) == len(half):
+                    half = np.array([abs(s[-1][1] - s[0][1]) / 2 for s in segs])
+            add("monte_carlo", cont, data_line.get_xdata(), y, half / Z95)
+        untagged = {"kind": "curve", "stderr": None}
+        for line in ax.get_lines():
+            if id(line) not in consumed:
+                tag = getattr(line, "_nite_series", None) or untagged
+                add(tag["kind"], line, line.get_xdata(), line.get_ydata(), tag["stderr"])
+        for coll in ax.collections:
+            if isinstance(coll, PathCollection) and id(coll) not in consumed:
+                off = np.asarray(coll.get_offsets(), float).reshape(-1, 2)
+                tag = getattr(coll, "_nite_series", None) or untagged
+                add(tag["kind"], coll, off[:, 0], off[:, 1], tag["stderr"])
+        series += found
+    return {"figure": figure_title(fig), "name": name, "notebook": notebook, "quick": quick,
+            "series": series}
+
+
+def load_figure_data(figures_dir=None) -> dict[str, dict]:
+    """Every figure data file (``<name>.json``, :func:`save_figure`) of ``figures_dir``.
+
+    Parameters
+    ----------
+    figures_dir : path, optional
+        Default ``reports/figures``.
+
+    Returns
+    -------
+    dict
+        By figure name; a file that is not figure data is left out.
+    """
+    d = Path(figures_dir) if figures_dir else paths.FIGURES
+    out = {}
+    for p in sorted(d.glob("*.json")):
+        try:
+            data = json.loads(p.read_text())
+        except (OSError, json.JSONDecodeError):
+            continue
+        if isinstance(data, dict) and "series" in data:
+            out[p.stem] = data
+    return out
 
 
 def show_figure(fig, name: str, figures_dir=None, caption: str | None = None):
@@ -410,7 +497,7 @@ def show_figure(fig, name: str, figures_dir=None, caption: str | None = None):
 
     t0 = time.perf_counter()
     png = save_figure(fig, name, figures_dir)[0].read_bytes()
-    text = caption if caption is not None else _caption_of(fig)
+    text = caption if caption is not None else figure_title(fig)
     width, height = _png_size(png)
     scale = float(fig.dpi) / PNG_DPI
     display({"image/png": base64.b64encode(png).decode("ascii"), "text/plain": repr(fig)},

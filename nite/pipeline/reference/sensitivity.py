@@ -47,7 +47,7 @@ one line and exits 1. A locked value that none of the runs comes near (outside [
 widened by the tolerance) is not written either: the reference was locked from other code
 or another machine; re-lock it first (``make accept``), then rerun this command.
 
-``python -m nite.pipeline.reference sensitivity [NB ...] [--quick-only | --full-only]
+``python -m nite.pipeline.reference sensitivity [NB ...] [--only full|quick]
 [--jobs N]`` (``make sensitivity``). Not run by ``make test`` or CI (minutes); CI checks
 only that the stored spreads are consistent (the schema and
 :func:`~nite.pipeline.reference.sensitivity_problem`).
@@ -67,11 +67,14 @@ import sys
 import time
 from pathlib import Path
 
-from ..errors import NiteError
-from . import paths
+from ...errors import NiteError
+from .. import paths
+from ..results import git_state
+from .data import ReferenceError, format_value, sensitivity_problem, validate_reference, \
+    write_json
 
 __all__ = ["SETTINGS", "GRID_PARAMETER", "nudged_params", "numpy_dispatch_groups",
-           "ensemble", "run_ensemble", "run_members", "spreads", "write_sensitivity", "main"]
+           "ensemble", "run_ensemble", "run_members", "spreads", "write_sensitivity", "sensitivity"]
 
 #: parameters that set the time grid or the averaging window: never nudged
 GRID_PARAMETER = re.compile(r"^(dt|t_final|t_end|window_start|window_end)$|(^|_)(dt|time)($|_)")
@@ -130,7 +133,7 @@ def _nudge(value, direction: int):
 def nudged_params(notebook: str, direction: int, notebooks_dir=None) -> dict:
     """Every float science parameter of ``notebook`` (and every list of floats) moved one
     ulp in ``direction`` (+1 or -1), the time grid excepted (:data:`GRID_PARAMETER`)."""
-    from .parameters import science_defaults
+    from ..parameters import science_defaults
 
     out = {}
     for name, value in science_defaults(notebook, notebooks_dir).items():
@@ -230,7 +233,7 @@ def run_members(members, quick: bool, scratch: Path, jobs: int = 2, notebooks_di
                 "notebooks_dir": str(notebooks_dir) if notebooks_dir else None}
         (out / "spec.json").write_text(json.dumps(spec))
         with open(out / "log.txt", "w") as log:
-            p = subprocess.Popen([sys.executable, "-m", "nite.pipeline.sensitivity",
+            p = subprocess.Popen([sys.executable, "-m", "nite.pipeline.reference.sensitivity",
                                   "_member", str(out / "spec.json")], env=_member_env(env),
                                  stdout=log, stderr=subprocess.STDOUT,
                                  start_new_session=True, cwd=str(paths.ROOT))
@@ -270,7 +273,7 @@ def run_members(members, quick: bool, scratch: Path, jobs: int = 2, notebooks_di
 
 def _member(spec_path: str) -> int:
     """One run of the ensemble (a child process): execute the notebook into its folder."""
-    from . import build
+    from .. import build
 
     spec = json.loads(Path(spec_path).read_text())
     out = Path(spec["out"])
@@ -311,14 +314,6 @@ def write_sensitivity(path: Path, found: dict[str, dict], state: dict,
     """Write each ``regression`` value check's sensitivity into the reference file ``path``
     (validated before it is written); return (lines saying what was written, lines saying
     what was refused)."""
-    from .reference import (
-        ReferenceError,
-        _fmt,
-        _write_json,
-        sensitivity_problem,
-        validate_reference,
-    )
-
     data = json.loads(Path(path).read_text())
     wrote, refused = [], []
     stamp = {"date": time.strftime("%Y-%m-%d"), "commit": state.get("commit")}
@@ -333,8 +328,8 @@ def write_sensitivity(path: Path, found: dict[str, dict], state: dict,
             # tolerance; the quick BLDC errors', their measured sampling error) says
             # how far the number may honestly move with another solver release; a spread
             # over this machine's dispatch settings would be far tighter than that
-            wrote.append(f"{where}: kept its stated tolerance ±{_fmt(c['abs'])} "
-                         f"(spread {_fmt(f['spread']) if f and 'spread' in f else 'n/a'})")
+            wrote.append(f"{where}: kept its stated tolerance ±{format_value(c['abs'])} "
+                         f"(spread {format_value(f['spread']) if f and 'spread' in f else 'n/a'})")
             continue
         if f is None:
             refused.append(f"{where}: not recorded by the runs; nothing written")
@@ -354,13 +349,13 @@ def write_sensitivity(path: Path, found: dict[str, dict], state: dict,
             continue
         c.clear()
         c.update(new)
-        wrote.append(f"{where}: spread {_fmt(f['spread'])} over {f['ensemble']} runs "
-                     f"(value {_fmt(c['value'])})")
+        wrote.append(f"{where}: spread {format_value(f['spread'])} over {f['ensemble']} runs "
+                     f"(value {format_value(c['value'])})")
     try:
         validate_reference(json.loads(json.dumps(data)), path, "checks_file")
     except ReferenceError as exc:
         raise NiteError(f"sensitivity: would write an invalid reference: {exc}") from None
-    _write_json(Path(path), data)
+    write_json(Path(path), data)
     return wrote, refused
 
 
@@ -369,8 +364,6 @@ def sensitivity(notebooks=None, modes=("full", "quick"), jobs: int = 2, referenc
                 say=print) -> int:
     """``make sensitivity``: run the ensembles and write the spreads; exit status 0 (all
     written), 1 (some refused, each said in one line)."""
-    from .results import git_state
-
     names = list(notebooks or paths.notebook_names(notebooks_dir))
     for nb in names:
         paths.check_notebook(nb, notebooks_dir)
@@ -410,13 +403,5 @@ def sensitivity(notebooks=None, modes=("full", "quick"), jobs: int = 2, referenc
     return 1 if refused_all else 0
 
 
-def main(argv=None) -> int:
-    if argv and argv[0] == "_member":
-        return _member(argv[1])
-    from .reference import main as ref_main
-
-    return ref_main(["sensitivity", *(argv or [])])
-
-
-if __name__ == "__main__":  # pragma: no cover
-    raise SystemExit(main(sys.argv[1:]))
+if __name__ == "__main__":  # pragma: no cover: one run of an ensemble, in its own process
+    raise SystemExit(_member(sys.argv[2]) if sys.argv[1:2] == ["_member"] else 2)
