@@ -81,6 +81,7 @@ def test_the_blas_libraries_of_numpy_and_scipy_with_their_core_type():
                 assert b["architecture"].lower() == os.environ["OPENBLAS_CORETYPE"].lower()
 
 
+@pytest.mark.slow      # a Python subprocess
 def test_the_variables_that_select_kernels_are_recorded_when_set():
     code = ("import json; from nite.environment import fingerprint; "
             "print(json.dumps(fingerprint()))")
@@ -228,6 +229,7 @@ def test_a_missing_or_empty_lock_is_one_line_naming_the_fix(tmp_path):
         lockenv.lock_pins(tmp_path / "empty.txt")
 
 
+@pytest.mark.slow      # a pytest subprocess
 def test_locked_env_tests_skip_outside_the_lock_naming_the_difference(tmp_path):
     """The marker of tests/conftest.py: with a lock that pins another numpy, the bit-identity
     test of the kernel's draws skips and says why; the unmarked test beside it runs."""
