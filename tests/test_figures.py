@@ -126,8 +126,7 @@ def _fig09_copy(tmp_path):
 
 
 def test_the_breakers_absurd_fig09_tolerance_is_refused(tmp_path):
-    from nite.pipeline.reference import load_figure_reference
-    from nite.pipeline.reference import ReferenceError
+    from nite.pipeline.reference import ReferenceError, load_figure_reference
 
     d = _fig09_copy(tmp_path)
     data = json.loads((d / "fig09.json").read_text())

@@ -9,8 +9,8 @@ import types
 import pytest
 from test_reference import NB, write
 
-from nite.pipeline import reference as F
 from nite.pipeline import paths
+from nite.pipeline import reference as F
 from nite.pipeline.reference import (
     FLOOR_ULPS,
     SPREAD_MULTIPLE,

@@ -403,7 +403,8 @@ def figure_data(fig, name: str = "", notebook: str | None = None, quick=None) ->
     for ai, ax in enumerate(fig.axes):
         title, found, consumed = _axes_title(ax), [], set()
 
-        def add(kind, artist, x, y, stderr=None, label=None):
+        def add(kind, artist, x, y, stderr=None, label=None, ai=ai, ax=ax, title=title,
+                found=found):
             lab = label if label is not None else artist.get_label()
             lab = None if not lab or lab.startswith("_") else lab
             s = _series(f"{ai}/{len(found)}: {lab or kind}", lab, ax, title, kind, x, y, stderr)

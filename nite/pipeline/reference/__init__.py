@@ -16,15 +16,39 @@ What a notebook saves (results, figure data) is :mod:`nite.pipeline.results`, wh
 none of this; drawing is :mod:`nite.plotting`.
 """
 
+from ..results import load_figure_data  # saved by results, read by the checks
 from .accept import accept, accept_figures, accept_quick, lock_figure
-from .curves import FigureCheck, compare_figure, draw_overlay, format_figure_table, \
-    run_figure_checks
-from .data import FLOOR_ULPS, K_STDERR, SCHEMA_PATH, SPREAD_MULTIPLE, ReferenceError, \
-    format_value, load_figure_reference, load_reference, read_reference_json, \
-    sensitivity_problem, sensitivity_tolerance, series_tolerance_problem, tolerance_problem, \
-    validate_reference
-from .numbers import Check, check_rows, environment_notes, format_table, run_checks, \
-    verdict_exit_code
+from .curves import (
+    FigureCheck,
+    compare_figure,
+    draw_overlay,
+    format_figure_table,
+    run_figure_checks,
+)
+from .data import (
+    FLOOR_ULPS,
+    K_STDERR,
+    SCHEMA_PATH,
+    SPREAD_MULTIPLE,
+    ReferenceError,
+    format_value,
+    load_figure_reference,
+    load_reference,
+    read_reference_json,
+    sensitivity_problem,
+    sensitivity_tolerance,
+    series_tolerance_problem,
+    tolerance_problem,
+    validate_reference,
+)
+from .numbers import (
+    Check,
+    check_rows,
+    environment_notes,
+    format_table,
+    run_checks,
+    verdict_exit_code,
+)
 
 __all__ = ["run_checks", "check_rows", "format_value", "format_table", "verdict_exit_code",
            "environment_notes", "Check", "FigureCheck", "ReferenceError", "read_reference_json",
@@ -34,6 +58,4 @@ __all__ = ["run_checks", "check_rows", "format_value", "format_table", "verdict_
            "tolerance_problem", "sensitivity_tolerance", "sensitivity_problem",
            "series_tolerance_problem", "SCHEMA_PATH", "SPREAD_MULTIPLE", "FLOOR_ULPS",
            "K_STDERR"]
-
-from ..results import load_figure_data  # noqa: E402  (saved by results, read by the checks)
 

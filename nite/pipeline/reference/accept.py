@@ -18,9 +18,19 @@ from .. import paths
 from ..parameters import non_default_params
 from ..results import git_state, load_figure_data, load_results
 from .curves import compare_figure, stderr_problem
-from .data import K_STDERR, ReferenceError, format_value, is_number, load_figure_reference, \
-    load_reference, lock_stamp, notebook_names, sensitivity_tolerance, validate_reference, \
-    write_json
+from .data import (
+    K_STDERR,
+    ReferenceError,
+    format_value,
+    is_number,
+    load_figure_reference,
+    load_reference,
+    lock_stamp,
+    notebook_names,
+    sensitivity_tolerance,
+    validate_reference,
+    write_json,
+)
 from .numbers import Check, check_rows
 
 __all__ = ["accept", "accept_quick", "accept_figures", "lock_figure", "relock",

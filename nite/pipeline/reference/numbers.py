@@ -21,8 +21,14 @@ from ...errors import NiteError
 from .. import paths
 from ..parameters import non_default_params
 from ..results import load_results
-from .data import FAILING, ReferenceError, format_value, load_reference, sensitivity_tolerance, \
-    tolerance_problem
+from .data import (
+    FAILING,
+    ReferenceError,
+    format_value,
+    load_reference,
+    sensitivity_tolerance,
+    tolerance_problem,
+)
 
 __all__ = ["Check", "run_checks", "check_rows", "environment_notes", "verdict_exit_code",
            "format_table"]

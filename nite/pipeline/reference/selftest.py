@@ -25,8 +25,17 @@ from .. import paths
 from ..results import load_figure_data, load_results
 from .accept import beside
 from .curves import compare_figure, run_figure_checks, series_tolerance
-from .data import FAILING, FLOOR_ULPS, ReferenceError, arr, format_value, is_number, \
-    load_figure_reference, load_reference, sensitivity_tolerance
+from .data import (
+    FAILING,
+    FLOOR_ULPS,
+    ReferenceError,
+    arr,
+    format_value,
+    is_number,
+    load_figure_reference,
+    load_reference,
+    sensitivity_tolerance,
+)
 from .numbers import as_number, check_rows, run_checks
 
 __all__ = ["selftest", "selftest_schema", "selftest_numbers", "selftest_figures",

@@ -1,56 +1,24 @@
-"""How far a result moves when nothing but rounding changes (``make sensitivity``).
+"""Measured tolerances: how far a result moves when nothing but rounding changes
+(``make sensitivity``).
 
-Some results cannot be bit-identical across machines and library releases however careful
-the code: an interior-point solver's iterates, a new scipy, a switching simulation whose
-Hall edges fall one step earlier. For such a result the reference stores its
-*sensitivity*: the spread of the result over an ensemble of runs perturbed at the rounding
-level, and the check's tolerance is :data:`~nite.pipeline.reference.SPREAD_MULTIPLE` times
-that spread (:func:`nite.pipeline.reference.sensitivity_tolerance`), not a blanket rel 1e-6.
+Some results cannot be bit-identical across machines (an interior-point solver's iterates,
+a switching simulation whose Hall edges fall one step earlier). For such a ``regression``
+value the reference stores its *sensitivity*: the spread (max - min) over an ensemble of
+runs perturbed at the rounding level (:data:`SETTINGS`): the run as is; OpenBLAS kernels of
+other CPUs (``OPENBLAS_CORETYPE``); numpy's AVX-512, then AVX2 dispatch turned off
+(``NPY_DISABLE_CPU_FEATURES``, in the names this numpy dispatches on) with numba compiling
+for a generic x86-64; and every float science parameter one ulp up, then down (never the
+time grid, :data:`GRID_PARAMETER`: one ulp of ``t_final / dt`` can change the step count).
+The check then passes within :data:`~.data.SPREAD_MULTIPLE` x the spread
+(:func:`~.data.sensitivity_tolerance`).
 
-The ensemble (:data:`SETTINGS`, :func:`ensemble`) is, for each notebook, K = 8 runs:
-
-* the run as is;
-* the BLAS kernels of other CPUs: ``OPENBLAS_CORETYPE`` = Prescott, Nehalem, Sandybridge
-  (numpy's and scipy's OpenBLAS pick their kernels by this name instead of the CPU's);
-* an AVX2 machine: ``OPENBLAS_CORETYPE=Haswell`` with numpy's AVX-512 dispatch turned off
-  (``NPY_DISABLE_CPU_FEATURES``, the names numpy itself dispatches on, read from
-  ``numpy._core._multiarray_umath.__cpu_dispatch__``: on numpy 2.4 "AVX512_ICL X86_V4"; the
-  baseline features cannot be disabled and numpy refuses the attempt, so they are never
-  named);
-* numpy's AVX2 dispatch turned off too, and numba compiling for a generic x86-64
-  (``NUMBA_CPU_NAME=generic``; its first run compiles the simulators for that target,
-  minutes, cached beside the others);
-* every float science parameter of the notebook's parameters cell one ulp up, then one ulp
-  down (``np.nextafter``; in lists too), passed as papermill parameters. The time grid is
-  not nudged (:data:`GRID_PARAMETER`: ``dt``, ``t_final``, ``d_time``, ``window_start``...):
-  one ulp of ``t_final / dt`` can change the number of steps, which is a different
-  computation, not a rounding.
-
-Each run executes the notebook with :func:`nite.pipeline.build.execute` in its own process
-(fresh kernel, the settings in its environment) into ``build/sensitivity/<mode>/<run>/``,
-never into ``reports/``; the folder is removed when the command ends, however it ends
-(Ctrl-C and SIGTERM stop the runs' process groups first).
-
-For every ``regression`` check with a numeric ``value`` in ``data/reference/<nb>.json``
-(full runs) and ``data/reference/quick/<nb>.json`` (quick runs), :func:`write_sensitivity`
-writes beside the value::
-
-    "sensitivity": {"spread": 3.1e-12, "min": ..., "max": ..., "ensemble": 8,
-                    "settings": ["as is", "OPENBLAS_CORETYPE=Prescott", ...],
-                    "date": "2026-12-15", "commit": "...", "replaces": {"rel": 1e-06}}
-
-and drops the entry's ``abs``/``rel`` (kept under ``replaces``, so the tolerance it replaced
-stays readable and ``make accept`` can restore it when a re-lock makes the spread stale). A
-spread that would license a tolerance above the cap of
-:func:`~nite.pipeline.reference.tolerance_problem` is not written: the command says so in
-one line and exits 1. A locked value that none of the runs comes near (outside [min, max]
-widened by the tolerance) is not written either: the reference was locked from other code
-or another machine; re-lock it first (``make accept``), then rerun this command.
-
-``python -m nite.pipeline.reference sensitivity [NB ...] [--only full|quick]
-[--jobs N]`` (``make sensitivity``). Not run by ``make test`` or CI (minutes); CI checks
-only that the stored spreads are consistent (the schema and
-:func:`~nite.pipeline.reference.sensitivity_problem`).
+Each run executes the notebook (:func:`nite.pipeline.build.execute`) in its own process
+group into ``build/sensitivity/``, removed however the command ends. :func:`write_sensitivity`
+writes ``"sensitivity": {"spread", "min", "max", "ensemble", "settings", "date", "commit",
+"replaces"}`` beside each value, in place of its abs/rel (kept under ``replaces``); a spread
+above the cap, or whose range misses the locked value, is refused (exit 1). A hand-set
+``abs`` alone (a solver's tolerance) is kept. Not run by ``make test`` or CI; CI checks that
+the stored spreads are consistent (:func:`~.data.sensitivity_problem`).
 """
 
 from __future__ import annotations
@@ -70,8 +38,7 @@ from pathlib import Path
 from ...errors import NiteError
 from .. import paths
 from ..results import git_state
-from .data import ReferenceError, format_value, sensitivity_problem, validate_reference, \
-    write_json
+from .data import ReferenceError, format_value, sensitivity_problem, validate_reference, write_json
 
 __all__ = ["SETTINGS", "GRID_PARAMETER", "nudged_params", "numpy_dispatch_groups",
            "ensemble", "run_ensemble", "run_members", "spreads", "write_sensitivity", "sensitivity"]
@@ -132,7 +99,19 @@ def _nudge(value, direction: int):
 
 def nudged_params(notebook: str, direction: int, notebooks_dir=None) -> dict:
     """Every float science parameter of ``notebook`` (and every list of floats) moved one
-    ulp in ``direction`` (+1 or -1), the time grid excepted (:data:`GRID_PARAMETER`)."""
+    ulp in ``direction``, the time grid excepted (:data:`GRID_PARAMETER`).
+
+    Parameters
+    ----------
+    notebook : str
+    direction : {+1, -1}
+    notebooks_dir : path, optional
+
+    Returns
+    -------
+    dict
+        Papermill parameters.
+    """
     from ..parameters import science_defaults
 
     out = {}
@@ -146,8 +125,18 @@ def nudged_params(notebook: str, direction: int, notebooks_dir=None) -> dict:
 
 
 def ensemble(notebook: str, notebooks_dir=None) -> list[dict]:
-    """The runs of ``notebook``'s ensemble: ``{"setting", "env", "params"}`` each (the
-    setting's name says which parameters an ulp run nudged)."""
+    """The runs of ``notebook``'s ensemble (an ulp run that would nudge nothing is left out).
+
+    Parameters
+    ----------
+    notebook : str
+    notebooks_dir : path, optional
+
+    Returns
+    -------
+    list of dict
+        ``{"setting", "env", "params"}`` each.
+    """
     runs = []
     for s in SETTINGS:
         if "nudge" in s:
@@ -286,9 +275,20 @@ def _member(spec_path: str) -> int:
 # ---- spreads ------------------------------------------------------------------------------
 
 def spreads(runs: list[tuple[str, dict]]) -> dict[str, dict]:
-    """``{result: {"spread", "min", "max", "ensemble", "settings"}}`` for every result that
-    is a finite number in every run; a result that is a number in some runs only, or a
-    label that differs between runs, gets ``{"problem": ...}`` instead."""
+    """The spread of every result over the runs.
+
+    Parameters
+    ----------
+    runs : list of (str, dict)
+        (setting, recorded results) per run.
+
+    Returns
+    -------
+    dict
+        ``{result: {"spread", "min", "max", "ensemble", "settings"}}`` for a result that is
+        a finite number in every run; ``{"problem": ...}`` for one that is a number in some
+        runs only, or a label that differs between runs.
+    """
     names = set().union(*(r.keys() for _, r in runs)) if runs else set()
     out = {}
     settings = [s for s, _ in runs]
@@ -311,9 +311,28 @@ def spreads(runs: list[tuple[str, dict]]) -> dict[str, dict]:
 
 def write_sensitivity(path: Path, found: dict[str, dict], state: dict,
                       notebooks_dir=None) -> tuple[list[str], list[str]]:
-    """Write each ``regression`` value check's sensitivity into the reference file ``path``
-    (validated before it is written); return (lines saying what was written, lines saying
-    what was refused)."""
+    """Write each ``regression`` value check's sensitivity into the reference file ``path``.
+
+    Parameters
+    ----------
+    path : path
+        The reference file (validated before it is written).
+    found : dict
+        :func:`spreads` of its notebook's runs.
+    state : dict
+        The git state (date and commit of the stamp).
+    notebooks_dir : path, optional
+
+    Returns
+    -------
+    (list of str, list of str)
+        What was written, what was refused.
+
+    Raises
+    ------
+    NiteError
+        The file would become invalid.
+    """
     data = json.loads(Path(path).read_text())
     wrote, refused = [], []
     stamp = {"date": time.strftime("%Y-%m-%d"), "commit": state.get("commit")}
@@ -362,8 +381,31 @@ def write_sensitivity(path: Path, found: dict[str, dict], state: dict,
 def sensitivity(notebooks=None, modes=("full", "quick"), jobs: int = 2, reference_dir=None,
                 quick_reference_dir=None, notebooks_dir=None, require_clean: bool = True,
                 say=print) -> int:
-    """``make sensitivity``: run the ensembles and write the spreads; exit status 0 (all
-    written), 1 (some refused, each said in one line)."""
+    """``make sensitivity``: run the ensembles and write the spreads.
+
+    Parameters
+    ----------
+    notebooks : list of str, optional
+        Default every section notebook.
+    modes : tuple of {"full", "quick"}
+    jobs : int
+        Runs at a time.
+    reference_dir, quick_reference_dir, notebooks_dir : path, optional
+    require_clean : bool
+        Refuse a dirty tree (a spread names the commit that computed it).
+    say : callable
+        Where progress lines go.
+
+    Returns
+    -------
+    int
+        0 all written, 1 some refused (each said in one line).
+
+    Raises
+    ------
+    NiteError
+        The tree is dirty, a notebook is unknown, or a run failed.
+    """
     names = list(notebooks or paths.notebook_names(notebooks_dir))
     for nb in names:
         paths.check_notebook(nb, notebooks_dir)
