@@ -27,8 +27,8 @@ from .data import (
     load_reference,
     lock_stamp,
     notebook_names,
-    sensitivity_tolerance,
     validate_reference,
+    value_tolerance,
     write_json,
 )
 from .numbers import Check, check_rows
@@ -104,13 +104,8 @@ def entry_tolerance(c: dict, locked) -> tuple[float, str]:
     (float, str)
         Its sensitivity's or abs + rel*|locked|; (0, "exact") for ``equals``.
     """
-    if "equals" in c or not is_number(locked):
-        return 0.0, "exact"
-    if "sensitivity" in c:
-        tol, why = sensitivity_tolerance(c)
-        return tol, f"±{tol:.3g} ({why})"
-    tol = c.get("abs", 0.0) + c.get("rel", 0.0) * abs(locked)
-    return tol, f"±{tol:.3g}"
+    return (0.0, "exact") if "equals" in c or not is_number(locked) else \
+        value_tolerance(c, locked)
 
 
 def relock(c: dict, key: str, new) -> tuple[str, str]:

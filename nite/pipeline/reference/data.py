@@ -39,7 +39,7 @@ from .. import paths
 
 __all__ = ["ReferenceError", "SCHEMA_PATH", "read_reference_json", "validate_reference",
            "load_reference", "load_figure_reference", "tolerance_problem", "bound_problem",
-           "reference_problem", "sensitivity_problem", "sensitivity_tolerance",
+           "reference_problem", "sensitivity_problem", "sensitivity_tolerance", "value_tolerance",
            "series_tolerance_problem", "switching_problem", "result_stem", "format_value",
            "notebook_names", "write_json", "lock_stamp", "KINDS", "COMPARISONS",
            "TOL_FRACTION", "SPREAD_MULTIPLE", "FLOOR_ULPS", "MIN_ENSEMBLE", "FAILING",
@@ -325,6 +325,29 @@ def sensitivity_tolerance(c: dict) -> tuple[float, str]:
     if tol >= floor and s["spread"] > 0:
         return tol, f"{SPREAD_MULTIPLE:g} × spread {runs}"
     return floor, f"{FLOOR_ULPS} ulp; spread {s['spread']:.2g} {runs}"
+
+
+def value_tolerance(c: dict, ref: float) -> tuple[float, str]:
+    """The tolerance of a ``value`` check around the number ``ref``: its sensitivity's
+    (:func:`sensitivity_tolerance`) or abs + rel*|ref|.
+
+    Parameters
+    ----------
+    c : dict
+        The check entry.
+    ref : float
+        The number it compares with.
+
+    Returns
+    -------
+    (float, str)
+        The tolerance and its text (``±1e-07``).
+    """
+    if "sensitivity" in c:
+        tol, why = sensitivity_tolerance(c)
+        return tol, f"±{tol:.3g} ({why})"
+    tol = c.get("abs", 0.0) + c.get("rel", 0.0) * abs(ref)
+    return tol, f"±{tol:.3g}"
 
 
 def sensitivity_problem(c: dict) -> str | None:

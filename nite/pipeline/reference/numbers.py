@@ -26,8 +26,8 @@ from .data import (
     ReferenceError,
     format_value,
     load_reference,
-    sensitivity_tolerance,
     tolerance_problem,
+    value_tolerance,
 )
 
 __all__ = ["Check", "run_checks", "check_rows", "environment_notes", "verdict_exit_code",
@@ -83,11 +83,8 @@ def _compare(c: dict, values: dict):
                                      f"{format_value(ref)}): {problem}")
         if ref is None or isinstance(ref, (bool, str)):
             return False, text, "", None
-        if "sensitivity" in c:
-            tol, why = sensitivity_tolerance(c)
-            return abs(ours - ref) <= tol, text, f"±{tol:.3g} ({why})", ours - ref
-        tol = c.get("abs", 0.0) + c.get("rel", 0.0) * abs(ref)
-        return abs(ours - ref) <= tol, text, f"±{tol:.3g}", ours - ref
+        tol, tol_text = value_tolerance(c, ref)
+        return abs(ours - ref) <= tol, text, tol_text, ours - ref
     if "abs_below" in c:
         return (abs(ours) < c["abs_below"], f"|x| < {format_value(c['abs_below'])}", "bound",
                 abs(ours))

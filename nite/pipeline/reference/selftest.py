@@ -34,7 +34,7 @@ from .data import (
     is_number,
     load_figure_reference,
     load_reference,
-    sensitivity_tolerance,
+    value_tolerance,
 )
 from .numbers import as_number, check_rows, run_checks
 
@@ -209,8 +209,7 @@ def _mutation(c: dict, values: dict) -> tuple[object, str]:
 
     if "value" in c:
         ref = operand("value")
-        tol = sensitivity_tolerance(c)[0] if "sensitivity" in c else \
-            c.get("abs", 0.0) + c.get("rel", 0.0) * abs(ref)
+        tol = value_tolerance(c, ref)[0]
         if expect_fail:
             return ref, "set to its reference (a documented failure made to pass)"
         step = 10 * max(tol, FLOOR_ULPS * math.ulp(abs(ref)), 1e-300)
