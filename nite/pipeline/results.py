@@ -133,7 +133,18 @@ class Results:
     @classmethod
     def for_notebook(cls, notebook: str, namespace: dict) -> Results:
         """Results whose params are the notebook's ``parameters`` cell names, read from
-        ``namespace`` (pass ``globals()``), with the folders it names."""
+        ``namespace``, with the results folder it names.
+
+        Parameters
+        ----------
+        notebook : str
+        namespace : dict
+            The notebook's ``globals()``.
+
+        Returns
+        -------
+        Results
+        """
         from .parameters import notebook_defaults
 
         names = notebook_defaults(notebook)
@@ -141,7 +152,26 @@ class Results:
         return cls(notebook, params, results_dir=namespace.get("results_dir"))
 
     def record(self, name: str, value, description: str = "", unit: str = "", **extra):
-        """Record one named result (a number, a bool, or a short list)."""
+        """Record one named result.
+
+        Parameters
+        ----------
+        name : str
+        value : number, bool, str or short list
+        description, unit : str
+        **extra
+            More fields of the entry (plain JSON values).
+
+        Returns
+        -------
+        object
+            ``value``, so a cell can record and use it in one line.
+
+        Raises
+        ------
+        NiteError
+            ``name`` is empty.
+        """
         if not isinstance(name, str) or not name:
             raise NiteError("a result needs a non-empty name")
         self.values[name] = {"value": _plain(value), "description": description, "unit": unit,
@@ -153,8 +183,18 @@ class Results:
 
     def save(self) -> Path:
         """Write ``<notebook>.json`` (only what the run computed: byte-identical on a rerun)
-        and ``<notebook>.provenance.json`` (runtime, date, commit), each atomically; return
-        the path of the first."""
+        and ``<notebook>.provenance.json`` (runtime, date, commit), each atomically.
+
+        Returns
+        -------
+        pathlib.Path
+            The path of ``<notebook>.json``.
+
+        Raises
+        ------
+        NiteError
+            (an :class:`~nite.errors.EnvironmentFailure`) no space or an unwritable folder.
+        """
         from .. import __version__
 
         with writing(self.dir / f"{self.notebook}.json"):
@@ -185,7 +225,21 @@ def record_lmi(results: Results, prefix: str, lmi):
     and ``lmi_tol``, the tolerance that separates "strict" (t > tol), "marginal" (|t| <=
     tol) and "infeasible". A margin near a threshold can change verdict with a solver
     release; the references check the margin, within the solver's tolerance, not the label
-    (which is recorded too, for the reader, as ``<prefix>lmi_verdict``). Returns ``lmi``."""
+    (which is recorded too, for the reader, as ``<prefix>lmi_verdict``).
+
+    Parameters
+    ----------
+    results : Results
+    prefix : str
+        Prepended to the recorded names.
+    lmi : LMIResult
+        What :func:`nite.stability.assumption1` returned (``verdict``, ``margin``, ``tol``).
+
+    Returns
+    -------
+    LMIResult
+        ``lmi``.
+    """
     import inspect
 
     tol = getattr(lmi, "tol", None)
@@ -233,7 +287,22 @@ def _read_record(p: Path) -> dict:
 
 def load_results(results_dir=None) -> dict[str, dict]:
     """All recorded results, by notebook name, each with its ``provenance`` record (``{}``
-    when the provenance file is missing) also spread at the top level for older readers."""
+    when the provenance file is missing) also spread at the top level for older readers.
+
+    Parameters
+    ----------
+    results_dir : path, optional
+        Default ``reports/results``.
+
+    Returns
+    -------
+    dict
+
+    Raises
+    ------
+    NiteError
+        A file is not a results record (one line naming it and the fix).
+    """
     d = Path(results_dir) if results_dir else paths.RESULTS
     out = {}
     for p in sorted(d.glob("*.json")):

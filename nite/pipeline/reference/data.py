@@ -195,8 +195,8 @@ def _validator(what: str):
 
 def _shortened(data, what):
     """A figure file with each series' x/y/stderr cut to one element once every element
-    is checked here as the schema's item rule would (jsonschema takes seconds on 10^5
-    numbers one by one); anything this refuses is validated in full."""
+    is checked here as the schema's item rule would (jsonschema is slow on 10^5 numbers
+    one by one); anything this refuses is validated in full."""
     if what != "figure_file" or not isinstance(data, dict) or not isinstance(
             data.get("series"), list):
         return data
