@@ -33,8 +33,8 @@ from .data import (
 )
 from .numbers import Check, check_rows
 
-__all__ = ["accept", "accept_quick", "accept_figures", "lock_figure", "relock",
-           "entry_tolerance", "TOLERANCES", "beside"]
+__all__ = ["accept", "accept_quick", "accept_figures", "lock_figure", "relock", "TOLERANCES",
+           "beside"]
 
 _TIGHT = {"abs": 1e-12, "rel": 1e-6}
 #: the tolerance each kind of figure series is locked with, and why
@@ -96,18 +96,6 @@ def _require_clean(root=None, results=None):
     return state
 
 
-def entry_tolerance(c: dict, locked) -> tuple[float, str]:
-    """The tolerance of regression entry ``c`` around its locked number.
-
-    Returns
-    -------
-    (float, str)
-        Its sensitivity's or abs + rel*|locked|; (0, "exact") for ``equals``.
-    """
-    return (0.0, "exact") if "equals" in c or not is_number(locked) else \
-        value_tolerance(c, locked)
-
-
 def relock(c: dict, key: str, new) -> tuple[str, str]:
     """Whether regression entry ``c`` (compared by ``key``: value or equals) re-locks to
     the recorded ``new``.
@@ -121,7 +109,8 @@ def relock(c: dict, key: str, new) -> tuple[str, str]:
     old = c[key]
     if new == old and type(new) is type(old):
         return "same", ""
-    tol, tol_text = entry_tolerance(c, old)
+    tol, tol_text = (0.0, "exact") if key == "equals" or not is_number(old) else \
+        value_tolerance(c, old)
     numbers = key == "value" and is_number(new) and is_number(old)
     if numbers and abs(new - old) <= tol:
         return "within", ""

@@ -41,11 +41,10 @@ __all__ = ["ReferenceError", "SCHEMA_PATH", "read_reference_json", "validate_ref
            "load_reference", "load_figure_reference", "tolerance_problem", "bound_problem",
            "reference_problem", "sensitivity_problem", "sensitivity_tolerance", "value_tolerance",
            "series_tolerance_problem", "switching_problem", "result_stem", "format_value",
-           "notebook_names", "write_json", "lock_stamp", "KINDS", "COMPARISONS",
+           "notebook_names", "write_json", "lock_stamp", "COMPARISONS",
            "TOL_FRACTION", "SPREAD_MULTIPLE", "FLOOR_ULPS", "MIN_ENSEMBLE", "FAILING",
-           "K_STDERR", "K_STDERR_MAX", "ABS_FLOOR", "SERIES_KINDS"]
+           "K_STDERR", "K_STDERR_MAX", "ABS_FLOOR"]
 
-KINDS = ("paper", "claim", "theory", "regression")
 COMPARISONS = ("value", "equals", "less_than", "greater_than", "abs_below")
 #: a tolerance (number or figure series) is at most this fraction of its scale; rel as well
 TOL_FRACTION = 0.25
@@ -68,7 +67,6 @@ K_STDERR = 5.0
 K_STDERR_MAX = 10.0
 #: a figure series' cap is TOL_FRACTION x max|y| plus this (an all-zero curve keeps 1e-12)
 ABS_FLOOR = 1e-9
-SERIES_KINDS = ("curve", "realization", "ensemble", "monte_carlo")
 SCHEMA_PATH = Path(__file__).resolve().parents[1] / "reference.schema.json"
 _SCHEMA_SHOWN = "nite/pipeline/reference.schema.json"
 

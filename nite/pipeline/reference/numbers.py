@@ -262,14 +262,12 @@ def verdict_exit_code(checks) -> int:
     return 1 if not checks or any(r.verdict in FAILING for r in checks) else 0
 
 
-def format_table(rows: list[Check], only_problems: bool = False) -> str:
+def format_table(rows: list[Check]) -> str:
     """A plain-text table of number checks for the terminal.
 
     Parameters
     ----------
     rows : list of Check
-    only_problems : bool
-        Leave out the rows that pass, are n/a or not reproduced.
 
     Returns
     -------
@@ -278,8 +276,6 @@ def format_table(rows: list[Check], only_problems: bool = False) -> str:
     head = ("notebook", "result", "kind", "ours", "reference", "tolerance", "diff", "verdict")
     lines = []
     for r in rows:
-        if only_problems and r.verdict in ("pass", "n/a", "not reproduced"):
-            continue
         diff = "" if r.difference is None or (isinstance(r.difference, float) and math.isnan(
             r.difference)) else f"{r.difference:+.3g}"
         lines.append((r.notebook, r.name, r.kind, format_value(r.ours), r.reference,
