@@ -834,3 +834,34 @@ def test_project_figure_and_quick_references_are_valid_and_small():
     assert all(r.get("mode") == "quick" and len(r["checks"]) > 0 for r in quick.values())
     assert all(c["source"] == "regression, quick mode" for r in quick.values()
                for c in r["checks"])
+
+
+def test_the_checks_package_imports_form_no_cycle():
+    """The modules of nite.pipeline.reference import each other in one direction only
+    (imports inside functions count), and the package itself pulls in neither the selftest
+    nor the sensitivity runs (they execute notebooks)."""
+    import ast
+    from pathlib import Path
+
+    import nite.pipeline.reference as pkg
+
+    here = Path(pkg.__file__).parent
+    deps = {}
+    for p in here.glob("*.py"):
+        tree = ast.parse(p.read_text(encoding="utf-8"))
+        deps[p.stem] = {n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)
+                        and n.level == 1 and n.module}
+    assert not deps["__init__"] & {"selftest", "sensitivity", "__main__"}
+    state = {}
+
+    def visit(m, path):
+        assert state.get(m) != "open", f"import cycle: {' -> '.join([*path, m])}"
+        if state.get(m) is None:
+            state[m] = "open"
+            for d in deps.get(m, ()):
+                visit(d, [*path, m])
+            state[m] = "done"
+
+    for m in deps:
+        visit(m, [])
+    assert deps["data"] == set()                     # the leaf

@@ -160,3 +160,15 @@ def test_show_figure_shows_the_png_file_it_wrote_at_the_inline_size(tmp_path, mo
     assert not plt.fignum_exists(fig.number)                   # closed
     with pytest.raises(NiteError, match="not a PNG"):
         _png_size(b"GIF89a" + bytes(30))
+
+
+def test_results_imports_none_of_the_checks():
+    """Saving never depends on checking (counting imports inside functions too)."""
+    import ast
+
+    from nite.pipeline import results
+
+    tree = ast.parse(open(results.__file__, encoding="utf-8").read())
+    names = {n.module or "" for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)}
+    names |= {a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
+    assert not {m for m in names if "reference" in m or "figures" in m or "report" in m}
