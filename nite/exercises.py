@@ -15,6 +15,15 @@ So the answer key is never written in the student's notebook: change ``sigma`` a
 check follows. A :class:`Feedback` shows as a coloured box in Jupyter, as one line of text
 elsewhere, and carries a JSON bundle (:data:`MIME`) that the tests and ``make course`` read.
 
+A design exercise (3.4, 4.4) is correct only when the loop works: internally stable and
+locally stable at its Theorem 1 equilibrium (:func:`nite.local.local_stability`), certified
+by Assumption 1 where the lab teaches it (:func:`nite.stability.assumption1`), and meeting
+the exercise's speed requirement; each failure has its own hint. The pass thresholds are the
+exercise's, fixed in :data:`REQUIREMENTS`, not parameters of the student's notebook.
+
+A prediction cell records the student's guess before the simulation (:func:`predict`); the
+exercise's check then says how far the guess was from the result.
+
 Each ``labN_*`` function documents the quantity it checks and the paper's equation.
 """
 
@@ -23,13 +32,15 @@ from __future__ import annotations
 import html
 import math
 from dataclasses import dataclass
+from types import MappingProxyType
 
 import numpy as np
 
 from .errors import NiteError, NiteTypeError
 
 __all__ = [
-    "Feedback", "STATUSES", "MIME", "EXERCISES",
+    "Feedback", "Prediction", "STATUSES", "MIME", "PREDICTION_MIME", "EXERCISES",
+    "REQUIREMENTS", "predict", "predictions", "forget_predictions",
     "lab1_kappa", "lab1_mean_v", "lab1_u_bar", "lab1_uniform",
     "lab2_ratio", "lab2_d_max", "lab2_extrapolated", "lab2_failing_hold",
     "lab3_kappa", "lab3_peak", "lab3_sigma_limit", "lab3_integral_zero", "lab3_verdict",
@@ -40,6 +51,24 @@ __all__ = [
 STATUSES = ("correct", "close", "wrong", "not answered yet")
 #: the MIME type of a check's machine-readable bundle in an executed notebook
 MIME = "application/vnd.nite.feedback+json"
+#: the MIME type of a recorded prediction (not a check: ``make course`` does not count it)
+PREDICTION_MIME = "application/vnd.nite.prediction+json"
+
+#: every pass threshold, by exercise: part of the question, the same for every student
+#: (read-only; a lab shows them, its parameters cell does not set them)
+REQUIREMENTS = MappingProxyType({
+    # 2.2: the largest d >= 0 with |NITE| <= tol
+    "2.2": MappingProxyType({"tol": 0.05}),
+    # 2.4: the Monte Carlo mean further than gap from Theorem 1 counts as failing
+    "2.4": MappingProxyType({"gap": 0.05}),
+    # 3.3: the smallest sigma_n at which |NITE| of the guideline-2 loop exceeds tol
+    "3.3": MappingProxyType({"tol": 0.05}),
+    # 3.4: |mean error| <= bound, `after` seconds after the disturbance step
+    "3.4": MappingProxyType({"after": 10.0, "bound": 0.1}),
+    # 4.4: |NITE| <= tol, and the equilibrium's slowest pole no slower than
+    # max_time_constant seconds (the DOB must still reject a disturbance)
+    "4.4": MappingProxyType({"tol": 0.01, "max_time_constant": 1.5}),
+})
 
 _COLOURS = {"correct": "#1a7f37", "close": "#9a6700", "wrong": "#cf222e",
             "not answered yet": "#57606a"}
@@ -90,6 +119,123 @@ class Feedback:
 
     def _repr_mimebundle_(self, include=None, exclude=None):
         return {"text/plain": str(self), "text/html": self._repr_html_(), MIME: self.as_dict()}
+
+
+@dataclass(frozen=True)
+class Prediction:
+    """A student's guess, recorded before the simulation that answers it.
+
+    Parameters
+    ----------
+    exercise : str
+        The exercise the guess is for.
+    guess : object
+        The guess (a number or a word); None when the student made none.
+    message : str
+        What the student reads.
+    """
+
+    exercise: str
+    guess: object
+    message: str
+
+    def __str__(self) -> str:
+        return f"Prediction {self.exercise}: {self.message}"
+
+    __repr__ = __str__
+
+    def _repr_html_(self) -> str:
+        return (f'<div class="nite-prediction" style="border-left:5px solid #8250df;'
+                f'padding:4px 10px;margin:4px 0;background:#f6f8fa"><b style="color:#8250df">'
+                f'Prediction {html.escape(self.exercise)}</b>: {html.escape(self.message)}</div>')
+
+    def _repr_mimebundle_(self, include=None, exclude=None):
+        return {"text/plain": str(self), "text/html": self._repr_html_(),
+                PREDICTION_MIME: {"exercise": self.exercise, "guess": _jsonable(self.guess),
+                                  "message": self.message}}
+
+
+def _jsonable(x):
+    if x is None or isinstance(x, (str, bool)):
+        return x
+    y = _number_or_none(x)
+    return y if isinstance(y, float) else str(x)
+
+
+# the first guess per exercise in this kernel: a later cell cannot move it
+_PREDICTIONS: dict[str, object] = {}
+
+
+def predict(exercise: str, guess) -> Prediction:
+    """Record the guess for ``exercise`` before its simulation runs.
+
+    The first guess made in a kernel session stands: running the cell again with another
+    value keeps the first one (restart the kernel to start over). The exercise's check then
+    compares it with the result.
+
+    Parameters
+    ----------
+    exercise : str
+        One of :data:`EXERCISES`.
+    guess : float, str or None
+        The guess; None records nothing.
+
+    Returns
+    -------
+    Prediction
+
+    Raises
+    ------
+    NiteError
+        ``exercise`` is not an exercise.
+    """
+    if exercise not in EXERCISES:
+        raise NiteError(f"no exercise {str(exercise)[:20]!r}; valid: {', '.join(EXERCISES)}")
+    if guess is None:
+        return Prediction(exercise, None, "no guess yet: write it in the parameters cell "
+                          "and run this cell before the simulation")
+    if exercise in _PREDICTIONS:
+        first = _PREDICTIONS[exercise]
+        if first != guess:
+            return Prediction(exercise, first, f"your first guess {first!r} stands (restart "
+                              "the kernel to start over)")
+        return Prediction(exercise, first, f"recorded {first!r}")
+    _PREDICTIONS[exercise] = guess
+    return Prediction(exercise, guess, f"recorded {guess!r}: now run the simulation")
+
+
+def predictions() -> dict:
+    """The recorded guesses, ``{exercise: guess}`` (a copy)."""
+    return dict(_PREDICTIONS)
+
+
+def forget_predictions() -> None:
+    """Forget every recorded guess (what a kernel restart does)."""
+    _PREDICTIONS.clear()
+
+
+def _compare_prediction(fb: Feedback, truth, unit: str = "") -> Feedback:
+    """``fb`` with a sentence on how far the recorded guess for its exercise was; only once
+    the answer is correct (before, the comparison would give the answer away)."""
+    if fb.status != "correct":
+        return fb
+    guess = _PREDICTIONS.get(fb.exercise)
+    if guess is None:
+        note = "no prediction was recorded"
+    elif isinstance(truth, str):
+        word = guess.strip().lower() if isinstance(guess, str) else guess
+        note = (f"your prediction {guess!r} was right" if word == truth else
+                f"your prediction {guess!r} was wrong: the result is {truth!r}")
+    else:
+        g = _number_or_none(guess)
+        if isinstance(g, str) or g is None:
+            note = f"your prediction {guess!r} is not a number"
+        else:
+            off = g - float(truth)
+            rel = f" ({100 * abs(off) / abs(truth):.0f} %)" if truth else ""
+            note = (f"your prediction {_fmt(g)}{unit} was off by {_fmt(abs(off))}{unit}{rel}"
+                    if off else f"your prediction {_fmt(g)}{unit} was exact")
+    return Feedback(fb.exercise, fb.status, f"{fb.message}; {note}")
 
 
 # ---- grading helpers ---------------------------------------------------------------------
@@ -221,12 +367,13 @@ def lab1_mean_v(answer, d, sigma, r=1.0, loop=None) -> Feedback:
     loop = loop or _eq3()
     ss = theorem1(loop, r, d, sigma)
     truth = float(ss.v_bar)
-    return _numeric(
+    return _compare_prediction(_numeric(
         "1.2", answer, truth, name="v̄", atol=1e-3, close=0.1,
         hint="P has a pole at 0: for y to settle, the mean of v + d must be 0",
         mistakes=[(-truth, "check the sign: y = P (v + d), so v must cancel d"),
                   (loop.alpha, "v is not stuck at the limit: its mean over the noise is "
-                   "what the plant integrates"), (loop.beta, "v is not stuck at the limit")])
+                   "what the plant integrates"), (loop.beta, "v is not stuck at the limit")]),
+        truth)
 
 
 def lab1_u_bar(answer, d, sigma, r=1.0, loop=None) -> Feedback:
@@ -264,10 +411,11 @@ def lab1_uniform(answer, d, sigma, r=1.0, loop=None) -> Feedback:
     g = abs(float(theorem1(loop, r, d, sigma).nite))
     u = abs(float(theorem1(loop, r, d, sigma, noise="uniform").nite))
     truth = "larger" if u > g else ("smaller" if u < g else "equal")
-    return _word("1.4", answer, truth, ("larger", "smaller", "equal"), name="the uniform NITE",
-                 hint="compare h_gaussian and h_uniform near the limit: which one stays "
-                      "further from sat there, so that ū must go further to reach −d?",
-                 extra=f"|NITE| uniform {_fmt(u)} against Gaussian {_fmt(g)}")
+    return _compare_prediction(_word(
+        "1.4", answer, truth, ("larger", "smaller", "equal"), name="the uniform NITE",
+        hint="compare h_gaussian and h_uniform near the limit: which one stays further from "
+             "sat there, so that ū must go further to reach −d?",
+        extra=f"|NITE| uniform {_fmt(u)} against Gaussian {_fmt(g)}"), truth)
 
 
 # ---- Lab 2: predicting NITE (Theorem 1 against Monte Carlo, when averaging fails) --------
@@ -287,15 +435,16 @@ def lab2_ratio(answer, d, sigma, r=1.0, loop=None) -> Feedback:
         raise NiteError(f"at d = {d:g}, sigma = {sigma:g} the NITE is 0: choose d != 0 and "
                         "sigma > 0 for this exercise")
     truth = float(e[1] / e[0])
-    return _numeric("2.1", answer, truth, name="the ratio", rel=0.01, close=0.1,
-                    hint="call theorem1 twice (or once with sigma=[s, 2*s]) and divide the "
-                         "two NITE terms",
-                    mistakes=[(2.0, "the NITE is not proportional to σn: h is nonlinear in κ"),
-                              (4.0, "the NITE is not quadratic in σn either: compute it")])
+    return _compare_prediction(_numeric(
+        "2.1", answer, truth, name="the ratio", rel=0.01, close=0.1,
+        hint="call theorem1 twice (or once with sigma=[s, 2*s]) and divide the two NITE terms",
+        mistakes=[(2.0, "the NITE is not proportional to σn: h is nonlinear in κ"),
+                  (4.0, "the NITE is not quadratic in σn either: compute it")]), truth)
 
 
-def lab2_d_max(answer, sigma, tol, r=1.0, loop=None) -> Feedback:
-    """Exercise 2.2: the largest d >= 0 for which |NITE| <= tol at sigma_n (Fig. 9).
+def lab2_d_max(answer, sigma, r=1.0, loop=None) -> Feedback:
+    """Exercise 2.2: the largest d >= 0 for which |NITE| <= tol at sigma_n (Fig. 9), with
+    ``tol`` of :data:`REQUIREMENTS`.
 
     Returns
     -------
@@ -304,7 +453,7 @@ def lab2_d_max(answer, sigma, tol, r=1.0, loop=None) -> Feedback:
     from .theory import theorem1
 
     loop = loop or _eq3()
-    tol = _positive("tol", tol)
+    tol = REQUIREMENTS["2.2"]["tol"]
     hi = loop.beta - 1e-9 * (loop.beta - loop.alpha)
 
     def f(dv):
@@ -313,7 +462,7 @@ def lab2_d_max(answer, sigma, tol, r=1.0, loop=None) -> Feedback:
     truth = _root(f, 0.0, hi)
     if not math.isfinite(truth):
         raise NiteError(f"|NITE| does not cross tol = {tol:g} for 0 <= d < {loop.beta:g} at "
-                        f"sigma = {sigma:g}: choose another tol or sigma")
+                        f"sigma = {sigma:g}: choose another sigma")
     return _numeric("2.2", answer, truth, name="d_max", rel=0.01, close=0.05,
                     hint="evaluate theorem1(loop, r, d_grid, sigma).nite on a fine grid of d "
                          "in [0, 1) and find where |NITE| first exceeds tol")
@@ -356,10 +505,10 @@ def lab2_extrapolated(answer, sigma, d, dt, runs, seed, t_final, d_time, window_
 
 
 def lab2_failing_hold(answer, holds, sigma, d, dt, runs, seed, t_final, d_time, window_start,
-                      gap, r=1.0, loop=None) -> Feedback:
+                      r=1.0, loop=None) -> Feedback:
     """Exercise 2.4: the first noise hold (in steps, from ``holds`` in increasing order) at
-    which |Monte Carlo mean - Theorem 1| exceeds ``gap``: averaging needs noise faster than
-    the loop (Section 3.1).
+    which |Monte Carlo mean - Theorem 1| exceeds ``gap`` (:data:`REQUIREMENTS`): averaging
+    needs noise faster than the loop (Section 3.1).
 
     The runs are those of :func:`nite.sweep.monte_carlo_point` with seed ``seed + i`` for the
     i-th hold, as the lab makes them.
@@ -372,7 +521,7 @@ def lab2_failing_hold(answer, holds, sigma, d, dt, runs, seed, t_final, d_time, 
 
     loop = loop or _eq3()
     holds = [int(h) for h in holds]
-    gap = _positive("gap", gap)
+    gap = REQUIREMENTS["2.4"]["gap"]
     first = None
     for i, h in enumerate(sorted(holds)):
         o = monte_carlo_point(loop, r=r, d=d, sigma=sigma, runs=runs, seed=seed + i,
@@ -383,7 +532,7 @@ def lab2_failing_hold(answer, holds, sigma, d, dt, runs, seed, t_final, d_time, 
             break
     if first is None:
         raise NiteError(f"no hold in {holds} leaves Theorem 1 by more than gap = {gap:g}: add "
-                        "longer holds or lower gap")
+                        "longer holds")
     x = _number_or_none(answer)
     if x is None:
         return Feedback("2.4", "not answered yet", "write the hold (in steps) from `holds`")
@@ -391,8 +540,16 @@ def lab2_failing_hold(answer, holds, sigma, d, dt, runs, seed, t_final, d_time, 
         return Feedback("2.4", "wrong", f"the hold must be one of holds = {sorted(holds)}")
     bw = 1.0 / (first * dt)
     if x == first:
-        return Feedback("2.4", "correct", f"hold = {first} steps, a noise bandwidth of about "
-                        f"{bw:.3g} 1/s against the loop's 10 rad/s")
+        fb = Feedback("2.4", "correct", f"hold = {first} steps, a noise bandwidth of about "
+                      f"{bw:.3g} 1/s against the loop's 10 rad/s")
+        guess = _PREDICTIONS.get("2.4")
+        g = _number_or_none(guess)
+        if isinstance(g, float) and g in holds:
+            k = abs(sorted(holds).index(int(g)) - sorted(holds).index(first))
+            return Feedback("2.4", "correct", f"{fb.message}; your prediction {g:g} was "
+                            + (f"{k} step{'s' if k > 1 else ''} off along holds" if k else
+                               "right"))
+        return _compare_prediction(fb, first)
     i, j = sorted(holds).index(int(x)), sorted(holds).index(first)
     if abs(i - j) == 1:
         return Feedback("2.4", "close", "one step off along `holds`: look again at which point "
@@ -444,15 +601,16 @@ def lab3_peak(answer, d, d_time, t_final, dt, loop=None) -> Feedback:
     p0 = _peak_after(loop, d, d_time, t_final, dt)
     p1 = _peak_after(with_strictly_proper_w(loop), d, d_time, t_final, dt)
     truth = "larger" if p1 > p0 else "smaller"
-    return _word("3.2", answer, truth, ("larger", "smaller"), name="the peak with guideline 2",
-                 hint="the extra pole makes Q slower: the DOB takes longer to estimate d",
-                 extra=f"peak |r − y| {_fmt(p1)} against {_fmt(p0)}: the cost of guideline 2 is a "
-                       "slower disturbance rejection")
+    return _compare_prediction(_word(
+        "3.2", answer, truth, ("larger", "smaller"), name="the peak with guideline 2",
+        hint="the extra pole makes Q slower: the DOB takes longer to estimate d",
+        extra=f"peak |r − y| {_fmt(p1)} against {_fmt(p0)}: the cost of guideline 2 is a "
+              "slower disturbance rejection"), truth)
 
 
-def lab3_sigma_limit(answer, d, tol, r=1.0, loop=None) -> Feedback:
+def lab3_sigma_limit(answer, d, r=1.0, loop=None) -> Feedback:
     """Exercise 3.3: the smallest sigma_n at which the guideline-2 loop's |NITE| exceeds
-    ``tol`` at d (guideline 2 reduces the NITE, it does not remove it).
+    ``tol`` (:data:`REQUIREMENTS`) at d (guideline 2 reduces the NITE, it does not remove it).
 
     Returns
     -------
@@ -462,7 +620,7 @@ def lab3_sigma_limit(answer, d, tol, r=1.0, loop=None) -> Feedback:
     from .theory import theorem1
 
     loop = with_strictly_proper_w(loop or _eq3())
-    tol = _positive("tol", tol)
+    tol = REQUIREMENTS["3.3"]["tol"]
 
     def f(s):
         return abs(float(theorem1(loop, r, d, s).nite)) - tol
@@ -479,11 +637,55 @@ def lab3_sigma_limit(answer, d, tol, r=1.0, loop=None) -> Feedback:
                     extra=f"κ there is {_fmt(float(loop.kappa(truth)))}")
 
 
-def lab3_integral_zero(answer, sigma, d, d_time, t_final, dt, runs, seed, after=10.0,
-                       bound=0.1, r=1.0, loop=None) -> Feedback:
+def _works(exercise, loop, r, d, sigma, *, assumption=False, max_time_constant=None,
+           fix=""):
+    """None when ``loop`` works at (r, d, sigma_n); else a "wrong" Feedback naming the first
+    failure: internally unstable blocks, an unstable equilibrium
+    (:func:`nite.local.local_stability`), an equilibrium slower than ``max_time_constant``
+    seconds, or Assumption 1 not certified (:func:`nite.stability.assumption1`, only when
+    ``assumption``). Returns ``(feedback or None, LocalStability or None)``."""
+    from .errors import AssumptionError
+    from .local import local_stability
+
+    try:
+        ls = local_stability(loop, r, d, sigma)
+    except AssumptionError as exc:
+        return Feedback(exercise, "wrong", f"hint: Theorem 1 has no equilibrium for this loop "
+                        f"({str(exc).splitlines()[0]})"), None
+    if not ls.internally_stable:
+        return Feedback(exercise, "wrong", "hint: the loop is not internally stable: "
+                        + ls.findings[0].message), ls
+    if not ls.locally_stable:
+        return Feedback(exercise, "wrong", "hint: the loop does not work: "
+                        f"{ls.reason[:1].lower()}{ls.reason[1:]} (nite.local.local_stability)"
+                        + (f"; {fix}" if fix else "")), ls
+    if max_time_constant is not None:
+        tc = -1.0 / ls.slowest_pole.real
+        if tc > max_time_constant:
+            return Feedback(exercise, "wrong", f"hint: too slow: the equilibrium's slowest "
+                            f"pole {ls.slowest_pole.real:.3g}{ls.slowest_pole.imag:+.3g}j is a "
+                            f"time constant of {tc:.3g} s, above the required "
+                            f"{max_time_constant:g} s: the DOB would take that long to reject "
+                            "a disturbance; a faster Q"), ls
+    if assumption:
+        from .stability import assumption1
+
+        res = assumption1(loop)
+        if not res.feasible:
+            return Feedback(exercise, "wrong", "hint: Assumption 1 (Eq. 7) does not hold: "
+                            f"sup Re H(jω) = {res.fdi_max:.4g} at ω = {res.fdi_at:.3g} rad/s "
+                            "must not exceed 1 (nite.assumption1; Lab 3, Exercise 3.5), so "
+                            "global stability is not certified"), ls
+    return None, ls
+
+
+def lab3_integral_zero(answer, sigma, d, d_time, t_final, dt, runs, seed, r=1.0,
+                       loop=None) -> Feedback:
     """Exercise 3.4: a design. Choose the zero z of guideline 1, C(s)(s + z)/s, so that the
-    mean error of ``runs`` seeded noisy runs, ``after`` seconds after the disturbance, is
-    within ``bound``: integral action removes the NITE only as fast as z lets it.
+    loop works (internally and locally stable at its equilibrium) and the mean error of
+    ``runs`` seeded noisy runs, ``after`` seconds after the disturbance, is within
+    ``bound`` (:data:`REQUIREMENTS`): integral action removes the NITE only as fast as z
+    lets it.
 
     Returns
     -------
@@ -493,32 +695,35 @@ def lab3_integral_zero(answer, sigma, d, d_time, t_final, dt, runs, seed, after=
     from .guidelines import with_integral_action
     from .simulation import simulate
 
+    after, bound = REQUIREMENTS["3.4"]["after"], REQUIREMENTS["3.4"]["bound"]
     loop = loop or _eq3()
     z = _number_or_none(answer)
     if z is None:
         return Feedback("3.4", "not answered yet", "write your integral zero z (replace None)")
     if isinstance(z, str) or z <= 0:
         return Feedback("3.4", "wrong", "z must be a positive number (the zero of (s + z)/s)")
-    if z > 100:
-        return Feedback("3.4", "wrong", "hint: z above 100 makes C(s)(s + z)/s a huge gain; "
-                        "try values between 0.05 and 5")
+    pi = with_integral_action(loop, z)
+    bad, _ = _works("3.4", pi, r, d, sigma, fix="integral action too strong: a smaller z")
+    if bad:
+        return bad
     try:
-        res = simulate(with_integral_action(loop, z), t_final, dt, r=r, d=d, d_time=d_time,
-                       sigma=sigma, runs=runs, seed=seed, keep=0)
+        res = simulate(pi, t_final, dt, r=r, d=d, d_time=d_time, sigma=sigma, runs=runs,
+                       seed=seed, keep=0)
     except DivergenceError:
-        return Feedback("3.4", "wrong", f"hint: with z = {z:g} the loop diverges: integral "
-                        "action too strong; choose a smaller z")
+        return Feedback("3.4", "wrong", f"hint: with z = {z:g} the noisy loop diverges: "
+                        "integral action too strong; choose a smaller z")
     i = min(int(np.searchsorted(res.t, d_time + after)), res.t.size - 1)
     e = float(res.r[0][i] - res.y_mean[0][i])
     if abs(e) <= bound:
-        return Feedback("3.4", "correct", f"with z = {z:g} the mean error {after:g} s after the "
-                        f"disturbance is {_fmt(e)}, within ±{bound:g}")
+        return Feedback("3.4", "correct", f"with z = {z:g} the loop is locally stable and the "
+                        f"mean error {after:g} s after the disturbance is {_fmt(e)}, within "
+                        f"±{bound:g} (Assumption 1 no longer certifies it: Exercise 3.5)")
     if abs(e) <= 2 * bound:
         return Feedback("3.4", "close", f"the mean error {after:g} s after the disturbance is "
-                        f"{_fmt(e)}: a little more integral action")
+                        f"{_fmt(e)}, outside ±{bound:g}: a little more integral action")
     return Feedback("3.4", "wrong", f"hint: the mean error {after:g} s after the disturbance is "
-                    f"{_fmt(e)}; the integrator removes the NITE at a rate set by z: "
-                    + ("raise z" if e < 0 else "it overshoots: lower z"))
+                    f"{_fmt(e)}, outside ±{bound:g}; the integrator removes the NITE at a rate "
+                    "set by z: " + ("raise z" if e < 0 else "it overshoots: lower z"))
 
 
 def lab3_verdict(answer, zero, loop=None) -> Feedback:
@@ -599,12 +804,17 @@ def lab4_mimo_kappa(answer, channel, sigma, system=None) -> Feedback:
                     mistakes=[(float(k[c - 1]) / s, "that is κ/σn: multiply by σn")])
 
 
-def lab4_q_filter(answer, plant, nominal, controller, alpha, beta, r, d, sigma,
-                  tol=0.01) -> Feedback:
-    """Exercise 4.4: a design. Give a Q-filter (an expression in s) for which the loop's
-    predicted |NITE| (Theorem 1) is at most ``tol`` at (r, d, sigma_n).
+def lab4_q_filter(answer, plant, nominal, controller, alpha, beta, r, d, sigma) -> Feedback:
+    """Exercise 4.4: a design. Give a Q-filter (an expression in s) with which the loop works
+    and the predicted |NITE| (Theorem 1) is at most ``tol`` at (r, d, sigma_n).
 
-    The expression goes through nite's safe parser (:mod:`nite.expr`), never ``eval``.
+    "Works": Q(0) = 1 (:class:`nite.DOBLoop` refuses another); internally stable and locally stable at the Theorem 1 equilibrium
+    (:func:`nite.local.local_stability`); Assumption 1 holds (:func:`nite.assumption1`)
+    unless the plant has a pole in the open right half plane (Remark 2: then it cannot, and
+    Theorem 1 is local); the slowest pole at the equilibrium no slower than
+    ``max_time_constant``. ``tol`` and ``max_time_constant`` are those of
+    :data:`REQUIREMENTS`. The expression goes through nite's safe parser
+    (:mod:`nite.expr`), never ``eval``.
 
     Returns
     -------
@@ -613,6 +823,7 @@ def lab4_q_filter(answer, plant, nominal, controller, alpha, beta, r, d, sigma,
     from .loop import DOBLoop
     from .theory import theorem1
 
+    tol = REQUIREMENTS["4.4"]["tol"]
     if answer is None:
         return Feedback("4.4", "not answered yet", "write your Q(s) as a string, e.g. "
                         "\"1/(0.1*s+1)**2\"")
@@ -620,17 +831,30 @@ def lab4_q_filter(answer, plant, nominal, controller, alpha, beta, r, d, sigma,
         return Feedback("4.4", "wrong", "Q must be an expression in s, as a string")
     try:
         loop = DOBLoop(plant, nominal, controller, answer, alpha, beta, name="your Q")
+    except (NiteError, NiteTypeError) as exc:        # a parse error, Q(0) != 1, ...
+        return Feedback("4.4", "wrong", f"hint: {str(exc).splitlines()[0]}")
+    unstable_plant = bool(np.any(np.real(loop.blocks["P"].poles()) > 0))
+    bad, ls = _works("4.4", loop, r, d, sigma, assumption=not unstable_plant,
+                     max_time_constant=REQUIREMENTS["4.4"]["max_time_constant"],
+                     fix="a Q with stable, left-half-plane zeros, or a slower one")
+    if bad:
+        return bad
+    try:
         nite_term = abs(float(theorem1(loop, r, d, sigma).nite))
     except (NiteError, NiteTypeError) as exc:
         return Feedback("4.4", "wrong", f"hint: {str(exc).splitlines()[0]}")
+    works = (f"the loop works (locally stable, slowest pole {ls.slowest_pole.real:.3g}"
+             f"{ls.slowest_pole.imag:+.3g}j" + ("" if unstable_plant else
+                                                ", Assumption 1 holds") + ")")
     if nite_term <= tol:
         return Feedback("4.4", "correct", f"|NITE| = {nite_term:.2g} ≤ {tol:g} with κ = "
-                        f"{_fmt(float(loop.kappa(sigma)))}")
+                        f"{_fmt(float(loop.kappa(sigma)))}; {works}")
     if nite_term <= 3 * tol:
         return Feedback("4.4", "close", f"|NITE| = {nite_term:.2g}, above {tol:g}: a little "
                         "less noise must reach u")
-    return Feedback("4.4", "wrong", f"hint: |NITE| = {nite_term:.2g}; make W = Q/Pn strictly "
-                    "proper (relative degree of Q above that of Pn), so that W∞ = 0")
+    return Feedback("4.4", "wrong", f"hint: |NITE| = {nite_term:.2g}, above {tol:g}; make W = "
+                    "Q/Pn strictly proper (relative degree of Q above that of Pn), so that "
+                    "W∞ = 0")
 
 
 #: every exercise by its number
