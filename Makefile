@@ -65,6 +65,7 @@ help:
 	@echo "make test-all - every test, the slow ones too (notebooks, clusters, browser; what CI runs)"
 	@echo "make bench    - benchmarks, written to reports/bench.json"
 	@echo "make course   - the course kit: student notebooks, instructor pages, a session plan"
+	@echo "make setup    - a student's machine: install, the student notebooks, Lab 1 once in quick mode"
 	@echo "make test-oldest - the library tests on the oldest declared versions (own venv)"
 	@echo "make test-latest - the library tests on the newest releases, not the lock (own venv)"
 	@echo "make install  - (re)create .venv from $(LOCK); make test and make report do it when needed"
@@ -177,9 +178,15 @@ accept-quick: $(STAMP)
 	@"$(BIN)/python" -m nite.pipeline.build quick build/quick
 	@"$(BIN)/python" -m nite.pipeline.reference accept --quick --results build/quick/results
 
-# the course kit: student notebooks (solutions removed), instructor pages, a session plan
+# the course kit: student notebooks (solutions removed), instructor pages with notes, a
+# session plan; the labs run two at a time on the standard python3 kernel
 course: $(STAMP)
 	@"$(BIN)/python" -m nite.pipeline.course
+
+# a student's machine ready for the class: the environment, the student notebooks in
+# reports/course/student, and Lab 1 run once in quick mode; it prints how to open them
+setup: $(STAMP)
+	@"$(BIN)/python" -m nite.pipeline.course setup
 
 # the library tests on the oldest versions pyproject declares, in a separate environment
 test-oldest:

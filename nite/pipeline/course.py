@@ -5,10 +5,15 @@ For every lab ``notebooks/labs/<lab>.ipynb`` it writes
 * ``reports/course/student/<lab>.ipynb`` -- the lab as handed out: every cell tagged
   ``solution`` removed (nbconvert's ``TagRemovePreprocessor``), no outputs;
 * ``reports/course/instructor/<lab>.html`` -- the lab executed with its solutions (papermill
-  on the project's ``nite-venv`` kernel), with offline MathJax; the build refuses to
-  publish it unless every exercise check in it says "correct";
+  on the standard ``python3`` kernel, which the labs declare), with offline MathJax and
+  instructor notes (expected answers as computed in this build, common wrong answers,
+  timing checkpoints from the lab's plan); the build refuses to publish it unless every
+  exercise check in it says "correct";
 * ``reports/course/index.html`` -- a one-page plan of the session: each lab's time,
   prerequisites and objectives (read from its first markdown cell) and links to the rest.
+
+``python -m nite.pipeline.course setup`` (``make setup``) readies a student's machine: the
+student notebooks, and one lab run once in quick mode.
 
 Student versions are never maintained by hand. Every lab is executed before anything is
 written, and each output is written to a temporary file and renamed into place, so a failed
@@ -26,16 +31,27 @@ import shutil
 import sys
 import tempfile
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 from ..errors import NiteError, entry_point
 from . import paths
 
-__all__ = ["SOLUTION_TAG", "lab_names", "student_version", "feedbacks", "lab_plan",
-           "execute_lab", "instructor_html", "build", "main"]
+__all__ = ["SOLUTION_TAG", "KERNEL", "NOTES_HEADING", "check_kernel", "lab_names",
+           "student_version", "feedbacks", "lab_plan", "checkpoints", "instructor_notes",
+           "execute_lab", "instructor_html", "build", "SETUP_LAB", "SETUP_QUICK", "setup", "main"]
 
 #: cells with this tag are the instructor's: removed from the student version
 SOLUTION_TAG = "solution"
+#: the kernel the labs declare and run on: the standard one every Jupyter has
+KERNEL = "python3"
+# The kernel's own log goes to the terminal of the build, not into the notebook. In a batch
+# run its only ERROR comes from the shutdown: jupyter_client's KernelManager.shutdown_kernel
+# always sends SIGINT before the shutdown request, and when that lands while a message
+# handler runs, ipykernel logs "KeyboardInterrupt caught in kernel." (ipykernel 7 also
+# warns that it listens on TCP). A failing cell is reported from the kernel's messages
+# (papermill names the cell), a dead kernel by nbclient: the log adds nothing to either.
+_KERNEL_QUIET = ["--IPKernelApp.log_level=CRITICAL"]
 _LAB_NAME = re.compile(r"\d\d_[a-z0-9_]+")
 
 
@@ -112,15 +128,47 @@ def _md_cell(nb) -> str:
     return ""
 
 
+_PART = re.compile(r"(?:(\d+)\s*×\s*)?(\d+)\s*min\s+(.+)")
+
+
+def _parts(time_text: str, name: str) -> list[dict]:
+    """The parts of a lab's ``**Time:**`` line, "90 minutes — 15 min reading, 4 × 15 min
+    exercises, 15 min discussion": ``[{"count", "minutes", "what"}, ...]``."""
+    if "—" not in time_text:
+        return []
+    out = []
+    for item in time_text.split("—", 1)[1].rstrip(". ").split(","):
+        m = _PART.fullmatch(" ".join(item.split()))
+        if not m:
+            raise NiteError(f"lab {name}: the part {item.strip()!r} of its **Time:** line is "
+                            "not 'N min what' or 'K × N min what'")
+        out.append({"count": int(m.group(1) or 1), "minutes": int(m.group(2)),
+                    "what": m.group(3)})
+    return out
+
+
 def lab_plan(nb, name: str = "") -> dict:
     """A lab's plan, read from its first markdown cell: ``title``, ``time`` (the text),
-    ``minutes`` (the first number in it), ``prerequisites`` and ``objectives`` (a list).
+    ``minutes`` (the first number in it), ``parts`` (the items after the dash, each
+    ``{"count", "minutes", "what"}``), ``prerequisites`` and ``objectives`` (a list).
+
+    Parameters
+    ----------
+    nb : nbformat.NotebookNode
+        The lab.
+    name : str
+        Its name, for messages.
+
+    Returns
+    -------
+    dict
 
     Raises
     ------
     NiteError
-        The first markdown cell lacks a ``# title``, a ``**Time:**`` line with minutes,
-        ``**Prerequisites:**`` or a list of learning objectives.
+        The first markdown cell lacks a ``# title``, a ``**Time:**`` line with minutes and
+        its parts (reading included), ``**Prerequisites:**`` or a list of learning
+        objectives; or the parts do not add up to the lab's time.
     """
     text = _md_cell(nb)
     title = re.search(r"^#\s+(.+)$", text, re.M)
@@ -134,9 +182,46 @@ def lab_plan(nb, name: str = "") -> dict:
     if missing:
         raise NiteError(f"lab {name}: its first markdown cell needs {', '.join(missing)}")
     items = [" ".join(i.split()) for i in re.split(r"\n\s*-\s", "\n" + obj.group(1)) if i.strip()]
-    return {"name": name, "title": title.group(1).strip(), "time": " ".join(when.group(1).split()),
-            "minutes": int(minutes.group(1)), "prerequisites": " ".join(pre.group(1).split()),
-            "objectives": items}
+    time_text = " ".join(when.group(1).split())
+    parts = _parts(time_text, name)
+    total = sum(p["count"] * p["minutes"] for p in parts)
+    if not parts or total != int(minutes.group(1)):
+        raise NiteError(f"lab {name}: its **Time:** parts add up to {total} min, not the "
+                        f"{minutes.group(1)} min it states (write '90 minutes — 15 min "
+                        "reading, 4 × 15 min exercises, 15 min discussion')")
+    if not any("read" in p["what"] for p in parts):
+        raise NiteError(f"lab {name}: its **Time:** parts have no reading time")
+    return {"name": name, "title": title.group(1).strip(), "time": time_text,
+            "minutes": int(minutes.group(1)), "parts": parts,
+            "prerequisites": " ".join(pre.group(1).split()), "objectives": items}
+
+
+def checkpoints(plan: dict, exercises: list[str]) -> list[tuple[int, str]]:
+    """Timing checkpoints from a lab's plan: ``[(minute, "what is done by then"), ...]``.
+
+    Parts whose text names exercises take the lab's exercises in order, one per count
+    ("4 × 15 min exercises" takes four; "20 min Exercise 4.4 ..." one).
+
+    Parameters
+    ----------
+    plan : dict
+        From :func:`lab_plan`.
+    exercises : list of str
+        The lab's exercise numbers in cell order.
+
+    Returns
+    -------
+    list of (int, str)
+    """
+    out, t, todo = [], 0, list(exercises)
+    for p in plan["parts"]:
+        for _ in range(p["count"]):
+            t += p["minutes"]
+            if "xercise" in p["what"] and todo:
+                out.append((t, f"Exercise {todo.pop(0)} checked"))
+            else:
+                out.append((t, p["what"]))
+    return out
 
 
 def execute_lab(name: str, params: dict | None = None, out_dir: Path | None = None,
@@ -174,7 +259,6 @@ def execute_lab(name: str, params: dict | None = None, out_dir: Path | None = No
     import papermill as pm
 
     from ..validate import like_default
-    from .build import ensure_kernel
     from .parameters import notebook_defaults
 
     src = _check_lab(name, labs_dir)
@@ -196,15 +280,14 @@ def execute_lab(name: str, params: dict | None = None, out_dir: Path | None = No
     work = Path(tempfile.mkdtemp(prefix=f".{name}.", dir=out_dir))
     try:
         nbformat.write(nb, str(work / "in.ipynb"))
-        kernel = ensure_kernel()
-        os.environ["NITE_BATCH"] = "1"
-        os.environ["PYTHONPATH"] = os.pathsep.join(
-            [str(paths.PACKAGE.parents[1])] + [q for q in os.environ.get("PYTHONPATH", "").split(
-                os.pathsep) if q and q != str(paths.PACKAGE.parents[1])])
+        check_kernel()
+        os.environ["NITE_BATCH"] = "1"          # no progress bars in the kernel's output
+        os.environ["TQDM_DISABLE"] = "1"
         try:
             pm.execute_notebook(str(work / "in.ipynb"), str(work / "out.ipynb"), parameters=run,
-                                kernel_name=kernel, cwd=str(src.parent), progress_bar=False,
-                                log_output=False, execution_timeout=timeout)
+                                kernel_name=KERNEL, cwd=str(src.parent), progress_bar=False,
+                                log_output=False, execution_timeout=timeout,
+                                extra_arguments=_KERNEL_QUIET)
         except pm.PapermillExecutionError as exc:
             raise NiteError(f"lab {name} failed in cell {exc.cell_index}: {exc.ename}: "
                             f"{str(exc.evalue)[:300]}") from None
@@ -213,6 +296,35 @@ def execute_lab(name: str, params: dict | None = None, out_dir: Path | None = No
     finally:
         shutil.rmtree(work, ignore_errors=True)
     return _read(final)
+
+
+def check_kernel() -> None:
+    """Make sure the standard ``python3`` kernel runs this interpreter.
+
+    The labs declare the ``python3`` kernelspec, which every Jupyter has; jupyter_client
+    starts it with the interpreter it runs in (a spec whose command is ``python`` means
+    ``sys.executable``), and inside a virtual environment it prefers the environment's
+    spec over a user's. A user-level spec pointing at another interpreter would run the
+    labs without ``nite``: refuse that in one line.
+
+    Raises
+    ------
+    NiteError
+        ``python3`` resolves to another interpreter.
+    """
+    from jupyter_client.kernelspec import KernelSpecManager, NoSuchKernel
+
+    try:
+        spec = KernelSpecManager().get_kernel_spec(KERNEL)
+    except NoSuchKernel:
+        raise NiteError("no 'python3' Jupyter kernel in this environment: run make install "
+                        "(it installs ipykernel)") from None
+    exe = spec.argv[0] if spec.argv else ""
+    if exe not in ("python", "python3", f"python{sys.version_info[0]}.{sys.version_info[1]}") \
+            and os.path.realpath(exe) != os.path.realpath(sys.executable):
+        raise NiteError(f"the 'python3' Jupyter kernel ({spec.resource_dir}) runs {exe}, not "
+                        f"{sys.executable}: remove that kernelspec or run with "
+                        "JUPYTER_PREFER_ENV_PATH=1")
 
 
 def _mathjax_script() -> str:
@@ -248,6 +360,54 @@ def instructor_html(nb, title: str = "lab") -> str:
         raise NiteError("nbconvert's HTML template changed: its MathJax or require.js block "
                         "was not found")
     return _MATHJAX_BLOCK.sub(lambda m: _mathjax_script(), body, count=1)
+
+
+NOTES_HEADING = "## Instructor notes"
+
+
+def instructor_notes(plan: dict, feedback: list[dict]) -> str:
+    """The generated part of a lab's instructor notes (markdown): the expected answer of
+    every exercise at the lab's default parameters, as the checks computed it in this
+    build, and the timing checkpoints of its plan.
+
+    Parameters
+    ----------
+    plan : dict
+        From :func:`lab_plan`.
+    feedback : list of dict
+        The instructor version's checks (:func:`feedbacks`), every one correct.
+
+    Returns
+    -------
+    str
+    """
+    rows = "\n".join(f"| {f['exercise']} | {f['message'].replace('|', '/')} |" for f in feedback)
+    marks = "\n".join(f"| {m} | {what} |" for m, what in
+                       checkpoints(plan, [f["exercise"] for f in feedback]))
+    return (f"### Expected answers at the default parameters\n\n"
+            f"Computed by the checks when this page was built (`make course`), from the lab's "
+            f"own parameters cell:\n\n| exercise | the check says |\n|---|---|\n{rows}\n\n"
+            f"### Timing checkpoints ({plan['minutes']} min)\n\n"
+            f"| by minute | done |\n|---|---|\n{marks}\n")
+
+
+def _with_notes(nb, plan, feedback):
+    """``nb`` with the generated notes right after its typed ``## Instructor notes`` cell."""
+    import copy
+
+    import nbformat
+
+    nb = copy.deepcopy(nb)
+    at = [i for i, c in enumerate(nb.cells) if c.cell_type == "markdown"
+          and SOLUTION_TAG in c.metadata.get("tags", []) and c.source.startswith(NOTES_HEADING)]
+    if not at:
+        raise NiteError(f"lab {plan['name']}: no markdown cell tagged {SOLUTION_TAG!r} that "
+                        f"starts with {NOTES_HEADING!r} (common wrong answers and what they "
+                        "reveal)")
+    cell = nbformat.v4.new_markdown_cell(instructor_notes(plan, feedback))
+    cell.metadata["tags"] = [SOLUTION_TAG]
+    nb.cells.insert(at[0] + 1, cell)
+    return nb
 
 
 def _index_html(plans: list[dict], built: str) -> str:
@@ -290,15 +450,16 @@ control systems with disturbance observers and saturating actuators</i>, J. Fran
 all (one lab per session of about 90 minutes).</p>
 <table><tr><th>#</th><th>lab</th><th>time</th><th>exercises</th></tr>{schedule}</table>
 <h2>How to run a lab</h2>
-<p><b>Before the session</b> each student (or the lab image) needs the project: a clone of
-the repository and, in it, <code>make test</code> (no root needed: it creates
-<code>.venv</code> with every package; or <code>python3 -m venv .venv &amp;&amp;
-.venv/bin/pip install -e '.[notebooks]'</code>). The student notebooks import
-<code>nite</code>, so they run only on that environment.</p>
-<p>Students open the student notebook in Jupyter on the project's kernel (<code>make lab</code>
-in the clone starts JupyterLab with the <code>nite (project venv)</code> kernel; copy
-<code>reports/course/student/*.ipynb</code> into the clone's <code>notebooks/labs/</code> folder
-or open them from wherever they are) and run it from the top. Each
+<p><b>Before the session</b> each student (or the lab image) runs, in a clone of the
+repository, <code>make setup</code> (no root needed): it creates <code>.venv</code> with every
+package, writes the student notebooks to <code>reports/course/student/</code> and runs Lab 1
+once in quick mode to show that the machine works; minutes once the packages are
+downloaded. It ends by printing where the notebooks are and how to open them.</p>
+<p>Students open a student notebook in JupyterLab from that environment
+(<code>.venv/bin/jupyter lab reports/course/student/</code>) and run it from the top. The
+notebooks declare the standard <code>Python 3 (ipykernel)</code> kernel, which is the
+environment's own interpreter there; they also run as handed out with papermill
+(<code>.venv/bin/papermill reports/course/student/01_seeing.ipynb out.ipynb</code>). Each
 exercise ends with a check that answers <i>correct</i>, <i>close</i>, <i>wrong: hint …</i> or
 <i>not answered yet</i>, computed by <code>nite.exercises</code> from the student's own
 parameters: the answer key is not in the notebook. The instructor versions are the same labs
@@ -355,14 +516,22 @@ def build(out_dir: Path | None = None, labs_dir: Path | None = None, say=print) 
         raise NiteError(f"no labs in {Path(labs_dir or paths.LABS)} (NN_name.ipynb)")
     exec_dir = out.parent / ".course-executed" if out_dir is not None else \
         paths.BUILD / "course" / "executed"
+    sources = {n: _read(Path(labs_dir or paths.LABS) / f"{n}.ipynb") for n in names}
+    plans = {n: lab_plan(sources[n], n) for n in names}     # a bad plan fails before any run
+
+    def run(name):
+        t0 = time.perf_counter()
+        nb = execute_lab(name, out_dir=exec_dir, labs_dir=labs_dir)
+        return nb, time.perf_counter() - t0
+
+    # the labs are independent: two at a time (a kernel each) halves the build on 2 cores
+    with ThreadPoolExecutor(max_workers=max(1, min(len(names), _workers()))) as pool:
+        runs = dict(zip(names, pool.map(run, names)))
     done = {}
     pages = {}
     for name in names:
-        src = _read(Path(labs_dir or paths.LABS) / f"{name}.ipynb")
-        plan = lab_plan(src, name)
-        t0 = time.perf_counter()
-        executed = execute_lab(name, out_dir=exec_dir, labs_dir=labs_dir)
-        seconds = time.perf_counter() - t0
+        executed, seconds = runs[name]
+        plan = plans[name]
         fb = feedbacks(executed)
         bad = [f for f in fb if f["status"] != "correct"]
         if not fb:
@@ -372,8 +541,8 @@ def build(out_dir: Path | None = None, labs_dir: Path | None = None, say=print) 
                             f"says {bad[0]['status']}: {bad[0]['message'][:200]} -- fix its "
                             "solution cell; nothing was written")
         plan["exercises"] = len(fb)
-        pages[name] = (nbformat.writes(student_version(src)),
-                       instructor_html(executed, plan["title"]))
+        pages[name] = (nbformat.writes(student_version(sources[name])),
+                       instructor_html(_with_notes(executed, plan, fb), plan["title"]))
         done[name] = {"plan": plan, "feedback": fb, "seconds": seconds}
         say(f"course: {name}: {len(fb)} checks correct, executed in {seconds:.1f} s")
     for name, (student, page) in pages.items():
@@ -391,17 +560,99 @@ def build(out_dir: Path | None = None, labs_dir: Path | None = None, say=print) 
     return done
 
 
+def _workers() -> int:
+    try:
+        return max(1, min(2, len(os.sched_getaffinity(0))))
+    except AttributeError:          # pragma: no cover - not Linux
+        return 2
+
+
+#: what ``make setup`` runs to show that a student's machine works: one lab, quick
+SETUP_LAB = "01_seeing"
+#: the quick mode of :data:`SETUP_LAB`: fewer noise realizations, the same cells
+SETUP_QUICK = {"runs": 4}
+
+
+def setup(out_dir: Path | None = None, labs_dir: Path | None = None, say=print) -> Path:
+    """``make setup``: a student's machine ready for the class.
+
+    Writes the student notebooks (solutions removed, no outputs; the same files as
+    :func:`build` writes) into ``out_dir/student`` and runs the student version of
+    :data:`SETUP_LAB` once, in quick mode, on the standard ``python3`` kernel: every check
+    must answer "not answered yet" (the lab runs as handed out).
+
+    Parameters
+    ----------
+    out_dir : path, optional
+        Default ``reports/course``; must lie inside ``reports/`` or ``build/``.
+    labs_dir : path, optional
+        Default ``notebooks/labs``.
+    say : callable
+        Where the closing lines go.
+
+    Returns
+    -------
+    Path
+        The folder of the student notebooks.
+
+    Raises
+    ------
+    NiteError
+        The lab failed or a check did not run.
+    """
+    out = paths.output_dir(out_dir or paths.COURSE, "course folder")
+    names = lab_names(labs_dir)
+    if SETUP_LAB not in names:
+        raise NiteError(f"no lab {SETUP_LAB} in {Path(labs_dir or paths.LABS)}")
+    students = {n: student_version(_read(Path(labs_dir or paths.LABS) / f"{n}.ipynb"))
+                for n in names}
+    t0 = time.perf_counter()
+    nb = execute_lab(SETUP_LAB, SETUP_QUICK, out_dir=paths.BUILD / "course" / "setup",
+                     labs_dir=labs_dir, student=True)
+    fb = feedbacks(nb)
+    if not fb or any(f["status"] != "not answered yet" for f in fb):
+        raise NiteError(f"lab {SETUP_LAB} as handed out should answer 'not answered yet' to "
+                        f"each check; it answered {[f['status'] for f in fb]}")
+    import nbformat
+
+    for n, student in students.items():
+        _write_atomic(out / "student" / f"{n}.ipynb", nbformat.writes(student))
+    where = out / "student"
+    try:
+        shown = where.relative_to(Path.cwd())
+    except ValueError:
+        shown = where
+    jupyter = Path(sys.executable).with_name("jupyter")
+    try:
+        jupyter = jupyter.relative_to(Path.cwd())
+    except ValueError:
+        pass
+    say(f"setup: lab {SETUP_LAB} ran in quick mode in {time.perf_counter() - t0:.0f} s "
+        f"({len(fb)} checks, each 'not answered yet', as handed out)")
+    say(f"setup: your notebooks are in {shown}/ ({', '.join(f'{n}.ipynb' for n in names)})")
+    say(f"setup: open them with   {jupyter} lab {shown}/   (kernel 'Python 3 (ipykernel)'), "
+        "then run a lab from the top")
+    return where
+
+
 @entry_point("course")
 def main(argv=None) -> int:
-    """``python -m nite.pipeline.course``: build the course kit; exit 1 on failure."""
+    """``python -m nite.pipeline.course [setup]``: build the course kit, or (``setup``)
+    ready a student's machine; exit 1 on failure."""
     import argparse
 
     ap = argparse.ArgumentParser(prog="python -m nite.pipeline.course",
                                  description="student notebooks, instructor pages and the "
                                              "session plan, from notebooks/labs")
-    ap.parse_args(argv)
+    ap.add_argument("what", nargs="?", choices=("build", "setup"), default="build",
+                    help="build: the course kit (default); setup: a student's machine "
+                         "(the student notebooks, and lab 1 run once in quick mode)")
+    ns = ap.parse_args(argv)
     try:
-        build()
+        if ns.what == "setup":
+            setup()
+        else:
+            build()
     except NiteError as exc:
         print(f"course: error: {exc}", file=sys.stderr)
         return 1
