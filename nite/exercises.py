@@ -672,10 +672,9 @@ def _works(exercise, loop, r, d, sigma, *, assumption=False, max_time_constant=N
 
         res = assumption1(loop)
         if not res.feasible:
-            return Feedback(exercise, "wrong", "hint: Assumption 1 (Eq. 7) does not hold: "
-                            f"sup Re H(jω) = {res.fdi_max:.4g} at ω = {res.fdi_at:.3g} rad/s "
-                            "must not exceed 1 (nite.assumption1; Lab 3, Exercise 3.5), so "
-                            "global stability is not certified"), ls
+            return Feedback(exercise, "wrong", f"hint: Assumption 1 (Eq. 7) is {res.verdict}, "
+                            "so global stability is not certified (nite.assumption1; Lab 3, "
+                            f"Exercise 3.5): {res.reason}"), ls
     return None, ls
 
 

@@ -2,12 +2,17 @@
 solutions; ``make course`` (the build) publishes instructor versions in which every check
 is correct and student versions without solutions or outputs; the student version runs as
 handed out ("not answered yet" everywhere, no crash), and injected answers get "wrong" and
-"close"."""
+"close". Student notebooks declare the standard python3 kernel and run outside the build
+(papermill, Jupyter's own execution); every lab's plan adds up to its time; instructor pages
+carry notes. Tests that execute notebooks are marked slow."""
 
 import json
 import os
 import re
+import subprocess
+import sys
 from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
 
 import nbformat
 import pytest
@@ -84,6 +89,64 @@ def test_markdown_math_has_single_backslashes(name):
                     f"{name}: doubled backslash in {span[:60]!r}"
 
 
+@pytest.mark.parametrize("name", LABS)
+def test_plan_adds_up_to_its_time_reading_included(name):
+    plan = course.lab_plan(nbformat.read(str(paths.LABS / f"{name}.ipynb"), as_version=4), name)
+    assert sum(p["count"] * p["minutes"] for p in plan["parts"]) == plan["minutes"] == 90
+    assert any("reading" in p["what"] for p in plan["parts"])
+    marks = course.checkpoints(plan, [f"{name[1]}.{i}" for i in range(1, 6)])
+    assert marks[-1][0] == plan["minutes"]
+    assert [m for m, _ in marks] == sorted(m for m, _ in marks)
+
+
+def test_a_plan_that_does_not_add_up_is_refused():
+    text = ("# A lab\n\n**Time:** 90 minutes — 10 min reading, 4 × 15 min exercises, 10 min "
+            "discussion.\n\n**Prerequisites:** none.\n\n**Learning objectives.** You can\n"
+            "- one\n- two\n- three\n")
+    nb = nbformat.v4.new_notebook(cells=[nbformat.v4.new_markdown_cell(text)])
+    with pytest.raises(NiteError, match="add up to 80 min, not the 90"):
+        course.lab_plan(nb, "99_x")
+    nb.cells[0].source = text.replace("10 min reading", "20 min recap")
+    with pytest.raises(NiteError, match="no reading time"):
+        course.lab_plan(nb, "99_x")
+
+
+@pytest.mark.parametrize("name", LABS)
+def test_student_version_declares_the_standard_kernel_and_no_notes(name):
+    nb = nbformat.read(str(paths.LABS / f"{name}.ipynb"), as_version=4)
+    assert nb.metadata.kernelspec.name == course.KERNEL == "python3"
+    notes = [c for c in nb.cells if c.source.startswith(course.NOTES_HEADING)]
+    assert len(notes) == 1 and course.SOLUTION_TAG in notes[0].metadata["tags"]
+    assert "Common wrong answers" in notes[0].source
+    student = course.student_version(nb)
+    assert student.metadata.kernelspec.name == "python3"
+    assert not any("Instructor notes" in c.source for c in student.cells)
+
+
+def test_python3_kernel_is_this_interpreter():
+    from jupyter_client.kernelspec import KernelSpecManager
+    from jupyter_client.manager import KernelManager
+
+    course.check_kernel()
+    km = KernelManager(kernel_name="python3")
+    cmd = km.format_kernel_cmd()                  # what jupyter_client would run
+    assert os.path.realpath(cmd[0]) == os.path.realpath(sys.executable)
+    assert KernelSpecManager().get_kernel_spec("python3").language == "python"
+
+
+def test_instructor_notes_give_computed_answers_and_checkpoints():
+    plan = course.lab_plan(nbformat.read(str(paths.LABS / "04_beyond.ipynb"), as_version=4),
+                           "04_beyond")
+    fb = [{"exercise": e, "status": "correct", "message": f"value of {e}"}
+          for e in ("4.1", "4.2", "4.3", "4.4")]
+    text = course.instructor_notes(plan, fb)
+    assert "| 4.4 | value of 4.4 |" in text
+    # 10 min reading, 3 x 15 min exercises, 20 min Exercise 4.4, 15 min discussion
+    for row in ("| 10 | reading |", "| 25 | Exercise 4.1 checked |", "| 55 | Exercise 4.3 checked |",
+                "| 75 | Exercise 4.4 checked |", "| 90 | discussion |"):
+        assert row in text
+
+
 def test_student_version_removes_solutions_and_outputs():
     nb = nbformat.read(str(paths.LABS / "01_seeing.ipynb"), as_version=4)
     nb.cells[2].outputs = [nbformat.v4.new_output("stream", text="left over")]
@@ -119,7 +182,7 @@ def _student_run(args):
 
 
 @pytest.fixture(scope="module")
-def kit(tmp_path_factory):
+def kit(tmp_path_factory):   # used by slow tests only
     """``make course`` into a temporary folder, and every student version run twice: as
     handed out, and with the injected answers (two processes)."""
     out = tmp_path_factory.mktemp("course")
@@ -139,6 +202,7 @@ def kit(tmp_path_factory):
     return out / "kit", built, {(n, inj): fb for n, inj, fb in runs}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", LABS)
 def test_instructor_version_has_every_check_correct(kit, name):
     out, built, _ = kit
@@ -147,9 +211,12 @@ def test_instructor_version_has_every_check_correct(kit, name):
     page = (out / "instructor" / f"{name}.html").read_text(encoding="utf-8")
     assert page.count("nite-feedback nite-correct") == len(fb)
     assert "Solution" in page and "MathJax" in page
+    assert "Instructor notes" in page and "Expected answers at the default parameters" in page
+    assert "Common wrong answers" in page and "Timing checkpoints" in page
     assert not re.findall(r'<script[^>]+src=["\']?(?:https?:)?//', page)   # offline
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", LABS)
 def test_student_version_is_handed_out_without_solutions(kit, name):
     out, built, _ = kit
@@ -160,6 +227,7 @@ def test_student_version_is_handed_out_without_solutions(kit, name):
     assert "Solution" not in text
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", LABS)
 def test_student_version_runs_as_handed_out(kit, name):
     fb = kit[2][name, False]
@@ -167,12 +235,14 @@ def test_student_version_runs_as_handed_out(kit, name):
     assert all(f["status"] == "not answered yet" for f in fb), fb
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", LABS)
 def test_injected_answers_get_wrong_and_close(kit, name):
     got = {f["exercise"]: f["status"] for f in kit[2][name, True]}
     assert got == INJECTED[name][1]
 
 
+@pytest.mark.slow
 def test_index_plans_the_session_and_links_everything(kit):
     out, built, _ = kit
     index = (out / "index.html").read_text(encoding="utf-8")
@@ -184,9 +254,11 @@ def test_index_plans_the_session_and_links_everything(kit):
             assert o[:30] in index.replace("&#x27;", "'")
     total = sum(b["plan"]["minutes"] for b in built.values())
     assert f"{total} minutes" in index
+    assert "<code>make setup</code>" in index and "make test" not in index
     assert not list(out.rglob(".*.tmp"))                 # no debris from the atomic writes
 
 
+@pytest.mark.slow
 def test_a_failing_check_publishes_nothing(kit, tmp_path, monkeypatch):
     out, _, _ = kit
     before = {p: p.read_bytes() for p in out.rglob("*") if p.is_file()}
@@ -201,3 +273,76 @@ def test_a_failing_check_publishes_nothing(kit, tmp_path, monkeypatch):
     with pytest.raises(NiteError, match="says wrong"):
         course.build(out, say=lambda *a: None)
     assert {p: p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
+
+
+VENV_BIN = Path(sys.executable).parent
+
+
+def _student_copy(tmp_path, name="01_seeing"):
+    """The student version of a lab, written outside the build as a student gets it."""
+    nb = course.student_version(nbformat.read(str(paths.LABS / f"{name}.ipynb"), as_version=4))
+    path = tmp_path / f"{name}.ipynb"
+    nbformat.write(nb, str(path))
+    return path
+
+
+def _clean_env():
+    env = {k: v for k, v in os.environ.items() if not k.startswith(("JUPYTER", "NITE_"))}
+    env["PATH"] = f"{VENV_BIN}{os.pathsep}{env.get('PATH', '')}"
+    return env
+
+
+@pytest.mark.slow
+def test_student_notebook_runs_with_papermill_outside_the_build(tmp_path):
+    src = _student_copy(tmp_path)
+    out = tmp_path / "out.ipynb"
+    proc = subprocess.run([str(VENV_BIN / "papermill"), str(src), str(out), "-p", "runs", "4",
+                           "--no-progress-bar"], cwd=tmp_path, env=_clean_env(),
+                          capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    fb = course.feedbacks(nbformat.read(str(out), as_version=4))
+    assert len(fb) == 4 and all(f["status"] == "not answered yet" for f in fb), fb
+
+
+@pytest.mark.slow
+def test_student_notebook_runs_in_jupyter_from_the_students_environment(tmp_path):
+    # Jupyter's own execution (nbconvert --execute) resolves the notebook's kernelspec as
+    # JupyterLab does: by name, through jupyter_client's KernelSpecManager
+    src = _student_copy(tmp_path)
+    proc = subprocess.run([str(VENV_BIN / "jupyter"), "nbconvert", "--execute", "--to",
+                           "notebook", "--output", "run.ipynb", str(src)], cwd=tmp_path,
+                          env=_clean_env(), capture_output=True, text=True, timeout=900)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    nb = nbformat.read(str(tmp_path / "run.ipynb"), as_version=4)
+    assert nb.metadata.kernelspec.name == "python3"
+    fb = course.feedbacks(nb)
+    assert len(fb) == 4 and all(f["status"] == "not answered yet" for f in fb), fb
+
+
+@pytest.mark.slow
+def test_a_python3_kernel_started_by_name_imports_nite():
+    # what JupyterLab does when a student opens the notebook: start the kernel it names
+    from jupyter_client.manager import start_new_kernel
+
+    km, kc = start_new_kernel(kernel_name="python3")
+    out = []
+    try:
+        reply = kc.execute_interactive(
+            "import sys, nite; print(sys.executable)", timeout=120,
+            output_hook=lambda msg: out.append(msg["content"].get("text", "")))
+    finally:
+        kc.stop_channels()
+        km.shutdown_kernel(now=True)
+    assert reply["content"]["status"] == "ok"
+    assert os.path.realpath("".join(out).strip()) == os.path.realpath(sys.executable)
+
+
+@pytest.mark.slow
+def test_setup_writes_the_student_notebooks_and_runs_lab1_quietly(tmp_path, capfd, monkeypatch):
+    monkeypatch.setenv("NITE_EXTRA_OUTPUT", str(tmp_path))
+    lines = []
+    where = course.setup(tmp_path / "kit", say=lines.append)
+    assert sorted(p.stem for p in where.glob("*.ipynb")) == LABS
+    assert any("open them with" in line and "jupyter lab" in line for line in lines)
+    err = capfd.readouterr().err       # the kernel's own stderr is this process's fd 2
+    assert "ERROR" not in err and "KeyboardInterrupt" not in err, err[-1000:]

@@ -1,8 +1,12 @@
 """The exercise checks: each one's truth comes from the library at the student's parameters;
 the truth is "correct", a near miss "close", a known mistake or a far miss "wrong" with a
-hint, None "not answered yet", and a wrong type never crashes."""
+hint, None "not answered yet", and a wrong type never crashes. A design passes only when the
+library finds the loop working (each failure with its own hint); thresholds are the
+exercise's, never the notebook's parameters; a recorded prediction is compared."""
 
+import inspect
 import json
+import re
 
 import numpy as np
 import pytest
@@ -83,15 +87,16 @@ def test_ratio_and_operating_range_from_theorem1():
     e = theorem1(loop, 1.0, 0.4, [0.04, 0.08]).nite
     assert X.lab2_ratio(float(e[1] / e[0]), 0.4, 0.04).status == "correct"
     assert X.lab2_ratio(2.0, 0.4, 0.04).message.startswith("hint: the NITE is not proportional")
-    fb = X.lab2_d_max(None, 0.04, 0.05)
+    fb = X.lab2_d_max(None, 0.04)
     assert fb.status == "not answered yet"
     # the truth: |NITE(d_max)| = tol; 1 % off is still correct, 3 % is close
     from scipy.optimize import brentq
 
     dm = brentq(lambda x: abs(float(theorem1(loop, 1.0, x, 0.02).nite)) - 0.05, 0, 0.999)
-    assert X.lab2_d_max(dm, 0.02, 0.05).status == "correct"
-    assert X.lab2_d_max(dm * 1.03, 0.02, 0.05).status == "close"
-    assert X.lab2_d_max(dm * 2, 0.02, 0.05).status == "wrong"
+    assert X.REQUIREMENTS["2.2"]["tol"] == 0.05
+    assert X.lab2_d_max(dm, 0.02).status == "correct"
+    assert X.lab2_d_max(dm * 1.03, 0.02).status == "close"
+    assert X.lab2_d_max(dm * 2, 0.02).status == "wrong"
 
 
 def test_extrapolation_is_checked_against_the_students_own_seeded_runs():
@@ -110,7 +115,7 @@ def test_extrapolation_is_checked_against_the_students_own_seeded_runs():
 
 def test_failing_hold_is_the_first_hold_beyond_the_gap():
     kw = dict(holds=[1, 300], sigma=0.04, d=0.4, dt=1e-3, runs=8, seed=2, t_final=40.0,
-              d_time=15.0, window_start=28.0, gap=0.05)
+              d_time=15.0, window_start=28.0)
     # white noise at 1 kHz follows Theorem 1; noise held 0.3 s does not (notebook 02: +0.42)
     assert X.lab2_failing_hold(300, **kw).status == "correct"
     assert X.lab2_failing_hold(1, **kw).status == "close"          # the neighbour in holds
@@ -124,8 +129,9 @@ def test_guideline_checks():
     from scipy.optimize import brentq
 
     s = brentq(lambda x: abs(float(theorem1(q3, 1.0, 0.4, x).nite)) - 0.05, 1e-6, 2.0)
-    assert X.lab3_sigma_limit(s, 0.4, 0.05).status == "correct"
-    assert X.lab3_sigma_limit(s * 1.03, 0.4, 0.05).status == "close"
+    assert X.REQUIREMENTS["3.3"]["tol"] == 0.05
+    assert X.lab3_sigma_limit(s, 0.4).status == "correct"
+    assert X.lab3_sigma_limit(s * 1.03, 0.4).status == "close"
     # the cubic Q rejects the step more slowly: its noise-free peak is larger
     assert X.lab3_peak("larger", 0.4, 10.0, 20.0, 1e-3).status == "correct"
     assert X.lab3_peak("smaller", 0.4, 10.0, 20.0, 1e-3).status == "wrong"
@@ -133,8 +139,10 @@ def test_guideline_checks():
 
 def test_integral_zero_design_is_simulated_with_the_students_z():
     kw = dict(sigma=0.04, d=0.4, d_time=10.0, t_final=25.0, dt=1e-3, runs=8, seed=3)
-    assert X.lab3_integral_zero(0.5, **kw).status == "correct"
-    assert X.lab3_integral_zero(0.02, **kw).status == "wrong"      # far too slow
+    fb = X.lab3_integral_zero(0.5, **kw)
+    assert fb.status == "correct" and "locally stable" in fb.message
+    fb = X.lab3_integral_zero(0.02, **kw)                          # far too slow
+    assert fb.status == "wrong" and "raise z" in fb.message
     assert X.lab3_integral_zero(-1, **kw).status == "wrong"
     assert X.lab3_integral_zero(None, **kw).status == "not answered yet"
 
@@ -152,12 +160,132 @@ def test_beyond_checks():
     assert X.lab4_mimo_kappa(102 * 0.04, 1, 0.04).status == "correct"
     assert X.lab4_mimo_kappa(104 * 0.04, 2, 0.04).status == "correct"
     assert X.lab4_mimo_kappa(104 * 0.04 * 1.05, 2, 0.04).status == "close"
-    loop = ("2/(s*(s+3))", "1/(s*(s+4))", "4", -1.0, 1.0, 1.0, 0.4, 0.04)
-    assert X.lab4_q_filter("1/(0.1*s+1)**3", *loop).status == "correct"
-    assert X.lab4_q_filter("1/(0.1*s+1)**2", *loop).status == "wrong"
-    fb = X.lab4_q_filter("__import__('os').getcwd()", *loop)      # parsed, never evaluated
+    fb = X.lab4_q_filter("__import__('os').getcwd()", *LOOP)      # parsed, never evaluated
     assert fb.status == "wrong" and fb.message.startswith("hint:")
-    assert X.lab4_q_filter(3, *loop).status == "wrong"
+    assert X.lab4_q_filter(3, *LOOP).status == "wrong"
+    fb = X.lab4_q_filter("2/(0.1*s+1)**3", *LOOP)                 # DOBLoop refuses Q(0) != 1
+    assert fb.status == "wrong" and "Q(0) = 2" in fb.message
+
+
+# Exercise 4.4 at the lab's defaults: Eq. (3)'s plant, nominal model, controller and limits
+# at r = 1, d = 0.4, sigma_n = 0.04
+LOOP = ("2/(s*(s+3))", "1/(s*(s+4))", "4", -1.0, 1.0, 1.0, 0.4, 0.04)
+
+
+def test_the_papers_own_design_passes_exercise_4_4():
+    # guideline 2 (Fig. 12): Q = 1/(0.1s+1)^3, |NITE| 8.4e-07; the slowest pole at the
+    # equilibrium is -1.074 (local_stability), Assumption 1 marginal (the plant integrates)
+    fb = X.lab4_q_filter("1/(0.1*s+1)**3", *LOOP)
+    assert fb.status == "correct", fb
+    assert "|NITE| = 8.4e-07" in fb.message and "-1.07" in fb.message
+    assert "Assumption 1 holds" in fb.message
+
+
+def test_a_right_half_plane_zero_is_refused_as_locally_unstable():
+    # before: "correct: |NITE| = 8.4e-07"; local_stability finds a pole at 4.495+2.51j
+    fb = X.lab4_q_filter("(1-s)/(0.1*s+1)**4", *LOOP)
+    assert fb.status == "wrong", fb
+    assert "equilibrium is unstable" in fb.message and "4.495+2.51j" in fb.message
+    assert "local_stability" in fb.message
+
+
+def test_an_unstable_q_is_refused_as_not_internally_stable():
+    fb = X.lab4_q_filter("1/(0.1*s-1)**2/(0.01*s+1)", *LOOP)
+    assert fb.status == "wrong", fb
+    assert "not internally stable" in fb.message and "Q has an unstable pole at s = 10" \
+        in fb.message
+
+
+def test_a_dob_too_slow_to_reject_anything_is_refused():
+    # W_inf = 0 through a Q with poles at -0.01: |NITE| tiny, the equilibrium's slowest pole
+    # -0.00827, a time constant of 121 s against the required 1.5 s
+    fb = X.lab4_q_filter("1/(100*s+1)**3", *LOOP)
+    assert fb.status == "wrong", fb
+    assert "too slow" in fb.message and "121 s" in fb.message
+    assert f"{X.REQUIREMENTS['4.4']['max_time_constant']:g} s" in fb.message
+
+
+def test_each_design_failure_has_its_own_hint():
+    hints = {q: X.lab4_q_filter(q, *LOOP).message for q in
+             ("(1-s)/(0.1*s+1)**4", "1/(0.1*s-1)**2/(0.01*s+1)", "1/(100*s+1)**3")}
+    assert len(set(hints.values())) == 3
+    assert all(m.startswith("hint:") for m in hints.values())
+
+
+def test_assumption1_is_asked_of_a_stable_plant_only():
+    from nite import DOBLoop
+    from nite.stability import assumption1
+
+    # Eq. (3)'s plant with Q = 1/(0.2s+1)^4: locally stable and fast enough, tiny NITE, but
+    # Eq. (7) has no certificate (sup Re H(jw) = 1.003 at 2.8 rad/s: undetermined)
+    q = "1/(0.2*s+1)**4"
+    res = assumption1(DOBLoop(*LOOP[:3], q, -1.0, 1.0))
+    assert not res.feasible
+    fb = X.lab4_q_filter(q, *LOOP)
+    assert fb.status == "wrong", fb
+    assert f"Assumption 1 (Eq. 7) is {res.verdict}" in fb.message
+    # the unstable plant of Eq. (17) (Remark 2): Assumption 1 is not asked
+    fb = X.lab4_q_filter("1/(0.01*s+1)", "(3*s+2)/(s*(s-1))", "(4*s+2)/(s*(s-1))", "8.4",
+                         -2.0, 2.0, 1.0, 1.5, 0.1)
+    assert "Assumption 1" not in fb.message, fb
+
+
+def test_too_much_integral_action_is_refused_as_locally_unstable():
+    kw = dict(sigma=0.04, d=0.4, d_time=10.0, t_final=25.0, dt=1e-3, runs=8, seed=3)
+    fb = X.lab3_integral_zero(50, **kw)
+    assert fb.status == "wrong" and "equilibrium is unstable" in fb.message
+    assert "smaller z" in fb.message
+
+
+THRESHOLD_NAMES = {k for spec in X.REQUIREMENTS.values() for k in spec}
+
+
+def test_thresholds_are_not_parameters_of_the_checks():
+    assert THRESHOLD_NAMES == {"tol", "gap", "after", "bound", "max_time_constant"}
+    for ex, f in X.EXERCISES.items():
+        assert not THRESHOLD_NAMES & set(inspect.signature(f).parameters), ex
+    with pytest.raises(TypeError):
+        X.REQUIREMENTS["4.4"]["tol"] = 1.0                       # read-only
+
+
+@pytest.mark.parametrize("lab", ["01_seeing", "02_predicting", "03_designing", "04_beyond"])
+def test_thresholds_are_not_in_the_labs_parameters_cells(lab):
+    from nite.pipeline import paths
+
+    nb = json.loads((paths.LABS / f"{lab}.ipynb").read_text(encoding="utf-8"))
+    cell = next(c for c in nb["cells"] if "parameters" in c["metadata"].get("tags", []))
+    names = set(re.findall(r"^(\w+)\s*=", "".join(cell["source"]), re.M))
+    assert not names & THRESHOLD_NAMES, names & THRESHOLD_NAMES
+
+
+@pytest.fixture
+def fresh_predictions():
+    X.forget_predictions()
+    yield
+    X.forget_predictions()
+
+
+def test_a_prediction_is_recorded_once_and_compared(fresh_predictions):
+    p = X.predict("2.1", 2.0)
+    assert p.guess == 2.0 and "recorded" in p.message
+    assert X.predict("2.1", 2.8).guess == 2.0                    # the first guess stands
+    assert X.predictions() == {"2.1": 2.0}
+    assert X.PREDICTION_MIME in p._repr_mimebundle_()
+    e = theorem1(paper.eq3(), 1.0, 0.4, [0.04, 0.08]).nite
+    truth = float(e[1] / e[0])
+    fb = X.lab2_ratio(truth, 0.4, 0.04)
+    assert fb.status == "correct"
+    assert f"your prediction 2 was off by {abs(2 - truth):.4g}" in fb.message
+    # a wrong answer does not get the comparison (it would give the answer away)
+    assert "prediction" not in X.lab2_ratio(truth * 3, 0.4, 0.04).message
+
+
+def test_a_word_prediction_is_compared(fresh_predictions):
+    X.predict("1.4", "smaller")
+    fb = X.lab1_uniform("larger", 0.4, 0.04)
+    assert fb.status == "correct" and "your prediction 'smaller' was wrong" in fb.message
+    with pytest.raises(Exception, match="no exercise"):
+        X.predict("9.9", 1.0)
 
 
 def test_every_exercise_is_registered_once():
