@@ -807,13 +807,25 @@ def lab4_q_filter(answer, plant, nominal, controller, alpha, beta, r, d, sigma) 
     """Exercise 4.4: a design. Give a Q-filter (an expression in s) with which the loop works
     and the predicted |NITE| (Theorem 1) is at most ``tol`` at (r, d, sigma_n).
 
-    "Works": Q(0) = 1 (:class:`nite.DOBLoop` refuses another); internally stable and locally stable at the Theorem 1 equilibrium
-    (:func:`nite.local.local_stability`); Assumption 1 holds (:func:`nite.assumption1`)
-    unless the plant has a pole in the open right half plane (Remark 2: then it cannot, and
-    Theorem 1 is local); the slowest pole at the equilibrium no slower than
-    ``max_time_constant``. ``tol`` and ``max_time_constant`` are those of
+    "Works", judged by the library in this order, each failure with its own hint: Q(0) = 1
+    (:class:`nite.DOBLoop` refuses another); internally stable and locally stable at the
+    Theorem 1 equilibrium (:func:`nite.local.local_stability`); its slowest pole there no
+    slower than ``max_time_constant``; Assumption 1 holds (:func:`nite.assumption1`) unless
+    the plant has a pole in the open right half plane (Remark 2: then it cannot, and
+    Theorem 1 is local). ``tol`` and ``max_time_constant`` are those of
     :data:`REQUIREMENTS`. The expression goes through nite's safe parser
     (:mod:`nite.expr`), never ``eval``.
+
+    Parameters
+    ----------
+    answer : str or None
+        The student's Q(s).
+    plant, nominal, controller : str
+        P, Pn and C as expressions in s.
+    alpha, beta : float
+        The saturation's limits.
+    r, d, sigma : float
+        The operating point: reference, disturbance, noise standard deviation.
 
     Returns
     -------

@@ -142,8 +142,9 @@ def test_instructor_notes_give_computed_answers_and_checkpoints():
     text = course.instructor_notes(plan, fb)
     assert "| 4.4 | value of 4.4 |" in text
     # 10 min reading, 3 x 15 min exercises, 20 min Exercise 4.4, 15 min discussion
-    for row in ("| 10 | reading |", "| 25 | Exercise 4.1 checked |", "| 55 | Exercise 4.3 checked |",
-                "| 75 | Exercise 4.4 checked |", "| 90 | discussion |"):
+    for row in ("| 10 | reading |", "| 25 | Exercise 4.1 checked |",
+                "| 55 | Exercise 4.3 checked |", "| 75 | Exercise 4.4 checked |",
+                "| 90 | discussion |"):
         assert row in text
 
 

@@ -99,6 +99,7 @@ def test_ratio_and_operating_range_from_theorem1():
     assert X.lab2_d_max(dm * 2, 0.02).status == "wrong"
 
 
+@pytest.mark.slow          # four Monte Carlo simulations
 def test_extrapolation_is_checked_against_the_students_own_seeded_runs():
     from nite import simulate
 

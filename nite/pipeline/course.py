@@ -526,7 +526,7 @@ def build(out_dir: Path | None = None, labs_dir: Path | None = None, say=print) 
 
     # the labs are independent: two at a time (a kernel each) halves the build on 2 cores
     with ThreadPoolExecutor(max_workers=max(1, min(len(names), _workers()))) as pool:
-        runs = dict(zip(names, pool.map(run, names)))
+        runs = dict(zip(names, pool.map(run, names), strict=True))
     done = {}
     pages = {}
     for name in names:
