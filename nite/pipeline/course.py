@@ -381,7 +381,8 @@ def instructor_notes(plan: dict, feedback: list[dict]) -> str:
     -------
     str
     """
-    rows = "\n".join(f"| {f['exercise']} | {f['message'].replace('|', '/')} |" for f in feedback)
+    rows = "\n".join(f"| {f['exercise']} | {f['message'].replace('|', '&#124;')} |"
+                     for f in feedback)
     marks = "\n".join(f"| {m} | {what} |" for m, what in
                        checkpoints(plan, [f["exercise"] for f in feedback]))
     return (f"### Expected answers at the default parameters\n\n"
