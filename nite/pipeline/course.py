@@ -226,7 +226,7 @@ def checkpoints(plan: dict, exercises: list[str]) -> list[tuple[int, str]]:
 
 def execute_lab(name: str, params: dict | None = None, out_dir: Path | None = None,
                 labs_dir: Path | None = None, student: bool = False, timeout: float = 600):
-    """Execute one lab with papermill on the project's kernel.
+    """Execute one lab with papermill on the standard ``python3`` kernel (this interpreter).
 
     Parameters
     ----------
