@@ -367,13 +367,13 @@ def lab1_mean_v(answer, d, sigma, r=1.0, loop=None) -> Feedback:
     loop = loop or _eq3()
     ss = theorem1(loop, r, d, sigma)
     truth = float(ss.v_bar)
-    return _compare_prediction(_numeric(
+    # the answer is itself the prediction: the lab asks it before any simulation
+    return _numeric(
         "1.2", answer, truth, name="v̄", atol=1e-3, close=0.1,
         hint="P has a pole at 0: for y to settle, the mean of v + d must be 0",
         mistakes=[(-truth, "check the sign: y = P (v + d), so v must cancel d"),
                   (loop.alpha, "v is not stuck at the limit: its mean over the noise is "
-                   "what the plant integrates"), (loop.beta, "v is not stuck at the limit")]),
-        truth)
+                   "what the plant integrates"), (loop.beta, "v is not stuck at the limit")])
 
 
 def lab1_u_bar(answer, d, sigma, r=1.0, loop=None) -> Feedback:
