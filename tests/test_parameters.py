@@ -10,8 +10,11 @@ from nite.pipeline.parameters import (
     MAX_PARAMS_CHARS,
     check_params,
     notebook_defaults,
+    notebook_parameters,
+    parameter_table,
     parse_params,
     science_defaults,
+    update_readme,
 )
 
 
@@ -45,7 +48,11 @@ def test_a_string_default_takes_the_text_as_typed():
     ("show_uniform=1", NiteTypeError, "True or False"),
     ("fig9_sigmas=0.1", NiteTypeError, r"must be a list \(list\[float\]\)"),
     ("fig9_sigmas='[0.1, \"a\"]'", NiteTypeError, r"fig9_sigmas\[1\] must be a number"),
-    ("sigmaa=0.06", NiteError, "no parameter 'sigmaa'; valid parameters: .*sigma"),
+    ("sigmaa=0.06", NiteError, r"no parameter 'sigmaa' \(did you mean sigma\?\); valid "
+     "parameters: .*sigma"),
+    ("sigma=__import__('os').system('true')", NiteTypeError, "sigma must be a number"),
+    ("sigma=" + "9" * 400, NiteError, "too large for a double"),
+    ("points=" + "9" * 400, NiteError, "points has 400 digits"),
     ("sigma", NiteError, "NAME=VALUE"),
     ("$(shell touch x)", NiteError, "NAME=VALUE"),
     ("sigma=1 sigma=2", NiteError, "twice"),
@@ -68,6 +75,14 @@ def test_build_parameters_are_not_settable(name):
 def test_input_is_bounded():
     with pytest.raises(NiteError, match=f"at most {MAX_PARAMS_CHARS}"):
         parse_params("03_theorem", "sigma=" + "1" * MAX_PARAMS_CHARS)
+    # 10 MB is refused on its length, before it is split or read
+    with pytest.raises(NiteError, match=f"PARAMS is 10000000 characters; at most "
+                                        f"{MAX_PARAMS_CHARS}"):
+        parse_params("03_theorem", "sigma=0.1 " * 1_000_000)
+    # a whole number no notebook could use, inside a list too
+    with pytest.raises(NiteError, match=r"02_averaging: holds\[1\] has 400 digits: a whole "
+                                        "number must lie within"):
+        parse_params("02_averaging", "holds=[1, " + "9" * 400 + "]")
     # a deeply nested literal within the bound is refused, not a RecursionError
     with pytest.raises(NiteTypeError):
         parse_params("03_theorem", "fig9_sigmas=" + "[" * 1900 + "]" * 1900)
@@ -78,6 +93,9 @@ def test_unknown_notebook_and_path_names():
         science_defaults("99_nope")
     with pytest.raises(NiteError, match="not a notebook name"):
         notebook_defaults("../data/reference/03_theorem")
+    # the output folders are the build's: no value of the user's becomes a path
+    with pytest.raises(NiteError, match="figures_dir is set by the build"):
+        parse_params("01_motivation", "figures_dir=/etc")
 
 
 def test_science_defaults_exclude_the_build_parameters():
@@ -132,24 +150,90 @@ def test_a_parameters_cell_whose_default_is_not_its_declared_type_is_refused(tmp
 
 
 def test_declared_types_check_what_a_user_sets(tmp_path):
-    nbs = _with_cell(tmp_path, "99_nb", "runs: int = 32\nsigma: float = 0.1\n"
-                                        "where: str | None = None")
+    nbs = _with_cell(tmp_path, "99_nb", "from typing import Optional\nruns: int = 32\n"
+                                        "sigma: float = 0.1\nwhere: Optional[str] = None")
     assert check_params("99_nb", {"runs": 8.0, "sigma": 1, "where": "tcp://h:1"}, nbs) == \
         {"runs": 8, "sigma": 1.0, "where": "tcp://h:1"}
     with pytest.raises(NiteTypeError, match="99_nb: runs must be a whole number"):
         check_params("99_nb", {"runs": "8"}, nbs)
 
 
-def test_every_section_notebook_declares_every_parameter():
+@pytest.mark.parametrize("cell, line", [
+    ("runs: int = 32\nwhere: str | None = None", "where: str | None = None"),
+    ("runs: int = 32\nx: int = 1; y: int = 2", "x: int = 1; y: int = 2"),
+    ("runs: int = 32  # kappa = C sigma", "runs: int = 32  # kappa = C sigma"),
+])
+def test_a_line_papermill_cannot_read_is_refused_not_skipped(tmp_path, cell, line):
+    """papermill's reading skips such a line silently: its parameter could not be set."""
+    nbs = _with_cell(tmp_path, "99_nb", cell)
+    with pytest.raises(NiteError, match="papermill cannot read the line") as info:
+        check_params("99_nb", {}, nbs)
+    assert repr(line)[:40].rstrip("'") in str(info.value) and "\n" not in str(info.value)
+
+
+def test_every_section_notebook_declares_and_explains_every_parameter():
     from nite.pipeline import paths
     from nite.pipeline.parameters import declared_kinds
 
     for name in paths.notebook_names():
-        assert set(declared_kinds(name)) == set(notebook_defaults(name)), name
-        # ... in the forms papermill reads (else it warns "Passed unknown parameter")
-        from papermill.translators import PythonTranslator
+        params = notebook_parameters(name)
+        assert set(declared_kinds(name)) == set(params), name
+        for key, p in params.items():
+            assert p["type"], (name, key)
+            # the comment is the README's "meaning": every science parameter has one
+            assert p["build"] or len(p["help"]) > 5, (name, key)
 
-        cell = next(c for c in json.loads(paths.notebook_path(name).read_text())["cells"]
-                    if "parameters" in c["metadata"].get("tags", []))
-        seen = {p.name for p in PythonTranslator.inspect({"source": "".join(cell["source"])})}
-        assert seen == set(notebook_defaults(name)), name
+
+def test_papermill_reads_type_default_and_meaning():
+    p = notebook_parameters("08_your_loop")
+    assert p["limits"] == {"type": "list[float]", "default": [-1.0, 1.0],
+                           "text": "[-1.0, 1.0]", "build": False,
+                           "help": "saturation limits alpha < beta (--limits)"}
+    assert p["noise"]["type"] == "Noise" and p["noise"]["default"] == "gaussian"
+    assert p["dt"]["text"] == "1e-3" and p["dt"]["default"] == 0.001
+    assert p["results_dir"]["build"] and p["results_dir"]["default"] is None
+
+
+def test_the_parameter_tables(tmp_path):
+    nbs = _with_cell(tmp_path, "01_a", "from typing import Optional\n"
+                                       "sigma: float = 0.04  # noise |n| level\n"
+                                       "plant: str = '1/(s+1)'  # P(s)\nquick: bool = False")
+    assert parameter_table(nbs).splitlines() == [
+        "| notebook | parameter | type | default | meaning |", "|---|---|---|---|---|",
+        "| `01_a` | `sigma` | float | `0.04` | noise \\|n\\| level |",
+        "|  | `plant` | str | `'1/(s+1)'` | P(s) |"]
+    assert parameter_table(nbs, compact=True).splitlines()[2] == \
+        "| `01_a` | `sigma=0.04` `plant='1/(s+1)'` |"
+    # what the compact table shows is what PARAMS takes
+    assert parse_params("01_a", "sigma=0.04 plant='1/(s+1)'", nbs) == \
+        {"sigma": 0.04, "plant": "1/(s+1)"}
+
+
+def test_update_readme_rewrites_only_its_blocks(tmp_path):
+    nbs = _with_cell(tmp_path, "01_a", "sigma: float = 0.04  # noise level")
+    text = ("# title\n<!-- parameter-names:begin -->\nold\n<!-- parameter-names:end -->\n"
+            "middle\n<!-- parameters:begin -->\nstale | rows\n<!-- parameters:end -->\ntail\n")
+    new = update_readme(text, nbs)
+    assert new == ("# title\n<!-- parameter-names:begin -->\n"
+                   f"{parameter_table(nbs, compact=True)}\n<!-- parameter-names:end -->\n"
+                   "middle\n<!-- parameters:begin -->\n"
+                   f"{parameter_table(nbs)}\n<!-- parameters:end -->\ntail\n")
+    assert update_readme(new, nbs) == new
+    for broken in (text.replace("<!-- parameters:end -->", ""),
+                   text + "<!-- parameters:begin -->\n"):
+        with pytest.raises(NiteError, match="needs one <!-- parameters:begin --> line"):
+            update_readme(broken, nbs)
+
+
+def test_the_readme_command(tmp_path, capsys):
+    from nite.pipeline.parameters import main
+
+    readme = tmp_path / "README.md"
+    readme.write_text("<!-- parameter-names:begin -->\n<!-- parameter-names:end -->\n"
+                      "<!-- parameters:begin -->\n<!-- parameters:end -->\n")
+    assert main(["--check", str(readme)]) == 1
+    assert main(["--readme", str(readme)]) == 0
+    assert "| `03_theorem` | `r` | float | `1.0` | constant reference |" in readme.read_text()
+    assert main(["--check", str(readme)]) == 0
+    assert main(["--check", str(tmp_path / "nope.md")]) == 2
+    assert not list(tmp_path.glob(".*.tmp"))
