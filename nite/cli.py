@@ -6,6 +6,12 @@ Imports are lazy: ``nite --help`` and argument errors load no numerical library,
 ``nite analyze`` loads only numpy and scipy (the parser, the exact gains, Theorem 1 and the
 averaged saturation); python-control is loaded for the local-stability realization, numba
 only by ``nite simulate``.
+
+The operating point (``--d``, ``--sigma``) has no default: NITE needs both a disturbance and
+noise (at d = 0 or sigma = 0 it is zero for every loop), and no one value suits every loop
+(Assumption 2 bounds d by the loop's own limits), so the user says which point they ask about.
+``nite simulate`` says on stderr when it compiles the simulator for a loop structure it has
+not run before (seconds; the kernels are cached for later runs).
 """
 
 from __future__ import annotations
@@ -22,6 +28,20 @@ from .errors import entry_point
 __all__ = ["main", "build_parser"]
 
 _MAX_ARG = 2000     # characters of one expression argument (nite.expr.MAX_LENGTH)
+
+_EXAMPLE = """\
+example (the paper's Eq. 3 loop, which suffers NITE at d = 0.9):
+  nite analyze --plant '2/(s*(s+3))' --nominal '1/(s*(s+4))' --controller 4 \\
+               --filter '1/(0.1*s+1)**2' --limits -1 1 --d 0.9 --sigma 0.04
+  nite simulate (the same flags) --runs 64      # the real loop, by Monte Carlo
+"""
+
+#: what a first simulation of a loop structure costs: numba compiles the stochastic and the
+#: averaged loop's kernels (the range of the project's 2-core machine, from its CPU time to
+#: its wall time when other builds share it)
+_COMPILING = ("compiling the simulator for this loop (the first run of its structure; about "
+              "{} s, longer on a busy machine; cached for later runs) ...")
+_COMPILE_SECONDS = "10-40"
 
 
 class _Parser(argparse.ArgumentParser):
@@ -67,12 +87,13 @@ def _loop_args(p: argparse.ArgumentParser):
                    help="Q-filter Q(s), Q(0) = 1")
     g.add_argument("--limits", required=True, nargs=2, type=_finite, metavar=("ALPHA", "BETA"),
                    help="saturation limits alpha < beta")
-    s = p.add_argument_group("operating point")
+    s = p.add_argument_group("operating point (NITE needs d != 0 and sigma > 0)")
     s.add_argument("--r", type=_finite, default=1.0, help="constant reference (default 1)")
-    s.add_argument("--d", type=_finite, default=0.0,
-                   help="constant input disturbance (default 0)")
-    s.add_argument("--sigma", type=_finite, default=0.0,
-                   help="noise standard deviation sigma_n (default 0: no noise)")
+    s.add_argument("--d", type=_finite, required=True,
+                   help="constant input disturbance, e.g. 0.9 (required: at d = 0 there is no "
+                        "NITE, and which d is possible depends on the loop's limits)")
+    s.add_argument("--sigma", type=_finite, required=True,
+                   help="noise standard deviation sigma_n, e.g. 0.04 (required; 0: no noise)")
     s.add_argument("--noise", choices=("gaussian", "uniform"), default="gaussian",
                    help="noise distribution (default gaussian)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
@@ -81,14 +102,17 @@ def _loop_args(p: argparse.ArgumentParser):
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(
         prog="nite",
-        description="Noise-induced tracking error in DOB loops with saturating actuators "
-                    "(Na, Jo & Eun, J. Franklin Inst. 2019).")
+        description="Noise-induced tracking error (NITE) in disturbance-observer loops with\n"
+                    "saturating actuators (Na, Jo & Eun, J. Franklin Inst. 2019).",
+        epilog=_EXAMPLE, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
-    a = sub.add_parser("analyze", help="Theorem 1: predicted steady-state error and NITE")
+    a = sub.add_parser("analyze", help="Theorem 1: predicted steady-state error and NITE",
+                       epilog=_EXAMPLE, formatter_class=argparse.RawDescriptionHelpFormatter)
     _loop_args(a)
     a.add_argument("--lmi", action="store_true",
                    help="also test Assumption 1 (the LMI of Eq. 7) for global stability")
-    sm = sub.add_parser("simulate", help="Monte Carlo of Fig. 1 and the averaged Fig. 5")
+    sm = sub.add_parser("simulate", help="Monte Carlo of Fig. 1 and the averaged Fig. 5",
+                        epilog=_EXAMPLE, formatter_class=argparse.RawDescriptionHelpFormatter)
     _loop_args(sm)
     sm.add_argument("--t-final", type=_finite, default=150.0, help="horizon in s (default 150)")
     sm.add_argument("--d-time", type=_finite, default=50.0,
@@ -216,6 +240,20 @@ def cmd_analyze(ns) -> dict:
     return out
 
 
+def _say_if_compiling(loop, ns, common) -> None:
+    """One line on stderr before the simulator is compiled for this loop's structure (numba
+    caches the kernels on disk: later runs load them); with ``--progress`` the library's
+    own notice says it. :func:`nite.simulation.warm_up` loads a cached kernel (by one short
+    run) and never compiles one."""
+    from .simulation import warm_up
+
+    ready = warm_up(loop, ns.t_final, ns.dt, runs=1, seed=ns.seed, **common) and \
+        warm_up(loop, ns.t_final, ns.dt, averaged=True, **common)
+    if not ready and not ns.progress:
+        print(f"nite simulate: {_COMPILING.format(_COMPILE_SECONDS)}", file=sys.stderr,
+              flush=True)
+
+
 def cmd_simulate(ns) -> dict:
     import inspect
 
@@ -235,8 +273,11 @@ def cmd_simulate(ns) -> dict:
             raise NiteError("--progress is not available in this version of the simulator; "
                             "run without it")
         extra["progress"] = True
+    else:
+        extra["progress"] = False   # the library's own notice is for a bar; this one says it
+    _say_if_compiling(loop, ns, common)
     res = simulate(loop, ns.t_final, ns.dt, runs=ns.runs, seed=ns.seed, **common, **extra)
-    avg = simulate(loop, ns.t_final, ns.dt, averaged=True, **common)
+    avg = simulate(loop, ns.t_final, ns.dt, averaged=True, **common, progress=False)
     ss = theorem1(loop, ns.r, ns.d, ns.sigma, ns.noise, strict=False)
     predicted = float(ss.e_ss) if bool(ss.assumption2) else None
     return {

@@ -9,6 +9,7 @@ from nite.cli import main
 
 LOOP = ["--plant", "2/(s*(s+3))", "--nominal", "1/(s*(s+4))", "--controller", "4",
         "--filter", "1/(0.1*s+1)**2", "--limits", "-1", "1"]
+POINT = ["--d", "0.4", "--sigma", "0.04"]     # the paper's point (p. 3931)
 
 
 def run(capsys, *args):
@@ -58,7 +59,7 @@ def test_simulate_json_is_the_contract(capsys):
     (["--controller", "exp(s)"], "not allowed"),
 ])
 def test_bad_input_is_exit_2_and_one_line(capsys, args, fragment):
-    argv = list(LOOP)
+    argv = LOOP + POINT
     flag = args[0]
     if flag in argv:
         j = argv.index(flag)
@@ -118,10 +119,21 @@ HOSTILE = [
 ]
 
 
-@pytest.mark.parametrize("change, fragment", HOSTILE, ids=[f"{c[0]}={c[1][:20]}" for c, _ in
-                                                            HOSTILE])
+_IDS = [f"{c[0]}={c[1][:20]}" for c, _ in HOSTILE]
+
+
+@pytest.mark.parametrize("change, fragment", HOSTILE, ids=_IDS)
+def test_hostile_input_is_one_line(capsys, change, fragment):
+    code, out, err = _main_exit(capsys, *_set(["analyze", *LOOP, *POINT], *change))
+    lines = err.strip().splitlines()
+    assert code == 2 and out == "" and len(lines) == 1, err[:500]
+    assert fragment in lines[0] and len(lines[0]) < 500 and "strict=False" not in lines[0]
+
+
+@pytest.mark.slow       # 18 processes: the same refusals through the installed script
+@pytest.mark.parametrize("change, fragment", HOSTILE, ids=_IDS)
 def test_hostile_input_through_the_console_script(change, fragment):
-    argv = _set(["analyze", *LOOP], *change)
+    argv = _set(["analyze", *LOOP, *POINT], *change)
     proc = subprocess.run([str(NITE), *argv], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2 and proc.stdout == ""
     lines = proc.stderr.strip().splitlines()
@@ -153,7 +165,7 @@ def test_analyze_loads_neither_python_control_nor_numba():
 
 def test_a_warning_is_printed_once(capsys):
     code, out, err = run(capsys, "analyze", *_set(LOOP, "--plant", "2/(s*(s+3)*(s+5))"),
-                         "--filter", "1/(0.1*s+1)**3")
+                         "--filter", "1/(0.1*s+1)**3", *POINT)
     assert code == 0
     assert err.count("warning: Pn has relative degree") == 1
 
@@ -161,7 +173,7 @@ def test_a_warning_is_printed_once(capsys):
 def test_a_locally_unstable_equilibrium_gets_no_prediction(capsys):
     argv = ["--plant", "2/(s*(s-1))", "--nominal", "1/(s*(s+4))", "--controller", "1",
             "--filter", "1/(0.3*s+1)**2", "--limits", "-1", "1", "--d", "0.3"]
-    code, out, _ = run(capsys, "analyze", *argv, "--json")
+    code, out, _ = run(capsys, "analyze", *argv, "--sigma", "0", "--json")
     data = json.loads(out)
     assert code == 0 and data["locally_stable"] is False and data["e_ss"] is None
     assert data["slowest_pole"]["re"] == pytest.approx(0.1012, abs=1e-3)
@@ -169,7 +181,7 @@ def test_a_locally_unstable_equilibrium_gets_no_prediction(capsys):
     code, out, _ = run(capsys, "analyze", *argv, "--sigma", "0.1", "--json")
     data = json.loads(out)
     assert data["locally_stable"] is True and data["e_ss"] == pytest.approx(-0.2200, abs=1e-4)
-    code, out, _ = run(capsys, "analyze", *argv)
+    code, out, _ = run(capsys, "analyze", *argv, "--sigma", "0")
     assert "NOT locally stable" in out and "does not describe" in out
 
 
@@ -242,21 +254,92 @@ def test_flag_only_errors_of_simulate_are_one_line_before_any_numerics(capsys, f
     names the flag to change (found by the hostile test: --d-time past --t-final dropped the
     disturbance while the printed prediction assumed it)."""
     args = LOOP[:-3] if "--limits" in flags else LOOP     # the flags give their own limits
-    code, out, err = _main_exit(capsys, "simulate", *args, *flags)
+    point = [] if "--sigma" in flags else ["--sigma", "0.04"]
+    point += [] if "--d" in flags else ["--d", "0"]
+    code, out, err = _main_exit(capsys, "simulate", *args, *point, *flags)
     assert code == 2 and out == ""
     assert says in err and len(err.strip().splitlines()) == 1, err
 
 
 def test_kappa_of_zero_noise_is_plus_zero(capsys):
-    code, out, _ = _main_exit(capsys, "analyze", *LOOP, "--sigma", "-0", "--json")
+    code, out, _ = _main_exit(capsys, "analyze", *LOOP, "--d", "0.4", "--sigma", "-0", "--json")
     assert code == 0 and str(json.loads(out)["kappa"]) == "0.0"
 
 
 def test_a_closed_pipe_is_not_an_error():
     """`nite analyze --json | head -c 10` ends quietly: exit 0, no traceback."""
     nite = Path(sys.executable).with_name("nite")
-    cmd = f"'{nite}' analyze {' '.join(repr(a) for a in LOOP)} --json | head -c 10"
+    cmd = f"'{nite}' analyze {' '.join(repr(a) for a in LOOP + POINT)} --json | head -c 10"
     proc = subprocess.run(["bash", "-o", "pipefail", "-c", cmd], capture_output=True,
                           text=True, timeout=120)
     assert proc.returncode == 0 and "Traceback" not in proc.stderr, proc.stderr
     assert proc.stdout.startswith('{"loop"')
+
+
+def test_help_shows_an_example_that_shows_nite(capsys):
+    from nite.cli import _EXAMPLE
+
+    code, out, _ = _main_exit(capsys, "--help")
+    assert code == 0 and _EXAMPLE in out
+    # the example, run: Eq. 3 at d = 0.9 suffers a NITE of -1.502 (Theorem 1, Eq. 10)
+    line = " ".join(_EXAMPLE.splitlines()[1:3]).replace("\\", " ")
+    argv = [a.strip("'") for a in line.split()[1:]]
+    code, out, _ = _main_exit(capsys, *argv, "--json")
+    data = json.loads(out)
+    assert code == 0 and data["nite"] == pytest.approx(-1.50205, abs=1e-5)
+    assert data["suffers_nite"] is True and data["locally_stable"] is True
+
+
+@pytest.mark.parametrize("command", ["analyze", "simulate"])
+def test_the_operating_point_is_required(capsys, command):
+    """No default d: at d = 0 (or sigma = 0) there is no NITE to show, for any loop."""
+    code, out, err = _main_exit(capsys, command, *LOOP)
+    assert code == 2 and out == ""
+    assert err.strip() == (f"nite {command}: error: the following arguments are required: "
+                           f"--d, --sigma (see nite {command} --help)")
+    code, _, err = _main_exit(capsys, command, *LOOP, "--sigma", "0.04")
+    assert code == 2 and "required: --d " in err
+
+
+@pytest.mark.parametrize("cached, progress, says", [
+    (False, False, True), (True, False, False), (False, True, False)])
+def test_simulate_says_when_it_compiles(capsys, monkeypatch, cached, progress, says):
+    """One line on stderr before numba compiles this loop's kernels (warm_up: False); none
+    when they are cached, and none of the CLI's own with --progress (the library's bar and
+    notice speak then)."""
+    import nite.simulation
+    from nite.cli import _COMPILE_SECONDS
+
+    asked = []
+
+    def warm_up(system, t_final, dt, **kw):
+        asked.append(kw.get("averaged", False))
+        return cached
+
+    monkeypatch.setattr(nite.simulation, "warm_up", warm_up)
+    argv = ["simulate", *LOOP, *POINT, "--t-final", "30", "--d-time", "10", "--runs", "2",
+            "--json", *(["--progress"] if progress else [])]
+    code, out, err = _main_exit(capsys, *argv)
+    assert code == 0 and json.loads(out)["runs"] == 2
+    lines = [x for x in err.splitlines() if "compiling" in x]
+    assert lines == ([f"nite simulate: compiling the simulator for this loop (the first run "
+                      f"of its structure; about {_COMPILE_SECONDS} s, longer on a busy "
+                      "machine; cached for later runs) ..."] if says else [])
+    assert asked == ([False, True] if cached else [False])   # both kernels, or the first
+
+
+@pytest.mark.slow       # compiles the kernels in a fresh cache (tens of seconds)
+def test_simulate_says_it_compiles_only_the_first_time(tmp_path):
+    """Through numba's real cache: a fresh NUMBA_CACHE_DIR compiles (one line), the rerun
+    loads what the first run cached (none)."""
+    import os
+
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path)}
+    argv = [str(NITE), "simulate", *LOOP, *POINT, "--t-final", "30", "--d-time", "10",
+            "--runs", "2", "--json"]
+    said = []
+    for _ in range(2):
+        proc = subprocess.run(argv, capture_output=True, text=True, timeout=900, env=env)
+        assert proc.returncode == 0, proc.stderr
+        said.append(proc.stderr.count("compiling the simulator for this loop"))
+    assert said == [1, 0]
