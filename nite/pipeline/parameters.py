@@ -172,6 +172,18 @@ def notebook_defaults(notebook: str, notebooks_dir=None) -> dict:
     """The defaults of ``notebook``'s cell tagged ``parameters`` (literal values; a value that
     is not a literal is kept as its source text).
 
+    Parameters
+    ----------
+    notebook : str
+        A notebook's name (``03_theorem``).
+    notebooks_dir : path, optional
+        Where the notebook is (default: the section notebooks).
+
+    Returns
+    -------
+    dict
+        ``{name: default}``, build parameters included, in the cell's order.
+
     Raises
     ------
     NiteError
@@ -212,6 +224,18 @@ def declared_kinds(notebook: str, notebooks_dir=None) -> dict:
     (:func:`nite.validate.declared`); a cell that declares no type gets its defaults' types
     (an empty dict: :func:`check_params` then checks against the defaults).
 
+    Parameters
+    ----------
+    notebook : str
+        A notebook's name (``03_theorem``).
+    notebooks_dir : path, optional
+        Where the notebook is (default: the section notebooks).
+
+    Returns
+    -------
+    dict
+        ``{name: kind}`` in the form :func:`nite.validate.declared` takes.
+
     Raises
     ------
     NiteError
@@ -225,6 +249,18 @@ def declared_kinds(notebook: str, notebooks_dir=None) -> dict:
 def science_defaults(notebook: str, notebooks_dir=None) -> dict:
     """The defaults a user may change: every parameter but :data:`BUILD_PARAMETERS`.
 
+    Parameters
+    ----------
+    notebook : str
+        A notebook's name (``03_theorem``).
+    notebooks_dir : path, optional
+        Where the notebook is (default: the section notebooks).
+
+    Returns
+    -------
+    dict
+        ``{name: default}`` of the science parameters.
+
     Raises
     ------
     NiteError
@@ -236,7 +272,17 @@ def science_defaults(notebook: str, notebooks_dir=None) -> dict:
 
 def non_default_params(notebook: str, params: dict, notebooks_dir=None) -> dict:
     """``{name: (ran with, default)}`` for every science parameter that differs from its
-    default (build parameters never count; an unreadable notebook gives ``{}``)."""
+    default (build parameters never count; an unreadable notebook gives ``{}``).
+
+    Parameters
+    ----------
+    notebook : str
+        A notebook's name.
+    params : dict
+        The parameters it ran with (a results record's).
+    notebooks_dir : path, optional
+        Where the notebook is (default: the section notebooks).
+    """
     try:
         defaults = science_defaults(notebook, notebooks_dir)
     except (OSError, NiteError):
@@ -301,6 +347,15 @@ def check_params(notebook: str, params: dict, notebooks_dir=None) -> dict:
     default's type where the cell declares none: ``True`` is not a number, a list stays a
     list), every whole number within 64 bits.
 
+    Parameters
+    ----------
+    notebook : str
+        A notebook's name.
+    params : dict
+        ``{name: value}`` to set.
+    notebooks_dir : path, optional
+        Where the notebook is (default: the section notebooks).
+
     Returns
     -------
     dict
@@ -345,6 +400,20 @@ def parse_params(notebook: str, text: str, notebooks_dir=None) -> dict:
     nothing; a list typed with spaces, ``limits=[-1, 1]``, is one item) and each value
     read with :func:`ast.literal_eval` (literals only, nothing is evaluated). Where the
     default is a string, an unquoted value is taken as its text (``plant=1/(s+1)``).
+
+    Parameters
+    ----------
+    notebook : str
+        A notebook's name.
+    text : str
+        What PARAMS holds: ``NAME=VALUE`` items separated by spaces.
+    notebooks_dir : path, optional
+        Where the notebook is (default: the section notebooks).
+
+    Returns
+    -------
+    dict
+        The checked values (:func:`check_params`).
 
     Raises
     ------
@@ -441,6 +510,18 @@ def update_readme(text: str, notebooks_dir=None) -> str:
     full :func:`parameter_table`, between ``<!-- parameter-names:begin -->`` and its end the
     compact one.
 
+    Parameters
+    ----------
+    text : str
+        The README's text.
+    notebooks_dir : path, optional
+        Where the notebooks are (default: the section notebooks).
+
+    Returns
+    -------
+    str
+        The text with its blocks rewritten (the same text when they were up to date).
+
     Raises
     ------
     NiteError
@@ -459,7 +540,18 @@ def update_readme(text: str, notebooks_dir=None) -> str:
 
 def main(argv=None) -> int:
     """``python -m nite.pipeline.parameters --readme [README]``: rewrite the README's
-    parameter table in place; ``--check``: exit 1 when it differs from the notebooks."""
+    parameter tables in place; ``--check``: exit 1 when they differ from the notebooks.
+
+    Parameters
+    ----------
+    argv : list of str, optional
+        The arguments (default: the command line's).
+
+    Returns
+    -------
+    int
+        0 done or up to date, 1 ``--check`` found a difference, 2 an error (one line).
+    """
     import argparse
 
     parser = argparse.ArgumentParser(prog="python -m nite.pipeline.parameters",
