@@ -7,9 +7,10 @@ Imports are lazy: ``nite --help`` and argument errors load no numerical library,
 averaged saturation); python-control is loaded for the local-stability realization, numba
 only by ``nite simulate``.
 
-The operating point (``--d``, ``--sigma``) has no default: NITE needs both a disturbance and
-noise (at d = 0 or sigma = 0 it is zero for every loop), and no one value suits every loop
-(Assumption 2 bounds d by the loop's own limits), so the user says which point they ask about.
+The operating point (``--d``, ``--sigma``) has no default: without noise there is no NITE,
+at d = 0 a loop with symmetric limits (as the paper's) shows none either, and no one d suits
+every loop (Assumption 2 bounds it by the loop's own limits), so the user says which point
+they ask about.
 ``nite simulate`` says on stderr when it compiles the simulator for a loop structure it has
 not run before (seconds; the kernels are cached for later runs).
 """
@@ -87,13 +88,13 @@ def _loop_args(p: argparse.ArgumentParser):
                    help="Q-filter Q(s), Q(0) = 1")
     g.add_argument("--limits", required=True, nargs=2, type=_finite, metavar=("ALPHA", "BETA"),
                    help="saturation limits alpha < beta")
-    s = p.add_argument_group("operating point (NITE needs d != 0 and sigma > 0)")
+    s = p.add_argument_group("operating point (required: the point you ask about)")
     s.add_argument("--r", type=_finite, default=1.0, help="constant reference (default 1)")
     s.add_argument("--d", type=_finite, required=True,
-                   help="constant input disturbance, e.g. 0.9 (required: at d = 0 there is no "
-                        "NITE, and which d is possible depends on the loop's limits)")
+                   help="constant input disturbance, e.g. 0.9 (at d = 0 symmetric limits show "
+                        "no NITE; the d a loop can hold depends on its limits)")
     s.add_argument("--sigma", type=_finite, required=True,
-                   help="noise standard deviation sigma_n, e.g. 0.04 (required; 0: no noise)")
+                   help="noise standard deviation sigma_n, e.g. 0.04 (0: no noise, no NITE)")
     s.add_argument("--noise", choices=("gaussian", "uniform"), default="gaussian",
                    help="noise distribution (default gaussian)")
     p.add_argument("--json", action="store_true", help="print one JSON object")

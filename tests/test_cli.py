@@ -292,7 +292,8 @@ def test_help_shows_an_example_that_shows_nite(capsys):
 
 @pytest.mark.parametrize("command", ["analyze", "simulate"])
 def test_the_operating_point_is_required(capsys, command):
-    """No default d: at d = 0 (or sigma = 0) there is no NITE to show, for any loop."""
+    """No default point: without noise no loop shows NITE, and at d = 0 no loop with
+    symmetric limits does (the old defaults, d = 0 and sigma = 0, showed none)."""
     code, out, err = _main_exit(capsys, command, *LOOP)
     assert code == 2 and out == ""
     assert err.strip() == (f"nite {command}: error: the following arguments are required: "

@@ -70,3 +70,11 @@ def test_the_nite_analyze_example_is_its_real_output(text):
     printed = out.getvalue().splitlines()
     assert quoted and all(line in printed for line in quoted), (quoted, printed)
     assert any("NITE -" in line for line in quoted)          # it shows a NITE, d != 0
+
+
+def test_the_command_line_section_quotes_the_cli(text):
+    from nite.cli import _COMPILE_SECONDS, _COMPILING
+
+    flat = " ".join(text.split())
+    assert _COMPILING.format(_COMPILE_SECONDS) in flat
+    assert "`--d` and `--sigma` are required" in flat
