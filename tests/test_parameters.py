@@ -237,3 +237,19 @@ def test_the_readme_command(tmp_path, capsys):
     assert main(["--check", str(readme)]) == 0
     assert main(["--check", str(tmp_path / "nope.md")]) == 2
     assert not list(tmp_path.glob(".*.tmp"))
+
+
+@pytest.mark.parametrize("content, match", [
+    ("{not json", "is not a notebook"),
+    (json.dumps({"cells": [], "metadata": {}, "nbformat": 4, "nbformat_minor": 5}),
+     "has no cell tagged 'parameters'"),
+    (json.dumps({"cells": [{"cell_type": "code", "metadata": {"tags": ["parameters"]},
+                            "source": "x: int = 1", "outputs": [], "execution_count": None,
+                            "id": "c0"}], "metadata": {}, "nbformat": 4, "nbformat_minor": 5}),
+     "papermill cannot read it .*No kernel name found.*give the notebook a python kernelspec"),
+])
+def test_a_notebook_papermill_cannot_read_is_one_line(tmp_path, content, match):
+    (tmp_path / "99_nb.ipynb").write_text(content)
+    with pytest.raises(NiteError, match=match) as info:
+        notebook_defaults("99_nb", tmp_path)
+    assert "\n" not in str(info.value)
