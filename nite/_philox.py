@@ -44,6 +44,10 @@ import numba
 import numba.extending
 import numpy as np
 
+from . import timing
+
+timing.listen_to_numba()   # before anything of nite compiles (the provenance's split)
+
 __all__ = ["philox4x32_10", "philox_np", "normal_pair", "uniform_pm1", "standard_normals",
            "standard_uniforms", "setup_uniforms", "fill_normals", "SETUP_HI"]
 

@@ -22,7 +22,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import root
 
 from .averaging import dh_du, smoothed_saturation
 from .errors import AssumptionError, NiteError
@@ -51,9 +50,38 @@ def averaged_steady_state(system, r, d, sigma, noise: str = "gaussian",
     """Steady state of the averaged loop of ``system`` (a DOBLoop or a continuous
     LoopRealization with additive noise) for constant r, d and noise std ``sigma``.
 
-    Raises AssumptionError when the noise-free steady control leaves a linear region
-    (Assumption 2, per channel).
+    The extension of Theorem 1 (Eqs. 8-10) to any realization; for a SISO DOBLoop it
+    agrees with :func:`nite.theorem1`.
+
+    Parameters
+    ----------
+    system : DOBLoop or LoopRealization
+        The loop; a realization must be continuous with additive noise (``Cs = 0``), e.g.
+        :func:`nite.paper.mimo_eq18_23`.
+    r, d : float or array_like
+        Constant reference (per output) and disturbance (per actuator), broadcast.
+    sigma : float or array_like
+        Noise standard deviation, per measured output.
+    noise : {"gaussian", "uniform"}
+        The noise distribution, which fixes the smoothed saturation h.
+    steps : int
+        Continuation steps in kappa from the noise-free solution.
+
+    Returns
+    -------
+    AveragedSteadyState
+        The steady state per channel; ``error`` is the predicted steady-state r - y.
+
+    Raises
+    ------
+    NiteError
+        ``system`` is not a continuous realization with additive noise, or no averaged
+        equilibrium is found.
+    AssumptionError
+        The noise-free steady control leaves a linear region (Assumption 2, per channel).
     """
+    from scipy.optimize import root
+
     R = system.realization() if isinstance(system, DOBLoop) else system
     if not isinstance(R, LoopRealization) or R.dt is not None or np.any(R.Cs != 0):
         raise NiteError("averaged_steady_state needs a continuous realization with additive "

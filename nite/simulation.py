@@ -47,8 +47,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import _philox, timing
-from ._kernel import GIVEN, Config, Exogenous, Plant, State, kernel_for, sparse_rows
 from .errors import DivergenceError, NiteError, NiteTypeError, NiteWarning, SimulationError
 from .loop import DOBLoop
 from .noise import Noise, noise_kind
@@ -219,6 +217,8 @@ def noise_samples(seed: int, realization: int, nsteps: int, ny: int = 1,
             f"{nsteps} x {ny} noise samples need about {4 * nsteps * ny * 8 / 2**30:.1f} GiB, "
             f"more than the {MEMORY_LIMIT / 2**30:.0f} GiB allowed: ask for fewer steps")
     rows = (nsteps - 1) // noise_hold + 1
+    from . import _philox
+
     draw = _philox.standard_normals if kind is Noise.GAUSSIAN else _philox.standard_uniforms
     z = draw(seed, realization, rows * ny).reshape(rows, ny)
     scale = sig if kind is Noise.GAUSSIAN else sig * _SQRT3
@@ -490,6 +490,8 @@ def _nonzero(d) -> bool:
 
 def _plan(system, t_final, dt, r, d, d_time, noise, sigma, runs, seed, window, averaged,
           averaged_noise, record_every, keep, noise_hold, threads, x0):
+    from ._kernel import GIVEN, Config, Exogenous, Plant, kernel_for, sparse_rows
+
     cont, disc, dt = _realization(system, dt)
     t_final = number("t_final", t_final, positive=True,
                      fix="t_final must be a positive horizon in seconds")
@@ -651,6 +653,9 @@ def _lanes(width: int) -> int:
 def _block_state(p: _Plan, first: int, width: int) -> State:
     """The kernel's state for runs ``first .. first + width - 1`` at t = 0, in
     :func:`_lanes` lanes (those past ``width`` repeat run ``first``)."""
+    from . import _philox
+    from ._kernel import State
+
     ny, nv = p.disc.ny, p.disc.nv
     lanes = _lanes(width)
     x = np.repeat(p.x_init[:, None], lanes, axis=1)
@@ -683,9 +688,9 @@ def _prepare_kernel(p: _Plan, progress) -> None:
     if p.kernel.dispatcher.signatures:
         return                                   # compiled or loaded in this process
     if not is_cached(p.kernel):
-        from .progress import bar_wanted
+        from .progress import bar_wanted, bars_disabled
 
-        if bar_wanted(progress) or (progress is None and os.environ.get("NITE_BATCH") != "1"
+        if bar_wanted(progress) or (progress is None and not bars_disabled()
                                     and sys.stderr.isatty()):
             print(f"nite: compiling the simulator for this loop's structure (once; about "
                   f"5-15 s; cached in {kernel_dir()})", file=sys.stderr, flush=True)
@@ -925,6 +930,8 @@ def simulate(system, t_final: float, dt: float | None = None, *, r=1.0, d=0.0,
     """
     p, workers = _plan(system, t_final, dt, r, d, d_time, noise, sigma, runs, seed, window,
                        averaged, averaged_noise, record_every, keep, noise_hold, threads, x0)
+    from . import timing
+
     t_start = time.perf_counter()
     with timing.timed("simulation"):   # the provenance's split (numba compiling apart)
         error, fold_err, fold_y, recs = _execute(p, workers, progress)

@@ -10,6 +10,8 @@ with  LMI <= -t I,  M >= t I,  N >= t : the assumption holds iff t* > 0. Solvers
 small violations as success, so the returned certificate is checked again with numpy
 eigenvalues, independently of the solver. Plants with poles in the open right half plane
 make (7) infeasible (Remark 2).
+
+python-control and cvxpy are imported by the functions that need them, not with the module.
 """
 
 from __future__ import annotations
@@ -18,8 +20,6 @@ import math
 import warnings
 from dataclasses import dataclass
 
-import control
-import cvxpy as cp
 import numpy as np
 
 from .errors import NiteError
@@ -69,10 +69,12 @@ class LMIResult:
 
     @property
     def feasible(self) -> bool:
+        """Whether Eq. (7) holds, strictly or marginally."""
         return self.verdict in ("strict", "marginal")
 
     @property
     def strict(self) -> bool:
+        """Whether Eq. (7) holds with a positive margin."""
         return self.verdict == "strict"
 
     def __bool__(self):
@@ -80,7 +82,23 @@ class LMIResult:
 
 
 def lmi_matrix(A, B, C, D, M, N):
-    """The matrix of Eq. (7) for numeric A, B, C, D, M, N (numpy)."""
+    """The matrix of Eq. (7) for numeric A, B, C, D, M, N (numpy).
+
+    Parameters
+    ----------
+    A, B, C, D : numpy.ndarray
+        A realization of H(s) (Eq. 6): ``(n, n)``, ``(n, m)``, ``(m, n)``, ``(m, m)``.
+    M : numpy.ndarray
+        The candidate ``(n, n)`` symmetric matrix of the Lyapunov function x' M x.
+    N : float
+        The candidate positive scalar multiplier of the sector condition.
+
+    Returns
+    -------
+    numpy.ndarray
+        The ``(n + m, n + m)`` left-hand side of Eq. (7); Assumption 1 holds with this
+        certificate when it is negative definite.
+    """
     top = np.hstack([A.T @ M + M @ A, M @ B + C.T * N])
     bot = np.hstack([B.T @ M + N * C, N * D + D.T * N - 2 * N * np.eye(D.shape[0])])
     return np.vstack([top, bot])
@@ -99,7 +117,25 @@ def _balanced(sys: control.StateSpace):
 
 
 def frequency_check(H: control.StateSpace, n: int = 4000):
-    """sup_w Re H(jw) over w = 0 and a log grid spanning the system's poles (KYP form of Eq. 7)."""
+    """sup_w Re H(jw) over w = 0 and a log grid spanning the system's poles (KYP form of Eq. 7).
+
+    Parameters
+    ----------
+    H : control.StateSpace
+        H(s) of Eq. (6), SISO.
+    n : int
+        Grid points, logarithmically spaced from 1e-4 times the slowest pole to 1e4 times
+        the fastest.
+
+    Returns
+    -------
+    sup : float
+        The largest Re H(jw) found (Eq. 7 with D = 0 requires it below 1).
+    w : float
+        The frequency (rad/s) where it is attained (0 for the DC gain).
+    """
+    import control
+
     poles = np.abs(np.linalg.eigvals(np.asarray(H.A, float)))
     poles = poles[poles > 0]
     lo = max(poles.min() if poles.size else 1.0, 1e-12) * 1e-4
@@ -119,7 +155,32 @@ def assumption1(loop: DOBLoop | control.StateSpace, solver: str | None = None,
     cvxpy (Clarabel, then SCS), then verifies the returned (M, N) with numpy and the
     frequency-domain inequality. ``tol`` separates "strict" (t > tol) from "marginal"
     (|t| <= tol with the frequency inequality holding to 1 + tol).
+
+    Parameters
+    ----------
+    loop : DOBLoop or control.StateSpace
+        The loop, or H(s) of Eq. (6) in state space.
+    solver : str, optional
+        A cvxpy solver name; by default Clarabel, then SCS, whichever are installed.
+    tol : float
+        The threshold of the verdict on the margin t (see :class:`LMIResult`).
+
+    Returns
+    -------
+    LMIResult
+        The verdict, the margin, the certificate (M, N) in the coordinates of ``loop.H``
+        when it holds, and the frequency-domain check.
+
+    Raises
+    ------
+    NiteTypeError
+        ``loop`` is neither a DOBLoop nor a StateSpace.
+    NiteError
+        H(s) has no states, or no SDP solver is installed.
     """
+    import control
+    import cvxpy as cp
+
     if not isinstance(loop, (DOBLoop, control.StateSpace)):
         from .errors import NiteTypeError
         from .validate import show

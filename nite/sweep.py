@@ -14,9 +14,9 @@ point that kills every worker that runs it (Dask's ``KilledWorker``) is one nami
 
 Progress and interruption
 -------------------------
-``progress=True`` draws a tqdm bar on stderr (points done of points). With
-``NITE_BATCH=1`` (the report build) the bar is off: the executed notebooks are part of the
-report, and a bar's timings would make a rerun's output differ.
+``progress=True`` draws a tqdm bar on stderr (points done of points). With tqdm's own
+``TQDM_DISABLE=1`` (set by the report build) the bar is off: the executed notebooks are part
+of the report, and a bar's timings would make a rerun's output differ.
 
 A sweep interrupted by SIGINT (Ctrl-C, a notebook's "interrupt kernel") or SIGTERM leaves no
 worker processes behind. Locally, the pending points are cancelled and every worker process
@@ -120,8 +120,24 @@ def grid(**axes) -> list[dict]:
 # --- the sweep ---------------------------------------------------------------------------
 
 def progress_enabled(progress) -> bool:
-    """Whether ``sweep(..., progress=progress)`` draws a bar: ``progress`` is True and the
-    build is not a batch build (``NITE_BATCH=1``, where output must be reproducible)."""
+    """Whether ``sweep(..., progress=progress)`` draws a bar.
+
+    Parameters
+    ----------
+    progress : bool
+        The ``progress`` argument of :func:`sweep`.
+
+    Returns
+    -------
+    bool
+        ``progress`` is True and tqdm's ``TQDM_DISABLE`` is not set (the report build sets
+        it, since its output must be reproducible).
+
+    Raises
+    ------
+    NiteTypeError
+        ``progress`` is not a bool.
+    """
     from .progress import bar_wanted
 
     return bar_wanted(validate.flag("progress", progress))
@@ -150,7 +166,7 @@ def sweep(task, points, *, scheduler=None, workers: int | None = None,
         Local processes (default: the cores this process may use, at most one per point).
         Local pool only: a Dask cluster is sized by its own workers.
     progress : bool
-        Draw a progress bar on stderr, except in a batch build (:func:`progress_enabled`).
+        Draw a progress bar on stderr, unless ``TQDM_DISABLE`` is set (:func:`progress_enabled`).
 
     Returns
     -------

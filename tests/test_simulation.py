@@ -442,7 +442,7 @@ def test_compiling_says_so_in_one_line_when_watched_and_never_in_batch(tmp_path)
     code = ("import sys; from nite import paper, simulate; "
             "simulate(paper.eq3_q3(), 0.05, 1e-3, sigma=0.02, runs=2, noise_hold=11, "
             "progress=sys.argv[1] == 'bar')")
-    env = {k: v for k, v in os.environ.items() if k != "NITE_BATCH"}
+    env = {k: v for k, v in os.environ.items() if k != "TQDM_DISABLE"}
 
     def stderr(mode, cache):
         out = subprocess.run([sys.executable, "-c", code, mode], capture_output=True,

@@ -137,13 +137,13 @@ def test_a_sweep_from_a_thread_and_the_sigterm_handler_restored():
     assert signal.getsignal(signal.SIGTERM) is before
 
 
-def test_progress_bar_on_stderr_and_off_in_a_batch_build(capsys, monkeypatch):
-    monkeypatch.delenv("NITE_BATCH", raising=False)
+def test_progress_bar_on_stderr_and_off_with_tqdm_disable(capsys, monkeypatch):
+    monkeypatch.delenv("TQDM_DISABLE", raising=False)
     assert sweep(_square, [{"x": i} for i in range(5)], workers=1, progress=True) == \
         [0, 1, 4, 9, 16]
     err = capsys.readouterr().err
     assert "5/5" in err and "point" in err
-    monkeypatch.setenv("NITE_BATCH", "1")
+    monkeypatch.setenv("TQDM_DISABLE", "1")
     assert progress_enabled(True) is False and progress_enabled(False) is False
     sweep(_square, [{"x": i} for i in range(5)], workers=1, progress=True)
     assert capsys.readouterr().err == ""
