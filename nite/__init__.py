@@ -2,8 +2,9 @@
 
 A reproduction of G. Na, N. H. Jo, Y. Eun, J. Franklin Inst. 356 (2019) 3922-3947.
 
-The public names below are imported on first use (PEP 562), so that light tools such as
-``python -m nite.pipeline.build params`` start without loading numba, python-control or cvxpy.
+The public names below, and the science modules, are imported on first use (PEP 562), so
+that ``import nite`` and light tools such as the CLI's ``--help`` start without loading numba,
+python-control, cvxpy, scipy or matplotlib; each of those loads in the function that needs it.
 """
 
 from importlib import import_module
@@ -27,16 +28,24 @@ _EXPORTS = {
     "NiteWarning": "errors",
 }
 
+#: the science modules, also reachable as attributes (``nite.paper.eq3()``) after ``import nite``
+_SUBMODULES = ("averaging", "expr", "gains", "guidelines", "local", "loop", "mimo", "noise",
+               "paper", "realization", "simulation", "stability", "stats", "sweep", "theory",
+               "timing", "validate")
+
 __all__ = list(_EXPORTS)
 
 
 def __getattr__(name):
     if name in _EXPORTS:
         value = getattr(import_module(f".{_EXPORTS[name]}", __name__), name)
-        globals()[name] = value
-        return value
-    raise AttributeError(f"module 'nite' has no attribute {name!r}")
+    elif name in _SUBMODULES:
+        value = import_module(f".{name}", __name__)
+    else:
+        raise AttributeError(f"module 'nite' has no attribute {name!r}")
+    globals()[name] = value
+    return value
 
 
 def __dir__():
-    return sorted(list(globals()) + __all__)
+    return sorted(set(globals()) | set(__all__) | set(_SUBMODULES))

@@ -100,24 +100,89 @@ def _check(alpha, beta, kappa):
 
 
 def sat(u, alpha, beta):
-    """sat_alpha^beta(u) = min(max(u, alpha), beta) (Eq. 1)."""
+    """sat_alpha^beta(u) = min(max(u, alpha), beta) (Eq. 1).
+
+    Parameters
+    ----------
+    u : float or array_like
+        The control before the actuator.
+    alpha, beta : float or array_like
+        The saturation's limits, ``alpha < beta``.
+
+    Returns
+    -------
+    numpy.ndarray
+        ``u`` clipped to [alpha, beta].
+    """
     return np.clip(np.asarray(u, dtype=float), alpha, beta)
 
 
 def h_gaussian(u, alpha, beta, kappa):
-    """h_alpha^beta(u; kappa) for Gaussian noise, Eq. (4). Vectorised; sat at kappa = 0."""
+    """h_alpha^beta(u; kappa) for Gaussian noise, Eq. (4). Vectorised; sat at kappa = 0.
+
+    Parameters
+    ----------
+    u : float or array_like
+        The control before the actuator.
+    alpha, beta : float or array_like
+        The saturation's limits, ``alpha < beta``.
+    kappa : float or array_like
+        (C_inf + W_inf) sigma_n, the std of the noise the saturation sees; 0 gives sat.
+
+    Returns
+    -------
+    numpy.ndarray
+        h(u; kappa), broadcast over the arguments.
+    """
     alpha, beta, kappa = _check(alpha, beta, kappa)
     return _smoothed(np.asarray(u, dtype=float), alpha, beta, kappa, _ramp_gauss, 1.0)
 
 
 def h_uniform(u, alpha, beta, kappa):
-    """h for zero-mean uniform noise of std kappa/(C_inf+W_inf) (closed form, see module)."""
+    """h for zero-mean uniform noise of std kappa/(C_inf+W_inf) (closed form, see module).
+
+    Parameters
+    ----------
+    u : float or array_like
+        The control before the actuator.
+    alpha, beta : float or array_like
+        The saturation's limits, ``alpha < beta``.
+    kappa : float or array_like
+        (C_inf + W_inf) sigma_n, the std of the noise the saturation sees; 0 gives sat.
+
+    Returns
+    -------
+    numpy.ndarray
+        h(u; kappa) for uniform noise, broadcast over the arguments.
+    """
     alpha, beta, kappa = _check(alpha, beta, kappa)
     return _smoothed(np.asarray(u, dtype=float), alpha, beta, kappa, _ramp_unif, _SQRT3)
 
 
 def smoothed_saturation(u, alpha, beta, kappa, noise: str = "gaussian"):
-    """h for ``noise`` in :data:`NOISE_KINDS`."""
+    """h for ``noise`` in :data:`NOISE_KINDS`.
+
+    Parameters
+    ----------
+    u : float or array_like
+        The control before the actuator.
+    alpha, beta : float or array_like
+        The saturation's limits, ``alpha < beta``.
+    kappa : float or array_like
+        (C_inf + W_inf) sigma_n, the std of the noise the saturation sees; 0 gives sat.
+    noise : {"gaussian", "uniform"}
+        The noise's distribution.
+
+    Returns
+    -------
+    numpy.ndarray
+        h(u; kappa) (Eq. 4 for Gaussian noise), broadcast over the arguments.
+
+    Raises
+    ------
+    NiteError
+        ``alpha >= beta``, a negative or non-finite ``kappa``, or an unknown ``noise``.
+    """
     if noise == "gaussian":
         return h_gaussian(u, alpha, beta, kappa)
     if noise == "uniform":
@@ -126,7 +191,29 @@ def smoothed_saturation(u, alpha, beta, kappa, noise: str = "gaussian"):
 
 
 def dh_du(u, alpha, beta, kappa, noise: str = "gaussian"):
-    """d h / d u: the probability that u - c n lies in the linear region (alpha, beta)."""
+    """d h / d u: the probability that u - c n lies in the linear region (alpha, beta).
+
+    Parameters
+    ----------
+    u : float or array_like
+        The control before the actuator.
+    alpha, beta : float or array_like
+        The saturation's limits, ``alpha < beta``.
+    kappa : float or array_like
+        (C_inf + W_inf) sigma_n, the std of the noise the saturation sees; 0 gives sat.
+    noise : {"gaussian", "uniform"}
+        The noise's distribution.
+
+    Returns
+    -------
+    numpy.ndarray
+        dh/du, in [0, 1], broadcast over the arguments.
+
+    Raises
+    ------
+    NiteError
+        ``alpha >= beta``, a negative or non-finite ``kappa``, or an unknown ``noise``.
+    """
     alpha, beta, kappa = _check(alpha, beta, kappa)
     if noise not in NOISE_KINDS:
         raise NiteError(f"unknown noise kind {noise!r}: choose one of {', '.join(NOISE_KINDS)}")
@@ -138,6 +225,22 @@ def h_expectation(u, alpha, beta, noise, gain: float = 1.0):
 
     Integrated numerically over the noise's support with the saturation's kinks given to
     the quadrature as break points. With ``gain = C_inf + W_inf`` this is h(u; kappa).
+
+    Parameters
+    ----------
+    u : float or array_like
+        The control before the actuator.
+    alpha, beta : float or array_like
+        The saturation's limits, ``alpha < beta``.
+    noise : scipy.stats frozen distribution
+        The distribution of n.
+    gain : float
+        The factor of n at the saturation's input, C_inf + W_inf.
+
+    Returns
+    -------
+    numpy.ndarray
+        E[sat(u - gain n)], one value per entry of ``u``.
     """
     from scipy import integrate
 

@@ -71,7 +71,13 @@ def _version(name: str) -> str | None:
 
 def package_versions() -> dict[str, str | None]:
     """The installed version of each of :data:`PACKAGES` (``None``: not installed), from
-    the installed metadata: cheap, nothing is imported."""
+    the installed metadata: cheap, nothing is imported.
+
+    Returns
+    -------
+    dict
+        ``{distribution name: version or None}``.
+    """
     return {name: _version(name) for name in PACKAGES}
 
 
@@ -328,7 +334,18 @@ def describe_difference(locked: dict, now: dict) -> str:
 
 def summary(fp: dict) -> str:
     """A one-line account of a fingerprint, e.g. ``"Python 3.11.7, numpy 2.3.5 with
-    AVX512_SKX, ..., numba CPU znver3 on AMD EPYC"`` (for logs and the report)."""
+    AVX512_SKX, ..., numba CPU znver3 on AMD EPYC"`` (for logs and the report).
+
+    Parameters
+    ----------
+    fp : dict
+        A fingerprint (:func:`fingerprint`), possibly of another machine (a reference's).
+
+    Returns
+    -------
+    str
+        One line.
+    """
     items = _items(fp or {})
     parts = [items[k][1] for k in items if not k.startswith("env:")]
     parts += [f"{k}={v}" for k, v in sorted((fp.get("env") or {}).items())]
@@ -339,7 +356,18 @@ def summary(fp: dict) -> str:
 def table(fp: dict) -> list[tuple[str, str]]:
     """A fingerprint as (label, text) rows for a reader (the report's provenance): Python,
     packages, CPU, numpy SIMD, BLAS, numba's target CPU, variables. A part the fingerprint
-    does not record is left out."""
+    does not record is left out.
+
+    Parameters
+    ----------
+    fp : dict
+        A fingerprint (:func:`fingerprint`), possibly of another machine (a reference's).
+
+    Returns
+    -------
+    list of tuple of str
+        ``(label, text)`` rows.
+    """
     fp = fp or {}
     rows = []
     if fp.get("python"):

@@ -110,7 +110,18 @@ _WRITE_ERRNOS = {
 def missing_package(exc: BaseException) -> MissingPackageError | None:
     """The one-line error for an ``ImportError`` of a third-party package (missing, or
     present but broken), or None when ``exc`` is something else: another exception, or an
-    import of nite itself failing (a bug, which keeps its traceback)."""
+    import of nite itself failing (a bug, which keeps its traceback).
+
+    Parameters
+    ----------
+    exc : BaseException
+        The exception caught.
+
+    Returns
+    -------
+    MissingPackageError or None
+        The error to raise instead, naming the package and ``make install``.
+    """
     if isinstance(exc, MissingPackageError):
         return exc
     if not isinstance(exc, ImportError):
@@ -134,7 +145,22 @@ def write_failure(exc: BaseException, target=None,
     """The one-line error for an ``OSError`` writing ``target`` that no retry fixes:
     ENOSPC, EDQUOT, EACCES, EPERM, EROFS. Without ``target``, the file the error names (a
     permission error there may have been a read: its message says "on", not "writing").
-    None for any other exception, or when no file is known."""
+    None for any other exception, or when no file is known.
+
+    Parameters
+    ----------
+    exc : BaseException
+        The exception caught.
+    target : str or os.PathLike, optional
+        The file being written.
+    rerun : str
+        The command the message tells the user to run again.
+
+    Returns
+    -------
+    EnvironmentFailure or None
+        The error to raise instead, naming the file and the fix.
+    """
     if not isinstance(exc, OSError) or exc.errno not in _WRITE_ERRNOS:
         return None
     known = target is not None
@@ -161,7 +187,25 @@ def write_failure(exc: BaseException, target=None,
 def writing(target, rerun: str = "make report"):
     """Around a write of ``target`` (its temporary file included): an ``OSError`` that no
     retry fixes becomes an :class:`EnvironmentFailure` naming ``target`` and the fix. The
-    caller still removes its temporary file (``finally``), so nothing is left behind."""
+    caller still removes its temporary file (``finally``), so nothing is left behind.
+
+    Parameters
+    ----------
+    target : str or os.PathLike
+        The file being written.
+    rerun : str
+        The command the message tells the user to run again.
+
+    Yields
+    ------
+    None
+        The ``with`` block runs.
+
+    Raises
+    ------
+    EnvironmentFailure
+        The block raised an ``OSError`` that no retry fixes.
+    """
     try:
         yield
     except OSError as exc:
@@ -174,7 +218,18 @@ def writing(target, rerun: str = "make report"):
 @contextlib.contextmanager
 def importing():
     """Around an import of third-party packages: a missing or broken one becomes the
-    one-line :class:`MissingPackageError` ("run make install"), e.g. in a notebook's cell."""
+    one-line :class:`MissingPackageError` ("run make install"), e.g. in a notebook's cell.
+
+    Yields
+    ------
+    None
+        The ``with`` block runs.
+
+    Raises
+    ------
+    MissingPackageError
+        The block's import of a third-party package failed.
+    """
     try:
         yield
     except ImportError as exc:
@@ -189,7 +244,18 @@ def entry_point(prog: str):
     (:func:`missing_package`), a failed write (:func:`write_failure`) or any
     :class:`EnvironmentFailure` the function lets out is printed as one line
     ``prog: error: ...`` on stderr and the exit status is 2. Anything else is raised as
-    before."""
+    before.
+
+    Parameters
+    ----------
+    prog : str
+        The program's name, the start of the error line.
+
+    Returns
+    -------
+    callable
+        The decorator.
+    """
     def decorate(main):
         @functools.wraps(main)
         def wrapper(*args, **kwargs):
@@ -210,7 +276,27 @@ def exit_on_import_failure(exc: ImportError, prog: str, module: str):
     """For the module-level imports of an entry point: in a module run with ``python -m``
     (``module == "__main__"``) a missing package is one line and exit status 2; imported,
     the module raises the one-line :class:`MissingPackageError` (returned, for ``raise``).
-    Anything that is not a missing package is returned as it is."""
+    Anything that is not a missing package is returned as it is.
+
+    Parameters
+    ----------
+    exc : ImportError
+        The exception caught.
+    prog : str
+        The program's name, the start of the error line.
+    module : str
+        The caller's ``__name__``.
+
+    Returns
+    -------
+    Exception
+        What to raise: the one-line error, or ``exc`` itself.
+
+    Raises
+    ------
+    SystemExit
+        With status 2, when run as ``__main__`` and a package is missing.
+    """
     failure = missing_package(exc)
     if failure is None:
         return exc

@@ -68,6 +68,17 @@ class Rational:
     one is a hidden mode, :mod:`nite.local`), so it is kept until :meth:`cancel` is asked
     for (exactly, by the polynomials' greatest common divisor). Calling it evaluates it at
     ``s``.
+
+    Parameters
+    ----------
+    num, den : array_like
+        Numerator and denominator coefficients, highest power first (ints, Fractions or
+        floats; a float is taken at its exact binary value).
+
+    Raises
+    ------
+    ExpressionError
+        The denominator is zero, or a coefficient over- or underflows in double precision.
     """
 
     __slots__ = ("num", "den", "qnum", "qden")
@@ -82,6 +93,7 @@ class Rational:
     # ---- structure ---------------------------------------------------------------
     @property
     def is_zero(self) -> bool:
+        """Whether the function is identically 0."""
         return not np.any(self.num)
 
     @property
@@ -97,9 +109,23 @@ class Rational:
         return (self.den.size - 1) - (self.num.size - 1)
 
     def zeros(self) -> np.ndarray:
+        """The roots of the numerator.
+
+        Returns
+        -------
+        numpy.ndarray
+            Complex roots (none for a constant numerator).
+        """
         return np.roots(self.num) if self.num.size > 1 else np.zeros(0, complex)
 
     def poles(self) -> np.ndarray:
+        """The roots of the denominator, common factors with the numerator included.
+
+        Returns
+        -------
+        numpy.ndarray
+            Complex roots (none for a constant denominator).
+        """
         return np.roots(self.den) if self.den.size > 1 else np.zeros(0, complex)
 
     def __call__(self, s):
@@ -107,7 +133,18 @@ class Rational:
         return np.polyval(self.num, s) / np.polyval(self.den, s)
 
     def text(self, digits: int = 6) -> str:
-        """The function as a readable string in s, e.g. ``(4 s + 1) / (s)``."""
+        """The function as a readable string in s, e.g. ``(4 s + 1) / (s)``.
+
+        Parameters
+        ----------
+        digits : int
+            Significant digits of each coefficient.
+
+        Returns
+        -------
+        str
+            The text.
+        """
         def poly(c):
             n = c.size - 1
             out = ""
@@ -220,7 +257,13 @@ class Rational:
     def cancel(self) -> Rational:
         """The same function with every common factor of numerator and denominator
         cancelled, exactly (their greatest common divisor over the rationals; no root is
-        compared with a tolerance). The denominator keeps its leading coefficient's sign."""
+        compared with a tolerance). The denominator keeps its leading coefficient's sign.
+
+        Returns
+        -------
+        Rational
+            The reduced function.
+        """
         from ._exact import poly_cancel
 
         num, den, _ = poly_cancel(self.qnum, self.qden)
@@ -238,14 +281,38 @@ class Rational:
 
     # ---- python-control ------------------------------------------------------------
     def tf(self):
-        """The python-control TransferFunction (imports python-control)."""
+        """The python-control TransferFunction (imports python-control).
+
+        Returns
+        -------
+        control.TransferFunction
+            num(s)/den(s), the float coefficients.
+        """
         import control
 
         return control.tf(self.num.copy(), self.den.copy())
 
     @classmethod
     def from_control(cls, sys, name: str = "transfer function") -> Rational:
-        """From a SISO continuous python-control TransferFunction or StateSpace."""
+        """From a SISO continuous python-control TransferFunction or StateSpace.
+
+        Parameters
+        ----------
+        sys : control.TransferFunction or control.StateSpace
+            The system.
+        name : str
+            Its name, for the message.
+
+        Returns
+        -------
+        Rational
+            The same function.
+
+        Raises
+        ------
+        ExpressionError
+            ``sys`` is not SISO, not continuous-time, or has a non-finite entry.
+        """
         import control
 
         if isinstance(sys, control.StateSpace):
@@ -410,12 +477,24 @@ def _evaluate(tree: ast.Expression, expr: str):
 def parse_rational(expr: str) -> Rational:
     """Parse a rational expression in ``s`` into a :class:`Rational` (no python-control).
 
+    Parameters
+    ----------
+    expr : str
+        Plain arithmetic in ``s``: numbers, ``+ - * /``, whole powers ``**``, parentheses.
+
+    Returns
+    -------
+    Rational
+        The function, coefficients exact.
+
     Raises
     ------
     ExpressionError
         The text is not a rational function of s, is too large (see the module's bounds),
         or has a number that over- or underflows.
 
+    Examples
+    --------
     >>> parse_rational("2/(s*(s+3))").den   # the plant P(s) of Eq. (3)
     array([1., 3., 0.])
     """
@@ -449,6 +528,18 @@ def parse_rational(expr: str) -> Rational:
 def as_rational(obj, name: str = "transfer function") -> Rational:
     """Accept an expression string, a real number (numpy scalars too), a :class:`Rational`
     or a python-control SISO ``TransferFunction``/``StateSpace``; return a :class:`Rational`.
+
+    Parameters
+    ----------
+    obj : str, float, Rational, control.TransferFunction or control.StateSpace
+        The transfer function.
+    name : str
+        Its name, for the message (e.g. ``"plant"``).
+
+    Returns
+    -------
+    Rational
+        The function.
 
     Raises
     ------
@@ -488,6 +579,18 @@ def as_rational(obj, name: str = "transfer function") -> Rational:
 def parse_tf(expr: str):
     """Parse a rational expression in ``s`` into a python-control SISO TransferFunction.
 
+    Parameters
+    ----------
+    expr : str
+        As :func:`parse_rational` takes.
+
+    Returns
+    -------
+    control.TransferFunction
+        The function.
+
+    Examples
+    --------
     >>> parse_tf("2/(s*(s+3))")  # the plant P(s) of Eq. (3)
     TransferFunction(array([2.]), array([1., 3., 0.]))
     """
@@ -495,5 +598,18 @@ def parse_tf(expr: str):
 
 
 def as_tf(obj, name: str = "transfer function"):
-    """:func:`as_rational`, returned as a python-control TransferFunction."""
+    """:func:`as_rational`, returned as a python-control TransferFunction.
+
+    Parameters
+    ----------
+    obj : str, float, Rational, control.TransferFunction or control.StateSpace
+        The transfer function.
+    name : str
+        Its name, for the message.
+
+    Returns
+    -------
+    control.TransferFunction
+        The function.
+    """
     return as_rational(obj, name).tf()

@@ -22,7 +22,18 @@ _RTOL = 1e-12
 
 
 def poly(sys) -> tuple[np.ndarray, np.ndarray]:
-    """Numerator and denominator of a SISO transfer function, leading zeros removed."""
+    """Numerator and denominator of a SISO transfer function, leading zeros removed.
+
+    Parameters
+    ----------
+    sys : Rational or control.TransferFunction
+        A SISO transfer function.
+
+    Returns
+    -------
+    num, den : numpy.ndarray
+        The coefficients, highest power first; a zero numerator is [0.0].
+    """
     num, den = sys.num, sys.den
     if not isinstance(num, np.ndarray):        # python-control: num[0][0]
         num, den = num[0][0], den[0][0]
@@ -49,7 +60,18 @@ def _trailing_zeros(c: np.ndarray, exact: bool = False) -> int:
 
 
 def origin_poles(sys) -> int:
-    """Net number of poles at s = 0 (negative for zeros at the origin)."""
+    """Net number of poles at s = 0 (negative for zeros at the origin).
+
+    Parameters
+    ----------
+    sys : Rational or control.TransferFunction
+        A SISO transfer function.
+
+    Returns
+    -------
+    int
+        Poles at s = 0 less zeros at s = 0 (the zero function has none).
+    """
     num, den = poly(sys)
     if not np.any(num):
         return 0
@@ -58,7 +80,18 @@ def origin_poles(sys) -> int:
 
 
 def dc_gain(sys) -> float:
-    """lim_{s->0} sys(s): finite, 0, or ±inf for a net pole at the origin."""
+    """lim_{s->0} sys(s): finite, 0, or ±inf for a net pole at the origin.
+
+    Parameters
+    ----------
+    sys : Rational or control.TransferFunction
+        A SISO transfer function.
+
+    Returns
+    -------
+    float
+        X0 of Theorem 1: finite, 0, or ±inf for a net pole at the origin.
+    """
     num, den = poly(sys)
     if not np.any(num):
         return 0.0
@@ -73,7 +106,18 @@ def dc_gain(sys) -> float:
 
 
 def relative_degree(sys) -> int:
-    """deg(den) - deg(num); negative means improper."""
+    """deg(den) - deg(num); negative means improper.
+
+    Parameters
+    ----------
+    sys : Rational or control.TransferFunction
+        A SISO transfer function.
+
+    Returns
+    -------
+    int
+        deg(den) - deg(num); a very large number for the zero function.
+    """
     num, den = poly(sys)
     if not np.any(num):
         return 10**6  # the zero function is as proper as it gets
@@ -81,7 +125,25 @@ def relative_degree(sys) -> int:
 
 
 def hf_gain(sys, name: str = "system") -> float:
-    """lim_{s->inf} sys(s): the direct feedthrough. Improper systems are an error."""
+    """lim_{s->inf} sys(s): the direct feedthrough. Improper systems are an error.
+
+    Parameters
+    ----------
+    sys : Rational or control.TransferFunction
+        A SISO transfer function.
+    name : str
+        The system's name, for the message.
+
+    Returns
+    -------
+    float
+        X_inf of Theorem 1 (0 for a strictly proper system).
+
+    Raises
+    ------
+    LoopError
+        The system is improper.
+    """
     num, den = poly(sys)
     rd = relative_degree(sys)
     if rd < 0:

@@ -34,7 +34,20 @@ _BETTER = 1e-9
 
 
 def with_integral_action(loop: DOBLoop, zero: float = 0.25) -> DOBLoop:
-    """Guideline 1: C(s) -> C(s) (s + zero) / s (integral action; C0 becomes infinite)."""
+    """Guideline 1: C(s) -> C(s) (s + zero) / s (integral action; C0 becomes infinite).
+
+    Parameters
+    ----------
+    loop : DOBLoop
+        The loop.
+    zero : float
+        The zero of the integral action (> 0); 0.25 turns C = 4 into the paper's (4s+1)/s.
+
+    Returns
+    -------
+    DOBLoop
+        The loop with the new C.
+    """
     zero = number("zero", zero, positive=True)
     b = loop.blocks
     C = b["C"] * Rational([1.0, zero], [1.0, 0.0])
@@ -43,7 +56,18 @@ def with_integral_action(loop: DOBLoop, zero: float = 0.25) -> DOBLoop:
 
 
 def with_strictly_proper_w(loop: DOBLoop) -> DOBLoop:
-    """Guideline 2: add poles to Q, at its fastest pole, until W = Q/Pn is strictly proper."""
+    """Guideline 2: add poles to Q, at its fastest pole, until W = Q/Pn is strictly proper.
+
+    Parameters
+    ----------
+    loop : DOBLoop
+        The loop.
+
+    Returns
+    -------
+    DOBLoop
+        The loop with the new Q (the same loop's blocks if W is already strictly proper).
+    """
     b = loop.blocks
     Q = b["Q"]
     poles = Q.poles()
@@ -72,6 +96,13 @@ class GuidelineResult:
     note: str = ""            # why there is no prediction, if there is none
 
     def as_dict(self):
+        """The result as plain values (``dataclasses.asdict``).
+
+        Returns
+        -------
+        dict
+            Every field, nested dataclasses as dicts.
+        """
         return asdict(self)
 
 
@@ -99,6 +130,13 @@ class Assessment:
     guidelines: dict = field(default_factory=dict)   # name -> GuidelineResult
 
     def as_dict(self):
+        """The result as plain values (``dataclasses.asdict``).
+
+        Returns
+        -------
+        dict
+            Every field, nested dataclasses as dicts.
+        """
         return asdict(self)
 
 
@@ -162,9 +200,11 @@ def assess(loop: DOBLoop, r=1.0, d=0.0, sigma=0.0, noise="gaussian", lmi: bool =
     Parameters
     ----------
     loop : DOBLoop
+        The loop of Fig. 1.
     r, d, sigma : float
-        One operating point (Theorem 1, Eqs. 10-11).
+        One operating point (Theorem 1, Eqs. 10-11): reference, disturbance, noise std.
     noise : {"gaussian", "uniform"}
+        The noise's distribution.
     lmi : bool
         Also test Assumption 1 (Eq. 7) for the loop and each modified loop.
     zero : float
@@ -173,11 +213,30 @@ def assess(loop: DOBLoop, r=1.0, d=0.0, sigma=0.0, noise="gaussian", lmi: bool =
     Returns
     -------
     Assessment
+        The loop's predicted e_ss and NITE term, a plain verdict, and each guideline's
+        predicted effect and advice (``guidelines``).
 
     Raises
     ------
+    NiteError
+        An argument of the wrong type or value.
     AssumptionError
         Theorem 1 does not apply to ``loop`` at this point.
+
+    Examples
+    --------
+    Eq. (3) at Section 4's operating point suffers NITE; either guideline removes it.
+
+    >>> from nite import paper, assess
+    >>> a = assess(paper.eq3(), r=1, d=0.4, sigma=0.04)
+    >>> a.suffers_nite, round(a.nite, 4)
+    (True, -0.4506)
+    >>> print(a.verdict)
+    yes: a noise-induced tracking error of -0.4506 (45.1% of max(|r|, 1)) at sigma_n = 0.04, ...
+    >>> a.guidelines["integral_action"].recommended, abs(a.integral_e_ss) < 1e-9
+    (True, True)
+    >>> a.guidelines["strictly_proper_w"].recommended, abs(a.proper_w_e_ss) < 1e-5
+    (True, True)
     """
     from .local import local_stability
 

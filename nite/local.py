@@ -85,6 +85,13 @@ class Finding:
     message: str
 
     def as_dict(self) -> dict:
+        """The finding as JSON-ready values.
+
+        Returns
+        -------
+        dict
+            ``block``, ``root`` as ``[re, im]`` and ``message``.
+        """
         return {"block": self.block, "root": [self.root.real, self.root.imag],
                 "message": self.message}
 
@@ -153,6 +160,13 @@ class LocalStability:
     determined: bool = True
 
     def as_dict(self) -> dict:
+        """The verdict as JSON-ready values.
+
+        Returns
+        -------
+        dict
+            Every field, the slowest pole as ``[re, im]`` and the findings as dicts.
+        """
         return {
             "locally_stable": self.locally_stable,
             "slowest_pole": [float(self.slowest_pole.real), float(self.slowest_pole.imag)],
@@ -176,6 +190,18 @@ def characteristic_polynomial(loop: DOBLoop, slope: float) -> np.ndarray:
     numpy only: the command line evaluates it without python-control. W is taken as Q/Pn
     unreduced; the simulator realizes W minimally, so chi_g may carry extra roots that are
     common factors of Q and Pn (the ones :func:`internal_findings` names when unstable).
+
+    Parameters
+    ----------
+    loop : DOBLoop
+        The loop.
+    slope : float
+        g, the slope of the (averaged) saturation at the equilibrium, dh/du.
+
+    Returns
+    -------
+    numpy.ndarray
+        chi_g(s)'s coefficients, highest power first.
     """
     b = loop.blocks
     P, C, Q, W = b["P"], b["C"], b["Q"], loop.W_rational
@@ -187,7 +213,20 @@ def characteristic_polynomial(loop: DOBLoop, slope: float) -> np.ndarray:
 
 
 def jacobian(loop: DOBLoop, slope) -> np.ndarray:
-    """J = A + Bv diag(slope) Cu on the loop's continuous realization (noise removed)."""
+    """J = A + Bv diag(slope) Cu on the loop's continuous realization (noise removed).
+
+    Parameters
+    ----------
+    loop : DOBLoop
+        The loop.
+    slope : float or array_like
+        dh/du at the equilibrium, per actuator.
+
+    Returns
+    -------
+    numpy.ndarray
+        J, ``(nx, nx)``.
+    """
     R = loop.realization()
     g = np.broadcast_to(np.asarray(slope, dtype=float), (R.nv,))
     return R.A + R.Bv @ np.diag(g) @ R.Cu

@@ -83,7 +83,7 @@ class DOBLoop:
         so that W = Q/Pn is proper (Section 1).
     limits : (float, float)
         Saturation limits (alpha, beta), alpha < beta (Eq. 1).
-    P, Pn, C, Q, alpha, beta :
+    P, Pn, C, Q, alpha, beta : optional
         The paper's names for the same arguments (the positional order is
         ``DOBLoop(P, Pn, C, Q, alpha, beta)``); give each block under one name only.
     name : str
@@ -103,6 +103,19 @@ class DOBLoop:
     ``loop.P`` (etc.) are python-control ``TransferFunction`` objects, built on first use;
     ``loop.blocks`` holds the same functions as numpy :class:`~nite.expr.Rational`, which is
     all that Theorem 1 needs (no python-control import).
+
+    Examples
+    --------
+    The running example, Eq. (3), in the engineer's words; W = Q/Pn is biproper, so the
+    noise reaches the saturation with gain C_inf + W_inf (kappa, Eq. 4):
+
+    >>> from nite import DOBLoop
+    >>> loop = DOBLoop(plant="2/(s*(s+3))", nominal="1/(s*(s+4))", controller="4",
+    ...                filter="1/(0.1*s+1)**2", limits=(-1, 1), name="Eq. 3")
+    >>> loop.text()["W"]
+    '(s^2 + 4 s) / (0.01 s^2 + 0.2 s + 1)'
+    >>> loop.C_inf, loop.W_inf, round(float(loop.kappa(0.04)), 6)
+    (4.0, 100.0, 4.16)
     """
 
     def __init__(self, P=None, Pn=None, C=None, Q=None, alpha=None, beta=None,
@@ -217,7 +230,13 @@ class DOBLoop:
     limits = property(lambda self: (self.alpha, self.beta), doc="(alpha, beta).")
 
     def text(self) -> dict:
-        """P, Pn, C, Q and W = Q/Pn as readable strings in s (for reports)."""
+        """P, Pn, C, Q and W = Q/Pn as readable strings in s (for reports).
+
+        Returns
+        -------
+        dict
+            ``{"P": ..., "Pn": ..., "C": ..., "Q": ..., "W": ...}``.
+        """
         out = {k: v.text() for k, v in self.blocks.items()}
         out["W"] = self.W_rational.text()
         return out
@@ -268,7 +287,18 @@ class DOBLoop:
         return self.C_inf + self.W_inf
 
     def kappa(self, sigma):
-        """kappa = (C_inf + W_inf) * sigma_n (Eq. 4, after Eq. 5)."""
+        """kappa = (C_inf + W_inf) * sigma_n (Eq. 4, after Eq. 5).
+
+        Parameters
+        ----------
+        sigma : float or array_like
+            The measurement noise's standard deviation sigma_n.
+
+        Returns
+        -------
+        numpy.ndarray
+            kappa, the std of the noise at the saturation's input.
+        """
         return self.noise_gain * np.asarray(sigma, dtype=float)
 
     @property
@@ -309,6 +339,11 @@ class DOBLoop:
         Built with python-control's interconnect from the blocks P, C, W, Q; the plant
         output stays inside the linear part, the noise enters as an input (``Cs = 0``).
         Computed once: every call returns the same (frozen) :class:`LoopRealization`.
+
+        Returns
+        -------
+        LoopRealization
+            The continuous realization with additive noise.
         """
         cached = self.__dict__.get("_realization")
         if cached is None:
@@ -340,6 +375,23 @@ class DOBLoop:
         The Tustin Q-filter has a direct feedthrough, so, as a DSP implementation must,
         the DOB is fed the previous step's saturated control v_{k-1} (one-sample delay).
         The sensor reads the plant output; with a :class:`HallSensor` it quantizes it.
+
+        Parameters
+        ----------
+        fs : float
+            The controller's sample rate (Hz).
+        sensor : HallSensor, optional
+            The speed measurement; None for an ideal one plus additive noise.
+
+        Returns
+        -------
+        LoopRealization
+            The discrete realization, ``dt = 1/fs``.
+
+        Raises
+        ------
+        NiteError
+            ``fs`` is not a positive number.
         """
         import control
 
@@ -385,7 +437,13 @@ class DOBLoop:
         return R
 
     def describe(self) -> dict:
-        """The loop's derived quantities, as plain numbers (for reports and the CLI)."""
+        """The loop's derived quantities, as plain numbers (for reports and the CLI).
+
+        Returns
+        -------
+        dict
+            The name, the limits, P0, Pn0, C0, W0, C_inf, W_inf and C_inf + W_inf.
+        """
         return {
             "name": self.name,
             "alpha": self.alpha, "beta": self.beta,

@@ -35,6 +35,20 @@ KINDS = tuple(k.label for k in Noise if k is not Noise.NONE)
 def noise_kind(value, name: str = "noise", allow_none: bool = True) -> Noise:
     """``"gaussian"``/``"uniform"``/``"none"`` (or a :class:`Noise`) as a :class:`Noise`.
 
+    Parameters
+    ----------
+    value : str or Noise
+        A kind's name, as users type it, or a Noise.
+    name : str
+        The argument's name, for the message.
+    allow_none : bool
+        Accept ``"none"`` (no noise).
+
+    Returns
+    -------
+    Noise
+        The kind.
+
     Raises
     ------
     NiteError

@@ -31,17 +31,43 @@ def eq3(C="4", Q="1/(0.1*s+1)**2", name="Eq. 3") -> DOBLoop:
     """Eq. (3): P = 2/(s(s+3)), Pn = 1/(s(s+4)), C = 4, Q = 1/(0.1s+1)^2, limits -1, 1.
 
     The running example of Sections 2-4 (Figs. 2-10): r = 1 (step at 0), d = 0.4 from 50 s.
+
+    Parameters
+    ----------
+    C : str
+        The outer controller C(s), an expression in ``s``.
+    Q : str
+        The DOB filter Q(s).
+    name : str
+        The loop's name in tables and figures.
+
+    Returns
+    -------
+    DOBLoop
+        The loop.
     """
     return DOBLoop(P="2/(s*(s+3))", Pn="1/(s*(s+4))", C=C, Q=Q, alpha=-1.0, beta=1.0, name=name)
 
 
 def eq3_pi() -> DOBLoop:
-    """Design guideline 1 (Fig. 11): Eq. (3) with integral action, C = (4s+1)/s."""
+    """Design guideline 1 (Fig. 11): Eq. (3) with integral action, C = (4s+1)/s.
+
+    Returns
+    -------
+    DOBLoop
+        The loop.
+    """
     return eq3(C="(4*s+1)/s", name="Eq. 3, C = (4s+1)/s")
 
 
 def eq3_q3() -> DOBLoop:
-    """Design guideline 2 (Fig. 12): Eq. (3) with Q = 1/(0.1s+1)^3, so W is strictly proper."""
+    """Design guideline 2 (Fig. 12): Eq. (3) with Q = 1/(0.1s+1)^3, so W is strictly proper.
+
+    Returns
+    -------
+    DOBLoop
+        The loop.
+    """
     return eq3(Q="1/(0.1*s+1)**3", name="Eq. 3, Q = 1/(0.1s+1)^3")
 
 
@@ -61,6 +87,23 @@ def eq16(variant: str = "p", plant: str | None = None) -> DOBLoop:
     ``variant`` is ``"p"`` (Fig. 13), ``"pi"`` (Fig. 14, C = 0.012(s+4)/s) or ``"q3"``
     (Fig. 15, Q = 1/(0.003s+1)^3). The real motor's P is not given in the paper; by default
     P = Pn (the digest's plain reading), or pass another ``plant`` expression.
+
+    Parameters
+    ----------
+    variant : {"p", "pi", "q3"}
+        Which of Figs. 13-15.
+    plant : str, optional
+        The real motor's P(s); by default P = Pn.
+
+    Returns
+    -------
+    DOBLoop
+        The loop.
+
+    Raises
+    ------
+    LoopError
+        An unknown ``variant``.
     """
     if variant not in _BLDC_VARIANTS:
         raise LoopError(f"unknown BLDC variant {variant!r}: choose one of "
@@ -78,6 +121,22 @@ def bldc_testbed(variant: str = "p", plant: str | None = None, fs: float = BLDC_
 
     With 4 pole pairs and 3 Hall sensors there are 24 edges per revolution (digest).
     Pass ``sensor=None`` for an ideal speed measurement plus additive noise.
+
+    Parameters
+    ----------
+    variant : {"p", "pi", "q3"}
+        Which of Figs. 13-15.
+    plant : str, optional
+        The real motor's P(s); by default P = Pn.
+    fs : float
+        The sampling rate of the controller (Hz).
+    sensor : HallSensor or None
+        The speed measurement; None for an ideal one plus additive noise.
+
+    Returns
+    -------
+    LoopRealization
+        The sampled loop (a discrete controller around the continuous plant).
     """
     return eq16(variant, plant).sampled(fs, sensor=sensor)
 
@@ -85,6 +144,11 @@ def bldc_testbed(variant: str = "p", plant: str | None = None, fs: float = BLDC_
 def eq17() -> DOBLoop:
     """Eq. (17), the unstable plant of Section 6: P = (3s+2)/(s(s-1)),
     Pn = (4s+2)/(s(s-1)), C = 8.4, Q = 1/(0.01s+1), limits -2, 2. r = 1, d = 1.5 after 50 s.
+
+    Returns
+    -------
+    DOBLoop
+        The loop.
     """
     return DOBLoop(P="(3*s+2)/(s*(s-1))", Pn="(4*s+2)/(s*(s-1))", C="8.4",
                    Q="1/(0.01*s+1)", alpha=-2.0, beta=2.0, name="Eq. 17")
@@ -103,6 +167,20 @@ def mimo_eq18_23(pi: bool = False, a0: float = 1.0, a1: float = 2.0,
         d^2 = -(a0/tau^2)(q2,1 - y~2) - (a1/tau) q2,2 - q1,2 + 3 q2,2 - p2,1,
         u_i = uc_i - d^_i.      Eq. (23): a0 = 1, a1 = 2, tau = 0.1.
     State x = [y1, y1', y2, y2', p1, q1, p2, q2 (two each), (xi1, xi2 with ``pi``)].
+
+    Parameters
+    ----------
+    pi : bool
+        With the PI outer controllers of Fig. 23.
+    a0, a1 : float
+        The coefficients of the DOB filters (Eq. 23).
+    tau : float
+        The DOB filters' time constant (Eq. 23).
+
+    Returns
+    -------
+    LoopRealization
+        The continuous loop with additive noise, two inputs and two outputs.
     """
     k0, k1 = a0 / tau**2, a1 / tau
     Y1, DY1, Y2, DY2, P1, Q1, P2, Q2 = 0, 1, 2, 3, 4, 6, 8, 10

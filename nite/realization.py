@@ -92,6 +92,7 @@ class LoopRealization:
 
     @property
     def nx(self) -> int:
+        """Number of states."""
         return self.A.shape[0]
 
     @property
@@ -116,6 +117,16 @@ class LoopRealization:
         """kappa per actuator for independent noises of std ``sigma`` (one per output).
 
         u_c receives -sum_j Dus[c, j] n_j, whose std is sqrt(sum_j Dus[c, j]^2 sigma_j^2).
+
+        Parameters
+        ----------
+        sigma : float or array_like
+            The noise's standard deviation, per measured output (broadcast).
+
+        Returns
+        -------
+        numpy.ndarray
+            kappa, per actuator.
         """
         sigma = np.broadcast_to(np.asarray(sigma, dtype=float), (self.ny,))
         return np.sqrt((self.Dus**2) @ (sigma**2))
@@ -124,6 +135,22 @@ class LoopRealization:
         """Zero-order-hold discretization of the continuous linear part (matrix exponential).
 
         v, r, d and n are held over each step, so the update is exact for them.
+
+        Parameters
+        ----------
+        dt : float
+            The step (s).
+
+        Returns
+        -------
+        LoopRealization
+            The discrete realization (cached per step); this one when it is already sampled at
+            ``dt``.
+
+        Raises
+        ------
+        SimulationError
+            ``dt`` is not a positive finite step, or differs from a sampled loop's own.
         """
         if not (np.isfinite(dt) and dt > 0):
             raise SimulationError(f"dt must be a positive finite step in seconds, got {dt!r}")
@@ -156,7 +183,27 @@ class LoopRealization:
         continuous realization) and  v = Cu x + Dur r + Dus Cs x  by least squares, exactly
         (:func:`nite._exact.solve`; minimum norm where integrators leave directions free);
         with ``track`` also  Cy x = r.
-        Returns (x, v).
+
+        Parameters
+        ----------
+        r : float or array_like
+            Constant reference, per measured output.
+        d : float or array_like
+            Constant disturbance, per actuator.
+        track : bool
+            Also require y = r.
+
+        Returns
+        -------
+        x : numpy.ndarray
+            The state.
+        v : numpy.ndarray
+            The control, per actuator.
+
+        Raises
+        ------
+        LoopError
+            The loop has no such equilibrium.
         """
         nx, nv, ny = self.nx, self.nv, self.ny
         r = np.broadcast_to(np.asarray(r, float), (ny,))
@@ -182,9 +229,27 @@ class LoopRealization:
 
     def equilibrium(self, r, d, dt: float | None = None) -> np.ndarray:
         """The noise-free operating point with y = r and the actuator in its linear region
-        (:meth:`linear_steady_state` with ``track``). Returns the state of the realization
-        discretized at ``dt`` (or of this one, if already discrete), ready as
-        ``simulate(..., x0=...)``.
+        (:meth:`linear_steady_state` with ``track``).
+
+        Parameters
+        ----------
+        r : float or array_like
+            Constant reference, per measured output.
+        d : float or array_like
+            Constant disturbance, per actuator.
+        dt : float, optional
+            The step of the discretization the state is for (a continuous realization).
+
+        Returns
+        -------
+        numpy.ndarray
+            The state of the realization discretized at ``dt`` (or of this one, if already
+            discrete), ready as ``simulate(..., x0=...)``.
+
+        Raises
+        ------
+        LoopError
+            No such operating point, or it needs a control outside the limits.
         """
         R = self if self.dt is not None or dt is None else self.discretize(dt)
         x, v = R.linear_steady_state(r, d, track=True)
@@ -195,7 +260,13 @@ class LoopRealization:
         return x
 
     def fastest_pole(self) -> float:
-        """|lambda|_max of the continuous A (rad/s), for the dt check; discrete: log-mapped."""
+        """|lambda|_max of the continuous A (rad/s), for the dt check; discrete: log-mapped.
+
+        Returns
+        -------
+        float
+            The largest |lambda| in rad/s (0 without states).
+        """
         eig = np.linalg.eigvals(self.A)
         if self.dt is None:
             return float(np.max(np.abs(eig))) if eig.size else 0.0

@@ -123,6 +123,24 @@ def piecewise(value, width: int, name: str, t_step: float | None = None):
     pairs (value from t on, t >= 0; zero before the first). With ``t_step`` a number
     ``value`` becomes a step at ``t_step``.
 
+    Parameters
+    ----------
+    value : float, array_like or list of (float, value) pairs
+        The signal.
+    width : int
+        Channels: a number is repeated over them.
+    name : str
+        The signal's name, for the message (``"r"``, ``"d"``).
+    t_step : float, optional
+        The time of a step to a number ``value``.
+
+    Returns
+    -------
+    times : numpy.ndarray
+        The start of each segment, from 0.
+    values : numpy.ndarray
+        ``(nseg, width)``: the value on each segment.
+
     Raises
     ------
     NiteError, NiteTypeError
@@ -293,15 +311,30 @@ class SimulationResult:
         return self.error.std(axis=0, ddof=1) / math.sqrt(self.runs)
 
     def ci95(self) -> np.ndarray:
-        """95% interval of the mean error, ``[output, (lo, hi)]`` (normal approximation)."""
+        """95% interval of the mean error, ``[output, (lo, hi)]`` (normal approximation).
+
+        Returns
+        -------
+        numpy.ndarray
+            ``(ny, 2)``: lower and upper ends per output (NaN for a single run).
+        """
         return ci95(self.mean_error, self.stderr)
 
     def to_response(self):
         """The recorded runs as python-control's ``TimeResponseData``.
 
+        It holds the kept runs only: the first ``keep`` realizations (``simulate``'s
+        ``keep``, by default at most 8), not all ``runs``; the statistics over every run
+        stay on this result (``y_mean``, ``y_std``, ``error``, :attr:`mean_error`).
+
         Outputs are ``y`` then ``u`` then ``v`` (labels ``y[0]``, ``u[0]``, ``v[0]``, ...),
         inputs ``r`` then ``d``, in python-control's ``[signal, trace, time]`` order with one
         trace per recorded run, so ``control.time_response_plot`` and ``.to_pandas()`` work.
+
+        Returns
+        -------
+        control.TimeResponseData
+            ``keep`` traces of ``ny + 2 nv`` outputs and ``ny + nv`` inputs.
 
         Raises
         ------
@@ -416,7 +449,28 @@ class _Plan:
 def memory_estimate(nrec: int, keep: int, ny: int, nv: int, nx: int, runs: int,
                     workers: int, chunk_given: int = 0) -> int:
     """Bytes a simulation holds: recorded trajectories, per-block statistics in flight,
-    per-run errors, per-thread buffers."""
+    per-run errors, per-thread buffers.
+
+    Parameters
+    ----------
+    nrec : int
+        Recorded points per run.
+    keep : int
+        Recorded runs.
+    ny, nv, nx : int
+        Outputs, actuators and states of the realization.
+    runs : int
+        Realizations.
+    workers : int
+        Threads running blocks.
+    chunk_given : int
+        Steps of given noise held per block (0 for drawn noise).
+
+    Returns
+    -------
+    int
+        The estimate, in bytes.
+    """
     rec = keep * nrec * (ny + 2 * nv) * 8
     # x, acc, hall (3 ny), the kernel's work (see State), the noise buffer and the lane indices
     per_block = (nrec * ny * 2 * 8
@@ -882,12 +936,15 @@ def simulate(system, t_final: float, dt: float | None = None, *, r=1.0, d=0.0,
     Parameters
     ----------
     system : DOBLoop or LoopRealization
+        The loop (a DOBLoop is realized continuously, Fig. 1) or any realization.
     t_final, dt : float
         Horizon and step (s), both > 0. A sampled loop (BLDC) fixes its own dt.
     r, d : number, vector or list of (t, value) pairs
         Reference and input disturbance: constant from t = 0, or the value from each
-        t >= 0 on; with ``d_time`` a number d becomes a step at ``d_time`` (>= 0 s; a
-        negative d_time is refused rather than silently dropping the disturbance).
+        t >= 0 on.
+    d_time : float, optional
+        With a number ``d``, the time of its step (>= 0 s; a negative d_time is refused
+        rather than silently dropping the disturbance).
     noise : "gaussian", "uniform", "none", an array or a callable
         The kind of noise nite draws (std ``sigma`` per output), or the noise itself, in
         output units: an array ``(runs, ny, nsteps)`` (``(ny, nsteps)`` for one run) or a
@@ -899,8 +956,10 @@ def simulate(system, t_final: float, dt: float | None = None, *, r=1.0, d=0.0,
     window : (t0, t1), t0, or None
         Span over which each run's mean of r - y is taken (default: the last third).
     averaged : bool
-        Simulate Fig. 5 instead: v = h(u; kappa) with no noise (one deterministic run);
-        ``averaged_noise`` chooses the h (default: ``noise``).
+        Simulate Fig. 5 instead: v = h(u; kappa) with no noise (one deterministic run).
+    averaged_noise : {"gaussian", "uniform"}, optional
+        With ``averaged``, the distribution whose h (Eq. 4) replaces the saturation
+        (default: ``noise``).
     record_every, keep : int
         Record every k-th step (default: about 3000 points) for the first ``keep`` runs
         (default: min(runs, 8)); ``y_mean``/``y_std`` cover all runs.
@@ -918,6 +977,8 @@ def simulate(system, t_final: float, dt: float | None = None, *, r=1.0, d=0.0,
     Returns
     -------
     SimulationResult
+        The recorded runs, the mean and spread of y over all runs, and each run's mean
+        error over ``window``.
 
     Raises
     ------
@@ -927,6 +988,20 @@ def simulate(system, t_final: float, dt: float | None = None, *, r=1.0, d=0.0,
         A request that cannot be run (too many steps, a recording that does not fit).
     DivergenceError
         The state left every bound.
+
+    Examples
+    --------
+    Fig. 1 for Eq. (3) with d = 0.4 from 50 s and sigma_n = 0.04: the mean steady-state
+    error over 64 realizations sits near Theorem 1's prediction, -0.4506. Each run's noise
+    is a pure function of ``(seed, run)``, so the numbers are the same on any machine.
+
+    >>> from nite import paper, simulate
+    >>> res = simulate(paper.eq3(), 110, 1e-3, d=0.4, d_time=50, sigma=0.04, runs=64,
+    ...                seed=11, window=(70, 110))
+    >>> res.y.shape            # 8 recorded runs, 1 output, every 36th step
+    (8, 1, 3056)
+    >>> round(float(res.mean_error[0]), 2)
+    -0.45
     """
     p, workers = _plan(system, t_final, dt, r, d, d_time, noise, sigma, runs, seed, window,
                        averaged, averaged_noise, record_every, keep, noise_hold, threads, x0)

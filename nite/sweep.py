@@ -188,6 +188,19 @@ def sweep(task, points, *, scheduler=None, workers: int | None = None,
         The first error a task raised (the other points are cancelled).
     KeyboardInterrupt
         On SIGINT, after the workers are stopped (see the module notes).
+
+    Examples
+    --------
+    Eq. (4)'s h(u; kappa) (Fig. 6) on a small grid, on two local processes; the results
+    come back in the order of the points, whatever finishes first.
+
+    >>> from nite.averaging import h_gaussian
+    >>> from nite.sweep import grid, sweep
+    >>> points = grid(u=[0.5, 1.0], kappa=[0.0, 0.5], alpha=-1.0, beta=1.0)
+    >>> len(points), points[1]
+    (4, {'u': 0.5, 'kappa': 0.5, 'alpha': -1.0, 'beta': 1.0})
+    >>> [round(float(h), 4) for h in sweep(h_gaussian, points, workers=2)]
+    [0.5, 0.4585, 1.0, 0.8005]
     """
     if not callable(task):
         raise NiteTypeError(f"sweep needs a callable task, got {validate.show(task)}")

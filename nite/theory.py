@@ -52,7 +52,24 @@ def _check_loop(loop):
 
 
 def loop_gains(loop: DOBLoop) -> LoopGains:
-    """Compute the gains of Eqs. (9)-(11) for ``loop`` (numpy polynomials, exact limits)."""
+    """Compute the gains of Eqs. (9)-(11) for ``loop`` (numpy polynomials, exact limits).
+
+    Parameters
+    ----------
+    loop : DOBLoop
+        The loop of Fig. 1.
+
+    Returns
+    -------
+    LoopGains
+        G = C0 P0 + W0 P0, lim C/(CP + WP) (Eq. 9), C0 + W0, C0 Pn0, and whether Corollary 1
+        applies.
+
+    Raises
+    ------
+    NiteTypeError
+        ``loop`` is not a DOBLoop.
+    """
     b = _check_loop(loop).blocks
     C, P, Pn, W = b["C"], b["P"], b["Pn"], loop.W_rational
     CP_WP = (C + W) * P
@@ -84,7 +101,13 @@ class SteadyState:
     corollary: bool
 
     def as_dict(self) -> dict:
-        """Plain Python values (scalars where the inputs were scalars)."""
+        """Plain Python values (scalars where the inputs were scalars).
+
+        Returns
+        -------
+        dict
+            ``{field: value}``, arrays as (nested) lists.
+        """
         out = {}
         for f in fields(self):
             val = getattr(self, f.name)
@@ -105,6 +128,18 @@ def d_range(loop: DOBLoop, r=1.0) -> tuple[float, float]:
     u_ss = lim C/(CP+WP) r - d must lie in (alpha, beta), so d lies in
     (lim C/(CP+WP) r - beta, lim C/(CP+WP) r - alpha); with an integrating plant
     (Corollary 1) u_ss = -d.
+
+    Parameters
+    ----------
+    loop : DOBLoop
+        The loop of Fig. 1.
+    r : float
+        The constant reference.
+
+    Returns
+    -------
+    lo, hi : float
+        The open interval of d where Assumption 2 holds.
     """
     gains = loop_gains(loop)
     r = float(finite_array("r", r))
@@ -116,6 +151,20 @@ def assumption2(loop: DOBLoop, r, d):
     """Assumption 2 (Eq. 9): the noise-free steady control is inside (alpha, beta).
 
     Returns ``(holds, u_ss)`` broadcast over r and d.
+
+    Parameters
+    ----------
+    loop : DOBLoop
+        The loop of Fig. 1.
+    r, d : float or array_like
+        Constant reference and disturbance.
+
+    Returns
+    -------
+    holds : numpy.ndarray of bool
+        alpha < u_ss < beta, broadcast over ``r`` and ``d``.
+    u_ss : numpy.ndarray
+        The noise-free steady control of Eq. (9).
     """
     gains = loop_gains(loop)
     r, d = _as_array("r", r), _as_array("d", d)
@@ -168,9 +217,49 @@ def theorem1(loop: DOBLoop, r=1.0, d=0.0, sigma=0.0, noise: str = "gaussian",
     With ``strict`` (the default) a point violating Assumption 2 is an error that names it;
     otherwise such points are NaN and flagged in ``assumption2``.
 
-    >>> from nite.paper import eq3
-    >>> round(float(theorem1(eq3(), r=1, d=0.4, sigma=0.04).nite), 4)   # paper, p. 3931
-    -0.4506
+    Parameters
+    ----------
+    loop : DOBLoop
+        The loop of Fig. 1.
+    r, d : float or array_like
+        Constant reference and input disturbance.
+    sigma : float or array_like
+        The measurement noise's standard deviation sigma_n (>= 0).
+    noise : {"gaussian", "uniform"}
+        The noise's distribution.
+    strict : bool
+        Refuse a point where Assumption 2 fails (else it is NaN).
+
+    Returns
+    -------
+    SteadyState
+        u_ss (Eq. 11 or 13), h(u_ss), the linear and noise-induced terms and e_ss (Eq. 10),
+        broadcast over ``r``, ``d`` and ``sigma``.
+
+    Raises
+    ------
+    NiteTypeError
+        ``loop`` is not a DOBLoop, or an argument of the wrong type.
+    NiteError
+        A negative ``sigma``, arrays that do not broadcast, or an unknown ``noise``.
+    AssumptionError
+        Assumption 2 fails at a point (with ``strict``), or Theorem 1 does not apply to the
+        loop (C0 P0 + W0 P0 <= 0, C0 + W0 = 0 or 1 + C0 Pn0 = 0).
+
+    Examples
+    --------
+    The running example of Section 4 (paper, p. 3931): with r = 1, d = 0.4 and sigma_n = 0.04
+    the noise alone moves the steady state by about -0.45.
+
+    >>> from nite import paper, theorem1
+    >>> ss = theorem1(paper.eq3(), r=1, d=0.4, sigma=0.04)
+    >>> round(float(ss.nite), 4), round(float(ss.e_ss), 4)
+    (-0.4506, -0.4506)
+
+    Inputs broadcast: one call gives a curve of Fig. 10, over sigma_n.
+
+    >>> [round(float(e), 3) for e in theorem1(paper.eq3(), d=0.4, sigma=[0, 0.02, 0.04]).e_ss]
+    [0.0, -0.183, -0.451]
     """
     noise = choice("noise", noise, NOISE_KINDS)
     strict = flag("strict", strict)

@@ -28,7 +28,20 @@ MAX_ARRAY = 10_000_000
 
 
 def show(value, limit: int = _SHOW_MAX) -> str:
-    """``repr(value)``, cut to ``limit`` characters: messages never echo kilobytes back."""
+    """``repr(value)``, cut to ``limit`` characters: messages never echo kilobytes back.
+
+    Parameters
+    ----------
+    value : object
+        Anything.
+    limit : int
+        The most characters to return.
+
+    Returns
+    -------
+    str
+        One line of at most ``limit`` characters.
+    """
     try:
         text = repr(value)
     except Exception:  # pragma: no cover - a repr that raises
@@ -49,6 +62,21 @@ def integer(name: str, value, *, minimum: int | None = None, maximum: int | None
     """A whole number (``int`` or numpy integer; never a bool, never a fraction silently
     truncated). Returns a Python ``int``.
 
+    Parameters
+    ----------
+    name : str
+        The argument's name, for the message.
+    value : object
+        The value to check.
+    minimum, maximum : int, optional
+        Inclusive bounds.
+    fix : str
+        A hint appended to the message, saying how to fix the value.
+
+    Returns
+    -------
+    int
+        ``value`` as a Python int.
     Raises
     ------
     NiteTypeError
@@ -77,6 +105,25 @@ def number(name: str, value, *, minimum: float | None = None, maximum: float | N
 
     ``positive`` requires ``value > 0``; ``minimum``/``maximum`` are inclusive bounds.
 
+    Parameters
+    ----------
+    name : str
+        The argument's name, for the message.
+    value : object
+        The value to check.
+    minimum, maximum : float, optional
+        Inclusive bounds.
+    positive : bool
+        Require ``value > 0``.
+    finite : bool
+        Refuse infinities (NaN is always refused).
+    fix : str
+        A hint appended to the message, saying how to fix the value.
+
+    Returns
+    -------
+    float
+        ``value`` as a Python float.
     Raises
     ------
     NiteTypeError
@@ -107,14 +154,52 @@ def number(name: str, value, *, minimum: float | None = None, maximum: float | N
 
 
 def flag(name: str, value) -> bool:
-    """A True/False switch (``bool`` or numpy bool; ``1`` or ``"yes"`` are refused)."""
+    """A True/False switch (``bool`` or numpy bool; ``1`` or ``"yes"`` are refused).
+
+    Parameters
+    ----------
+    name : str
+        The argument's name, for the message.
+    value : object
+        The value to check.
+
+    Returns
+    -------
+    bool
+        ``value`` as a Python bool.
+
+    Raises
+    ------
+    NiteTypeError
+        ``value`` is not a bool.
+    """
     if not _is_bool(value):
         raise NiteTypeError(f"{name} must be True or False, got {show(value)}")
     return bool(value)
 
 
 def choice(name: str, value, options) -> str:
-    """One of ``options`` (strings); the message lists them."""
+    """One of ``options`` (strings); the message lists them.
+
+    Parameters
+    ----------
+    name : str
+        The argument's name, for the message.
+    value : object
+        The value to check.
+    options : iterable of str
+        The values allowed.
+
+    Returns
+    -------
+    str
+        ``value``.
+
+    Raises
+    ------
+    NiteError
+        ``value`` is not one of ``options``.
+    """
     options = tuple(options)
     if not isinstance(value, str) or value not in options:
         raise NiteError(f"{name} must be one of {', '.join(options)}; got {show(value)}")
@@ -128,6 +213,23 @@ def finite_array(name: str, value, shape: tuple | None = None, fix: str = "",
     Strings, bools and arrays of them (or of objects) are refused: ``"0.4"`` is not a
     number and ``True`` is not 1. At most ``max_size`` entries.
 
+    Parameters
+    ----------
+    name : str
+        The argument's name, for the message.
+    value : array_like
+        The value to check.
+    shape : tuple, optional
+        The shape required.
+    fix : str
+        A hint appended to the message, saying how to fix the value.
+    max_size : int
+        The most entries allowed.
+
+    Returns
+    -------
+    numpy.ndarray
+        ``value`` as a float array.
     Raises
     ------
     NiteTypeError
@@ -160,6 +262,19 @@ def broadcast(names, arrays, max_size: int = MAX_ARRAY) -> list[np.ndarray]:
     a huge allocation) when their shapes do not broadcast or the result would hold more than
     ``max_size`` points.
 
+    Parameters
+    ----------
+    names : sequence of str
+        The arguments' names, for the message.
+    arrays : sequence of array_like
+        The arguments, in the order of ``names``.
+    max_size : int
+        The most points the broadcast may hold.
+
+    Returns
+    -------
+    list of numpy.ndarray
+        The broadcast arrays (views).
     Raises
     ------
     NiteError
@@ -188,6 +303,27 @@ def like_default(name: str, value, default):
     * a ``None`` default takes None or a str (an optional address or expression).
 
     Returns the value, with an int promoted to float where the default is a float.
+
+    Parameters
+    ----------
+    name : str
+        The argument's name, for the message.
+    value : object
+        The value to check.
+    default : object
+        The default whose type ``value`` must have.
+
+    Returns
+    -------
+    object
+        ``value``, an int promoted to float where the default is a float.
+
+    Raises
+    ------
+    NiteTypeError
+        ``value`` is not of the default's type, or the default's type cannot be set from outside.
+    NiteError
+        A number that is not finite, as :func:`number`.
     """
     if _is_bool(default):
         return flag(name, value)
@@ -217,7 +353,18 @@ def like_default(name: str, value, default):
 
 def describe_kind(kind) -> str:
     """A declared kind (see :func:`declared`) as a reader would write it: ``int``,
-    ``list[float]``, ``str | None``, ``one of gaussian, uniform``."""
+    ``list[float]``, ``str | None``, ``one of gaussian, uniform``.
+
+    Parameters
+    ----------
+    kind : tuple
+        A declared kind, as :func:`declared` takes.
+
+    Returns
+    -------
+    str
+        Its readable form.
+    """
     tag = kind[0]
     if tag == "list":
         return f"list[{describe_kind(kind[1])}]"
@@ -241,6 +388,19 @@ def declared(name: str, value, kind):
 
     Returns the value, with an int promoted to float where a float is declared.
 
+    Parameters
+    ----------
+    name : str
+        The argument's name, for the message.
+    value : object
+        The value to check.
+    kind : tuple
+        The declared kind (see above).
+
+    Returns
+    -------
+    object
+        ``value``, an int promoted to float where a float is declared.
     Raises
     ------
     NiteTypeError

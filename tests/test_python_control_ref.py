@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from nite import paper
-from nite.python_control_ref import python_control_discrete_loop, python_control_discrete_response
+from nite._python_control_ref import python_control_discrete_loop, python_control_discrete_response
 from nite.simulation import noise_samples, simulate
 
 

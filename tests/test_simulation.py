@@ -4,7 +4,7 @@ import pytest
 from nite import paper
 from nite.errors import DivergenceError, NiteError, NiteTypeError, NiteWarning, SimulationError
 from nite.loop import DOBLoop
-from nite.python_control_ref import python_control_response
+from nite._python_control_ref import python_control_response
 from nite.simulation import noise_samples, simulate
 from nite.theory import theorem1
 

@@ -10,6 +10,9 @@ Two references, independent of nite's kernel:
 * :func:`python_control_response` - Fig. 1 as ``interconnect([linear part, sat])`` in
   continuous time, integrated by scipy's RK45 with the noise interpolated linearly: a
   different algorithm, what a python-control user would first write.
+
+It lives in the package, as a private module, because the tests and ``make bench``
+(``benchmarks/run.py``) both import it, and only the installed package is importable from both.
 """
 
 from __future__ import annotations
