@@ -38,9 +38,9 @@ from scipy.optimize import brentq
 
 from nite import paper
 from nite._kernel import _fill
+from nite._python_control_ref import python_control_discrete_response, python_control_response
 from nite.averaging import h_gaussian
 from nite.noise import Noise
-from nite._python_control_ref import python_control_discrete_response, python_control_response
 from nite.simulation import noise_samples, simulate
 from nite.theory import theorem1
 

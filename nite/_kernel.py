@@ -14,10 +14,9 @@ counter-based Philox4x32-10 stream of each realization (:mod:`nite._philox`) by
 the caller filled (noise given by the user). The call releases the GIL, so blocks run in
 parallel on threads. See :mod:`nite.realization` for the form of the loop.
 
-Measured on this machine (2-core AVX-512 Xeon, CPU time per thread, Eq. 3): a
-realization-step of the loop arithmetic alone went from 6.2 ns with the generic kernel
-(each matrix row its own pass over the lanes, about 20 lane loops a step) to 2.0 ns, and
-one realization from 260 to 81 ns a step.
+The generated step does a loop's nonzero terms in one pass over the lanes, where the
+generic kernel makes each matrix row its own pass (about 20 lane loops a step for Eq. 3);
+``make bench`` measures what that is worth.
 
 **Cached, never stale.** The generated source is written once, atomically, as
 ``nite_kernel_<hash>.py`` in :func:`kernel_dir` (beside the package when it is writable,
@@ -40,10 +39,9 @@ software) and the saturation is written with selects (which map to vector blends
 the vector width, and the noise uses only +, -, *, / and sqrt (:mod:`nite._philox`), so a
 stochastic run is bit-identical on any x86-64 CPU. The averaged loop's h takes ``erfc`` and
 ``exp`` from :mod:`nite._libm`, made of the same exact operations (glibc's pick an FMA or a
-non-FMA variant by CPU and moved its last bits without FMA/AVX2). Cost, measured on this
-machine (CPU time per thread, loaded): dropping the flags alone took the generic loop from
-about 1.05e8 to 0.75e8 realization-steps/s; the explicit FMA and the select-based
-saturation brought it back to about 1.0e8.
+non-FMA variant by CPU and moved its last bits without FMA/AVX2). Dropping the flags alone
+slows the loop; the explicit FMA and the select-based saturation win most of it back
+(``make bench`` reports the realization-steps per second).
 """
 
 from __future__ import annotations
@@ -326,13 +324,13 @@ def _cols(ptr, col):
 
 
 #: the most nonzero terms a loop may have for its step to be unrolled into one lane loop.
-#: LLVM's time to compile the unrolled step grows faster than its length (measured here:
-#: about 4 s of CPU for Eq. 3's 29 terms, 172 s for a dense 20-state loop's 460); above
-#: this a loop runs the row-by-row kernel, whose source does not depend on the pattern
-#: (one compile per feature set, whatever the loop's size), at about a third of the speed.
+#: LLVM's time to compile the unrolled step grows faster than its length (Eq. 3 has 29
+#: terms, a dense 20-state loop 460); above this a loop runs the row-by-row kernel, whose
+#: source does not depend on the pattern (one compile per feature set, whatever the loop's
+#: size), and which is slower per step.
 FUSED_MAX_TERMS = 160
 #: the most states + actuators + outputs for the unrolled step (its source also has lines
-#: per signal: 400 all-zero states took 44 s to compile)
+#: per signal, so hundreds of all-zero states compile slowly too)
 FUSED_MAX_SIGNALS = 64
 
 

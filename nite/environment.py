@@ -35,7 +35,7 @@ The CPU model is recorded but never compared: two CPUs that dispatch the same SI
 the same BLAS kernel and the same numba target compute the same bits.
 
 It imports numpy, ``scipy.linalg`` (to see scipy's own OpenBLAS), llvmlite's binding and
-threadpoolctl, but not numba; about 0.3 s in a fresh process, then cached for the process.
+threadpoolctl, but not numba; once per process (cached).
 """
 
 from __future__ import annotations

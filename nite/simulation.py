@@ -44,6 +44,7 @@ import time
 import warnings
 import weakref
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -53,6 +54,9 @@ from .noise import Noise, noise_kind
 from .realization import LoopRealization
 from .stats import ci95
 from .validate import finite_array, flag, integer, number, show
+
+if TYPE_CHECKING:    # for the annotations only: the kernel loads when a simulation runs
+    from ._kernel import Config, Exogenous, Plant, State
 
 __all__ = ["simulate", "SimulationResult", "piecewise", "noise_samples", "NOISE_MODELS",
            "memory_estimate", "warm_up"]

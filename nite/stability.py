@@ -19,11 +19,15 @@ from __future__ import annotations
 import math
 import warnings
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from .errors import NiteError
 from .loop import DOBLoop
+
+if TYPE_CHECKING:    # for the annotations only
+    import control
 
 __all__ = ["LMIResult", "assumption1", "lmi_matrix", "frequency_check", "UNDETERMINED_FACTOR"]
 

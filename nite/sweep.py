@@ -367,7 +367,7 @@ def _run_threads(task, points, workers, bar) -> list:
     releases the GIL (``task.releases_gil is True``: :func:`monte_carlo_point`, whose
     simulation is a ``nogil`` numba kernel). No process starts, nothing is pickled, and the
     compiled kernel this process has already loaded serves every point, where each new
-    worker process would load it again (about 1 s of CPU a worker). Every point is seeded,
+    worker process would load it again. Every point is seeded,
     so the results are those of the process pool, bit for bit. On an interrupt the points
     not started are cancelled; the ones running finish their point (no process is left)."""
     n = min(workers or _default_workers(), len(points))

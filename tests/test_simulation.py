@@ -2,9 +2,9 @@ import numpy as np
 import pytest
 
 from nite import paper
+from nite._python_control_ref import python_control_response
 from nite.errors import DivergenceError, NiteError, NiteTypeError, NiteWarning, SimulationError
 from nite.loop import DOBLoop
-from nite._python_control_ref import python_control_response
 from nite.simulation import noise_samples, simulate
 from nite.theory import theorem1
 

@@ -46,7 +46,7 @@ def test_timed_counts_a_block_that_raises(monkeypatch):
     t0 = _phase("failing")
     _script(monkeypatch, [0.0, 2.0], [0.0, 0.0])
     with pytest.raises(ZeroDivisionError), timing.timed("failing"):
-        1 / 0
+        raise ZeroDivisionError("inside the block")
     assert _phase("failing") == pytest.approx(t0 + 2.0, abs=1e-9)
 
 
