@@ -1,9 +1,11 @@
 """Start-up time of the command line, as ratios against ``python -c "import numpy"``.
 
-All three commands are run as subprocesses in the same run, interleaved (so a load spike
+All the commands are run as subprocesses in the same run, interleaved (so a load spike
 hits all of them alike), several times each; the figures are medians of wall-clock times:
 
 * baseline: ``python -c "import numpy"`` (the least any numerical Python tool pays);
+* ``python -c "import nite"`` and ``from nite import DOBLoop, simulate, theorem1`` (no goal:
+  the names load lazily, numba, python-control and scipy only when a function needs them);
 * ``nite --help`` (goal: <= 2x the baseline; it imports no numerical library);
 * ``nite analyze`` on Eq. (3) at d = 0.4, sigma_n = 0.04 (goal: <= 6x; numpy only, no
   python-control, numba or scipy.optimize).
@@ -35,6 +37,8 @@ def _commands() -> dict:
     script = [str(nite)] if nite.exists() else [sys.executable, "-m", "nite.cli"]
     return {
         "import_numpy": [sys.executable, "-c", "import numpy"],
+        "import_nite": [sys.executable, "-c", "import nite"],
+        "import_nite_names": [sys.executable, "-c", "from nite import DOBLoop, simulate, theorem1"],
         "help": [*script, "--help"],
         "analyze": [*script, *ANALYZE],
     }
@@ -50,7 +54,18 @@ def _wall(cmd) -> float:
 
 
 def run(repeat: int = 7) -> dict:
-    """Median wall times (s) of the three commands and the ratios to the baseline."""
+    """Median wall times (s) of the commands and the ratios to the baseline.
+
+    Parameters
+    ----------
+    repeat : int
+        Interleaved rounds (after one warm-up round).
+
+    Returns
+    -------
+    dict
+        ``seconds`` (medians), ``ratios`` and ``meets_goals`` for the commands with a goal.
+    """
     cmds = _commands()
     for cmd in cmds.values():          # warm the file cache and any compiled bytecode
         _wall(cmd)

@@ -27,6 +27,9 @@ from nite import paper  # noqa: E402
 from nite.errors import NiteError  # noqa: E402
 from nite.sweep import monte_carlo_point, sweep  # noqa: E402
 
+# every test starts a Dask cluster (processes, a scheduler, workers): make test-all runs them
+pytestmark = pytest.mark.slow
+
 ROOT = Path(__file__).resolve().parents[1]
 FIELDS = ("mean_error", "ci95", "predicted", "realization_steps", "diverged")
 

@@ -7,7 +7,12 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 import nite
+
+# each test compiles kernels cold, in subprocesses with caches of their own
+pytestmark = pytest.mark.slow
 
 PROBE = (
     "import nite, json; from nite import paper; from nite.simulation import simulate; "

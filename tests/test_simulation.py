@@ -434,6 +434,7 @@ def test_warm_up_loads_a_cached_kernel_and_never_compiles(tmp_path):
     assert again is True and compiled == 0.0       # loaded, still nothing compiled
 
 
+@pytest.mark.slow     # two cold compiles, in subprocesses with caches of their own
 def test_compiling_says_so_in_one_line_when_watched_and_never_in_batch(tmp_path):
     import os
     import subprocess

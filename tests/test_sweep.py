@@ -238,6 +238,7 @@ def _survivors(workers: dict, within: float = 10.0) -> list:
         time.sleep(0.1)
 
 
+@pytest.mark.slow     # a sweep in a subprocess, stopped by a signal
 @needs_proc
 def test_ctrl_c_to_the_terminal_group_stops_the_workers(sweep_process):
     """SIGINT to the whole process group, as Ctrl-C sends it: the workers ignore it, the
@@ -250,6 +251,7 @@ def test_ctrl_c_to_the_terminal_group_stops_the_workers(sweep_process):
     assert _survivors(workers) == []
 
 
+@pytest.mark.slow     # a sweep in a subprocess, stopped by a signal
 @needs_proc
 def test_sigterm_stops_the_workers_then_terminates_the_process(sweep_process):
     p, workers = sweep_process("plain")
@@ -259,6 +261,7 @@ def test_sigterm_stops_the_workers_then_terminates_the_process(sweep_process):
     assert _survivors(workers) == []
 
 
+@pytest.mark.slow     # a sweep in a subprocess, stopped by a signal
 @needs_proc
 def test_sigterm_reaches_the_previous_handler_after_the_workers_are_gone(sweep_process):
     p, workers = sweep_process("term-handler")
@@ -269,6 +272,7 @@ def test_sigterm_reaches_the_previous_handler_after_the_workers_are_gone(sweep_p
     assert _survivors(workers) == []
 
 
+@pytest.mark.slow     # a sweep in a subprocess, stopped by a signal
 @needs_proc
 def test_workers_die_with_a_parent_killed_outright(sweep_process):
     """SIGKILL cannot be caught: the workers' parent-death signal ends them (Linux)."""
