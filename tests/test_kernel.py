@@ -92,6 +92,7 @@ RACE = (
 )
 
 
+@pytest.mark.slow     # processes compiling a new structure cold, at once
 def test_processes_racing_on_a_new_structure_agree_and_leave_no_debris(tmp_path):
     # an empty numba cache and an empty kernel folder: both processes generate, write and
     # compile the same kernel at the same time
@@ -142,6 +143,7 @@ def test_many_signals_run_row_by_row_even_with_few_terms():
     assert any(not S.fused and S.sensor == "noise" for S in _kernel._KERNELS)
 
 
+@pytest.mark.slow     # a cold compile into a cache of its own
 def test_a_corrupt_numba_cache_is_compiled_again_not_fatal(tmp_path):
     code = ("import sys, json, warnings; warnings.simplefilter('always'); "
             "from nite import paper, simulate; "

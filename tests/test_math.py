@@ -55,6 +55,7 @@ def test_no_doubled_backslash_in_markdown_math(path):
 CANARY = r"$x^1^2$"   # a double exponent: MathJax must report it
 
 
+@pytest.mark.slow     # a headless browser
 @pytest.mark.skipif(report.find_chromium() is None, reason="no browser (chromium, "
                     "chromium-browser, google-chrome or $CHROME) to typeset with MathJax")
 def test_mathjax_typesets_every_markdown_cell(tmp_path):

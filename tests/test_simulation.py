@@ -415,6 +415,7 @@ WARM = (
 )
 
 
+@pytest.mark.slow     # subprocesses with an empty cache of their own: a cold compile
 def test_warm_up_loads_a_cached_kernel_and_never_compiles(tmp_path):
     import json
     import os
