@@ -286,19 +286,37 @@ def test_the_checker_passes_a_complete_docstring():
 
 # --- Examples, run as doctests ---------------------------------------------------------
 
+def _run_examples(obj, name):
+    """Run the doctests of ``obj``'s own docstring; ``(failed, attempted)``."""
+    finder = doctest.DocTestFinder(recurse=False)
+    runner = doctest.DocTestRunner(optionflags=doctest.ELLIPSIS | doctest.NORMALIZE_WHITESPACE)
+    for t in finder.find(obj, name, globs={}):
+        runner.run(t, out=lambda text: None)
+    result = runner.summarize(verbose=False)
+    return result.failed, result.attempted
+
+
 @pytest.mark.parametrize("qualname", EXAMPLES)
 def test_examples(qualname):
     mod_name, attr = qualname.rsplit(".", 1)
     obj = getattr(importlib.import_module(mod_name), attr)
     assert "Examples" in sections(inspect.getdoc(obj)), f"{qualname}: no Examples section"
-    finder = doctest.DocTestFinder(recurse=False)
-    runner = doctest.DocTestRunner(optionflags=doctest.ELLIPSIS | doctest.NORMALIZE_WHITESPACE)
-    tests = finder.find(obj, qualname, globs={})
-    assert sum(len(t.examples) for t in tests) > 0
-    for t in tests:
-        runner.run(t)
-    result = runner.summarize(verbose=False)
-    assert result.failed == 0, f"{qualname}: {result.failed} of {result.attempted} examples fail"
+    failed, attempted = _run_examples(obj, qualname)
+    assert attempted > 0 and failed == 0, f"{qualname}: {failed} of {attempted} examples fail"
+
+
+def _wrong_example():
+    """Add.
+
+    Examples
+    --------
+    >>> round(0.1 + 0.2, 2)
+    0.31
+    """
+
+
+def test_a_wrong_example_fails():
+    assert _run_examples(_wrong_example, "_wrong_example") == (1, 1)
 
 
 # --- import nite is cheap --------------------------------------------------------------
