@@ -44,17 +44,19 @@ import time
 import warnings
 import weakref
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from . import _philox, timing
-from ._kernel import GIVEN, Config, Exogenous, Plant, State, kernel_for, sparse_rows
 from .errors import DivergenceError, NiteError, NiteTypeError, NiteWarning, SimulationError
 from .loop import DOBLoop
 from .noise import Noise, noise_kind
 from .realization import LoopRealization
 from .stats import ci95
 from .validate import finite_array, flag, integer, number, show
+
+if TYPE_CHECKING:    # for the annotations only: the kernel loads when a simulation runs
+    from ._kernel import Config, Exogenous, Plant, State
 
 __all__ = ["simulate", "SimulationResult", "piecewise", "noise_samples", "NOISE_MODELS",
            "memory_estimate", "warm_up"]
@@ -124,6 +126,24 @@ def piecewise(value, width: int, name: str, t_step: float | None = None):
     ``value`` is a number or a vector (constant from t = 0), or a list of ``(t, value)``
     pairs (value from t on, t >= 0; zero before the first). With ``t_step`` a number
     ``value`` becomes a step at ``t_step``.
+
+    Parameters
+    ----------
+    value : float, array_like or list of (float, value) pairs
+        The signal.
+    width : int
+        Channels: a number is repeated over them.
+    name : str
+        The signal's name, for the message (``"r"``, ``"d"``).
+    t_step : float, optional
+        The time of a step to a number ``value``.
+
+    Returns
+    -------
+    times : numpy.ndarray
+        The start of each segment, from 0.
+    values : numpy.ndarray
+        ``(nseg, width)``: the value on each segment.
 
     Raises
     ------
@@ -219,6 +239,8 @@ def noise_samples(seed: int, realization: int, nsteps: int, ny: int = 1,
             f"{nsteps} x {ny} noise samples need about {4 * nsteps * ny * 8 / 2**30:.1f} GiB, "
             f"more than the {MEMORY_LIMIT / 2**30:.0f} GiB allowed: ask for fewer steps")
     rows = (nsteps - 1) // noise_hold + 1
+    from . import _philox
+
     draw = _philox.standard_normals if kind is Noise.GAUSSIAN else _philox.standard_uniforms
     z = draw(seed, realization, rows * ny).reshape(rows, ny)
     scale = sig if kind is Noise.GAUSSIAN else sig * _SQRT3
@@ -293,15 +315,30 @@ class SimulationResult:
         return self.error.std(axis=0, ddof=1) / math.sqrt(self.runs)
 
     def ci95(self) -> np.ndarray:
-        """95% interval of the mean error, ``[output, (lo, hi)]`` (normal approximation)."""
+        """95% interval of the mean error, ``[output, (lo, hi)]`` (normal approximation).
+
+        Returns
+        -------
+        numpy.ndarray
+            ``(ny, 2)``: lower and upper ends per output (NaN for a single run).
+        """
         return ci95(self.mean_error, self.stderr)
 
     def to_response(self):
         """The recorded runs as python-control's ``TimeResponseData``.
 
+        It holds the kept runs only: the first ``keep`` realizations (``simulate``'s
+        ``keep``, by default at most 8), not all ``runs``; the statistics over every run
+        stay on this result (``y_mean``, ``y_std``, ``error``, :attr:`mean_error`).
+
         Outputs are ``y`` then ``u`` then ``v`` (labels ``y[0]``, ``u[0]``, ``v[0]``, ...),
         inputs ``r`` then ``d``, in python-control's ``[signal, trace, time]`` order with one
         trace per recorded run, so ``control.time_response_plot`` and ``.to_pandas()`` work.
+
+        Returns
+        -------
+        control.TimeResponseData
+            ``keep`` traces of ``ny + 2 nv`` outputs and ``ny + nv`` inputs.
 
         Raises
         ------
@@ -416,7 +453,28 @@ class _Plan:
 def memory_estimate(nrec: int, keep: int, ny: int, nv: int, nx: int, runs: int,
                     workers: int, chunk_given: int = 0) -> int:
     """Bytes a simulation holds: recorded trajectories, per-block statistics in flight,
-    per-run errors, per-thread buffers."""
+    per-run errors, per-thread buffers.
+
+    Parameters
+    ----------
+    nrec : int
+        Recorded points per run.
+    keep : int
+        Recorded runs.
+    ny, nv, nx : int
+        Outputs, actuators and states of the realization.
+    runs : int
+        Realizations.
+    workers : int
+        Threads running blocks.
+    chunk_given : int
+        Steps of given noise held per block (0 for drawn noise).
+
+    Returns
+    -------
+    int
+        The estimate, in bytes.
+    """
     rec = keep * nrec * (ny + 2 * nv) * 8
     # x, acc, hall (3 ny), the kernel's work (see State), the noise buffer and the lane indices
     per_block = (nrec * ny * 2 * 8
@@ -490,6 +548,8 @@ def _nonzero(d) -> bool:
 
 def _plan(system, t_final, dt, r, d, d_time, noise, sigma, runs, seed, window, averaged,
           averaged_noise, record_every, keep, noise_hold, threads, x0):
+    from ._kernel import GIVEN, Config, Exogenous, Plant, kernel_for, sparse_rows
+
     cont, disc, dt = _realization(system, dt)
     t_final = number("t_final", t_final, positive=True,
                      fix="t_final must be a positive horizon in seconds")
@@ -651,6 +711,9 @@ def _lanes(width: int) -> int:
 def _block_state(p: _Plan, first: int, width: int) -> State:
     """The kernel's state for runs ``first .. first + width - 1`` at t = 0, in
     :func:`_lanes` lanes (those past ``width`` repeat run ``first``)."""
+    from . import _philox
+    from ._kernel import State
+
     ny, nv = p.disc.ny, p.disc.nv
     lanes = _lanes(width)
     x = np.repeat(p.x_init[:, None], lanes, axis=1)
@@ -683,9 +746,9 @@ def _prepare_kernel(p: _Plan, progress) -> None:
     if p.kernel.dispatcher.signatures:
         return                                   # compiled or loaded in this process
     if not is_cached(p.kernel):
-        from .progress import bar_wanted
+        from .progress import bar_wanted, bars_disabled
 
-        if bar_wanted(progress) or (progress is None and os.environ.get("NITE_BATCH") != "1"
+        if bar_wanted(progress) or (progress is None and not bars_disabled()
                                     and sys.stderr.isatty()):
             print(f"nite: compiling the simulator for this loop's structure (once; about "
                   f"5-15 s; cached in {kernel_dir()})", file=sys.stderr, flush=True)
@@ -877,12 +940,15 @@ def simulate(system, t_final: float, dt: float | None = None, *, r=1.0, d=0.0,
     Parameters
     ----------
     system : DOBLoop or LoopRealization
+        The loop (a DOBLoop is realized continuously, Fig. 1) or any realization.
     t_final, dt : float
         Horizon and step (s), both > 0. A sampled loop (BLDC) fixes its own dt.
     r, d : number, vector or list of (t, value) pairs
         Reference and input disturbance: constant from t = 0, or the value from each
-        t >= 0 on; with ``d_time`` a number d becomes a step at ``d_time`` (>= 0 s; a
-        negative d_time is refused rather than silently dropping the disturbance).
+        t >= 0 on.
+    d_time : float, optional
+        With a number ``d``, the time of its step (>= 0 s; a negative d_time is refused
+        rather than silently dropping the disturbance).
     noise : "gaussian", "uniform", "none", an array or a callable
         The kind of noise nite draws (std ``sigma`` per output), or the noise itself, in
         output units: an array ``(runs, ny, nsteps)`` (``(ny, nsteps)`` for one run) or a
@@ -894,8 +960,10 @@ def simulate(system, t_final: float, dt: float | None = None, *, r=1.0, d=0.0,
     window : (t0, t1), t0, or None
         Span over which each run's mean of r - y is taken (default: the last third).
     averaged : bool
-        Simulate Fig. 5 instead: v = h(u; kappa) with no noise (one deterministic run);
-        ``averaged_noise`` chooses the h (default: ``noise``).
+        Simulate Fig. 5 instead: v = h(u; kappa) with no noise (one deterministic run).
+    averaged_noise : {"gaussian", "uniform"}, optional
+        With ``averaged``, the distribution whose h (Eq. 4) replaces the saturation
+        (default: ``noise``).
     record_every, keep : int
         Record every k-th step (default: about 3000 points) for the first ``keep`` runs
         (default: min(runs, 8)); ``y_mean``/``y_std`` cover all runs.
@@ -913,6 +981,8 @@ def simulate(system, t_final: float, dt: float | None = None, *, r=1.0, d=0.0,
     Returns
     -------
     SimulationResult
+        The recorded runs, the mean and spread of y over all runs, and each run's mean
+        error over ``window``.
 
     Raises
     ------
@@ -922,9 +992,25 @@ def simulate(system, t_final: float, dt: float | None = None, *, r=1.0, d=0.0,
         A request that cannot be run (too many steps, a recording that does not fit).
     DivergenceError
         The state left every bound.
+
+    Examples
+    --------
+    Fig. 1 for Eq. (3) with d = 0.4 from 50 s and sigma_n = 0.04: the mean steady-state
+    error over 64 realizations sits near Theorem 1's prediction, -0.4506. Each run's noise
+    is a pure function of ``(seed, run)``, so the numbers are the same on any machine.
+
+    >>> from nite import paper, simulate
+    >>> res = simulate(paper.eq3(), 110, 1e-3, d=0.4, d_time=50, sigma=0.04, runs=64,
+    ...                seed=11, window=(70, 110))
+    >>> res.y.shape            # 8 recorded runs, 1 output, every 36th step
+    (8, 1, 3056)
+    >>> round(float(res.mean_error[0]), 2)
+    -0.45
     """
     p, workers = _plan(system, t_final, dt, r, d, d_time, noise, sigma, runs, seed, window,
                        averaged, averaged_noise, record_every, keep, noise_hold, threads, x0)
+    from . import timing
+
     t_start = time.perf_counter()
     with timing.timed("simulation"):   # the provenance's split (numba compiling apart)
         error, fold_err, fold_y, recs = _execute(p, workers, progress)

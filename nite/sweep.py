@@ -14,9 +14,9 @@ point that kills every worker that runs it (Dask's ``KilledWorker``) is one nami
 
 Progress and interruption
 -------------------------
-``progress=True`` draws a tqdm bar on stderr (points done of points). With
-``NITE_BATCH=1`` (the report build) the bar is off: the executed notebooks are part of the
-report, and a bar's timings would make a rerun's output differ.
+``progress=True`` draws a tqdm bar on stderr (points done of points). With tqdm's own
+``TQDM_DISABLE=1`` (set by the report build) the bar is off: the executed notebooks are part
+of the report, and a bar's timings would make a rerun's output differ.
 
 A sweep interrupted by SIGINT (Ctrl-C, a notebook's "interrupt kernel") or SIGTERM leaves no
 worker processes behind. Locally, the pending points are cancelled and every worker process
@@ -120,8 +120,24 @@ def grid(**axes) -> list[dict]:
 # --- the sweep ---------------------------------------------------------------------------
 
 def progress_enabled(progress) -> bool:
-    """Whether ``sweep(..., progress=progress)`` draws a bar: ``progress`` is True and the
-    build is not a batch build (``NITE_BATCH=1``, where output must be reproducible)."""
+    """Whether ``sweep(..., progress=progress)`` draws a bar.
+
+    Parameters
+    ----------
+    progress : bool
+        The ``progress`` argument of :func:`sweep`.
+
+    Returns
+    -------
+    bool
+        ``progress`` is True and tqdm's ``TQDM_DISABLE`` is not set (the report build sets
+        it, since its output must be reproducible).
+
+    Raises
+    ------
+    NiteTypeError
+        ``progress`` is not a bool.
+    """
     from .progress import bar_wanted
 
     return bar_wanted(validate.flag("progress", progress))
@@ -150,7 +166,7 @@ def sweep(task, points, *, scheduler=None, workers: int | None = None,
         Local processes (default: the cores this process may use, at most one per point).
         Local pool only: a Dask cluster is sized by its own workers.
     progress : bool
-        Draw a progress bar on stderr, except in a batch build (:func:`progress_enabled`).
+        Draw a progress bar on stderr, unless ``TQDM_DISABLE`` is set (:func:`progress_enabled`).
 
     Returns
     -------
@@ -172,6 +188,19 @@ def sweep(task, points, *, scheduler=None, workers: int | None = None,
         The first error a task raised (the other points are cancelled).
     KeyboardInterrupt
         On SIGINT, after the workers are stopped (see the module notes).
+
+    Examples
+    --------
+    Eq. (4)'s h(u; kappa) (Fig. 6) on a small grid, on two local processes; the results
+    come back in the order of the points, whatever finishes first.
+
+    >>> from nite.averaging import h_gaussian
+    >>> from nite.sweep import grid, sweep
+    >>> points = grid(u=[0.5, 1.0], kappa=[0.0, 0.5], alpha=-1.0, beta=1.0)
+    >>> len(points), points[1]
+    (4, {'u': 0.5, 'kappa': 0.5, 'alpha': -1.0, 'beta': 1.0})
+    >>> [round(float(h), 4) for h in sweep(h_gaussian, points, workers=2)]
+    [0.5, 0.4585, 1.0, 0.8005]
     """
     if not callable(task):
         raise NiteTypeError(f"sweep needs a callable task, got {validate.show(task)}")
@@ -338,7 +367,7 @@ def _run_threads(task, points, workers, bar) -> list:
     releases the GIL (``task.releases_gil is True``: :func:`monte_carlo_point`, whose
     simulation is a ``nogil`` numba kernel). No process starts, nothing is pickled, and the
     compiled kernel this process has already loaded serves every point, where each new
-    worker process would load it again (about 1 s of CPU a worker). Every point is seeded,
+    worker process would load it again. Every point is seeded,
     so the results are those of the process pool, bit for bit. On an interrupt the points
     not started are cancelled; the ones running finish their point (no process is left)."""
     n = min(workers or _default_workers(), len(points))

@@ -2,9 +2,9 @@ import numpy as np
 import pytest
 
 from nite import paper
+from nite._python_control_ref import python_control_response
 from nite.errors import DivergenceError, NiteError, NiteTypeError, NiteWarning, SimulationError
 from nite.loop import DOBLoop
-from nite.python_control_ref import python_control_response
 from nite.simulation import noise_samples, simulate
 from nite.theory import theorem1
 
@@ -415,6 +415,7 @@ WARM = (
 )
 
 
+@pytest.mark.slow     # subprocesses with an empty cache of their own: a cold compile
 def test_warm_up_loads_a_cached_kernel_and_never_compiles(tmp_path):
     import json
     import os
@@ -434,6 +435,7 @@ def test_warm_up_loads_a_cached_kernel_and_never_compiles(tmp_path):
     assert again is True and compiled == 0.0       # loaded, still nothing compiled
 
 
+@pytest.mark.slow     # two cold compiles, in subprocesses with caches of their own
 def test_compiling_says_so_in_one_line_when_watched_and_never_in_batch(tmp_path):
     import os
     import subprocess
@@ -442,7 +444,7 @@ def test_compiling_says_so_in_one_line_when_watched_and_never_in_batch(tmp_path)
     code = ("import sys; from nite import paper, simulate; "
             "simulate(paper.eq3_q3(), 0.05, 1e-3, sigma=0.02, runs=2, noise_hold=11, "
             "progress=sys.argv[1] == 'bar')")
-    env = {k: v for k, v in os.environ.items() if k != "NITE_BATCH"}
+    env = {k: v for k, v in os.environ.items() if k != "TQDM_DISABLE"}
 
     def stderr(mode, cache):
         out = subprocess.run([sys.executable, "-c", code, mode], capture_output=True,

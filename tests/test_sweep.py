@@ -137,13 +137,13 @@ def test_a_sweep_from_a_thread_and_the_sigterm_handler_restored():
     assert signal.getsignal(signal.SIGTERM) is before
 
 
-def test_progress_bar_on_stderr_and_off_in_a_batch_build(capsys, monkeypatch):
-    monkeypatch.delenv("NITE_BATCH", raising=False)
+def test_progress_bar_on_stderr_and_off_with_tqdm_disable(capsys, monkeypatch):
+    monkeypatch.delenv("TQDM_DISABLE", raising=False)
     assert sweep(_square, [{"x": i} for i in range(5)], workers=1, progress=True) == \
         [0, 1, 4, 9, 16]
     err = capsys.readouterr().err
     assert "5/5" in err and "point" in err
-    monkeypatch.setenv("NITE_BATCH", "1")
+    monkeypatch.setenv("TQDM_DISABLE", "1")
     assert progress_enabled(True) is False and progress_enabled(False) is False
     sweep(_square, [{"x": i} for i in range(5)], workers=1, progress=True)
     assert capsys.readouterr().err == ""
@@ -238,6 +238,7 @@ def _survivors(workers: dict, within: float = 10.0) -> list:
         time.sleep(0.1)
 
 
+@pytest.mark.slow     # a sweep in a subprocess, stopped by a signal
 @needs_proc
 def test_ctrl_c_to_the_terminal_group_stops_the_workers(sweep_process):
     """SIGINT to the whole process group, as Ctrl-C sends it: the workers ignore it, the
@@ -250,6 +251,7 @@ def test_ctrl_c_to_the_terminal_group_stops_the_workers(sweep_process):
     assert _survivors(workers) == []
 
 
+@pytest.mark.slow     # a sweep in a subprocess, stopped by a signal
 @needs_proc
 def test_sigterm_stops_the_workers_then_terminates_the_process(sweep_process):
     p, workers = sweep_process("plain")
@@ -259,6 +261,7 @@ def test_sigterm_stops_the_workers_then_terminates_the_process(sweep_process):
     assert _survivors(workers) == []
 
 
+@pytest.mark.slow     # a sweep in a subprocess, stopped by a signal
 @needs_proc
 def test_sigterm_reaches_the_previous_handler_after_the_workers_are_gone(sweep_process):
     p, workers = sweep_process("term-handler")
@@ -269,6 +272,7 @@ def test_sigterm_reaches_the_previous_handler_after_the_workers_are_gone(sweep_p
     assert _survivors(workers) == []
 
 
+@pytest.mark.slow     # a sweep in a subprocess, stopped by a signal
 @needs_proc
 def test_workers_die_with_a_parent_killed_outright(sweep_process):
     """SIGKILL cannot be caught: the workers' parent-death signal ends them (Linux)."""
