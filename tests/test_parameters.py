@@ -253,3 +253,22 @@ def test_a_notebook_papermill_cannot_read_is_one_line(tmp_path, content, match):
     with pytest.raises(NiteError, match=match) as info:
         notebook_defaults("99_nb", tmp_path)
     assert "\n" not in str(info.value)
+
+
+def test_parameter_names_agree_with_papermill_and_do_not_load_it():
+    import subprocess
+    import sys
+
+    from nite.pipeline.parameters import notebook_defaults, parameter_names
+
+    for nb in NOTEBOOKS_FOR_NAMES:
+        assert parameter_names(nb) == list(notebook_defaults(nb))
+    probe = ("import sys; from nite.pipeline.parameters import parameter_names; "
+             "parameter_names('03_theorem'); print('papermill' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True,
+                         check=True).stdout.strip()
+    assert out == "False"
+
+
+NOTEBOOKS_FOR_NAMES = ["01_motivation", "02_averaging", "03_theorem", "04_guidelines",
+                       "05_bldc", "06_unstable", "07_mimo", "08_your_loop"]

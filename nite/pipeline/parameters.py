@@ -40,9 +40,9 @@ from ..errors import NiteError
 from . import paths
 
 __all__ = ["BUILD_PARAMETERS", "MAX_PARAMS_CHARS", "ENUMERATIONS", "notebook_parameters",
-           "notebook_defaults", "declared_kinds", "science_defaults", "non_default_params",
-           "check_params", "parse_params", "README_BLOCKS", "parameter_table", "update_readme",
-           "main"]
+           "parameter_names", "notebook_defaults", "declared_kinds", "science_defaults",
+           "non_default_params", "check_params", "parse_params", "README_BLOCKS",
+           "parameter_table", "update_readme", "main"]
 
 #: parameters that say how and where to build, not what to compute
 BUILD_PARAMETERS = ("NOTEBOOK", "quick", "results_dir", "figures_dir")
@@ -81,13 +81,8 @@ def _kind(node, where: str):
                     f"declare one of {known}")
 
 
-def _cell(notebook: str, notebooks_dir=None) -> tuple[str, dict]:
-    """``(where, {name: papermill's record})`` of ``notebook``'s parameters cell, in order.
-
-    ``where`` names the notebook for messages; each record has papermill's keys ``name``,
-    ``inferred_type_name`` (``"None"`` when undeclared), ``default`` (the text as written)
-    and ``help`` (the trailing comment).
-    """
+def _source(notebook: str, notebooks_dir=None) -> tuple[Path, str]:
+    """``(path, source)`` of ``notebook``'s cell tagged ``parameters``."""
     path = paths.notebook_path(notebook, notebooks_dir)
     try:
         nb = json.loads(path.read_text(encoding="utf-8"))
@@ -100,7 +95,45 @@ def _cell(notebook: str, notebooks_dir=None) -> tuple[str, dict]:
                    and "parameters" in c.get("metadata", {}).get("tags", [])), None)
     if source is None:
         raise NiteError(f"{path} has no cell tagged 'parameters'")
-    source = source if isinstance(source, str) else "".join(source)
+    return path, source if isinstance(source, str) else "".join(source)
+
+
+def parameter_names(notebook: str, notebooks_dir=None) -> list[str]:
+    """The names the parameters cell assigns, in order, without importing papermill.
+
+    A notebook's kernel calls this (:meth:`nite.pipeline.results.Results.for_notebook`) to
+    know which of its globals are parameters; the build has already checked, through
+    :func:`notebook_parameters`, that papermill reads the same names.
+
+    Parameters
+    ----------
+    notebook : str
+        A notebook's name (``03_theorem``).
+    notebooks_dir : path, optional
+        Where the notebook is (default: the section notebooks).
+
+    Returns
+    -------
+    list of str
+
+    Raises
+    ------
+    NiteError
+        The notebook does not exist, is not JSON or has no ``parameters`` cell.
+    """
+    _, source = _source(notebook, notebooks_dir)
+    names = (m[1] for m in map(_ASSIGNMENT.match, source.splitlines()) if m)
+    return list(dict.fromkeys(names))
+
+
+def _cell(notebook: str, notebooks_dir=None) -> tuple[str, dict]:
+    """``(where, {name: papermill's record})`` of ``notebook``'s parameters cell, in order.
+
+    ``where`` names the notebook for messages; each record has papermill's keys ``name``,
+    ``inferred_type_name`` (``"None"`` when undeclared), ``default`` (the text as written)
+    and ``help`` (the trailing comment).
+    """
+    path, source = _source(notebook, notebooks_dir)
     where = f"{notebook} (parameters cell of {path.name})"
 
     import papermill

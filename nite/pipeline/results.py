@@ -145,9 +145,9 @@ class Results:
         -------
         Results
         """
-        from .parameters import notebook_defaults
+        from .parameters import parameter_names
 
-        names = notebook_defaults(notebook)
+        names = parameter_names(notebook)
         params = {k: namespace[k] for k in names if k in namespace}
         return cls(notebook, params, results_dir=namespace.get("results_dir"))
 
