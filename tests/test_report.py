@@ -1,5 +1,7 @@
-"""The report (nite.pipeline.report): navigation, summary, PDF layout, exit code, atomic and
-concurrent writes, the no-browser route. Rendered from the shared quick build."""
+"""The report (nite.pipeline.report) rendered from the shared quick build: navigation,
+summary, banner, PDF bookmarks and layout, exit code, atomic and concurrent writes, the
+no-browser route. Every test here needs the quick build (every notebook executed) or a
+browser is marked slow; the logic is tested fast here and in test_report_verdict.py."""
 
 import html
 import re
@@ -10,6 +12,10 @@ import pytest
 
 from nite.pipeline import report
 from nite.pipeline.reference import Check
+from nite.pipeline.report import checks, provenance
+from nite.pipeline.report import html as report_html
+
+slow = pytest.mark.slow
 
 HAS_BROWSER = report.find_chromium() is not None
 needs_browser = pytest.mark.skipif(not HAS_BROWSER, reason="no browser (chromium, "
@@ -37,6 +43,7 @@ def _ids(text):
     return set(re.findall(r'\sid="([^"]+)"', text)) | set(re.findall(r"\sid='([^']+)'", text))
 
 
+@slow
 def test_report_has_every_figure_and_the_summary(rendered, quick_build):
     r, text = rendered
     assert "Reproduction summary" in text and 'class="nite-summary"' in text
@@ -53,6 +60,7 @@ def test_report_has_every_figure_and_the_summary(rendered, quick_build):
     assert "n/a" in text                                   # quick mode = non-default params
 
 
+@slow
 def test_table_of_contents_links_every_section_and_figure(rendered, quick_build):
     r, text = rendered
     nav = text[text.index('<nav class="nite-toc"'):text.index("</nav>")]
@@ -68,14 +76,20 @@ def test_table_of_contents_links_every_section_and_figure(rendered, quick_build)
         (quick_build / "executed").glob("[0-9]*.ipynb")))
     for _, hid in headings:
         assert hid in links, f"heading {hid} is not in the contents"
-    assert len(links) == len({e.id for e in report._flatten(r.toc)})
+    assert len(links) == len({e.id for e in report_html.flatten(r.toc)})
     # no link anywhere in the report points at a missing id
     dangling = {h for h in re.findall(r"href=['\"]#([^'\"]+)['\"]", text)} - ids
     assert not dangling, f"links to missing anchors: {sorted(dangling)[:5]}"
 
 
-def test_summary_leads_with_claims_and_folds_regression(rendered):
+@slow
+def test_summary_opens_with_the_banner_and_claims_and_folds_regression(rendered):
     r, text = rendered
+    banner = text[text.index("id='status'") - 60:]
+    banner = banner[:banner.index("</div>")]
+    status, _ = checks.verdict(r.checks, r.figure_checks)
+    assert f"nite-banner-{status}" in banner
+    assert text.index("id='status'") < text.index('id="summary"')
     claims = text[text.index('id="claims"'):text.index('id="figure-checks"')]
     folded = text[text.index('<details class="nite-regression"'):]
     folded = folded[:folded.index("</details>")]
@@ -87,8 +101,10 @@ def test_summary_leads_with_claims_and_folds_regression(rendered):
     assert "<td>regression</td>" not in claims
     assert len(row.findall(folded)) == n_reg
     assert text.index('id="claims"') < text.index('class="nite-regression"')
+    assert "open to see which" not in text
 
 
+@slow
 def test_figures_link_to_their_checks_and_back(rendered):
     r, text = rendered
     # every figure has a checks line under its caption
@@ -106,26 +122,28 @@ def test_figures_link_to_their_checks_and_back(rendered):
 def test_figure_of_a_check_is_inferred_from_its_name_or_source():
     figs = {"fig09", "fig13", "fig15"}
     c = Check("03", "mc_max_dev_fig9", "theory", 0.0, "", "", None, "pass", "nite")
-    assert report._check_figure(c, figs) == "fig09"
+    assert checks._check_figure(c, figs) == "fig09"
     c = Check("05", "q3_error_7V", "claim", 0.0, "", "", None, "pass",
               "Na, Jo & Eun (2019), p. 3937, Fig. 15(a): 'NITE is almost eliminated'")
-    assert report._check_figure(c, figs) == "fig15"
+    assert checks._check_figure(c, figs) == "fig15"
     c = Check("03", "kappa_per_sigma", "paper", 0.0, "", "", None, "pass", "Eq. (4)")
-    assert report._check_figure(c, figs) is None
+    assert checks._check_figure(c, figs) is None
 
 
 def test_plain_text_of_a_title_keeps_numeric_exponents_and_indices():
     # a figure's alt text and PDF bookmark: sigma_n^2 used to read "σn2", h_{-2}^{2} "h-22"
-    assert report._plain(r"Fig. 2, $\sigma_n^2 = 0$") == "Fig. 2, σn² = 0"
-    assert report._plain(r"Q = 1/(0.1s+1)$^3$, $\sigma_n$ = 0.04") == "Q = 1/(0.1s+1)³, σn = 0.04"
-    assert report._plain(r"$h_{-2}^{2}$ against sat$_{-2}^{2}$") == "h₋₂² against sat₋₂²"
-    assert report._plain(r"$x^{-1}$, $A^\top$, $\sigma_{n,1}$") == "x⁻¹, Aᵀ, σn,1"
-    assert report._plain("no math: x^2_1") == "no math: x^2_1"
+    assert report_html._plain(r"Fig. 2, $\sigma_n^2 = 0$") == "Fig. 2, σn² = 0"
+    assert (report_html._plain(r"Q = 1/(0.1s+1)$^3$, $\sigma_n$ = 0.04")
+            == "Q = 1/(0.1s+1)³, σn = 0.04")
+    assert report_html._plain(r"$h_{-2}^{2}$ against sat$_{-2}^{2}$") == "h₋₂² against sat₋₂²"
+    assert report_html._plain(r"$x^{-1}$, $A^\top$, $\sigma_{n,1}$") == "x⁻¹, Aᵀ, σn,1"
+    assert report_html._plain("no math: x^2_1") == "no math: x^2_1"
     # an accent over one letter stays on it (Fig. 6's alt text read "h₋₂²( u;κ)")
-    assert report._plain(r"$h_{-2}^{2}(\bar u;\kappa)$") == "h₋₂²(u\u0304;κ)"
-    assert report._plain(r"$\bar e_{ss}$, $\hat{d}$, $\bar{xy}$") == "e\u0304ss, d\u0302, xy"
+    assert report_html._plain(r"$h_{-2}^{2}(\bar u;\kappa)$") == "h₋₂²(u\u0304;κ)"
+    assert report_html._plain(r"$\bar e_{ss}$, $\hat{d}$, $\bar{xy}$") == "e\u0304ss, d\u0302, xy"
 
 
+@slow
 def test_html_is_deterministic_apart_from_the_date(quick_build):
     a, *_ = report.render_html(**_dirs(quick_build))
     b, *_ = report.render_html(**_dirs(quick_build))
@@ -134,8 +152,9 @@ def test_html_is_deterministic_apart_from_the_date(quick_build):
     assert date.sub("", a) == date.sub("", b)
 
 
+@slow
 def test_exit_code_follows_the_checks(quick_build, tmp_path, monkeypatch, capsys):
-    real = report.run_checks
+    real = report_html.run_checks
 
     def one_failing(*a, **k):
         rows = real(*a, **k)
@@ -153,13 +172,16 @@ def test_exit_code_follows_the_checks(quick_build, tmp_path, monkeypatch, capsys
     assert report.main(args) == 0
     assert signal.getsignal(signal.SIGTERM) is before     # its stop handler is not left
     assert not (tmp_path / "r.pdf").exists() and not (tmp_path / "r.stale.pdf").exists()
-    monkeypatch.setattr(report, "run_checks", one_failing)
+    assert capsys.readouterr().out.splitlines()[-1].startswith("report: ")
+    monkeypatch.setattr(report_html, "run_checks", one_failing)
     (tmp_path / "r.html").unlink()
     assert report.main(args) == 1                     # a failed check fails the build ...
     assert (tmp_path / "r.html").exists()             # ... and the report still shows it
-    assert "1 number checks" in capsys.readouterr().err
+    last = capsys.readouterr().err.splitlines()[-1]
+    assert last.startswith("report: ") and re.search(r" in \d\d_\w+ \(1 \w+\)", last), last
 
 
+@slow
 def test_without_a_browser_html_is_written_and_old_pdf_marked_stale(quick_build, tmp_path,
                                                                     monkeypatch, capsys):
     monkeypatch.setenv("CHROME", str(tmp_path / "no-such-browser"))
@@ -182,6 +204,7 @@ def test_without_a_browser_html_is_written_and_old_pdf_marked_stale(quick_build,
     assert sorted(p.name for p in tmp_path.iterdir() if ".tmp" in p.name) == []
 
 
+@slow
 def test_an_html_written_elsewhere_leaves_the_reports_pdf_alone(quick_build, tmp_path,
                                                                 monkeypatch):
     """``--html elsewhere`` without ``--pdf``: the PDF's place is beside that HTML, so an old
@@ -204,6 +227,7 @@ def test_an_html_written_elsewhere_leaves_the_reports_pdf_alone(quick_build, tmp
     assert sorted(p.name for p in elsewhere.iterdir()) == ["r.html", "r.stale.pdf"]
 
 
+@slow
 def test_two_renders_at_once_do_not_collide(quick_build, tmp_path):
     errors = []
 
@@ -226,6 +250,7 @@ def test_two_renders_at_once_do_not_collide(quick_build, tmp_path):
 
 # ---- the PDF ----------------------------------------------------------------------------
 
+@slow
 @needs_browser
 def test_pdf_has_bookmarks_for_every_section_and_figure(rendered):
     from pypdf import PdfReader
@@ -234,7 +259,7 @@ def test_pdf_has_bookmarks_for_every_section_and_figure(rendered):
     assert r.pdf is not None and r.pdf.exists()
     reader = PdfReader(str(r.pdf))
     outline = report.pdf_outline(r.pdf)
-    entries = list(report._flatten(r.toc))
+    entries = list(report_html.flatten(r.toc))
     assert r.bookmarks == len(entries) == len(outline)
     assert [t for _, t, _, _ in outline] == [e.title for e in entries]
     assert sum(e.kind == "figure" for e in entries) >= 20
@@ -254,6 +279,7 @@ def test_pdf_has_bookmarks_for_every_section_and_figure(rendered):
         assert caption in pdf_text
 
 
+@slow
 @needs_browser
 @needs_pdftotext
 def test_pdf_text_stays_inside_the_page(rendered):
@@ -262,6 +288,7 @@ def test_pdf_text_stays_inside_the_page(rendered):
     assert report.text_overflow(r.pdf) == []
 
 
+@slow
 @needs_browser
 @needs_pdftotext
 def test_overflow_check_finds_clipped_text(tmp_path):
@@ -278,6 +305,7 @@ def test_overflow_check_finds_clipped_text(tmp_path):
     assert not any("'fits'" in f for f in found)
 
 
+@slow
 @needs_browser
 @needs_pdftotext
 def test_pdf_pages_are_filled_and_headings_stay_with_their_content(rendered):
@@ -292,7 +320,7 @@ def test_pdf_pages_are_filled_and_headings_stay_with_their_content(rendered):
     # A page may end early (less than half full) only where the next page opens with a
     # heading: a notebook's forced page break, or a heading kept together with the text and
     # figure that follow it. A figure alone that did not fit must not leave a page empty.
-    entries = list(report._flatten(r.toc))
+    entries = list(report_html.flatten(r.toc))
     top_margin = report.MARGIN_MM[0] * 72 / 25.4
     opens_with_heading = {p + 1 for e, (_, _, p, top) in zip(entries, outline, strict=True)
                           if e.kind == "section" and top > height - top_margin - 40}
@@ -305,6 +333,58 @@ def test_pdf_pages_are_filled_and_headings_stay_with_their_content(rendered):
     assert not low, f"headings stranded at the foot of a page: {low}"
 
 
+@slow
+@needs_browser
+@needs_pdftotext
+def test_pdf_prints_every_row_and_breaks_no_header_inside_a_word(rendered, quick_build):
+    """Issue 19.2: table headers keep their words whole, notebook names and kinds are not
+    split, every regression row is on paper (the fold is opened for print), the banner says
+    the verdict, and no page holds a lone line."""
+    import subprocess
+
+    r, _ = rendered
+    text = subprocess.run(["pdftotext", "-layout", str(r.pdf), "-"], capture_output=True,
+                          text=True, check=True).stdout
+    words = {w["text"] for w in report.pdf_words(r.pdf)}
+    # the provenance header: from "notebook execution" to the first notebook's row
+    lines = text.splitlines()
+    at = next(i for i, ln in enumerate(lines) if re.match(r"\s*notebook\s+execution\b", ln))
+    head = []
+    for ln in lines[at:]:
+        if re.match(r"\s*\d\d_", ln):
+            break
+        head += ln.split()
+    labels = {"notebook", "execution", "parameters", "(non-defaults", "in", "bold)"} | {
+        w for v in provenance.PHASE_LABELS.values() for w in v.split()}
+    assert set(head) <= labels, f"a header broke inside a word: {set(head) - labels}"
+    for line in lines:
+        if re.match(r"\s*result\s+kind\s", line):
+            assert line.split() == ["result", "kind", "ours", "reference", "tolerance",
+                                    "difference", "verdict"], line
+    for nb in (p.stem for p in (quick_build / "executed").glob("[0-9]*.ipynb")):
+        assert nb in words, f"{nb} is split across lines in the PDF"
+    assert "regressio" not in words and "open to see which" not in text
+    for c in r.checks:
+        assert c.name in words or c.name in text, f"row {c.name} is not in the PDF"
+    _, line = checks.verdict(r.checks, r.figure_checks)
+    assert " ".join(line.split()[:4]) in " ".join(text.split())
+    assert report.short_pages(report.pdf_words(r.pdf)) == []
+
+
+@slow
+@needs_browser
+@needs_pdftotext
+def test_short_page_check_finds_a_lone_line(tmp_path):
+    """The check itself can fail: a page holding one line is reported."""
+    page = tmp_path / "lone.html"
+    page.write_text("<html><body><p>first page</p><p>one more line</p><p>and a third</p>"
+                    "<p style='break-before: page'>the sweep on a cluster.</p></body></html>")
+    report.print_pdf(page, tmp_path / "lone.pdf")
+    found = report.short_pages(report.pdf_words(tmp_path / "lone.pdf"))
+    assert len(found) == 1 and found[0].startswith("page 2: 1 line") and "sweep" in found[0]
+
+
+@slow
 @needs_browser
 def test_report_has_no_mathjax_errors(rendered):
     r, _ = rendered
@@ -324,12 +404,12 @@ def test_figure_checks_are_listed_per_figure_with_failing_series_in_full():
                               series="1/3: sigma 0.04", **dict(row, verdict="fail", ours=-0.5,
                                                                difference=-0.05))
     ids = {id(ok): "figcheck-fig09-0", id(bad): "figcheck-fig09-1"}
-    text = report._figure_check_html([ok, bad], ids, [("fig09", "AAAA")])
+    text = checks.figure_check_html([ok, bad], ids, [("fig09", "AAAA")])
     assert "id='figcheck-fig09'" in text and "1 of 2" in text        # one line per figure
     assert "id='figcheck-fig09-1'" in text and "0/3" not in text      # failing series only
     assert "href='#fig-fig09'" in text and "id='overlay-fig09'" in text
-    assert report._exit_code([ok]) == 0 and report._exit_code([ok, bad]) == 1
-    assert report._exit_code([]) == 1                                 # nothing checked fails
+    assert checks.exit_code([ok]) == 0 and checks.exit_code([ok, bad]) == 1
+    assert checks.exit_code([]) == 1                                 # nothing checked fails
 
 
 def test_provenance_shows_the_time_split_and_slowest_cells():
@@ -343,10 +423,10 @@ def test_provenance_shows_the_time_split_and_slowest_cells():
         "top_cells": [{"cell": 6, "in": 4, "seconds": 6.5,
                        "first_line": "dd = np.linspace(-1, 1)"},
                       {"cell": 3, "seconds": 2.0, "first_line": "style()"}]}}
-    text = report._provenance_html({"06_unstable": rec}, {"06_unstable": nb}, None)
+    text = provenance.provenance_html({"06_unstable": rec}, {"06_unstable": nb}, None)
     heads = re.findall(r"<th>([^<]+)</th>", text)
-    assert heads[1:7] == ["execution", "Jupyter kernel start", "set-up cell", "other cells",
-                          "shutdown", "waiting to start"]
+    assert heads[1:7] == ["execution", "kernel start", "set\u2011up cell", "other cells",
+                          "shutdown", "wait"]
     row = re.findall(r"<td class='num'>([^<]*)</td>", text)
     # execution is the build's total less the wait, and its parts add up to it
     assert row[:5] == ["10.2", "0.5", "2.0", "7.5", "0.2"] and float(row[0]) == pytest.approx(
@@ -365,7 +445,7 @@ def test_provenance_shows_the_environment_that_computed_the_results():
     nb = nbformat.v4.new_notebook()
     results = {"01_a": {"params": {}, "environment": fp}, "02_b": {"params": {}},
                "03_c": {"params": {}, "environment": fp}}
-    text = report._provenance_html(results, {k: nb for k in results}, None)
+    text = provenance.provenance_html(results, {k: nb for k in results}, None)
     assert text.count("nite-environment") == 1 and "(01_a, 03_c)" in text
     assert f"<td>packages</td><td>numpy {fp['packages']['numpy']}, scipy " in text
     assert f"<td>CPU</td><td>{html.escape(fp['cpu']['model'])}</td>" in text
@@ -374,14 +454,15 @@ def test_provenance_shows_the_environment_that_computed_the_results():
     assert "The results of 02_b record no environment" in text
     results = {"01_a": {"params": {}, "environment": fp},
                "03_c": {"params": {}, "environment": other}}
-    text = report._provenance_html(results, {k: nb for k in results}, None)
+    text = provenance.provenance_html(results, {k: nb for k in results}, None)
     assert text.count("nite-environment") == 2 and "(01_a)" in text and "(03_c)" in text
     assert "numpy 2.0.0, scipy" in text and "record no environment" not in text
     results = {"01_a": {"params": {}, "environment": fp}}
-    text = report._provenance_html(results, {"01_a": nb}, None)
+    text = provenance.provenance_html(results, {"01_a": nb}, None)
     assert "(every notebook)" in text
 
 
+@slow
 def test_the_report_is_readable_by_others(rendered):
     """Written through a temporary file and renamed, it keeps the umask's permissions
     (mkstemp's 0600 made it unreadable on a shared folder or web server)."""
@@ -396,6 +477,7 @@ def test_the_report_is_readable_by_others(rendered):
             assert stat.S_IMODE(p.stat().st_mode) == 0o666 & ~umask
 
 
+@slow
 @needs_browser
 def test_a_report_stopped_by_sigterm_leaves_no_browser_profile_or_files(quick_build,
                                                                         tmp_path):
@@ -416,7 +498,7 @@ def test_a_report_stopped_by_sigterm_leaves_no_browser_profile_or_files(quick_bu
     proc = subprocess.Popen(
         [sys.executable, "-m", "nite.pipeline.report", "--executed",
          str(quick_build / "executed"), "--results", str(quick_build / "results"),
-         "--figures", str(quick_build / "figures"), "--parts", str(tmp_path / "parts"),
+         "--figures", str(quick_build / "figures"),
          "--html", str(out / "r.html"), "--pdf", str(out / "r.pdf")], env=env,
         stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     deadline = time.monotonic() + 120

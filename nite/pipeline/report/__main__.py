@@ -1,0 +1,5 @@
+"""``python -m nite.pipeline.report``: see :func:`nite.pipeline.report.main`."""
+
+from . import main
+
+raise SystemExit(main())

@@ -1,0 +1,356 @@
+"""The report's PDF: headless Chromium's own ``--print-to-pdf`` (after MathJax typeset,
+under ``--virtual-time-budget``), its ``--dump-dom`` for MathJax's errors, bookmarks with
+pypdf's ``PdfWriter.add_outline_item``, and the text measurements the layout tests use.
+
+Hand-written parts: :func:`pdf_words` reads poppler's ``pdftotext -bbox`` because pypdf
+cannot measure text widths in the subset fonts Chromium embeds; :func:`_kill_strays` ends
+Chromium's crash handler, which leaves the browser's process group and outlives it."""
+
+from __future__ import annotations
+
+import html
+import logging
+import os
+import re
+import shutil
+import signal
+import subprocess
+import tempfile
+from pathlib import Path
+
+from ...errors import NiteError
+from .html import MARGIN_MM, TITLE
+
+__all__ = ["BROWSERS", "find_chromium", "print_pdf", "dump_dom", "mathjax_errors",
+           "add_outline", "pdf_outline", "pdf_words", "text_overflow", "short_pages"]
+
+#: browsers tried, in this order, after ``$CHROME``
+BROWSERS = ("chromium", "chromium-browser", "google-chrome")
+_MM = 72 / 25.4
+#: headless, no first-run work, nothing fetched; MathJax's typesetting runs inside the
+#: virtual time budget (milliseconds of page time before the page is printed or dumped)
+_FLAGS = ("--headless", "--no-sandbox", "--disable-gpu", "--no-first-run",
+          "--disable-background-networking", "--disable-component-update", "--disable-sync",
+          "--disable-extensions", "--virtual-time-budget=120000")
+
+
+def find_chromium() -> str | None:
+    """The browser that prints the PDF: ``$CHROME`` if set (a name on PATH or a path),
+    else the first of :data:`BROWSERS` on PATH; None when there is none.
+
+    Returns
+    -------
+    str or None
+    """
+    env = os.environ.get("CHROME")
+    if env:
+        return shutil.which(env)
+    return next((p for p in map(shutil.which, BROWSERS) if p), None)
+
+
+def no_browser_reason() -> str:
+    """Why :func:`find_chromium` found none, in a few words."""
+    env = os.environ.get("CHROME")
+    if env:
+        return f"$CHROME={env[:120]!r} is not an executable browser"
+    return f"no browser found ({', '.join(BROWSERS)}, or set $CHROME)"
+
+
+def _kill_strays(profile: str) -> None:
+    """End every process still running with ``profile`` in its command line (Chromium's
+    crash handler, which writes into the profile after it was removed)."""
+    me = os.getpid()
+    for entry in Path("/proc").glob("[0-9]*"):
+        try:
+            pid = int(entry.name)
+            if pid != me and profile.encode() in (entry / "cmdline").read_bytes():
+                os.kill(pid, signal.SIGKILL)
+        except (OSError, ValueError):
+            continue
+
+
+def _chromium(*args: str, timeout: float, stdout=subprocess.DEVNULL) -> subprocess.Popen:
+    """Start headless Chromium with a throw-away profile (``proc.nite_profile``)."""
+    exe = find_chromium()
+    if exe is None:
+        raise NiteError(no_browser_reason())
+    profile = tempfile.mkdtemp(prefix="nite-chromium-")
+    proc = subprocess.Popen([exe, *_FLAGS, f"--user-data-dir={profile}", *args],
+                            stdout=stdout, stderr=subprocess.DEVNULL,
+                            stdin=subprocess.DEVNULL, start_new_session=True)
+    proc.nite_profile, proc.nite_timeout = profile, timeout
+    return proc
+
+
+def _finish(procs) -> list:
+    """Wait for the browsers of :func:`_chromium` (their output, in order); on a timeout,
+    an error or a stop signal, kill them; always remove their profiles."""
+    try:
+        outs = []
+        for p in procs:
+            try:
+                out, _ = p.communicate(timeout=p.nite_timeout)
+            except subprocess.TimeoutExpired:
+                raise NiteError(f"the browser did not finish within {p.nite_timeout:g} s") \
+                    from None
+            if p.returncode != 0:
+                raise NiteError(f"the browser failed (exit {p.returncode})")
+            outs.append(out)
+        return outs
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                os.killpg(p.pid, signal.SIGKILL)
+                p.wait()
+            _kill_strays(p.nite_profile)
+            shutil.rmtree(p.nite_profile, ignore_errors=True)
+
+
+def print_pdf(html_path: Path, pdf_path: Path, timeout: float = 240,
+              dom: bool = False) -> str | None:
+    """Print ``html_path`` to ``pdf_path`` (the page's CSS ``@page`` size, no header or
+    footer) with headless Chromium after MathJax ran.
+
+    Parameters
+    ----------
+    html_path, pdf_path : Path
+        The page and the PDF to write.
+    timeout : float
+        Seconds each browser run may take.
+    dom : bool
+        Also return the typeset DOM (:func:`mathjax_errors` reads it), from a second
+        browser run alongside the print.
+
+    Returns
+    -------
+    str or None
+        The DOM if ``dom``, else None.
+
+    Raises
+    ------
+    NiteError
+        No browser, or it did not write a PDF.
+    """
+    url = Path(html_path).resolve().as_uri()
+    procs = [_chromium("--no-pdf-header-footer", f"--print-to-pdf={Path(pdf_path).resolve()}",
+                       url, timeout=timeout)]
+    if dom:
+        procs.append(_chromium("--dump-dom", url, timeout=timeout, stdout=subprocess.PIPE))
+    outs = _finish(procs)
+    data = Path(pdf_path).read_bytes() if Path(pdf_path).exists() else b""
+    if len(data) < 1000 or not data.startswith(b"%PDF"):
+        raise NiteError(f"the browser could not print the PDF ({len(data)} bytes)")
+    return outs[1].decode("utf-8", "replace") if dom else None
+
+
+def dump_dom(html_path: Path, timeout: float = 180) -> str:
+    """The DOM of ``html_path`` after its scripts (MathJax) have run, via headless Chromium.
+
+    Parameters
+    ----------
+    html_path : Path
+    timeout : float
+        Seconds the browser may take.
+
+    Returns
+    -------
+    str
+
+    Raises
+    ------
+    NiteError
+        No browser, or it failed.
+    """
+    url = Path(html_path).resolve().as_uri()
+    out = _finish([_chromium("--dump-dom", url, timeout=timeout, stdout=subprocess.PIPE)])[0]
+    if not out.strip():
+        raise NiteError(f"the browser could not load {html_path} (an empty page)")
+    return out.decode("utf-8", "replace")
+
+
+def mathjax_errors(dom: str) -> list[str]:
+    """Every MathJax error in a typeset DOM (``data-mjx-error``, ``merror`` nodes), and a
+    note if MathJax never finished.
+
+    Parameters
+    ----------
+    dom : str
+
+    Returns
+    -------
+    list of str
+    """
+    # MathJax's own code and style sheet name merror too, and each formula's hidden MathML
+    # copy repeats its error
+    dom = re.sub(r"<(script|style|mjx-assistive-mml)\b.*?</\1>", "", dom, flags=re.S | re.I)
+    out = [html.unescape(m) for m in re.findall(r'data-mjx-error="([^"]*)"', dom)]
+    n_merror = len(re.findall(r'data-mml-node="merror"', dom))
+    out += ["merror node"] * max(0, n_merror - len(out))
+    if 'data-mathjax="done"' not in dom:
+        out.append("MathJax did not finish typesetting")
+    return out
+
+
+def add_outline(pdf_in: Path, pdf_out: Path, toc) -> int:
+    """Copy ``pdf_in`` to ``pdf_out`` with a bookmark for every table-of-contents entry.
+
+    Chromium writes a named destination for every linked element id; the table of contents
+    links every entry, so each bookmark goes to the page and height where the browser put
+    its heading or figure.
+
+    Parameters
+    ----------
+    pdf_in, pdf_out : Path
+    toc : list of TocEntry
+
+    Returns
+    -------
+    int
+        The number of bookmarks.
+
+    Raises
+    ------
+    NiteError
+        An entry has no destination in the PDF (the table of contents did not link it).
+    """
+    from pypdf import PdfReader, PdfWriter
+    from pypdf.generic import Fit
+
+    # Chromium's PDFs have a trailer /Size one short of their object count; pypdf warns
+    logging.getLogger("pypdf").setLevel(logging.ERROR)
+    reader = PdfReader(str(pdf_in))
+    dests = reader.named_destinations
+    writer = PdfWriter(clone_from=reader)
+    n = 0
+
+    def add(entries, parent):
+        nonlocal n
+        for e in entries:
+            d = dests.get(e.id) or dests.get(f"/{e.id}")
+            if d is None:
+                raise NiteError(f"the PDF has no destination for {e.id!r}: the table of "
+                                "contents must link it")
+            item = writer.add_outline_item(
+                e.title, reader.get_destination_page_number(d), parent=parent,
+                fit=Fit.xyz(left=0, top=float(d.get("/Top", 0) or 0)))
+            n += 1
+            add(e.children, item)
+
+    add(toc, None)
+    writer.page_mode = "/UseOutlines"
+    writer.add_metadata({"/Title": TITLE})
+    with open(pdf_out, "wb") as fh:
+        writer.write(fh)
+    return n
+
+
+def pdf_outline(pdf_path: Path) -> list[tuple[int, str, int, float]]:
+    """The PDF's bookmarks as (depth, title, page index, top) in order."""
+    from pypdf import PdfReader
+
+    reader = PdfReader(str(pdf_path))
+    out = []
+
+    def walk(items, depth):
+        for it in items:
+            if isinstance(it, list):
+                walk(it, depth + 1)
+            else:
+                out.append((depth, str(it.title), reader.get_destination_page_number(it),
+                            float(it.get("/Top", 0) or 0)))
+    walk(reader.outline, 0)
+    return out
+
+
+def pdf_words(pdf_path: Path) -> list[dict]:
+    """Every word of the PDF with its box, from poppler's ``pdftotext -bbox``: dicts with
+    page (1-based), page width/height, x0, y0, x1, y1 (points, y downward) and text.
+
+    Parameters
+    ----------
+    pdf_path : Path
+
+    Returns
+    -------
+    list of dict
+
+    Raises
+    ------
+    NiteError
+        ``pdftotext`` is not installed (Debian: poppler-utils).
+    """
+    exe = shutil.which("pdftotext")
+    if exe is None:
+        raise NiteError("pdftotext is needed to measure text positions: install "
+                        "poppler-utils (as root: apt-get install poppler-utils)")
+    proc = subprocess.run([exe, "-bbox", str(pdf_path), "-"], capture_output=True, text=True,
+                          timeout=120)
+    if proc.returncode != 0:
+        raise NiteError(f"pdftotext failed on {pdf_path} (exit {proc.returncode})")
+    words, page, size = [], 0, (0.0, 0.0)
+    for line in proc.stdout.splitlines():
+        m = re.search(r'<page width="([\d.]+)" height="([\d.]+)"', line)
+        if m:
+            page += 1
+            size = (float(m.group(1)), float(m.group(2)))
+            continue
+        m = re.search(r'<word xMin="([-\d.]+)" yMin="([-\d.]+)" xMax="([-\d.]+)" '
+                      r'yMax="([-\d.]+)">(.*)</word>', line)
+        if m:
+            words.append({"page": page, "width": size[0], "height": size[1],
+                          "x0": float(m.group(1)), "y0": float(m.group(2)),
+                          "x1": float(m.group(3)), "y1": float(m.group(4)),
+                          "text": html.unescape(m.group(5))})
+    return words
+
+
+def text_overflow(pdf_path: Path, right_margin_mm: float = MARGIN_MM[1],
+                  slack: float = 1.0) -> list[str]:
+    """Text that runs past the printable width: one line per word that ends in the right
+    margin or beyond, or starts left of the page (empty when all text fits). Chromium
+    does not draw text past the page edge, so clipped text shows as text in the margin.
+
+    Parameters
+    ----------
+    pdf_path : Path
+    right_margin_mm, slack : float
+        The margin, and the points of slack allowed.
+
+    Returns
+    -------
+    list of str
+    """
+    out = []
+    for w in pdf_words(pdf_path):
+        limit = w["width"] - right_margin_mm * _MM + slack
+        if w["x1"] > limit or w["x0"] < -slack:
+            out.append(f"page {w['page']}: {w['text'][:60]!r} spans x = {w['x0']:.0f}.."
+                       f"{w['x1']:.0f} pt, past the printable width ({limit - slack:.0f} pt "
+                       f"of {w['width']:.0f})")
+    return out
+
+
+def short_pages(words: list[dict], min_lines: int = 3) -> list[str]:
+    """Pages that hold fewer than ``min_lines`` lines of text (a lone line left over), as
+    messages; words whose baselines lie within 3 pt are one line.
+
+    Parameters
+    ----------
+    words : list of dict
+        :func:`pdf_words`.
+    min_lines : int
+
+    Returns
+    -------
+    list of str
+    """
+    pages: dict[int, list] = {}
+    for w in words:
+        pages.setdefault(w["page"], []).append(w)
+    out = []
+    for p, ws in sorted(pages.items()):
+        ys = sorted(w["y1"] for w in ws)
+        n = 1 + sum(b - a > 3 for a, b in zip(ys, ys[1:], strict=False))
+        if n < min_lines:
+            out.append(f"page {p}: {n} line(s): {' '.join(w['text'] for w in ws)[:120]!r}")
+    return out

@@ -1,0 +1,281 @@
+"""The report step: write the HTML and the PDF through temporary files (a failed render
+leaves the last good report as it was), end with the verdict line and record it in
+``build/verdict.json``; ``python -m nite.pipeline.report`` runs :func:`main`."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import re
+import signal
+import sys
+import tempfile
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from ...errors import EnvironmentFailure, NiteError, entry_point, writing
+from .. import paths
+from .checks import exit_code, verdict_line
+from .html import PAPER, render_html
+from .pdf import add_outline, find_chromium, mathjax_errors, no_browser_reason, print_pdf
+
+__all__ = ["Rendered", "render", "stale_pdf_path", "main", "read_verdict"]
+
+
+def _tmp_beside(target: Path, suffix: str) -> Path:
+    fd, name = tempfile.mkstemp(prefix=f".{target.stem}.", suffix=f".tmp{suffix}",
+                                dir=target.parent)
+    os.close(fd)
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(name, 0o666 & ~umask)   # mkstemp makes 0600: the report is for sharing
+    return Path(name)
+
+
+@dataclass
+class Rendered:
+    """What :func:`render` wrote."""
+    html: Path
+    pdf: Path | None
+    checks: list
+    figure_checks: list
+    toc: list
+    bookmarks: int = 0
+    pdf_skipped: str = ""       # why no PDF was written ("" when it was)
+    stale_pdf: Path | None = None
+    seconds: dict = field(default_factory=dict)   # {"html": s, "pdf": s, "outline": s}
+    #: MathJax's errors in the printed page (empty when none, or when no PDF was printed)
+    mathjax_errors: list = field(default_factory=list)
+
+    def __iter__(self):        # html, pdf, checks = render(...)
+        return iter((self.html, self.pdf, self.checks))
+
+
+def stale_pdf_path(pdf_out: Path) -> Path:
+    """Where an old PDF goes when no new one is printed (``report.stale.pdf``)."""
+    return pdf_out.with_name(f"{pdf_out.stem}.stale{pdf_out.suffix}")
+
+
+def _for_print(body: str) -> str:
+    """The page as printed: every ``<details>`` open, so every row is on paper."""
+    return re.sub(r"<details\b(?![^>]*\bopen\b)", "<details open", body)
+
+
+def render(html_out=None, pdf_out=None, pdf: bool | None = None, **kw) -> Rendered:
+    """Write the HTML report and, if a browser is found (or ``pdf=True``), the PDF.
+
+    Parameters
+    ----------
+    html_out, pdf_out : path, optional
+        Targets (default ``reports/report.html``; the PDF by default beside the HTML, with
+        its name and ``.pdf``).
+    pdf : bool or None
+        None: print the PDF when a browser is found; True: require it; False: skip it.
+    **kw
+        Folders passed on to :func:`render_html`.
+
+    Returns
+    -------
+    Rendered
+        Paths written, the checks and the table of contents; unpacks as (html, pdf, checks).
+
+    Raises
+    ------
+    NiteError
+        No executed notebooks, invalid references, or the PDF was required and could not
+        be printed (the HTML is written all the same).
+    """
+    html_out = Path(html_out or paths.REPORT_HTML)
+    # an HTML written elsewhere never touches (or renames as stale) the report's own PDF
+    pdf_target = Path(pdf_out) if pdf_out else html_out.with_suffix(".pdf")
+    with writing(html_out):
+        html_out.parent.mkdir(parents=True, exist_ok=True)
+    want = (find_chromium() is not None) if pdf is None else pdf
+    t0 = time.perf_counter()
+    body, checks, fig_rows, toc = render_html(**kw)
+    r = Rendered(html_out, None, checks, fig_rows, toc)
+    r.seconds["html"] = time.perf_counter() - t0
+    r.pdf_skipped = "--no-pdf" if pdf is False else "" if want else no_browser_reason()
+    tmp: list[Path] = []
+    error = None
+    try:
+        # a full disk or an unwritable folder: one line naming the file and the fix
+        # (EnvironmentFailure), nothing replaced, the temporary files removed
+        with writing(html_out):
+            tmp_html = _tmp_beside(html_out, ".html")
+            tmp.append(tmp_html)
+            tmp_html.write_text(body, encoding="utf-8")
+        if want:
+            with writing(pdf_target):
+                pdf_target.parent.mkdir(parents=True, exist_ok=True)
+                tmp += [_tmp_beside(html_out, ".html"), _tmp_beside(pdf_target, ".pdf"),
+                        _tmp_beside(pdf_target, ".pdf")]
+                tmp[1].write_text(_for_print(body), encoding="utf-8")
+                error = _print(tmp[1], tmp[2], tmp[3], toc, r)
+            if error is None:
+                tmp_html.replace(html_out)
+                tmp[3].replace(pdf_target)
+                r.pdf = pdf_target
+        if r.pdf is None:
+            tmp_html.replace(html_out)
+            if pdf_target.exists():
+                r.stale_pdf = stale_pdf_path(pdf_target)
+                pdf_target.replace(r.stale_pdf)
+    finally:
+        for t in tmp:
+            t.unlink(missing_ok=True)
+    if error is not None:
+        raise NiteError(f"{error} (the HTML was written: {html_out})")
+    return r
+
+
+def _print(page: Path, printed: Path, final: Path, toc, r: Rendered) -> NiteError | None:
+    """Print ``page`` to ``printed``, then ``final`` with its bookmarks; the NiteError that
+    kept it from being printed, or None."""
+    try:
+        t1 = time.perf_counter()
+        r.mathjax_errors = mathjax_errors(print_pdf(page, printed, dom=True))
+        t2 = time.perf_counter()
+        r.bookmarks = add_outline(printed, final, toc)
+        r.seconds.update(pdf=t2 - t1, outline=time.perf_counter() - t2)
+    except EnvironmentFailure:
+        raise                   # a full disk is not "no PDF this time": nothing is replaced
+    except NiteError as exc:
+        r.pdf_skipped = str(exc)
+        return exc
+    return None
+
+
+# ---- the verdict record --------------------------------------------------------------
+
+def _sha256(path: Path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def _record(rc: int | None, line: str = "") -> None:
+    """``build/verdict.json``: the step's exit status and verdict line beside the report's
+    digest, written whole or not at all; removed (``rc`` None) when no report was rendered,
+    so that the next build renders again."""
+    target = paths.VERDICT
+    if rc is None:
+        target.unlink(missing_ok=True)
+        return
+    target.parent.mkdir(parents=True, exist_ok=True)
+    tmp = target.with_name(f".{target.name}.{os.getpid()}.tmp")
+    try:
+        tmp.write_text(json.dumps({"rc": rc, "html": _sha256(paths.REPORT_HTML),
+                                   "line": line}) + "\n", encoding="utf-8")
+        tmp.replace(target)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def read_verdict() -> dict | None:
+    """The recorded verdict of the report as it is now.
+
+    Returns
+    -------
+    dict or None
+        ``{"rc": int, "html": sha256, "line": str}`` from ``build/verdict.json`` when its
+        digest matches ``reports/report.html``; None when there is none, it is unreadable,
+        or it belongs to another report.
+    """
+    try:
+        rec = json.loads(paths.VERDICT.read_bytes())
+        ok = (isinstance(rec["rc"], int) and not isinstance(rec["rc"], bool)
+              and isinstance(rec["line"], str) and rec["html"] == _sha256(paths.REPORT_HTML))
+        return rec if ok else None
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+
+
+# ---- the command ---------------------------------------------------------------------
+
+@entry_point("report")
+def main(argv=None) -> int:
+    """``python -m nite.pipeline.report``: exit 0 when every check passes, 1 when a check
+    failed or is missing (the report is written and shows it), 2 on an error.
+
+    Parameters
+    ----------
+    argv : list of str, optional
+
+    Returns
+    -------
+    int
+    """
+    import argparse
+
+    ap = argparse.ArgumentParser(prog="python -m nite.pipeline.report")
+    ap.add_argument("--executed", default=None)
+    ap.add_argument("--results", default=None)
+    ap.add_argument("--figures", default=None)
+    ap.add_argument("--html", default=None, help="the HTML report (default: "
+                    "reports/report.html)")
+    ap.add_argument("--pdf", default=None, help="the PDF (default: beside the HTML, with its "
+                    "name)")
+    ap.add_argument("--no-pdf", action="store_true")
+    ns = ap.parse_args(argv)
+    # the build stops this step with SIGTERM: unwind (SystemExit), so that the browser is
+    # ended and its profile and the temporary files are removed on the way out
+    stopped = []
+
+    def stop(signum, frame):
+        stopped.append(signum)
+        raise SystemExit(128 + signum)
+
+    own = threading.current_thread() is threading.main_thread()
+    before = signal.signal(signal.SIGTERM, stop) if own else None
+    default = ns.html is None or Path(ns.html).resolve() == paths.REPORT_HTML.resolve()
+    rc, line = None, ""
+    try:
+        rc, line = _main(ns, time.perf_counter(), stopped)
+        return rc
+    finally:
+        if own:
+            signal.signal(signal.SIGTERM, before)     # main() called from Python: as it was
+        if default:
+            _record(rc if rc in (0, 1) else None, line if rc in (0, 1) else "")
+
+
+def _main(ns, t0: float, stopped: list) -> tuple[int, str]:
+    try:
+        if ns.html:
+            paths.output_dir(Path(ns.html).parent, "--html folder")
+        if ns.pdf:
+            paths.output_dir(Path(ns.pdf).parent, "--pdf folder")
+        r = render(ns.html, ns.pdf, pdf=False if ns.no_pdf else None,
+                   executed_dir=ns.executed, results_dir=ns.results, figures_dir=ns.figures)
+    except NiteError as exc:
+        print(f"report: error: {exc}", file=sys.stderr)
+        return 2, ""
+    except (KeyboardInterrupt, SystemExit):
+        if not stopped and not isinstance(sys.exc_info()[1], KeyboardInterrupt):
+            raise
+        print("report: stopped; the last good report is kept", file=sys.stderr)
+        return 128 + (stopped[0] if stopped else signal.SIGINT), ""
+    pages = ""
+    if r.pdf:
+        from pypdf import PdfReader
+
+        pages = f" ({len(PdfReader(str(r.pdf)).pages)} {PAPER} pages, {r.bookmarks} bookmarks)"
+    split = ", ".join(f"{k} {v:.1f} s" for k, v in r.seconds.items())
+    print(f"report: wrote {r.html}" + (f" and {r.pdf}{pages}" if r.pdf else "")
+          + f" in {time.perf_counter() - t0:.1f} s ({split})")
+    moved = f"; the old PDF is now {r.stale_pdf.name}" if r.stale_pdf else ""
+    if r.pdf is None and r.pdf_skipped == "--no-pdf" and r.stale_pdf:
+        print(f"report: --no-pdf{moved}")
+    elif r.pdf is None and r.pdf_skipped != "--no-pdf":
+        print(f"report: PDF skipped: {r.pdf_skipped}; to get it, install Chromium (as root: "
+              f"apt-get install chromium) or set CHROME=/path/to/chrome and rerun{moved}")
+    if r.mathjax_errors:
+        print(f"report: MathJax could not typeset {len(r.mathjax_errors)} formulas in the "
+              f"PDF: {'; '.join(r.mathjax_errors[:3])[:300]}", file=sys.stderr)
+    rc = exit_code(list(r.checks) + list(r.figure_checks))
+    line = verdict_line(r.checks, r.figure_checks)
+    sys.stdout.flush()
+    print(line, file=sys.stdout if rc == 0 else sys.stderr, flush=True)
+    return rc, line
