@@ -85,11 +85,11 @@ def test_table_of_contents_links_every_section_and_figure(rendered, quick_build)
 @slow
 def test_summary_opens_with_the_banner_and_claims_and_folds_regression(rendered):
     r, text = rendered
-    banner = text[text.index("id='status'") - 60:]
+    banner = text[text.index('id="status"') - 60:]
     banner = banner[:banner.index("</div>")]
     status, _ = checks.verdict(r.checks, r.figure_checks)
     assert f"nite-banner-{status}" in banner
-    assert text.index("id='status'") < text.index('id="summary"')
+    assert text.index('id="status"') < text.index('id="summary"')
     claims = text[text.index('id="claims"'):text.index('id="figure-checks"')]
     folded = text[text.index('<details class="nite-regression"'):]
     folded = folded[:folded.index("</details>")]
@@ -355,7 +355,8 @@ def test_pdf_prints_every_row_and_breaks_no_header_inside_a_word(rendered, quick
             break
         head += ln.split()
     labels = {"notebook", "execution", "parameters", "(non-defaults", "in", "bold)"} | {
-        w for v in provenance.PHASE_LABELS.values() for w in v.split()}
+        w for k in provenance.PHASES
+        for w in provenance.PHASE_LABELS.get(k, k.replace("_", " ")).split()}
     assert set(head) <= labels, f"a header broke inside a word: {set(head) - labels}"
     for line in lines:
         if re.match(r"\s*result\s+kind\s", line):

@@ -36,12 +36,7 @@ _FLAGS = ("--headless", "--no-sandbox", "--disable-gpu", "--no-first-run",
 
 def find_chromium() -> str | None:
     """The browser that prints the PDF: ``$CHROME`` if set (a name on PATH or a path),
-    else the first of :data:`BROWSERS` on PATH; None when there is none.
-
-    Returns
-    -------
-    str or None
-    """
+    else the first of :data:`BROWSERS` on PATH; None when there is none."""
     env = os.environ.get("CHROME")
     if env:
         return shutil.which(env)
@@ -144,17 +139,8 @@ def print_pdf(html_path: Path, pdf_path: Path, timeout: float = 240,
 
 
 def dump_dom(html_path: Path, timeout: float = 180) -> str:
-    """The DOM of ``html_path`` after its scripts (MathJax) have run, via headless Chromium.
-
-    Parameters
-    ----------
-    html_path : Path
-    timeout : float
-        Seconds the browser may take.
-
-    Returns
-    -------
-    str
+    """The DOM of ``html_path`` after its scripts (MathJax) ran, from headless Chromium
+    (at most ``timeout`` seconds).
 
     Raises
     ------
@@ -169,17 +155,8 @@ def dump_dom(html_path: Path, timeout: float = 180) -> str:
 
 
 def mathjax_errors(dom: str) -> list[str]:
-    """Every MathJax error in a typeset DOM (``data-mjx-error``, ``merror`` nodes), and a
-    note if MathJax never finished.
-
-    Parameters
-    ----------
-    dom : str
-
-    Returns
-    -------
-    list of str
-    """
+    """Every MathJax error in a typeset ``dom`` (``data-mjx-error``, ``merror`` nodes),
+    and a note if MathJax never finished."""
     # MathJax's own code and style sheet name merror too, and each formula's hidden MathML
     # copy repeats its error
     dom = re.sub(r"<(script|style|mjx-assistive-mml)\b.*?</\1>", "", dom, flags=re.S | re.I)
@@ -231,7 +208,7 @@ def add_outline(pdf_in: Path, pdf_out: Path, toc) -> int:
                 raise NiteError(f"the PDF has no destination for {e.id!r}: the table of "
                                 "contents must link it")
             item = writer.add_outline_item(
-                e.title, reader.get_destination_page_number(d), parent=parent,
+                title=e.title, page_number=reader.get_destination_page_number(d), parent=parent,
                 fit=Fit.xyz(left=0, top=float(d.get("/Top", 0) or 0)))
             n += 1
             add(e.children, item)
@@ -263,16 +240,12 @@ def pdf_outline(pdf_path: Path) -> list[tuple[int, str, int, float]]:
 
 
 def pdf_words(pdf_path: Path) -> list[dict]:
-    """Every word of the PDF with its box, from poppler's ``pdftotext -bbox``: dicts with
-    page (1-based), page width/height, x0, y0, x1, y1 (points, y downward) and text.
-
-    Parameters
-    ----------
-    pdf_path : Path
+    """Every word of ``pdf_path`` with its box, from poppler's ``pdftotext -bbox``.
 
     Returns
     -------
     list of dict
+        page (1-based), width, height, x0, y0, x1, y1 (points, y downward), text.
 
     Raises
     ------
@@ -306,20 +279,9 @@ def pdf_words(pdf_path: Path) -> list[dict]:
 
 def text_overflow(pdf_path: Path, right_margin_mm: float = MARGIN_MM[1],
                   slack: float = 1.0) -> list[str]:
-    """Text that runs past the printable width: one line per word that ends in the right
-    margin or beyond, or starts left of the page (empty when all text fits). Chromium
-    does not draw text past the page edge, so clipped text shows as text in the margin.
-
-    Parameters
-    ----------
-    pdf_path : Path
-    right_margin_mm, slack : float
-        The margin, and the points of slack allowed.
-
-    Returns
-    -------
-    list of str
-    """
+    """One message per word of ``pdf_path`` that ends in the right margin (``slack``
+    points allowed) or starts left of the page: Chromium does not draw text past the page
+    edge, so clipped text shows as text in the margin. Empty when all text fits."""
     out = []
     for w in pdf_words(pdf_path):
         limit = w["width"] - right_margin_mm * _MM + slack
@@ -331,19 +293,8 @@ def text_overflow(pdf_path: Path, right_margin_mm: float = MARGIN_MM[1],
 
 
 def short_pages(words: list[dict], min_lines: int = 3) -> list[str]:
-    """Pages that hold fewer than ``min_lines`` lines of text (a lone line left over), as
-    messages; words whose baselines lie within 3 pt are one line.
-
-    Parameters
-    ----------
-    words : list of dict
-        :func:`pdf_words`.
-    min_lines : int
-
-    Returns
-    -------
-    list of str
-    """
+    """One message per page of ``words`` (:func:`pdf_words`) holding fewer than
+    ``min_lines`` lines (a lone line left over); words within 3 pt of height are a line."""
     pages: dict[int, list] = {}
     for w in words:
         pages.setdefault(w["page"], []).append(w)
