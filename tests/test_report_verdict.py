@@ -123,7 +123,7 @@ def test_a_code_snippet_is_cut_at_a_token_boundary(line, cut):
 
 
 def test_the_verdict_record_belongs_to_one_report(tmp_path, monkeypatch):
-    from nite.pipeline.report.render import _record
+    from nite.pipeline.report.verdict import record as _record
 
     monkeypatch.setattr(paths, "VERDICT", tmp_path / "build" / "verdict.json")
     monkeypatch.setattr(paths, "REPORT_HTML", tmp_path / "report.html")

@@ -21,30 +21,29 @@ check passes, 1 when one failed or is missing, 2 on an error.
   into place only when complete, so a failed render leaves the last good report intact.
 """
 
+import importlib
+
 from ...errors import NiteError, exit_on_import_failure
 
-try:                    # a venv missing a package: one line and "run make install", exit 2
-    from .checks import verdict_line
-    from .html import MARGIN_MM, PAPER, TocEntry, mathjax_js, page_resources, render_html
-    from .pdf import (
-        BROWSERS,
-        add_outline,
-        dump_dom,
-        find_chromium,
-        mathjax_errors,
-        pdf_outline,
-        pdf_words,
-        print_pdf,
-        short_pages,
-        text_overflow,
-    )
-    from .provenance import execution_seconds
-    from .render import Rendered, main, read_verdict, render, stale_pdf_path
-except ImportError as _exc:
-    raise exit_on_import_failure(_exc, "report", __name__) from None
+#: where each name lives: imported on first use, so that reading the verdict
+#: (:func:`read_verdict`, for the driver) does not import nbconvert and the checks
+_WHERE = {"main": "render", "render": "render", "Rendered": "render",
+          "stale_pdf_path": "render", "read_verdict": "verdict", "verdict_line": "checks",
+          "render_html": "html", "TocEntry": "html", "mathjax_js": "html",
+          "page_resources": "html", "PAPER": "html", "MARGIN_MM": "html",
+          "execution_seconds": "provenance",
+          **dict.fromkeys(("BROWSERS", "find_chromium", "print_pdf", "dump_dom",
+                           "mathjax_errors", "add_outline", "pdf_outline", "pdf_words",
+                           "text_overflow", "short_pages"), "pdf")}
 
-__all__ = ["main", "render", "render_html", "read_verdict", "verdict_line", "Rendered",
-           "TocEntry", "mathjax_js", "page_resources", "find_chromium", "print_pdf",
-           "dump_dom", "mathjax_errors", "add_outline", "pdf_outline", "pdf_words",
-           "text_overflow", "short_pages", "stale_pdf_path", "execution_seconds", "BROWSERS",
-           "PAPER", "MARGIN_MM", "NiteError"]
+__all__ = [*_WHERE, "NiteError"]
+
+
+def __getattr__(name):
+    if name not in _WHERE:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    try:                # a venv missing a package: one line and "run make install", exit 2
+        module = importlib.import_module(f".{_WHERE[name]}", __name__)
+    except ImportError as exc:
+        raise exit_on_import_failure(exc, "report", __name__) from None
+    return getattr(module, name)

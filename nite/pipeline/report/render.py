@@ -4,8 +4,6 @@ leaves the last good report as it was), end with the verdict line and record it 
 
 from __future__ import annotations
 
-import hashlib
-import json
 import os
 import re
 import signal
@@ -21,8 +19,9 @@ from .. import paths
 from .checks import exit_code, verdict_line
 from .html import PAPER, render_html
 from .pdf import add_outline, find_chromium, mathjax_errors, no_browser_reason, print_pdf
+from .verdict import record as _record
 
-__all__ = ["Rendered", "render", "stale_pdf_path", "main", "read_verdict"]
+__all__ = ["Rendered", "render", "stale_pdf_path", "main"]
 
 
 def _tmp_beside(target: Path, suffix: str) -> Path:
@@ -147,49 +146,6 @@ def _print(page: Path, printed: Path, final: Path, toc, r: Rendered) -> NiteErro
         r.pdf_skipped = str(exc)
         return exc
     return None
-
-
-# ---- the verdict record --------------------------------------------------------------
-
-def _sha256(path: Path) -> str:
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
-
-
-def _record(rc: int | None, line: str = "") -> None:
-    """``build/verdict.json``: the step's exit status and verdict line beside the report's
-    digest, written whole or not at all; removed (``rc`` None) when no report was rendered,
-    so that the next build renders again."""
-    target = paths.VERDICT
-    if rc is None:
-        target.unlink(missing_ok=True)
-        return
-    target.parent.mkdir(parents=True, exist_ok=True)
-    tmp = target.with_name(f".{target.name}.{os.getpid()}.tmp")
-    try:
-        tmp.write_text(json.dumps({"rc": rc, "html": _sha256(paths.REPORT_HTML),
-                                   "line": line}) + "\n", encoding="utf-8")
-        tmp.replace(target)
-    finally:
-        tmp.unlink(missing_ok=True)
-
-
-def read_verdict() -> dict | None:
-    """The recorded verdict of the report as it is now.
-
-    Returns
-    -------
-    dict or None
-        ``{"rc": int, "html": sha256, "line": str}`` from ``build/verdict.json`` when its
-        digest matches ``reports/report.html``; None when there is none, it is unreadable,
-        or it belongs to another report.
-    """
-    try:
-        rec = json.loads(paths.VERDICT.read_bytes())
-        ok = (isinstance(rec["rc"], int) and not isinstance(rec["rc"], bool)
-              and isinstance(rec["line"], str) and rec["html"] == _sha256(paths.REPORT_HTML))
-        return rec if ok else None
-    except (OSError, ValueError, KeyError, TypeError):
-        return None
 
 
 # ---- the command ---------------------------------------------------------------------
