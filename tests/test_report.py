@@ -515,3 +515,28 @@ def test_a_report_stopped_by_sigterm_leaves_no_browser_profile_or_files(quick_bu
     assert sorted(p.name for p in out.iterdir()) == []
     ps = subprocess.run(["ps", "-eo", "args"], capture_output=True, text=True).stdout
     assert str(tmp) not in ps                   # no browser with that profile is left
+
+
+@slow
+@needs_browser
+def test_the_print_reports_mathjax_errors_of_the_printed_page(tmp_path):
+    """The one browser run that prints the PDF also says what MathJax could not typeset
+    (through the page's title); a page whose formulas all typeset reports none."""
+    import nbformat
+    from nbconvert import HTMLExporter
+
+    from nite.pipeline import paths
+    from nite.pipeline.report.render import _for_print
+
+    exporter = HTMLExporter(template_name="nite_report",
+                            extra_template_basedirs=[str(paths.TEMPLATES)])
+    found = []
+    for text in ("fine $\\sigma_n^2$ and $$e_{ss}$$", "broken $x^1^2$, fine $y$"):
+        nb = nbformat.v4.new_notebook()
+        nb.cells.append(nbformat.v4.new_markdown_cell(text))
+        body, _ = exporter.from_notebook_node(nb, resources=report.page_resources())
+        page = tmp_path / "p.html"
+        page.write_text(_for_print(body), encoding="utf-8")
+        found.append(report.print_pdf(page, tmp_path / "p.pdf", math=True))
+    assert found[0] == []
+    assert len(found[1]) == 1 and "exponent" in found[1][0].lower(), found[1]

@@ -1,6 +1,6 @@
 """The report's PDF: headless Chromium's own ``--print-to-pdf`` (after MathJax typeset,
-under ``--virtual-time-budget``), its ``--dump-dom`` for MathJax's errors, bookmarks with
-pypdf's ``PdfWriter.add_outline_item``, and the text measurements the layout tests use.
+under ``--virtual-time-budget``), bookmarks with pypdf's ``PdfWriter.add_outline_item``,
+``--dump-dom`` for a page's typeset DOM, and the text measurements the layout tests use.
 
 Hand-written parts: :func:`pdf_words` reads poppler's ``pdftotext -bbox`` because pypdf
 cannot measure text widths in the subset fonts Chromium embeds; :func:`_kill_strays` ends
@@ -9,6 +9,8 @@ Chromium's crash handler, which leaves the browser's process group and outlives 
 from __future__ import annotations
 
 import html
+import io
+import json
 import logging
 import os
 import re
@@ -101,41 +103,61 @@ def _finish(procs) -> list:
             shutil.rmtree(p.nite_profile, ignore_errors=True)
 
 
+#: for the printed copy (:func:`print_pdf` with ``math``): once MathJax has typeset, the
+#: page's title lists its errors; Chromium writes the title as the PDF's ``/Title``
+MATH_STATUS = """<script>
+window.MathJax && MathJax.startup.promise.then(() => {
+  const bad = Array.from(document.querySelectorAll('[data-mjx-error], [data-mml-node="merror"]'))
+    .filter(e => !e.closest('mjx-assistive-mml'))
+    .map(e => e.getAttribute('data-mjx-error') || 'merror node');
+  document.title = 'nite-mathjax ' + JSON.stringify(bad);
+});
+</script>"""
+
+
 def print_pdf(html_path: Path, pdf_path: Path, timeout: float = 240,
-              dom: bool = False) -> str | None:
+              math: bool = False) -> list[str] | None:
     """Print ``html_path`` to ``pdf_path`` (the page's CSS ``@page`` size, no header or
-    footer) with headless Chromium after MathJax ran.
+    footer) with headless Chromium's ``--print-to-pdf``, after MathJax ran.
+
+    ``--print-to-pdf`` cannot also hand back the page's DOM (``--dump-dom`` is a second
+    browser run, typesetting again): with ``math`` the page carries :data:`MATH_STATUS`,
+    which writes MathJax's errors into its title, read back from the PDF's ``/Title``.
 
     Parameters
     ----------
     html_path, pdf_path : Path
         The page and the PDF to write.
     timeout : float
-        Seconds each browser run may take.
-    dom : bool
-        Also return the typeset DOM (:func:`mathjax_errors` reads it), from a second
-        browser run alongside the print.
+        Seconds the browser may take.
+    math : bool
+        Return MathJax's errors (the page holds :data:`MATH_STATUS`).
 
     Returns
     -------
-    str or None
-        The DOM if ``dom``, else None.
+    list of str or None
+        With ``math``, MathJax's errors (or that it did not finish); else None.
 
     Raises
     ------
     NiteError
         No browser, or it did not write a PDF.
     """
+    from pypdf import PdfReader
+
     url = Path(html_path).resolve().as_uri()
-    procs = [_chromium("--no-pdf-header-footer", f"--print-to-pdf={Path(pdf_path).resolve()}",
-                       url, timeout=timeout)]
-    if dom:
-        procs.append(_chromium("--dump-dom", url, timeout=timeout, stdout=subprocess.PIPE))
-    outs = _finish(procs)
+    _finish([_chromium("--no-pdf-header-footer", f"--print-to-pdf={Path(pdf_path).resolve()}",
+                       url, timeout=timeout)])
     data = Path(pdf_path).read_bytes() if Path(pdf_path).exists() else b""
     if len(data) < 1000 or not data.startswith(b"%PDF"):
         raise NiteError(f"the browser could not print the PDF ({len(data)} bytes)")
-    return outs[1].decode("utf-8", "replace") if dom else None
+    if not math:
+        return None
+    title = str((PdfReader(str(pdf_path)).metadata or {}).get("/Title", ""))
+    try:
+        return [str(e) for e in json.loads(title.removeprefix("nite-mathjax "))]
+    except ValueError:
+        return ["MathJax did not finish typesetting"]
 
 
 def dump_dom(html_path: Path, timeout: float = 180) -> str:
@@ -173,7 +195,7 @@ def add_outline(pdf_in: Path, pdf_out: Path, toc) -> int:
 
     Chromium writes a named destination for every linked element id; the table of contents
     links every entry, so each bookmark goes to the page and height where the browser put
-    its heading or figure.
+    its heading or figure. Written as an incremental update (pypdf's ``incremental=True``).
 
     Parameters
     ----------
@@ -195,9 +217,10 @@ def add_outline(pdf_in: Path, pdf_out: Path, toc) -> int:
 
     # Chromium's PDFs have a trailer /Size one short of their object count; pypdf warns
     logging.getLogger("pypdf").setLevel(logging.ERROR)
-    reader = PdfReader(str(pdf_in))
+    # an incremental update: Chromium's bytes kept, the outline and catalog appended
+    reader = PdfReader(io.BytesIO(Path(pdf_in).read_bytes()))
+    writer = PdfWriter(reader, incremental=True)
     dests = reader.named_destinations
-    writer = PdfWriter(clone_from=reader)
     n = 0
 
     def add(entries, parent):

@@ -18,7 +18,7 @@ from ...errors import EnvironmentFailure, NiteError, entry_point, writing
 from .. import paths
 from .checks import exit_code, verdict_line
 from .html import PAPER, render_html
-from .pdf import add_outline, find_chromium, mathjax_errors, no_browser_reason, print_pdf
+from .pdf import MATH_STATUS, add_outline, find_chromium, no_browser_reason, print_pdf
 from .verdict import record as _record
 
 __all__ = ["Rendered", "render", "stale_pdf_path", "main"]
@@ -59,8 +59,11 @@ def stale_pdf_path(pdf_out: Path) -> Path:
 
 
 def _for_print(body: str) -> str:
-    """The page as printed: every ``<details>`` open, so every row is on paper."""
-    return re.sub(r"<details\b(?![^>]*\bopen\b)", "<details open", body)
+    """The page as printed: every ``<details>`` open, so every row is on paper, and
+    MathJax's errors reported in its title (:data:`~.pdf.MATH_STATUS`)."""
+    head, sep, tail = re.sub(r"<details\b(?![^>]*\bopen\b)", "<details open",
+                             body).rpartition("</body>")
+    return head + MATH_STATUS + sep + tail if sep else tail + MATH_STATUS
 
 
 def render(html_out=None, pdf_out=None, pdf: bool | None = None, **kw) -> Rendered:
@@ -136,7 +139,7 @@ def _print(page: Path, printed: Path, final: Path, toc, r: Rendered) -> NiteErro
     kept it from being printed, or None."""
     try:
         t1 = time.perf_counter()
-        r.mathjax_errors = mathjax_errors(print_pdf(page, printed, dom=True))
+        r.mathjax_errors = print_pdf(page, printed, math=True)
         t2 = time.perf_counter()
         r.bookmarks = add_outline(printed, final, toc)
         r.seconds.update(pdf=t2 - t1, outline=time.perf_counter() - t2)
