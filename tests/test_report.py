@@ -526,7 +526,7 @@ def test_the_print_reports_mathjax_errors_of_the_printed_page(tmp_path):
     from nbconvert import HTMLExporter
 
     from nite.pipeline import paths
-    from nite.pipeline.report.render import _for_print
+    from nite.pipeline.report.step import _for_print
 
     exporter = HTMLExporter(template_name="nite_report",
                             extra_template_basedirs=[str(paths.TEMPLATES)])

@@ -12,7 +12,7 @@ from nite.pipeline import paths, report
 from nite.pipeline.figures import FigureCheck
 from nite.pipeline.reference import Check
 from nite.pipeline.report import checks, provenance
-from nite.pipeline.report.render import _for_print
+from nite.pipeline.report.step import _for_print
 
 
 def _check(nb, kind, verdict, name="x"):

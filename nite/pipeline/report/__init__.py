@@ -17,8 +17,9 @@ check passes, 1 when one failed or is missing, 2 on an error.
   table-of-contents entry with pypdf, and text measurements for the layout tests. Without a
   browser the HTML is still written, one line says how to get the PDF, and an older PDF is
   renamed ``report.stale.pdf`` so it cannot pass for current.
-* ``render``: every file is written under a temporary name beside its target and moved
-  into place only when complete, so a failed render leaves the last good report intact.
+* ``step``: the report step; every file is written under a temporary name beside its
+  target and moved into place only when complete, so a failed render leaves the last good
+  report intact. ``verdict``: the record of the step's verdict.
 """
 
 import importlib
@@ -27,8 +28,8 @@ from ...errors import NiteError, exit_on_import_failure
 
 #: where each name lives: imported on first use, so that reading the verdict
 #: (:func:`read_verdict`, for the driver) does not import nbconvert and the checks
-_WHERE = {"main": "render", "render": "render", "Rendered": "render",
-          "stale_pdf_path": "render", "read_verdict": "verdict", "verdict_line": "checks",
+_WHERE = {"main": "step", "render": "step", "Rendered": "step",
+          "stale_pdf_path": "step", "read_verdict": "verdict", "verdict_line": "checks",
           "render_html": "html", "TocEntry": "html", "mathjax_js": "html",
           "page_resources": "html", "PAPER": "html", "MARGIN_MM": "html",
           "execution_seconds": "provenance",
