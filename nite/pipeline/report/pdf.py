@@ -72,10 +72,15 @@ def _chromium(*args: str, timeout: float, stdout=subprocess.DEVNULL) -> subproce
     if exe is None:
         raise NiteError(no_browser_reason())
     profile = tempfile.mkdtemp(prefix="nite-chromium-")
+    # Chromium puts a socket in its temporary folder and aborts when that path exceeds the
+    # 107 bytes a socket's name may have: with a long $TMPDIR it gets a short one of its own
+    short = None if len(tempfile.gettempdir()) < 40 else tempfile.mkdtemp(
+        prefix="nite-", dir="/tmp" if os.path.isdir("/tmp") else None)
+    env = dict(os.environ, TMPDIR=short) if short else None
     proc = subprocess.Popen([exe, *_FLAGS, f"--user-data-dir={profile}", *args],
-                            stdout=stdout, stderr=subprocess.DEVNULL,
+                            stdout=stdout, stderr=subprocess.DEVNULL, env=env,
                             stdin=subprocess.DEVNULL, start_new_session=True)
-    proc.nite_profile, proc.nite_timeout = profile, timeout
+    proc.nite_profile, proc.nite_tmp, proc.nite_timeout = profile, short, timeout
     return proc
 
 
@@ -100,7 +105,9 @@ def _finish(procs) -> list:
                 os.killpg(p.pid, signal.SIGKILL)
                 p.wait()
             _kill_strays(p.nite_profile)
-            shutil.rmtree(p.nite_profile, ignore_errors=True)
+            for folder in (p.nite_profile, p.nite_tmp):
+                if folder:
+                    shutil.rmtree(folder, ignore_errors=True)
 
 
 #: for the printed copy (:func:`print_pdf` with ``math``): once MathJax has typeset, the
