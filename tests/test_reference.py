@@ -36,9 +36,11 @@ def write(tmp, checks, values, params=None, defaults="x = 1\nquick = False\n", f
     (res / f"{NB}.json").write_text(json.dumps({
         "notebook": NB, "params": params or {"x": 1, "quick": False},
         "results": {k: {"value": v} for k, v in values.items()}}))
-    nb = {"cells": [{"cell_type": "code", "metadata": {"tags": ["parameters"]},
+    nb = {"cells": [{"cell_type": "code", "id": "p", "metadata": {"tags": ["parameters"]},
                      "source": defaults, "outputs": [], "execution_count": None}],
-          "metadata": {}, "nbformat": 4, "nbformat_minor": 5}
+          "metadata": {"kernelspec": {"name": "python3", "language": "python",
+                                      "display_name": "Python 3"}},
+          "nbformat": 4, "nbformat_minor": 5}
     (nbs / f"{NB}.ipynb").write_text(json.dumps(nb))
     if fig:
         (figs / "demo.json").write_text(json.dumps(FIG))
@@ -865,3 +867,13 @@ def test_the_checks_package_imports_form_no_cycle():
     for m in deps:
         visit(m, [])
     assert deps["data"] == set()                     # the leaf
+
+
+def test_an_unreadable_notebook_is_an_error_not_the_defaults(tmp_path, capsys):
+    """Results whose parameters cannot be compared with the notebook's defaults (the
+    notebook cannot be read) must not pass as the defaults' results: exit 2, one line."""
+    ref, res, nbs = write(tmp_path, [PAPER], {"e": -0.4506}, params={"x": 2, "quick": False})
+    (nbs / f"{NB}.ipynb").write_text("not json")
+    assert cli(ref, res, nbs) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "not a notebook" in err[0]

@@ -72,8 +72,8 @@ def test_start_sets_the_style_and_reads_the_parameters(tmp_path, monkeypatch):
     """The notebooks' one set-up call: the figure style, then Results.for_notebook."""
     from nite.pipeline import parameters, results
 
-    monkeypatch.setattr(parameters, "notebook_defaults", lambda nb: {"sigma": 0.04, "quick": False,
-                                                                   "results_dir": None})
+    monkeypatch.setattr(parameters, "parameter_names",
+                        lambda nb: ["sigma", "quick", "results_dir"])
     with matplotlib.rc_context({"savefig.dpi": 72}):
         r = results.start("00_demo", {"sigma": 0.05, "quick": True, "other": 1,
                                       "results_dir": str(tmp_path)})

@@ -305,7 +305,7 @@ def science_defaults(notebook: str, notebooks_dir=None) -> dict:
 
 def non_default_params(notebook: str, params: dict, notebooks_dir=None) -> dict:
     """``{name: (ran with, default)}`` for every science parameter that differs from its
-    default (build parameters never count; an unreadable notebook gives ``{}``).
+    default (build parameters never count).
 
     Parameters
     ----------
@@ -315,11 +315,18 @@ def non_default_params(notebook: str, params: dict, notebooks_dir=None) -> dict:
         The parameters it ran with (a results record's).
     notebooks_dir : path, optional
         Where the notebook is (default: the section notebooks).
+
+    Returns
+    -------
+    dict
+
+    Raises
+    ------
+    NiteError
+        The notebook cannot be read: results whose parameters cannot be compared with the
+        defaults must not pass as the defaults' results.
     """
-    try:
-        defaults = science_defaults(notebook, notebooks_dir)
-    except (OSError, NiteError):
-        return {}
+    defaults = science_defaults(notebook, notebooks_dir)
     return {k: (v, defaults[k]) for k, v in params.items() if k in defaults and defaults[k] != v}
 
 
