@@ -22,8 +22,11 @@ EXECUTED  := $(NB_ORDER:%=build/executed/%.ipynb)
 # report or its template (editing those re-renders, it never re-executes)
 SCIENCE     := $(wildcard nite/*.py)
 NB_PIPELINE := $(wildcard $(addprefix nite/pipeline/,__init__.py paths.py parameters.py results.py))
-REPORT_SRC  := $(wildcard nite/pipeline/report.py nite/pipeline/reference.py \
-                 nite/pipeline/build.py nite/pipeline/templates/*/* nite/pipeline/templates/*)
+# the report's sources: the pipeline but for the build's and the course's steps
+REPORT_SRC  := $(filter-out $(NB_PIPELINE) nite/pipeline/build.py nite/pipeline/course.py, \
+                 $(wildcard nite/pipeline/*.py nite/pipeline/*/*.py nite/pipeline/*.json \
+                            nite/pipeline/templates/*/* nite/pipeline/templates/*))
+PARAM_FILES := $(NOTEBOOKS:%=build/params/%.json)
 REFERENCE   := $(wildcard data/reference/*.json data/reference/*/*.json)
 
 # What a user types is data. make expands a command-line variable wherever it is referenced
@@ -35,11 +38,11 @@ MAKEOVERRIDES :=
 
 # The exit status is the verdict: 0 every check passes, 1 a check failed or is missing
 # (drift), 2 bad input, bad reference data or an error -- the same as the Python commands
-# (python -m nite.pipeline.build report|section, python -m nite.pipeline.reference check).
+# (python -m nite.pipeline.build verdict, python -m nite.pipeline.reference check).
 # make itself exits 2 whenever a recipe fails, whatever the recipe's status; in question
 # mode (-q) it runs only the recipe lines marked `+` and exits with their status. So when
 # every goal is one of these (and no -n, -t or -q was given), make runs in question mode
-# and these goals and their prerequisites ($(STAMP), chromium) mark their lines with $(RUN).
+# and these goals and their prerequisites mark their lines with $(RUN).
 VERDICT_GOALS := report section check
 ifneq ($(MAKECMDGOALS),)
 ifeq ($(filter-out $(VERDICT_GOALS),$(MAKECMDGOALS)),)
@@ -50,7 +53,7 @@ endif
 endif
 endif
 
-.PHONY: help install lock lock-upgrade test test-all test-oldest test-latest bench lint clean report check accept accept-quick section lab \
+.PHONY: FORCE help install lock lock-upgrade test test-all test-oldest test-latest bench lint clean report check accept accept-quick section lab \
         course chromium sensitivity
 
 help:
@@ -60,7 +63,7 @@ help:
 	@echo "make accept-quick - re-lock the quick-mode references (what make test compares)"
 	@echo "make sensitivity - measure each regression number's spread under rounding-level changes (minutes)"
 	@echo "make section NB=03_theorem PARAMS=\"sigma=0.06 d=0.5\" - one notebook with other parameters"
-	@echo "make lab      - JupyterLab on the notebooks, with the project's kernel"
+	@echo "make lab      - JupyterLab on the notebooks (its python3 kernel is the project's venv)"
 	@echo "make test     - the fast tests: library, pipeline logic, quick-mode checks (minutes)"
 	@echo "make test-all - every test, the slow ones too (notebooks, clusters, browser; what CI runs)"
 	@echo "make bench    - benchmarks, written to reports/bench.json"
@@ -131,32 +134,39 @@ lint: $(STAMP)
 	"$(BIN)/ruff" check nite tests benchmarks
 
 # ---- the report ------------------------------------------------------------------------
-# `make report` and `make section` run nite.pipeline.build's driver: it takes the build lock
-# (a second build waits), cleans what an interrupted build left, writes each notebook's
-# parameters to build/params/NB.json (rewritten only when they change) and runs the rules
-# below in a clean environment; SIGINT/SIGTERM stop the build and its kernels.
-DRIVER = "$(BIN)/python" -m nite.pipeline.build
+# make decides what runs; each recipe is one Python step (nite.pipeline.build's docstring):
+#   build/params/*.json   `build params`, every time: checks NB/PARAMS, removes what an
+#                         interrupted build left, rewrites a parameter file only when its
+#                         content changes (so make re-executes exactly what changed)
+#   build/executed/NB     `build execute NB`: papermill, staged, promoted when it succeeds
+#   reports/report.html   the report step; it records its verdict in build/verdict.json
+#                         (a drift, exit 1, still lets make reach the verdict)
+#   report, section       `build verdict`: the recorded verdict's line and exit status
+# SIGINT/SIGTERM stop the running steps; each stops its kernels and keeps the last good
+# outputs. A second build in the same checkout waits at the steps the first one holds.
+STEP = "$(BIN)/python" -m nite.pipeline.build
 
-report: $(STAMP) chromium
-	$(RUN)@$(DRIVER) report -j$(JOBS) "BIN=$(BIN)" "STAMP=$(STAMP)"
+report: $(STAMP) chromium $(EXECUTED) reports/report.html
+	$(RUN)@$(STEP) verdict
 
-# NB and PARAMS reach the driver as data: the raw text, in the environment
+# NB and PARAMS reach the steps as data: the raw text, in the environment (target-specific
+# variables also hold for the prerequisites: the parameter files, the report)
 section: export NITE_NB = $(value NB)
 section: export NITE_PARAMS = $(value PARAMS)
-section: $(STAMP) chromium
-	$(RUN)@$(DRIVER) section -j$(JOBS) "BIN=$(BIN)" "STAMP=$(STAMP)"
+section: SECTION := --section
+section: $(STAMP) chromium $(EXECUTED) reports/report.html
+	$(RUN)@$(STEP) verdict --section
 
-build/params/%.json:
-	@mkdir -p build/params && echo '{}' > "$@"
+$(PARAM_FILES) &: $(STAMP) FORCE
+	$(RUN)@$(STEP) params $(SECTION)
 
 build/executed/%.ipynb: notebooks/%.ipynb build/params/%.json $(SCIENCE) $(NB_PIPELINE) $(STAMP)
-	@"$(BIN)/python" -m nite.pipeline.build execute $*
+	$(RUN)@$(STEP) execute $*
 
-# (run as a fork of the build's warm zygote when there is one; else it is the same command
-# as `python -m nite.pipeline.report`); it records the checks' verdict for this report in
-# build/verdict.json, which the driver re-reads when nothing is rebuilt
 reports/report.html: $(EXECUTED) $(REFERENCE) $(REPORT_SRC) $(NB_PIPELINE)
-	@"$(BIN)/python" -m nite.pipeline.build render
+	$(RUN)@"$(BIN)/python" -m nite.pipeline.report || { rc=$$?; [ $$rc -eq 1 ] || exit $$rc; }
+
+FORCE:
 
 check: $(STAMP)
 	$(RUN)@"$(BIN)/python" -m nite.pipeline.reference check
@@ -174,7 +184,7 @@ sensitivity: $(STAMP)
 # the quick-mode references (what `make test` compares): every notebook in quick mode into
 # build/quick, then locked from there
 accept-quick: $(STAMP)
-	@"$(BIN)/python" -m nite.pipeline.build quick build/quick
+	@$(STEP) quick build/quick
 	@"$(BIN)/python" -m nite.pipeline.reference accept --quick --results build/quick/results
 
 # the course kit: student notebooks (solutions removed), instructor pages, a session plan
@@ -191,8 +201,7 @@ test-latest:
 	@bash .ci/test-latest
 
 lab: $(STAMP)
-	@"$(BIN)/python" -c "from nite.pipeline.build import ensure_kernel; ensure_kernel()"
-	JUPYTER_PATH="$(CURDIR)/build/jupyter" "$(BIN)/jupyter" lab notebooks/ $(if $(filter 0,$(shell id -u)),--allow-root)
+	"$(BIN)/jupyter" lab notebooks/ $(if $(filter 0,$(shell id -u)),--allow-root)
 
 clean:
 	rm -rf build .pytest_cache .ruff_cache reports/figures reports/results reports/report.stale.pdf
@@ -200,4 +209,4 @@ clean:
 
 
 # parameter files are state, not intermediates: keep them
-.SECONDARY: $(NOTEBOOKS:%=build/params/%.json)
+.SECONDARY: $(PARAM_FILES)

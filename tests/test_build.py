@@ -1,4 +1,5 @@
-"""nite.pipeline.build: the kernel, staged outputs, promotion, the lock, debris, timings."""
+"""nite.pipeline.build: parameter files, staged outputs, promotion, locks, debris, timings,
+the verdict. The tests that execute a notebook (a kernel each) are marked slow."""
 
 import datetime as _dt
 import errno
@@ -6,6 +7,7 @@ import json
 import os
 import subprocess
 import sys
+import threading
 import time
 
 import pytest
@@ -13,14 +15,7 @@ from notebook_factory import notebook
 
 from nite.errors import NiteError
 from nite.pipeline import build, paths
-from nite.pipeline.build import (
-    KERNEL_NAME,
-    build_lock,
-    clean_debris,
-    ensure_kernel,
-    execute,
-    parse_params,
-)
+from nite.pipeline.build import KERNEL_NAME, build_lock, clean_debris, execute, parse_params
 
 PARAMS = "x = 1\nquick = False\nresults_dir = None\nfigures_dir = None"
 SAVE = ("import pathlib\nd = pathlib.Path(figures_dir); d.mkdir(parents=True, exist_ok=True)\n"
@@ -51,14 +46,19 @@ def test_parameters_are_parsed_and_checked():
     assert parse_params("03_theorem", "sigma=0.06 d=0.5") == {"sigma": 0.06, "d": 0.5}
 
 
-def test_kernel_is_this_interpreter(tmp_path, monkeypatch):
-    monkeypatch.setenv("JUPYTER_PATH", "/somewhere/else")
-    name = ensure_kernel(tmp_path)
-    spec = json.loads((tmp_path / "kernels" / KERNEL_NAME / "kernel.json").read_text())
-    assert name == KERNEL_NAME and spec["argv"][0] == sys.executable
-    assert os.environ["JUPYTER_PATH"].split(os.pathsep)[0] == str(tmp_path)
+def test_the_kernel_is_the_standard_python3_of_this_interpreter():
+    from jupyter_client.kernelspec import KernelSpecManager
+    from jupyter_client.manager import KernelManager
+
+    assert KERNEL_NAME == "python3"
+    km = KernelManager(kernel_name=KERNEL_NAME, kernel_spec_manager=KernelSpecManager())
+    assert km.format_kernel_cmd()[0] == sys.executable
+    for nb in paths.notebook_names():                  # every Jupyter has this kernelspec
+        meta = json.loads(paths.notebook_path(nb).read_text())["metadata"]
+        assert meta["kernelspec"]["name"] == "python3", nb
 
 
+@pytest.mark.slow
 def test_a_notebook_that_fails_after_saving_leaves_the_outputs_as_they_were(folders):
     (folders["notebooks_dir"] / "99_nb.ipynb").write_text(json.dumps(
         notebook([SAVE, "raise ValueError('boom')"], PARAMS)))
@@ -74,6 +74,7 @@ def test_a_notebook_that_fails_after_saving_leaves_the_outputs_as_they_were(fold
     assert not (folders["out_dir"] / ".staging" / "99_nb").exists()
 
 
+@pytest.mark.slow
 def test_a_notebook_that_succeeds_is_promoted_with_its_time_split(folders):
     import nbformat
 
@@ -121,6 +122,7 @@ def layout(tmp_path, monkeypatch):
              "REPORT_HTML": root / "reports" / "report.html"}
     for k, v in names.items():
         monkeypatch.setattr(paths, k, v)
+    monkeypatch.setattr(build, "LOCKS", root / "build" / "locks")
     for k in ("EXECUTED", "PARAMS", "FIGURES", "RESULTS"):
         names[k].mkdir(parents=True)
     # execute() puts its kernels' variables into os.environ (NITE_ROOT: this temporary
@@ -146,7 +148,7 @@ def test_a_promotion_cut_short_is_finished_by_the_next_run(layout):
     build._write_atomic(stage / build.PROMOTE_PLAN,
                         json.dumps([[str(s), str(d)] for s, d in plan]))
     os.replace(plan[0][0], plan[0][1])                 # ... and the build dies here
-    said = clean_debris(say=lambda m: None)
+    said = clean_debris(["99_nb"], say=lambda m: None)
     assert said == ["finished promoting 99_nb (3 files)"]
     assert (layout["FIGURES"] / "f2.svg").read_text() == "new"
     assert (layout["EXECUTED"] / "99_nb.ipynb").read_text() == "new"
@@ -157,39 +159,51 @@ def test_debris_of_an_interrupted_build_is_removed_and_reported(layout):
     unfinished = layout["STAGING"] / "99_nb" / "figures"
     unfinished.mkdir(parents=True)
     (unfinished / "half.svg").write_text("half")
-    junk = [layout["EXECUTED"] / ".99_nb.running.ipynb", layout["REPORTS"] / ".report.pdf.tmp.pdf",
+    junk = [layout["EXECUTED"] / ".99_nb.ipynb.123.tmp", layout["PARAMS"] / ".99_nb.json.9.tmp",
             layout["RESULTS"] / "99_nb.json.tmp"]
     for j in junk:
         j.write_text("junk")
     keep = layout["FIGURES"] / "figA.svg"
     keep.write_text("good")
     messages = []
-    done = clean_debris(say=messages.append)
+    done = clean_debris(["99_nb"], say=messages.append)
     assert len(done) == 4 and len(messages) == 1 and "interrupted build" in messages[0]
     assert not any(j.exists() for j in junk) and not (layout["STAGING"] / "99_nb").exists()
     assert keep.read_text() == "good"
-    assert clean_debris(say=messages.append) == [] and len(messages) == 1
+    assert clean_debris(["99_nb"], say=messages.append) == [] and len(messages) == 1
 
 
-def test_a_second_build_waits_for_the_lock(layout):
-    code = ("import sys; from pathlib import Path; from nite.pipeline import build\n"
-            "with build.build_lock(Path(sys.argv[1]), wait=sys.argv[2] == 'wait'):\n"
-            "    print('got it', flush=True)\n")
-    lock = str(layout["LOCK"])
-    with build_lock(layout["LOCK"]):
-        refused = subprocess.run([sys.executable, "-c", code, lock, "nowait"],
-                                 capture_output=True, text=True, timeout=60)
-        assert refused.returncode == 1
-        assert f"another build (pid {os.getpid()}) is running" in refused.stderr
-        waiter = subprocess.Popen([sys.executable, "-c", code, lock, "wait"],
-                                  stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        line = waiter.stderr.readline()
-        assert line.strip() == f"build: waiting for another build (pid {os.getpid()}) to finish"
-        time.sleep(0.2)
-        assert waiter.poll() is None                     # still waiting
-    out, _ = waiter.communicate(timeout=60)
-    assert waiter.returncode == 0 and out.strip() == "got it"
-    assert layout["LOCK"].read_text() == str(waiter.pid)
+def test_the_stage_of_a_notebook_another_build_executes_is_left_alone(layout):
+    stage = layout["STAGING"] / "99_nb" / "figures"
+    stage.mkdir(parents=True)
+    with build._notebook_lock("99_nb"):             # another build executes it right now
+        assert clean_debris(["99_nb"], say=lambda m: None) == []
+    assert stage.is_dir()
+    assert clean_debris(["99_nb"], say=lambda m: None) == [
+        "removed the unfinished run build/staging/99_nb"]
+
+
+def test_a_second_build_waits_for_the_lock_or_is_refused(layout, capsys):
+    lock = layout["LOCK"]
+    got = []
+    with build_lock(lock):
+        with pytest.raises(NiteError, match=r"another build is running in this checkout "
+                                            r"\(build/build.lock is held\): wait"):
+            with build_lock(lock, wait=False):
+                pass
+
+        def second():
+            with build_lock(lock):
+                got.append(time.monotonic())
+
+        waiter = threading.Thread(target=second)
+        waiter.start()
+        time.sleep(0.3)
+        assert got == [] and waiter.is_alive()        # still waiting
+        released = time.monotonic()
+    waiter.join(10)
+    assert got and got[0] >= released
+    assert "build: waiting for another build to finish" in capsys.readouterr().err
 
 
 def test_notebooks_start_longest_last_run_first(tmp_path):
@@ -198,9 +212,7 @@ def test_notebooks_start_longest_last_run_first(tmp_path):
     for name, total in (("01_a", 5.0), ("02_b", 20.0), ("03_c", 5.0)):
         (tmp_path / f"{name}.provenance.json").write_text(json.dumps({"total": total}))
     (tmp_path / "05_e.provenance.json").write_text("not json")
-    # a run that waited 12 s for the warm zygote counts for what it ran: 8 s
-    (tmp_path / "06_f.provenance.json").write_text(json.dumps(
-        {"total": 20.0, "phases": {"startup": 12.0}}))
+    (tmp_path / "06_f.provenance.json").write_text(json.dumps({"total": 8.0}))
     names = ["01_a", "02_b", "03_c", "04_d", "05_e", "06_f"]
     assert build.longest_first(names, tmp_path) == ["04_d", "05_e", "02_b", "06_f", "01_a",
                                                     "03_c"]
@@ -269,47 +281,15 @@ def test_a_plain_keyboard_interrupt_in_the_driver_is_one_line(monkeypatch, capsy
     def interrupted(*a, **k):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(build, "_drive", interrupted)
-    assert build.main(["report", "-j1"]) == 130
+    monkeypatch.setattr(build, "prepare", interrupted)
+    assert build.main(["params"]) == 130
     err = capsys.readouterr().err.strip().splitlines()
     assert err == ["build: stopped by SIGINT; the last good outputs are kept"]
 
 
-def _stale_stamp_checkout(root, linked: bool):
-    """A checkout whose environment stamp is older than its pyproject.toml; its .venv is a
-    link to another checkout's environment (``linked``) or its own folder."""
-    env = root / ("shared-env" if linked else ".venv")
-    env.mkdir()
-    (env / ".installed-stamp").write_text("")
-    if linked:
-        (root / ".venv").symlink_to(env)
-    os.utime(env / ".installed-stamp", (1e9, 1e9))
-    (root / "pyproject.toml").write_text("")
-    (root / "notebooks").mkdir()
-    (root / "notebooks" / "01_a.ipynb").write_text("{}")
-    (root / "build" / "executed").mkdir(parents=True)
-    (root / "build" / "executed" / "01_a.ipynb").write_text("{}")   # newer than its source
-    (root / "Makefile").write_text(
-        "STAMP := .venv/.installed-stamp\n"
-        "$(STAMP): pyproject.toml\n\t@if [ -L .venv ]; then exit 0; fi; touch $(STAMP)\n"
-        "build/executed/%.ipynb: notebooks/%.ipynb $(STAMP)\n"
-        "\tpython -m nite.pipeline.build execute $*\n"
-        "reports/report.html: build/executed/01_a.ipynb\n\ttrue\n")
-
-
-@pytest.mark.parametrize("linked, expected", [(True, 0), (False, 1)])
-def test_dry_run_counts_no_notebook_for_a_linked_environments_stamp(tmp_path, monkeypatch,
-                                                                     linked, expected):
-    # a linked .venv's stamp is never re-made from here, so nothing runs on its account
-    # (the build used to say "executing 8 notebooks" on every build of such a clone); an
-    # own .venv with a stale stamp is re-installed, and then every notebook runs
-    _stale_stamp_checkout(tmp_path, linked)
-    monkeypatch.setattr(paths, "ROOT", tmp_path)
-    assert build._notebooks_to_run(["STAMP=.venv/.installed-stamp"]) == expected
-
-
 # ---- outputs verified, the verdict recorded, every failure one line ------------------------
 
+@pytest.mark.slow
 def test_outputs_are_verified_against_their_manifest(layout, tmp_path):
     nbs = tmp_path / "nbs"
     nbs.mkdir()
@@ -337,39 +317,70 @@ def test_outputs_are_verified_against_their_manifest(layout, tmp_path):
     assert build.output_problems("99_nb") == []
 
 
-def test_the_report_steps_verdict_is_recorded_and_reread(layout, monkeypatch, capsys):
-    from nite.pipeline import report, warmkernel
+def _record(layout, rc, line, html="report"):
+    layout["REPORT_HTML"].parent.mkdir(parents=True, exist_ok=True)
+    layout["REPORT_HTML"].write_text(html)
+    layout["VERDICT"].write_text(json.dumps({"rc": rc, "line": line,
+                                             "html": build._sha256(layout["REPORT_HTML"])}))
 
-    monkeypatch.setattr(warmkernel, "launch", lambda argv, mode, cold: None)
 
-    def fake_report(rc):
-        def main(argv):
-            layout["REPORT_HTML"].parent.mkdir(parents=True, exist_ok=True)
-            layout["REPORT_HTML"].write_text(f"report {rc}")
-            return rc
-        return main
-
-    monkeypatch.setattr(report, "main", fake_report(1))
-    monkeypatch.setenv(build._RUN_ENV, "run-1")
-    assert build.render_step([]) == 1
-    assert build.read_verdict()["rc"] == 1
-    assert build._verdict(2, "run-1") == 1          # make's 2 for the step's 1: drift
+def test_the_verdict_step_prints_the_recorded_line_and_exits_with_it(layout, capsys):
+    _record(layout, 1, "report: regression drift in 90_tiny (1 number)")
+    assert build.main(["verdict"]) == 1
+    assert capsys.readouterr().err.strip() == "report: regression drift in 90_tiny (1 number)"
+    assert build.main(["verdict"]) == 1               # a rerun: still a failure
     capsys.readouterr()
-    assert build._verdict(0, "run-2") == 1          # nothing rebuilt: still a failure
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "its checks failed then (exit 1): make check lists them" in err[0]
-    assert build._verdict(2, "run-2") == 2          # a notebook failed in this run
+    _record(layout, 0, "report: every check passes")
+    assert build.main(["verdict"]) == 0
+    assert capsys.readouterr().out.strip() == "report: every check passes"
+    _record(layout, 7, "odd")
+    assert build.main(["verdict"]) == 2               # never a status make cannot tell
+    capsys.readouterr()
     layout["REPORT_HTML"].write_text("someone else's report")
-    assert build.read_verdict() is None              # the verdict is not this report's
-    assert build._verdict(0, "run-2") == 2
-    monkeypatch.setattr(report, "main", fake_report(0))
-    assert build.render_step([]) == 0 and build._verdict(0, "run-3") == 0
+    assert build.read_verdict() is None                # the verdict is not this report's
+    assert build.main(["verdict"]) == 2
+    assert "has no recorded verdict" in capsys.readouterr().err
+    assert layout["REPORT_HTML"].stat().st_mtime == 0  # the next build renders it again
+
+
+def test_the_params_step_writes_only_what_changed_and_checks_a_section(layout, tmp_path,
+                                                                      monkeypatch, capsys):
+    nbs = layout["ROOT"] / "notebooks"
+    nbs.mkdir()
+    monkeypatch.setattr(paths, "NOTEBOOKS", nbs)
+    for name in ("90_a", "91_b"):
+        (nbs / f"{name}.ipynb").write_text(json.dumps(notebook([], "n = 3\nquick = False")))
+    build.prepare(say=print)
+    pa, pb = (layout["PARAMS"] / f"{n}.json" for n in ("90_a", "91_b"))
+    assert json.loads(pa.read_text()) == {} == json.loads(pb.read_text())
+    os.utime(pa, ns=(1, 1))
+    os.utime(pb, ns=(1, 1))
+    build.prepare("91_b", "n=5", say=print)
+    assert pa.stat().st_mtime_ns == 1                  # unchanged: make runs nothing for it
+    assert json.loads(pb.read_text()) == {"n": 5} and pb.stat().st_mtime_ns > 1
+    with pytest.raises(NiteError, match="give NB=<notebook>, one of: 90_a, 91_b"):
+        build.prepare("", "", say=print)
+    with pytest.raises(NiteError, match="no notebook '92_c'; valid: 90_a, 91_b"):
+        build.prepare("92_c", "", say=print)
+    monkeypatch.setenv("NITE_NB", "90_a")
+    monkeypatch.setenv("NITE_PARAMS", "n=zz")
+    assert build.main(["params", "--section"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("make section: error: 90_a") \
+        and err[0].endswith("; nothing ran")
+    assert json.loads(pb.read_text()) == {"n": 5}      # nothing was written
+    _record(layout, 0, "ok")
+    layout["REPORT_HTML"].write_text("edited since")
+    build.prepare(say=print)
+    assert layout["REPORT_HTML"].stat().st_mtime == 0  # no verdict of its own: rendered again
+    assert json.loads(pb.read_text()) == {}            # back to the defaults
 
 
 def _enospc(*args, **kwargs):
     raise OSError(errno.ENOSPC, "No space left on device", "reports/results/99_nb.json")
 
 
+@pytest.mark.slow
 def test_a_full_disk_while_writing_the_outputs_is_one_line_and_keeps_the_last_good(
         folders, monkeypatch):
     (folders["notebooks_dir"] / "99_nb.ipynb").write_text(json.dumps(notebook([SAVE], PARAMS)))
@@ -385,6 +396,7 @@ def test_a_full_disk_while_writing_the_outputs_is_one_line_and_keeps_the_last_go
     assert not (folders["out_dir"] / ".staging" / "99_nb").exists()
 
 
+@pytest.mark.slow
 def test_a_full_disk_during_the_promotion_is_finished_by_the_next_build(layout, tmp_path,
                                                                         monkeypatch):
     nbs = tmp_path / "nbs"
@@ -395,7 +407,7 @@ def test_a_full_disk_during_the_promotion_is_finished_by_the_next_build(layout, 
     with pytest.raises(NiteError, match="could not be put in place: no space left"):
         execute("99_nb", {"x": 7}, notebooks_dir=nbs)
     monkeypatch.setattr(build, "_move", real_move)
-    assert clean_debris(say=lambda m: None) == ["finished promoting 99_nb (4 files)"]
+    assert clean_debris(["99_nb"], say=lambda m: None) == ["finished promoting 99_nb (4 files)"]
     assert build.output_problems("99_nb") == []
     assert (layout["FIGURES"] / "figA.svg").read_text() == "new 7"
 
@@ -409,6 +421,7 @@ def test_a_lock_file_of_another_user_is_one_line(layout, monkeypatch):
         return real_open(path, *a, **k)
 
     monkeypatch.setattr(os, "open", refuse)
+    layout["LOCK"].parent.mkdir(parents=True, exist_ok=True)
     with pytest.raises(NiteError) as info:
         with build_lock(layout["LOCK"]):
             pass
@@ -428,8 +441,8 @@ def test_an_os_error_in_the_driver_is_one_line_and_exit_2(monkeypatch, capsys, e
     def fail(*a, **k):
         raise err
 
-    monkeypatch.setattr(build, "_drive", fail)
-    assert build.main(["report", "-j1"]) == 2
+    monkeypatch.setattr(build, "prepare", fail)
+    assert build.main(["params"]) == 2
     lines = capsys.readouterr().err.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith(f"make report: error: {fix}"), lines
 
@@ -438,7 +451,7 @@ def test_a_venv_without_papermill_says_run_make_install():
     code = ("import sys; sys.modules['papermill'] = None\n"
             "from nite.pipeline import build\n"
             "sys.exit(build.main(sys.argv[1:]))")
-    for args in (["report", "-j1"], ["execute", "01_motivation"]):
+    for args in (["params"], ["execute", "01_motivation"]):
         env = {k: v for k, v in os.environ.items() if k != "NITE_ROOT"}  # execute() sets it
         out = subprocess.run([sys.executable, "-c", code, *args], capture_output=True,
                              text=True, timeout=120, env=env, cwd=paths.ROOT)

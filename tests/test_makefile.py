@@ -23,7 +23,8 @@ from procs import alive
 
 from nite.pipeline import paths
 
-pytestmark = pytest.mark.skipif(shutil.which("make") is None, reason="needs GNU make")
+pytestmark = [pytest.mark.skipif(shutil.which("make") is None, reason="needs GNU make"),
+              pytest.mark.slow]                  # every test runs make (and most a kernel)
 
 TINY = '''NOTEBOOK = "90_tiny"
 label = "x"
@@ -69,13 +70,12 @@ def checkout(tmp_path):
     return root, stamp
 
 
-def make(checkout, *args, timeout=300, popen=False, warm=False):
-    """make in the checkout. Its notebooks are tiny: the warm zygote (which imports the
-    science for real notebooks) would only slow them, so it is off unless ``warm``."""
+def make(checkout, *args, timeout=300, popen=False):
+    """make in the checkout, with this interpreter's environment."""
     root, stamp = checkout
     env = {k: v for k, v in os.environ.items()
-           if k not in ("MAKEFLAGS", "MFLAGS", "MAKELEVEL", "MAKEOVERRIDES", "NITE_ROOT")}
-    env["NITE_WARM_KERNEL"] = "1" if warm else "0"
+           if k not in ("MAKEFLAGS", "MFLAGS", "MAKELEVEL", "MAKEOVERRIDES", "NITE_ROOT",
+                        "NITE_NB", "NITE_PARAMS")}
     cmd = ["make", "-s", f"BIN={Path(sys.executable).parent}", f"STAMP={stamp}", *args]
     if popen:
         return subprocess.Popen(cmd, cwd=root, env=env, stdout=subprocess.PIPE,
@@ -156,28 +156,12 @@ def test_a_failing_section_leaves_the_outputs_as_they_were(checkout):
     assert "section 91_slow ran" not in r.stdout
 
 
-def _wait_unlocked(lock: Path, seconds: float) -> bool:
-    fd = os.open(lock, os.O_RDWR | os.O_CREAT)
-    try:
-        deadline = time.monotonic() + seconds
-        while time.monotonic() < deadline:
-            try:
-                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-                return True
-            except BlockingIOError:
-                time.sleep(0.2)
-        return False
-    finally:
-        os.close(fd)
-
-
 @pytest.mark.skipif(not Path("/proc").is_dir(), reason="reads /proc")
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
 def test_a_signal_stops_the_build_and_its_kernel_and_leaves_no_debris(checkout, sig):
     root = checkout[0]
     before = tree(root / "reports")
-    proc = make(checkout, "section", "NB=91_slow", "PARAMS=n=5", popen=True,   # sleeps in a
-                warm=True)                          # cell, on a kernel forked by the zygote
+    proc = make(checkout, "section", "NB=91_slow", "PARAMS=n=5", popen=True)   # sleeps in a cell
     pidfile = root / "build" / "staging" / "91_slow" / "kernel.pid"
     deadline = time.monotonic() + 120
     while not pidfile.exists() and time.monotonic() < deadline and proc.poll() is None:
@@ -186,17 +170,21 @@ def test_a_signal_stops_the_build_and_its_kernel_and_leaves_no_debris(checkout, 
     time.sleep(0.3)
     kernel = int(pidfile.read_text())
     assert alive(kernel)
-    proc_dir = Path("/proc")
-    zygote = int((proc_dir / str(kernel) / "stat").read_text().rsplit(")", 1)[1].split()[1])
-    assert b"nite.pipeline.warmkernel\0serve" in (proc_dir / str(zygote) / "cmdline").read_bytes()
-    os.killpg(proc.pid, sig)                           # what a terminal's Ctrl-C does
-    proc.communicate(timeout=60)
+    step = int((Path("/proc") / str(kernel) / "stat").read_text().rsplit(")", 1)[1].split()[1])
+    assert b"nite.pipeline.build\0execute\x0091_slow" in Path(f"/proc/{step}/cmdline").read_bytes()
+    # a terminal's Ctrl-C reaches make's process group; a SIGTERM reaches make alone, which
+    # passes it on to the steps it runs
+    if sig == signal.SIGINT:
+        os.killpg(proc.pid, sig)
+    else:
+        os.kill(proc.pid, sig)
+    _, err = proc.communicate(timeout=60)
     assert proc.returncode != 0
-    assert _wait_unlocked(root / "build" / "build.lock", 30)     # the driver has finished
+    assert "stopped by" in err and "the last good outputs are kept" in err, err
     deadline = time.monotonic() + 10
-    while alive(kernel) and time.monotonic() < deadline:
+    while (alive(kernel) or alive(step)) and time.monotonic() < deadline:
         time.sleep(0.2)
-    assert not alive(kernel) and not alive(zygote)
+    assert not alive(kernel) and not alive(step)
     assert {k: v for k, v in tree(root / "reports").items() if "90_tiny" not in k} == before
     left = [p for p in (root / "build").rglob("*")
             if ".running" in p.name or p.name.endswith(".tmp") or "staging/" in str(p)]
@@ -208,12 +196,11 @@ def test_a_second_report_waits_for_the_first(checkout):
     lock = root / "build" / "build.lock"
     lock.parent.mkdir(parents=True)
     fd = os.open(lock, os.O_RDWR | os.O_CREAT)
-    fcntl.flock(fd, fcntl.LOCK_EX)
-    os.write(fd, b"4242")
+    fcntl.flock(fd, fcntl.LOCK_EX)                 # as filelock holds it (flock on Linux)
     try:
         proc = make(checkout, "report", popen=True)
         line = proc.stderr.readline()
-        assert line.strip() == "build: waiting for another build (pid 4242) to finish"
+        assert line.strip() == "build: waiting for another build to finish"
         assert proc.poll() is None
         os.killpg(proc.pid, signal.SIGTERM)
         proc.communicate(timeout=30)
@@ -287,11 +274,11 @@ def test_a_failed_check_stays_failed_when_the_build_is_rerun(checkout):
     _reference(root, 99)                                   # drift: n is 3
     first = make(checkout, "report")
     assert first.returncode == 1, first.stderr
-    assert "1 number checks and 0 figure checks failed" in first.stderr
+    verdict = json.loads((root / "build" / "verdict.json").read_text())
+    assert verdict["rc"] == 1 and _lines(first)[-1] == verdict["line"]
     again = make(checkout, "report")                       # nothing to rebuild
     assert again.returncode == 1, again.stderr
-    assert "its checks failed then (exit 1): make check lists them" in again.stderr
-    assert "executed" not in again.stderr
+    assert _lines(again) == [verdict["line"]]              # the same verdict, nothing ran
     for _ in range(2):                                     # n=3 is the default: judged
         section = make(checkout, "section", "NB=90_tiny", "PARAMS=n=3")
         assert section.returncode == 1, section.stderr
@@ -301,6 +288,7 @@ def test_a_failed_check_stays_failed_when_the_build_is_rerun(checkout):
     (root / "build" / "verdict.json").unlink()
     lost = make(checkout, "report")
     assert lost.returncode == 1 and "has no recorded verdict" in lost.stderr
+    assert "executed" not in lost.stderr                   # rendered again, not re-executed
     _reference(root, 3)                                    # fixed: passes, and stays so
     fixed = make(checkout, "report")
     assert fixed.returncode == 0, fixed.stderr

@@ -50,8 +50,8 @@ def test_root_override(monkeypatch, tmp_path):
 
 def test_scratch_left_by_a_killed_process_is_removed_by_the_next(tmp_path, monkeypatch):
     """A scratch folder names its process: one whose process is gone is removed when the
-    next of its kind is made; a live process's, another kind's, a link, a file and a
-    foreign name are left alone."""
+    next of its kind is made; a live process's, a link, a file and a foreign name are left
+    alone."""
     import os
     import subprocess
     import sys
@@ -61,27 +61,25 @@ def test_scratch_left_by_a_killed_process_is_removed_by_the_next(tmp_path, monke
     gone = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
                           capture_output=True, text=True, check=True)
     dead_pid = int(gone.stdout)
-    dead = tmp_path / f"nite-zygote-{dead_pid}-abc_123"
+    dead = tmp_path / f"nite-chromium-{dead_pid}-abc_123"
     (dead / "sub").mkdir(parents=True)
     (dead / "sub" / "sock").write_text("x")
-    live = tmp_path / f"nite-zygote-{os.getpid()}-live"
+    live = tmp_path / f"nite-chromium-{os.getpid()}-live"
     live.mkdir()
-    other_kind = tmp_path / f"nite-chromium-{dead_pid}-other"
-    other_kind.mkdir()
-    foreign = tmp_path / "nite-zygote-notapid-x"
+    foreign = tmp_path / "nite-chromium-notapid-x"
     foreign.mkdir()
-    a_file = tmp_path / f"nite-zygote-{dead_pid}-file"
+    a_file = tmp_path / f"nite-chromium-{dead_pid}-file"
     a_file.write_text("x")
     target = tmp_path / "kept"
     target.mkdir()
-    link = tmp_path / f"nite-zygote-{dead_pid}-link"
+    link = tmp_path / f"nite-chromium-{dead_pid}-link"
     link.symlink_to(target)
-    new = paths.scratch_dir("zygote")
-    assert new.parent == tmp_path and new.name.startswith(f"nite-zygote-{os.getpid()}-")
+    new = paths.scratch_dir("chromium")
+    assert new.parent == tmp_path and new.name.startswith(f"nite-chromium-{os.getpid()}-")
     assert new.is_dir() and (new.stat().st_mode & 0o777) == 0o700
     assert not dead.exists()
-    assert live.is_dir() and other_kind.is_dir() and foreign.is_dir()
+    assert live.is_dir() and foreign.is_dir()
     assert a_file.is_file() and link.is_symlink() and target.is_dir()
-    assert paths.sweep_scratch("chromium") == [other_kind] and not other_kind.exists()
+    assert paths.sweep_scratch("chromium") == []
     with pytest.raises(ValueError, match="scratch kind 'kernels'"):
         paths.sweep_scratch("kernels")

@@ -11,13 +11,3 @@ build can tell a science edit (re-execute notebooks) from a pipeline edit (re-re
 * :mod:`~nite.pipeline.build` — executing notebooks with papermill;
 * :mod:`~nite.pipeline.report` — the HTML and PDF report.
 """
-
-import sys as _sys
-
-# jsonschema (imported by papermill, nbformat and the reference check) imports the optional
-# rfc3987_syntax, which builds a Lark grammar for the "iri" string format at import time:
-# about 3 s of CPU on this machine (2.9 s of a 3.7 s `import papermill`), for a format no
-# notebook or reference uses. Marked absent, jsonschema skips those format checks. Every
-# pipeline process imports this package first, so this is the one place that does it.
-_sys.modules.setdefault("rfc3987_syntax", None)
-

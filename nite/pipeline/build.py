@@ -1,42 +1,35 @@
-"""Executing the notebooks: papermill on the project's own kernel, staged, locked, timed.
+"""The build's Python steps: each one does one thing, and make decides which run.
 
-``make report`` and ``make section`` call this module's driver (``python -m
-nite.pipeline.build report|section``), which
+The Makefile runs these steps (``python -m nite.pipeline.build STEP``); none of them runs
+make:
 
-1. takes the build lock (:data:`~nite.pipeline.paths.LOCK`, ``fcntl.flock``): a second build
-   in the same checkout waits, saying for whom; the kernel releases the lock when the
-   holder dies, however it dies, so a lock is never stale;
-2. removes what an interrupted build left (temporary files, ``.running`` notebooks, staging
-   folders) and finishes a promotion a crash cut short, and says so;
-3. writes each notebook's parameters to ``build/params/<nb>.json`` (touched only when they
-   change: make re-executes exactly what changed) — for ``section`` the ``NB`` and
-   ``PARAMS`` make passed as data in the environment (``NITE_NB``, ``NITE_PARAMS``), checked
-   by :func:`nite.pipeline.parameters.parse_params`;
-4. starts a warm zygote (:mod:`nite.pipeline.warmkernel`) at once, and stops it (and the
-   watcher below) again when a dry run of make finds no notebook to execute: the
-   notebooks' kernels are forks of one process that has imported the science and loaded
-   the compiled simulation kernel once. Beside it a watcher (``python -m
-   nite.pipeline.report --watch``) renders each executed notebook's share of the report's
-   HTML into ``build/html/`` as soon as it appears. ``NITE_WARM_KERNEL=0`` starts neither
-   (cold kernels; the report step renders what no stored part covers);
-   ``NITE_REPORT_PARTS=0`` starts the zygote but no watcher;
-5. runs ``make reports/report.html`` in a clean environment (no command-line variables
-   reach it) in its own process group, and on SIGINT/SIGTERM stops it, the notebooks'
-   kernels and their workers, and cleans up. Make starts the notebooks longest last run
-   first (:func:`longest_first`), so that with ``-j2`` both slots finish together.
+``params``
+    Before anything else, every time: checks the section a user asked for (``make section``
+    passes ``NB`` and ``PARAMS`` as data in ``NITE_NB``/``NITE_PARAMS``), removes what an
+    interrupted build left, writes each notebook's parameters to ``build/params/NB.json``
+    (atomically and only when they change, so that make re-executes exactly what changed),
+    marks for re-execution every notebook whose outputs are missing or corrupt
+    (:func:`verify_outputs`), and marks the report for rendering when its recorded verdict
+    is not its own.
+``execute NB``
+    Executes ``notebooks/NB.ipynb`` with papermill's stock ``execute_notebook`` on the
+    standard ``python3`` kernel (this interpreter's ipykernel). The notebook writes its
+    figures and results into ``build/staging/NB/``; only when it has succeeded are they
+    promoted, file by file with atomic renames, into ``reports/figures``,
+    ``reports/results`` and last ``build/executed/NB.ipynb`` (make's target). A failed
+    notebook leaves those folders as they were (its partial run goes to
+    ``build/failed/NB/``); SIGINT/SIGTERM stop its kernel and the kernel's workers and
+    remove the stage.
+``verdict``
+    The last recipe of ``make report``/``make section``: prints the verdict line that the
+    report step recorded with the report (``build/verdict.json``) and exits with its status
+    (0 every check passes, 1 drift, 2 an error), so that a rerun after a failed build still
+    fails until a build makes it pass.
 
-``python -m nite.pipeline.build execute NB`` (what make runs per notebook) executes
-``notebooks/NB.ipynb`` with papermill; the notebook writes its figures and results into
-``build/staging/NB/``, and only when it has succeeded are they promoted, file by file with
-atomic renames, into ``reports/figures``, ``reports/results`` and ``build/executed``. A
-failed notebook leaves those folders exactly as they were (its partial run goes to
-``build/failed/NB/``). The executed notebook carries the time split of its run in
-``metadata.nite.phases`` (see :func:`phases`).
-
-The kernel is always this interpreter: a kernelspec ``nite-venv`` pointing at
-``sys.executable`` is written under ``build/jupyter`` and put first on ``JUPYTER_PATH``, so
-whatever kernels the machine has registered, the notebooks run on the project's environment
-(and import this checkout's ``nite``).
+Concurrent builds in one checkout are serialised with :mod:`filelock` (``fcntl.flock``
+underneath, released by the kernel when a process dies, so a lock is never stale): the
+``params`` step holds the build lock, each ``execute`` step its notebook's lock, and debris
+is only removed under the lock of the notebook it belongs to.
 """
 
 from __future__ import annotations
@@ -44,7 +37,7 @@ from __future__ import annotations
 import signal
 
 if __name__ == "__main__":
-    # Ctrl-C while the driver is still importing: it ends as a SIGINT ends a program (make
+    # Ctrl-C while the step is still importing: it ends as a SIGINT ends a program (make
     # says "Interrupt"), not with a traceback; nothing has started. main() takes over.
     signal.signal(signal.SIGINT, signal.SIG_DFL)
 
@@ -56,7 +49,6 @@ import json
 import os
 import re
 import shutil
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -65,15 +57,14 @@ from ..errors import NiteError
 from . import paths
 from .parameters import check_params, parse_params
 
-__all__ = ["KERNEL_NAME", "ensure_kernel", "parse_params", "write_params", "execute",
-           "build_lock", "clean_debris", "stop_orphaned_build", "phases", "digest",
-           "longest_first", "execution_seconds", "manifest_path", "output_problems",
-           "verify_outputs", "read_verdict", "render_step", "missing_modules",
-           "os_error_line", "main"]
+__all__ = ["KERNEL_NAME", "ensure_kernel", "parse_params", "write_params", "prepare",
+           "execute", "build_lock", "clean_debris", "phases", "longest_first",
+           "output_problems", "verify_outputs", "read_verdict", "main"]
 
-KERNEL_NAME = "nite-venv"
-JUPYTER_DIR = paths.JUPYTER
+#: the standard kernelspec every Jupyter has; run from the venv it is the venv's ipykernel
+KERNEL_NAME = "python3"
 PROMOTE_PLAN = "PROMOTE.json"
+LOCKS = paths.BUILD / "locks"
 
 
 class Interrupted(KeyboardInterrupt):
@@ -100,23 +91,15 @@ def _signals_interrupt():
             signal.signal(s, h)
 
 
-def ensure_kernel(jupyter_dir: Path = JUPYTER_DIR) -> str:
-    """Write the ``nite-venv`` kernelspec for this interpreter and put it first on the path."""
-    kdir = jupyter_dir / "kernels" / KERNEL_NAME
-    kdir.mkdir(parents=True, exist_ok=True)
-    # nite.pipeline.warmkernel is ipykernel_launcher itself (it execs it) unless the build
-    # driver runs a warm zygote, which then forks the kernel
-    spec = {"argv": [sys.executable, "-m", "nite.pipeline.warmkernel", "-f",
-                     "{connection_file}", "--IPKernelApp.log_level=ERROR"],
-            "display_name": "nite (project venv)", "language": "python",
-            "env": {"PYTHONHASHSEED": "0"}}
-    path = kdir / "kernel.json"
-    text = json.dumps(spec, indent=1)
-    if not path.exists() or path.read_text() != text:
-        _write_atomic(path, text)
-    os.environ["JUPYTER_PATH"] = os.pathsep.join(
-        [str(jupyter_dir)] + [p for p in os.environ.get("JUPYTER_PATH", "").split(os.pathsep)
-                              if p and p != str(jupyter_dir)])
+def ensure_kernel() -> str:
+    """The kernel the notebooks run on: the standard ``python3`` (kept for callers that
+    asked for the project's own kernelspec, which no longer exists).
+
+    Returns
+    -------
+    str
+        :data:`KERNEL_NAME`.
+    """
     return KERNEL_NAME
 
 
@@ -148,9 +131,8 @@ def _shown(path: Path) -> str:
         return str(path)
 
 
-def os_error_line(exc: OSError) -> str:
-    """An ``OSError`` as one line with the fix: a full disk, a folder or file this user may
-    not write, a read-only file system."""
+def _os_error_line(exc: OSError) -> str:
+    """An ``OSError`` as one line with the fix (a full disk, an unwritable folder)."""
     where = _shown(Path(exc.filename)) if exc.filename else "a file of the build"
     what = exc.strerror or str(exc)
     if exc.errno in (errno.ENOSPC, errno.EDQUOT):
@@ -164,8 +146,27 @@ def os_error_line(exc: OSError) -> str:
 
 
 def write_params(notebook: str, text_or_params, params_dir: Path = paths.PARAMS) -> Path:
-    """Store ``notebook``'s parameters (PARAMS text or a dict, checked) in
-    ``params_dir/<notebook>.json``, touching the file only when they change."""
+    """Store a notebook's parameters, touching the file only when they change.
+
+    Parameters
+    ----------
+    notebook : str
+        The notebook's name.
+    text_or_params : str or dict
+        ``PARAMS`` text as a user typed it, or a dict; checked against its parameters cell.
+    params_dir : Path
+        Where ``<notebook>.json`` goes (inside the build's folders).
+
+    Returns
+    -------
+    Path
+        The parameter file.
+
+    Raises
+    ------
+    NiteError
+        Unknown notebook or bad parameters.
+    """
     paths.check_notebook(notebook)
     if isinstance(text_or_params, dict):
         params = check_params(notebook, text_or_params)
@@ -180,7 +181,115 @@ def write_params(notebook: str, text_or_params, params_dir: Path = paths.PARAMS)
     return path
 
 
-# ---- moving files into place --------------------------------------------------------------
+# ---- locks ----------------------------------------------------------------------------------
+
+@contextlib.contextmanager
+def build_lock(lock: Path = paths.LOCK, wait: bool = True, what: str = "another build"):
+    """Hold ``lock`` (a :class:`filelock.FileLock`) for the block.
+
+    Parameters
+    ----------
+    lock : Path
+        The lock file.
+    wait : bool
+        Wait for the holder, saying so in one line; else refuse at once.
+    what : str
+        Who holds it, for the messages.
+
+    Raises
+    ------
+    NiteError
+        ``wait=False`` and the lock is held, or the lock file cannot be opened.
+    """
+    from filelock import FileLock, Timeout
+
+    try:
+        lock.parent.mkdir(parents=True, exist_ok=True)
+        fl = FileLock(lock)
+        try:
+            fl.acquire(timeout=0)
+        except Timeout:
+            if not wait:
+                raise NiteError(f"{what} is running in this checkout ({_shown(lock)} is "
+                                "held): wait for it to finish") from None
+            print(f"build: waiting for {what} to finish", file=sys.stderr, flush=True)
+            fl.acquire()
+    except PermissionError as exc:
+        raise NiteError(f"cannot open the build lock {_shown(lock)} ({exc.strerror}): "
+                        f"remove it (rm -f '{_shown(lock)}') or build as its owner") from None
+    try:
+        yield
+    finally:
+        fl.release()
+
+
+def _notebook_lock(notebook: str, wait: bool = True):
+    """:func:`build_lock` on one notebook's lock (``build/locks/<notebook>.lock``)."""
+    paths.notebook_path(notebook)                       # the name check
+    return build_lock(LOCKS / f"{notebook}.lock", wait,
+                      f"another build executing {notebook}")
+
+
+# ---- debris ----------------------------------------------------------------------------------
+
+def _debris(notebook: str) -> list[Path]:
+    """Temporary files an interrupted step of ``notebook`` (or the report) left."""
+    found = []
+    for d, patterns in ((paths.EXECUTED, (f".{notebook}.*",)),
+                        (paths.FIGURES, (".*.tmp", "*.tmp")),
+                        (paths.RESULTS, (f".{notebook}.*.tmp", f"{notebook}.*tmp")),
+                        (paths.PARAMS, (f".{notebook}.json.*.tmp",)),
+                        (paths.MANIFESTS, (f".{notebook}.json.*.tmp",))):
+        if d.is_dir():
+            for pat in patterns:
+                found += [p for p in d.glob(pat) if p.is_file()]
+    return sorted(set(found))
+
+
+def clean_debris(names=None, say=print) -> list[str]:
+    """Remove what interrupted steps left, finishing a promotion a crash cut short.
+
+    A notebook's debris is touched only while its lock is free (a step executing it right
+    now, in another build, keeps its stage).
+
+    Parameters
+    ----------
+    names : list of str, optional
+        The notebooks (default: the staged ones and every section notebook).
+    say : callable
+        Gets one line when there was anything to do.
+
+    Returns
+    -------
+    list of str
+        What was done.
+    """
+    staged = sorted(p.name for p in paths.STAGING.iterdir() if p.is_dir()) \
+        if paths.STAGING.is_dir() else []
+    names = sorted(set(staged) | set(names if names is not None else paths.notebook_names()))
+    done = []
+    for name in names:
+        if not paths.NOTEBOOK_NAME.fullmatch(name):
+            continue
+        try:
+            with _notebook_lock(name, wait=False):
+                stage = paths.STAGING / name
+                if (stage / PROMOTE_PLAN).exists():
+                    done.append(f"finished promoting {name} ({_finish_promotion(stage)} files)")
+                elif stage.is_dir():
+                    shutil.rmtree(stage, ignore_errors=True)
+                    done.append(f"removed the unfinished run {_shown(stage)}")
+                for p in _debris(name):
+                    p.unlink(missing_ok=True)
+                    done.append(f"removed {_shown(p)}")
+        except NiteError:
+            continue                                   # executing now, in another build
+    if done:
+        say("build: an interrupted build left debris: " + "; ".join(done))
+    return done
+
+
+# ---- moving files into place -------------------------------------------------------------------
 
 def _move(src: Path, dest: Path) -> None:
     """Rename ``src`` to ``dest`` atomically (a copy next to ``dest`` first when they lie on
@@ -200,8 +309,7 @@ def _move(src: Path, dest: Path) -> None:
 def _promote(stage: Path, plan: list[tuple[Path, Path]]) -> None:
     """Move every staged file to its place. The plan is written first (atomically), so a
     crash half-way is finished by :func:`clean_debris` on the next run: every staged file
-    was complete before the first rename, so rolling forward is always safe. The executed
-    notebook (make's target) is the last file moved."""
+    was complete before the first rename, so rolling forward is always safe."""
     _write_atomic(stage / PROMOTE_PLAN, json.dumps([[str(s), str(d)] for s, d in plan]))
     _finish_promotion(stage)
 
@@ -219,8 +327,8 @@ def _finish_promotion(stage: Path) -> int:
 
 def _staged_plan(stage: Path, executed: Path, results: Path, figures: Path,
                  manifest: Path | None = None):
-    """What to move where: the figures, the results, the manifest (when given: written
-    into the stage by :func:`_write_manifest`) and last the executed notebook."""
+    """What to move where: the figures, the results, the manifest (when given) and last
+    the executed notebook (make's target)."""
     plan = []
     for sub, dest in (("figures", figures), ("results", results)):
         for f in sorted((stage / sub).glob("*")):
@@ -232,17 +340,16 @@ def _staged_plan(stage: Path, executed: Path, results: Path, figures: Path,
     return plan
 
 
-# ---- what a notebook wrote: its manifest, verified before make trusts an output --------------
+# ---- what a notebook wrote: its manifest, verified before make trusts an output -----------------
 
-def manifest_path(notebook: str, out_dir: Path | None = None) -> Path:
+def _manifest_path(notebook: str, out_dir: Path | None = None) -> Path:
     """``build/manifests/<nb>.json`` (beside ``out_dir``'s executed folder when given)."""
     base = paths.MANIFESTS if out_dir is None else Path(out_dir).parent / "manifests"
     return base / f"{notebook}.json"
 
 
 def _write_manifest(stage: Path, notebook: str, plan) -> None:
-    """Record each file the promotion will put in place, with its sha256, in the stage
-    (promoted with them, atomically, before the executed notebook)."""
+    """Record each file the promotion will put in place, with its sha256, in the stage."""
     files = [{"path": _shown(dest), "sha256": _sha256(src), "bytes": src.stat().st_size}
              for src, dest in plan if src.name != "manifest.json"]
     _write_atomic(stage / "manifest.json", json.dumps(
@@ -258,16 +365,22 @@ def _parses(path: Path) -> bool:
 
 
 def output_problems(notebook: str) -> list[str]:
-    """What is wrong with ``notebook``'s last outputs (the default folders): empty when its
-    executed notebook, results and figures are all there as its manifest records them, or
-    when it has never been executed (make executes it anyway).
+    """What is wrong with a notebook's last outputs (in the default folders).
 
-    Each problem is a short phrase: ``reports/results/03_theorem.json is missing``,
-    ``build/executed/03_theorem.ipynb is corrupt (not JSON)``, ``reports/figures/fig09.json
-    is not what the build wrote``, ``no record of what it wrote``.
+    Parameters
+    ----------
+    notebook : str
+        Its name.
+
+    Returns
+    -------
+    list of str
+        Empty when its executed notebook, results and figures are all there as its manifest
+        records them, or when it has never been executed; else short phrases such as
+        ``reports/results/03_theorem.json is missing``.
     """
     executed = paths.EXECUTED / f"{notebook}.ipynb"
-    mpath = manifest_path(notebook)
+    mpath = _manifest_path(notebook)
     try:
         record = json.loads(mpath.read_bytes())
         files = [(Path(f["path"]), str(f["sha256"])) for f in record["files"]]
@@ -304,10 +417,22 @@ def _make_stale(path: Path) -> None:
 
 
 def verify_outputs(names, say=print) -> list[str]:
-    """Before make decides what is up to date: every notebook whose outputs are missing or
-    corrupt (:func:`output_problems`) is made to re-execute (its executed notebook made
-    stale; nothing is deleted), with one line each saying what was found. Returns those
-    notebooks."""
+    """Make every notebook whose outputs are missing or corrupt re-execute.
+
+    Its executed notebook is made stale for make (nothing is deleted).
+
+    Parameters
+    ----------
+    names : list of str
+        The notebooks.
+    say : callable
+        Gets one line per notebook found wanting, saying what was found.
+
+    Returns
+    -------
+    list of str
+        Those notebooks.
+    """
     redo = []
     for name in names:
         problems = output_problems(name)
@@ -318,11 +443,18 @@ def verify_outputs(names, say=print) -> list[str]:
     return redo
 
 
-# ---- the verdict: the report's checks, recorded with the report ------------------------------
+# ---- the verdict the report step recorded --------------------------------------------------------
 
 def read_verdict() -> dict | None:
-    """The recorded verdict (``build/verdict.json``) if it belongs to the report as it is
-    now (its digest matches), else None."""
+    """The verdict recorded with the report (``build/verdict.json``, written by the report
+    step), if it belongs to the report as it is now.
+
+    Returns
+    -------
+    dict or None
+        ``{"rc": 0|1|2, "html": sha256, "line": text}``; None when there is none, it is
+        unreadable, or the report changed since (its digest differs).
+    """
     try:
         rec = json.loads(paths.VERDICT.read_bytes())
         rc = rec["rc"]
@@ -335,117 +467,72 @@ def read_verdict() -> dict | None:
         return None
 
 
-def _record_verdict(rc: int) -> None:
-    """After the report step: its exit status beside the report's digest (removed instead
-    when the step was stopped, so that the next build renders again)."""
-    paths.VERDICT.parent.mkdir(parents=True, exist_ok=True)
-    if rc >= 128 or not paths.REPORT_HTML.exists():
-        paths.VERDICT.unlink(missing_ok=True)
-        return
-    _write_atomic(paths.VERDICT, json.dumps({
-        "rc": rc, "html": _sha256(paths.REPORT_HTML),
-        "run": os.environ.get(_RUN_ENV, ""),
-        "written": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")}) + "\n")
+def _verdict_step(section: str | None = None) -> int:
+    """``make report``'s last recipe: the recorded verdict's line, and its exit status."""
+    rec = read_verdict()
+    if rec is None:
+        _make_stale(paths.REPORT_HTML)        # the next build renders it (and checks) again
+        print(f"build: {_shown(paths.REPORT_HTML)} has no recorded verdict of its checks: "
+              "run make report again (it renders the report and its checks)", file=sys.stderr)
+        return 2
+    rc = min(int(rec["rc"]), 2) if rec["rc"] else 0
+    line = str(rec.get("line") or "")
+    if line:
+        print(line, file=sys.stderr if rc else sys.stdout)
+    if rc == 0 and section:
+        pf = paths.PARAMS / f"{paths.check_notebook(section)}.json"
+        shown = " ".join(f"{k}={v!r}" for k, v in json.loads(pf.read_text()).items())
+        print(f"section {section} ran with: {shown[:300] or 'its defaults'} (its checks "
+              "show n/a; plain 'make report' restores the defaults)")
+    return rc
 
 
-#: the build run's id, in the environment of the inner make (the report step records it)
-_RUN_ENV = "NITE_BUILD_RUN"
+# ---- the params step -----------------------------------------------------------------------------
 
+def prepare(section: str | None = None, section_params: str = "", say=print) -> list[Path]:
+    """The ``params`` step: every notebook's parameter file, made ready for make.
 
-def render_step(argv) -> int:
-    """``make``'s report rule: the report step (forked from the warm zygote when there is
-    one, else in this process), its exit status recorded as the report's verdict."""
-    from .warmkernel import launch
+    Parameters
+    ----------
+    section : str, optional
+        The notebook ``make section`` runs (the others run with their defaults).
+    section_params : str
+        Its ``PARAMS`` text.
+    say : callable
+        Gets the lines about debris and outputs found wanting.
 
-    rc = launch(list(argv), mode="report", cold=False)
-    if rc is None:
-        from . import report
-
-        rc = report.main(list(argv))
-    _record_verdict(int(rc))
-    return int(rc)
-
-
-# ---- the lock and the debris -----------------------------------------------------------
-
-@contextlib.contextmanager
-def build_lock(lock: Path = paths.LOCK, wait: bool = True):
-    """Hold the build lock for the block (``fcntl.flock``; released by the kernel when this
-    process ends, so it is never stale). A second build waits, saying which process it
-    waits for; with ``wait=False`` it raises instead.
+    Returns
+    -------
+    list of Path
+        The parameter files.
 
     Raises
     ------
     NiteError
-        ``wait=False`` and another build holds the lock.
+        Unknown notebook, bad parameters, or the environment lacks a package.
     """
-    import fcntl
-
-    try:
-        lock.parent.mkdir(parents=True, exist_ok=True)
-        fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)
-    except PermissionError as exc:
-        owner = ""
-        with contextlib.suppress(OSError, KeyError, ImportError):
-            import pwd
-
-            owner = f", owned by {pwd.getpwuid(lock.stat().st_uid).pw_name}"
-        raise NiteError(f"cannot open the build lock {_shown(lock)} ({exc.strerror}{owner}): "
-                        f"remove it (rm -f '{_shown(lock)}') or build as its owner") from None
-    try:
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            holder = os.pread(fd, 32, 0).decode(errors="replace").strip() or "?"
-            if not wait:
-                raise NiteError(f"another build (pid {holder}) is running in this checkout: "
-                                "wait for it to finish") from None
-            print(f"build: waiting for another build (pid {holder}) to finish",
-                  file=sys.stderr, flush=True)
-            fcntl.flock(fd, fcntl.LOCK_EX)
-        os.ftruncate(fd, 0)
-        os.pwrite(fd, str(os.getpid()).encode(), 0)
-        yield
-    finally:
-        os.close(fd)
+    names = paths.notebook_names()
+    if section is not None:
+        if not section:
+            raise NiteError(f"give NB=<notebook>, one of: {', '.join(names)}")
+        section = paths.check_notebook(section)
+        params = parse_params(section, section_params)
+    missing = _missing_modules()
+    if missing:
+        raise NiteError(f"the environment lacks {', '.join(missing)} ({sys.executable}): "
+                        "run make install (it reinstalls .venv from requirements.lock)")
+    with build_lock():
+        clean_debris(names, say=say)
+        files = [write_params(n, params if n == section else {}, paths.PARAMS) for n in names]
+        verify_outputs(names, say=say)
+        if paths.REPORT_HTML.exists() and read_verdict() is None:
+            say(f"build: {_shown(paths.REPORT_HTML)} has no recorded verdict of its checks "
+                "(or changed since): rendering it again")
+            _make_stale(paths.REPORT_HTML)
+    return files
 
 
-def _debris() -> list[Path]:
-    found = []
-    for d, patterns in ((paths.EXECUTED, (".*.running.ipynb", ".*.tmp")),
-                        (paths.REPORTS, (".*.tmp*", "*.tmp")),
-                        (paths.FIGURES, (".*.tmp", "*.tmp")),
-                        (paths.RESULTS, (".*.tmp", "*.tmp")),
-                        (paths.PARAMS, (".*.tmp",)),
-                        (paths.MANIFESTS, (".*.tmp",)),
-                        (paths.BUILD, (".verdict.json.*.tmp",))):
-        if d.is_dir():
-            for pat in patterns:
-                found += [p for p in d.glob(pat) if p.is_file()]
-    return sorted(set(found))
-
-
-def clean_debris(say=print) -> list[str]:
-    """Remove what an interrupted build left behind, finishing a cut-short promotion; call
-    it holding the lock. Returns (and says) what it did."""
-    done = []
-    if paths.STAGING.is_dir():
-        for stage in sorted(p for p in paths.STAGING.iterdir() if p.is_dir()):
-            if (stage / PROMOTE_PLAN).exists():
-                n = _finish_promotion(stage)
-                done.append(f"finished promoting {stage.name} ({n} files)")
-            else:
-                shutil.rmtree(stage, ignore_errors=True)
-                done.append(f"removed the unfinished run {stage.relative_to(paths.ROOT)}")
-    for p in _debris():
-        p.unlink(missing_ok=True)
-        done.append(f"removed {p.relative_to(paths.ROOT)}")
-    if done:
-        say("build: an interrupted build left debris: " + "; ".join(done))
-    return done
-
-
-# ---- the time split ----------------------------------------------------------------------
+# ---- the time split ------------------------------------------------------------------------------
 
 def _epoch(iso) -> float | None:
     if not iso:
@@ -454,6 +541,9 @@ def _epoch(iso) -> float | None:
     if t.tzinfo is None:                  # papermill writes UTC without a zone
         t = t.replace(tzinfo=_dt.UTC)
     return t.timestamp()
+
+
+_IMPORTED = time.time()
 
 
 def _process_start() -> float:
@@ -467,37 +557,24 @@ def _process_start() -> float:
         return _IMPORTED
 
 
-_IMPORTED = time.time()
-
-
-def _step_start() -> float:
-    """When this build step started: this process's start, or, for a step forked by the
-    warm zygote, that of the ``build execute`` process make started (``NITE_PROCESS_START``,
-    set by it)."""
-    try:
-        return float(os.environ["NITE_PROCESS_START"])
-    except (KeyError, ValueError):
-        return _process_start()
-
-
 def phases(nb, t_start: float, t_call: float, t_done: float) -> dict:
     """Where one notebook's execution spent its time, in seconds.
 
-    * ``startup``: the build process, from its start to calling papermill (Python and the
-      imports of papermill/nbformat);
+    * ``startup``: the step's process, from its start to calling papermill;
     * ``kernel_start``: papermill's call to the first cell starting (kernel launch and
       handshake);
-    * ``imports``: the set-up cell, the first code cell after the parameters (the
-      notebook's imports and set-up, and whatever else it runs: in some notebooks the first
-      simulations; numba loads or compiles a kernel on first use, in whichever cell calls
-      the simulator first);
+    * ``imports``: the set-up cell, the first code cell after the parameters;
     * ``cells``: every other cell and the gaps between cells;
     * ``shutdown``: the last cell's end to papermill returning (kernel shutdown, writing).
 
-    ``kernel_start + imports + cells + shutdown`` is the step's execution, papermill's call
-    to its return (what the build prints as "executed NB in ... s").
-
     Papermill's per-cell ``metadata.papermill.start_time``/``duration`` are the source.
+
+    Parameters
+    ----------
+    nb : nbformat.NotebookNode
+        The executed notebook.
+    t_start, t_call, t_done : float
+        Epoch seconds: the process's start, the call to papermill, its return.
 
     Returns
     -------
@@ -523,8 +600,7 @@ def phases(nb, t_start: float, t_call: float, t_done: float) -> dict:
         else:
             cellsum += dur
         src = c.source.strip().splitlines()
-        # the cell's first line that simulates, else the first that does something (not
-        # an import or a comment)
+        # the cell's first line that simulates, else the first that does something
         doing = [ln for ln in src if ln.strip() and not ln.lstrip().startswith(
             ("import ", "from ", "#", "%"))]
         sims = [ln for ln in doing if re.search(r"\b(simulate|sweep|monte_carlo_point)\(",
@@ -542,78 +618,49 @@ def phases(nb, t_start: float, t_call: float, t_done: float) -> dict:
     return {"phases": split, "total": round(t_done - t_start, 3), "top_cells": top}
 
 
-# ---- executing one notebook ----------------------------------------------------------------
+# ---- executing one notebook ----------------------------------------------------------------------
 
-def _children(pid: int) -> list[int]:
-    """The direct children of ``pid`` (Linux /proc; empty elsewhere)."""
+def _kernels() -> list[int]:
+    """This process's children that run ``ipykernel_launcher`` (Linux /proc)."""
     out = []
     for stat in Path("/proc").glob("[0-9]*/stat"):
         try:
-            fields = stat.read_text().rsplit(")", 1)[1].split()
-        except OSError:
+            if int(stat.read_text().rsplit(")", 1)[1].split()[1]) != os.getpid():
+                continue
+            if b"ipykernel_launcher" in (stat.parent / "cmdline").read_bytes():
+                out.append(int(stat.parent.name))
+        except (OSError, ValueError, IndexError):
             continue
-        if int(fields[1]) == pid:
-            out.append(int(stat.parent.name))
-    return out
-
-
-def _kernels() -> list[int]:
-    """The kernels this process started: children running ``ipykernel_launcher``, or the
-    kernelspec's launcher (``nite.pipeline.warmkernel``), which stops its forked kernel when
-    it is stopped (it forwards SIGTERM; killed, the zygote kills the kernel's group)."""
-    out = []
-    for child in _children(os.getpid()):
-        try:
-            cmd = Path(f"/proc/{child}/cmdline").read_bytes()
-        except OSError:
-            continue
-        if b"ipykernel_launcher" in cmd or b"nite.pipeline.warmkernel\0-f" in cmd:
-            out.append(child)
     return out
 
 
 def _stop_kernels() -> None:
     """Stop the kernels this process started, with their workers: jupyter starts each
-    kernel in its own session, so its process group is the kernel and what it spawned.
-    Other children of this process are left alone."""
+    kernel in its own session, so its process group is the kernel and what it spawned."""
     kernels = _kernels()
-    if not kernels:
-        return
-    for child in kernels:
-        with contextlib.suppress(OSError):
-            os.killpg(child, signal.SIGTERM)
-    deadline = time.monotonic() + 5
-    while time.monotonic() < deadline and any(Path(f"/proc/{k}").exists() for k in kernels):
-        time.sleep(0.1)
+    for sig, wait in ((signal.SIGTERM, 5.0), (signal.SIGKILL, 0.0)):
         for k in kernels:
-            with contextlib.suppress(ChildProcessError, OSError):
-                os.waitpid(k, os.WNOHANG)
-    for child in kernels:
-        with contextlib.suppress(OSError):
-            os.killpg(child, signal.SIGKILL)
+            with contextlib.suppress(OSError):
+                os.killpg(k, sig)
+        deadline = time.monotonic() + wait
+        while time.monotonic() < deadline and any(Path(f"/proc/{k}").exists() for k in kernels):
+            time.sleep(0.1)
+            for k in kernels:
+                with contextlib.suppress(ChildProcessError, OSError):
+                    os.waitpid(k, os.WNOHANG)
 
 
 def _kernel_environ(base) -> dict:
-    """What :func:`execute` adds to ``base`` for its kernels: batch mode (no interactive
-    widgets), the project root, and this checkout first on ``PYTHONPATH``."""
+    """What :func:`execute` adds to ``base`` for its kernels: no progress bars (tqdm's own
+    switch), fixed hashing, the project root, and this checkout first on ``PYTHONPATH``."""
     here = str(paths.PACKAGE.parents[1])
-    return {"NITE_BATCH": "1", "NITE_ROOT": str(paths.ROOT),
+    return {"TQDM_DISABLE": "1", "PYTHONHASHSEED": "0", "NITE_ROOT": str(paths.ROOT),
             "PYTHONPATH": os.pathsep.join([here] + [q for q in base.get("PYTHONPATH", "").split(
                 os.pathsep) if q and q != here])}
 
 
-def _zygote_environ(base) -> dict:
-    """The environment of a kernel as Jupyter would start it for :func:`execute`: ``base``
-    with :func:`_kernel_environ`, the kernelspec's ``PYTHONHASHSEED`` and ipykernel's
-    matplotlib backend (both read when the zygote imports, before any kernel exists)."""
-    env = {**base, **_kernel_environ(base), "PYTHONHASHSEED": "0"}
-    env.setdefault("MPLBACKEND", "module://matplotlib_inline.backend_inline")
-    return env
-
-
 def _rel(path: Path, start: Path) -> str:
-    """``path`` relative to ``start`` when both lie in the checkout (a recorded path then
-    does not depend on where the checkout is), else absolute."""
+    """``path`` relative to ``start`` when both lie in the checkout, else absolute."""
     root = paths.ROOT.resolve()
     if root in path.resolve().parents and root in start.resolve().parents:
         return os.path.relpath(path.resolve(), start.resolve())
@@ -659,8 +706,6 @@ def execute(notebook: str, params: dict | None = None, out_dir: Path | None = No
     try:
         import nbformat  # noqa: F401 - the step needs it (a missing one: one line)
         import papermill as pm
-
-        from .kernelclient import HandshakeKernelManager
     except ImportError as exc:
         raise NiteError(_not_installed(exc)) from None
 
@@ -683,19 +728,20 @@ def execute(notebook: str, params: dict | None = None, out_dir: Path | None = No
     if quick:
         run["quick"] = True
     staged_nb = stage / executed.name
-    kernel = ensure_kernel()
     os.environ.update(_kernel_environ(os.environ))
-    t_start, t_call = _step_start(), time.time()
+    t_start, t_call = _process_start(), time.time()
     try:
         with _signals_interrupt():
-            pm.execute_notebook(str(src), str(staged_nb), parameters=run, kernel_name=kernel,
-                                cwd=str(src.parent), progress_bar=False, log_output=False,
+            pm.execute_notebook(str(src), str(staged_nb), parameters=run,
+                                kernel_name=KERNEL_NAME, cwd=str(src.parent),
+                                progress_bar=False, log_output=False,
                                 execution_timeout=timeout,
-                                # ready at the kernel's handshake, not after 0.2 s of silence
-                                kernel_manager_class=HandshakeKernelManager,
                                 # every cell has run and the notebook is written: a
-                                # graceful shutdown only waits (about 3 s a notebook here)
-                                shutdown_kernel="immediate")
+                                # graceful shutdown only waits
+                                shutdown_kernel="immediate",
+                                # jupyter_client interrupts a kernel before it stops it;
+                                # ipykernel logs that at ERROR level on the build's stderr
+                                extra_arguments=["--IPKernelApp.log_level=CRITICAL"])
         _stop_kernels()                   # whatever the kernel left (a sweep's workers)
     except Interrupted:
         _stop_kernels()
@@ -720,22 +766,21 @@ def execute(notebook: str, params: dict | None = None, out_dir: Path | None = No
         with _signals_interrupt():
             _finish_stage(stage, staged_nb, notebook, t_start, t_call, t_done)
             plan = _staged_plan(stage, executed, results, figures,
-                                manifest_path(notebook, out_dir))
+                                _manifest_path(notebook, out_dir))
             _write_manifest(stage, notebook, plan)
     except BaseException as exc:          # a full disk, an interrupt: nothing was promoted
         shutil.rmtree(stage, ignore_errors=True)
         if isinstance(exc, OSError):
             raise NiteError(f"notebook {notebook} ran, but its outputs could not be written: "
-                            f"{os_error_line(exc)}") from None
+                            f"{_os_error_line(exc)}") from None
         raise
     try:
         with _signals_interrupt():
             _promote(stage, plan)
     except OSError as exc:
-        # the plan stays in the stage: the next build finishes the promotion (every file
-        # in it is complete), once the folder can be written
+        # the plan stays in the stage: the next build finishes the promotion
         raise NiteError(f"notebook {notebook} ran, but its outputs could not be put in "
-                        f"place: {os_error_line(exc)}") from None
+                        f"place: {_os_error_line(exc)}") from None
     print(f"executed {notebook} in {t_done - t_call:.1f} s", file=sys.stderr)
     return executed
 
@@ -761,7 +806,8 @@ def _finish_stage(stage: Path, staged_nb: Path, notebook: str, t_start: float, t
 
 
 #: what the notebooks need beyond the library (the ``notebooks`` extra)
-NOTEBOOK_MODULES = ("papermill", "nbformat", "nbconvert", "ipykernel", "jupyter_client")
+NOTEBOOK_MODULES = ("papermill", "nbformat", "nbconvert", "ipykernel", "jupyter_client",
+                    "filelock")
 
 
 def _not_installed(exc: ImportError) -> str:
@@ -770,7 +816,7 @@ def _not_installed(exc: ImportError) -> str:
             "(it reinstalls .venv from requirements.lock)")
 
 
-def missing_modules(names=NOTEBOOK_MODULES) -> list[str]:
+def _missing_modules(names=NOTEBOOK_MODULES) -> list[str]:
     """Which of ``names`` this interpreter cannot import (looked up, not imported)."""
     import importlib.util
 
@@ -785,308 +831,48 @@ def missing_modules(names=NOTEBOOK_MODULES) -> list[str]:
     return out
 
 
-# ---- the driver: make report / make section -----------------------------------------------
-
-def _clean_env() -> dict:
-    """The environment without make's command-line variables (``MAKEFLAGS`` carries them
-    into sub-makes) and without NB/PARAMS."""
-    drop = {"MAKEFLAGS", "MFLAGS", "MAKEOVERRIDES", "MAKELEVEL", "MAKE_TERMOUT",
-            "MAKE_TERMERR", "NB", "PARAMS", "NITE_NB", "NITE_PARAMS"}
-    return {k: v for k, v in os.environ.items() if k not in drop}
-
-
-#: the process group of the running inner make, so that a build whose driver died without
-#: cleaning up (SIGKILL, the OOM killer, a closed terminal) can be stopped by the next one
-_GROUP_FILE = paths.BUILD / "build.pgid"
-
-
-def _group_members(pgid: int) -> list[int]:
-    """Live processes of process group ``pgid`` that belong to a nite build (make, the
-    pipeline's modules, a kernel): a recycled group id of someone else's is left alone."""
-    out = []
-    for proc in Path("/proc").iterdir():
-        if not proc.name.isdigit():
-            continue
-        try:
-            stat = (proc / "stat").read_text()
-            cmd = (proc / "cmdline").read_bytes()
-        except OSError:
-            continue
-        fields = stat.rsplit(")", 1)[-1].split()
-        if len(fields) > 2 and fields[2] == str(pgid) and (
-                b"nite.pipeline" in cmd or b"ipykernel" in cmd or cmd.startswith(b"make")
-                or b"/make\0" in cmd):
-            out.append(int(proc.name))
-    return out
-
-
-def stop_orphaned_build(say=print) -> bool:
-    """Stop the inner build of a driver that died without cleaning up (call it holding the
-    lock: no live driver owns that build then). Returns whether there was one."""
-    try:
-        pgid = int(_GROUP_FILE.read_text())
-    except (OSError, ValueError):
-        return False
-    members = _group_members(pgid)
-    if members:
-        say(f"build: stopping a build whose driver died (process group {pgid}, "
-            f"{len(members)} processes)")
-        for sig, wait in ((signal.SIGTERM, 10.0), (signal.SIGKILL, 5.0)):
-            with contextlib.suppress(OSError):
-                os.killpg(pgid, sig)
-            deadline = time.monotonic() + wait
-            while time.monotonic() < deadline and _group_members(pgid):
-                time.sleep(0.1)
-            if not _group_members(pgid):
-                break
-    _GROUP_FILE.unlink(missing_ok=True)
-    return bool(members)
-
-
-def _run_make(target: str, jobs: int, make_vars: list[str]) -> int:
-    """``make target`` in its own process group; SIGINT/SIGTERM stop the whole group."""
-    cmd = [os.environ.get("NITE_MAKE", "make"), "--no-print-directory", f"-j{jobs}",
-           "-C", str(paths.ROOT), *make_vars, target]
-    got = []
-
-    def forward(signum, frame):
-        got.append(signum)
-        with contextlib.suppress(OSError):
-            os.killpg(proc.pid, signal.SIGTERM)
-
-    old = {s: signal.signal(s, forward) for s in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        proc = subprocess.Popen(cmd, env=_clean_env(), start_new_session=True)
-        _GROUP_FILE.write_text(str(proc.pid))
-        while True:
-            try:
-                rc = proc.wait()
-                break
-            except InterruptedError:   # pragma: no cover - PEP 475 retries for us
-                continue
-    finally:
-        for s, h in old.items():
-            signal.signal(s, h)
-        _GROUP_FILE.unlink(missing_ok=True)
-    if got:
-        deadline = time.monotonic() + 10
-        while time.monotonic() < deadline:            # the group's last members exiting
-            try:
-                os.killpg(proc.pid, 0)
-            except OSError:
-                break
-            time.sleep(0.1)
-        with contextlib.suppress(OSError):
-            os.killpg(proc.pid, signal.SIGKILL)
-        clean_debris(say=lambda m: print(m, file=sys.stderr))
-        name = signal.Signals(got[0]).name
-        print(f"build: stopped by {name}; the last good outputs are kept", file=sys.stderr)
-        return 128 + got[0]
-    return rc
-
-
-def _restore_params(before: dict) -> None:
-    """After a failed build, put back the parameters of every notebook that did not run to
-    the end (its executed notebook is older than its parameters), so the next build does
-    not re-execute a notebook whose last good outputs are still in place."""
-    for name, (body, mtime) in before.items():
-        pf = paths.PARAMS / f"{name}.json"
-        done = paths.EXECUTED / f"{name}.ipynb"
-        if pf.exists() and pf.read_bytes() != body and (
-                not done.exists() or done.stat().st_mtime_ns < pf.stat().st_mtime_ns):
-            tmp = pf.with_name(f".{pf.name}.{os.getpid()}.tmp")
-            tmp.write_bytes(body)
-            os.utime(tmp, ns=(mtime, mtime))
-            tmp.replace(pf)
-
-
-def _notebooks_to_run(make_vars: list[str]) -> int:
-    """How many notebooks ``make reports/report.html`` would execute (``make -n``; 1 when
-    that cannot be told).
-
-    When the environment's stamp (``STAMP=`` in ``make_vars``) lies in a ``.venv`` that
-    links to another checkout's environment, the dry run is told not to remake it
-    (``make -o``): its recipe only says it will not re-install from here and leaves the stamp
-    as it is, so the real make executes nothing on its account, but a dry run, which cannot
-    know that, listed every notebook (every build said it was executing all of them)."""
-    old = []
-    for var in make_vars:
-        name, _, value = var.partition("=")
-        if name == "STAMP" and value:
-            stamp = Path(value) if Path(value).is_absolute() else paths.ROOT / value
-            if stamp.parent.is_symlink():
-                old = ["-o", value]
-    cmd = [os.environ.get("NITE_MAKE", "make"), "--no-print-directory", "-n", "-C",
-           str(paths.ROOT), *old, *make_vars, "reports/report.html"]
-    try:
-        out = subprocess.run(cmd, env=_clean_env(), capture_output=True, text=True,
-                             timeout=60).stdout
-    except (OSError, subprocess.SubprocessError):
-        return 1
-    return out.count("nite.pipeline.build execute")
-
-
-def _warm_wanted() -> bool:
-    """Whether builds fork their kernels from a warm zygote (``NITE_WARM_KERNEL`` not 0)."""
-    return os.environ.get("NITE_WARM_KERNEL", "1") != "0"
-
-
-def _warm_kernels() -> contextlib.ExitStack:
-    """A warm zygote (:mod:`nite.pipeline.warmkernel`) for the notebooks make will run, and
-    beside it the report's parts rendered as they finish (:func:`_report_parts`), unless
-    ``NITE_WARM_KERNEL`` is ``0``: started at once, before the build has found out whether
-    it will run any notebook (the zygote's warm-up, about 4 s, is the first notebooks'
-    wait; the dry run of make that answers takes a quarter of a second). The caller closes
-    the stack when no notebook will run, and in any case after make."""
-    stack = contextlib.ExitStack()
-    if _warm_wanted():
-        from .warmkernel import Zygote
-
-        stack.enter_context(Zygote(_zygote_environ(_clean_env())))
-        stack.enter_context(_report_parts())
-    return stack
-
-
-#: report.WATCH_ENV (not imported: the report module's imports would delay the driver)
-_WATCH_ENV = "NITE_REPORT_WATCHER"
-
-
-@contextlib.contextmanager
-def _report_parts():
-    """The report's parts rendered while the notebooks run (``nite.pipeline.report
-    --watch``: each executed notebook's share of the HTML as soon as it is there; the
-    report step then finds them ready); stopped on exit. ``NITE_REPORT_PARTS=0``: not."""
-    if os.environ.get("NITE_REPORT_PARTS") == "0":
-        yield
-        return
-    proc = subprocess.Popen([sys.executable, "-m", "nite.pipeline.report", "--watch"],
-                            env=_clean_env(), stdin=subprocess.DEVNULL, cwd=str(paths.ROOT),
-                            start_new_session=True)
-    os.environ[_WATCH_ENV] = str(proc.pid)        # what the report step waits for
-    try:
-        yield
-    finally:
-        del os.environ[_WATCH_ENV]
-        proc.terminate()
-        try:
-            proc.wait(10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
-
-
-def _drive(cmd: str, jobs: int, make_vars: list[str]) -> int:
-    names = paths.notebook_names()
-    section = None
-    if cmd == "section":
-        nb = os.environ.get("NITE_NB", "")
-        if not nb:
-            raise NiteError(f"give NB=<notebook>, one of: {', '.join(names)}")
-        section = paths.check_notebook(nb)
-        params = parse_params(section, os.environ.get("NITE_PARAMS", ""))
-    missing = missing_modules()
-    if missing:
-        raise NiteError(f"the environment lacks {', '.join(missing)} ({sys.executable}): "
-                        "run make install (it reinstalls .venv from requirements.lock)")
-    say = lambda m: print(m, file=sys.stderr)          # noqa: E731
-    with build_lock():
-        stop_orphaned_build(say=say)
-        with _warm_kernels() as zygote:
-            clean_debris(say=say)
-            before = {}
-            for name in names:                  # everything else runs with its defaults
-                pf = paths.PARAMS / f"{name}.json"
-                if pf.exists():
-                    before[name] = (pf.read_bytes(), pf.stat().st_mtime_ns)
-                write_params(name, params if name == section else {})
-            verify_outputs(names, say=say)
-            if paths.REPORT_HTML.exists() and read_verdict() is None:
-                say(f"build: {_shown(paths.REPORT_HTML)} has no recorded verdict of its "
-                    "checks (or changed since): rendering it again")
-                _make_stale(paths.REPORT_HTML)
-            run_id = f"{os.getpid()}-{time.time_ns()}"
-            os.environ[_RUN_ENV] = run_id
-            to_run = _notebooks_to_run(make_vars)
-            if to_run:
-                print(f"build: executing {to_run} notebook{'s' * (to_run > 1)}, {jobs} at a "
-                      "time (a first build in a fresh checkout also compiles the "
-                      "simulators: minutes)", file=sys.stderr)
-            elif _warm_wanted():
-                zygote.close()
-            _ran[0] = True
-            rc = _run_make("reports/report.html", jobs, make_vars)
-            os.environ.pop(_RUN_ENV, None)
-        if rc != 0:
-            _restore_params(before)
-        rc = _verdict(rc, run_id)
-    if rc == 0 and section:
-        shown = " ".join(f"{k}={v!r}" for k, v in params.items()) or "its defaults"
-        print(f"section {section} ran with: {shown[:300]} (its checks show n/a; plain "
-              "'make report' restores the defaults)")
-    return rc
-
-
-def _verdict(make_rc: int, run_id: str) -> int:
-    """The build's exit status: the report step's verdict when it ran in this build (0 all
-    pass, 1 a check failed or is missing, 2 an error), else, when make had nothing to do,
-    the verdict recorded with the report as it is (a failure stays a failure until a
-    build makes it pass); 2 when a notebook failed; a signal's 128 + n as it is."""
-    if make_rc >= 128:
-        return make_rc
-    rec = read_verdict()
-    if rec is not None and rec.get("run") == run_id:
-        return min(int(rec["rc"]), 2) if rec["rc"] else 0
-    if make_rc != 0:
-        return 2                              # a notebook (or the set-up) failed
-    if rec is None:
-        print(f"build: {_shown(paths.REPORT_HTML)} has no recorded verdict: run make report "
-              "again (it renders the report and its checks)", file=sys.stderr)
-        return 2
-    if rec["rc"]:
-        print(f"build: nothing changed since {_shown(paths.REPORT_HTML)} was rendered "
-              f"({rec.get('written', '?')}), and its checks failed then (exit {rec['rc']}): "
-              "make check lists them; make report exits non-zero until they pass",
-              file=sys.stderr)
-        return min(int(rec["rc"]), 2)
-    return 0
-
-
-def execution_seconds(prov: dict) -> float:
-    """A notebook's execution from its provenance record (``<nb>.provenance.json``), as the
-    build printed it ("executed NB in ... s"): its ``total`` less the wait before it started
-    (``phases["startup"]``, which only the first notebooks of a build have).
-
-    Raises
-    ------
-    KeyError, TypeError, ValueError, AttributeError
-        The record holds no such numbers.
-    """
-    return float(prov["total"]) - float((prov.get("phases") or {}).get("startup", 0.0))
-
-
 def longest_first(names=None, results_dir: Path = paths.RESULTS) -> list[str]:
-    """The notebooks in the order make should start them: the longest last run first (its
-    :func:`execution_seconds`), a notebook never run before ahead of all, ties by name.
-    With ``-j2`` the two slots then finish together instead of one waiting for a long
-    notebook started last (longest processing time first)."""
+    """The notebooks in the order make should start them.
+
+    The longest last run first (its provenance's ``total``), a notebook never run before
+    ahead of all, ties by name: with ``-j2`` the two slots then finish together.
+
+    Parameters
+    ----------
+    names : list of str, optional
+        The notebooks (default: every section notebook).
+    results_dir : Path
+        Where their ``<nb>.provenance.json`` records lie.
+
+    Returns
+    -------
+    list of str
+        ``names`` in that order.
+    """
     def last_total(name):
         try:
-            return execution_seconds(json.loads(
-                (results_dir / f"{name}.provenance.json").read_text()))
-        except (OSError, ValueError, KeyError, TypeError, AttributeError):
+            return float(json.loads(
+                (results_dir / f"{name}.provenance.json").read_text())["total"])
+        except (OSError, ValueError, KeyError, TypeError):
             return float("inf")
 
     names = list(names if names is not None else paths.notebook_names())
     return sorted(names, key=lambda n: (-last_total(n), n))
 
 
-def digest(root: Path = paths.REPORTS) -> dict[str, str]:
-    """``{relative path: sha256}`` of every file under ``root`` (to compare two builds)."""
-    return {str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
-            for p in sorted(root.rglob("*")) if p.is_file()}
-
-
 def main(argv=None) -> int:
+    """``python -m nite.pipeline.build params|execute NB|verdict|quick|order``.
+
+    Parameters
+    ----------
+    argv : list of str, optional
+        The arguments (default: the command line).
+
+    Returns
+    -------
+    int
+        0 done; for ``verdict`` the recorded verdict; 2 an error (one line); 130 stopped.
+    """
     import argparse
 
     # from here on Ctrl-C is Python's KeyboardInterrupt, caught below: one line, exit 130
@@ -1094,84 +880,57 @@ def main(argv=None) -> int:
 
     ap = argparse.ArgumentParser(prog="python -m nite.pipeline.build")
     sub = ap.add_subparsers(dest="cmd", required=True)
+    pa = sub.add_parser("params", help="clean up and write every notebook's parameters")
     e = sub.add_parser("execute", help="execute one notebook (what make runs)")
     e.add_argument("notebook")
     e.add_argument("--quick", action="store_true")
-    for name in ("report", "section"):
-        d = sub.add_parser(name, help=f"make {name}: lock, clean up, run make")
-        d.add_argument("-j", "--jobs", type=int, default=os.cpu_count() or 1)
-        d.add_argument("make_vars", nargs="*", help="BIN=... STAMP=... for the inner make")
+    v = sub.add_parser("verdict", help="the report's recorded verdict: its line and exit status")
+    for p in (pa, v):
+        p.add_argument("--section", action="store_true",
+                       help="for make section (NB and PARAMS in NITE_NB, NITE_PARAMS)")
     q = sub.add_parser("quick", help="every notebook in quick mode into a build/ folder")
     q.add_argument("folder", nargs="?", default=str(paths.BUILD / "quick"))
     sub.add_parser("order", help="the notebooks, longest last run first (for make)")
-    r = sub.add_parser("render", help="the report step (what make runs), its verdict recorded")
-    r.add_argument("report_args", nargs=argparse.REMAINDER)
-    g = sub.add_parser("digest", help="sha256 of every file under reports/ (JSON)")
-    g.add_argument("--against", default=None, help="a digest file: list what differs")
     ns = ap.parse_args(argv)
+    section = os.environ.get("NITE_NB", "") if getattr(ns, "section", False) else None
     try:
-        if ns.cmd == "execute":
+        if ns.cmd == "params":
+            prepare(section, os.environ.get("NITE_PARAMS", ""),
+                    say=lambda m: print(m, file=sys.stderr))
+        elif ns.cmd == "execute":
             paths.check_notebook(ns.notebook)
-            if os.environ.get("NITE_ZYGOTE") and not os.environ.get("NITE_IN_ZYGOTE"):
-                # the step itself runs in a fork of the warm zygote (papermill imported)
-                from .warmkernel import launch
-
-                os.environ["NITE_IN_ZYGOTE"] = "1"
-                os.environ.setdefault("NITE_PROCESS_START", repr(_process_start()))
-                rc = launch([ns.notebook, *(["--quick"] if ns.quick else [])], mode="execute")
-                del os.environ["NITE_IN_ZYGOTE"]
-                if rc is not None:
-                    return rc
             pf = paths.PARAMS / f"{ns.notebook}.json"
             params = json.loads(pf.read_text() or "{}") if pf.exists() else {}
-            execute(ns.notebook, params, quick=ns.quick)
-            return 0
-        if ns.cmd == "quick":
+            with _notebook_lock(ns.notebook):
+                execute(ns.notebook, params, quick=ns.quick)
+        elif ns.cmd == "verdict":
+            return _verdict_step(section)
+        elif ns.cmd == "quick":
             out = paths.output_dir(ns.folder, "quick build folder")
             with build_lock():
                 for name in paths.notebook_names():
                     execute(name, quick=True, out_dir=out / "executed",
                             results_dir=out / "results", figures_dir=out / "figures")
-            return 0
-        if ns.cmd == "order":
+        elif ns.cmd == "order":
             print(" ".join(longest_first()))
-            return 0
-        if ns.cmd == "render":
-            return render_step(ns.report_args)
-        if ns.cmd == "digest":
-            now = digest()
-            if ns.against is None:
-                print(json.dumps(now, indent=1, sort_keys=True))
-                return 0
-            then = json.loads(Path(ns.against).read_text())
-            differ = sorted(k for k in set(now) | set(then) if now.get(k) != then.get(k))
-            for k in differ:
-                print(f"differs: {k}")
-            print(f"digest: {len(now) - len([k for k in differ if k in now])} of {len(now)} "
-                  "files identical")
-            return 1 if differ else 0
-        vars_ok = [v for v in ns.make_vars if v.split("=", 1)[0] in ("BIN", "STAMP")]
-        return _drive(ns.cmd, max(1, ns.jobs), vars_ok)
+        return 0
     except KeyboardInterrupt as exc:       # Interrupted (SIGINT, SIGTERM) or a plain one
         print(f"build: stopped by {str(exc) or 'SIGINT'}; the last good outputs are kept",
               file=sys.stderr)
         return 130
     except (NiteError, OSError, ImportError) as exc:
-        what = f"make {ns.cmd}" if ns.cmd in ("report", "section") else "build"
+        what = "build"
+        if ns.cmd == "params":
+            what = "make section" if section is not None else "make report"
         if isinstance(exc, OSError):
-            line = os_error_line(exc)
+            line = _os_error_line(exc)
         elif isinstance(exc, ImportError):
             line = _not_installed(exc)
         else:
             line = str(exc)
-        tail = "; nothing ran" if ns.cmd == "section" and not _ran[0] else ""
+        tail = "; nothing ran" if ns.cmd == "params" and section is not None else ""
         print(f"{what}: error: {line}{tail}", file=sys.stderr)
         return 2
-    return 0
-
-
-#: whether the driver has started make (a section's error then is not "nothing ran")
-_ran = [False]
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -17,7 +17,7 @@ from pathlib import Path
 __all__ = [
     "ROOT", "PACKAGE", "TEMPLATES", "NOTEBOOKS", "LABS", "DATA", "REFERENCE", "FIGURE_REFERENCE",
     "QUICK_REFERENCE", "REPORTS", "FIGURES", "RESULTS", "COURSE", "REPORT_HTML", "REPORT_PDF",
-    "BENCH_JSON", "BUILD", "EXECUTED", "FAILED", "PARAMS", "STAGING", "JUPYTER", "LOCK",
+    "BENCH_JSON", "BUILD", "EXECUTED", "FAILED", "PARAMS", "STAGING", "LOCK",
     "MANIFESTS", "VERDICT",
     "notebook_path", "notebook_names", "check_notebook", "staging_dir", "output_dir",
     "scratch_dir", "sweep_scratch",
@@ -58,7 +58,6 @@ EXECUTED = BUILD / "executed"
 FAILED = BUILD / "failed"
 PARAMS = BUILD / "params"
 STAGING = BUILD / "staging"
-JUPYTER = BUILD / "jupyter"
 LOCK = BUILD / "build.lock"
 #: what each notebook's last successful execution wrote, with digests (``<nb>.json``)
 MANIFESTS = BUILD / "manifests"
@@ -138,11 +137,11 @@ def output_dir(path, what: str = "output folder") -> Path:
 
 
 # ---- scratch folders in the system's temporary folder --------------------------------------
-# A process's own scratch (the zygote's socket, the browser's throw-away profile) goes to
+# A process's own scratch (the browser's throw-away profile) goes to
 # ``$TMPDIR/nite-<kind>-<pid>-XXXXXXXX``: the name says which process made it, so what a
 # process killed outright (SIGKILL, OOM) could not remove is removed by the next of its kind.
 
-_SCRATCH_KINDS = ("zygote", "chromium")
+_SCRATCH_KINDS = ("chromium",)
 
 
 def _alive(pid: int) -> bool:
@@ -189,7 +188,7 @@ def sweep_scratch(kind: str) -> list[Path]:
 
 def scratch_dir(kind: str) -> Path:
     """A new private folder (mode 0700) for this process's scratch files of ``kind``
-    (``"zygote"``, ``"chromium"``), made after :func:`sweep_scratch` has removed the ones
+    (``"chromium"``), made after :func:`sweep_scratch` has removed the ones
     left by processes of that kind that are gone. The caller removes it when done."""
     sweep_scratch(kind)
     return Path(tempfile.mkdtemp(prefix=f"nite-{kind}-{os.getpid()}-"))
