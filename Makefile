@@ -137,17 +137,21 @@ lint: $(STAMP)
 # make decides what runs; each recipe is one Python step (nite.pipeline.build's docstring):
 #   build/params/*.json   `build params`, every time: checks NB/PARAMS, removes what an
 #                         interrupted build left, rewrites a parameter file only when its
-#                         content changes (so make re-executes exactly what changed)
+#                         content changes (so make re-executes exactly what changed), and
+#                         touches it when the notebook's outputs are lost or corrupt
+#   build/render.stamp    (the same step) touched when the report's verdict is lost
 #   build/executed/NB     `build execute NB`: papermill, staged, promoted when it succeeds
-#   reports/report.html   the report step; it records its verdict in build/verdict.json
-#                         (a drift, exit 1, still lets make reach the verdict)
-#   report, section       `build verdict`: the recorded verdict's line and exit status
-# SIGINT/SIGTERM stop the running steps; each stops its kernels and keeps the last good
-# outputs. A second build in the same checkout waits at the steps the first one holds.
+#   reports/report.html   the report step: prints its verdict, exits with it, and records
+#                         it in build/verdict.json
+#   report, section       `build verdict`: when nothing was rendered, the recorded
+#                         verdict (a failure stays a failure until a build makes it pass)
+# Each step is exec'd (no shell between make and Python): a SIGTERM make passes on reaches
+# the step, which stops its kernels and keeps the last good outputs; SIGINT reaches them
+# all. A second build in the same checkout waits at the steps the first one holds.
 STEP = "$(BIN)/python" -m nite.pipeline.build
 
 report: $(STAMP) chromium $(EXECUTED) reports/report.html
-	$(RUN)@$(STEP) verdict
+	$(RUN)@exec $(STEP) verdict
 
 # NB and PARAMS reach the steps as data: the raw text, in the environment (target-specific
 # variables also hold for the prerequisites: the parameter files, the report)
@@ -155,16 +159,16 @@ section: export NITE_NB = $(value NB)
 section: export NITE_PARAMS = $(value PARAMS)
 section: SECTION := --section
 section: $(STAMP) chromium $(EXECUTED) reports/report.html
-	$(RUN)@$(STEP) verdict --section
+	$(RUN)@exec $(STEP) verdict --section
 
-$(PARAM_FILES) &: $(STAMP) FORCE
-	$(RUN)@$(STEP) params $(SECTION)
+$(PARAM_FILES) build/render.stamp &: $(STAMP) FORCE
+	$(RUN)@exec $(STEP) params $(SECTION)
 
 build/executed/%.ipynb: notebooks/%.ipynb build/params/%.json $(SCIENCE) $(NB_PIPELINE) $(STAMP)
-	$(RUN)@$(STEP) execute $*
+	$(RUN)@exec $(STEP) execute $*
 
-reports/report.html: $(EXECUTED) $(REFERENCE) $(REPORT_SRC) $(NB_PIPELINE)
-	$(RUN)@"$(BIN)/python" -m nite.pipeline.report || { rc=$$?; [ $$rc -eq 1 ] || exit $$rc; }
+reports/report.html: $(EXECUTED) build/render.stamp $(REFERENCE) $(REPORT_SRC) $(NB_PIPELINE)
+	$(RUN)@exec "$(BIN)/python" -m nite.pipeline.report
 
 FORCE:
 
@@ -207,6 +211,3 @@ clean:
 	rm -rf build .pytest_cache .ruff_cache reports/figures reports/results reports/report.stale.pdf
 	find . -name __pycache__ -not -path './$(VENV)/*' -prune -exec rm -rf {} +
 
-
-# parameter files are state, not intermediates: keep them
-.SECONDARY: $(PARAM_FILES)

@@ -15,7 +15,9 @@ from notebook_factory import notebook
 
 from nite.errors import NiteError
 from nite.pipeline import build, paths
-from nite.pipeline.build import KERNEL_NAME, build_lock, clean_debris, execute, parse_params
+from nite.pipeline.build import KERNEL_NAME, execute, parse_params
+
+build_lock, clean_debris = build._lock, build._clean_debris
 
 PARAMS = "x = 1\nquick = False\nresults_dir = None\nfigures_dir = None"
 SAVE = ("import pathlib\nd = pathlib.Path(figures_dir); d.mkdir(parents=True, exist_ok=True)\n"
@@ -123,6 +125,7 @@ def layout(tmp_path, monkeypatch):
     for k, v in names.items():
         monkeypatch.setattr(paths, k, v)
     monkeypatch.setattr(build, "LOCKS", root / "build" / "locks")
+    monkeypatch.setattr(build, "RENDER_STAMP", root / "build" / "render.stamp")
     for k in ("EXECUTED", "PARAMS", "FIGURES", "RESULTS"):
         names[k].mkdir(parents=True)
     # execute() puts its kernels' variables into os.environ (NITE_ROOT: this temporary
@@ -281,7 +284,7 @@ def test_a_plain_keyboard_interrupt_in_the_driver_is_one_line(monkeypatch, capsy
     def interrupted(*a, **k):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(build, "prepare", interrupted)
+    monkeypatch.setattr(build, "_prepare", interrupted)
     assert build.main(["params"]) == 130
     err = capsys.readouterr().err.strip().splitlines()
     assert err == ["build: stopped by SIGINT; the last good outputs are kept"]
@@ -298,23 +301,23 @@ def test_outputs_are_verified_against_their_manifest(layout, tmp_path):
     record = json.loads((layout["MANIFESTS"] / "99_nb.json").read_text())
     assert [f["path"] for f in record["files"]] == [
         "reports/figures/figA.svg", "reports/results/99_nb.json", "build/executed/99_nb.ipynb"]
-    assert build.output_problems("99_nb") == []
+    assert build._output_problems("99_nb") == []
     said = []
-    assert build.verify_outputs(["99_nb"], say=said.append) == [] and said == []
+    assert build._verify_outputs(["99_nb"], say=said.append) == [] and said == []
     ex = layout["EXECUTED"] / "99_nb.ipynb"
     ex.write_bytes(ex.read_bytes()[:50])
     (layout["RESULTS"] / "99_nb.json").unlink()
     (layout["FIGURES"] / "figA.svg").write_text("edited")
-    assert build.verify_outputs(["99_nb"], say=said.append) == ["99_nb"]
+    assert build._verify_outputs(["99_nb"], say=said.append) == ["99_nb"]
     assert said == ["build: 99_nb: reports/figures/figA.svg is not what the build wrote; "
                     "reports/results/99_nb.json is missing; build/executed/99_nb.ipynb is "
                     "corrupt (not JSON): re-executing it"]
-    assert ex.stat().st_mtime == 0 and ex.read_bytes()          # stale for make, not deleted
+    assert ex.read_bytes()                                       # nothing is deleted
     (layout["MANIFESTS"] / "99_nb.json").unlink()
-    assert build.output_problems("99_nb") == [
+    assert build._output_problems("99_nb") == [
         "no record of what it wrote (build/manifests/99_nb.json is missing)"]
     ex.unlink()                                                  # never built: make builds it
-    assert build.output_problems("99_nb") == []
+    assert build._output_problems("99_nb") == []
 
 
 def _record(layout, rc, line, html="report"):
@@ -332,7 +335,7 @@ def test_the_verdict_step_prints_the_recorded_line_and_exits_with_it(layout, cap
     capsys.readouterr()
     _record(layout, 0, "report: every check passes")
     assert build.main(["verdict"]) == 0
-    assert capsys.readouterr().out.strip() == "report: every check passes"
+    assert capsys.readouterr() == ("", "")            # the report step said it
     _record(layout, 7, "odd")
     assert build.main(["verdict"]) == 2               # never a status make cannot tell
     capsys.readouterr()
@@ -340,7 +343,6 @@ def test_the_verdict_step_prints_the_recorded_line_and_exits_with_it(layout, cap
     assert build.read_verdict() is None                # the verdict is not this report's
     assert build.main(["verdict"]) == 2
     assert "has no recorded verdict" in capsys.readouterr().err
-    assert layout["REPORT_HTML"].stat().st_mtime == 0  # the next build renders it again
 
 
 def test_the_params_step_writes_only_what_changed_and_checks_a_section(layout, tmp_path,
@@ -350,18 +352,18 @@ def test_the_params_step_writes_only_what_changed_and_checks_a_section(layout, t
     monkeypatch.setattr(paths, "NOTEBOOKS", nbs)
     for name in ("90_a", "91_b"):
         (nbs / f"{name}.ipynb").write_text(json.dumps(notebook([], "n = 3\nquick = False")))
-    build.prepare(say=print)
+    build._prepare(say=print)
     pa, pb = (layout["PARAMS"] / f"{n}.json" for n in ("90_a", "91_b"))
     assert json.loads(pa.read_text()) == {} == json.loads(pb.read_text())
     os.utime(pa, ns=(1, 1))
     os.utime(pb, ns=(1, 1))
-    build.prepare("91_b", "n=5", say=print)
+    build._prepare("91_b", "n=5", say=print)
     assert pa.stat().st_mtime_ns == 1                  # unchanged: make runs nothing for it
     assert json.loads(pb.read_text()) == {"n": 5} and pb.stat().st_mtime_ns > 1
     with pytest.raises(NiteError, match="give NB=<notebook>, one of: 90_a, 91_b"):
-        build.prepare("", "", say=print)
+        build._prepare("", "", say=print)
     with pytest.raises(NiteError, match="no notebook '92_c'; valid: 90_a, 91_b"):
-        build.prepare("92_c", "", say=print)
+        build._prepare("92_c", "", say=print)
     monkeypatch.setenv("NITE_NB", "90_a")
     monkeypatch.setenv("NITE_PARAMS", "n=zz")
     assert build.main(["params", "--section"]) == 2
@@ -369,11 +371,22 @@ def test_the_params_step_writes_only_what_changed_and_checks_a_section(layout, t
     assert len(err) == 1 and err[0].startswith("make section: error: 90_a") \
         and err[0].endswith("; nothing ran")
     assert json.loads(pb.read_text()) == {"n": 5}      # nothing was written
+    stamp = layout["BUILD"] / "render.stamp"
+    assert stamp.stat().st_mtime == 1e9                # nothing asks for a render
     _record(layout, 0, "ok")
     layout["REPORT_HTML"].write_text("edited since")
-    build.prepare(say=print)
-    assert layout["REPORT_HTML"].stat().st_mtime == 0  # no verdict of its own: rendered again
+    build._prepare(say=print)
+    assert stamp.stat().st_mtime > 1e9                 # no verdict of its own: rendered again
     assert json.loads(pb.read_text()) == {}            # back to the defaults
+    os.utime(pa, ns=(1, 1))
+    (layout["RESULTS"] / "90_a.json").write_text("{}")
+    (layout["MANIFESTS"]).mkdir(parents=True, exist_ok=True)
+    (layout["MANIFESTS"] / "90_a.json").write_text(json.dumps({"notebook": "90_a", "files": [
+        {"path": "reports/results/90_a.json", "sha256": "0" * 64}]}))
+    build._prepare(say=print)                           # its results are not what it wrote:
+    assert pa.stat().st_mtime_ns > 1                   # make re-executes it
+    assert "build: 90_a: reports/results/90_a.json is not what the build wrote" \
+        in capsys.readouterr().out
 
 
 def _enospc(*args, **kwargs):
@@ -408,7 +421,7 @@ def test_a_full_disk_during_the_promotion_is_finished_by_the_next_build(layout, 
         execute("99_nb", {"x": 7}, notebooks_dir=nbs)
     monkeypatch.setattr(build, "_move", real_move)
     assert clean_debris(["99_nb"], say=lambda m: None) == ["finished promoting 99_nb (4 files)"]
-    assert build.output_problems("99_nb") == []
+    assert build._output_problems("99_nb") == []
     assert (layout["FIGURES"] / "figA.svg").read_text() == "new 7"
 
 
@@ -441,7 +454,7 @@ def test_an_os_error_in_the_driver_is_one_line_and_exit_2(monkeypatch, capsys, e
     def fail(*a, **k):
         raise err
 
-    monkeypatch.setattr(build, "prepare", fail)
+    monkeypatch.setattr(build, "_prepare", fail)
     assert build.main(["params"]) == 2
     lines = capsys.readouterr().err.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith(f"make report: error: {fix}"), lines

@@ -169,6 +169,7 @@ def _without(tmp_path: Path, package: str) -> dict:
             "NITE_EXTRA_OUTPUT": str(tmp_path)}
 
 
+@pytest.mark.slow                      # a report process each (its imports: seconds)
 @pytest.mark.parametrize("package", ["nbformat", "numpy"])
 def test_the_report_in_a_venv_missing_a_package_says_run_make_install(tmp_path, package):
     proc = subprocess.run([sys.executable, "-m", "nite.pipeline.report", "--no-pdf", "--html",

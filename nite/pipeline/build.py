@@ -9,7 +9,7 @@ make:
     interrupted build left, writes each notebook's parameters to ``build/params/NB.json``
     (atomically and only when they change, so that make re-executes exactly what changed),
     marks for re-execution every notebook whose outputs are missing or corrupt
-    (:func:`verify_outputs`), and marks the report for rendering when its recorded verdict
+    (:func:`_verify_outputs`), and marks the report for rendering when its recorded verdict
     is not its own.
 ``execute NB``
     Executes ``notebooks/NB.ipynb`` with papermill's stock ``execute_notebook`` on the
@@ -21,10 +21,12 @@ make:
     ``build/failed/NB/``); SIGINT/SIGTERM stop its kernel and the kernel's workers and
     remove the stage.
 ``verdict``
-    The last recipe of ``make report``/``make section``: prints the verdict line that the
-    report step recorded with the report (``build/verdict.json``) and exits with its status
-    (0 every check passes, 1 drift, 2 an error), so that a rerun after a failed build still
-    fails until a build makes it pass.
+    The last recipe of ``make report``/``make section``: exits with the status that the
+    report step recorded with the report (``build/verdict.json``: 0 every check passes, 1
+    drift, 2 an error), printing its line when it is a failure, so that a rerun after a
+    failed build still fails until a build makes it pass. (When the report step itself
+    fails, make stops there with its status: run in question mode, make exits with a
+    recipe's status, see the Makefile.)
 
 Concurrent builds in one checkout are serialised with :mod:`filelock` (``fcntl.flock``
 underneath, released by the kernel when a process dies, so a lock is never stale): the
@@ -57,14 +59,16 @@ from ..errors import NiteError
 from . import paths
 from .parameters import check_params, parse_params
 
-__all__ = ["KERNEL_NAME", "ensure_kernel", "parse_params", "write_params", "prepare",
-           "execute", "build_lock", "clean_debris", "phases", "longest_first",
-           "output_problems", "verify_outputs", "read_verdict", "main"]
+__all__ = ["KERNEL_NAME", "ensure_kernel", "parse_params", "execute", "phases",
+           "longest_first", "read_verdict", "main"]
 
 #: the standard kernelspec every Jupyter has; run from the venv it is the venv's ipykernel
 KERNEL_NAME = "python3"
 PROMOTE_PLAN = "PROMOTE.json"
 LOCKS = paths.BUILD / "locks"
+#: a prerequisite of the report: touched when it must be rendered again though nothing it is
+#: made from changed (its recorded verdict is lost or not its own)
+RENDER_STAMP = paths.BUILD / "render.stamp"
 
 
 class Interrupted(KeyboardInterrupt):
@@ -145,28 +149,9 @@ def _os_error_line(exc: OSError) -> str:
     return f"{what}: {where}; the last good outputs are kept"
 
 
-def write_params(notebook: str, text_or_params, params_dir: Path = paths.PARAMS) -> Path:
-    """Store a notebook's parameters, touching the file only when they change.
-
-    Parameters
-    ----------
-    notebook : str
-        The notebook's name.
-    text_or_params : str or dict
-        ``PARAMS`` text as a user typed it, or a dict; checked against its parameters cell.
-    params_dir : Path
-        Where ``<notebook>.json`` goes (inside the build's folders).
-
-    Returns
-    -------
-    Path
-        The parameter file.
-
-    Raises
-    ------
-    NiteError
-        Unknown notebook or bad parameters.
-    """
+def _write_params(notebook: str, text_or_params, params_dir: Path = paths.PARAMS) -> Path:
+    """Store a notebook's parameters (PARAMS text or a dict, checked against its
+    parameters cell) in ``params_dir/<notebook>.json``, touching it only when they change."""
     paths.check_notebook(notebook)
     if isinstance(text_or_params, dict):
         params = check_params(notebook, text_or_params)
@@ -184,23 +169,9 @@ def write_params(notebook: str, text_or_params, params_dir: Path = paths.PARAMS)
 # ---- locks ----------------------------------------------------------------------------------
 
 @contextlib.contextmanager
-def build_lock(lock: Path = paths.LOCK, wait: bool = True, what: str = "another build"):
-    """Hold ``lock`` (a :class:`filelock.FileLock`) for the block.
-
-    Parameters
-    ----------
-    lock : Path
-        The lock file.
-    wait : bool
-        Wait for the holder, saying so in one line; else refuse at once.
-    what : str
-        Who holds it, for the messages.
-
-    Raises
-    ------
-    NiteError
-        ``wait=False`` and the lock is held, or the lock file cannot be opened.
-    """
+def _lock(lock: Path = paths.LOCK, wait: bool = True, what: str = "another build"):
+    """Hold ``lock`` (a :class:`filelock.FileLock`) for the block; when another process
+    holds it, wait, saying so in one line, or (``wait=False``) raise a NiteError."""
     from filelock import FileLock, Timeout
 
     try:
@@ -224,9 +195,9 @@ def build_lock(lock: Path = paths.LOCK, wait: bool = True, what: str = "another 
 
 
 def _notebook_lock(notebook: str, wait: bool = True):
-    """:func:`build_lock` on one notebook's lock (``build/locks/<notebook>.lock``)."""
+    """:func:`_lock` on one notebook's lock (``build/locks/<notebook>.lock``)."""
     paths.notebook_path(notebook)                       # the name check
-    return build_lock(LOCKS / f"{notebook}.lock", wait,
+    return _lock(LOCKS / f"{notebook}.lock", wait,
                       f"another build executing {notebook}")
 
 
@@ -246,24 +217,10 @@ def _debris(notebook: str) -> list[Path]:
     return sorted(set(found))
 
 
-def clean_debris(names=None, say=print) -> list[str]:
-    """Remove what interrupted steps left, finishing a promotion a crash cut short.
-
-    A notebook's debris is touched only while its lock is free (a step executing it right
-    now, in another build, keeps its stage).
-
-    Parameters
-    ----------
-    names : list of str, optional
-        The notebooks (default: the staged ones and every section notebook).
-    say : callable
-        Gets one line when there was anything to do.
-
-    Returns
-    -------
-    list of str
-        What was done.
-    """
+def _clean_debris(names=None, say=print) -> list[str]:
+    """Remove what interrupted steps of ``names`` left (their stages, temporary files),
+    finishing a promotion a crash cut short; a notebook another build executes right now
+    (its lock is held) is left alone. Returns (and says, in one line) what was done."""
     staged = sorted(p.name for p in paths.STAGING.iterdir() if p.is_dir()) \
         if paths.STAGING.is_dir() else []
     names = sorted(set(staged) | set(names if names is not None else paths.notebook_names()))
@@ -308,7 +265,7 @@ def _move(src: Path, dest: Path) -> None:
 
 def _promote(stage: Path, plan: list[tuple[Path, Path]]) -> None:
     """Move every staged file to its place. The plan is written first (atomically), so a
-    crash half-way is finished by :func:`clean_debris` on the next run: every staged file
+    crash half-way is finished by :func:`_clean_debris` on the next run: every staged file
     was complete before the first rename, so rolling forward is always safe."""
     _write_atomic(stage / PROMOTE_PLAN, json.dumps([[str(s), str(d)] for s, d in plan]))
     _finish_promotion(stage)
@@ -364,21 +321,10 @@ def _parses(path: Path) -> bool:
         return False
 
 
-def output_problems(notebook: str) -> list[str]:
-    """What is wrong with a notebook's last outputs (in the default folders).
-
-    Parameters
-    ----------
-    notebook : str
-        Its name.
-
-    Returns
-    -------
-    list of str
-        Empty when its executed notebook, results and figures are all there as its manifest
-        records them, or when it has never been executed; else short phrases such as
-        ``reports/results/03_theorem.json is missing``.
-    """
+def _output_problems(notebook: str) -> list[str]:
+    """What is wrong with a notebook's last outputs, as short phrases (``reports/results/
+    03_theorem.json is missing``): empty when its executed notebook, results and figures
+    are as its manifest records them, or when it has never been executed."""
     executed = paths.EXECUTED / f"{notebook}.ipynb"
     mpath = _manifest_path(notebook)
     try:
@@ -410,34 +356,13 @@ def output_problems(notebook: str) -> list[str]:
     return problems
 
 
-def _make_stale(path: Path) -> None:
-    """Make ``path`` older than anything (make then remakes it); its content stays."""
-    with contextlib.suppress(FileNotFoundError):
-        os.utime(path, ns=(0, 0))
-
-
-def verify_outputs(names, say=print) -> list[str]:
-    """Make every notebook whose outputs are missing or corrupt re-execute.
-
-    Its executed notebook is made stale for make (nothing is deleted).
-
-    Parameters
-    ----------
-    names : list of str
-        The notebooks.
-    say : callable
-        Gets one line per notebook found wanting, saying what was found.
-
-    Returns
-    -------
-    list of str
-        Those notebooks.
-    """
+def _verify_outputs(names, say=print) -> list[str]:
+    """The notebooks whose outputs are missing or corrupt, with one line each saying what
+    was found (the ``params`` step then has make re-execute them; nothing is deleted)."""
     redo = []
     for name in names:
-        problems = output_problems(name)
+        problems = _output_problems(name)
         if problems:
-            _make_stale(paths.EXECUTED / f"{name}.ipynb")
             say(f"build: {name}: {'; '.join(problems)[:400]}: re-executing it")
             redo.append(name)
     return redo
@@ -468,17 +393,17 @@ def read_verdict() -> dict | None:
 
 
 def _verdict_step(section: str | None = None) -> int:
-    """``make report``'s last recipe: the recorded verdict's line, and its exit status."""
+    """``make report``'s last recipe: the recorded verdict's exit status (and its line when
+    it is a failure; the report step printed it when it rendered)."""
     rec = read_verdict()
-    if rec is None:
-        _make_stale(paths.REPORT_HTML)        # the next build renders it (and checks) again
+    if rec is None:                           # the next build renders it (and checks) again
         print(f"build: {_shown(paths.REPORT_HTML)} has no recorded verdict of its checks: "
               "run make report again (it renders the report and its checks)", file=sys.stderr)
         return 2
     rc = min(int(rec["rc"]), 2) if rec["rc"] else 0
-    line = str(rec.get("line") or "")
-    if line:
-        print(line, file=sys.stderr if rc else sys.stdout)
+    if rc:
+        print(str(rec.get("line") or f"the report's checks failed (exit {rc})"),
+              file=sys.stderr)
     if rc == 0 and section:
         pf = paths.PARAMS / f"{paths.check_notebook(section)}.json"
         shown = " ".join(f"{k}={v!r}" for k, v in json.loads(pf.read_text()).items())
@@ -489,28 +414,10 @@ def _verdict_step(section: str | None = None) -> int:
 
 # ---- the params step -----------------------------------------------------------------------------
 
-def prepare(section: str | None = None, section_params: str = "", say=print) -> list[Path]:
-    """The ``params`` step: every notebook's parameter file, made ready for make.
-
-    Parameters
-    ----------
-    section : str, optional
-        The notebook ``make section`` runs (the others run with their defaults).
-    section_params : str
-        Its ``PARAMS`` text.
-    say : callable
-        Gets the lines about debris and outputs found wanting.
-
-    Returns
-    -------
-    list of Path
-        The parameter files.
-
-    Raises
-    ------
-    NiteError
-        Unknown notebook, bad parameters, or the environment lacks a package.
-    """
+def _prepare(section: str | None = None, section_params: str = "", say=print) -> list[Path]:
+    """The ``params`` step: check the section asked for (NiteError when it is unknown or its
+    parameters are bad), clean up, write every notebook's parameter file, and touch what
+    must be remade (a notebook whose outputs are lost, the report whose verdict is)."""
     names = paths.notebook_names()
     if section is not None:
         if not section:
@@ -521,14 +428,20 @@ def prepare(section: str | None = None, section_params: str = "", say=print) -> 
     if missing:
         raise NiteError(f"the environment lacks {', '.join(missing)} ({sys.executable}): "
                         "run make install (it reinstalls .venv from requirements.lock)")
-    with build_lock():
-        clean_debris(names, say=say)
-        files = [write_params(n, params if n == section else {}, paths.PARAMS) for n in names]
-        verify_outputs(names, say=say)
+    with _lock():
+        _clean_debris(names, say=say)
+        files = [_write_params(n, params if n == section else {}, paths.PARAMS) for n in names]
+        # make has read its targets' times already, but not those of the files this step
+        # makes: to re-execute or re-render, touch what the target depends on
+        for name in _verify_outputs(names, say=say):
+            os.utime(paths.PARAMS / f"{name}.json")
+        if not RENDER_STAMP.exists():        # old, but not 0: make reads 0 as "no such file"
+            RENDER_STAMP.touch()
+            os.utime(RENDER_STAMP, (1e9, 1e9))
         if paths.REPORT_HTML.exists() and read_verdict() is None:
             say(f"build: {_shown(paths.REPORT_HTML)} has no recorded verdict of its checks "
                 "(or changed since): rendering it again")
-            _make_stale(paths.REPORT_HTML)
+            os.utime(RENDER_STAMP)
     return files
 
 
@@ -543,24 +456,14 @@ def _epoch(iso) -> float | None:
     return t.timestamp()
 
 
+#: when this step's module was imported (the "startup" phase runs from here to papermill)
 _IMPORTED = time.time()
-
-
-def _process_start() -> float:
-    """When this process started (Linux: /proc; elsewhere: when this module was imported)."""
-    try:
-        ticks = int(Path("/proc/self/stat").read_text().rsplit(")", 1)[1].split()[19])
-        btime = next(int(line.split()[1]) for line in Path("/proc/stat").read_text().splitlines()
-                     if line.startswith("btime"))
-        return btime + ticks / os.sysconf("SC_CLK_TCK")
-    except (OSError, ValueError, IndexError, StopIteration):
-        return _IMPORTED
 
 
 def phases(nb, t_start: float, t_call: float, t_done: float) -> dict:
     """Where one notebook's execution spent its time, in seconds.
 
-    * ``startup``: the step's process, from its start to calling papermill;
+    * ``startup``: the step, from importing this module to calling papermill;
     * ``kernel_start``: papermill's call to the first cell starting (kernel launch and
       handshake);
     * ``imports``: the set-up cell, the first code cell after the parameters;
@@ -729,7 +632,7 @@ def execute(notebook: str, params: dict | None = None, out_dir: Path | None = No
         run["quick"] = True
     staged_nb = stage / executed.name
     os.environ.update(_kernel_environ(os.environ))
-    t_start, t_call = _process_start(), time.time()
+    t_start, t_call = _IMPORTED, time.time()
     try:
         with _signals_interrupt():
             pm.execute_notebook(str(src), str(staged_nb), parameters=run,
@@ -895,7 +798,7 @@ def main(argv=None) -> int:
     section = os.environ.get("NITE_NB", "") if getattr(ns, "section", False) else None
     try:
         if ns.cmd == "params":
-            prepare(section, os.environ.get("NITE_PARAMS", ""),
+            _prepare(section, os.environ.get("NITE_PARAMS", ""),
                     say=lambda m: print(m, file=sys.stderr))
         elif ns.cmd == "execute":
             paths.check_notebook(ns.notebook)
@@ -907,7 +810,7 @@ def main(argv=None) -> int:
             return _verdict_step(section)
         elif ns.cmd == "quick":
             out = paths.output_dir(ns.folder, "quick build folder")
-            with build_lock():
+            with _lock():
                 for name in paths.notebook_names():
                     execute(name, quick=True, out_dir=out / "executed",
                             results_dir=out / "results", figures_dir=out / "figures")
