@@ -472,3 +472,36 @@ def test_a_venv_without_papermill_says_run_make_install():
         assert out.returncode == 2 and len(lines) == 1, out.stderr
         assert "lacks papermill" in lines[0] and lines[0].endswith(
             "run make install (it reinstalls .venv from requirements.lock)")
+
+
+def test_execute_calls_stock_papermill_on_python3_without_kernel_log_lines(folders,
+                                                                         monkeypatch):
+    """papermill's own execute_notebook, the standard kernel, and ipykernel's log (the
+    "KeyboardInterrupt caught in kernel" that jupyter_client's interrupt-before-stop
+    provokes) kept off the build's output; what it writes is staged, then promoted."""
+    import papermill as pm
+
+    calls = []
+
+    def fake(src, out, **kw):
+        calls.append(kw)
+        nb = json.loads(open(src).read())
+        stage = os.path.join(os.path.dirname(src), kw["parameters"]["figures_dir"])
+        with open(os.path.join(stage, "figA.svg"), "w") as f:
+            f.write("new")
+        with open(out, "w") as f:
+            json.dump(nb, f)
+
+    monkeypatch.setattr(pm, "execute_notebook", fake)
+    for k, v in build._kernel_environ(os.environ).items():     # restored after the test
+        monkeypatch.setenv(k, os.environ.get(k, v))
+    (folders["notebooks_dir"] / "99_nb.ipynb").write_text(json.dumps(notebook([SAVE], PARAMS)))
+    execute("99_nb", {"x": 4}, **folders)
+    (kw,) = calls
+    assert kw["kernel_name"] == "python3" and "kernel_manager_class" not in kw
+    assert kw["extra_arguments"] == ["--IPKernelApp.log_level=CRITICAL"]
+    assert kw["parameters"]["x"] == 4
+    assert (folders["figures_dir"] / "figA.svg").read_text() == "new"
+    assert (folders["out_dir"] / "99_nb.ipynb").exists()
+    assert not (folders["out_dir"] / ".staging" / "99_nb").exists()
+    assert os.environ["TQDM_DISABLE"] == "1" and "NITE_BATCH" not in os.environ
