@@ -10,7 +10,6 @@ def test_the_layout():
     assert paths.NOTEBOOKS.parent == paths.ROOT and (paths.NOTEBOOKS / "03_theorem.ipynb").exists()
     assert paths.STAGING.parent == paths.BUILD and paths.LOCK.parent == paths.BUILD
     assert "03_theorem" in paths.notebook_names()
-    assert paths.staging_dir("03_theorem") == paths.STAGING / "03_theorem"
 
 
 @pytest.mark.parametrize("name", ["../x", "03_theorem/../../x", "/etc/passwd", ".hidden",

@@ -19,7 +19,7 @@ __all__ = [
     "QUICK_REFERENCE", "REPORTS", "FIGURES", "RESULTS", "COURSE", "REPORT_HTML", "REPORT_PDF",
     "BENCH_JSON", "BUILD", "EXECUTED", "FAILED", "PARAMS", "STAGING", "LOCK",
     "MANIFESTS", "VERDICT",
-    "notebook_path", "notebook_names", "check_notebook", "staging_dir", "output_dir",
+    "notebook_path", "notebook_names", "check_notebook", "output_dir",
     "scratch_dir", "sweep_scratch",
 ]
 
@@ -106,12 +106,6 @@ def check_notebook(notebook, notebooks_dir: Path | None = None) -> str:
 
         raise NiteError(f"no notebook {show(notebook, 60)}; valid: {', '.join(names)}")
     return notebook
-
-
-def staging_dir(notebook: str) -> Path:
-    """``build/staging/<notebook>/``: where a notebook writes until it has succeeded."""
-    notebook_path(notebook)            # the name check
-    return STAGING / notebook
 
 
 def output_dir(path, what: str = "output folder") -> Path:
