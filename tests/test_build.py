@@ -504,4 +504,4 @@ def test_execute_calls_stock_papermill_on_python3_without_kernel_log_lines(folde
     assert (folders["figures_dir"] / "figA.svg").read_text() == "new"
     assert (folders["out_dir"] / "99_nb.ipynb").exists()
     assert not (folders["out_dir"] / ".staging" / "99_nb").exists()
-    assert os.environ["TQDM_DISABLE"] == "1" and "NITE_BATCH" not in os.environ
+    assert os.environ["TQDM_DISABLE"] == "1"

@@ -555,9 +555,12 @@ def _stop_kernels() -> None:
 
 def _kernel_environ(base) -> dict:
     """What :func:`execute` adds to ``base`` for its kernels: no progress bars (tqdm's own
-    switch), fixed hashing, the project root, and this checkout first on ``PYTHONPATH``."""
+    switch), fixed hashing, the project root, and this checkout first on ``PYTHONPATH``.
+    ``NITE_BATCH`` stays only for the slider cells of notebooks 03 and 08, which read it to
+    skip their widgets in the build."""
     here = str(paths.PACKAGE.parents[1])
-    return {"TQDM_DISABLE": "1", "PYTHONHASHSEED": "0", "NITE_ROOT": str(paths.ROOT),
+    return {"TQDM_DISABLE": "1", "NITE_BATCH": "1", "PYTHONHASHSEED": "0",
+            "NITE_ROOT": str(paths.ROOT),
             "PYTHONPATH": os.pathsep.join([here] + [q for q in base.get("PYTHONPATH", "").split(
                 os.pathsep) if q and q != here])}
 
