@@ -52,6 +52,12 @@ RUN := +
 endif
 endif
 endif
+# the notebooks in parallel, $(JOBS) at a time, unless -j was given
+ifneq ($(filter report section,$(MAKECMDGOALS)),)
+ifeq ($(filter -j%,$(MAKEFLAGS)),)
+MAKEFLAGS += -j$(JOBS)
+endif
+endif
 
 .PHONY: FORCE help install lock lock-upgrade test test-all test-oldest test-latest bench lint clean report check accept accept-quick section lab \
         course chromium sensitivity
