@@ -59,7 +59,7 @@ MAKEFLAGS += -j$(JOBS)
 endif
 endif
 
-.PHONY: FORCE help install lock lock-upgrade test test-all test-oldest test-latest bench lint clean report check accept accept-quick section lab \
+.PHONY: FORCE help install setup lock lock-upgrade test test-all test-oldest test-latest bench lint clean report check accept accept-quick section lab \
         course chromium sensitivity
 
 help:

@@ -59,7 +59,7 @@ from ..errors import NiteError
 from . import paths
 from .parameters import check_params, parse_params
 
-__all__ = ["KERNEL_NAME", "ensure_kernel", "parse_params", "execute", "phases",
+__all__ = ["KERNEL_NAME", "parse_params", "execute", "phases",
            "longest_first", "read_verdict", "main"]
 
 #: the standard kernelspec every Jupyter has; run from the venv it is the venv's ipykernel
@@ -93,18 +93,6 @@ def _signals_interrupt():
     finally:
         for s, h in old.items():
             signal.signal(s, h)
-
-
-def ensure_kernel() -> str:
-    """The kernel the notebooks run on: the standard ``python3`` (kept for callers that
-    asked for the project's own kernelspec, which no longer exists).
-
-    Returns
-    -------
-    str
-        :data:`KERNEL_NAME`.
-    """
-    return KERNEL_NAME
 
 
 def _write_atomic(path: Path, text: str) -> None:
@@ -555,11 +543,9 @@ def _stop_kernels() -> None:
 
 def _kernel_environ(base) -> dict:
     """What :func:`execute` adds to ``base`` for its kernels: no progress bars (tqdm's own
-    switch), fixed hashing, the project root, and this checkout first on ``PYTHONPATH``.
-    ``NITE_BATCH`` stays only for the slider cells of notebooks 03 and 08, which read it to
-    skip their widgets in the build."""
+    switch), fixed hashing, the project root, and this checkout first on ``PYTHONPATH``."""
     here = str(paths.PACKAGE.parents[1])
-    return {"TQDM_DISABLE": "1", "NITE_BATCH": "1", "PYTHONHASHSEED": "0",
+    return {"TQDM_DISABLE": "1", "PYTHONHASHSEED": "0",
             "NITE_ROOT": str(paths.ROOT),
             "PYTHONPATH": os.pathsep.join([here] + [q for q in base.get("PYTHONPATH", "").split(
                 os.pathsep) if q and q != here])}

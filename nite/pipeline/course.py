@@ -281,8 +281,7 @@ def execute_lab(name: str, params: dict | None = None, out_dir: Path | None = No
     try:
         nbformat.write(nb, str(work / "in.ipynb"))
         check_kernel()
-        os.environ["NITE_BATCH"] = "1"          # no progress bars in the kernel's output
-        os.environ["TQDM_DISABLE"] = "1"
+        os.environ["TQDM_DISABLE"] = "1"        # no progress bars in the kernel's output
         os.environ["PYTHONHASHSEED"] = "0"      # the kernel's set order: reruns identical
         try:
             pm.execute_notebook(str(work / "in.ipynb"), str(work / "out.ipynb"), parameters=run,

@@ -154,10 +154,8 @@ def ensemble(notebook: str, notebooks_dir=None) -> list[dict]:
 
 def _member_env(extra: dict) -> dict:
     env = {k: v for k, v in os.environ.items()
-           if k not in ("NITE_ZYGOTE", "NITE_IN_ZYGOTE", "OPENBLAS_CORETYPE",
-                        "NPY_DISABLE_CPU_FEATURES", "NUMBA_CPU_NAME")}
+           if k not in ("OPENBLAS_CORETYPE", "NPY_DISABLE_CPU_FEATURES", "NUMBA_CPU_NAME")}
     env.update(extra)
-    env["NITE_WARM_KERNEL"] = "0"            # a fresh kernel: the settings act at its imports
     return env
 
 
