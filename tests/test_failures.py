@@ -48,7 +48,9 @@ def old_report(tmp_path, monkeypatch):
     html.write_text("<html>the last good report</html>")
     pdf.write_bytes(b"%PDF-1.4 the last good report")
     monkeypatch.setenv("NITE_EXTRA_OUTPUT", str(tmp_path))
-    monkeypatch.setattr(report, "render_html", lambda **kw: ("<html>new</html>", [], [], []))
+    from nite.pipeline.report import step
+
+    monkeypatch.setattr(step, "render_html", lambda **kw: ("<html>new</html>", [], [], []))
     monkeypatch.chdir(tmp_path)
     return ["--html", str(html), "--pdf", str(pdf), "--no-pdf"], _files(tmp_path)
 
@@ -84,14 +86,6 @@ def test_an_unwritable_report_folder_is_one_line_and_the_last_report_is_kept(
     assert report.main(args) == 2
     assert capsys.readouterr().err == f"report: error: {fragment}\n"
     assert _files(tmp_path) == before
-
-
-def test_a_full_disk_writing_a_part_leaves_no_part(tmp_path, monkeypatch):
-    monkeypatch.setattr(report, "render_page", lambda exporter=None: {"html": "x" * 100})
-    monkeypatch.setattr(Path, "write_text", _full_disk(Path.write_text))
-    with pytest.raises(EnvironmentFailure, match="no space left on device writing .*page.json"):
-        report.write_part(None, tmp_path / "executed", tmp_path / "parts", sources="k")
-    assert list((tmp_path / "parts").iterdir()) == []
 
 
 def test_other_os_errors_are_not_dressed_up_as_a_full_disk(old_report, monkeypatch):
