@@ -82,3 +82,16 @@ def test_scratch_left_by_a_killed_process_is_removed_by_the_next(tmp_path, monke
     assert paths.sweep_scratch("chromium") == []
     with pytest.raises(ValueError, match="scratch kind 'kernels'"):
         paths.sweep_scratch("kernels")
+
+
+def test_the_pipeline_keeps_jsonschema_from_compiling_the_iri_grammar():
+    """nite.pipeline marks rfc3987_syntax absent, so jsonschema (imported by papermill and
+    nbformat in every pipeline process) skips the one format that would compile a grammar."""
+    import subprocess
+    import sys
+
+    probe = ("import sys, nite.pipeline, papermill, jsonschema; "
+             "print(sys.modules.get('rfc3987_syntax', 'absent'))")
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True,
+                         check=True).stdout.strip()
+    assert out == "None"
