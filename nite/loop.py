@@ -23,6 +23,10 @@ from .validate import number, show
 
 __all__ = ["DOBLoop"]
 
+#: the largest |alpha| or |beta| accepted: h(u) of Eq. 4 sums terms of the size of the limits,
+#: so its rounding error grows as |limit| x 2.2e-16, which at 1e9 is still 1e-7 of a unit of u
+MAX_LIMIT = 1e9
+
 # (paper's name, engineer's name, label in messages)
 _BLOCKS = (("P", "plant", "plant P"), ("Pn", "nominal", "nominal plant Pn"),
            ("C", "controller", "controller C"), ("Q", "filter", "Q-filter Q"))
@@ -145,6 +149,11 @@ class DOBLoop:
                 raise
             except NiteError as exc:
                 raise LoopError(str(exc)) from None
+            if abs(lims[-1]) > MAX_LIMIT:
+                raise LoopError(
+                    f"limit {key} = {lims[-1]:g} is beyond ±{MAX_LIMIT:g}: so far out, the "
+                    "averaged saturation h (Eq. 4) loses the NITE to rounding; express the "
+                    "actuator in larger units so that its limits are smaller numbers")
         if not isinstance(name, str):
             raise NiteTypeError(f"name must be a string, got {show(name)}")
         object.__setattr__(self, "blocks", blocks)

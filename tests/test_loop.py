@@ -129,3 +129,24 @@ def test_realization_is_computed_once_and_read_only(loop3):
 def test_loop_is_immutable(loop3):
     with pytest.raises(AttributeError, match="immutable"):
         loop3.alpha = 0.0
+
+
+@pytest.mark.parametrize("limits", [(-1e17, 1e17), (-1, 1e308), (-1e300, 1e300)])
+def test_limits_too_far_out_for_h_are_refused_in_one_line(limits):
+    """Found by the hostile tester: with limits of 1e17, h(u_ss) came out -16 where it must be
+    -d, and the loop doctor reported a NITE of 200 %."""
+    from nite.errors import LoopError
+
+    with pytest.raises(LoopError, match=r"beyond ±1e\+09.*larger units"):
+        DOBLoop(plant="2/(s*(s+3))", nominal="1/(s*(s+4))", controller="4",
+                filter="1/(0.1*s+1)**2", limits=limits)
+
+
+def test_limits_at_the_bound_keep_theorem1_accurate():
+    from nite import theorem1
+
+    loop = DOBLoop(plant="2/(s*(s+3))", nominal="1/(s*(s+4))", controller="4",
+                   filter="1/(0.1*s+1)**2", limits=(-1e9, 1e9))
+    ss = theorem1(loop, 1.0, 0.5, 0.04)
+    # far from the limits the averaged loop is linear: h(u) = u = -d, no NITE (to 1e-6)
+    assert abs(float(ss.e_ss)) < 1e-6
