@@ -13,7 +13,8 @@ For every lab ``notebooks/labs/<lab>.ipynb`` it writes
   prerequisites and objectives (read from its first markdown cell) and links to the rest.
 
 ``python -m nite.pipeline.course setup`` (``make setup``) readies a student's machine: the
-student notebooks, and one lab run once in quick mode.
+student notebooks, and one lab run once in quick mode. Neither overwrites a student notebook
+that differs from the one handed out (:data:`MANIFEST` keeps the sha256 of each).
 
 Student versions are never maintained by hand. Every lab is executed before anything is
 written, and each output is written to a temporary file and renamed into place, so a failed
@@ -39,7 +40,7 @@ from . import paths
 
 __all__ = ["SOLUTION_TAG", "KERNEL", "NOTES_HEADING", "check_kernel", "lab_names",
            "student_version", "feedbacks", "lab_plan", "checkpoints", "instructor_notes",
-           "execute_lab", "instructor_html", "build", "SETUP_LAB", "SETUP_QUICK", "setup", "main"]
+           "execute_lab", "instructor_html", "build", "MANIFEST", "SETUP_LAB", "SETUP_QUICK", "setup", "main"]
 
 #: cells with this tag are the instructor's: removed from the student version
 SOLUTION_TAG = "solution"
@@ -52,6 +53,9 @@ KERNEL = "python3"
 # warns that it listens on TCP). A failing cell is reported from the kernel's messages
 # (papermill names the cell), a dead kernel by nbclient: the log adds nothing to either.
 _KERNEL_QUIET = ["--IPKernelApp.log_level=CRITICAL"]
+#: what a student reads about the kernel's one warning (their runs cannot pass _KERNEL_QUIET)
+_TCP_NOTE = ("a line '[IPKernelApp] WARNING | Kernel is running over TCP without encryption' "
+             "from papermill or nbconvert is harmless: the kernel listens only on this machine")
 _LAB_NAME = re.compile(r"\d\d_[a-z0-9_]+")
 
 
@@ -460,7 +464,10 @@ downloaded. It ends by printing where the notebooks are and how to open them.</p
 (<code>.venv/bin/jupyter lab reports/course/student/</code>) and run it from the top. The
 notebooks declare the standard <code>Python 3 (ipykernel)</code> kernel, which is the
 environment's own interpreter there; they also run as handed out with papermill
-(<code>.venv/bin/papermill reports/course/student/01_seeing.ipynb out.ipynb</code>). Each
+(<code>.venv/bin/papermill reports/course/student/01_seeing.ipynb out.ipynb</code>);
+{html.escape(_TCP_NOTE[0].upper() + _TCP_NOTE[1:])}. A student's edited notebook is never
+overwritten: re-running <code>make setup</code> or <code>make course</code> writes the new
+version beside it as <code>NN_name.new.ipynb</code>. Each
 exercise ends with a check that answers <i>correct</i>, <i>close</i>, <i>wrong: hint …</i> or
 <i>not answered yet</i>, computed by <code>nite.exercises</code> from the student's own
 parameters: the answer key is not in the notebook. The instructor versions are the same labs
@@ -480,6 +487,57 @@ def _write_atomic(path: Path, data: str) -> None:
         os.replace(tmp, path)
     finally:
         tmp.unlink(missing_ok=True)
+
+#: beside the student notebooks: the sha256 of each one as it was handed out
+MANIFEST = ".handed-out.json"
+
+
+def _sha(data: bytes) -> str:
+    import hashlib
+
+    return hashlib.sha256(data).hexdigest()
+
+
+def _hand_out(folder: Path, notebooks: dict[str, str], say=print,
+              step: str = "course") -> list[Path]:
+    """Write the student notebooks into ``folder`` without losing a student's work.
+
+    A notebook is (over)written only when it is missing or still equal to what was handed
+    out (its sha256 in :data:`MANIFEST`); an edited one is kept and the new version goes
+    beside it as ``<lab>.new.ipynb`` (one line says so). A handed-out notebook of a lab that
+    no longer exists is removed only if unedited.
+
+    Returns
+    -------
+    list of Path
+        The notebooks kept because the student edited them.
+    """
+    folder.mkdir(parents=True, exist_ok=True)
+    try:
+        manifest = json.loads((folder / MANIFEST).read_text(encoding="utf-8"))
+        if not isinstance(manifest, dict):
+            manifest = {}
+    except (OSError, ValueError):
+        manifest = {}
+    kept = []
+    for name, text in notebooks.items():
+        target, data = folder / f"{name}.ipynb", text.encode("utf-8")
+        on_disk = target.read_bytes() if target.exists() else None
+        if on_disk is None or on_disk == data or _sha(on_disk) == manifest.get(name):
+            _write_atomic(target, text)
+            manifest[name] = _sha(data)
+            continue
+        beside = folder / f"{name}.new.ipynb"
+        _write_atomic(beside, text)
+        kept.append(target)
+        say(f"{step}: kept your edited {target.name}; the new version is {beside.name} beside it")
+    for name in [n for n in manifest if n not in notebooks]:
+        stale = folder / f"{name}.ipynb"
+        if not stale.exists() or _sha(stale.read_bytes()) == manifest[name]:
+            stale.unlink(missing_ok=True)
+            del manifest[name]
+    _write_atomic(folder / MANIFEST, json.dumps(manifest, indent=1, sort_keys=True) + "\n")
+    return kept
 
 
 def build(out_dir: Path | None = None, labs_dir: Path | None = None, say=print) -> dict:
@@ -546,13 +604,12 @@ def build(out_dir: Path | None = None, labs_dir: Path | None = None, say=print) 
                        instructor_html(_with_notes(executed, plan, fb), plan["title"]))
         done[name] = {"plan": plan, "feedback": fb, "seconds": seconds}
         say(f"course: {name}: {len(fb)} checks correct, executed in {seconds:.1f} s")
-    for name, (student, page) in pages.items():
-        _write_atomic(out / "student" / f"{name}.ipynb", student)
+    _hand_out(out / "student", {n: p[0] for n, p in pages.items()}, say)
+    for name, (_, page) in pages.items():
         _write_atomic(out / "instructor" / f"{name}.html", page)
-    for sub, ext in (("student", ".ipynb"), ("instructor", ".html")):
-        for stale in (out / sub).glob(f"*{ext}"):
-            if stale.stem not in pages:
-                stale.unlink()
+    for stale in (out / "instructor").glob("*.html"):
+        if stale.stem not in pages:
+            stale.unlink()
     built = time.strftime("%Y-%m-%d %H:%M", time.localtime())
     _write_atomic(out / "index.html", _index_html([d["plan"] for d in done.values()], built))
     total = sum(d["plan"]["minutes"] for d in done.values())
@@ -616,8 +673,8 @@ def setup(out_dir: Path | None = None, labs_dir: Path | None = None, say=print) 
                         f"each check; it answered {[f['status'] for f in fb]}")
     import nbformat
 
-    for n, student in students.items():
-        _write_atomic(out / "student" / f"{n}.ipynb", nbformat.writes(student))
+    _hand_out(out / "student", {n: nbformat.writes(st) for n, st in students.items()}, say,
+              "setup")
     where = out / "student"
     try:
         shown = where.relative_to(Path.cwd())
@@ -633,6 +690,7 @@ def setup(out_dir: Path | None = None, labs_dir: Path | None = None, say=print) 
     say(f"setup: your notebooks are in {shown}/ ({', '.join(f'{n}.ipynb' for n in names)})")
     say(f"setup: open them with   {jupyter} lab {shown}/   (kernel 'Python 3 (ipykernel)'), "
         "then run a lab from the top")
+    say(f"setup: {_TCP_NOTE}")
     return where
 
 
