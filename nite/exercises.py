@@ -40,7 +40,7 @@ from .errors import NiteError, NiteTypeError
 
 __all__ = [
     "Feedback", "Prediction", "STATUSES", "MIME", "PREDICTION_MIME", "EXERCISES",
-    "REQUIREMENTS", "predict", "predictions", "forget_predictions",
+    "REQUIREMENTS", "CHOICES", "predict", "predictions", "forget_predictions",
     "lab1_kappa", "lab1_mean_v", "lab1_u_bar", "lab1_uniform",
     "lab2_ratio", "lab2_d_max", "lab2_extrapolated", "lab2_failing_hold",
     "lab3_kappa", "lab3_peak", "lab3_sigma_limit", "lab3_integral_zero", "lab3_verdict",
@@ -69,6 +69,11 @@ REQUIREMENTS = MappingProxyType({
     # max_time_constant seconds (the DOB must still reject a disturbance)
     "4.4": MappingProxyType({"tol": 0.01, "max_time_constant": 1.5}),
 })
+
+#: the choices of the exercises answered by a word (their predictions take the same words)
+CHOICES = MappingProxyType({"1.4": ("larger", "smaller", "equal"), "3.2": ("larger", "smaller"),
+                            "3.5": ("strict", "marginal", "infeasible"),
+                            "4.2": ("strict", "marginal", "infeasible")})
 
 _COLOURS = {"correct": "#1a7f37", "close": "#9a6700", "wrong": "#cf222e",
             "not answered yet": "#57606a"}
@@ -192,8 +197,22 @@ def predict(exercise: str, guess) -> Prediction:
     if exercise not in EXERCISES:
         raise NiteError(f"no exercise {str(exercise)[:20]!r}; valid: {', '.join(EXERCISES)}")
     if guess is None:
+        if exercise in _PREDICTIONS:
+            return Prediction(exercise, _PREDICTIONS[exercise], f"your first guess "
+                              f"{_PREDICTIONS[exercise]!r} stands (restart the kernel to start "
+                              "over)")
         return Prediction(exercise, None, "no guess yet: write it in the parameters cell "
                           "and run this cell before the simulation")
+    options = CHOICES.get(exercise)
+    if options is not None:
+        word = guess.strip().lower() if isinstance(guess, str) else None
+        if word not in options:
+            return Prediction(exercise, None, f"not recorded: a guess for {exercise} is one of "
+                              f"{', '.join(repr(o) for o in options)}")
+        guess = word
+    elif isinstance(_number_or_none(guess), str):
+        return Prediction(exercise, None, f"not recorded: a guess for {exercise} is "
+                          f"{_number_or_none(guess)}")
     if exercise in _PREDICTIONS:
         first = _PREDICTIONS[exercise]
         if first != guess:
@@ -212,6 +231,29 @@ def predictions() -> dict:
 def forget_predictions() -> None:
     """Forget every recorded guess (what a kernel restart does)."""
     _PREDICTIONS.clear()
+
+
+def _library_message(exc: Exception) -> str:
+    """The first line of a library error without advice about API the student never calls."""
+    line = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+    for junk in (", or pass strict=False", " or pass strict=False", "; pass strict=False"):
+        line = line.replace(junk, "")
+    return line
+
+
+def _checked(exercise: str, check):
+    """``check`` that turns a :class:`~nite.errors.NiteError` of the library (an assumption
+    that fails at the student's parameters, a loop error, a divergence) into a message."""
+    import functools
+
+    @functools.wraps(check)
+    def run(*args, **kwargs):
+        try:
+            return check(*args, **kwargs)
+        except NiteError as exc:
+            return Feedback(exercise, "wrong", "not applicable at these parameters: "
+                            f"{_library_message(exc)}; change the parameters cell and rerun")
+    return run
 
 
 def _compare_prediction(fb: Feedback, truth, unit: str = "") -> Feedback:
@@ -251,7 +293,8 @@ def _number_or_none(answer):
     if isinstance(answer, (bool, np.bool_)):
         return "a number, not True/False"
     arr = np.asarray(answer) if not isinstance(answer, str) else None
-    if arr is None or arr.dtype.kind not in "iuf" or arr.size != 1:
+    # a one-element list is not a number, no more than a numeric string is
+    if arr is None or arr.dtype.kind not in "iuf" or arr.ndim != 0:
         return f"a single number, got {type(answer).__name__}"
     x = float(arr.reshape(()))
     if not math.isfinite(x):
@@ -281,7 +324,7 @@ def _numeric(exercise, answer, truth, *, name, hint, rel=0.01, close=0.1, atol=0
                 rel * abs(value), atol) and abs(value - truth) > tol:
             return Feedback(exercise, "wrong", f"hint: {msg}")
     if err <= tol_close:
-        return Feedback(exercise, "close", f"within {100 * err / abs(truth):.0f} % — "
+        return Feedback(exercise, "close", f"{100 * err / abs(truth):.2g} % off — "
                         f"{close_hint}" if truth else close_hint)
     return Feedback(exercise, "wrong", f"hint: {hint}")
 
@@ -370,6 +413,7 @@ def lab1_mean_v(answer, d, sigma, r=1.0, loop=None) -> Feedback:
     # the answer is itself the prediction: the lab asks it before any simulation
     return _numeric(
         "1.2", answer, truth, name="v̄", atol=1e-3, close=0.1,
+        close_hint="check your rounding: v̄ follows from d alone",
         hint="P has a pole at 0: for y to settle, the mean of v + d must be 0",
         mistakes=[(-truth, "check the sign: y = P (v + d), so v must cancel d"),
                   (loop.alpha, "v is not stuck at the limit: its mean over the noise is "
@@ -387,14 +431,20 @@ def lab1_u_bar(answer, d, sigma, r=1.0, loop=None) -> Feedback:
 
     loop = loop or _eq3()
     ss = theorem1(loop, r, d, sigma)
+    truth = float(ss.u_bar)
+    # three significant digits, as the lab asks: correct when it rounds to the same digits
+    # (half a unit of the third one; -2.2 is -2.20 as a number)
+    digit = 0.5 * 10.0 ** (math.floor(math.log10(abs(truth))) - 2) if truth else 5e-3
     return _numeric(
-        "1.3", answer, float(ss.u_bar), name="ū_ss", rel=0.005, close=0.05,
+        "1.3", answer, truth, name="ū_ss", rel=0.0, atol=digit * (1 + 1e-9), close=0.05,
+        close_atol=0.0, close_hint="solve h(ū; κ) = −d more precisely: three significant "
+                                   "digits",
         hint="solve h(ū; κ) = −d for ū: evaluate nite.h_gaussian(u, alpha, beta, kappa) on a "
              "grid of u beyond the limit and find where it crosses −d",
         mistakes=[(float(ss.u_ss_noise_free), "that is the noise-free control: with noise, h "
                    "bends away from sat and ū must go beyond the limit for h(ū) to reach −d"),
                   (-float(ss.u_bar), "check the sign: h(ū) = −d")],
-        extra=f"the NITE is (ū + d)/(C0 + W0) = {_fmt(float(ss.nite))}")
+        extra=f"The NITE is (ū + d)/(C0 + W0) = {_fmt(float(ss.nite))}")
 
 
 def lab1_uniform(answer, d, sigma, r=1.0, loop=None) -> Feedback:
@@ -412,10 +462,10 @@ def lab1_uniform(answer, d, sigma, r=1.0, loop=None) -> Feedback:
     u = abs(float(theorem1(loop, r, d, sigma, noise="uniform").nite))
     truth = "larger" if u > g else ("smaller" if u < g else "equal")
     return _compare_prediction(_word(
-        "1.4", answer, truth, ("larger", "smaller", "equal"), name="the uniform NITE",
+        "1.4", answer, truth, CHOICES["1.4"], name="the uniform NITE",
         hint="compare h_gaussian and h_uniform near the limit: which one stays further from "
              "sat there, so that ū must go further to reach −d?",
-        extra=f"|NITE| uniform {_fmt(u)} against Gaussian {_fmt(g)}"), truth)
+        extra=f"|NITE| with uniform noise {_fmt(u)}, with Gaussian noise {_fmt(g)}"), truth)
 
 
 # ---- Lab 2: predicting NITE (Theorem 1 against Monte Carlo, when averaging fails) --------
@@ -602,9 +652,9 @@ def lab3_peak(answer, d, d_time, t_final, dt, loop=None) -> Feedback:
     p1 = _peak_after(with_strictly_proper_w(loop), d, d_time, t_final, dt)
     truth = "larger" if p1 > p0 else "smaller"
     return _compare_prediction(_word(
-        "3.2", answer, truth, ("larger", "smaller"), name="the peak with guideline 2",
+        "3.2", answer, truth, CHOICES["3.2"], name="the peak with guideline 2",
         hint="the extra pole makes Q slower: the DOB takes longer to estimate d",
-        extra=f"peak |r − y| {_fmt(p1)} against {_fmt(p0)}: the cost of guideline 2 is a "
+        extra=f"The peak |r − y| is {_fmt(p1)} against {_fmt(p0)}: the cost of guideline 2 is a "
               "slower disturbance rejection"), truth)
 
 
@@ -651,7 +701,7 @@ def _works(exercise, loop, r, d, sigma, *, assumption=False, max_time_constant=N
         ls = local_stability(loop, r, d, sigma)
     except AssumptionError as exc:
         return Feedback(exercise, "wrong", f"hint: Theorem 1 has no equilibrium for this loop "
-                        f"({str(exc).splitlines()[0]})"), None
+                        f"({_library_message(exc)})"), None
     if not ls.internally_stable:
         return Feedback(exercise, "wrong", "hint: the loop is not internally stable: "
                         + ls.findings[0].message), ls
@@ -738,11 +788,12 @@ def lab3_verdict(answer, zero, loop=None) -> Feedback:
 
     loop = loop or _eq3()
     res = assumption1(with_integral_action(loop, _positive("zero", zero)))
-    return _word("3.5", answer, res.verdict, ("strict", "marginal", "infeasible"),
+    reason = res.reason.removeprefix(f"{res.verdict}: ")     # the verdict is said already
+    return _word("3.5", answer, res.verdict, CHOICES["3.5"],
                  name="the Assumption 1 verdict",
                  hint="by the KYP lemma Eq. (7) holds only if Re H(jω) < 1 for all ω: plot Re "
                       "H(jω) of the PI loop (loop.H)",
-                 extra=f"sup Re H(jω) = {res.fdi_max:.4g}: {res.reason}")
+                 extra=f"The largest Re H(jω) is {res.fdi_max:.4g} ({reason})")
 
 
 # ---- Lab 4: beyond (the unstable plant, the MIMO loop, your loop) ------------------------
@@ -775,7 +826,7 @@ def lab4_verdict(answer, loop=None) -> Feedback:
     from .stability import assumption1
 
     res = assumption1(loop or eq17())
-    return _word("4.2", answer, res.verdict, ("strict", "marginal", "infeasible"),
+    return _word("4.2", answer, res.verdict, CHOICES["4.2"],
                  name="the Assumption 1 verdict",
                  hint="Remark 2: a plant with a pole in the open right half plane cannot be "
                       "globally stabilised by a bounded control",
@@ -853,7 +904,7 @@ def lab4_q_filter(answer, plant, nominal, controller, alpha, beta, r, d, sigma) 
     try:
         nite_term = abs(float(theorem1(loop, r, d, sigma).nite))
     except (NiteError, NiteTypeError) as exc:
-        return Feedback("4.4", "wrong", f"hint: {str(exc).splitlines()[0]}")
+        return Feedback("4.4", "wrong", f"hint: {_library_message(exc)}")
     works = (f"the loop works (locally stable, slowest pole {ls.slowest_pole.real:.3g}"
              f"{ls.slowest_pole.imag:+.3g}j" + ("" if unstable_plant else
                                                 ", Assumption 1 holds") + ")")
@@ -876,3 +927,8 @@ EXERCISES = {
     "3.5": lab3_verdict,
     "4.1": lab4_kappa, "4.2": lab4_verdict, "4.3": lab4_mimo_kappa, "4.4": lab4_q_filter,
 }
+
+# every check turns a library error at the student's parameters into a message
+for _number, _check in list(EXERCISES.items()):
+    EXERCISES[_number] = globals()[_check.__name__] = _checked(_number, _check)
+del _number, _check
