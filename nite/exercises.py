@@ -591,7 +591,7 @@ def lab2_failing_hold(answer, holds, sigma, d, dt, runs, seed, t_final, d_time, 
     bw = 1.0 / (first * dt)
     if x == first:
         fb = Feedback("2.4", "correct", f"hold = {first} steps, a noise bandwidth of about "
-                      f"{bw:.3g} 1/s against the loop's 10 rad/s")
+                      f"{bw:.3g} rad/s against the loop's 10 rad/s")
         guess = _PREDICTIONS.get("2.4")
         g = _number_or_none(guess)
         if isinstance(g, float) and g in holds:
