@@ -294,3 +294,85 @@ def test_every_exercise_is_registered_once():
     labs = {k.split(".")[0] for k in X.EXERCISES}
     assert labs == {"1", "2", "3", "4"}
     assert all(sum(k.startswith(f"{n}.") for k in X.EXERCISES) >= 3 for n in labs)
+
+
+# every check at an operating point where the library refuses (Assumption 2 fails at
+# d = 1.5 for Eq. 3, whose limits are +-1; a negative sigma; a third channel; ...)
+OUT_OF_RANGE = {
+    "1.1": (X.lab1_kappa, (4.16, -0.04)),
+    "1.2": (X.lab1_mean_v, (-0.4, 1.5, 0.04)),
+    "1.3": (X.lab1_u_bar, (-2.2, 1.5, 0.04)),
+    "1.4": (X.lab1_uniform, ("larger", 1.5, 0.04)),
+    "2.1": (X.lab2_ratio, (1.5, 1.5, 0.04)),
+    "2.2": (X.lab2_d_max, (0.5, -0.04)),
+    "2.3": (X.lab2_extrapolated, (0.0, 0.04, 1.5, 1e-2, 2, 1, 2.0, 1.0, 1.5)),
+    "3.1": (X.lab3_kappa, (0.16, -0.04)),
+    "3.3": (X.lab3_sigma_limit, (0.1, 1.5)),
+    "3.5": (X.lab3_verdict, ("strict", -0.25)),
+    "4.3": (X.lab4_mimo_kappa, (4.0, 3, 0.04)),
+}
+
+
+@pytest.mark.parametrize("exercise", sorted(OUT_OF_RANGE))
+def test_a_library_refusal_is_a_message_not_a_traceback(exercise):
+    check, args = OUT_OF_RANGE[exercise]
+    fb = check(*args)
+    assert fb.exercise == exercise and fb.status == "wrong"
+    assert fb.message.startswith("not applicable at these parameters: ")
+    assert "strict=False" not in fb.message
+    if exercise in ("1.2", "1.3", "1.4", "3.3"):
+        assert "Assumption 2 (Eq. 9)" in fb.message and "d=1.5" in fb.message
+
+
+def test_every_check_is_guarded():
+    assert all(hasattr(f, "__wrapped__") for f in X.EXERCISES.values())
+    assert all(getattr(X, f.__name__) is f for f in X.EXERCISES.values())
+
+
+def test_designs_at_an_out_of_range_point_say_so_without_strict_false():
+    fb = X.lab4_q_filter("1/(0.1*s+1)**3", *LOOP[:-3], 1.0, 1.5, 0.04)
+    assert fb.status == "wrong" and "strict=False" not in fb.message
+    assert "Assumption 2" in fb.message
+    fb = X.lab3_integral_zero(0.5, sigma=0.04, d=1.5, d_time=1.0, t_final=2.0, dt=1e-2,
+                              runs=2, seed=3)
+    assert fb.status == "wrong" and "strict=False" not in fb.message
+    assert "Assumption 2" in fb.message
+
+
+def test_close_says_the_real_figure_and_a_hint_that_fits():
+    truth = 104 * 0.04
+    fb = X.lab1_kappa(truth * 1.0144, 0.04)
+    assert fb.status == "close" and fb.message.startswith("1.4 % off")
+    u = float(theorem1(paper.eq3(), 1.0, 0.4, 0.04).u_bar)
+    fb = X.lab1_u_bar(u * 1.02, 0.4, 0.04)
+    assert fb.status == "close" and "term" not in fb.message
+    assert "three significant digits" in fb.message
+
+
+def test_u_bar_is_graded_to_three_significant_digits():
+    u = float(theorem1(paper.eq3(), 1.0, 0.4, 0.04).u_bar)
+    half = 0.5 * 10.0 ** (np.floor(np.log10(abs(u))) - 2)
+    assert X.lab1_u_bar(float(f"{u:.3g}"), 0.4, 0.04).status == "correct"
+    assert X.lab1_u_bar(u + 1.2 * half, 0.4, 0.04).status != "correct"
+    assert X.lab1_u_bar(u - 1.2 * half, 0.4, 0.04).status != "correct"
+    fb = X.lab1_u_bar(u, 0.4, 0.04)
+    assert ". The NITE is" in fb.message                    # a sentence starts capitalised
+
+
+@pytest.mark.parametrize("bad", [[4.16], np.array([4.16]), "4.16", "-0.4"])
+def test_a_one_element_list_is_refused_like_a_string(bad):
+    fb = X.lab1_kappa(bad, 0.04)
+    assert fb.status == "wrong" and fb.message.startswith("κ must be a single number, got ")
+
+
+def test_a_word_prediction_takes_the_answers_choices(fresh_predictions):
+    p = X.predict("1.4", "bigger")
+    assert p.guess is None and "'larger', 'smaller', 'equal'" in p.message
+    assert X.predictions() == {}
+    assert X.predict("1.4", " Larger ").guess == "larger"
+    again = X.predict("1.4", None)                          # after a guess: it stands
+    assert again.guess == "larger" and "stands" in again.message
+    assert X.predict("2.1", "two").guess is None and X.predictions() == {"1.4": "larger"}
+    assert "no guess yet" in X.predict("2.1", None).message
+    fb = X.lab1_uniform("larger", 0.4, 0.04)
+    assert fb.status == "correct" and "your prediction 'larger' was right" in fb.message
