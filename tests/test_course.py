@@ -148,6 +148,35 @@ def test_instructor_notes_give_computed_answers_and_checkpoints():
         assert row in text
 
 
+def test_handing_out_never_overwrites_a_students_edited_notebook(tmp_path):
+    folder, lines = tmp_path / "student", []
+    first = {"01_a": "v1 of a\n", "02_b": "v1 of b\n", "03_gone": "v1 of gone\n"}
+    assert course._hand_out(folder, first, lines.append) == []
+    (folder / "01_a.ipynb").write_text("the student's answers\n")       # edited
+    (folder / "my_notes.ipynb").write_text("mine\n")                    # not handed out
+    second = {"01_a": "v2 of a\n", "02_b": "v2 of b\n"}
+    kept = course._hand_out(folder, second, lines.append)
+    assert kept == [folder / "01_a.ipynb"]
+    assert (folder / "01_a.ipynb").read_text() == "the student's answers\n"  # nothing lost
+    assert (folder / "01_a.new.ipynb").read_text() == "v2 of a\n"
+    assert (folder / "02_b.ipynb").read_text() == "v2 of b\n"          # unedited: updated
+    assert not (folder / "03_gone.ipynb").exists()                      # unedited, stale
+    assert (folder / "my_notes.ipynb").read_text() == "mine\n"
+    assert lines == ["course: kept your edited 01_a.ipynb; the new version is "
+                     "01_a.new.ipynb beside it"]
+    manifest = json.loads((folder / course.MANIFEST).read_text())
+    assert set(manifest) == {"01_a", "02_b"}
+    # a third run with the same version: the edited file is still kept, the rest unchanged
+    (folder / "01_a.new.ipynb").unlink()
+    assert course._hand_out(folder, second, lines.append) == [folder / "01_a.ipynb"]
+    # an edited stale notebook is kept too; a missing one is written again
+    (folder / "02_b.ipynb").write_text("b edited\n")
+    (folder / "01_a.ipynb").unlink()
+    assert course._hand_out(folder, {"01_a": "v3 of a\n"}, lines.append) == []
+    assert (folder / "01_a.ipynb").read_text() == "v3 of a\n"
+    assert (folder / "02_b.ipynb").read_text() == "b edited\n"
+
+
 def test_student_version_removes_solutions_and_outputs():
     nb = nbformat.read(str(paths.LABS / "01_seeing.ipynb"), as_version=4)
     nb.cells[2].outputs = [nbformat.v4.new_output("stream", text="left over")]
@@ -345,5 +374,6 @@ def test_setup_writes_the_student_notebooks_and_runs_lab1_quietly(tmp_path, capf
     where = course.setup(tmp_path / "kit", say=lines.append)
     assert sorted(p.stem for p in where.glob("*.ipynb")) == LABS
     assert any("open them with" in line and "jupyter lab" in line for line in lines)
+    assert any("Kernel is running over TCP" in line and "harmless" in line for line in lines)
     err = capfd.readouterr().err       # the kernel's own stderr is this process's fd 2
     assert "ERROR" not in err and "KeyboardInterrupt" not in err, err[-1000:]
