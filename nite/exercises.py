@@ -22,7 +22,12 @@ the exercise's speed requirement; each failure has its own hint. The pass thresh
 exercise's, fixed in :data:`REQUIREMENTS`, not parameters of the student's notebook.
 
 A prediction cell records the student's guess before the simulation (:func:`predict`); the
-exercise's check then says how far the guess was from the result.
+exercise's check then says how far the guess was from the result. A guess for a word
+exercise must be one of its :data:`CHOICES`, as the answer must.
+
+No check raises a library error at the student's parameters (an assumption that fails, a
+loop the library refuses, a divergence): it answers "not applicable at these parameters"
+with the library's reason, so a natural parameter edit never ends in a traceback.
 
 Each ``labN_*`` function documents the quantity it checks and the paper's equation.
 """
@@ -183,7 +188,9 @@ def predict(exercise: str, guess) -> Prediction:
     exercise : str
         One of :data:`EXERCISES`.
     guess : float, str or None
-        The guess; None records nothing.
+        The guess: one of the exercise's :data:`CHOICES` for a word exercise (case and
+        blanks ignored), else a number; anything else is not recorded (the message says
+        why). None records nothing and shows the guess that stands, if any.
 
     Returns
     -------
