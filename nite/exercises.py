@@ -45,7 +45,7 @@ from .errors import NiteError, NiteTypeError
 
 __all__ = [
     "Feedback", "Prediction", "STATUSES", "MIME", "PREDICTION_MIME", "EXERCISES",
-    "REQUIREMENTS", "CHOICES", "predict", "predictions", "forget_predictions",
+    "REQUIREMENTS", "CHOICES", "EQUAL_RTOL", "predict", "predictions",
     "lab1_kappa", "lab1_mean_v", "lab1_u_bar", "lab1_uniform",
     "lab2_ratio", "lab2_d_max", "lab2_extrapolated", "lab2_failing_hold",
     "lab3_kappa", "lab3_peak", "lab3_sigma_limit", "lab3_integral_zero", "lab3_verdict",
@@ -68,12 +68,21 @@ REQUIREMENTS = MappingProxyType({
     "2.4": MappingProxyType({"gap": 0.05}),
     # 3.3: the smallest sigma_n at which |NITE| of the guideline-2 loop exceeds tol
     "3.3": MappingProxyType({"tol": 0.05}),
-    # 3.4: |mean error| <= bound, `after` seconds after the disturbance step
-    "3.4": MappingProxyType({"after": 10.0, "bound": 0.1}),
+    # 3.4: |mean error| <= bound, `after` seconds after the disturbance step, judged at the
+    # exercise's operating point and with its seeded simulation (not the student's)
+    "3.4": MappingProxyType({"after": 10.0, "bound": 0.1, "sigma": 0.04, "d": 0.4, "r": 1.0,
+                             "d_time": 30.0, "t_final": 70.0, "dt": 1e-3, "runs": 32,
+                             "seed": 3}),
     # 4.4: |NITE| <= tol, and the equilibrium's slowest pole no slower than
-    # max_time_constant seconds (the DOB must still reject a disturbance)
-    "4.4": MappingProxyType({"tol": 0.01, "max_time_constant": 1.5}),
+    # max_time_constant seconds (the DOB must still reject a disturbance), judged at the
+    # exercise's operating point and limits (not the student's)
+    "4.4": MappingProxyType({"tol": 0.01, "max_time_constant": 1.5, "sigma": 0.04, "d": 0.4,
+                             "r": 1.0, "alpha": -1.0, "beta": 1.0}),
 })
+
+#: two magnitudes compared by a larger/smaller/equal exercise are "equal" when they differ
+#: by at most EQUAL_RTOL * max(|r|, 1): below that the difference is round-off
+EQUAL_RTOL = 1e-6
 
 #: the choices of the exercises answered by a word (their predictions take the same words)
 CHOICES = MappingProxyType({"1.4": ("larger", "smaller", "equal"), "3.2": ("larger", "smaller"),
@@ -174,14 +183,18 @@ def _jsonable(x):
 
 # the first guess per exercise in this kernel: a later cell cannot move it
 _PREDICTIONS: dict[str, object] = {}
+# the exercises whose check has run in this kernel: their answer was shown, so a guess
+# made afterwards is not a prediction
+_REVEALED: set[str] = set()
 
 
 def predict(exercise: str, guess) -> Prediction:
     """Record the guess for ``exercise`` before its simulation runs.
 
     The first guess made in a kernel session stands: running the cell again with another
-    value keeps the first one (restart the kernel to start over). The exercise's check then
-    compares it with the result.
+    value keeps the first one (restart the kernel to start over). A guess made after the
+    exercise's check has run in this kernel is refused: the answer was shown, so it is no
+    prediction. The exercise's check then compares a guess made before it with the result.
 
     Parameters
     ----------
@@ -220,6 +233,10 @@ def predict(exercise: str, guess) -> Prediction:
     elif isinstance(_number_or_none(guess), str):
         return Prediction(exercise, None, f"not recorded: a guess for {exercise} is "
                           f"{_number_or_none(guess)}")
+    if exercise not in _PREDICTIONS and exercise in _REVEALED:
+        return Prediction(exercise, None, f"not recorded: {guess!r} was recorded after the "
+                          f"answer was shown (the check of {exercise} has run): it does not "
+                          "count; restart the kernel to predict again before the check")
     if exercise in _PREDICTIONS:
         first = _PREDICTIONS[exercise]
         if first != guess:
@@ -235,9 +252,10 @@ def predictions() -> dict:
     return dict(_PREDICTIONS)
 
 
-def forget_predictions() -> None:
-    """Forget every recorded guess (what a kernel restart does)."""
+def _forget_predictions() -> None:
+    """Forget every recorded guess and shown answer (what a kernel restart does; for tests)."""
     _PREDICTIONS.clear()
+    _REVEALED.clear()
 
 
 def _library_message(exc: Exception) -> str:
@@ -256,10 +274,13 @@ def _checked(exercise: str, check):
     @functools.wraps(check)
     def run(*args, **kwargs):
         try:
-            return check(*args, **kwargs)
+            fb = check(*args, **kwargs)
         except NiteError as exc:
-            return Feedback(exercise, "wrong", "not applicable at these parameters: "
-                            f"{_library_message(exc)}; change the parameters cell and rerun")
+            fb = Feedback(exercise, "wrong", "not applicable at these parameters: "
+                          f"{_library_message(exc)}; change the parameters cell and rerun")
+        if fb.status != "not answered yet":        # the check has shown something
+            _REVEALED.add(exercise)
+        return fb
     return run
 
 
@@ -348,6 +369,14 @@ def _word(exercise, answer, truth, options, *, name, hint, extra=""):
     if word == truth:
         return Feedback(exercise, "correct", f"{name}: {truth}" + (f". {extra}" if extra else ""))
     return Feedback(exercise, "wrong", f"hint: {hint}")
+
+
+def _order(a: float, b: float, r: float = 1.0) -> str:
+    """``"larger"``, ``"smaller"`` or ``"equal"``: a against b, equal within
+    :data:`EQUAL_RTOL` ``* max(|r|, 1)`` (a difference of round-off decides nothing)."""
+    if abs(a - b) <= EQUAL_RTOL * max(abs(float(r)), 1.0):
+        return "equal"
+    return "larger" if a > b else "smaller"
 
 
 def _positive(name, value):
@@ -467,7 +496,7 @@ def lab1_uniform(answer, d, sigma, r=1.0, loop=None) -> Feedback:
     loop = loop or _eq3()
     g = abs(float(theorem1(loop, r, d, sigma).nite))
     u = abs(float(theorem1(loop, r, d, sigma, noise="uniform").nite))
-    truth = "larger" if u > g else ("smaller" if u < g else "equal")
+    truth = _order(u, g, r)
     return _compare_prediction(_word(
         "1.4", answer, truth, CHOICES["1.4"], name="the uniform NITE",
         hint="compare h_gaussian and h_uniform near the limit: which one stays further from "
@@ -657,7 +686,10 @@ def lab3_peak(answer, d, d_time, t_final, dt, loop=None) -> Feedback:
     loop = loop or _eq3()
     p0 = _peak_after(loop, d, d_time, t_final, dt)
     p1 = _peak_after(with_strictly_proper_w(loop), d, d_time, t_final, dt)
-    truth = "larger" if p1 > p0 else "smaller"
+    truth = _order(p1, p0)
+    if truth == "equal":
+        raise NiteError(f"the two peaks agree within {EQUAL_RTOL:g} at d = {d:g}: neither is "
+                        "larger; choose d != 0")
     return _compare_prediction(_word(
         "3.2", answer, truth, CHOICES["3.2"], name="the peak with guideline 2",
         hint="the extra pole makes Q slower: the DOB takes longer to estimate d",
@@ -728,6 +760,11 @@ def _works(exercise, loop, r, d, sigma, *, assumption=False, max_time_constant=N
         from .stability import assumption1
 
         res = assumption1(loop)
+        if res.verdict == "undetermined" or res.reason.startswith("no solver could"):
+            # the numerics decided nothing: no verdict on the design either way
+            return Feedback(exercise, "wrong", "the LMI of Assumption 1 (Eq. 7) could not be "
+                            f"decided numerically for this Q: {res.reason} (nite.assumption1): "
+                            "global stability cannot be certified; choose another Q"), ls
         if not res.feasible:
             return Feedback(exercise, "wrong", f"hint: Assumption 1 (Eq. 7) is {res.verdict}, "
                             "so global stability is not certified (nite.assumption1; Lab 3, "
@@ -735,13 +772,63 @@ def _works(exercise, loop, r, d, sigma, *, assumption=False, max_time_constant=N
     return None, ls
 
 
+def _point_note(exercise: str, given: dict) -> str:
+    """A sentence naming the student's parameters that differ from the exercise's point
+    (empty when none does): the verdict is the point's, never the student's."""
+    spec = REQUIREMENTS[exercise]
+    off = [f"{k} = {v:g}" for k, v in given.items()
+           if isinstance(_number_or_none(v), float) and float(v) != spec[k]]
+    if not off:
+        return ""
+    point = ", ".join(f"{k} = {spec[k]:g}" for k in given)
+    return (f" (judged at the exercise's point {point}; your {', '.join(off)} "
+            f"{'does' if len(off) == 1 else 'do'} not change the verdict)")
+
+
+def _mean_error_after(loop, *, r, d, sigma, d_time, t_final, dt, runs, seed, after):
+    """The mean error of the seeded runs ``after`` seconds after the disturbance step.
+
+    Raises
+    ------
+    NiteError
+        The run ends before ``d_time + after``: the error there was never simulated.
+    """
+    from .simulation import simulate
+
+    if t_final < d_time + after:
+        raise NiteError(f"the run ends at t_final = {t_final:g} s, before d_time + after = "
+                        f"{d_time + after:g} s: the error {after:g} s after the disturbance "
+                        "is never simulated")
+    res = simulate(loop, t_final, dt, r=r, d=d, d_time=d_time, sigma=sigma, runs=runs,
+                   seed=seed, keep=0)
+    i = int(np.searchsorted(res.t, d_time + after))
+    if i >= res.t.size:
+        raise NiteError(f"the run ends at {float(res.t[-1]):g} s, before d_time + after = "
+                        f"{d_time + after:g} s")
+    return float(res.r[0][i] - res.y_mean[0][i])
+
+
 def lab3_integral_zero(answer, sigma, d, d_time, t_final, dt, runs, seed, r=1.0,
                        loop=None) -> Feedback:
     """Exercise 3.4: a design. Choose the zero z of guideline 1, C(s)(s + z)/s, so that the
-    loop works (internally and locally stable at its equilibrium) and the mean error of
-    ``runs`` seeded noisy runs, ``after`` seconds after the disturbance, is within
-    ``bound`` (:data:`REQUIREMENTS`): integral action removes the NITE only as fast as z
-    lets it.
+    loop works (internally and locally stable at its equilibrium) and the mean error of the
+    seeded noisy runs, ``after`` seconds after the disturbance, is within ``bound``:
+    integral action removes the NITE only as fast as z lets it.
+
+    The design is judged at the exercise's operating point and simulation
+    (:data:`REQUIREMENTS` ``["3.4"]``: sigma, d, r, d_time, t_final, dt, runs, seed), not at
+    the student's parameters, so that no parameter edit (sigma = 0, d = 0) can make a wrong
+    design pass; where the student's parameters differ, the message says so.
+
+    Parameters
+    ----------
+    answer : float or None
+        The student's z.
+    sigma, d, d_time, t_final, dt, runs, seed, r : float or int
+        The student's parameters: only named in the message where they differ from the
+        exercise's point.
+    loop : DOBLoop, optional
+        The loop (default: Eq. 3).
 
     Returns
     -------
@@ -749,37 +836,39 @@ def lab3_integral_zero(answer, sigma, d, d_time, t_final, dt, runs, seed, r=1.0,
     """
     from .errors import DivergenceError
     from .guidelines import with_integral_action
-    from .simulation import simulate
 
-    after, bound = REQUIREMENTS["3.4"]["after"], REQUIREMENTS["3.4"]["bound"]
+    spec = REQUIREMENTS["3.4"]
+    after, bound = spec["after"], spec["bound"]
     loop = loop or _eq3()
     z = _number_or_none(answer)
     if z is None:
         return Feedback("3.4", "not answered yet", "write your integral zero z (replace None)")
     if isinstance(z, str) or z <= 0:
         return Feedback("3.4", "wrong", "z must be a positive number (the zero of (s + z)/s)")
+    note = _point_note("3.4", dict(sigma=sigma, d=d, r=r, d_time=d_time, t_final=t_final,
+                                   dt=dt, runs=runs, seed=seed))
     pi = with_integral_action(loop, z)
-    bad, _ = _works("3.4", pi, r, d, sigma, fix="integral action too strong: a smaller z")
+    bad, _ = _works("3.4", pi, spec["r"], spec["d"], spec["sigma"],
+                    fix="integral action too strong: a smaller z")
     if bad:
-        return bad
+        return Feedback("3.4", bad.status, bad.message + note)
     try:
-        res = simulate(pi, t_final, dt, r=r, d=d, d_time=d_time, sigma=sigma, runs=runs,
-                       seed=seed, keep=0)
+        e = _mean_error_after(pi, after=after, **{k: spec[k] for k in (
+            "r", "d", "sigma", "d_time", "t_final", "dt", "runs", "seed")})
     except DivergenceError:
         return Feedback("3.4", "wrong", f"hint: with z = {z:g} the noisy loop diverges: "
-                        "integral action too strong; choose a smaller z")
-    i = min(int(np.searchsorted(res.t, d_time + after)), res.t.size - 1)
-    e = float(res.r[0][i] - res.y_mean[0][i])
+                        "integral action too strong; choose a smaller z" + note)
     if abs(e) <= bound:
         return Feedback("3.4", "correct", f"with z = {z:g} the loop is locally stable and the "
                         f"mean error {after:g} s after the disturbance is {_fmt(e)}, within "
-                        f"±{bound:g} (Assumption 1 no longer certifies it: Exercise 3.5)")
+                        f"±{bound:g} (Assumption 1 no longer certifies it: Exercise 3.5)"
+                        + note)
     if abs(e) <= 2 * bound:
         return Feedback("3.4", "close", f"the mean error {after:g} s after the disturbance is "
-                        f"{_fmt(e)}, outside ±{bound:g}: a little more integral action")
+                        f"{_fmt(e)}, outside ±{bound:g}: a little more integral action" + note)
     return Feedback("3.4", "wrong", f"hint: the mean error {after:g} s after the disturbance is "
                     f"{_fmt(e)}, outside ±{bound:g}; the integrator removes the NITE at a rate "
-                    "set by z: " + ("raise z" if e < 0 else "it overshoots: lower z"))
+                    "set by z: " + ("raise z" if e < 0 else "it overshoots: lower z") + note)
 
 
 def lab3_verdict(answer, zero, loop=None) -> Feedback:
@@ -883,7 +972,11 @@ def lab4_q_filter(answer, plant, nominal, controller, alpha, beta, r, d, sigma) 
     alpha, beta : float
         The saturation's limits.
     r, d, sigma : float
-        The operating point: reference, disturbance, noise standard deviation.
+        The student's operating point: reference, disturbance, noise standard deviation.
+        Like ``alpha`` and ``beta`` they do not decide: the design is judged at the
+        exercise's point (:data:`REQUIREMENTS` ``["4.4"]``: sigma, d, r, alpha, beta), so
+        that no parameter edit (sigma = 0, wide limits) can make a wrong design pass; where
+        they differ, the message says so.
 
     Returns
     -------
@@ -892,16 +985,26 @@ def lab4_q_filter(answer, plant, nominal, controller, alpha, beta, r, d, sigma) 
     from .loop import DOBLoop
     from .theory import theorem1
 
-    tol = REQUIREMENTS["4.4"]["tol"]
+    spec = REQUIREMENTS["4.4"]
+    tol = spec["tol"]
     if answer is None:
         return Feedback("4.4", "not answered yet", "write your Q(s) as a string, e.g. "
                         "\"1/(0.1*s+1)**2\"")
     if not isinstance(answer, str):
         return Feedback("4.4", "wrong", "Q must be an expression in s, as a string")
+    note = _point_note("4.4", dict(sigma=sigma, d=d, r=r, alpha=alpha, beta=beta))
+    r, d, sigma = spec["r"], spec["d"], spec["sigma"]
     try:
-        loop = DOBLoop(plant, nominal, controller, answer, alpha, beta, name="your Q")
+        loop = DOBLoop(plant, nominal, controller, answer, spec["alpha"], spec["beta"],
+                       name="your Q")
     except (NiteError, NiteTypeError) as exc:        # a parse error, Q(0) != 1, ...
         return Feedback("4.4", "wrong", f"hint: {str(exc).splitlines()[0]}")
+    fb = _q_filter_verdict(loop, r, d, sigma, tol, theorem1)
+    return Feedback("4.4", fb.status, fb.message + note)
+
+
+def _q_filter_verdict(loop, r, d, sigma, tol, theorem1) -> Feedback:
+    """Exercise 4.4's verdict on ``loop`` at the exercise's point."""
     unstable_plant = bool(np.any(np.real(loop.blocks["P"].poles()) > 0))
     bad, ls = _works("4.4", loop, r, d, sigma, assumption=not unstable_plant,
                      max_time_constant=REQUIREMENTS["4.4"]["max_time_constant"],

@@ -138,8 +138,12 @@ def test_guideline_checks():
     assert X.lab3_peak("smaller", 0.4, 10.0, 20.0, 1e-3).status == "wrong"
 
 
+# Exercise 3.4 at the lab's defaults, which are the exercise's point
+Z_POINT = dict(sigma=0.04, d=0.4, d_time=30.0, t_final=70.0, dt=1e-3, runs=32, seed=3)
+
+
 def test_integral_zero_design_is_simulated_with_the_students_z():
-    kw = dict(sigma=0.04, d=0.4, d_time=10.0, t_final=25.0, dt=1e-3, runs=8, seed=3)
+    kw = Z_POINT
     fb = X.lab3_integral_zero(0.5, **kw)
     assert fb.status == "correct" and "locally stable" in fb.message
     fb = X.lab3_integral_zero(0.02, **kw)                          # far too slow
@@ -221,10 +225,11 @@ def test_assumption1_is_asked_of_a_stable_plant_only():
     # Eq. (7) has no certificate (sup Re H(jw) = 1.003 at 2.8 rad/s: undetermined)
     q = "1/(0.2*s+1)**4"
     res = assumption1(DOBLoop(*LOOP[:3], q, -1.0, 1.0))
-    assert not res.feasible
+    assert not res.feasible and res.verdict == "undetermined"
     fb = X.lab4_q_filter(q, *LOOP)
     assert fb.status == "wrong", fb
-    assert f"Assumption 1 (Eq. 7) is {res.verdict}" in fb.message
+    # an undetermined margin is no verdict: it says so instead of calling the LMI infeasible
+    assert "Assumption 1 (Eq. 7) could not be decided numerically for this Q" in fb.message
     # the unstable plant of Eq. (17) (Remark 2): Assumption 1 is not asked
     fb = X.lab4_q_filter("1/(0.01*s+1)", "(3*s+2)/(s*(s-1))", "(4*s+2)/(s*(s-1))", "8.4",
                          -2.0, 2.0, 1.0, 1.5, 0.1)
@@ -232,19 +237,19 @@ def test_assumption1_is_asked_of_a_stable_plant_only():
 
 
 def test_too_much_integral_action_is_refused_as_locally_unstable():
-    kw = dict(sigma=0.04, d=0.4, d_time=10.0, t_final=25.0, dt=1e-3, runs=8, seed=3)
+    kw = Z_POINT
     fb = X.lab3_integral_zero(50, **kw)
     assert fb.status == "wrong" and "equilibrium is unstable" in fb.message
     assert "smaller z" in fb.message
 
 
-THRESHOLD_NAMES = {k for spec in X.REQUIREMENTS.values() for k in spec}
-
-
 def test_thresholds_are_not_parameters_of_the_checks():
-    assert THRESHOLD_NAMES == {"tol", "gap", "after", "bound", "max_time_constant"}
+    assert {k for spec in X.REQUIREMENTS.values() for k in spec
+            if k in ("tol", "gap", "after", "bound", "max_time_constant")} == {
+        "tol", "gap", "after", "bound", "max_time_constant"}
+    thresholds = {"tol", "gap", "after", "bound", "max_time_constant"}
     for ex, f in X.EXERCISES.items():
-        assert not THRESHOLD_NAMES & set(inspect.signature(f).parameters), ex
+        assert not thresholds & set(inspect.signature(f).parameters), ex
     with pytest.raises(TypeError):
         X.REQUIREMENTS["4.4"]["tol"] = 1.0                       # read-only
 
@@ -256,14 +261,15 @@ def test_thresholds_are_not_in_the_labs_parameters_cells(lab):
     nb = json.loads((paths.LABS / f"{lab}.ipynb").read_text(encoding="utf-8"))
     cell = next(c for c in nb["cells"] if "parameters" in c["metadata"].get("tags", []))
     names = set(re.findall(r"^(\w+)\s*=", "".join(cell["source"]), re.M))
-    assert not names & THRESHOLD_NAMES, names & THRESHOLD_NAMES
+    thresholds = {"tol", "gap", "after", "bound", "max_time_constant"}
+    assert not names & thresholds, names & thresholds
 
 
 @pytest.fixture
 def fresh_predictions():
-    X.forget_predictions()
+    X._forget_predictions()
     yield
-    X.forget_predictions()
+    X._forget_predictions()
 
 
 def test_a_prediction_is_recorded_once_and_compared(fresh_predictions):
@@ -329,14 +335,96 @@ def test_every_check_is_guarded():
     assert all(getattr(X, f.__name__) is f for f in X.EXERCISES.values())
 
 
-def test_designs_at_an_out_of_range_point_say_so_without_strict_false():
+def test_designs_are_judged_at_the_exercises_point_not_the_students():
+    # before: d = 1.5 (Assumption 2 fails) answered "not applicable"; the design is judged
+    # at the stated point, and the message names the student's differing parameters
     fb = X.lab4_q_filter("1/(0.1*s+1)**3", *LOOP[:-3], 1.0, 1.5, 0.04)
-    assert fb.status == "wrong" and "strict=False" not in fb.message
-    assert "Assumption 2" in fb.message
+    assert fb.status == "correct" and "your d = 1.5 does not change the verdict" in fb.message
     fb = X.lab3_integral_zero(0.5, sigma=0.04, d=1.5, d_time=1.0, t_final=2.0, dt=1e-2,
                               runs=2, seed=3)
-    assert fb.status == "wrong" and "strict=False" not in fb.message
-    assert "Assumption 2" in fb.message
+    assert fb.status == "correct" and "strict=False" not in fb.message
+    assert "judged at the exercise's point sigma = 0.04, d = 0.4" in fb.message
+
+
+# Eq. (3)'s Q at the stated point: too slow (time constant 2.6 s); the attacks moved the
+# student's sigma or limits until "|NITE| = 0 ... the loop works"
+@pytest.mark.parametrize("point", [dict(sigma=0.0), dict(sigma=1e-6), dict(d=0.0),
+                                   dict(alpha=-1e6, beta=1e6)])
+def test_no_operating_point_turns_a_wrong_q_correct(point):
+    args = dict(zip(("alpha", "beta", "r", "d", "sigma"), LOOP[3:])) | point
+    fb = X.lab4_q_filter("1/(0.1*s+1)**2", *LOOP[:3], **args)
+    assert fb.status == "wrong" and "too slow" in fb.message and "2.6 s" in fb.message
+    assert "does not change the verdict" in fb.message or "do not change" in fb.message
+
+
+@pytest.mark.parametrize("point", [dict(sigma=0.0), dict(sigma=1e-6), dict(d=0.0),
+                                   dict(d_time=30.0, t_final=30.5)])
+def test_no_operating_point_turns_a_wrong_zero_correct(point):
+    # z = 0.001: far too slow at the stated point (mean error -0.44 against +-0.1)
+    fb = X.lab3_integral_zero(0.001, **(Z_POINT | point))
+    assert fb.status == "wrong" and "raise z" in fb.message
+    assert "change the verdict" in fb.message
+
+
+def test_a_run_that_ends_before_the_measurement_is_refused():
+    from nite.errors import NiteError
+    from nite.guidelines import with_integral_action
+
+    kw = dict(r=1.0, d=0.4, sigma=0.04, d_time=30.0, dt=1e-3, runs=2, seed=3, after=10.0)
+    with pytest.raises(NiteError, match="before d_time \\+ after = 40 s"):
+        X._mean_error_after(with_integral_action(paper.eq3(), 0.5), t_final=30.5, **kw)
+
+
+@pytest.mark.parametrize("lab, exercise", [("03_designing", "3.4"), ("04_beyond", "4.4")])
+def test_the_lab_states_the_point_the_design_is_judged_at(lab, exercise):
+    from nite.pipeline import paths
+
+    nb = json.loads((paths.LABS / f"{lab}.ipynb").read_text(encoding="utf-8"))
+    text = next("".join(c["source"]) for c in nb["cells"] if c["cell_type"] == "markdown"
+                and f"### Exercise {exercise}" in "".join(c["source"]))
+    spec = X.REQUIREMENTS[exercise]
+    assert f"σn = {spec['sigma']:g}" in text and f"d = {spec['d']:g}" in text
+    if exercise == "3.4":
+        assert f"d_time = {spec['d_time']:g} s" in text and f"t_final = {spec['t_final']:g} s" \
+            in text and f"{spec['runs']} seeded runs (seed {spec['seed']})" in text
+    else:
+        assert f"limits ±{spec['beta']:g}" in text and spec["alpha"] == -spec["beta"]
+
+
+def test_equal_is_decided_with_a_stated_tolerance_not_round_off():
+    # at d = 0 both |NITE| are 0 up to round-off (uniform 9.8e-16): "equal"
+    assert X.lab1_uniform("equal", 0.0, 0.04).status == "correct"
+    assert X.lab1_uniform("larger", 0.0, 0.04).status == "wrong"
+    assert X.EQUAL_RTOL == 1e-6
+    assert X._order(1.0 + 5e-7, 1.0) == "equal" and X._order(1.0 + 2e-6, 1.0) == "larger"
+    assert X._order(5e-6, 0.0, r=10.0) == "equal"
+    fb = X.lab3_sigma_limit(0.1, 0.0)                      # d = 0: a message, no traceback
+    assert fb.status == "wrong" and fb.message.startswith("not applicable")
+
+
+def test_a_prediction_after_the_answer_was_shown_does_not_count(fresh_predictions):
+    fb = X.lab1_uniform("larger", 0.4, 0.04)
+    assert fb.status == "correct" and "no prediction was recorded" in fb.message
+    p = X.predict("1.4", "larger")
+    assert p.guess is None and "after the answer was shown" in p.message
+    assert "does not count" in p.message and X.predictions() == {}
+    fb = X.lab1_uniform("larger", 0.4, 0.04)
+    assert "no prediction was recorded" in fb.message and "was right" not in fb.message
+    # a guess made before the first check stands and is compared
+    X.predict("2.1", 2.0)
+    assert X.predict("2.1", 2.0).guess == 2.0
+    assert "not answered yet" == X.lab2_ratio(None, 0.4, 0.04).status
+    assert X.predict("2.1", 2.0).guess == 2.0          # an unanswered check shows nothing
+
+
+def test_forgetting_predictions_is_not_student_facing():
+    assert "forget_predictions" not in X.__all__ and not hasattr(X, "forget_predictions")
+
+
+def test_a_solver_failure_is_not_called_infeasible():
+    fb = X.lab4_q_filter("1/(1e-9*s+1)**3", *LOOP)
+    assert fb.status == "wrong" and "infeasible" not in fb.message
+    assert "could not be decided numerically for this Q" in fb.message
 
 
 def test_close_says_the_real_figure_and_a_hint_that_fits():
