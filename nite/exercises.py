@@ -19,10 +19,15 @@ A design exercise (3.4, 4.4) is correct only when the loop works: internally sta
 locally stable at its Theorem 1 equilibrium (:func:`nite.local.local_stability`), certified
 by Assumption 1 where the lab teaches it (:func:`nite.stability.assumption1`), and meeting
 the exercise's speed requirement; each failure has its own hint. The pass thresholds are the
-exercise's, fixed in :data:`REQUIREMENTS`, not parameters of the student's notebook.
+exercise's, fixed in :data:`REQUIREMENTS`, not parameters of the student's notebook; so is a
+design exercise's operating point (sigma, d, r, the limits, and for 3.4 the simulation):
+a design is judged where the exercise states, so that no parameter edit (sigma = 0, d = 0,
+limits of ±1e6) turns a wrong design correct. A word exercise (larger, smaller, equal)
+compares within :data:`EQUAL_RTOL`, so round-off decides nothing.
 
 A prediction cell records the student's guess before the simulation (:func:`predict`); the
-exercise's check then says how far the guess was from the result. A guess for a word
+exercise's check then says how far the guess was from the result. Once an exercise's check
+has shown something in a kernel session, a guess for it is no longer recorded. A guess for a word
 exercise must be one of its :data:`CHOICES`, as the answer must.
 
 No check raises a library error at the student's parameters (an assumption that fails, a
