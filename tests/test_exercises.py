@@ -351,7 +351,7 @@ def test_designs_are_judged_at_the_exercises_point_not_the_students():
 @pytest.mark.parametrize("point", [dict(sigma=0.0), dict(sigma=1e-6), dict(d=0.0),
                                    dict(alpha=-1e6, beta=1e6)])
 def test_no_operating_point_turns_a_wrong_q_correct(point):
-    args = dict(zip(("alpha", "beta", "r", "d", "sigma"), LOOP[3:])) | point
+    args = dict(zip(("alpha", "beta", "r", "d", "sigma"), LOOP[3:], strict=True)) | point
     fb = X.lab4_q_filter("1/(0.1*s+1)**2", *LOOP[:3], **args)
     assert fb.status == "wrong" and "too slow" in fb.message and "2.6 s" in fb.message
     assert "does not change the verdict" in fb.message or "do not change" in fb.message

@@ -40,7 +40,8 @@ from . import paths
 
 __all__ = ["SOLUTION_TAG", "KERNEL", "NOTES_HEADING", "check_kernel", "lab_names",
            "student_version", "feedbacks", "lab_plan", "checkpoints", "instructor_notes",
-           "execute_lab", "instructor_html", "build", "MANIFEST", "SETUP_LAB", "SETUP_QUICK", "setup", "main"]
+           "execute_lab", "instructor_html", "build", "MANIFEST", "SETUP_LAB", "SETUP_QUICK",
+           "setup", "main"]
 
 #: cells with this tag are the instructor's: removed from the student version
 SOLUTION_TAG = "solution"
