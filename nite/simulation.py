@@ -648,10 +648,13 @@ def _plan(system, t_final, dt, r, d, d_time, noise, sigma, runs, seed, window, a
     need = memory_estimate(nrec, keep, ny, nv, nx, runs, workers,
                            chunk if given is not None else 0)
     if need > MEMORY_LIMIT:
+        recorded = memory_estimate(nrec, keep, ny, nv, nx, 0, 0)
+        fix = ("raise record_every or lower keep" if recorded > need / 2 else
+               "lower runs (each run keeps its error statistics), or split them over calls")
         raise SimulationError(
-            f"this simulation needs about {need / 2**30:.1f} GiB (recording {keep} runs x "
-            f"{nrec} points), more than the {MEMORY_LIMIT / 2**30:.0f} GiB allowed: raise "
-            f"record_every or lower keep")
+            f"this simulation needs about {need / 2**30:.1f} GiB ({runs} runs, recording "
+            f"{keep} runs x {nrec} points), more than the {MEMORY_LIMIT / 2**30:.0f} GiB "
+            f"allowed: {fix}")
     return _Plan(disc, dt, nsteps, runs, seed, plant, exo, cfg, x_init, keep, nrec,
                  record_every, win, chunk, given, "none" if averaged else noise_label, sig,
                  kappa, averaged, seg_step, r_seg, d_seg, kernel_for(plant, cfg)), workers

@@ -277,6 +277,12 @@ def test_recording_that_cannot_fit_is_refused_up_front(loop3):
         simulate(loop3, 2e6, 1e-3, runs=10, keep=10, record_every=1)
 
 
+def test_too_many_runs_are_refused_naming_runs_not_the_recording(loop3):
+    """Found by the hostile tester: a billion runs were told to raise record_every."""
+    with pytest.raises(SimulationError, match=r"1000000000 runs.*: lower runs"):
+        simulate(loop3, 3.0, 1e-3, runs=10**9, keep=0)
+
+
 def test_statistics_stream_exactly_and_memory_stays_flat(loop3):
     """Streamed mean/stderr equal the per-run sample's; memory (tracemalloc peak of the
     arrays) does not grow with the runs beyond the 8 bytes per run of ``error``."""
