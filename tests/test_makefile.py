@@ -343,9 +343,10 @@ def test_lost_or_corrupt_outputs_are_rebuilt_by_the_next_report(checkout, how):
 def test_a_parameters_cell_of_the_wrong_type_fails_at_that_notebook(checkout):
     root = checkout[0]
     # the cell declares its types; someone typed n's default as text
-    typed = "\n".join(['NOTEBOOK: str = "90_tiny"', 'label: str = "x"', 'n: int = "3"',
-                       "xs: list[float] = [1.0, 2.0]", "quick: bool = False",
-                       "results_dir: str | None = None", "figures_dir: str | None = None"])
+    typed = "\n".join(["from typing import Optional", 'NOTEBOOK: str = "90_tiny"',
+                       'label: str = "x"', 'n: int = "3"', "xs: list[float] = [1.0, 2.0]",
+                       "quick: bool = False", "results_dir: Optional[str] = None",
+                       "figures_dir: Optional[str] = None"])
     (root / "notebooks" / "90_tiny.ipynb").write_text(json.dumps(notebook([RECORD], typed)))
     r = make(checkout, "report")
     assert r.returncode == 2

@@ -354,7 +354,7 @@ def test_pdf_prints_every_row_and_breaks_no_header_inside_a_word(rendered, quick
         if re.match(r"\s*\d\d_", ln):
             break
         head += ln.split()
-    labels = {"notebook", "execution", "parameters", "(non-defaults", "in", "bold)"} | {
+    labels = {"notebook", "execution", *provenance.PARAMS_HEAD.split()} | {
         w for k in provenance.PHASES
         for w in provenance.PHASE_LABELS.get(k, k.replace("_", " ")).split()}
     assert set(head) <= labels, f"a header broke inside a word: {set(head) - labels}"

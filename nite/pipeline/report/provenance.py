@@ -27,6 +27,8 @@ PHASES = ("startup", "kernel_start", "imports", "cells", "shutdown", "compile", 
 PHASE_LABELS = {"startup": "wait", "kernel_start": "kernel start", "imports": "set\u2011up cell",
                 "cells": "other cells", "compile": "numba compile",
                 "simulation": "simulation", "plotting": "plotting"}
+#: the parameters column's header (non-breaking hyphen: a printed header keeps its words)
+PARAMS_HEAD = "parameters (non\u2011defaults in bold)"
 
 
 def execution_seconds(prov: dict) -> float:
@@ -226,7 +228,7 @@ cores: compare builds made under the same load. <code>make report</code> prints 
 report's own render time when it finishes.{phase_note}</p>
 <table class="nite-summary nite-provenance">
 <thead><tr><th>notebook</th><th>execution</th>
-{phase_head}<th>parameters (non-defaults in bold)</th></tr></thead>
+{phase_head}<th>{PARAMS_HEAD}</th></tr></thead>
 <tbody>{rows}</tbody></table>
 {slow_html}
 """
