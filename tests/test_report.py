@@ -395,7 +395,7 @@ def test_report_has_no_mathjax_errors(rendered):
 
 
 def test_figure_checks_are_listed_per_figure_with_failing_series_in_full():
-    figures = pytest.importorskip("nite.pipeline.figures")
+    from nite.pipeline import reference as figures
     row = dict(notebook="03_theorem", reference="-0.45", tolerance="±0.001", verdict="pass",
                source="regression", note="", ours=-0.45, difference=0.0, worst_index=3,
                worst_x=0.4, points=200)

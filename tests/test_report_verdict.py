@@ -9,8 +9,7 @@ import re
 import pytest
 
 from nite.pipeline import paths, report
-from nite.pipeline.figures import FigureCheck
-from nite.pipeline.reference import Check
+from nite.pipeline.reference import Check, FigureCheck
 from nite.pipeline.report import checks, provenance
 from nite.pipeline.report.step import _for_print
 

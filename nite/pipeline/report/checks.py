@@ -9,9 +9,8 @@ import re
 from collections import Counter
 from pathlib import Path
 
-from ..figures import draw_overlay
+from ..reference import draw_overlay, verdict_exit_code
 from ..reference import format_value as _fmt
-from ..reference import verdict_exit_code
 
 __all__ = ["FAILING", "READER_KINDS", "verdict", "verdict_line", "exit_code", "links",
            "summary_html", "figure_check_html"]

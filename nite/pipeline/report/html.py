@@ -15,8 +15,7 @@ import nbformat
 
 from ...errors import NiteError
 from .. import paths
-from ..figures import run_figure_checks
-from ..reference import run_checks
+from ..reference import run_checks, run_figure_checks
 from ..results import load_results
 from . import checks as _checks
 from .provenance import provenance_html
