@@ -63,6 +63,13 @@ def _unstable(roots) -> list[complex]:
     return out
 
 
+def _kind(z: complex) -> str:
+    """How :func:`_unstable` counted ``z``: "an unstable" right of the axis, else "a marginal"
+    (on the imaginary axis within round-off, e.g. s = -1e-12, which no design may cancel
+    either: a perturbation of the coefficients can move it to the right)."""
+    return "an unstable" if z.real > _RHP_TOL * max(1.0, abs(z)) else "a marginal"
+
+
 def _common(a, b) -> list[complex]:
     """Roots of ``a`` matched by a root of ``b`` (each used once)."""
     b = list(np.asarray(b, dtype=complex))
@@ -114,27 +121,27 @@ def internal_findings(loop: DOBLoop) -> list[Finding]:
     found: list[Finding] = []
     for z in _unstable(b["Q"].poles()):
         found.append(Finding("Q", z, (
-            f"Q has an unstable pole at s = {z:.4g} (factor {_factor(z)} in its denominator): "
+            f"Q has {_kind(z)} pole at s = {z:.4g} (factor {_factor(z)} in its denominator): "
             "the Q-filter must be stable; use e.g. 1/(tau*s+1)**k with tau > 0")))
     fixes = {
         "P": "the plant has a hidden unstable mode no controller can stabilise; if the "
              "factor is a typing slip, cancel it in the plant",
         "Pn": "cancel the factor in the nominal model (W = Q/Pn would carry it as a hidden "
               "unstable mode)",
-        "C": "cancel the factor in C: implemented as written, C has an unstable mode that "
-             "its output does not show",
+        "C": "cancel the factor in C: implemented as written, C has an unstable or undamped "
+             "mode that its output does not show",
     }
     for key in ("P", "Pn", "C"):
         sys = b[key]
         for z in _common(_unstable(sys.zeros()), sys.poles()):
             found.append(Finding(key, z, (
-                f"{key} cancels the factor {_factor(z)} (an unstable pole-zero cancellation "
+                f"{key} cancels the factor {_factor(z)} ({_kind(z)} pole-zero cancellation "
                 f"at s = {z:.4g}): {fixes[key]}")))
     # W = Q/Pn = Q * den(Pn) / num(Pn): a right-half-plane zero of Pn becomes an unstable
     # pole of W, which only an exactly equal zero of Q removes.
     for z in _common(_unstable(b["Pn"].zeros()), b["Q"].zeros()):
         found.append(Finding("W", z, (
-            f"W = Q/Pn cancels the unstable factor {_factor(z)} (Pn and Q both vanish at "
+            f"W = Q/Pn cancels {_kind(z)} factor {_factor(z)} (Pn and Q both vanish at "
             f"s = {z:.4g}): any implementation of W that does not cancel it exactly has an "
             "unstable mode; use a minimum-phase nominal model Pn")))
     return found

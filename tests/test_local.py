@@ -84,10 +84,13 @@ def test_locally_unstable_equilibrium_is_not_where_the_loop_settles(sigma, pred)
     (dict(filter="1/((1-0.1*s)*(0.1*s+1))"), "Q", "Q has an unstable pole"),
     (dict(plant="2*(s-1)/(s*(s-1)*(s+3))"), "P", "P cancels the factor (s - 1)"),
     (dict(controller="4*(s-2)/(s-2)"), "C", "C cancels the factor (s - 2)"),
-    (dict(controller="4*s/s"), "C", "C cancels the factor s"),
+    (dict(controller="4*s/s"), "C", "a marginal pole-zero cancellation at s = 0"),
+    # left of the axis by less than round-off: marginal, not called unstable
+    (dict(controller="4*(s+1e-12)/(s+1e-12)"), "C", "(a marginal pole-zero cancellation"),
+    (dict(controller="4*(s-2)/(s-2)"), "C", "(an unstable pole-zero cancellation at s = 2"),
     (dict(nominal="(s-2)/(s*(s+4)*(s-2))"), "Pn", "Pn cancels the factor (s - 2)"),
     (dict(nominal="(1-0.5*s)/(s*(s+4))", filter="(1-0.5*s)/(0.1*s+1)**3",
-          plant="2*(1-0.5*s)/(s*(s+3))"), "W", "W = Q/Pn cancels the unstable factor"),
+          plant="2*(1-0.5*s)/(s*(s+3))"), "W", "W = Q/Pn cancels an unstable factor"),
 ])
 def test_internal_instability_is_named_with_the_fix(change, block, fragment):
     base = dict(plant="2/(s*(s+3))", nominal="1/(s*(s+4))", controller="4",
