@@ -509,12 +509,12 @@ def parse_rational(expr: str) -> Rational:
     try:
         tree = ast.parse(text, mode="eval")
     except SyntaxError as exc:
-        col = (exc.offset or 1) - 1
-        hint = (" (multiplication must be explicit: write 2*s, not 2s)"
-                if "decimal literal" in str(exc.msg) else "")
-        where = (f" at column {col + 1}:\n    {text}\n    {' ' * col}^" if len(text) <= 80
-                 else f" at column {col + 1}")
-        raise ExpressionError(f"cannot parse {show(text)}: {exc.msg}{hint}{where}") from None
+        # one line (callers print the first line of an error): the column, then the fix
+        fix = ("multiplication must be explicit: write 2*s, not 2s"
+               if "decimal literal" in str(exc.msg) else
+               "write a rational function of s with explicit operators, e.g. 2/(s*(s+3))")
+        raise ExpressionError(f"cannot parse {show(text)}: {exc.msg} at column "
+                              f"{exc.offset or 1}; {fix}") from None
     except (ValueError, RecursionError, MemoryError) as exc:   # e.g. int digit limits
         raise ExpressionError(f"cannot parse the expression ({type(exc).__name__}): "
                               "simplify it") from None
