@@ -343,9 +343,7 @@ _S = Rational([1, 0])
 
 def _where(expr: str, node: ast.AST) -> str:
     col = getattr(node, "col_offset", None)
-    if col is None or len(expr) > 80:
-        return f" at column {col + 1}" if col is not None else ""
-    return f" at column {col + 1}:\n    {expr}\n    {' ' * col}^"
+    return f" (column {col + 1})" if col is not None else ""
 
 
 def _literal(node: ast.Constant, expr: str) -> Fraction:
