@@ -201,12 +201,12 @@ accept-quick: $(STAMP)
 # the course kit: student notebooks (solutions removed), instructor pages with notes, a
 # session plan; the labs run two at a time on the standard python3 kernel
 course: $(STAMP)
-	@"$(BIN)/python" -m nite.pipeline.course
+	@"$(BIN)/python" -m nite.course
 
 # a student's machine ready for the class: the environment, the student notebooks in
 # reports/course/student, and Lab 1 run once in quick mode; it prints how to open them
 setup: $(STAMP)
-	@"$(BIN)/python" -m nite.pipeline.course setup
+	@"$(BIN)/python" -m nite.course setup
 
 # the library tests on the oldest versions pyproject declares, in a separate environment
 test-oldest:

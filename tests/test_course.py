@@ -17,12 +17,13 @@ from pathlib import Path
 import nbformat
 import pytest
 
-from nite import exercises as X
 from nite import paper, theorem1
+from nite.course import exercises as X
+from nite.course import kit
 from nite.errors import NiteError
-from nite.pipeline import course, paths
+from nite.pipeline import paths
 
-LABS = course.lab_names()
+LABS = kit.lab_names()
 
 # per lab: answers injected into the student version, and the status each check must give
 INJECTED = {
@@ -58,7 +59,7 @@ def test_four_labs_in_teaching_order():
 @pytest.mark.parametrize("name", LABS)
 def test_lab_has_plan_exercises_and_tagged_solutions(name):
     nb = nbformat.read(str(paths.LABS / f"{name}.ipynb"), as_version=4)
-    plan = course.lab_plan(nb, name)
+    plan = kit.lab_plan(nb, name)
     assert 60 <= plan["minutes"] <= 120 and len(plan["objectives"]) >= 3
     assert plan["prerequisites"]
     code = [c for c in nb.cells if c.cell_type == "code"]
@@ -70,7 +71,7 @@ def test_lab_has_plan_exercises_and_tagged_solutions(name):
     assert len(answers) >= 3 and all(v == "None" for _, v in answers)
     checks = re.findall(r"check\.(lab\d_\w+)\(", "".join(c.source for c in code))
     assert len(checks) >= 3 and all(hasattr(X, f) for f in checks)
-    solutions = [c for c in code if course.SOLUTION_TAG in c.metadata.get("tags", [])]
+    solutions = [c for c in code if kit.SOLUTION_TAG in c.metadata.get("tags", [])]
     assert len(solutions) == len(checks)
     for c in solutions:     # a solution sets an answer; a check never does
         assert re.search(r"^\w+_answer\s*=", c.source, re.M)
@@ -91,10 +92,10 @@ def test_markdown_math_has_single_backslashes(name):
 
 @pytest.mark.parametrize("name", LABS)
 def test_plan_adds_up_to_its_time_reading_included(name):
-    plan = course.lab_plan(nbformat.read(str(paths.LABS / f"{name}.ipynb"), as_version=4), name)
+    plan = kit.lab_plan(nbformat.read(str(paths.LABS / f"{name}.ipynb"), as_version=4), name)
     assert sum(p["count"] * p["minutes"] for p in plan["parts"]) == plan["minutes"] == 90
     assert any("reading" in p["what"] for p in plan["parts"])
-    marks = course.checkpoints(plan, [f"{name[1]}.{i}" for i in range(1, 6)])
+    marks = kit.checkpoints(plan, [f"{name[1]}.{i}" for i in range(1, 6)])
     assert marks[-1][0] == plan["minutes"]
     assert [m for m, _ in marks] == sorted(m for m, _ in marks)
 
@@ -105,20 +106,20 @@ def test_a_plan_that_does_not_add_up_is_refused():
             "- one\n- two\n- three\n")
     nb = nbformat.v4.new_notebook(cells=[nbformat.v4.new_markdown_cell(text)])
     with pytest.raises(NiteError, match="add up to 80 min, not the 90"):
-        course.lab_plan(nb, "99_x")
+        kit.lab_plan(nb, "99_x")
     nb.cells[0].source = text.replace("10 min reading", "20 min recap")
     with pytest.raises(NiteError, match="no reading time"):
-        course.lab_plan(nb, "99_x")
+        kit.lab_plan(nb, "99_x")
 
 
 @pytest.mark.parametrize("name", LABS)
 def test_student_version_declares_the_standard_kernel_and_no_notes(name):
     nb = nbformat.read(str(paths.LABS / f"{name}.ipynb"), as_version=4)
-    assert nb.metadata.kernelspec.name == course.KERNEL == "python3"
-    notes = [c for c in nb.cells if c.source.startswith(course.NOTES_HEADING)]
-    assert len(notes) == 1 and course.SOLUTION_TAG in notes[0].metadata["tags"]
+    assert nb.metadata.kernelspec.name == kit.KERNEL == "python3"
+    notes = [c for c in nb.cells if c.source.startswith(kit.NOTES_HEADING)]
+    assert len(notes) == 1 and kit.SOLUTION_TAG in notes[0].metadata["tags"]
     assert "Common wrong answers" in notes[0].source
-    student = course.student_version(nb)
+    student = kit.student_version(nb)
     assert student.metadata.kernelspec.name == "python3"
     assert not any("Instructor notes" in c.source for c in student.cells)
 
@@ -127,7 +128,7 @@ def test_python3_kernel_is_this_interpreter():
     from jupyter_client.kernelspec import KernelSpecManager
     from jupyter_client.manager import KernelManager
 
-    course.check_kernel()
+    kit.check_kernel()
     km = KernelManager(kernel_name="python3")
     cmd = km.format_kernel_cmd()                  # what jupyter_client would run
     assert os.path.realpath(cmd[0]) == os.path.realpath(sys.executable)
@@ -135,11 +136,11 @@ def test_python3_kernel_is_this_interpreter():
 
 
 def test_instructor_notes_give_computed_answers_and_checkpoints():
-    plan = course.lab_plan(nbformat.read(str(paths.LABS / "04_beyond.ipynb"), as_version=4),
+    plan = kit.lab_plan(nbformat.read(str(paths.LABS / "04_beyond.ipynb"), as_version=4),
                            "04_beyond")
     fb = [{"exercise": e, "status": "correct", "message": f"value of {e}"}
           for e in ("4.1", "4.2", "4.3", "4.4")]
-    text = course.instructor_notes(plan, fb)
+    text = kit.instructor_notes(plan, fb)
     assert "| 4.4 | value of 4.4 |" in text
     # 10 min reading, 3 x 15 min exercises, 20 min Exercise 4.4, 15 min discussion
     for row in ("| 10 | reading |", "| 25 | Exercise 4.1 checked |",
@@ -151,11 +152,11 @@ def test_instructor_notes_give_computed_answers_and_checkpoints():
 def test_handing_out_never_overwrites_a_students_edited_notebook(tmp_path):
     folder, lines = tmp_path / "student", []
     first = {"01_a": "v1 of a\n", "02_b": "v1 of b\n", "03_gone": "v1 of gone\n"}
-    assert course._hand_out(folder, first, lines.append) == []
+    assert kit._hand_out(folder, first, lines.append) == []
     (folder / "01_a.ipynb").write_text("the student's answers\n")       # edited
     (folder / "my_notes.ipynb").write_text("mine\n")                    # not handed out
     second = {"01_a": "v2 of a\n", "02_b": "v2 of b\n"}
-    kept = course._hand_out(folder, second, lines.append)
+    kept = kit._hand_out(folder, second, lines.append)
     assert kept == [folder / "01_a.ipynb"]
     assert (folder / "01_a.ipynb").read_text() == "the student's answers\n"  # nothing lost
     assert (folder / "01_a.new.ipynb").read_text() == "v2 of a\n"
@@ -164,15 +165,15 @@ def test_handing_out_never_overwrites_a_students_edited_notebook(tmp_path):
     assert (folder / "my_notes.ipynb").read_text() == "mine\n"
     assert lines == ["course: kept your edited 01_a.ipynb; the new version is "
                      "01_a.new.ipynb beside it"]
-    manifest = json.loads((folder / course.MANIFEST).read_text())
+    manifest = json.loads((folder / kit.MANIFEST).read_text())
     assert set(manifest) == {"01_a", "02_b"}
     # a third run with the same version: the edited file is still kept, the rest unchanged
     (folder / "01_a.new.ipynb").unlink()
-    assert course._hand_out(folder, second, lines.append) == [folder / "01_a.ipynb"]
+    assert kit._hand_out(folder, second, lines.append) == [folder / "01_a.ipynb"]
     # an edited stale notebook is kept too; a missing one is written again
     (folder / "02_b.ipynb").write_text("b edited\n")
     (folder / "01_a.ipynb").unlink()
-    assert course._hand_out(folder, {"01_a": "v3 of a\n"}, lines.append) == []
+    assert kit._hand_out(folder, {"01_a": "v3 of a\n"}, lines.append) == []
     assert (folder / "01_a.ipynb").read_text() == "v3 of a\n"
     assert (folder / "02_b.ipynb").read_text() == "b edited\n"
 
@@ -180,10 +181,10 @@ def test_handing_out_never_overwrites_a_students_edited_notebook(tmp_path):
 def test_student_version_removes_solutions_and_outputs():
     nb = nbformat.read(str(paths.LABS / "01_seeing.ipynb"), as_version=4)
     nb.cells[2].outputs = [nbformat.v4.new_output("stream", text="left over")]
-    student = course.student_version(nb)
-    assert not any(course.SOLUTION_TAG in c.metadata.get("tags", []) for c in student.cells)
+    student = kit.student_version(nb)
+    assert not any(kit.SOLUTION_TAG in c.metadata.get("tags", []) for c in student.cells)
     assert len(student.cells) == len(nb.cells) - sum(
-        course.SOLUTION_TAG in c.metadata.get("tags", []) for c in nb.cells)
+        kit.SOLUTION_TAG in c.metadata.get("tags", []) for c in nb.cells)
     assert all(not c.get("outputs") for c in student.cells if c.cell_type == "code")
     assert nb.cells[2].outputs                               # the original is untouched
 
@@ -191,28 +192,28 @@ def test_student_version_removes_solutions_and_outputs():
 def test_plan_needs_its_fields():
     nb = nbformat.v4.new_notebook(cells=[nbformat.v4.new_markdown_cell("# A lab\nno plan")])
     with pytest.raises(NiteError, match="Time"):
-        course.lab_plan(nb, "99_x")
+        kit.lab_plan(nb, "99_x")
 
 
 def test_unknown_lab_and_parameter_are_refused(tmp_path):
     with pytest.raises(NiteError, match="valid: 01_seeing"):
-        course.execute_lab("../01_motivation", out_dir=paths.BUILD / "course-test")
+        kit.execute_lab("../01_motivation", out_dir=paths.BUILD / "course-test")
     with pytest.raises(NiteError, match="has no parameter"):
-        course.execute_lab("01_seeing", {"os": 1}, out_dir=paths.BUILD / "course-test")
+        kit.execute_lab("01_seeing", {"os": 1}, out_dir=paths.BUILD / "course-test")
     with pytest.raises(NiteError, match="outside reports/ and build/"):
-        course.execute_lab("01_seeing", out_dir=tmp_path / "elsewhere")
+        kit.execute_lab("01_seeing", out_dir=tmp_path / "elsewhere")
 
 
 def _student_run(args):
     name, params, out = args
     os.environ["NITE_EXTRA_OUTPUT"] = out
-    nb = course.execute_lab(name, params, out_dir=f"{out}/{'inj' if params else 'plain'}",
+    nb = kit.execute_lab(name, params, out_dir=f"{out}/{'inj' if params else 'plain'}",
                             student=True)
-    return name, bool(params), course.feedbacks(nb)
+    return name, bool(params), kit.feedbacks(nb)
 
 
 @pytest.fixture(scope="module")
-def kit(tmp_path_factory):   # used by slow tests only
+def kit_run(tmp_path_factory):   # used by slow tests only
     """``make course`` into a temporary folder, and every student version run twice: as
     handed out, and with the injected answers (two processes)."""
     out = tmp_path_factory.mktemp("course")
@@ -222,7 +223,7 @@ def kit(tmp_path_factory):   # used by slow tests only
         jobs = [(n, {}, str(out)) for n in LABS] + [(n, INJECTED[n][0], str(out)) for n in LABS]
         with ProcessPoolExecutor(max_workers=2) as pool:
             runs = pool.map(_student_run, jobs)
-            built = course.build(out / "kit", say=lambda *a: None)
+            built = kit.build(out / "kit", say=lambda *a: None)
             runs = list(runs)
     finally:
         if old is None:
@@ -234,8 +235,8 @@ def kit(tmp_path_factory):   # used by slow tests only
 
 @pytest.mark.slow
 @pytest.mark.parametrize("name", LABS)
-def test_instructor_version_has_every_check_correct(kit, name):
-    out, built, _ = kit
+def test_instructor_version_has_every_check_correct(kit_run, name):
+    out, built, _ = kit_run
     fb = built[name]["feedback"]
     assert len(fb) >= 3 and all(f["status"] == "correct" for f in fb), fb
     page = (out / "instructor" / f"{name}.html").read_text(encoding="utf-8")
@@ -248,10 +249,10 @@ def test_instructor_version_has_every_check_correct(kit, name):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("name", LABS)
-def test_student_version_is_handed_out_without_solutions(kit, name):
-    out, built, _ = kit
+def test_student_version_is_handed_out_without_solutions(kit_run, name):
+    out, built, _ = kit_run
     nb = nbformat.read(str(out / "student" / f"{name}.ipynb"), as_version=4)
-    assert not any(course.SOLUTION_TAG in c.metadata.get("tags", []) for c in nb.cells)
+    assert not any(kit.SOLUTION_TAG in c.metadata.get("tags", []) for c in nb.cells)
     assert all(not c.get("outputs") for c in nb.cells if c.cell_type == "code")
     text = (out / "student" / f"{name}.ipynb").read_text(encoding="utf-8")
     assert "Solution" not in text
@@ -259,22 +260,22 @@ def test_student_version_is_handed_out_without_solutions(kit, name):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("name", LABS)
-def test_student_version_runs_as_handed_out(kit, name):
-    fb = kit[2][name, False]
-    assert len(fb) == len(kit[1][name]["feedback"])
+def test_student_version_runs_as_handed_out(kit_run, name):
+    fb = kit_run[2][name, False]
+    assert len(fb) == len(kit_run[1][name]["feedback"])
     assert all(f["status"] == "not answered yet" for f in fb), fb
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("name", LABS)
-def test_injected_answers_get_wrong_and_close(kit, name):
-    got = {f["exercise"]: f["status"] for f in kit[2][name, True]}
+def test_injected_answers_get_wrong_and_close(kit_run, name):
+    got = {f["exercise"]: f["status"] for f in kit_run[2][name, True]}
     assert got == INJECTED[name][1]
 
 
 @pytest.mark.slow
-def test_index_plans_the_session_and_links_everything(kit):
-    out, built, _ = kit
+def test_index_plans_the_session_and_links_everything(kit_run):
+    out, built, _ = kit_run
     index = (out / "index.html").read_text(encoding="utf-8")
     for name, b in built.items():
         assert f'href="student/{name}.ipynb"' in index
@@ -289,19 +290,19 @@ def test_index_plans_the_session_and_links_everything(kit):
 
 
 @pytest.mark.slow
-def test_a_failing_check_publishes_nothing(kit, tmp_path, monkeypatch):
-    out, _, _ = kit
+def test_a_failing_check_publishes_nothing(kit_run, tmp_path, monkeypatch):
+    out, _, _ = kit_run
     before = {p: p.read_bytes() for p in out.rglob("*") if p.is_file()}
     monkeypatch.setenv("NITE_EXTRA_OUTPUT", str(out.parent))
     # the second lab's instructor check says "wrong": the first lab is not published either
     executed = {n: nbformat.read(str(p), as_version=4)
                 for n, p in ((n, out.parent / ".course-executed" / f"{n}.ipynb") for n in LABS)}
-    monkeypatch.setattr(course, "execute_lab", lambda name, **kw: executed[name])
-    real = course.feedbacks
-    monkeypatch.setattr(course, "feedbacks", lambda nb: real(nb) if nb is executed[LABS[0]]
+    monkeypatch.setattr(kit, "execute_lab", lambda name, **kw: executed[name])
+    real = kit.feedbacks
+    monkeypatch.setattr(kit, "feedbacks", lambda nb: real(nb) if nb is executed[LABS[0]]
                         else [{"exercise": "2.1", "status": "wrong", "message": "injected"}])
     with pytest.raises(NiteError, match="says wrong"):
-        course.build(out, say=lambda *a: None)
+        kit.build(out, say=lambda *a: None)
     assert {p: p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
 
 
@@ -310,7 +311,7 @@ VENV_BIN = Path(sys.executable).parent
 
 def _student_copy(tmp_path, name="01_seeing"):
     """The student version of a lab, written outside the build as a student gets it."""
-    nb = course.student_version(nbformat.read(str(paths.LABS / f"{name}.ipynb"), as_version=4))
+    nb = kit.student_version(nbformat.read(str(paths.LABS / f"{name}.ipynb"), as_version=4))
     path = tmp_path / f"{name}.ipynb"
     nbformat.write(nb, str(path))
     return path
@@ -330,7 +331,7 @@ def test_student_notebook_runs_with_papermill_outside_the_build(tmp_path):
                            "--no-progress-bar"], cwd=tmp_path, env=_clean_env(),
                           capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-2000:]
-    fb = course.feedbacks(nbformat.read(str(out), as_version=4))
+    fb = kit.feedbacks(nbformat.read(str(out), as_version=4))
     assert len(fb) == 4 and all(f["status"] == "not answered yet" for f in fb), fb
 
 
@@ -345,7 +346,7 @@ def test_student_notebook_runs_in_jupyter_from_the_students_environment(tmp_path
     assert proc.returncode == 0, proc.stderr[-2000:]
     nb = nbformat.read(str(tmp_path / "run.ipynb"), as_version=4)
     assert nb.metadata.kernelspec.name == "python3"
-    fb = course.feedbacks(nb)
+    fb = kit.feedbacks(nb)
     assert len(fb) == 4 and all(f["status"] == "not answered yet" for f in fb), fb
 
 
@@ -371,7 +372,7 @@ def test_a_python3_kernel_started_by_name_imports_nite():
 def test_setup_writes_the_student_notebooks_and_runs_lab1_quietly(tmp_path, capfd, monkeypatch):
     monkeypatch.setenv("NITE_EXTRA_OUTPUT", str(tmp_path))
     lines = []
-    where = course.setup(tmp_path / "kit", say=lines.append)
+    where = kit.setup(tmp_path / "kit", say=lines.append)
     assert sorted(p.stem for p in where.glob("*.ipynb")) == LABS
     assert any("open them with" in line and "jupyter lab" in line for line in lines)
     assert any("Kernel is running over TCP" in line and "harmless" in line for line in lines)

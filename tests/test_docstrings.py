@@ -28,10 +28,10 @@ import pytest
 
 import nite
 
-#: the science modules: every nite/*.py but the CLI, the course's exercises and the plots
+#: the science modules: every nite/*.py but the CLI and the plots
 #: (other owners), and the private modules (a leading underscore)
 PACKAGE = Path(nite.__file__).parent
-NOT_SCIENCE = {"cli", "exercises", "plotting", "__main__", "__init__"}
+NOT_SCIENCE = {"cli", "plotting", "__main__", "__init__"}
 MODULES = sorted(p.stem for p in PACKAGE.glob("*.py")
                  if p.stem not in NOT_SCIENCE and not p.stem.startswith("_"))
 

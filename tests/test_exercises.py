@@ -11,8 +11,8 @@ import re
 import numpy as np
 import pytest
 
-from nite import exercises as X
 from nite import paper, theorem1
+from nite.course import exercises as X
 from nite.guidelines import with_strictly_proper_w
 
 

@@ -46,7 +46,7 @@ from types import MappingProxyType
 
 import numpy as np
 
-from .errors import NiteError, NiteTypeError
+from ..errors import NiteError, NiteTypeError
 
 __all__ = [
     "Feedback", "Prediction", "STATUSES", "MIME", "PREDICTION_MIME", "EXERCISES",
@@ -385,13 +385,13 @@ def _order(a: float, b: float, r: float = 1.0) -> str:
 
 
 def _positive(name, value):
-    from .validate import number
+    from ..validate import number
 
     return number(name, value, minimum=0.0)
 
 
 def _eq3():
-    from .paper import eq3
+    from ..paper import eq3
 
     return eq3()
 
@@ -446,7 +446,7 @@ def lab1_mean_v(answer, d, sigma, r=1.0, loop=None) -> Feedback:
     -------
     Feedback
     """
-    from .theory import theorem1
+    from ..theory import theorem1
 
     loop = loop or _eq3()
     ss = theorem1(loop, r, d, sigma)
@@ -468,7 +468,7 @@ def lab1_u_bar(answer, d, sigma, r=1.0, loop=None) -> Feedback:
     -------
     Feedback
     """
-    from .theory import theorem1
+    from ..theory import theorem1
 
     loop = loop or _eq3()
     ss = theorem1(loop, r, d, sigma)
@@ -496,7 +496,7 @@ def lab1_uniform(answer, d, sigma, r=1.0, loop=None) -> Feedback:
     -------
     Feedback
     """
-    from .theory import theorem1
+    from ..theory import theorem1
 
     loop = loop or _eq3()
     g = abs(float(theorem1(loop, r, d, sigma).nite))
@@ -518,7 +518,7 @@ def lab2_ratio(answer, d, sigma, r=1.0, loop=None) -> Feedback:
     -------
     Feedback
     """
-    from .theory import theorem1
+    from ..theory import theorem1
 
     loop = loop or _eq3()
     e = theorem1(loop, r, d, [sigma, 2 * sigma]).nite
@@ -541,7 +541,7 @@ def lab2_d_max(answer, sigma, r=1.0, loop=None) -> Feedback:
     -------
     Feedback
     """
-    from .theory import theorem1
+    from ..theory import theorem1
 
     loop = loop or _eq3()
     tol = REQUIREMENTS["2.2"]["tol"]
@@ -571,9 +571,9 @@ def lab2_extrapolated(answer, sigma, d, dt, runs, seed, t_final, d_time, window_
     -------
     Feedback
     """
-    from .simulation import simulate
-    from .stats import ci95_halfwidth
-    from .theory import theorem1
+    from ..simulation import simulate
+    from ..stats import ci95_halfwidth
+    from ..theory import theorem1
 
     loop = loop or _eq3()
     kw = dict(r=r, d=d, d_time=d_time, sigma=sigma, runs=runs, seed=seed, keep=0,
@@ -608,7 +608,7 @@ def lab2_failing_hold(answer, holds, sigma, d, dt, runs, seed, t_final, d_time, 
     -------
     Feedback
     """
-    from .sweep import monte_carlo_point
+    from ..sweep import monte_carlo_point
 
     loop = loop or _eq3()
     holds = [int(h) for h in holds]
@@ -658,7 +658,7 @@ def lab3_kappa(answer, sigma, loop=None) -> Feedback:
     -------
     Feedback
     """
-    from .guidelines import with_strictly_proper_w
+    from ..guidelines import with_strictly_proper_w
 
     loop = loop or _eq3()
     s = _positive("sigma", sigma)
@@ -671,7 +671,7 @@ def lab3_kappa(answer, sigma, loop=None) -> Feedback:
 
 
 def _peak_after(loop, d, d_time, t_final, dt):
-    from .simulation import simulate
+    from ..simulation import simulate
 
     res = simulate(loop, t_final, dt, d=d, d_time=d_time, keep=1)
     e = res.r[0] - res.y[0, 0]
@@ -686,7 +686,7 @@ def lab3_peak(answer, d, d_time, t_final, dt, loop=None) -> Feedback:
     -------
     Feedback
     """
-    from .guidelines import with_strictly_proper_w
+    from ..guidelines import with_strictly_proper_w
 
     loop = loop or _eq3()
     p0 = _peak_after(loop, d, d_time, t_final, dt)
@@ -710,8 +710,8 @@ def lab3_sigma_limit(answer, d, r=1.0, loop=None) -> Feedback:
     -------
     Feedback
     """
-    from .guidelines import with_strictly_proper_w
-    from .theory import theorem1
+    from ..guidelines import with_strictly_proper_w
+    from ..theory import theorem1
 
     loop = with_strictly_proper_w(loop or _eq3())
     tol = REQUIREMENTS["3.3"]["tol"]
@@ -738,8 +738,8 @@ def _works(exercise, loop, r, d, sigma, *, assumption=False, max_time_constant=N
     (:func:`nite.local.local_stability`), an equilibrium slower than ``max_time_constant``
     seconds, or Assumption 1 not certified (:func:`nite.stability.assumption1`, only when
     ``assumption``). Returns ``(feedback or None, LocalStability or None)``."""
-    from .errors import AssumptionError
-    from .local import local_stability
+    from ..errors import AssumptionError
+    from ..local import local_stability
 
     try:
         ls = local_stability(loop, r, d, sigma)
@@ -762,7 +762,7 @@ def _works(exercise, loop, r, d, sigma, *, assumption=False, max_time_constant=N
                             f"{max_time_constant:g} s: the DOB would take that long to reject "
                             "a disturbance; a faster Q"), ls
     if assumption:
-        from .stability import assumption1
+        from ..stability import assumption1
 
         res = assumption1(loop)
         if res.verdict == "undetermined" or res.reason.startswith("no solver could"):
@@ -798,7 +798,7 @@ def _mean_error_after(loop, *, r, d, sigma, d_time, t_final, dt, runs, seed, aft
     NiteError
         The run ends before ``d_time + after``: the error there was never simulated.
     """
-    from .simulation import simulate
+    from ..simulation import simulate
 
     if t_final < d_time + after:
         raise NiteError(f"the run ends at t_final = {t_final:g} s, before d_time + after = "
@@ -839,8 +839,8 @@ def lab3_integral_zero(answer, sigma, d, d_time, t_final, dt, runs, seed, r=1.0,
     -------
     Feedback
     """
-    from .errors import DivergenceError
-    from .guidelines import with_integral_action
+    from ..errors import DivergenceError
+    from ..guidelines import with_integral_action
 
     spec = REQUIREMENTS["3.4"]
     after, bound = spec["after"], spec["bound"]
@@ -884,8 +884,8 @@ def lab3_verdict(answer, zero, loop=None) -> Feedback:
     -------
     Feedback
     """
-    from .guidelines import with_integral_action
-    from .stability import assumption1
+    from ..guidelines import with_integral_action
+    from ..stability import assumption1
 
     loop = loop or _eq3()
     res = assumption1(with_integral_action(loop, _positive("zero", zero)))
@@ -906,7 +906,7 @@ def lab4_kappa(answer, loop=None) -> Feedback:
     -------
     Feedback
     """
-    from .paper import eq17
+    from ..paper import eq17
 
     loop = loop or eq17()
     return _numeric("4.1", answer, float(loop.noise_gain), name="κ/σn", rel=0.005,
@@ -923,8 +923,8 @@ def lab4_verdict(answer, loop=None) -> Feedback:
     -------
     Feedback
     """
-    from .paper import eq17
-    from .stability import assumption1
+    from ..paper import eq17
+    from ..stability import assumption1
 
     res = assumption1(loop or eq17())
     return _word("4.2", answer, res.verdict, CHOICES["4.2"],
@@ -942,8 +942,8 @@ def lab4_mimo_kappa(answer, channel, sigma, system=None) -> Feedback:
     -------
     Feedback
     """
-    from .paper import mimo_eq18_23
-    from .validate import integer
+    from ..paper import mimo_eq18_23
+    from ..validate import integer
 
     system = system or mimo_eq18_23()
     c = integer("channel", channel, minimum=1, maximum=2)
@@ -987,8 +987,8 @@ def lab4_q_filter(answer, plant, nominal, controller, alpha, beta, r, d, sigma) 
     -------
     Feedback
     """
-    from .loop import DOBLoop
-    from .theory import theorem1
+    from ..loop import DOBLoop
+    from ..theory import theorem1
 
     spec = REQUIREMENTS["4.4"]
     tol = spec["tol"]

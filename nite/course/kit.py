@@ -12,7 +12,7 @@ For every lab ``notebooks/labs/<lab>.ipynb`` it writes
 * ``reports/course/index.html`` -- a one-page plan of the session: each lab's time,
   prerequisites and objectives (read from its first markdown cell) and links to the rest.
 
-``python -m nite.pipeline.course setup`` (``make setup``) readies a student's machine: the
+``python -m nite.course setup`` (``make setup``) readies a student's machine: the
 student notebooks, and one lab run once in quick mode. Neither overwrites a student notebook
 that differs from the one handed out (:data:`MANIFEST` keeps the sha256 of each).
 
@@ -36,7 +36,7 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 from ..errors import NiteError, entry_point
-from . import paths
+from ..pipeline import paths
 
 __all__ = ["SOLUTION_TAG", "KERNEL", "NOTES_HEADING", "check_kernel", "lab_names",
            "student_version", "feedbacks", "lab_plan", "checkpoints", "instructor_notes",
@@ -112,9 +112,9 @@ def student_version(nb):
 
 def feedbacks(nb) -> list[dict]:
     """Every exercise check's feedback in an executed notebook, in cell order:
-    ``[{"exercise", "status", "message"}, ...]`` (read from the :data:`nite.exercises.MIME`
-    bundle that :class:`nite.exercises.Feedback` displays)."""
-    from ..exercises import MIME
+    ``[{"exercise", "status", "message"}, ...]`` (read from the :data:`nite.course.exercises.MIME`
+    bundle that :class:`nite.course.exercises.Feedback` displays)."""
+    from .exercises import MIME
 
     found = []
     for cell in nb.cells:
@@ -263,8 +263,8 @@ def execute_lab(name: str, params: dict | None = None, out_dir: Path | None = No
     import nbformat
     import papermill as pm
 
+    from ..pipeline.parameters import notebook_defaults
     from ..validate import like_default
-    from .parameters import notebook_defaults
 
     src = _check_lab(name, labs_dir)
     defaults = notebook_defaults(name, src.parent)
@@ -333,7 +333,7 @@ def check_kernel() -> None:
 
 
 def _mathjax_script() -> str:
-    from .report import mathjax_js
+    from ..pipeline.report import mathjax_js
 
     config = ("window.MathJax = {tex: {inlineMath: [['$', '$'], ['\\\\(', '\\\\)']], "
               "displayMath: [['$$', '$$'], ['\\\\[', '\\\\]']], processEscapes: true}, "
@@ -470,12 +470,12 @@ environment's own interpreter there; they also run as handed out with papermill
 overwritten: re-running <code>make setup</code> or <code>make course</code> writes the new
 version beside it as <code>NN_name.new.ipynb</code>. Each
 exercise ends with a check that answers <i>correct</i>, <i>close</i>, <i>wrong: hint …</i> or
-<i>not answered yet</i>, computed by <code>nite.exercises</code> from the student's own
+<i>not answered yet</i>, computed by <code>nite.course.exercises</code> from the student's own
 parameters: the answer key is not in the notebook. The instructor versions are the same labs
 executed with their solutions; every check in them is correct.</p>
 {''.join(rows)}
 <p style="color:#57606a;margin-top:2rem">Built {e(built)} by <code>make course</code>
-(<code>python -m nite.pipeline.course</code>).</p>
+(<code>python -m nite.course</code>).</p>
 </body></html>
 """
 
@@ -697,11 +697,11 @@ def setup(out_dir: Path | None = None, labs_dir: Path | None = None, say=print) 
 
 @entry_point("course")
 def main(argv=None) -> int:
-    """``python -m nite.pipeline.course [setup]``: build the course kit, or (``setup``)
+    """``python -m nite.course [setup]``: build the course kit, or (``setup``)
     ready a student's machine; exit 1 on failure."""
     import argparse
 
-    ap = argparse.ArgumentParser(prog="python -m nite.pipeline.course",
+    ap = argparse.ArgumentParser(prog="python -m nite.course",
                                  description="student notebooks, instructor pages and the "
                                              "session plan, from notebooks/labs")
     ap.add_argument("what", nargs="?", choices=("build", "setup"), default="build",
