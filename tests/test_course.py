@@ -135,6 +135,15 @@ def test_python3_kernel_is_this_interpreter():
     assert KernelSpecManager().get_kernel_spec("python3").language == "python"
 
 
+def test_a_python3_kernel_running_another_interpreter_is_refused(monkeypatch):
+    from jupyter_client.manager import KernelManager
+
+    monkeypatch.setattr(KernelManager, "format_kernel_cmd",
+                        lambda self: ["/opt/other/bin/python", "-m", "ipykernel_launcher"])
+    with pytest.raises(NiteError, match="runs /opt/other/bin/python, not "):
+        kit.check_kernel()
+
+
 def test_instructor_notes_give_computed_answers_and_checkpoints():
     plan = kit.lab_plan(nbformat.read(str(paths.LABS / "04_beyond.ipynb"), as_version=4),
                            "04_beyond")
