@@ -367,7 +367,7 @@ def build(out_dir: Path | None = None, labs_dir: Path | None = None, say=print) 
         return execute_lab(name, out_dir=exec_dir, labs_dir=labs), time.perf_counter() - t0
 
     # the labs are independent: two at a time (a kernel each) halves the build on 2 cores
-    with ThreadPoolExecutor(max_workers=min(len(names), os.cpu_count() or 1, 2)) as pool:
+    with ThreadPoolExecutor(max_workers=min(len(names), len(os.sched_getaffinity(0)), 2)) as pool:
         runs = dict(zip(names, pool.map(run, names), strict=True))
     done, pages = {}, {}
     for name, (executed, seconds) in runs.items():
