@@ -59,9 +59,11 @@ def test_the_png_is_savefigs_own_tight_png(tmp_path):
 
 
 def test_the_svg_shows_the_same_extent_as_the_png(tmp_path):
-    from nite.pipeline.results import PNG_DPI, _png_size
+    from PIL import Image
+
+    from nite.pipeline.results import PNG_DPI
     png, svg = save_figure(_figure(), "f1", tmp_path)[:2]
-    w, h = _png_size(png.read_bytes())
+    w, h = Image.open(png).size
     sw, sh = _svg_size_pt(svg.read_text())
     one_pixel = 72 / PNG_DPI                    # the PNG's box is rounded to whole pixels
     assert sw == pytest.approx(w / PNG_DPI * 72, abs=one_pixel)
@@ -113,7 +115,8 @@ def test_results_carry_no_wall_clock_and_provenance_is_beside_them(tmp_path):
     loaded = load_results(tmp_path)
     assert list(loaded) == ["00_demo"]                    # the provenance is no notebook
     assert loaded["00_demo"]["provenance"] == prov
-    assert loaded["00_demo"]["runtime_s"] == prov["runtime_s"]   # older readers
+    (tmp_path / "00_demo.provenance.json").unlink()
+    assert load_results(tmp_path)["00_demo"]["provenance"] == {}
     fig = json.loads((tmp_path / "figs" / "demo_fig.json").read_text())
     assert fig["notebook"] == "00_demo"
 
@@ -139,8 +142,9 @@ def test_show_figure_shows_the_png_file_it_wrote_at_the_inline_size(tmp_path, mo
     import base64
 
     import IPython.display
+    from PIL import Image
 
-    from nite.pipeline.results import PNG_DPI, _png_size, show_figure
+    from nite.pipeline.results import PNG_DPI, show_figure
 
     shown = []
     monkeypatch.setattr(IPython.display, "display", lambda obj, **kw: shown.append((obj, kw)))
@@ -152,14 +156,12 @@ def test_show_figure_shows_the_png_file_it_wrote_at_the_inline_size(tmp_path, mo
     png = (tmp_path / "figs" / "demo_fig.png").read_bytes()
     assert kw["raw"] is True and base64.b64decode(data["image/png"]) == png
     assert data["text/plain"].startswith("<Figure size 640x480")
-    w, h = _png_size(png)
+    w, h = Image.open(tmp_path / "figs" / "demo_fig.png").size
     assert kw["metadata"]["image/png"] == {"width": round(w * 100 / PNG_DPI),
                                            "height": round(h * 100 / PNG_DPI)}
     assert "[demo_fig]" in caption.data and "A figure" in caption.data
     assert r.figures == ["demo_fig"] and r.figure_seconds > 0
     assert not plt.fignum_exists(fig.number)                   # closed
-    with pytest.raises(NiteError, match="not a PNG"):
-        _png_size(b"GIF89a" + bytes(30))
 
 
 def test_results_imports_none_of_the_checks():

@@ -1,16 +1,12 @@
 """Saving what a notebook computes: its named results and its figures (``reports/``).
 
 Notebooks never type numbers into prose or files by hand. :func:`start` (the set-up cell)
-sets the figure style and returns the notebook's :class:`Results`; :meth:`Results.record`
-and :meth:`Results.save` write
-
-* ``results/<notebook>.json``: the named values, the parameters, the figures saved and the
-  environment that computed them (:func:`nite.environment.fingerprint`); nothing that
-  changes from run to run, so a rerun of the same code writes the same bytes;
-* ``results/<notebook>.provenance.json``: runtime, date, commit, dirty flag, nite version.
-
-:func:`show_figure` / :func:`save_figure` write each figure as PNG and SVG and the data it
-plots as JSON (:func:`figure_data`), which the figure-data checks compare
+sets the figure style and returns the notebook's :class:`Results`, whose :meth:`~Results.save`
+writes ``results/<notebook>.json`` (the named values, the parameters, the figures saved and
+the environment that computed them: nothing that changes from run to run, so a rerun writes
+the same bytes) and ``results/<notebook>.provenance.json`` (runtime, date, commit, dirty
+flag, nite version). :func:`show_figure` / :func:`save_figure` write each figure as PNG and
+SVG and the data it plots as JSON (:func:`figure_data`), which the figure-data checks compare
 (:mod:`nite.pipeline.reference`; this module imports none of the checks).
 """
 
@@ -18,6 +14,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import subprocess
 import time
 from pathlib import Path
@@ -29,12 +26,11 @@ with importing():       # a venv missing numpy: one line, "run make install"
     import numpy as np
 
 __all__ = ["start", "Results", "save_figure", "show_figure", "git_state", "load_results",
-           "record_lmi", "figure_data", "load_figure_data", "PROVENANCE_SUFFIX", "PNG_DPI",
-           "MAX_POINTS"]
+           "record_lmi", "figure_data", "figure_title", "load_figure_data",
+           "PROVENANCE_SUFFIX", "PNG_DPI", "MAX_POINTS"]
 
 #: ``<notebook>.provenance.json`` beside ``<notebook>.json``
 PROVENANCE_SUFFIX = ".provenance"
-PROVENANCE_KEYS = ("runtime_s", "date", "commit", "dirty", "nite_version")
 #: the resolution of every saved PNG (dots per inch)
 PNG_DPI = 110
 #: figure-data series longer than this are decimated (every k-th sample, the last kept)
@@ -48,21 +44,8 @@ _current: list = []
 
 def start(notebook: str, namespace: dict) -> Results:
     """The set-up of a section notebook: the figure style (:func:`nite.plotting.style`) and
-    the notebook's :class:`Results` (:meth:`Results.for_notebook`).
+    the :class:`Results` of its parameters, read from ``namespace`` (its ``globals()``).
 
-    Parameters
-    ----------
-    notebook : str
-        The notebook's name (its ``NOTEBOOK`` parameter).
-    namespace : dict
-        The notebook's ``globals()``: its parameters are read from it.
-
-    Returns
-    -------
-    Results
-
-    Examples
-    --------
     >>> results = start(NOTEBOOK, globals())       # doctest: +SKIP
     """
     from ..plotting import style
@@ -72,30 +55,20 @@ def start(notebook: str, namespace: dict) -> Results:
 
 
 def git_state(root: Path = paths.ROOT) -> dict:
-    """The commit and whether the tree has uncommitted changes.
+    """``{"commit": str, "dirty": bool}`` of the checkout; both None outside a git checkout."""
+    def git(*args):
+        return subprocess.run(["git", "-C", str(root), *args], check=True, text=True,
+                              capture_output=True, timeout=10).stdout.strip()
 
-    Parameters
-    ----------
-    root : path
-        The checkout (default the project's).
-
-    Returns
-    -------
-    dict
-        ``{"commit": str, "dirty": bool}``; both None outside a git checkout.
-    """
     try:
-        commit = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], check=True,
-                                capture_output=True, text=True, timeout=10).stdout.strip()
-        dirty = bool(subprocess.run(["git", "-C", str(root), "status", "--porcelain",
-                                     "--untracked-files=no"], check=True, capture_output=True,
-                                    text=True, timeout=10).stdout.strip())
+        return {"commit": git("rev-parse", "HEAD"),
+                "dirty": bool(git("status", "--porcelain", "--untracked-files=no"))}
     except (OSError, subprocess.SubprocessError):
         return {"commit": None, "dirty": None}
-    return {"commit": commit, "dirty": dirty}
 
 
 def _plain(value):
+    """``value`` as plain JSON: numpy to Python, NaN to null, infinities to "inf"/"-inf"."""
     if isinstance(value, (np.generic, np.ndarray)):
         value = np.asarray(value)
         value = value.item() if value.ndim == 0 else value.tolist()
@@ -106,6 +79,18 @@ def _plain(value):
     if isinstance(value, (list, tuple)):
         return [_plain(v) for v in value]
     return value
+
+
+def _atomic_write(path: Path, record: dict):
+    """``record`` as JSON into ``path`` through a temporary file: ``path`` is the old file or
+    the new one, never a part; a failed write is one line naming ``path`` and the fix."""
+    tmp = path.with_name(f".{path.name}.tmp")
+    try:
+        with writing(path):
+            tmp.write_text(json.dumps(record, indent=2) + "\n", encoding="utf-8")
+            tmp.replace(path)
+    finally:
+        tmp.unlink(missing_ok=True)
 
 
 class Results:
@@ -132,46 +117,16 @@ class Results:
 
     @classmethod
     def for_notebook(cls, notebook: str, namespace: dict) -> Results:
-        """Results whose params are the notebook's ``parameters`` cell names, read from
-        ``namespace``, with the results folder it names.
-
-        Parameters
-        ----------
-        notebook : str
-        namespace : dict
-            The notebook's ``globals()``.
-
-        Returns
-        -------
-        Results
-        """
+        """Results whose params are the ``parameters`` cell's names read from ``namespace``
+        (the notebook's ``globals()``), saved to the ``results_dir`` it names."""
         from .parameters import parameter_names
 
-        names = parameter_names(notebook)
-        params = {k: namespace[k] for k in names if k in namespace}
+        params = {k: namespace[k] for k in parameter_names(notebook) if k in namespace}
         return cls(notebook, params, results_dir=namespace.get("results_dir"))
 
     def record(self, name: str, value, description: str = "", unit: str = "", **extra):
-        """Record one named result.
-
-        Parameters
-        ----------
-        name : str
-        value : number, bool, str or short list
-        description, unit : str
-        **extra
-            More fields of the entry (plain JSON values).
-
-        Returns
-        -------
-        object
-            ``value``, so a cell can record and use it in one line.
-
-        Raises
-        ------
-        NiteError
-            ``name`` is empty.
-        """
+        """Record one named result (``extra``: more plain fields of its entry) and return
+        ``value``, so that a cell can record and use it in one line."""
         if not isinstance(name, str) or not name:
             raise NiteError("a result needs a non-empty name")
         self.values[name] = {"value": _plain(value), "description": description, "unit": unit,
@@ -182,68 +137,39 @@ class Results:
         return self.values[name]["value"]
 
     def save(self) -> Path:
-        """Write ``<notebook>.json`` (only what the run computed: byte-identical on a rerun)
-        and ``<notebook>.provenance.json`` (runtime, date, commit), each atomically.
-
-        Returns
-        -------
-        pathlib.Path
-            The path of ``<notebook>.json``.
-
-        Raises
-        ------
-        NiteError
-            (an :class:`~nite.errors.EnvironmentFailure`) no space or an unwritable folder.
-        """
-        from .. import __version__
-
-        with writing(self.dir / f"{self.notebook}.json"):
-            self.dir.mkdir(parents=True, exist_ok=True)
+        """Write ``<notebook>.json`` (only what the run computed: the same bytes on a rerun)
+        and ``<notebook>.provenance.json`` (runtime, date, commit), each atomically; return
+        the first's path."""
+        from .. import __version__, timing
         from ..environment import fingerprint
 
-        out = {"notebook": self.notebook, "params": self.params, "results": self.values,
-               "figures": self.figures, "environment": fingerprint()}
-        from .. import timing
-
-        prov = {"notebook": self.notebook,
-                "runtime_s": round(time.perf_counter() - self._t0, 3),
-                "figures_s": round(self.figure_seconds, 3),
-                # where the cells' time went: numba compiling, simulate's step loop, figures
-                "within_cells": {**timing.totals(), "plotting": round(self.figure_seconds, 3)},
-                "nite_version": __version__, **git_state(),
-                "date": time.strftime("%Y-%m-%d %H:%M:%S")}
         path = self.dir / f"{self.notebook}.json"
-        _atomic_write(self.dir / f"{self.notebook}{PROVENANCE_SUFFIX}.json",
-                      json.dumps(prov, indent=2) + "\n")
-        _atomic_write(path, json.dumps(out, indent=2) + "\n")
+        with writing(path):
+            self.dir.mkdir(parents=True, exist_ok=True)
+        figures_s = round(self.figure_seconds, 3)
+        _atomic_write(self.dir / f"{self.notebook}{PROVENANCE_SUFFIX}.json", {
+            "notebook": self.notebook, "runtime_s": round(time.perf_counter() - self._t0, 3),
+            "figures_s": figures_s,
+            # where the cells' time went: numba compiling, simulate's step loop, figures
+            "within_cells": {**timing.totals(), "plotting": figures_s},
+            "nite_version": __version__, **git_state(),
+            "date": time.strftime("%Y-%m-%d %H:%M:%S")})
+        _atomic_write(path, {"notebook": self.notebook, "params": self.params,
+                             "results": self.values, "figures": self.figures,
+                             "environment": fingerprint()})
         return path
 
 
 def record_lmi(results: Results, prefix: str, lmi):
     """Record an Assumption 1 test (:func:`nite.stability.assumption1`) by the numbers its
-    verdict comes from: ``<prefix>lmi_margin``, the solver's optimal margin t (Eq. 7 <= -t I),
-    and ``lmi_tol``, the tolerance that separates "strict" (t > tol), "marginal" (|t| <=
-    tol) and "infeasible". A margin near a threshold can change verdict with a solver
-    release; the references check the margin, within the solver's tolerance, not the label
-    (which is recorded too, for the reader, as ``<prefix>lmi_verdict``).
-
-    Parameters
-    ----------
-    results : Results
-    prefix : str
-        Prepended to the recorded names.
-    lmi : LMIResult
-        What :func:`nite.stability.assumption1` returned (``verdict``, ``margin``, ``tol``).
-
-    Returns
-    -------
-    LMIResult
-        ``lmi``.
-    """
-    import inspect
-
+    verdict comes from: ``<prefix>lmi_margin``, the optimal margin t (Eq. 7 <= -t I), and
+    ``lmi_tol``, the tolerance between "strict" (t > tol), "marginal" (|t| <= tol) and
+    "infeasible". A margin near a threshold can change verdict with a solver release, so the
+    references check the margin, not the label (``<prefix>lmi_verdict``, for the reader)."""
     tol = getattr(lmi, "tol", None)
     if tol is None:
+        import inspect
+
         from ..stability import assumption1
 
         tol = inspect.signature(assumption1).parameters["tol"].default
@@ -256,101 +182,40 @@ def record_lmi(results: Results, prefix: str, lmi):
     return lmi
 
 
-def _atomic_write(path: Path, text: str):
-    """``text`` into ``path`` through a temporary file beside it: ``path`` is the old file or
-    the new one, never a part. A write that fails (a full disk, an unwritable folder: one
-    line naming ``path`` and the fix) leaves the old file as it was and no temporary file."""
-    tmp = path.with_name(f".{path.name}.tmp")
-    try:
-        with writing(path):
-            tmp.write_text(text, encoding="utf-8")
-            tmp.replace(path)
-    finally:
-        tmp.unlink(missing_ok=True)
-
-
-def _read_record(p: Path) -> dict:
-    """One results file, checked for the shape :meth:`Results.save` writes; anything else
-    (a truncated, hand-edited or foreign file) is one line naming the file and the fix."""
-    fix = "delete it and rerun make report"
-    try:
-        rec = json.loads(p.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
-        raise NiteError(f"{p}: not a results file ({type(exc).__name__}); {fix}") from None
-    if not (isinstance(rec, dict) and rec.get("notebook") == p.stem
-            and isinstance(rec.get("params"), dict) and isinstance(rec.get("results"), dict)
-            and all(isinstance(v, dict) and "value" in v for v in rec["results"].values())):
-        raise NiteError(f"{p}: not a results record of notebook {p.stem!r} (needs notebook, "
-                        f"params and results with a value each); {fix}")
-    return rec
-
-
 def load_results(results_dir=None) -> dict[str, dict]:
-    """All recorded results, by notebook name, each with its ``provenance`` record (``{}``
-    when the provenance file is missing) also spread at the top level for older readers.
-
-    Parameters
-    ----------
-    results_dir : path, optional
-        Default ``reports/results``.
-
-    Returns
-    -------
-    dict
-
-    Raises
-    ------
-    NiteError
-        A file is not a results record (one line naming it and the fix).
-    """
+    """Every results record of ``results_dir`` (default ``reports/results``) by notebook,
+    each with its ``provenance`` record (``{}`` when that file is missing). A file of
+    another shape (truncated, hand-edited, foreign) is one line naming it and the fix."""
     d = Path(results_dir) if results_dir else paths.RESULTS
     out = {}
     for p in sorted(d.glob("*.json")):
         if p.stem.endswith(PROVENANCE_SUFFIX):
             continue
-        rec = _read_record(p)
-        prov_path = p.with_name(f"{p.stem}{PROVENANCE_SUFFIX}.json")
-        prov = json.loads(prov_path.read_text()) if prov_path.exists() else \
-            {k: rec[k] for k in PROVENANCE_KEYS if k in rec}
-        for k in PROVENANCE_KEYS:
-            rec.setdefault(k, prov.get(k))
-        rec["provenance"] = prov
+        fix = "delete it and rerun make report"
+        try:
+            rec = json.loads(p.read_text(encoding="utf-8"))
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
+            raise NiteError(f"{p}: not a results file ({type(exc).__name__}); {fix}") from None
+        if not (isinstance(rec, dict) and rec.get("notebook") == p.stem
+                and isinstance(rec.get("params"), dict) and isinstance(rec.get("results"), dict)
+                and all(isinstance(v, dict) and "value" in v for v in rec["results"].values())):
+            raise NiteError(f"{p}: not a results record of notebook {p.stem!r} (needs notebook, "
+                            f"params and results with a value each); {fix}")
+        prov = p.with_name(f"{p.stem}{PROVENANCE_SUFFIX}.json")
+        rec["provenance"] = json.loads(prov.read_text()) if prov.exists() else {}
         out[p.stem] = rec
     return out
 
 
 def save_figure(fig, name: str, figures_dir=None) -> list[Path]:
-    """Save ``fig`` as ``<figures_dir>/<name>.png``, ``.svg`` and the data it plots as
-    ``.json`` (:func:`figure_data`; e.g. name = "fig03").
+    """Save ``fig`` as ``<figures_dir>/<name>.png``, ``.svg`` and its data as ``.json``
+    (:func:`figure_data`); return the three paths.
 
-    Both images are cropped to the tight box (matplotlib's ``bbox_inches="tight"``) and
-    byte-identical on a rerun of the same code: the SVG's hash salt is the figure's name,
-    neither file carries a date or the matplotlib version. The three files are written to
-    temporary names and moved into place once all are written: a write that fails (a full
-    disk, an unwritable folder) leaves the old three as they were and no temporary file.
-
-    Parameters
-    ----------
-    fig : matplotlib.figure.Figure
-        The figure.
-    name : str
-        Its file name without extension (letters, digits, ``_``, ``-``).
-    figures_dir : path, optional
-        Where the files go (default ``reports/figures``).
-
-    Returns
-    -------
-    list of pathlib.Path
-        The PNG, SVG and JSON paths.
-
-    Raises
-    ------
-    NiteError
-        ``name`` is not a plain file name; or (an :class:`~nite.errors.EnvironmentFailure`)
-        no space is left or the folder is not writable.
+    Both images are matplotlib's tight box (``bbox_inches="tight"``) and the same bytes on a
+    rerun (the SVG's hash salt is the name; no date, no matplotlib version). The three go to
+    temporary names and are moved into place once all are written: a failed write (a full
+    disk, an unwritable folder) leaves the old three and no temporary file.
     """
-    import re
-
     with importing():
         import matplotlib
 
@@ -363,9 +228,8 @@ def save_figure(fig, name: str, figures_dir=None) -> list[Path]:
     current = _current[0] if _current else None
     data = figure_data(fig, name, notebook=current.notebook if current else None,
                        quick=bool(current.params.get("quick")) if current else None)
-    out = [d / f"{name}.png", d / f"{name}.svg", d / f"{name}.json"]
+    out = png, svg, js = [d / f"{name}.png", d / f"{name}.svg", d / f"{name}.json"]
     tmps = {p: d / f".{name}.tmp{p.suffix}" for p in out}
-    png, svg, js = out
     try:
         with writing(png):
             fig.savefig(tmps[png], format="png", dpi=PNG_DPI, bbox_inches="tight",
@@ -386,6 +250,37 @@ def save_figure(fig, name: str, figures_dir=None) -> list[Path]:
     return out
 
 
+def show_figure(fig, name: str, figures_dir=None, caption: str | None = None):
+    """Save ``fig`` (:func:`save_figure`), show the PNG file just written, close ``fig`` and
+    print the caption (default :func:`figure_title`) as a Markdown line under it.
+
+    The image is sized as the inline backend would size the figure (``fig.dpi`` pixels an
+    inch, the file having :data:`PNG_DPI`): the figure is drawn twice, not three times, and
+    the notebook's image, and so the report's, is the figure file itself. A caption in text
+    is searchable in the report's HTML and PDF, a title drawn into a PNG is not.
+    """
+    import base64
+    import io
+
+    with importing():
+        import matplotlib.pyplot as plt
+        from IPython.display import Markdown, display
+        from PIL import Image
+
+    t0 = time.perf_counter()
+    png = save_figure(fig, name, figures_dir)[0].read_bytes()
+    text = caption if caption is not None else figure_title(fig)
+    width, height = Image.open(io.BytesIO(png)).size
+    scale = float(fig.dpi) / PNG_DPI
+    display({"image/png": base64.b64encode(png).decode("ascii"), "text/plain": repr(fig)},
+            raw=True, metadata={"image/png": {"width": round(width * scale),
+                                              "height": round(height * scale)}})
+    plt.close(fig)
+    display(Markdown(f'<p class="nite-caption">{text} <code>[{name}]</code></p>'))
+    if _current:
+        _current[0].figure_seconds += time.perf_counter() - t0
+
+
 # ---- figure data ------------------------------------------------------------------------
 
 def _num(v):
@@ -394,6 +289,7 @@ def _num(v):
 
 
 def _series(sid, label, ax, title, kind, x, y, stderr=None) -> dict | None:
+    """One plotted series as figure data (None if it is not numbers of matching length)."""
     try:
         x, y = (np.ma.filled(np.ma.asarray(a, dtype=float), np.nan).ravel() for a in (x, y))
     except (TypeError, ValueError):
@@ -423,16 +319,7 @@ def _axes_title(ax) -> str:
 
 
 def figure_title(fig) -> str:
-    """A figure's suptitle, else its first axes title ("" if none).
-
-    Parameters
-    ----------
-    fig : matplotlib.figure.Figure
-
-    Returns
-    -------
-    str
-    """
+    """A figure's suptitle, else its first axes title ("" if none)."""
     sup = getattr(fig, "_suptitle", None)
     if sup is not None and sup.get_text():
         return sup.get_text()
@@ -440,28 +327,14 @@ def figure_title(fig) -> str:
 
 
 def figure_data(fig, name: str = "", notebook: str | None = None, quick=None) -> dict:
-    """The data a figure plots, for the figure-data checks.
+    """The data a figure plots, for the figure-data checks: ``{"figure", "name", "notebook",
+    "quick", "series": [{"id": "<axes>/<n>: <label>", "label", "axes", "kind", "x", "y",
+    ["stderr"], "xlabel", "ylabel"}]}``.
 
     Per axes, in order: error bars (``monte_carlo``, standard error = half-width / 1.96),
     lines (``curve`` unless tagged by :func:`nite.plotting.tag`), scatter points. Lines of
     an error bar are not repeated; filled bands are no series (an ``ensemble``'s band is
     its ``stderr``). Series longer than :data:`MAX_POINTS` are decimated.
-
-    Parameters
-    ----------
-    fig : matplotlib.figure.Figure
-    name : str
-        The figure's file name.
-    notebook : str, optional
-        The notebook that drew it.
-    quick : bool, optional
-        Whether that notebook ran in quick mode.
-
-    Returns
-    -------
-    dict
-        ``{"figure", "name", "notebook", "quick", "series": [{"id": "<axes>/<n>: <label>",
-        "label", "axes", "kind", "x", "y", ["stderr"], "xlabel", "ylabel"}]}``.
     """
     from matplotlib.collections import PathCollection
     from matplotlib.container import ErrorbarContainer
@@ -472,9 +345,8 @@ def figure_data(fig, name: str = "", notebook: str | None = None, quick=None) ->
     for ai, ax in enumerate(fig.axes):
         title, found, consumed = _axes_title(ax), [], set()
 
-        def add(kind, artist, x, y, stderr=None, label=None, ai=ai, ax=ax, title=title,
-                found=found):
-            lab = label if label is not None else artist.get_label()
+        def add(kind, artist, x, y, stderr=None, ai=ai, ax=ax, title=title, found=found):
+            lab = artist.get_label()
             lab = None if not lab or lab.startswith("_") else lab
             s = _series(f"{ai}/{len(found)}: {lab or kind}", lab, ax, title, kind, x, y, stderr)
             if s is not None:
@@ -510,18 +382,8 @@ def figure_data(fig, name: str = "", notebook: str | None = None, quick=None) ->
 
 
 def load_figure_data(figures_dir=None) -> dict[str, dict]:
-    """Every figure data file (``<name>.json``, :func:`save_figure`) of ``figures_dir``.
-
-    Parameters
-    ----------
-    figures_dir : path, optional
-        Default ``reports/figures``.
-
-    Returns
-    -------
-    dict
-        By figure name; a file that is not figure data is left out.
-    """
+    """Every figure data file (``<name>.json``, :func:`save_figure`) of ``figures_dir``
+    (default ``reports/figures``) by figure name; a file that is not figure data is left out."""
     d = Path(figures_dir) if figures_dir else paths.FIGURES
     out = {}
     for p in sorted(d.glob("*.json")):
@@ -532,55 +394,3 @@ def load_figure_data(figures_dir=None) -> dict[str, dict]:
         if isinstance(data, dict) and "series" in data:
             out[p.stem] = data
     return out
-
-
-def show_figure(fig, name: str, figures_dir=None, caption: str | None = None):
-    """Save ``fig`` (PNG and SVG), show it in the notebook, and print its caption as text.
-
-    The notebook shows the PNG file just written (at :data:`PNG_DPI`), sized in the page as
-    the inline backend would size the figure (``fig.dpi`` pixels an inch): a figure is drawn
-    twice (PNG, SVG), not three times, and the image in the notebook, and so in the report,
-    is the figure file itself. The caption is a Markdown line under the figure, so the
-    report's HTML and PDF carry it as text (a title drawn inside a PNG is not searchable).
-
-    Parameters
-    ----------
-    fig : matplotlib.figure.Figure
-        The figure; it is closed afterwards.
-    name : str
-        Its file name without extension (letters, digits, ``_``, ``-``).
-    figures_dir : path, optional
-        Where the files go (default ``reports/figures``).
-    caption : str, optional
-        The caption (default: the figure's suptitle, else its first axes title).
-
-    Raises
-    ------
-    NiteError
-        ``name`` is not a plain file name.
-    """
-    import base64
-
-    with importing():
-        import matplotlib.pyplot as plt
-        from IPython.display import Markdown, display
-
-    t0 = time.perf_counter()
-    png = save_figure(fig, name, figures_dir)[0].read_bytes()
-    text = caption if caption is not None else figure_title(fig)
-    width, height = _png_size(png)
-    scale = float(fig.dpi) / PNG_DPI
-    display({"image/png": base64.b64encode(png).decode("ascii"), "text/plain": repr(fig)},
-            raw=True, metadata={"image/png": {"width": round(width * scale),
-                                              "height": round(height * scale)}})
-    plt.close(fig)
-    display(Markdown(f'<p class="nite-caption">{text} <code>[{name}]</code></p>'))
-    if _current:
-        _current[0].figure_seconds += time.perf_counter() - t0
-
-
-def _png_size(png: bytes) -> tuple[int, int]:
-    """Width and height in pixels of a PNG (its IHDR chunk)."""
-    if png[:8] != b"\x89PNG\r\n\x1a\n" or png[12:16] != b"IHDR":
-        raise NiteError("not a PNG file (no IHDR chunk); delete it and rerun make report")
-    return int.from_bytes(png[16:20], "big"), int.from_bytes(png[20:24], "big")
