@@ -140,6 +140,7 @@ def _with_cell(tmp_path, name, cell):
     ("runs: int = 32\nnoise: Noise = 'gaussiän'", "noise must be one of gaussian, uniform"),
     ("xs: list[float] = [1.0, 'a']", r"xs\[1\] must be a number"),
     ("x: dict = {}", "the type 'dict' cannot be checked"),
+    ("runs: int = 2 ** 5", r"runs's default 2 \*\* 5 is not a literal"),
 ])
 def test_a_parameters_cell_whose_default_is_not_its_declared_type_is_refused(tmp_path, cell,
                                                                              match):

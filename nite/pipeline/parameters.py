@@ -1,24 +1,17 @@
-"""A notebook's ``parameters`` cell: its defaults, their types and meaning, and which of them
-a user may set; and the README's table of them.
+"""A notebook's ``parameters`` cell: its defaults, their types and meaning, which of them a
+user may set, and the README's tables of them (``python -m nite.pipeline.parameters
+--readme``).
 
 papermill reads the cell (:func:`papermill.inspect_notebook`: each parameter's name, declared
-type, default as written and its trailing ``# comment`` as help). What it lacks, and this
-module adds:
-
-* the defaults as values (:func:`ast.literal_eval`: nothing is evaluated) and each declared
-  type as a check (:func:`nite.validate.declared`), so that a default edited into the wrong
-  type (``runs = "32"``) stops the build at that notebook, before it runs;
-* a refusal of a cell line that papermill skips silently (``x: str | None = None``, two
-  ``=`` on a line, ...), so that no parameter goes unseen;
-* the checking of what a user typed (``make section PARAMS="sigma=0.06 d=0.5"``), read as
-  data: bounded in length, split like a shell would (:func:`shlex.split`, which runs
-  nothing), each value a literal of its declared type, each name a science parameter.
-
-A cell that declares any type declares every one; a cell that declares none is checked
-against its defaults' types. An enumerated type names the library's one definition of its
-choices (:data:`ENUMERATIONS`). :data:`BUILD_PARAMETERS` belong to the build; the others are
-the *science* parameters, the only ones ``make section`` may set. The README's parameter
-tables are generated from the cells (``python -m nite.pipeline.parameters --readme``).
+type, default as written and its ``# comment``). What it lacks, and this module adds: the
+defaults as values (:func:`ast.literal_eval`, nothing evaluated) checked against their
+declared types (:func:`nite.validate.declared`; against the defaults' own types in a cell
+that declares none), so a default edited into the wrong type stops the build before the
+notebook runs; a refusal of a line papermill skips silently (``x: str | None = None``); and
+the checking of what a user typed in ``make section PARAMS="sigma=0.06 d=0.5"``: bounded in
+length, split like a shell (:func:`shlex.split`, which runs nothing), each value a literal of
+its declared type, each name a science parameter (not one of :data:`BUILD_PARAMETERS`). An
+enumerated type names the library's one definition of its choices (:data:`ENUMERATIONS`).
 papermill is imported on first use (it takes a second or so).
 """
 
@@ -30,6 +23,7 @@ import json
 import re
 import shlex
 import sys
+from importlib import import_module
 from pathlib import Path
 
 from ..errors import NiteError
@@ -37,24 +31,16 @@ from . import paths
 
 __all__ = ["BUILD_PARAMETERS", "MAX_PARAMS_CHARS", "ENUMERATIONS", "notebook_parameters",
            "parameter_names", "notebook_defaults", "declared_kinds", "science_defaults",
-           "non_default_params", "check_params", "parse_params", "README_BLOCKS",
-           "parameter_table", "update_readme", "main"]
+           "non_default_params", "check_params", "parse_params", "parameter_table",
+           "update_readme", "main"]
 
 #: parameters that say how and where to build, not what to compute
 BUILD_PARAMETERS = ("NOTEBOOK", "quick", "results_dir", "figures_dir")
 #: the longest PARAMS text accepted (a command line, not a data file)
 MAX_PARAMS_CHARS = 4000
-
-
-def _noise_kinds() -> tuple:
-    from ..noise import KINDS
-
-    return KINDS
-
-
 #: the enumerated types a cell may declare, each the library's one definition of its
 #: choices: ``noise: Noise = "gaussian"`` takes the random kinds of :class:`nite.noise.Noise`
-ENUMERATIONS = {"Noise": ("noise kind", _noise_kinds)}
+ENUMERATIONS = {"Noise": ("noise kind", lambda: import_module("nite.noise").KINDS)}
 
 _SIMPLE = ("bool", "int", "float", "str")
 _NOT_LITERAL = (ValueError, SyntaxError, TypeError, MemoryError, RecursionError)
@@ -102,12 +88,10 @@ def _source(notebook: str, notebooks_dir=None) -> tuple[Path, str]:
 
 
 def parameter_names(notebook: str, notebooks_dir=None) -> list[str]:
-    """The names the parameters cell assigns, in order, without importing papermill: a
-    notebook's kernel calls this (:meth:`~nite.pipeline.results.Results.for_notebook`); the
-    build has already checked, through papermill, that papermill reads the same names."""
+    """The names the parameters cell assigns, in order, without importing papermill (for a
+    notebook's kernel; the build has checked that papermill reads the same names)."""
     _, source = _source(notebook, notebooks_dir)
-    names = (m[1] for m in map(_ASSIGNMENT.match, source.splitlines()) if m)
-    return list(dict.fromkeys(names))
+    return list(dict.fromkeys(m[1] for m in map(_ASSIGNMENT.match, source.splitlines()) if m))
 
 
 def _cell(notebook: str, notebooks_dir=None) -> tuple[str, dict]:
@@ -124,8 +108,7 @@ def _cell(notebook: str, notebooks_dir=None) -> tuple[str, dict]:
         raise NiteError(f"{where}: papermill cannot read it ({first}); give the notebook a "
                         "python kernelspec and one assignment per line") from None
     for line in source.splitlines():
-        m = _ASSIGNMENT.match(line)
-        if m and m[1] not in found:
+        if (m := _ASSIGNMENT.match(line)) and m[1] not in found:
             raise NiteError(f"{where}: papermill cannot read the line {line.strip()[:60]!r}; "
                             "write one parameter a line as name: type = value (Optional[...] "
                             "for a None default, no '=' in its comment)")
@@ -137,20 +120,18 @@ def _cell(notebook: str, notebooks_dir=None) -> tuple[str, dict]:
 
 
 def notebook_parameters(notebook: str, notebooks_dir=None) -> dict:
-    """Every parameter of ``notebook``'s parameters cell as papermill reads it, in order:
-    ``{name: {"type": declared type or None, "default": the value (its text where it is not
-    a literal), "text": as written, "help": the comment, "build": in BUILD_PARAMETERS}}``."""
+    """Every parameter of the cell as papermill reads it, in order: ``{name: {"type":
+    declared or None, "default": the value (its text if no literal), "text": as written,
+    "help": the comment, "build": whether in BUILD_PARAMETERS}}``."""
     return _cell(notebook, notebooks_dir)[1]
 
 
 def notebook_defaults(notebook: str, notebooks_dir=None) -> dict:
-    """``{name: default}`` of the parameters cell, build parameters included (a default that
-    is not a literal is kept as its text)."""
+    """``{name: default}`` of the cell, build parameters included (a non-literal as text)."""
     return {k: p["default"] for k, p in notebook_parameters(notebook, notebooks_dir).items()}
 
 
 def _kinds(where: str, found: dict) -> dict:
-    """``{name: kind}``, each default checked against its kind; ``{}`` if none declared."""
     from ..validate import declared, describe_kind
 
     if all(p["type"] is None for p in found.values()):
@@ -160,25 +141,22 @@ def _kinds(where: str, found: dict) -> dict:
         if p["type"] is None:
             raise NiteError(f"{where}: {name} has no declared type while the cell's other "
                             f"parameters have one; write it as {name}: <type> = ...")
-        kind = _kind(p["type"], where)
+        kinds[name] = kind = _kind(p["type"], where)
         try:
-            default = ast.literal_eval(p["text"])
+            declared(name, ast.literal_eval(p["text"]), kind)
+        except NiteError as exc:        # before _NOT_LITERAL: NiteTypeError is a TypeError
+            raise type(exc)(f"{where}: {exc} (declared {name}: {describe_kind(kind)}); fix "
+                            "the default in the cell") from None
         except _NOT_LITERAL:
             raise NiteError(f"{where}: {name}'s default {p['text'][:40]} is not a "
                             "literal; write a value of its declared type") from None
-        try:
-            declared(name, default, kind)
-        except NiteError as exc:
-            raise type(exc)(f"{where}: {exc} (declared {name}: {describe_kind(kind)}); fix "
-                            "the default in the cell") from None
-        kinds[name] = kind
     return kinds
 
 
 def declared_kinds(notebook: str, notebooks_dir=None) -> dict:
-    """``{name: kind}`` (as :func:`nite.validate.declared` takes) of every parameter, each
-    default checked against its declared type; ``{}`` for a cell that declares none. Refuses
-    a cell that declares some types but not all, or a type that cannot be checked."""
+    """``{name: kind}`` (as :func:`nite.validate.declared` takes), every default checked
+    against its declared type; ``{}`` for a cell that declares none. A cell that declares
+    some types but not all, or a type that cannot be checked, is refused."""
     return _kinds(*_cell(notebook, notebooks_dir))
 
 
@@ -189,9 +167,9 @@ def science_defaults(notebook: str, notebooks_dir=None) -> dict:
 
 
 def non_default_params(notebook: str, params: dict, notebooks_dir=None) -> dict:
-    """``{name: (ran with, default)}`` for every science parameter of ``params`` (a results
-    record's) that differs from its default. A notebook that cannot be read is an error:
-    results that cannot be compared with the defaults must not pass as the defaults'."""
+    """``{name: (ran with, default)}`` for each science parameter of ``params`` (a results
+    record's) off its default; an unreadable notebook is an error, so that results that
+    cannot be compared with the defaults never pass as the defaults'."""
     defaults = science_defaults(notebook, notebooks_dir)
     return {k: (v, defaults[k]) for k, v in params.items() if k in defaults and defaults[k] != v}
 
@@ -212,86 +190,68 @@ def _check(notebook: str, where: str, found: dict, params) -> dict:
     if not isinstance(params, dict):
         raise NiteError(f"parameters must be a dict of name: value, got {type(params).__name__}")
     defaults = {k: p["default"] for k, p in found.items() if not p["build"]}
-    kinds = _kinds(where, found)
-    valid = ", ".join(sorted(defaults))
+    kinds, valid = _kinds(where, found), ", ".join(sorted(defaults))
     out = {}
     for name, value in params.items():
-        shown = str(name)[:40]
         if name in BUILD_PARAMETERS:
-            raise NiteError(f"{notebook}: {shown} is set by the build, not by you; settable "
+            raise NiteError(f"{notebook}: {name} is set by the build, not by you; settable "
                             f"parameters: {valid}")
         if name not in defaults:
             close = difflib.get_close_matches(str(name)[:80], list(defaults), n=1)
             hint = f" (did you mean {close[0]}?)" if close else ""
-            raise NiteError(f"{notebook} has no parameter {shown!r}{hint}; valid parameters: "
-                            f"{valid}")
+            raise NiteError(f"{notebook} has no parameter {str(name)[:40]!r}{hint}; valid "
+                            f"parameters: {valid}")
         label = f"{notebook}: {name}"
-        if name in kinds:
-            out[name] = declared(label, value, kinds[name])
-        else:
-            out[name] = like_default(label, value, defaults[name])
+        out[name] = (declared(label, value, kinds[name]) if name in kinds
+                     else like_default(label, value, defaults[name]))
         _in_int64(label, out[name])
     return out
 
 
 def check_params(notebook: str, params: dict, notebooks_dir=None) -> dict:
-    """``params`` checked against ``notebook``'s parameters cell and returned (an int
-    promoted where a float is declared): every name a science parameter (else the closest
-    name is suggested), every value of its declared type (of its default's where the cell
-    declares none: ``True`` is not a number), every whole number within 64 bits."""
+    """``params`` checked against the cell and returned (an int promoted where a float is
+    declared): each name a science parameter (else the closest is suggested), each value of
+    its declared type (of its default's in a cell that declares none: ``True`` is not a
+    number), each whole number within 64 bits."""
     return _check(notebook, *_cell(notebook, notebooks_dir), params)
 
 
-def _items(text: str) -> list[str]:
-    """PARAMS split like a shell, words split inside a bracket joined again: ``limits=[-1,
-    1]`` typed unquoted continues ``limits=[-1,`` while its brackets are open."""
-    try:
-        words = shlex.split(text)
-    except ValueError as exc:
-        raise NiteError(f"PARAMS cannot be read ({exc}): quote values like sigma=0.06 "
-                        "plant='1/(s+1)'") from None
-    out = []
-    for word in words:
-        name, eq, _ = word.partition("=")
-        opened = sum(map(out[-1].count, "([{")) - sum(map(out[-1].count, ")]}")) if out else 0
-        if opened > 0 and not (eq and name.isidentifier()):
-            out[-1] += " " + word
-        else:
-            out.append(word)
-    return out
-
-
 def parse_params(notebook: str, text: str, notebooks_dir=None) -> dict:
-    """``"sigma=0.06 d=0.5"`` -> ``{"sigma": 0.06, "d": 0.5}``: what ``make section
-    PARAMS=...`` typed, split like a shell (nothing runs; ``limits=[-1, 1]`` is one item),
-    each value read by :func:`ast.literal_eval` (where the default is a string, an unquoted
-    value is its text: ``plant=1/(s+1)``), checked by :func:`check_params`."""
+    """``"sigma=0.06 d=0.5"`` -> ``{"sigma": 0.06, "d": 0.5}``: PARAMS split like a shell
+    (nothing runs), an item continued while its brackets are open (``limits=[-1, 1]``), each
+    value read by :func:`ast.literal_eval` (unquoted text where the default is a string:
+    ``plant=1/(s+1)``) and checked by :func:`check_params`."""
     if not isinstance(text, str):
         raise NiteError(f"PARAMS must be text, got {type(text).__name__}")
     if len(text) > MAX_PARAMS_CHARS:
         raise NiteError(f"PARAMS is {len(text)} characters; at most {MAX_PARAMS_CHARS} "
                         "(set a few parameters, e.g. PARAMS=\"sigma=0.06 d=0.5\")")
-    items = _items(text)
+    try:
+        words = shlex.split(text)
+    except ValueError as exc:
+        raise NiteError(f"PARAMS cannot be read ({exc}): quote values like sigma=0.06 "
+                        "plant='1/(s+1)'") from None
+    items = []
+    for word in words:
+        name, eq, _ = word.partition("=")
+        if items and not (eq and name.isidentifier()) \
+                and sum(map(items[-1].count, "([{")) > sum(map(items[-1].count, ")]}")):
+            items[-1] += " " + word
+        else:
+            items.append(word)
     where, found = _cell(notebook, notebooks_dir)
-    raw_params = {}
+    typed = {}
     for item in items:
         name, eq, raw = item.partition("=")
         if not eq or not name.isidentifier():
             raise NiteError(f"PARAMS item {item[:40]!r} must be NAME=VALUE, e.g. sigma=0.06")
-        if name in raw_params:
+        if name in typed:
             raise NiteError(f"PARAMS sets {name} twice: give each parameter once")
-        value = _literal(raw)
+        typed[name] = value = _literal(raw)
         if name in found and isinstance(found[name]["default"], str) \
                 and not isinstance(value, str):
-            value = raw
-        raw_params[name] = value
-    return _check(notebook, where, found, raw_params)
-
-
-# ---- the README's tables ----------------------------------------------------------------
-
-#: the README's generated blocks: ``<!-- NAME:begin -->`` ... ``<!-- NAME:end -->``
-README_BLOCKS = ("parameters", "parameter-names")
+            typed[name] = raw
+    return _check(notebook, where, found, typed)
 
 
 def _md(text: str) -> str:
@@ -302,10 +262,8 @@ def parameter_table(notebooks_dir=None, compact: bool = False) -> str:
     """Markdown: every section notebook's science parameters, one row each, with declared
     type, default as written and meaning (its comment); ``compact``: one row a notebook,
     its parameters as ``name=default`` as PARAMS takes them."""
-    if compact:
-        rows = ["| notebook | its parameters, at their defaults |", "|---|---|"]
-    else:
-        rows = ["| notebook | parameter | type | default | meaning |", "|---|---|---|---|---|"]
+    rows = (["| notebook | its parameters, at their defaults |", "|---|---|"] if compact else
+            ["| notebook | parameter | type | default | meaning |", "|---|---|---|---|---|"])
     for nb in paths.notebook_names(notebooks_dir):
         science = {k: p for k, p in notebook_parameters(nb, notebooks_dir).items()
                    if not p["build"]}
@@ -313,18 +271,17 @@ def parameter_table(notebooks_dir=None, compact: bool = False) -> str:
             typed = (f"{k}={p['default']!r}" if isinstance(p["default"], str)
                      else f"{k}={p['text']}" for k, p in science.items())
             rows.append(f"| `{nb}` | " + " ".join(f"`{_md(t)}`" for t in typed) + " |")
-            continue
-        for i, (name, p) in enumerate(science.items()):
+        for i, (name, p) in enumerate({} if compact else science.items()):
             rows.append(f"| {'' if i else f'`{nb}`'} | `{name}` | {_md(p['type'] or '')} | "
                         f"`{_md(p['text'])}` | {_md(p['help'])} |")
     return "\n".join(rows)
 
 
 def update_readme(text: str, notebooks_dir=None) -> str:
-    """``text`` (a README) with each block of :data:`README_BLOCKS` rewritten from the
-    notebooks: ``parameters`` the full :func:`parameter_table`, ``parameter-names`` the
-    compact one. Markers missing, repeated or out of order are an error."""
-    for block in README_BLOCKS:
+    """``text`` (a README) with the full :func:`parameter_table` between ``<!--
+    parameters:begin -->`` and ``<!-- parameters:end -->`` and the compact one between the
+    ``parameter-names`` markers; markers missing, repeated or out of order are an error."""
+    for block in ("parameters", "parameter-names"):
         begin, end = f"<!-- {block}:begin -->", f"<!-- {block}:end -->"
         start, stop = text.find(begin), text.find(end)
         if text.count(begin) != 1 or text.count(end) != 1 or stop < start:
@@ -336,9 +293,8 @@ def update_readme(text: str, notebooks_dir=None) -> str:
 
 
 def main(argv=None) -> int:
-    """``python -m nite.pipeline.parameters --readme [README]``: rewrite the README's
-    parameter tables in place; ``--check``: exit 1 when they differ from the notebooks;
-    exit 2 and one line on an error."""
+    """``python -m nite.pipeline.parameters --readme [README]``: rewrite the README's tables
+    in place; ``--check``: exit 1 when they differ; exit 2 and one line on an error."""
     import argparse
 
     parser = argparse.ArgumentParser(prog="python -m nite.pipeline.parameters",
@@ -347,27 +303,27 @@ def main(argv=None) -> int:
     mode.add_argument("--readme", action="store_true", help="rewrite the table in place")
     mode.add_argument("--check", action="store_true",
                       help="exit 1 when the table and the notebooks disagree")
-    parser.add_argument("path", nargs="?", default=None, help="the README (default: ./README.md "
-                        "of the checkout)")
+    parser.add_argument("path", nargs="?", type=Path, default=paths.ROOT / "README.md",
+                        help="the README (default: ./README.md of the checkout)")
     ns = parser.parse_args(argv)
-    path = Path(ns.path) if ns.path else paths.ROOT / "README.md"
     try:
-        old = path.read_text(encoding="utf-8")
+        old = ns.path.read_text(encoding="utf-8")
         new = update_readme(old)
     except (OSError, NiteError) as exc:
         print(f"parameters: error: {str(exc).splitlines()[0]}", file=sys.stderr)
         return 2
+    name = ns.path.name
     if new == old:
-        print(f"{path.name}: the parameter table matches the notebooks")
-        return 0
-    if ns.check:
-        print(f"{path.name}: the parameter table differs from the notebooks: run python -m "
+        print(f"{name}: the parameter table matches the notebooks")
+    elif ns.check:
+        print(f"{name}: the parameter table differs from the notebooks: run python -m "
               "nite.pipeline.parameters --readme", file=sys.stderr)
         return 1
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(new, encoding="utf-8")
-    tmp.replace(path)
-    print(f"{path.name}: parameter table rewritten from the notebooks")
+    else:
+        tmp = ns.path.with_name(f".{name}.tmp")
+        tmp.write_text(new, encoding="utf-8")
+        tmp.replace(ns.path)
+        print(f"{name}: parameter table rewritten from the notebooks")
     return 0
 
 
