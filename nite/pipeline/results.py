@@ -1,13 +1,11 @@
-"""Saving what a notebook computes: its named results and its figures (``reports/``).
+"""Saving what a notebook computes, so that no number is typed by hand (``reports/``).
 
-Notebooks never type numbers into prose or files by hand. :func:`start` (the set-up cell)
-sets the figure style and returns the notebook's :class:`Results`, whose :meth:`~Results.save`
-writes ``results/<notebook>.json`` (the named values, the parameters, the figures saved and
-the environment that computed them: nothing that changes from run to run, so a rerun writes
-the same bytes) and ``results/<notebook>.provenance.json`` (runtime, date, commit, dirty
-flag, nite version). :func:`show_figure` / :func:`save_figure` write each figure as PNG and
-SVG and the data it plots as JSON (:func:`figure_data`), which the figure-data checks compare
-(:mod:`nite.pipeline.reference`; this module imports none of the checks).
+:func:`start` (the set-up cell) sets the figure style and returns the notebook's
+:class:`Results`, which saves ``results/<notebook>.json`` (values, parameters, figures, the
+environment: the same bytes on a rerun) and ``<notebook>.provenance.json`` (runtime, date,
+commit). :func:`show_figure` writes each figure as PNG, SVG and the data it plots as JSON
+(:func:`figure_data`), which the figure-data checks of :mod:`nite.pipeline.reference`
+compare (this module imports none of the checks).
 """
 
 from __future__ import annotations
@@ -70,8 +68,7 @@ def git_state(root: Path = paths.ROOT) -> dict:
 def _plain(value):
     """``value`` as plain JSON: numpy to Python, NaN to null, infinities to "inf"/"-inf"."""
     if isinstance(value, (np.generic, np.ndarray)):
-        value = np.asarray(value)
-        value = value.item() if value.ndim == 0 else value.tolist()
+        value = value.tolist()           # a Python scalar for a numpy scalar or 0-d array
     if isinstance(value, float) and not math.isfinite(value):
         return None if math.isnan(value) else ("inf" if value > 0 else "-inf")
     if isinstance(value, dict):
@@ -162,10 +159,8 @@ class Results:
 
 def record_lmi(results: Results, prefix: str, lmi):
     """Record an Assumption 1 test (:func:`nite.stability.assumption1`) by the numbers its
-    verdict comes from: ``<prefix>lmi_margin``, the optimal margin t (Eq. 7 <= -t I), and
-    ``lmi_tol``, the tolerance between "strict" (t > tol), "marginal" (|t| <= tol) and
-    "infeasible". A margin near a threshold can change verdict with a solver release, so the
-    references check the margin, not the label (``<prefix>lmi_verdict``, for the reader)."""
+    verdict comes from, which the references check (a margin near a threshold can change
+    verdict with a solver release): ``<prefix>lmi_margin`` and ``lmi_tol``."""
     tol = getattr(lmi, "tol", None)
     if tol is None:
         import inspect
@@ -208,14 +203,10 @@ def load_results(results_dir=None) -> dict[str, dict]:
 
 
 def save_figure(fig, name: str, figures_dir=None) -> list[Path]:
-    """Save ``fig`` as ``<figures_dir>/<name>.png``, ``.svg`` and its data as ``.json``
-    (:func:`figure_data`); return the three paths.
-
-    Both images are matplotlib's tight box (``bbox_inches="tight"``) and the same bytes on a
-    rerun (the SVG's hash salt is the name; no date, no matplotlib version). The three go to
-    temporary names and are moved into place once all are written: a failed write (a full
-    disk, an unwritable folder) leaves the old three and no temporary file.
-    """
+    """Save ``fig`` as ``<figures_dir>/<name>.png``, ``.svg`` (``bbox_inches="tight"``; the
+    same bytes on a rerun: no date, no version, the name as the SVG's hash salt) and its data
+    as ``.json``, and return the paths. The three are moved into place once all are written:
+    a failed write leaves the old three and no temporary file."""
     with importing():
         import matplotlib
 
@@ -251,14 +242,9 @@ def save_figure(fig, name: str, figures_dir=None) -> list[Path]:
 
 
 def show_figure(fig, name: str, figures_dir=None, caption: str | None = None):
-    """Save ``fig`` (:func:`save_figure`), show the PNG file just written, close ``fig`` and
-    print the caption (default :func:`figure_title`) as a Markdown line under it.
-
-    The image is sized as the inline backend would size the figure (``fig.dpi`` pixels an
-    inch, the file having :data:`PNG_DPI`): the figure is drawn twice, not three times, and
-    the notebook's image, and so the report's, is the figure file itself. A caption in text
-    is searchable in the report's HTML and PDF, a title drawn into a PNG is not.
-    """
+    """Save ``fig`` (:func:`save_figure`), show the PNG just written (the report's image is
+    the file itself) at the inline backend's size (``fig.dpi`` pixels an inch), close
+    ``fig``, and print the caption (default :func:`figure_title`) as searchable text."""
     import base64
     import io
 
@@ -327,15 +313,10 @@ def figure_title(fig) -> str:
 
 
 def figure_data(fig, name: str = "", notebook: str | None = None, quick=None) -> dict:
-    """The data a figure plots, for the figure-data checks: ``{"figure", "name", "notebook",
-    "quick", "series": [{"id": "<axes>/<n>: <label>", "label", "axes", "kind", "x", "y",
-    ["stderr"], "xlabel", "ylabel"}]}``.
-
-    Per axes, in order: error bars (``monte_carlo``, standard error = half-width / 1.96),
-    lines (``curve`` unless tagged by :func:`nite.plotting.tag`), scatter points. Lines of
-    an error bar are not repeated; filled bands are no series (an ``ensemble``'s band is
-    its ``stderr``). Series longer than :data:`MAX_POINTS` are decimated.
-    """
+    """The data a figure plots, for the figure-data checks: per axes, error bars
+    (``monte_carlo``, standard error = half-width / 1.96), then lines (``curve`` unless
+    tagged by :func:`nite.plotting.tag`; an error bar's not repeated), then scatter points;
+    filled bands are no series; series longer than :data:`MAX_POINTS` are decimated."""
     from matplotlib.collections import PathCollection
     from matplotlib.container import ErrorbarContainer
 
@@ -343,15 +324,7 @@ def figure_data(fig, name: str = "", notebook: str | None = None, quick=None) ->
 
     series = []
     for ai, ax in enumerate(fig.axes):
-        title, found, consumed = _axes_title(ax), [], set()
-
-        def add(kind, artist, x, y, stderr=None, ai=ai, ax=ax, title=title, found=found):
-            lab = artist.get_label()
-            lab = None if not lab or lab.startswith("_") else lab
-            s = _series(f"{ai}/{len(found)}: {lab or kind}", lab, ax, title, kind, x, y, stderr)
-            if s is not None:
-                found.append(s)
-
+        plotted, consumed = [], set()        # (kind, artist, x, y, stderr) in order
         for cont in ax.containers:
             if not isinstance(cont, ErrorbarContainer):
                 continue
@@ -361,21 +334,22 @@ def figure_data(fig, name: str = "", notebook: str | None = None, quick=None) ->
                 continue
             y = data_line.get_ydata()
             half = np.zeros(len(np.atleast_1d(y)))
-            if cont.has_yerr and barcols:
-                segs = barcols[-1].get_segments()
-                if len(segs) == len(half):
-                    half = np.array([abs(s[-1][1] - s[0][1]) / 2 for s in segs])
-            add("monte_carlo", cont, data_line.get_xdata(), y, half / Z95)
-        untagged = {"kind": "curve", "stderr": None}
-        for line in ax.get_lines():
-            if id(line) not in consumed:
-                tag = getattr(line, "_nite_series", None) or untagged
-                add(tag["kind"], line, line.get_xdata(), line.get_ydata(), tag["stderr"])
-        for coll in ax.collections:
-            if isinstance(coll, PathCollection) and id(coll) not in consumed:
-                off = np.asarray(coll.get_offsets(), float).reshape(-1, 2)
-                tag = getattr(coll, "_nite_series", None) or untagged
-                add(tag["kind"], coll, off[:, 0], off[:, 1], tag["stderr"])
+            if cont.has_yerr and barcols and len(segs := barcols[-1].get_segments()) == len(half):
+                half = np.array([abs(s[-1][1] - s[0][1]) / 2 for s in segs])
+            plotted.append(("monte_carlo", cont, data_line.get_xdata(), y, half / Z95))
+        lines = [(a, a.get_xdata(), a.get_ydata()) for a in ax.get_lines()]
+        points = [(c, *np.asarray(c.get_offsets(), float).reshape(-1, 2).T)
+                  for c in ax.collections if isinstance(c, PathCollection)]
+        for art, x, y in lines + points:
+            if id(art) not in consumed:
+                tag = getattr(art, "_nite_series", None) or {"kind": "curve", "stderr": None}
+                plotted.append((tag["kind"], art, x, y, tag["stderr"]))
+        title, found = _axes_title(ax), []
+        for kind, artist, x, y, stderr in plotted:
+            lab = artist.get_label()
+            lab = None if not lab or lab.startswith("_") else lab
+            s = _series(f"{ai}/{len(found)}: {lab or kind}", lab, ax, title, kind, x, y, stderr)
+            found += [s] if s is not None else []
         series += found
     return {"figure": figure_title(fig), "name": name, "notebook": notebook, "quick": quick,
             "series": series}
