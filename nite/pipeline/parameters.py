@@ -120,9 +120,8 @@ def _cell(notebook: str, notebooks_dir=None) -> tuple[str, dict]:
 
 
 def notebook_parameters(notebook: str, notebooks_dir=None) -> dict:
-    """Every parameter of the cell as papermill reads it, in order: ``{name: {"type":
-    declared or None, "default": the value (its text if no literal), "text": as written,
-    "help": the comment, "build": whether in BUILD_PARAMETERS}}``."""
+    """The cell as papermill reads it: ``{name: {"type": declared or None, "default": value
+    (text if no literal), "text": as written, "help": the comment, "build": bool}}``."""
     return _cell(notebook, notebooks_dir)[1]
 
 
@@ -154,9 +153,8 @@ def _kinds(where: str, found: dict) -> dict:
 
 
 def declared_kinds(notebook: str, notebooks_dir=None) -> dict:
-    """``{name: kind}`` (as :func:`nite.validate.declared` takes), every default checked
-    against its declared type; ``{}`` for a cell that declares none. A cell that declares
-    some types but not all, or a type that cannot be checked, is refused."""
+    """``{name: kind}`` for :func:`nite.validate.declared`, each default checked against it
+    (``{}`` if no type is declared; refused if some are not, or one cannot be checked)."""
     return _kinds(*_cell(notebook, notebooks_dir))
 
 
@@ -167,9 +165,8 @@ def science_defaults(notebook: str, notebooks_dir=None) -> dict:
 
 
 def non_default_params(notebook: str, params: dict, notebooks_dir=None) -> dict:
-    """``{name: (ran with, default)}`` for each science parameter of ``params`` (a results
-    record's) off its default; an unreadable notebook is an error, so that results that
-    cannot be compared with the defaults never pass as the defaults'."""
+    """``{name: (ran with, default)}`` for each science parameter of ``params`` off its
+    default; an unreadable notebook is an error (such results must not pass as defaults')."""
     defaults = science_defaults(notebook, notebooks_dir)
     return {k: (v, defaults[k]) for k, v in params.items() if k in defaults and defaults[k] != v}
 
@@ -184,9 +181,13 @@ def _in_int64(label: str, value) -> None:
                         "within +-9.2e18 (64 bits); give a smaller value")
 
 
-def _check(notebook: str, where: str, found: dict, params) -> dict:
+def check_params(notebook: str, params: dict, notebooks_dir=None) -> dict:
+    """``params`` checked against the cell and returned (an int promoted where a float is
+    declared): each name a science parameter (else the closest is suggested), each value of
+    its declared type (else of its default's: ``True`` is no number), whole numbers 64-bit."""
     from ..validate import declared, like_default
 
+    where, found = _cell(notebook, notebooks_dir)
     if not isinstance(params, dict):
         raise NiteError(f"parameters must be a dict of name: value, got {type(params).__name__}")
     defaults = {k: p["default"] for k, p in found.items() if not p["build"]}
@@ -206,14 +207,6 @@ def _check(notebook: str, where: str, found: dict, params) -> dict:
                      else like_default(label, value, defaults[name]))
         _in_int64(label, out[name])
     return out
-
-
-def check_params(notebook: str, params: dict, notebooks_dir=None) -> dict:
-    """``params`` checked against the cell and returned (an int promoted where a float is
-    declared): each name a science parameter (else the closest is suggested), each value of
-    its declared type (of its default's in a cell that declares none: ``True`` is not a
-    number), each whole number within 64 bits."""
-    return _check(notebook, *_cell(notebook, notebooks_dir), params)
 
 
 def parse_params(notebook: str, text: str, notebooks_dir=None) -> dict:
@@ -239,7 +232,7 @@ def parse_params(notebook: str, text: str, notebooks_dir=None) -> dict:
             items[-1] += " " + word
         else:
             items.append(word)
-    where, found = _cell(notebook, notebooks_dir)
+    found = notebook_parameters(notebook, notebooks_dir)
     typed = {}
     for item in items:
         name, eq, raw = item.partition("=")
@@ -251,7 +244,7 @@ def parse_params(notebook: str, text: str, notebooks_dir=None) -> dict:
         if name in found and isinstance(found[name]["default"], str) \
                 and not isinstance(value, str):
             typed[name] = raw
-    return _check(notebook, where, found, typed)
+    return check_params(notebook, typed, notebooks_dir)
 
 
 def _md(text: str) -> str:
@@ -298,13 +291,11 @@ def main(argv=None) -> int:
     import argparse
 
     parser = argparse.ArgumentParser(prog="python -m nite.pipeline.parameters",
-                                     description="the README's table of notebook parameters")
+                                     description="the README's tables of notebook parameters")
     mode = parser.add_mutually_exclusive_group(required=True)
-    mode.add_argument("--readme", action="store_true", help="rewrite the table in place")
-    mode.add_argument("--check", action="store_true",
-                      help="exit 1 when the table and the notebooks disagree")
-    parser.add_argument("path", nargs="?", type=Path, default=paths.ROOT / "README.md",
-                        help="the README (default: ./README.md of the checkout)")
+    mode.add_argument("--readme", action="store_true", help="rewrite them in place")
+    mode.add_argument("--check", action="store_true", help="exit 1 when they differ")
+    parser.add_argument("path", nargs="?", type=Path, default=paths.ROOT / "README.md")
     ns = parser.parse_args(argv)
     try:
         old = ns.path.read_text(encoding="utf-8")

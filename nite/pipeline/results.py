@@ -10,6 +10,7 @@ compare (this module imports none of the checks).
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import re
@@ -33,19 +34,11 @@ PROVENANCE_SUFFIX = ".provenance"
 PNG_DPI = 110
 #: figure-data series longer than this are decimated (every k-th sample, the last kept)
 MAX_POINTS = 400
-_SIG = 10          # significant digits of figure data (far below every tolerance)
-
-#: the Results of the notebook now running (set by Results.__init__), so that save_figure
-#: can name the notebook a figure belongs to and the results can list their figures
-_current: list = []
 
 
 def start(notebook: str, namespace: dict) -> Results:
-    """The set-up of a section notebook: the figure style (:func:`nite.plotting.style`) and
-    the :class:`Results` of its parameters, read from ``namespace`` (its ``globals()``).
-
-    >>> results = start(NOTEBOOK, globals())       # doctest: +SKIP
-    """
+    """The set-up of a section notebook, ``results = start(NOTEBOOK, globals())``: the figure
+    style (:func:`nite.plotting.style`) and the :class:`Results` of its parameters."""
     from ..plotting import style
 
     style()
@@ -84,6 +77,7 @@ def _atomic_write(path: Path, record: dict):
     tmp = path.with_name(f".{path.name}.tmp")
     try:
         with writing(path):
+            path.parent.mkdir(parents=True, exist_ok=True)
             tmp.write_text(json.dumps(record, indent=2) + "\n", encoding="utf-8")
             tmp.replace(path)
     finally:
@@ -91,12 +85,12 @@ def _atomic_write(path: Path, record: dict):
 
 
 class Results:
-    """Named results of one notebook run.
+    """Named results of one notebook run: ``res.record("e_ss", -0.4506, "Eq. (10)")``, then
+    ``res.save()``."""
 
-    >>> res = Results("03_theorem", params={"sigma": 0.04})
-    >>> res.record("e_ss_d0.4_s0.04", -0.4506, "steady-state error, Eq. (10)")
-    >>> res.save()            # doctest: +SKIP
-    """
+    #: the Results of the notebook now running, so that save_figure can name the notebook a
+    #: figure belongs to and the results can list their figures
+    current: Results | None = None
 
     def __init__(self, notebook: str, params: dict, results_dir=None):
         self.notebook = notebook
@@ -110,7 +104,7 @@ class Results:
         #: seconds spent saving and showing figures (:func:`show_figure`), for provenance
         self.figure_seconds = 0.0
         self._t0 = time.perf_counter()
-        _current[:] = [self]
+        Results.current = self
 
     @classmethod
     def for_notebook(cls, notebook: str, namespace: dict) -> Results:
@@ -141,8 +135,6 @@ class Results:
         from ..environment import fingerprint
 
         path = self.dir / f"{self.notebook}.json"
-        with writing(path):
-            self.dir.mkdir(parents=True, exist_ok=True)
         figures_s = round(self.figure_seconds, 3)
         _atomic_write(self.dir / f"{self.notebook}{PROVENANCE_SUFFIX}.json", {
             "notebook": self.notebook, "runtime_s": round(time.perf_counter() - self._t0, 3),
@@ -161,8 +153,7 @@ def record_lmi(results: Results, prefix: str, lmi):
     """Record an Assumption 1 test (:func:`nite.stability.assumption1`) by the numbers its
     verdict comes from, which the references check (a margin near a threshold can change
     verdict with a solver release): ``<prefix>lmi_margin`` and ``lmi_tol``."""
-    tol = getattr(lmi, "tol", None)
-    if tol is None:
+    if (tol := getattr(lmi, "tol", None)) is None:
         import inspect
 
         from ..stability import assumption1
@@ -216,7 +207,7 @@ def save_figure(fig, name: str, figures_dir=None) -> list[Path]:
     d = Path(figures_dir) if figures_dir else paths.FIGURES
     with writing(d / f"{name}.png"):
         d.mkdir(parents=True, exist_ok=True)
-    current = _current[0] if _current else None
+    current = Results.current
     data = figure_data(fig, name, notebook=current.notebook if current else None,
                        quick=bool(current.params.get("quick")) if current else None)
     out = png, svg, js = [d / f"{name}.png", d / f"{name}.svg", d / f"{name}.json"]
@@ -256,22 +247,22 @@ def show_figure(fig, name: str, figures_dir=None, caption: str | None = None):
     t0 = time.perf_counter()
     png = save_figure(fig, name, figures_dir)[0].read_bytes()
     text = caption if caption is not None else figure_title(fig)
-    width, height = Image.open(io.BytesIO(png)).size
     scale = float(fig.dpi) / PNG_DPI
+    width, height = (round(n * scale) for n in Image.open(io.BytesIO(png)).size)
     display({"image/png": base64.b64encode(png).decode("ascii"), "text/plain": repr(fig)},
-            raw=True, metadata={"image/png": {"width": round(width * scale),
-                                              "height": round(height * scale)}})
+            raw=True, metadata={"image/png": {"width": width, "height": height}})
     plt.close(fig)
     display(Markdown(f'<p class="nite-caption">{text} <code>[{name}]</code></p>'))
-    if _current:
-        _current[0].figure_seconds += time.perf_counter() - t0
+    if Results.current is not None:
+        Results.current.figure_seconds += time.perf_counter() - t0
 
 
 # ---- figure data ------------------------------------------------------------------------
 
 def _num(v):
+    """10 significant digits (far below every tolerance); None if not finite."""
     v = float(v)
-    return float(f"{v:.{_SIG}g}") if math.isfinite(v) else None
+    return float(f"{v:.10g}") if math.isfinite(v) else None
 
 
 def _series(sid, label, ax, title, kind, x, y, stderr=None) -> dict | None:
@@ -285,9 +276,7 @@ def _series(sid, label, ax, title, kind, x, y, stderr=None) -> dict | None:
     idx, how = np.arange(len(y)), None
     if len(y) > MAX_POINTS:                  # every k-th sample and the last
         k = math.ceil(len(y) / MAX_POINTS)
-        idx = np.arange(0, len(y), k)
-        if idx[-1] != len(y) - 1:
-            idx = np.append(idx, len(y) - 1)
+        idx = np.unique(np.append(np.arange(0, len(y), k), len(y) - 1))
         how = {"from": len(y), "every": k, "how": "every k-th sample and the last"}
     out = {"id": sid, "label": label, "axes": title, "kind": kind,
            "x": [_num(v) for v in x[idx]], "y": [_num(v) for v in y[idx]]}
@@ -361,10 +350,7 @@ def load_figure_data(figures_dir=None) -> dict[str, dict]:
     d = Path(figures_dir) if figures_dir else paths.FIGURES
     out = {}
     for p in sorted(d.glob("*.json")):
-        try:
-            data = json.loads(p.read_text())
-        except (OSError, json.JSONDecodeError):
-            continue
-        if isinstance(data, dict) and "series" in data:
-            out[p.stem] = data
+        with contextlib.suppress(OSError, json.JSONDecodeError):
+            if isinstance(data := json.loads(p.read_text()), dict) and "series" in data:
+                out[p.stem] = data
     return out
