@@ -1,18 +1,13 @@
-"""A notebook's ``parameters`` cell: its defaults, their types and meaning, which of them a
-user may set, and the README's tables of them (``python -m nite.pipeline.parameters
---readme``).
+"""A notebook's ``parameters`` cell: defaults, declared types and meanings, what a user may
+set (``make section PARAMS=...``), and the README's tables of them (``--readme``).
 
-papermill reads the cell (:func:`papermill.inspect_notebook`: each parameter's name, declared
-type, default as written and its ``# comment``). What it lacks, and this module adds: the
-defaults as values (:func:`ast.literal_eval`, nothing evaluated) checked against their
-declared types (:func:`nite.validate.declared`; against the defaults' own types in a cell
-that declares none), so a default edited into the wrong type stops the build before the
-notebook runs; a refusal of a line papermill skips silently (``x: str | None = None``); and
-the checking of what a user typed in ``make section PARAMS="sigma=0.06 d=0.5"``: bounded in
-length, split like a shell (:func:`shlex.split`, which runs nothing), each value a literal of
-its declared type, each name a science parameter (not one of :data:`BUILD_PARAMETERS`). An
-enumerated type names the library's one definition of its choices (:data:`ENUMERATIONS`).
-papermill is imported on first use (it takes a second or so).
+papermill's :func:`~papermill.inspect_notebook` reads the cell (names, declared types,
+defaults as written, ``# comments``). It lacks, and this module adds: the defaults as values
+(:func:`ast.literal_eval`) checked against their declared types (:func:`nite.validate.declared`;
+else against their own) before a notebook runs; a refusal of the lines papermill skips
+silently (``x: str | None = None``); and PARAMS read as data: bounded, split like a shell
+(:func:`shlex.split`, which runs nothing), each value a literal of its type, each name a
+science parameter (not one of :data:`BUILD_PARAMETERS`). papermill is imported on first use.
 """
 
 from __future__ import annotations
@@ -112,8 +107,7 @@ def _cell(notebook: str, notebooks_dir=None) -> tuple[str, dict]:
             raise NiteError(f"{where}: papermill cannot read the line {line.strip()[:60]!r}; "
                             "write one parameter a line as name: type = value (Optional[...] "
                             "for a None default, no '=' in its comment)")
-    return where, {name: {"type": None if r["inferred_type_name"] in ("None", "", None)
-                          else r["inferred_type_name"],
+    return where, {name: {"type": None if (t := r["inferred_type_name"]) in ("None", "") else t,
                           "default": _literal(r["default"]), "text": r["default"],
                           "help": r["help"].strip(), "build": name in BUILD_PARAMETERS}
                    for name, r in found.items()}

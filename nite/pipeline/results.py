@@ -85,8 +85,7 @@ def _atomic_write(path: Path, record: dict):
 
 
 class Results:
-    """Named results of one notebook run: ``res.record("e_ss", -0.4506, "Eq. (10)")``, then
-    ``res.save()``."""
+    """Named results of one notebook run: ``res.record("e_ss", -0.45, "Eq. 10")``, ``.save()``."""
 
     #: the Results of the notebook now running, so that save_figure can name the notebook a
     #: figure belongs to and the results can list their figures
@@ -278,15 +277,12 @@ def _series(sid, label, ax, title, kind, x, y, stderr=None) -> dict | None:
         k = math.ceil(len(y) / MAX_POINTS)
         idx = np.unique(np.append(np.arange(0, len(y), k), len(y) - 1))
         how = {"from": len(y), "every": k, "how": "every k-th sample and the last"}
-    out = {"id": sid, "label": label, "axes": title, "kind": kind,
-           "x": [_num(v) for v in x[idx]], "y": [_num(v) for v in y[idx]]}
-    if stderr is not None:
-        se = np.broadcast_to(np.asarray(stderr, float), y.shape)
-        out["stderr"] = [_num(v) for v in se[idx]]
-    if how:
-        out["downsampled"] = how
-    out["xlabel"], out["ylabel"] = ax.get_xlabel(), ax.get_ylabel()
-    return out
+    se = None if stderr is None else np.broadcast_to(np.asarray(stderr, float), y.shape)
+    return {"id": sid, "label": label, "axes": title, "kind": kind,
+            "x": [_num(v) for v in x[idx]], "y": [_num(v) for v in y[idx]],
+            **({} if se is None else {"stderr": [_num(v) for v in se[idx]]}),
+            **({"downsampled": how} if how else {}),
+            "xlabel": ax.get_xlabel(), "ylabel": ax.get_ylabel()}
 
 
 def _axes_title(ax) -> str:
@@ -295,8 +291,7 @@ def _axes_title(ax) -> str:
 
 def figure_title(fig) -> str:
     """A figure's suptitle, else its first axes title ("" if none)."""
-    sup = getattr(fig, "_suptitle", None)
-    if sup is not None and sup.get_text():
+    if (sup := getattr(fig, "_suptitle", None)) is not None and sup.get_text():
         return sup.get_text()
     return next((t for ax in fig.axes if (t := _axes_title(ax))), "")
 
@@ -314,9 +309,7 @@ def figure_data(fig, name: str = "", notebook: str | None = None, quick=None) ->
     series = []
     for ai, ax in enumerate(fig.axes):
         plotted, consumed = [], set()        # (kind, artist, x, y, stderr) in order
-        for cont in ax.containers:
-            if not isinstance(cont, ErrorbarContainer):
-                continue
+        for cont in (c for c in ax.containers if isinstance(c, ErrorbarContainer)):
             data_line, caplines, barcols = cont.lines
             consumed |= {id(a) for a in (data_line, *caplines) if a is not None}
             if data_line is None:
