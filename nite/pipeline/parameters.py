@@ -57,10 +57,9 @@ def _kind(text: str, where: str):
     if text in _SIMPLE:
         return (text,)
     if text in ENUMERATIONS:
-        what, options = ENUMERATIONS[text]
-        return ("choice", what, tuple(options()))
+        return ("choice", ENUMERATIONS[text][0], tuple(ENUMERATIONS[text][1]()))
     if m := re.fullmatch(r"(list|Optional)\[(.*)\]", text):
-        return ("list" if m[1] == "list" else "optional", _kind(m[2], where))
+        return (m[1].lower(), _kind(m[2], where))
     known = ", ".join([*_SIMPLE, *ENUMERATIONS, "list[...]", "Optional[...]"])
     raise NiteError(f"{where}: the type {text[:40]!r} cannot be checked; declare one of {known}")
 
@@ -124,9 +123,12 @@ def notebook_defaults(notebook: str, notebooks_dir=None) -> dict:
     return {k: p["default"] for k, p in notebook_parameters(notebook, notebooks_dir).items()}
 
 
-def _kinds(where: str, found: dict) -> dict:
+def declared_kinds(notebook: str, notebooks_dir=None) -> dict:
+    """``{name: kind}`` for :func:`nite.validate.declared`, each default checked against it
+    (``{}`` if no type is declared; refused if some are not, or one cannot be checked)."""
     from ..validate import declared, describe_kind
 
+    where, found = _cell(notebook, notebooks_dir)
     if all(p["type"] is None for p in found.values()):
         return {}
     kinds = {}
@@ -144,12 +146,6 @@ def _kinds(where: str, found: dict) -> dict:
             raise NiteError(f"{where}: {name}'s default {p['text'][:40]} is not a "
                             "literal; write a value of its declared type") from None
     return kinds
-
-
-def declared_kinds(notebook: str, notebooks_dir=None) -> dict:
-    """``{name: kind}`` for :func:`nite.validate.declared`, each default checked against it
-    (``{}`` if no type is declared; refused if some are not, or one cannot be checked)."""
-    return _kinds(*_cell(notebook, notebooks_dir))
 
 
 def science_defaults(notebook: str, notebooks_dir=None) -> dict:
@@ -181,11 +177,10 @@ def check_params(notebook: str, params: dict, notebooks_dir=None) -> dict:
     its declared type (else of its default's: ``True`` is no number), whole numbers 64-bit."""
     from ..validate import declared, like_default
 
-    where, found = _cell(notebook, notebooks_dir)
+    defaults = science_defaults(notebook, notebooks_dir)
     if not isinstance(params, dict):
         raise NiteError(f"parameters must be a dict of name: value, got {type(params).__name__}")
-    defaults = {k: p["default"] for k, p in found.items() if not p["build"]}
-    kinds, valid = _kinds(where, found), ", ".join(sorted(defaults))
+    kinds, valid = declared_kinds(notebook, notebooks_dir), ", ".join(sorted(defaults))
     out = {}
     for name, value in params.items():
         if name in BUILD_PARAMETERS:
@@ -204,10 +199,9 @@ def check_params(notebook: str, params: dict, notebooks_dir=None) -> dict:
 
 
 def parse_params(notebook: str, text: str, notebooks_dir=None) -> dict:
-    """``"sigma=0.06 d=0.5"`` -> ``{"sigma": 0.06, "d": 0.5}``: PARAMS split like a shell
-    (nothing runs), an item continued while its brackets are open (``limits=[-1, 1]``), each
-    value read by :func:`ast.literal_eval` (unquoted text where the default is a string:
-    ``plant=1/(s+1)``) and checked by :func:`check_params`."""
+    """``"sigma=0.06 d=0.5"`` -> ``{"sigma": 0.06, "d": 0.5}``: split like a shell (nothing
+    runs; ``limits=[-1, 1]`` is one item), each value a literal (or, for a string default,
+    the text as typed: ``plant=1/(s+1)``), checked by :func:`check_params`."""
     if not isinstance(text, str):
         raise NiteError(f"PARAMS must be text, got {type(text).__name__}")
     if len(text) > MAX_PARAMS_CHARS:
@@ -297,18 +291,17 @@ def main(argv=None) -> int:
     except (OSError, NiteError) as exc:
         print(f"parameters: error: {str(exc).splitlines()[0]}", file=sys.stderr)
         return 2
-    name = ns.path.name
     if new == old:
-        print(f"{name}: the parameter table matches the notebooks")
+        print(f"{ns.path.name}: the parameter table matches the notebooks")
     elif ns.check:
-        print(f"{name}: the parameter table differs from the notebooks: run python -m "
+        print(f"{ns.path.name}: the parameter table differs from the notebooks: run python -m "
               "nite.pipeline.parameters --readme", file=sys.stderr)
         return 1
     else:
-        tmp = ns.path.with_name(f".{name}.tmp")
+        tmp = ns.path.with_name(f".{ns.path.name}.tmp")
         tmp.write_text(new, encoding="utf-8")
         tmp.replace(ns.path)
-        print(f"{name}: parameter table rewritten from the notebooks")
+        print(f"{ns.path.name}: parameter table rewritten from the notebooks")
     return 0
 
 

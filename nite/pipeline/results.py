@@ -10,7 +10,9 @@ compare (this module imports none of the checks).
 
 from __future__ import annotations
 
+import base64
 import contextlib
+import io
 import json
 import math
 import re
@@ -72,12 +74,10 @@ def _plain(value):
 
 
 def _atomic_write(path: Path, record: dict):
-    """``record`` as JSON into ``path`` through a temporary file: ``path`` is the old file or
-    the new one, never a part; a failed write is one line naming ``path`` and the fix."""
+    """``record`` as JSON into ``path`` by a temporary file: the old or the new, never a part."""
     tmp = path.with_name(f".{path.name}.tmp")
     try:
         with writing(path):
-            path.parent.mkdir(parents=True, exist_ok=True)
             tmp.write_text(json.dumps(record, indent=2) + "\n", encoding="utf-8")
             tmp.replace(path)
     finally:
@@ -87,14 +87,12 @@ def _atomic_write(path: Path, record: dict):
 class Results:
     """Named results of one notebook run: ``res.record("e_ss", -0.45, "Eq. 10")``, ``.save()``."""
 
-    #: the Results of the notebook now running, so that save_figure can name the notebook a
-    #: figure belongs to and the results can list their figures
+    #: the Results now running: save_figure names its notebook and adds to its figures
     current: Results | None = None
 
     def __init__(self, notebook: str, params: dict, results_dir=None):
         self.notebook = notebook
-        # where the outputs go is no parameter of the result (and a staging folder's name
-        # would make reruns differ): keep the science parameters and quick
+        # the output folders are no parameter (a staging folder's would make reruns differ)
         self.params = {k: _plain(v) for k, v in params.items()
                        if k not in ("results_dir", "figures_dir")}
         self.dir = Path(results_dir) if results_dir else paths.RESULTS
@@ -134,12 +132,13 @@ class Results:
         from ..environment import fingerprint
 
         path = self.dir / f"{self.notebook}.json"
-        figures_s = round(self.figure_seconds, 3)
+        with writing(path):
+            self.dir.mkdir(parents=True, exist_ok=True)
         _atomic_write(self.dir / f"{self.notebook}{PROVENANCE_SUFFIX}.json", {
             "notebook": self.notebook, "runtime_s": round(time.perf_counter() - self._t0, 3),
-            "figures_s": figures_s,
+            "figures_s": round(self.figure_seconds, 3),
             # where the cells' time went: numba compiling, simulate's step loop, figures
-            "within_cells": {**timing.totals(), "plotting": figures_s},
+            "within_cells": {**timing.totals(), "plotting": round(self.figure_seconds, 3)},
             "nite_version": __version__, **git_state(),
             "date": time.strftime("%Y-%m-%d %H:%M:%S")})
         _atomic_write(path, {"notebook": self.notebook, "params": self.params,
@@ -149,9 +148,8 @@ class Results:
 
 
 def record_lmi(results: Results, prefix: str, lmi):
-    """Record an Assumption 1 test (:func:`nite.stability.assumption1`) by the numbers its
-    verdict comes from, which the references check (a margin near a threshold can change
-    verdict with a solver release): ``<prefix>lmi_margin`` and ``lmi_tol``."""
+    """Record an Assumption 1 test (:func:`nite.stability.assumption1`) by the numbers the
+    references check, ``<prefix>lmi_margin`` and ``lmi_tol``, beside its verdict's label."""
     if (tol := getattr(lmi, "tol", None)) is None:
         import inspect
 
@@ -168,9 +166,8 @@ def record_lmi(results: Results, prefix: str, lmi):
 
 
 def load_results(results_dir=None) -> dict[str, dict]:
-    """Every results record of ``results_dir`` (default ``reports/results``) by notebook,
-    each with its ``provenance`` record (``{}`` when that file is missing). A file of
-    another shape (truncated, hand-edited, foreign) is one line naming it and the fix."""
+    """Every results record of ``results_dir`` (default ``reports/results``) by notebook, with
+    its ``provenance`` (``{}`` if missing); a file of another shape is a one-line error."""
     d = Path(results_dir) if results_dir else paths.RESULTS
     out = {}
     for p in sorted(d.glob("*.json")):
@@ -193,10 +190,9 @@ def load_results(results_dir=None) -> dict[str, dict]:
 
 
 def save_figure(fig, name: str, figures_dir=None) -> list[Path]:
-    """Save ``fig`` as ``<figures_dir>/<name>.png``, ``.svg`` (``bbox_inches="tight"``; the
-    same bytes on a rerun: no date, no version, the name as the SVG's hash salt) and its data
-    as ``.json``, and return the paths. The three are moved into place once all are written:
-    a failed write leaves the old three and no temporary file."""
+    """Save ``fig`` as ``<name>.png``, ``.svg`` (tight; the same bytes on a rerun: no date or
+    version, the name as the SVG's salt) and ``.json`` (:func:`figure_data`), moved into
+    place once all three are written (a failed write leaves the old three)."""
     with importing():
         import matplotlib
 
@@ -204,8 +200,6 @@ def save_figure(fig, name: str, figures_dir=None) -> list[Path]:
         raise NiteError(f"figure name {str(name)[:80]!r} must be letters, digits, _ or - "
                         "(e.g. fig03)")
     d = Path(figures_dir) if figures_dir else paths.FIGURES
-    with writing(d / f"{name}.png"):
-        d.mkdir(parents=True, exist_ok=True)
     current = Results.current
     data = figure_data(fig, name, notebook=current.notebook if current else None,
                        quick=bool(current.params.get("quick")) if current else None)
@@ -213,6 +207,7 @@ def save_figure(fig, name: str, figures_dir=None) -> list[Path]:
     tmps = {p: d / f".{name}.tmp{p.suffix}" for p in out}
     try:
         with writing(png):
+            d.mkdir(parents=True, exist_ok=True)
             fig.savefig(tmps[png], format="png", dpi=PNG_DPI, bbox_inches="tight",
                         metadata={"Software": None})
         with writing(svg), matplotlib.rc_context({"svg.hashsalt": f"nite-{name}"}):
@@ -235,9 +230,6 @@ def show_figure(fig, name: str, figures_dir=None, caption: str | None = None):
     """Save ``fig`` (:func:`save_figure`), show the PNG just written (the report's image is
     the file itself) at the inline backend's size (``fig.dpi`` pixels an inch), close
     ``fig``, and print the caption (default :func:`figure_title`) as searchable text."""
-    import base64
-    import io
-
     with importing():
         import matplotlib.pyplot as plt
         from IPython.display import Markdown, display
