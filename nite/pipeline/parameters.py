@@ -58,7 +58,7 @@ def _kind(text: str, where: str):
         return (text,)
     if text in ENUMERATIONS:
         return ("choice", ENUMERATIONS[text][0], tuple(ENUMERATIONS[text][1]()))
-    if m := re.fullmatch(r"(list|Optional)\[(.*)\]", text):
+    if m := re.fullmatch(r"(list|Optional)\s*\[(.*)\]", text):
         return (m[1].lower(), _kind(m[2], where))
     known = ", ".join([*_SIMPLE, *ENUMERATIONS, "list[...]", "Optional[...]"])
     raise NiteError(f"{where}: the type {text[:40]!r} cannot be checked; declare one of {known}")
