@@ -229,8 +229,7 @@ def parse_params(notebook: str, text: str, notebooks_dir=None) -> dict:
         if name in typed:
             raise NiteError(f"PARAMS sets {name} twice: give each parameter once")
         typed[name] = value = _literal(raw)
-        if name in found and isinstance(found[name]["default"], str) \
-                and not isinstance(value, str):
+        if isinstance(found.get(name, {}).get("default"), str) and not isinstance(value, str):
             typed[name] = raw
     return check_params(notebook, typed, notebooks_dir)
 
@@ -283,7 +282,8 @@ def main(argv=None) -> int:
     mode = parser.add_mutually_exclusive_group(required=True)
     mode.add_argument("--readme", action="store_true", help="rewrite them in place")
     mode.add_argument("--check", action="store_true", help="exit 1 when they differ")
-    parser.add_argument("path", nargs="?", type=Path, default=paths.ROOT / "README.md")
+    parser.add_argument("path", nargs="?", type=Path, default=paths.ROOT / "README.md",
+                        help="the README (default: the checkout's README.md)")
     ns = parser.parse_args(argv)
     try:
         old = ns.path.read_text(encoding="utf-8")
