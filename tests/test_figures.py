@@ -141,14 +141,19 @@ def test_the_breakers_absurd_fig09_tolerance_is_refused(tmp_path):
 
 @pytest.mark.parametrize("what", sorted(FIGURE_HOSTILE))
 def test_every_hostile_series_tolerance_is_refused(what):
-    from nite.pipeline.reference import series_tolerance_problem
+    from nite.pipeline.reference import ReferenceError
+    from nite.pipeline.reference.data import validate_reference
     from nite.pipeline.reference.selftest import _hostile_series
 
     s = {"id": "0/0", "kind": "ensemble", "x": [0.0, 1.0], "y": [0.4, -0.5],
          "stderr": [0.001, 0.002],
          "tolerance": {"k_stderr": 5.0, "abs": 1e-12, "rel": 1e-6, "why": "tight"}}
-    assert series_tolerance_problem(s) is None
-    assert series_tolerance_problem(_hostile_series(s, FIGURE_HOSTILE[what]))
+    fig = {"figure": "F", "name": "f", "notebook": "00_demo", "source": "nite", "series": [s]}
+    validate_reference(fig, "f.json", "figure_file")
+    with pytest.raises(ReferenceError, match=r"^f.json: series\[0\].*; fix: ") as exc:
+        validate_reference({**fig, "series": [_hostile_series(s, FIGURE_HOSTILE[what])]},
+                           "f.json", "figure_file")
+    assert "\n" not in str(exc.value)
 
 
 def test_series_bounds_edges():
@@ -198,7 +203,7 @@ def test_the_attack_inflated_error_bars_on_a_moved_monte_carlo_reference_are_ref
     assert figures.series_tolerance_problem(spoiled["series"][j]) is None   # the old cap let it
     with pytest.raises(ReferenceError, match=r"series\[0\] \('0/0: Monte Carlo, 95%'\): stored "
                        r"stderr 0.00736 at x = 0 \(point 2\) is 130 x this run's 5.67e-05 for "
-                       r"the same point and run count; .* at most 2 x the run's own .*fix: "
+                       r"the same point and run count; .* at most 2 x the run's own.*fix: "
                        r"restore it \(git checkout -- data/reference/figures/fig09.json\)") as e:
         compare_figure("fig09", spoiled, ours)
     assert "\n" not in str(e.value)

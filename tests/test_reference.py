@@ -401,7 +401,7 @@ def test_the_breakers_absurd_tolerances_on_the_real_headline_check_are_refused(t
     assert edit[0] in text
     p.write_text(text.replace(edit[0], edit[1], 1))
     with pytest.raises(ReferenceError, match=r"03_theorem.json: checks\[0\] \('e_ss_d0.4_s0.04'\)"
-                       r".*fix: give") as exc:
+                       r".*fix: ") as exc:
         load_reference(ref)
     assert "\n" not in str(exc.value)
 
@@ -536,7 +536,8 @@ def test_the_attack_a_paper_check_that_names_itself_is_refused(tmp_path, capsys)
         load_reference(ref)
     msg = str(exc.value)
     assert "03_theorem.json: checks[0] ('e_ss_d0.4_s0.04'): compares 'e_ss_d0.4_s0.04' with " \
-           "itself: it passes whatever the notebook computes; fix: compare with a number" in msg
+           "itself: it passes (or fails) whatever the notebook computes; fix: compare with a " \
+           "number" in msg
     assert "\n" not in msg
     assert main(["check", "--reference", str(ref)]) == 2
     assert len(capsys.readouterr().err.strip().splitlines()) == 1
@@ -580,9 +581,8 @@ def test_the_attack_a_bound_that_no_result_can_violate_is_refused(tmp_path):
     1e299 beside it was accepted."""
     ref = _real(tmp_path, "03_theorem", lambda d: _named(d, "lmi_margin").update(
         greater_than=-1e300))
-    with pytest.raises(ReferenceError, match=r"checks\[2\] \('lmi_margin'\): greater_than "
-                       r"-1e\+300 lies beyond the file's scale 104 .*fix: give a bound within "
-                       r"\+-104"):
+    with pytest.raises(ReferenceError, match=r"checks\[2\] \('lmi_margin'\): \|greater_than\| "
+                       r"= 1e\+300 exceeds 104 \(the file's scale.*fix: give at most 104"):
         load_reference(ref)
 
     def both(d):
@@ -590,12 +590,12 @@ def test_the_attack_a_bound_that_no_result_can_violate_is_refused(tmp_path):
         _named(d, "mc_max_dev_fig9").update(abs_below=1e299)
 
     ref = _real(tmp_path / "2", "03_theorem", both)
-    with pytest.raises(ReferenceError, match="lies beyond the file's scale 104"):
+    with pytest.raises(ReferenceError, match=r"1e\+300 exceeds 104 \(the file's scale"):
         load_reference(ref)
     ref = _real(tmp_path / "3", "03_theorem",
                 lambda d: _named(d, "mc_max_dev_fig9").update(abs_below=1e299))
     with pytest.raises(ReferenceError, match=r"abs_below 1e\+299 exceeds 26 \(0.25 x the file's "
-                       r"scale max\(1, largest \|number\| it locks\), 104\)"):
+                       r"scale, max\(1, largest \|number\| it locks\) = 104\)"):
         load_reference(ref)
 
 
@@ -615,7 +615,7 @@ def test_the_files_scale_comes_from_locked_values_never_from_bounds(tmp_path):
     g = {"name": "g", "kind": "claim", "greater_than": -1.0, "source": "p. 1"}
     assert verdicts(tmp_path, [g], {"g": -0.5}) == ["pass"]
     assert verdicts(tmp_path, [g], {"g": -1.5}) == ["fail"]
-    with pytest.raises(ReferenceError, match="greater_than -1.01 lies beyond the file's scale 1"):
+    with pytest.raises(ReferenceError, match=r"\|greater_than\| = 1.01 exceeds 1 "):
         verdicts(tmp_path, [dict(g, greater_than=-1.01)], {"g": -0.5})
 
 

@@ -77,10 +77,10 @@ def test_a_spread_of_zero_asks_for_the_same_number_to_a_few_ulp(tmp_path):
 
 
 @pytest.mark.parametrize("case, problem", [
-    (reg(sens(0.05)), "above the cap 0.25"),                    # 10 x 0.05 = 0.5 > 0.25
+    (reg(sens(0.05)), "exceeds 0.25"),                          # 10 x 0.05 = 0.5 > 0.25
     (reg(sens(1e-12, lo=0.7)), "outside the ensemble's range"),  # stale: locked elsewhere
     (reg(sens(1e-12), rel=1e-6), "not from abs/rel beside it"),
-    (reg(sens(1e-12, n=2)), "needs at least 3 runs"),
+    (reg(sens(1e-12, n=2)), "below the allowed minimum 3"),
     (reg(dict(sens(1e-12), spread=2e-12)), "not max - min"),
     (dict(reg(sens(1e-12)), kind="paper"), "only to a regression check"),
 ])
@@ -140,7 +140,7 @@ def test_write_sensitivity_writes_beside_the_value_and_refuses_a_loose_spread(tm
     assert "rel" not in x and x["sensitivity"]["spread"] == (V + 1e-13) - V
     assert x["sensitivity"]["replaces"] == {"rel": 1e-6} and x["sensitivity"]["commit"] == "abc"
     assert "sensitivity" not in wild and wild["rel"] == 1e-6          # untouched
-    assert len(wrote) == 1 and len(refused) == 1 and "above the cap" in refused[0]
+    assert len(wrote) == 1 and len(refused) == 1 and "exceeds 0.25" in refused[0]
 
 
 def test_the_ensemble_nudges_science_floats_by_one_ulp_never_the_time_grid():
@@ -248,8 +248,8 @@ def test_without_a_fingerprint_nothing_shows_the_environments_match(environment)
 
 
 @pytest.mark.parametrize("edit, problem", [
-    ({"mean_abs": 1e6}, "would accept almost any trace"),
-    ({"band_abs": 600.0}, "would accept almost any trace"),
+    ({"mean_abs": 1e6}, "would accept almost any curve"),
+    ({"band_abs": 600.0}, "would accept almost any curve"),
     ({"window": [20.0, 30.0]}, "fewer than 2 points"),
     ({"window": [8.0, 7.0]}, "is empty"),
 ])

@@ -2,60 +2,46 @@
 
 * :mod:`.data` — reading and validating reference files, the bounds on tolerances, the
   ``ReferenceError``, writing locks (a leaf);
-* :mod:`.numbers` — number checks (``Check``, :func:`run_checks`);
-* :mod:`.curves` — figure-data checks (``FigureCheck``, :func:`run_figure_checks`, overlays);
+* :mod:`.checks` — number checks (``Check``, :func:`run_checks`) and figure-data checks
+  (``FigureCheck``, :func:`run_figure_checks`, :func:`draw_overlay`);
 * :mod:`.accept` — re-locking (``make accept``, ``accept --quick``);
 * :mod:`.selftest` — showing every check can fail;
 * :mod:`.sensitivity` — measured tolerances (``make sensitivity``);
 * :mod:`.__main__` — ``python -m nite.pipeline.reference check|accept|selftest|sensitivity``.
 
-This package imports only the first four: the selftest and the sensitivity run notebooks
+This package imports only the first three: the selftest and the sensitivity run notebooks
 (:mod:`nite.pipeline.build`), which the report, importing this package, must not pull in.
-
-What a notebook saves (results, figure data) is :mod:`nite.pipeline.results`, which imports
-none of this; drawing is :mod:`nite.plotting`.
+What a notebook saves is :mod:`nite.pipeline.results`, which imports none of this.
 """
 
-from ..results import load_figure_data  # saved by results, read by the checks
-from .accept import accept, accept_figures, accept_quick, lock_figure
-from .curves import (
+from .accept import accept, accept_quick, lock_figure
+from .checks import (
+    Check,
     FigureCheck,
     compare_figure,
     draw_overlay,
     format_figure_table,
+    format_table,
+    run_checks,
     run_figure_checks,
+    verdict_exit_code,
 )
 from .data import (
     FLOOR_ULPS,
     K_STDERR,
-    SCHEMA_PATH,
     SPREAD_MULTIPLE,
     ReferenceError,
     format_value,
     load_figure_reference,
     load_reference,
-    read_reference_json,
-    sensitivity_problem,
     sensitivity_tolerance,
     series_tolerance_problem,
     tolerance_problem,
-    validate_reference,
-)
-from .numbers import (
-    Check,
-    check_rows,
-    environment_notes,
-    format_table,
-    run_checks,
-    verdict_exit_code,
 )
 
-__all__ = ["run_checks", "check_rows", "format_value", "format_table", "verdict_exit_code",
-           "environment_notes", "Check", "FigureCheck", "ReferenceError", "read_reference_json",
-           "validate_reference", "load_reference", "load_figure_reference", "load_figure_data",
-           "run_figure_checks", "compare_figure", "format_figure_table", "draw_overlay",
-           "accept", "accept_quick", "accept_figures", "lock_figure",
-           "tolerance_problem", "sensitivity_tolerance", "sensitivity_problem",
-           "series_tolerance_problem", "SCHEMA_PATH", "SPREAD_MULTIPLE", "FLOOR_ULPS",
-           "K_STDERR"]
-
+__all__ = ["run_checks", "run_figure_checks", "verdict_exit_code", "format_value",
+           "format_table", "format_figure_table", "draw_overlay", "Check", "FigureCheck",
+           "ReferenceError", "load_reference", "load_figure_reference", "compare_figure",
+           "accept", "accept_quick", "lock_figure", "tolerance_problem",
+           "sensitivity_tolerance", "series_tolerance_problem", "SPREAD_MULTIPLE",
+           "FLOOR_ULPS", "K_STDERR"]

@@ -9,16 +9,14 @@ other CPUs (``OPENBLAS_CORETYPE``); numpy's AVX-512, then AVX2 dispatch turned o
 (``NPY_DISABLE_CPU_FEATURES``, in the names this numpy dispatches on) with numba compiling
 for a generic x86-64; and every float science parameter one ulp up, then down (never the
 time grid, :data:`GRID_PARAMETER`: one ulp of ``t_final / dt`` can change the step count).
-The check then passes within :data:`~.data.SPREAD_MULTIPLE` x the spread
-(:func:`~.data.sensitivity_tolerance`).
+The check then passes within :data:`~.data.SPREAD_MULTIPLE` x the spread.
 
 Each run executes the notebook (:func:`nite.pipeline.build.execute`) in its own process
-group into ``build/sensitivity/``, removed however the command ends. :func:`write_sensitivity`
-writes ``"sensitivity": {"spread", "min", "max", "ensemble", "settings", "date", "commit",
-"replaces"}`` beside each value, in place of its abs/rel (kept under ``replaces``); a spread
-above the cap, or whose range misses the locked value, is refused (exit 1). A hand-set
-``abs`` alone (a solver's tolerance) is kept. Not run by ``make test`` or CI; CI checks that
-the stored spreads are consistent (:func:`~.data.sensitivity_problem`).
+group into ``build/sensitivity/``, removed however the command ends. The spread is written
+beside each value in place of its abs/rel (kept under ``replaces``); a spread above the cap,
+or whose range misses the locked value, is refused (exit 1). A hand-set ``abs`` alone (a
+solver's tolerance) is kept. Not run by ``make test`` or CI; CI checks that the stored
+spreads are consistent (:func:`~.data.sensitivity_problem`).
 """
 
 from __future__ import annotations
@@ -38,48 +36,48 @@ from pathlib import Path
 from ...errors import NiteError
 from .. import paths
 from ..results import git_state
-from .data import ReferenceError, format_value, sensitivity_problem, validate_reference, write_json
+from .data import (
+    ReferenceError,
+    format_value,
+    is_number,
+    sensitivity_problem,
+    tolerance_problem,
+    validate_reference,
+    write_json,
+)
 
 __all__ = ["SETTINGS", "GRID_PARAMETER", "nudged_params", "numpy_dispatch_groups",
-           "ensemble", "run_ensemble", "run_members", "spreads", "write_sensitivity", "sensitivity"]
+           "ensemble", "run_members", "spreads", "write_sensitivity", "sensitivity"]
 
 #: parameters that set the time grid or the averaging window: never nudged
 GRID_PARAMETER = re.compile(r"^(dt|t_final|t_end|window_start|window_end)$|(^|_)(dt|time)($|_)")
-
 #: the scratch folder of the ensemble's runs
 SCRATCH = paths.BUILD / "sensitivity"
+_DISPATCH = ("OPENBLAS_CORETYPE", "NPY_DISABLE_CPU_FEATURES", "NUMBA_CPU_NAME")
 
 
 def numpy_dispatch_groups() -> tuple[str, str]:
     """The ``NPY_DISABLE_CPU_FEATURES`` values that turn off numpy's AVX-512 dispatch, and
-    its AVX2 dispatch as well, in the names this numpy dispatches on (only names numpy
-    dispatches on and this CPU has: numpy refuses to disable a baseline feature)."""
+    its AVX2 dispatch as well: only names this numpy dispatches on and this CPU has (numpy
+    refuses to disable a baseline feature)."""
     try:
         from numpy._core import _multiarray_umath as mu
     except ImportError:                                   # numpy < 2
         from numpy.core import _multiarray_umath as mu
     have = [n for n in mu.__cpu_dispatch__ if mu.__cpu_features__.get(n)]
     avx512 = [n for n in have if "AVX512" in n or n == "X86_V4"]
-    avx2 = avx512 + [n for n in have if n in ("X86_V3", "AVX2", "FMA3")]
-    return " ".join(avx512), " ".join(avx2)
+    return " ".join(avx512), " ".join(avx512 + [n for n in have
+                                               if n in ("X86_V3", "AVX2", "FMA3")])
 
 
 def _settings() -> list[dict]:
     off512, off2 = numpy_dispatch_groups()
-    out = [{"name": "as is", "env": {}}]
-    for core in ("Prescott", "Nehalem", "Sandybridge"):
-        out.append({"name": f"OPENBLAS_CORETYPE={core}", "env": {"OPENBLAS_CORETYPE": core}})
-    env = {"OPENBLAS_CORETYPE": "Haswell"}
-    if off512:
-        env["NPY_DISABLE_CPU_FEATURES"] = off512
-    out.append({"name": " ".join(f"{k}={v}" for k, v in env.items()), "env": env})
-    env = {"NUMBA_CPU_NAME": "generic"}
-    if off2:
-        env["NPY_DISABLE_CPU_FEATURES"] = off2
-    out.append({"name": " ".join(f"{k}={v}" for k, v in env.items()), "env": env})
-    out.append({"name": "+1 ulp", "nudge": +1})
-    out.append({"name": "-1 ulp", "nudge": -1})
-    return out
+    envs = [{}, *({"OPENBLAS_CORETYPE": core} for core in ("Prescott", "Nehalem", "Sandybridge")),
+            {"OPENBLAS_CORETYPE": "Haswell", **({"NPY_DISABLE_CPU_FEATURES": off512}
+                                                if off512 else {})},
+            {"NUMBA_CPU_NAME": "generic", **({"NPY_DISABLE_CPU_FEATURES": off2} if off2 else {})}]
+    return [{"name": " ".join(f"{k}={v}" for k, v in env.items()) or "as is", "env": env}
+            for env in envs] + [{"name": "+1 ulp", "nudge": +1}, {"name": "-1 ulp", "nudge": -1}]
 
 
 #: the ensemble: one run as is, four dispatch settings, an AVX2-less generic build, and the
@@ -87,79 +85,41 @@ def _settings() -> list[dict]:
 SETTINGS = _settings()
 
 
-def _nudge(value, direction: int):
-    import numpy as np
-
-    if isinstance(value, float):
-        return float(np.nextafter(value, math.copysign(math.inf, direction)))
-    if isinstance(value, list) and value and all(isinstance(v, float) for v in value):
-        return [_nudge(v, direction) for v in value]
-    return None
-
-
 def nudged_params(notebook: str, direction: int, notebooks_dir=None) -> dict:
     """Every float science parameter of ``notebook`` (and every list of floats) moved one
-    ulp in ``direction``, the time grid excepted (:data:`GRID_PARAMETER`).
-
-    Parameters
-    ----------
-    notebook : str
-    direction : {+1, -1}
-    notebooks_dir : path, optional
-
-    Returns
-    -------
-    dict
-        Papermill parameters.
-    """
+    ulp in ``direction`` (+1 or -1), the time grid excepted: papermill parameters."""
     from ..parameters import science_defaults
+
+    def nudge(v):
+        return math.nextafter(v, math.copysign(math.inf, direction))
 
     out = {}
     for name, value in science_defaults(notebook, notebooks_dir).items():
         if GRID_PARAMETER.search(name):
             continue
-        new = _nudge(value, direction)
-        if new is not None:
-            out[name] = new
+        if isinstance(value, float):
+            out[name] = nudge(value)
+        elif isinstance(value, list) and value and all(isinstance(v, float) for v in value):
+            out[name] = [nudge(v) for v in value]
     return out
 
 
 def ensemble(notebook: str, notebooks_dir=None) -> list[dict]:
-    """The runs of ``notebook``'s ensemble (an ulp run that would nudge nothing is left out).
-
-    Parameters
-    ----------
-    notebook : str
-    notebooks_dir : path, optional
-
-    Returns
-    -------
-    list of dict
-        ``{"setting", "env", "params"}`` each.
-    """
+    """The runs of ``notebook``'s ensemble, ``{"setting", "env", "params"}`` each (an ulp
+    run that would nudge nothing is left out: it would repeat the run as is)."""
     runs = []
     for s in SETTINGS:
-        if "nudge" in s:
-            params = nudged_params(notebook, s["nudge"], notebooks_dir)
-            if not params:
-                continue                      # nothing to nudge: the run would repeat "as is"
+        params = nudged_params(notebook, s["nudge"], notebooks_dir) if "nudge" in s else {}
+        if "nudge" not in s:
+            runs.append({"setting": s["name"], "env": dict(s["env"]), "params": {}})
+        elif params:
             runs.append({"setting": f"{s['name']}: {', '.join(sorted(params))}", "env": {},
                          "params": params})
-        else:
-            runs.append({"setting": s["name"], "env": dict(s["env"]), "params": {}})
     return runs
 
 
-# ---- running ------------------------------------------------------------------------------
-
-def _member_env(extra: dict) -> dict:
-    env = {k: v for k, v in os.environ.items()
-           if k not in ("OPENBLAS_CORETYPE", "NPY_DISABLE_CPU_FEATURES", "NUMBA_CPU_NAME")}
-    env.update(extra)
-    return env
-
-
 def _stop(procs):
+    """SIGTERM every run's process group still alive, SIGKILL after 10 s."""
     for p in procs:
         if p.poll() is None:
             with contextlib.suppress(OSError):
@@ -174,76 +134,44 @@ def _stop(procs):
             p.wait()
 
 
-def run_ensemble(notebooks: list[str], quick: bool, scratch: Path, jobs: int = 2,
-                 notebooks_dir=None, say=print) -> dict:
-    """Execute every run of every notebook's ensemble (``jobs`` at a time, each in its own
-    process group) into ``scratch``; return ``{notebook: [(setting, results dict)]}`` and
-    the seconds each notebook's runs took in ``{"_seconds": {notebook: s}}``.
-
-    Raises
-    ------
-    NiteError
-        A run failed (naming the notebook, the setting and the error).
-    """
-    members = [(nb, f"run{i}", m["setting"], m["env"], m["params"])
-               for nb in notebooks for i, m in enumerate(ensemble(nb, notebooks_dir))]
-    got, seconds = run_members(members, quick, scratch, jobs, notebooks_dir, say)
-    out = {}
-    for (nb, _, setting, _, _), results in zip(members, got, strict=True):
-        out.setdefault(nb, []).append((setting, results))
-    out["_seconds"] = seconds
-    return out
-
-
 def run_members(members, quick: bool, scratch: Path, jobs: int = 2, notebooks_dir=None,
                 say=print) -> tuple[list[dict], dict]:
-    """Execute each ``(notebook, tag, setting, env, params)`` in its own process (its own
-    process group, ``env`` added to its environment, ``params`` as papermill parameters)
-    into ``scratch/<mode>/<notebook>/<tag>/``, ``jobs`` at a time; return each run's
-    results (in the order given) and the seconds per notebook. SIGINT/SIGTERM stop every
-    run's process group before the exception goes on.
-
-    Raises
-    ------
-    NiteError
-        A run failed (naming the notebook, the setting and the error).
-    """
+    """Execute each ``(notebook, tag, setting, env, params)`` in its own process group
+    (``env`` added to its environment, ``params`` as papermill parameters) into
+    ``scratch/<mode>/<notebook>/<tag>/``, ``jobs`` at a time; return each run's results (in
+    the order given) and the seconds per notebook. SIGINT/SIGTERM stop every run's process
+    group before the ``KeyboardInterrupt`` goes on; a failed run raises a ``NiteError``."""
     mode = "quick" if quick else "full"
-    running, procs, seconds = [], [], {}
-    results: list = [None] * len(members)
+    running, procs, seconds, results = [], [], {}, [None] * len(members)
 
     def start(k):
         nb, tag, _, env, params = members[k]
         out = scratch / mode / nb / tag
         out.mkdir(parents=True, exist_ok=True)
-        spec = {"notebook": nb, "params": params, "quick": quick, "out": str(out),
-                "notebooks_dir": str(notebooks_dir) if notebooks_dir else None}
-        (out / "spec.json").write_text(json.dumps(spec))
+        (out / "spec.json").write_text(json.dumps({
+            "notebook": nb, "params": params, "quick": quick, "out": str(out),
+            "notebooks_dir": str(notebooks_dir) if notebooks_dir else None}))
         with open(out / "log.txt", "w") as log:
-            p = subprocess.Popen([sys.executable, "-m", "nite.pipeline.reference.sensitivity",
-                                  "_member", str(out / "spec.json")], env=_member_env(env),
-                                 stdout=log, stderr=subprocess.STDOUT,
-                                 start_new_session=True, cwd=str(paths.ROOT))
-        procs.append(p)
-        return k, p, time.time(), out
-
-    old = signal.getsignal(signal.SIGTERM)
+            procs.append(subprocess.Popen(
+                [sys.executable, "-m", "nite.pipeline.reference.sensitivity", "_member",
+                 str(out / "spec.json")], stdout=log, stderr=subprocess.STDOUT,
+                env={**{k: v for k, v in os.environ.items() if k not in _DISPATCH}, **env},
+                start_new_session=True, cwd=str(paths.ROOT)))
+        return k, procs[-1], time.time(), out
 
     def on_term(signum, frame):
         raise KeyboardInterrupt("SIGTERM")
 
-    signal.signal(signal.SIGTERM, on_term)
+    old = signal.signal(signal.SIGTERM, on_term)
     try:
         queue = list(range(len(members)))
         while queue or running:
             while queue and len(running) < max(1, jobs):
                 running.append(start(queue.pop(0)))
             time.sleep(0.2)
-            for item in list(running):
-                k, p, t0, out = item
-                if p.poll() is None:
-                    continue
+            for item in [r for r in running if r[1].poll() is not None]:
                 running.remove(item)
+                k, p, t0, out = item
                 nb, tag, setting = members[k][:3]
                 if p.returncode != 0:
                     tail = (out / "log.txt").read_text(errors="replace").strip().splitlines()
@@ -270,106 +198,61 @@ def _member(spec_path: str) -> int:
     return 0
 
 
-# ---- spreads ------------------------------------------------------------------------------
-
 def spreads(runs: list[tuple[str, dict]]) -> dict[str, dict]:
-    """The spread of every result over the runs.
-
-    Parameters
-    ----------
-    runs : list of (str, dict)
-        (setting, recorded results) per run.
-
-    Returns
-    -------
-    dict
-        ``{result: {"spread", "min", "max", "ensemble", "settings"}}`` for a result that is
-        a finite number in every run; ``{"problem": ...}`` for one that is a number in some
-        runs only, or a label that differs between runs.
-    """
-    names = set().union(*(r.keys() for _, r in runs)) if runs else set()
-    out = {}
-    settings = [s for s, _ in runs]
-    for name in sorted(names):
+    """The spread of every result over ``runs`` ((setting, recorded results) each):
+    ``{"spread", "min", "max", "ensemble", "settings"}`` for a finite number in every run,
+    ``{"problem"}`` for a number in some runs only or a label that differs between runs."""
+    out, settings = {}, [s for s, _ in runs]
+    for name in sorted(set().union(*(r.keys() for _, r in runs))):
         vals = [r.get(name, {}).get("value") for _, r in runs]
-        nums = [v for v in vals if isinstance(v, (int, float)) and not isinstance(v, bool)
-                and math.isfinite(v)]
+        nums = [v for v in vals if is_number(v)]
+        shown = sorted({json.dumps(v) for v in vals})
         if len(nums) == len(vals):
-            lo, hi = min(nums), max(nums)
-            out[name] = {"spread": float(hi - lo), "min": lo, "max": hi,
-                         "ensemble": len(vals), "settings": settings}
+            out[name] = {"spread": float(max(nums) - min(nums)), "min": min(nums),
+                         "max": max(nums), "ensemble": len(vals), "settings": settings}
         elif nums:
             out[name] = {"problem": f"a finite number in {len(nums)} of {len(vals)} runs"}
-        elif len({json.dumps(v) for v in vals}) > 1:
-            out[name] = {"problem": "differs between runs: "
-                         + ", ".join(sorted({json.dumps(v) for v in vals}))[:200]
-                         + " (check it through the number it comes from)"}
+        elif len(shown) > 1:
+            out[name] = {"problem": f"differs between runs: {', '.join(shown)[:200]} (check "
+                                    "it through the number it comes from)"}
     return out
 
 
 def write_sensitivity(path: Path, found: dict[str, dict], state: dict,
                       notebooks_dir=None) -> tuple[list[str], list[str]]:
-    """Write each ``regression`` value check's sensitivity into the reference file ``path``.
-
-    Parameters
-    ----------
-    path : path
-        The reference file (validated before it is written).
-    found : dict
-        :func:`spreads` of its notebook's runs.
-    state : dict
-        The git state (date and commit of the stamp).
-    notebooks_dir : path, optional
-
-    Returns
-    -------
-    (list of str, list of str)
-        What was written, what was refused.
-
-    Raises
-    ------
-    NiteError
-        The file would become invalid.
-    """
+    """Write each ``regression`` value's sensitivity (``found``: :func:`spreads` of its
+    notebook's runs, stamped with ``state``'s commit) into reference file ``path``, which
+    must stay valid; return what was written and what was refused."""
     data = json.loads(Path(path).read_text())
     wrote, refused = [], []
     stamp = {"date": time.strftime("%Y-%m-%d"), "commit": state.get("commit")}
-    for c in data["checks"]:
-        if c["kind"] != "regression" or not isinstance(c.get("value"), (int, float)) or \
-                isinstance(c.get("value"), bool):
+    for i, c in enumerate(data["checks"]):
+        if c["kind"] != "regression" or not is_number(c.get("value")):
             continue
-        f = found.get(c["name"])
-        where = f"{Path(path).parent.name}/{Path(path).name} {c['name']}"
+        f, where = found.get(c["name"]), f"{Path(path).parent.name}/{Path(path).name} {c['name']}"
         if "abs" in c and not c.get("rel") and "sensitivity" not in c:
-            # a hand-set absolute tolerance (abs alone: the LMI margin's, the solver's
-            # tolerance; the quick BLDC errors', their measured sampling error) says
-            # how far the number may honestly move with another solver release; a spread
-            # over this machine's dispatch settings would be far tighter than that
+            # a hand-set absolute tolerance (the LMI margin's: the solver's tolerance; the
+            # quick BLDC errors': their sampling error) says how far the number may honestly
+            # move with another solver release; a spread over this machine's dispatch
+            # settings would be far tighter than that
             wrote.append(f"{where}: kept its stated tolerance ±{format_value(c['abs'])} "
                          f"(spread {format_value(f['spread']) if f and 'spread' in f else 'n/a'})")
             continue
-        if f is None:
-            refused.append(f"{where}: not recorded by the runs; nothing written")
+        if f is None or "problem" in f:
+            refused.append(f"{where}: {f['problem'] if f else 'not recorded by the runs'}; "
+                           "nothing written")
             continue
-        if "problem" in f:
-            refused.append(f"{where}: {f['problem']}; nothing written")
-            continue
-        replaces = c.get("sensitivity", {}).get("replaces") or \
-            {k: c[k] for k in ("abs", "rel") if k in c}
-        new = dict(c)
-        new.pop("abs", None)
-        new.pop("rel", None)
-        new["sensitivity"] = {**f, **stamp, "replaces": replaces}
-        problem = sensitivity_problem(new)
-        if problem:
+        new = {k: v for k, v in c.items() if k not in ("abs", "rel")}
+        new["sensitivity"] = {**f, **stamp, "replaces": c.get("sensitivity", {}).get(
+            "replaces") or {k: c[k] for k in ("abs", "rel") if k in c}}
+        if problem := tolerance_problem(new) or sensitivity_problem(new):
             refused.append(f"{where}: {problem}")
             continue
-        c.clear()
-        c.update(new)
+        data["checks"][i] = new
         wrote.append(f"{where}: spread {format_value(f['spread'])} over {f['ensemble']} runs "
                      f"(value {format_value(c['value'])})")
     try:
-        validate_reference(json.loads(json.dumps(data)), path, "checks_file")
+        validate_reference(json.loads(json.dumps(data)), path)
     except ReferenceError as exc:
         raise NiteError(f"sensitivity: would write an invalid reference: {exc}") from None
     write_json(Path(path), data)
@@ -379,31 +262,9 @@ def write_sensitivity(path: Path, found: dict[str, dict], state: dict,
 def sensitivity(notebooks=None, modes=("full", "quick"), jobs: int = 2, reference_dir=None,
                 quick_reference_dir=None, notebooks_dir=None, require_clean: bool = True,
                 say=print) -> int:
-    """``make sensitivity``: run the ensembles and write the spreads.
-
-    Parameters
-    ----------
-    notebooks : list of str, optional
-        Default every section notebook.
-    modes : tuple of {"full", "quick"}
-    jobs : int
-        Runs at a time.
-    reference_dir, quick_reference_dir, notebooks_dir : path, optional
-    require_clean : bool
-        Refuse a dirty tree (a spread names the commit that computed it).
-    say : callable
-        Where progress lines go.
-
-    Returns
-    -------
-    int
-        0 all written, 1 some refused (each said in one line).
-
-    Raises
-    ------
-    NiteError
-        The tree is dirty, a notebook is unknown, or a run failed.
-    """
+    """``make sensitivity``: run the ensembles of ``notebooks`` (default all) in ``modes``,
+    ``jobs`` at a time, and write the spreads; 0 all written, 1 some refused (each said in
+    one line). A dirty tree is refused (a spread names the commit that computed it)."""
     names = list(notebooks or paths.notebook_names(notebooks_dir))
     for nb in names:
         paths.check_notebook(nb, notebooks_dir)
@@ -414,24 +275,24 @@ def sensitivity(notebooks=None, modes=("full", "quick"), jobs: int = 2, referenc
                         "commit them (git status), then rerun make sensitivity")
     ref_dirs = {"full": Path(reference_dir or paths.REFERENCE),
                 "quick": Path(quick_reference_dir or paths.QUICK_REFERENCE)}
-    scratch = SCRATCH / f"run-{os.getpid()}"
-    refused_all = []
-    t_all = time.time()
+    scratch, refused_all, t_all = SCRATCH / f"run-{os.getpid()}", [], time.time()
     try:
         for mode in modes:
             t0 = time.time()
-            got = run_ensemble(names, mode == "quick", scratch, jobs, notebooks_dir, say)
-            secs = got.pop("_seconds")
+            members = [(nb, f"run{i}", m["setting"], m["env"], m["params"])
+                       for nb in names for i, m in enumerate(ensemble(nb, notebooks_dir))]
+            got, secs = run_members(members, mode == "quick", scratch, jobs, notebooks_dir, say)
             for nb in names:
+                runs = [(m[2], r) for m, r in zip(members, got, strict=True) if m[0] == nb]
                 p = ref_dirs[mode] / f"{nb}.json"
                 if not p.exists():
                     continue
-                wrote, refused = write_sensitivity(p, spreads(got[nb]), state, notebooks_dir)
+                wrote, refused = write_sensitivity(p, spreads(runs), state, notebooks_dir)
                 for line in wrote + refused:
                     say(f"sensitivity: {line}")
                 refused_all += refused
-                say(f"sensitivity: {nb} ({mode}): {len(got[nb])} runs, "
-                    f"{secs.get(nb, 0):.0f} s of run time")
+                say(f"sensitivity: {nb} ({mode}): {len(runs)} runs, {secs.get(nb, 0):.0f} s of "
+                    "run time")
             say(f"sensitivity: {mode} ensembles of {len(names)} notebooks in "
                 f"{time.time() - t0:.0f} s wall")
     finally:
