@@ -1,27 +1,18 @@
 """Reading and validating reference files; the bounds on their tolerances; writing locks.
 
-``data/reference/<notebook>.json`` holds number checks on the results a notebook recorded,
-``data/reference/quick/`` the same for quick-mode runs, ``data/reference/figures/<name>.json``
-the data behind one figure. Every file is validated against one schema
-(``nite/pipeline/reference.schema.json``: types, ``rel <= 0.25``, ``k_stderr <= 10``, at
-least 3 runs in a sensitivity) before anything is compared. A finite tolerance can check
-nothing as surely as an infinite one, so what a schema cannot say (a bound relative to
-another number) is checked here:
-
-* ``value`` v: abs + rel*|v| (or what a ``sensitivity`` licenses, :data:`SPREAD_MULTIPLE` x
-  its spread, at least :data:`FLOOR_ULPS` ulp) at most 0.25*max(|v|, 1); by name of another
-  result, the same rule on that result's value when the check runs;
-* ``abs_below`` at most 0.25 x the file's scale (max(1, largest locked ``value``/``equals``),
-  never taken from a bound), a numeric ``less_than``/``greater_than`` within that scale;
-* a sensitivity's range brackets the locked value, one setting per run;
-* a check compared by name with itself, a statistic of itself (``_lo``/``_hi``/``_stderr``)
-  or through a chain back to itself, and the same check twice, are refused;
-* a figure series: with S = max|y|, abs + rel*S, k_stderr*max(stderr) and a ``switching``
-  entry's margins at most 0.25*S + 1e-9; a switching window holds 2 points.
-
-The loosest locked tolerances sit 25 times inside these caps. Each refusal is a
-:class:`ReferenceError`: one line naming the file, the entry and the fix (the CLI exits 2).
-This module imports nothing else of the checks (a leaf).
+``data/reference/<notebook>.json`` holds number checks, ``quick/`` those of quick-mode runs,
+``figures/<name>.json`` the data behind one figure. Each file is validated against
+``nite/pipeline/reference.schema.json`` (types, ``rel <= 0.25``, ``k_stderr <= 10``, 3 runs
+or more in a sensitivity), then here by what a schema cannot say, since a finite tolerance
+can check nothing as surely as an infinite one: a value's tolerance (abs + rel*|v|, or
+:data:`SPREAD_MULTIPLE` x a measured spread, at least :data:`FLOOR_ULPS` ulp) at most
+0.25*max(|v|, 1), for a value named by another result when the check runs; ``abs_below`` at
+most 0.25 x the file's scale (max(1, largest locked number), never a bound), numeric bounds
+within it; a spread's range holding the locked value; no check against itself, a statistic
+of itself (``_lo``/``_hi``/``_stderr``) or a chain back to it, nor the same check twice; a
+figure series' margins (abs + rel*S, k_stderr*max(stderr), switching) at most 0.25*S + 1e-9,
+S = max|y|. The loosest locked tolerances sit 25 times inside these caps. A refusal is a
+one-line :class:`ReferenceError` naming the file, the entry and the fix (the CLI exits 2).
 """
 
 from __future__ import annotations
@@ -29,6 +20,7 @@ from __future__ import annotations
 import json
 import math
 import time
+from collections import namedtuple
 from functools import lru_cache
 from pathlib import Path
 
@@ -43,18 +35,12 @@ __all__ = ["ReferenceError", "validate_reference", "load_reference", "load_figur
            "SPREAD_MULTIPLE", "FLOOR_ULPS", "K_STDERR", "FAILING"]
 
 COMPARISONS = ("value", "equals", "less_than", "greater_than", "abs_below")
-#: a tolerance or bound is at most this fraction of its scale
-TOL_FRACTION = 0.25
-#: a measured sensitivity licenses this many times the ensemble's spread ...
-SPREAD_MULTIPLE = 10
-#: ... and at least this many ulp of the value (the tolerance of a spread of 0)
-FLOOR_ULPS = 4
-#: band series (ensemble, Monte Carlo) pass within this many combined standard errors
-K_STDERR = 5.0
-#: a figure series' cap is TOL_FRACTION x max|y| plus this (an all-zero curve keeps 1e-12)
-ABS_FLOOR = 1e-9
-#: verdicts that fail the build
-FAILING = ("fail", "missing")
+TOL_FRACTION = 0.25         # a tolerance or bound is at most this fraction of its scale
+SPREAD_MULTIPLE = 10        # a sensitivity licenses this many times its spread ...
+FLOOR_ULPS = 4              # ... and at least this many ulp of the value
+K_STDERR = 5.0              # band series pass within this many combined standard errors
+ABS_FLOOR = 1e-9            # a series' cap is TOL_FRACTION x max|y| plus this
+FAILING = ("fail", "missing")                    # the verdicts that fail the build
 SCHEMA_PATH = Path(__file__).resolve().parents[1] / "reference.schema.json"
 _SCHEMA = "nite/pipeline/reference.schema.json"
 
@@ -63,20 +49,9 @@ class ReferenceError(NiteError):
     """The reference data is missing, malformed or checks nothing (the CLI exits 2)."""
 
 
-class _NonFinite:
-    """What ``NaN``, ``Infinity`` or an overflowing literal parse to: neither a number nor a
-    string, so the schema refuses it wherever it stands (and names the entry)."""
-
-    def __init__(self, text):
-        self.text = text
-
-    def __repr__(self):
-        return self.text
-
-
-def _parse_float(text):
-    x = float(text)
-    return x if math.isfinite(x) else _NonFinite(text)
+#: what ``NaN``, ``Infinity`` or an overflowing literal parse to: neither a number nor a
+#: string, so the schema refuses it wherever it stands (and names the entry)
+_NonFinite = namedtuple("_NonFinite", "text")
 
 
 def is_number(x) -> bool:
@@ -85,20 +60,18 @@ def is_number(x) -> bool:
 
 
 def _read(path: Path):
-    """A file's JSON, with non-finite numbers kept as markers :func:`validate_reference`
-    refuses."""
+    """A file's JSON, non-finite numbers kept for :func:`validate_reference` to refuse."""
     try:
         return json.loads(Path(path).read_text(encoding="utf-8"), parse_constant=_NonFinite,
-                          parse_float=_parse_float)
+                          parse_float=lambda t: float(t) if math.isfinite(float(t)) else
+                          _NonFinite(t))
     except OSError as exc:
-        raise ReferenceError(f"{path}: cannot be read ({exc.strerror}); restore it from git "
-                             "(git checkout -- data/reference)") from None
+        problem = f"cannot be read ({exc.strerror}); fix: restore it (git checkout -- {path})"
     except json.JSONDecodeError as exc:
-        raise ReferenceError(f"{path}: not valid JSON ({exc.msg}, line {exc.lineno}); fix the "
-                             "file") from None
+        problem = f"not valid JSON ({exc.msg}, line {exc.lineno}); fix the file"
     except RecursionError:
-        raise ReferenceError(f"{path}: nested too deeply to be a reference file; fix the "
-                             "file") from None
+        problem = "nested too deeply to be a reference file; fix the file"
+    raise ReferenceError(f"{path}: {problem}")
 
 
 def _where(data, error) -> str:
@@ -115,29 +88,28 @@ def _where(data, error) -> str:
     return out or "top level"
 
 
+_TOLERANCE = "give abs and/or rel next to a numeric value, or measure a sensitivity"
 _FIXES = {"additionalProperties": f"remove or rename the unknown key (see {_SCHEMA})",
           "dependentRequired": "add the key it needs (a why beside expect, a value beside "
-                               "abs/rel)",
-          "then": "give abs and/or rel next to a numeric value, or measure a sensitivity",
-          "anyOf": "give abs and/or rel next to a numeric value, or measure a sensitivity"}
+                               "abs/rel)", "then": _TOLERANCE, "anyOf": _TOLERANCE}
 
 
 def _explain(error) -> str:
     """What is wrong, and the fix: the validator's own words, or the schema's description."""
     v, inst = error.validator, error.instance
-    desc = error.schema.get("description") if isinstance(error.schema, dict) else None
-    if error.parent is not None and not desc:
-        desc = error.parent.schema.get("description")
+    desc = error.schema.get("description") or (error.parent and error.parent.schema.get(
+        "description")) if isinstance(error.schema, dict) else None
     fix = _FIXES.get(v) or (f"add the missing key ({desc})" if v == "required" and desc else
                             f"write {desc}" if desc else f"see {_SCHEMA}")
     if isinstance(inst, _NonFinite):
         problem = f"non-finite number {inst.text}"
-    elif v == "oneOf" and isinstance(inst, dict):
-        found = [k for k in COMPARISONS if k in inst]
-        problem = (f"has {len(found)} comparisons ({', '.join(found) or 'none'}); needs "
-                   f"exactly one of {', '.join(COMPARISONS)}")
     elif v in ("then", "anyOf"):
         problem = "a numeric value needs a tolerance"
+    elif v == "oneOf":
+        found = [k for k in COMPARISONS if k in inst] if isinstance(inst, dict) else None
+        problem = f"{str(inst)[:60]} has the wrong type" if found is None else (
+            f"has {len(found)} comparisons ({', '.join(found) or 'none'}); needs exactly one "
+            f"of {', '.join(COMPARISONS)}")
     elif v in ("minimum", "exclusiveMinimum", "maximum"):
         problem = (f"{inst!r} is {'above' if v == 'maximum' else 'below'} the allowed {v} "
                    f"{error.validator_value}")
@@ -171,17 +143,14 @@ def _shortened(data):
 
 
 def validate_reference(data, path: Path, what: str = "checks_file"):
-    """Validate one parsed reference file (``what``: ``checks_file`` or ``figure_file``):
-    the schema, then the bounds of the module docstring; a :class:`ReferenceError` names
-    the file, the entry, what is wrong and the fix."""
+    """Validate a parsed ``checks_file`` or ``figure_file``: the schema, then the bounds of
+    the module docstring; a :class:`ReferenceError` names the file, entry, problem and fix."""
     import jsonschema
 
     best = jsonschema.exceptions.best_match
-    error = best(_validator(what).iter_errors(_shortened(data) if what == "figure_file"
-                                              else data))
-    if error is not None and what == "figure_file":
-        error = best(_validator(what).iter_errors(data))              # the exact path
-    if error is not None:
+    error = best(_validator(what).iter_errors(_shortened(data)))
+    if error is not None:           # the exact path, from the file in full
+        error = best(_validator(what).iter_errors(data))
         raise ReferenceError(f"{path}: {_where(data, error)}: {_explain(error)}")
     key = "notebook" if what == "checks_file" else "name"
     if data[key] != Path(path).stem:
@@ -192,7 +161,7 @@ def validate_reference(data, path: Path, what: str = "checks_file"):
             if problem := series_tolerance_problem(s):
                 raise ReferenceError(f"{path}: series[{i}] ({s['id'][:60]!r}): {problem}")
         return
-    scale, seen = _file_scale(data["checks"]), {}
+    scale, seen, names = _file_scale(data["checks"]), {}, {c["name"] for c in data["checks"]}
     for i, c in enumerate(data["checks"]):
         where = f"{path}: checks[{i}] ({c['name'][:60]!r})"
         if problem := (reference_problem(c, data["checks"]) or tolerance_problem(c, scale=scale)
@@ -203,12 +172,10 @@ def validate_reference(data, path: Path, what: str = "checks_file"):
             raise ReferenceError(f"{where} repeats checks[{seen[key]}] (same name, kind and "
                                  "comparison); fix: remove one of them")
         seen[key] = i
-    names = {c["name"] for c in data["checks"]}
     for i, e in enumerate(data.get("not_checked", [])):
         where = f"{path}: not_checked[{i}] ({e['name'][:60]!r})"
         if e["name"] in names:
-            raise ReferenceError(f"{where} is also checked; fix: remove it from not_checked "
-                                 "or remove its checks")
+            raise ReferenceError(f"{where} is also checked; fix: remove it from not_checked")
         if e["checked_by"] not in names:
             raise ReferenceError(f"{where} says it is checked by {e['checked_by'][:60]!r}, "
                                  "which no check names; fix: add that check or name one")
@@ -385,49 +352,42 @@ def series_tolerance_problem(s: dict) -> str | None:
 
 # ---- loading ----------------------------------------------------------------------------
 
-def _files(d: Path, what: str, fix: str) -> dict[str, Path]:
-    if not d.is_dir():
-        raise ReferenceError(f"{what} folder {d} does not exist; fix: {fix}")
+def _load(d: Path, what: str, notebooks_dir, fix: str) -> dict[str, dict]:
+    """Every file of folder ``d``, validated as ``what``, by name."""
+    kind = "reference" if what == "checks_file" else "figure reference"
     files = {p.stem: p for p in sorted(d.glob("*.json"))}
     if not files:
-        raise ReferenceError(f"{what} folder {d} has no {what}s; fix: {fix}")
-    return files
+        problem = f"has no {kind}s" if d.is_dir() else "does not exist"
+        raise ReferenceError(f"{kind} folder {d} {problem}; fix: {fix}")
+    notebooks = paths.notebook_names(notebooks_dir)
+    missing = [nb for nb in notebooks if nb not in files] if what == "checks_file" else []
+    if missing:
+        raise ReferenceError(f"{d / missing[0]}.json: notebook {missing[0]} has no reference "
+                             f"file; fix: write one with at least one check (see {_SCHEMA})")
+    out = {}
+    for stem, p in files.items():
+        if what == "checks_file" and notebooks and stem not in notebooks:
+            raise ReferenceError(f"{p}: no notebook {stem}.ipynb; fix: remove the file or "
+                                 "rename it to a notebook's name")
+        out[stem] = data = _read(p)
+        validate_reference(data, p, what)
+        if what == "figure_file" and notebooks and data["notebook"] not in notebooks:
+            raise ReferenceError(f"{p}: notebook is {data['notebook']!r}, which does not exist; "
+                                 "fix: remove the file or name the notebook that draws it")
+    return out
 
 
 def load_reference(reference_dir=None, notebooks_dir=None) -> dict[str, dict]:
     """Every ``<notebook>.json`` of ``reference_dir`` (default ``data/reference``),
     validated, by notebook name; every notebook needs a file and every file a notebook."""
-    d = Path(reference_dir or paths.REFERENCE)
-    files = _files(d, "reference", "pass the folder that holds <notebook>.json (default "
-                                   "data/reference)")
-    notebooks = paths.notebook_names(notebooks_dir)
-    for nb in notebooks:
-        if nb not in files:
-            raise ReferenceError(f"{d / (nb + '.json')}: notebook {nb} has no reference file; "
-                                 f"fix: write one with at least one check (see {_SCHEMA})")
-    for stem, p in files.items():
-        if notebooks and stem not in notebooks:
-            raise ReferenceError(f"{p}: no notebook {stem}.ipynb; fix: remove the file or "
-                                 "rename it to a notebook's name")
-    out = {stem: _read(p) for stem, p in files.items()}
-    for stem, data in out.items():
-        validate_reference(data, files[stem], "checks_file")
-    return out
+    return _load(Path(reference_dir or paths.REFERENCE), "checks_file", notebooks_dir,
+                 "pass the folder that holds <notebook>.json (default data/reference)")
 
 
 def load_figure_reference(figure_reference_dir=None, notebooks_dir=None) -> dict[str, dict]:
     """Every figure reference (default ``data/reference/figures``), validated, by name."""
-    files = _files(Path(figure_reference_dir or paths.FIGURE_REFERENCE), "figure reference",
-                   "lock the figures with make accept (from a clean tree) and commit them")
-    notebooks = paths.notebook_names(notebooks_dir)
-    out = {}
-    for stem, p in files.items():
-        out[stem] = data = _read(p)
-        validate_reference(data, p, "figure_file")
-        if notebooks and data["notebook"] not in notebooks:
-            raise ReferenceError(f"{p}: notebook is {data['notebook']!r}, which does not exist; "
-                                 "fix: remove the file or name the notebook that draws it")
-    return out
+    return _load(Path(figure_reference_dir or paths.FIGURE_REFERENCE), "figure_file",
+                 notebooks_dir, "lock the figures with make accept (from a clean tree)")
 
 
 # ---- writing ----------------------------------------------------------------------------
