@@ -1,23 +1,20 @@
 """The checks: each recorded number and each plotted series against its reference.
 
-A number check has a ``kind``: ``paper`` (a number the paper states, ``source`` gives
-where), ``claim`` (a statement of the paper as an inequality), ``theory`` (nite's prediction
-against nite's simulation) or ``regression`` (this project's own locked number, which ``make
-accept`` re-locks). It compares with ``value`` (within abs + rel·|value|, or a measured
-``sensitivity``), ``equals``, ``less_than``/``greater_than`` (a number or another result's
-name) or ``abs_below``. ``"expect": "fail"`` with a ``why`` records a claim this
-reproduction does not reproduce ("not reproduced"; a pass is drift). Results of non-default
-parameters, or of the other mode (quick/full), are "n/a". Zero checks is a failure.
+A number check's ``kind`` is ``paper`` (a number the paper states, where: ``source``),
+``claim`` (a statement of the paper as an inequality), ``theory`` (nite's prediction against
+its simulation) or ``regression`` (our own locked number, re-locked by ``make accept``). It
+compares with ``value`` (within abs + rel·|value|, or a measured ``sensitivity``),
+``equals``, ``less_than``/``greater_than`` (a number or another result's name) or
+``abs_below``; ``"expect": "fail"`` with a ``why`` is a claim not reproduced (a pass is
+drift). Results of non-default parameters or of the other mode (quick/full) are "n/a".
 
-A number can stay put while the curve around it moves, and pixels are brittle across
-FreeType versions, so figures are checked by the data they plot (written beside them by
-:func:`nite.pipeline.results.save_figure`). ``curve`` and ``realization`` series are
-bit-identical on a rerun (rel 1e-6 of max|y|); ``ensemble`` and ``monte_carlo`` series pass
-within :data:`~.data.K_STDERR` combined standard errors (ours and the reference's), which a
-new random stream stays inside and a shifted mean leaves; a stored standard error may be at
-most :data:`STDERR_PLAUSIBLE` times this run's (an inflated error bar widens the band). A
-``switching`` series (a Hall-sensor trace) is compared point by point in the lock's
-environment, elsewhere by its steady-state mean and envelope.
+Figures are checked by the data they plot (pixels are brittle across FreeType versions):
+``curve`` and ``realization`` series to rel 1e-6 of max|y| (bit-identical on a rerun),
+``ensemble`` and ``monte_carlo`` within :data:`~.data.K_STDERR` combined standard errors,
+which a new random stream stays inside and a shifted mean leaves; a stored standard error
+may be at most :data:`STDERR_PLAUSIBLE` x this run's. A ``switching`` series (a Hall-sensor
+trace) is compared point by point in the lock's environment, elsewhere by its steady-state
+mean and envelope.
 """
 
 from __future__ import annotations
@@ -46,14 +43,11 @@ from .data import (
 )
 
 __all__ = ["Check", "FigureCheck", "run_checks", "check_rows", "environment_notes",
-           "verdict_exit_code", "format_table", "default_run", "compare_figure",
-           "run_figure_checks",
-           "format_figure_table", "draw_overlay", "stderr_problem", "series_tolerance"]
+           "verdict_exit_code", "format_table", "compare_figure", "run_figure_checks",
+           "format_figure_table", "draw_overlay"]
 
-#: a stored standard error may be at most this multiple of the current run's at that point
-STDERR_PLAUSIBLE = 2.0
-#: how far an x grid point may move (relative to max|x|)
-GRID_REL = 1e-9
+STDERR_PLAUSIBLE = 2.0      # a stored standard error is at most this x the run's own
+GRID_REL = 1e-9             # how far an x grid point may move, relative to max|x|
 
 
 @dataclass
@@ -79,8 +73,7 @@ def as_number(x):
     return float(x) if isinstance(x, str) and x in ("inf", "-inf") else x
 
 
-def is_real(x) -> bool:
-    """An int or float (inf included), not a bool."""
+def _real(x) -> bool:
     return isinstance(x, int | float) and not isinstance(x, bool)
 
 
@@ -89,7 +82,7 @@ def _compare(c: dict, values: dict):
     ours = as_number(values[c["name"]]["value"])
     if "equals" in c:
         return ours == c["equals"], format_value(c["equals"]), "exact", None
-    if not is_real(ours):
+    if not _real(ours):
         return False, "a number", "", None
     key = next(k for k in ("value", "abs_below", "less_than", "greater_than") if k in c)
     ref, text = c[key], format_value(c[key])
@@ -100,7 +93,7 @@ def _compare(c: dict, values: dict):
             values[ref]["value"])
         if key == "value" and (problem := tolerance_problem(c, ref if is_number(ref) else None)):
             raise ReferenceError(f"checks entry {c['name']!r} (against {text}): {problem}")
-    if not is_real(ref):
+    if not _real(ref):
         return False, text, "", None
     if key == "value":
         tol, tol_text = value_tolerance(c, ref)
@@ -133,8 +126,7 @@ def run_checks(results_dir=None, reference_dir=None, notebooks_dir=None) -> list
 
 def check_rows(refs: dict, results: dict, notebooks_dir=None, reference_dir=None
                ) -> list[Check]:
-    """:func:`run_checks` on references loaded and results read (the selftest feeds it
-    mutated results), one row per check in each file's order."""
+    """:func:`run_checks` on references loaded and results read (the selftest's mutated)."""
     rows = []
     for nb, ref in refs.items():
         rec = results.get(nb)
@@ -196,11 +188,9 @@ def environment_notes(rows, results_dir=None) -> list[str]:
         if locked is None:
             note = "the lock records no environment; re-lock with make accept to record one"
         elif nb not in results:
-            note = "no results recorded, so no environment to compare with the lock's; run " \
-                   "make report"
+            note = "no results recorded, so no environment to compare; run make report"
         elif not isinstance(now, dict):
-            note = "its results record no environment (written by an older nite); rerun make " \
-                   "report to record one"
+            note = "its results record no environment (an older nite); rerun make report"
         elif diff := describe_difference(locked, now):
             note = f"environment differs from the lock's: {diff}"
         else:
@@ -242,8 +232,7 @@ def format_table(rows: list[Check]) -> str:
 
 @dataclass
 class FigureCheck(Check):
-    """One series of one figure against its reference (``ours``, ``reference`` and
-    ``difference`` at the worst point)."""
+    """One series of a figure against its reference (``ours`` etc. at the worst point)."""
 
     figure: str = ""
     series: str = ""
@@ -253,8 +242,7 @@ class FigureCheck(Check):
 
 
 def series_tolerance(ref: dict, ours: dict) -> np.ndarray:
-    """The tolerance at each point: abs + rel*max|y_ref|, plus for a band series k_stderr x
-    sqrt(se_ours^2 + se_ref^2)."""
+    """The tolerance at each point: abs + rel*max|y_ref| (+ k_stderr x the combined stderr)."""
     spec, n = ref["tolerance"], len(ref["y"])
     tol = np.full(n, spec.get("abs", 0.0) + spec.get("rel", 0.0) * series_scale(ref))
     if "k_stderr" in spec:
@@ -289,8 +277,8 @@ def _pointwise(s: dict, mine: dict, row: FigureCheck):
 
 
 def _envelope(s: dict, mine: dict, row: FigureCheck, why: str):
-    """Fill ``row`` over the steady window: the mean of y within ``mean_abs`` of the
-    reference's, the envelope (min, max) each within ``band_abs``."""
+    """Fill ``row`` over the steady window: the mean within ``mean_abs`` of the reference's,
+    the envelope (min, max) each within ``band_abs``."""
     sw = s["switching"]
     row.kind = "figure:switching"
     row.tolerance = f"mean ±{sw['mean_abs']:g}, envelope ±{sw['band_abs']:g} over {sw['window']}"
@@ -310,8 +298,7 @@ def _envelope(s: dict, mine: dict, row: FigureCheck, why: str):
 
 
 def same_environment(locked: dict | None, now: dict | None) -> tuple[bool, str]:
-    """Whether the results' environment matches the lock's in everything that can move a
-    number (:func:`nite.environment.describe_difference`), and why."""
+    """Whether the results' environment matches the lock's where it can move a number."""
     if not locked:
         return False, "the lock records no environment"
     if not now:
@@ -324,9 +311,8 @@ def same_environment(locked: dict | None, now: dict | None) -> tuple[bool, str]:
 
 
 def stderr_problem(ref: dict, ours: dict | None, name: str = "") -> str | None:
-    """What is wrong with the standard errors band series ``ref`` stores against this run's
-    ``ours`` of figure ``name`` (None if nothing or nothing to compare): nowhere more than
-    :data:`STDERR_PLAUSIBLE` x this run's plus the series' own abs + rel*max|y|."""
+    """What is wrong with the standard errors series ``ref`` of figure ``name`` stores: more
+    than :data:`STDERR_PLAUSIBLE` x this run's (``ours``) plus its own abs + rel*max|y|."""
     if "k_stderr" not in ref["tolerance"] or ours is None or "stderr" not in ref:
         return None
     rse, ose = arr(ref["stderr"]), arr(ours.get("stderr", []))
