@@ -61,12 +61,11 @@ def _require_clean(root, results) -> dict:
     """The git state; refused for a dirty tree or results a dirty tree computed."""
     state = git_state(Path(root) if root else paths.ROOT)
     if state["commit"] is None:
-        raise ReferenceError("accept: not a git checkout, so the lock cannot name a commit; "
-                             "fix: run make report and make accept in a clone of the project")
+        raise ReferenceError("accept: not a git checkout, so no lock can name a commit; fix: "
+                             "run it in a clone")
     if state["dirty"]:
-        raise ReferenceError("accept: the working tree has uncommitted changes (git status), "
-                             "so the locked numbers would name no commit that computed them; "
-                             "fix: commit or discard them, rerun make report, then make accept")
+        raise ReferenceError("accept: the working tree has uncommitted changes; fix: commit or "
+                             "discard them, rerun make report, then make accept")
     for nb, rec in sorted(results.items()):
         prov = rec.get("provenance") or {}
         if prov.get("dirty"):
@@ -97,8 +96,8 @@ def relock(c: dict, key: str, new) -> tuple[str, str]:
 
 
 def _relock(c: dict, key: str, new, stamp: dict) -> tuple[str, str]:
-    """:func:`relock`, and re-lock ``c`` when it moved: its sensitivity kept if its range
-    holds the new value, else dropped for the tolerance it replaced."""
+    """:func:`relock`, and re-lock ``c`` if it moved (a sensitivity that did not see the new
+    value dropped for the tolerance it replaced)."""
     how, text = relock(c, key, new)
     if how != "moved":
         return how, text
@@ -140,14 +139,9 @@ def _summary(what: str, moved: int, within: int) -> str:
 
 def accept(results_dir=None, reference_dir=None, notebooks_dir=None, figures_dir=None,
            figure_reference_dir=None, require_clean: bool = True, root=None) -> list[str]:
-    """Re-lock every ``regression`` entry and figure series that moved beyond its tolerance.
-
-    Returns the lines to print: each result that moved (old, new, the change, the
-    tolerance), numbers then curves, the notebooks not accepted, a summary. Raises a
-    :class:`ReferenceError` for a dirty tree (the git state of ``root``; not checked with
-    ``require_clean=False``, for the tests, and the locks then name no commit), or when a
-    check accept does not re-lock fails or is missing.
-    """
+    """Re-lock every ``regression`` entry and figure series that moved beyond its tolerance;
+    the lines say what moved (numbers, then curves), what was not accepted, and a summary.
+    ``require_clean=False`` (for the tests) skips the check of ``root``'s git state."""
     figures_dir, figure_reference_dir = beside(results_dir, reference_dir, figures_dir,
                                                figure_reference_dir)
     d = Path(reference_dir or paths.REFERENCE)
@@ -189,14 +183,9 @@ def accept(results_dir=None, reference_dir=None, notebooks_dir=None, figures_dir
 
 def accept_quick(results_dir, reference_dir=None, notebooks_dir=None, require_clean=True,
                  root=None) -> list[str]:
-    """Lock ``data/reference/quick/<notebook>.json`` from the results of a quick build.
-
-    Every recorded number becomes a ``value`` (rel 1e-6, abs 1e-9, or the abs/rel set by
-    hand in the existing entry), every string and boolean an ``equals``, kind
-    ``regression``; ``not_checked`` results are never locked. As :func:`accept`: a change
-    within tolerance is not re-locked, non-regression entries are kept as they are, and
-    while one fails or is missing nothing is locked.
-    """
+    """Lock ``data/reference/quick/<notebook>.json`` from a quick build's results: each
+    number a ``value`` (rel 1e-6, abs 1e-9, or the abs/rel set by hand), each string and
+    boolean an ``equals``, none of ``not_checked``; otherwise as :func:`accept`."""
     d = Path(reference_dir or paths.QUICK_REFERENCE)
     results = load_results(results_dir)
     if not results:
@@ -264,13 +253,9 @@ def lock_figure(data: dict, source: str = "regression: nite's own figure data, l
 
 
 def _accept_figures(figs, frefs, d: Path, results, notebooks_dir, state):
-    """Re-lock every figure of a full default run whose data moved beyond its tolerance;
-    return the lines and the count of series that changed within it.
-
-    A figure none of whose series moved keeps its file; in a re-locked one each series
-    within tolerance keeps its old data (with the old stamp when its data differ), a series
-    with implausible stored error bars counts as moved, ``switching`` entries are kept.
-    """
+    """Re-lock every figure of a full default run whose data moved beyond its tolerance
+    (lines, and the count of series changed within it): a series within tolerance keeps its
+    old data (and stamp), implausible stored error bars count as moved, switching is kept."""
     d.mkdir(parents=True, exist_ok=True)
     changes, within = [], 0
     for name, data in figs.items():

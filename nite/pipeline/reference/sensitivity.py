@@ -1,22 +1,16 @@
-"""Measured tolerances: how far a result moves when nothing but rounding changes
-(``make sensitivity``).
+"""Measured tolerances: how far a result moves when only rounding changes (``make
+sensitivity``).
 
 Some results cannot be bit-identical across machines (an interior-point solver's iterates,
-a switching simulation whose Hall edges fall one step earlier). For such a ``regression``
-value the reference stores its *sensitivity*: the spread (max - min) over an ensemble of
-runs perturbed at the rounding level (:data:`SETTINGS`): the run as is; OpenBLAS kernels of
-other CPUs (``OPENBLAS_CORETYPE``); numpy's AVX-512, then AVX2 dispatch turned off
-(``NPY_DISABLE_CPU_FEATURES``, in the names this numpy dispatches on) with numba compiling
-for a generic x86-64; and every float science parameter one ulp up, then down (never the
-time grid, :data:`GRID_PARAMETER`: one ulp of ``t_final / dt`` can change the step count).
-The check then passes within :data:`~.data.SPREAD_MULTIPLE` x the spread.
-
-Each run executes the notebook (:func:`nite.pipeline.build.execute`) in its own process
-group into ``build/sensitivity/``, removed however the command ends. The spread is written
-beside each value in place of its abs/rel (kept under ``replaces``); a spread above the cap,
-or whose range misses the locked value, is refused (exit 1). A hand-set ``abs`` alone (a
-solver's tolerance) is kept. Not run by ``make test`` or CI; CI checks that the stored
-spreads are consistent (:func:`~.data.sensitivity_problem`).
+Hall edges one step earlier). For such a ``regression`` value the reference stores the
+spread (max - min) over an ensemble of runs perturbed at the rounding level
+(:data:`SETTINGS`): as is; OpenBLAS kernels of other CPUs; numpy's AVX-512, then AVX2
+dispatch off, with numba compiling for a generic x86-64; every float science parameter one
+ulp up, then down (never the time grid, :data:`GRID_PARAMETER`). The check then passes within
+:data:`~.data.SPREAD_MULTIPLE` x the spread, in place of its abs/rel (kept as ``replaces``;
+a hand-set ``abs`` alone, a solver's tolerance, is kept). A spread above the cap, or whose
+range misses the locked value, is refused (exit 1). Each run executes the notebook in its
+own process group into ``build/sensitivity/``, removed however the command ends.
 """
 
 from __future__ import annotations
@@ -57,9 +51,8 @@ _DISPATCH = ("OPENBLAS_CORETYPE", "NPY_DISABLE_CPU_FEATURES", "NUMBA_CPU_NAME")
 
 
 def numpy_dispatch_groups() -> tuple[str, str]:
-    """The ``NPY_DISABLE_CPU_FEATURES`` values that turn off numpy's AVX-512 dispatch, and
-    its AVX2 dispatch as well: only names this numpy dispatches on and this CPU has (numpy
-    refuses to disable a baseline feature)."""
+    """``NPY_DISABLE_CPU_FEATURES`` turning off numpy's AVX-512, and AVX2 too (names this
+    numpy dispatches on and this CPU has: numpy refuses to disable a baseline feature)."""
     try:
         from numpy._core import _multiarray_umath as mu
     except ImportError:                                   # numpy < 2
@@ -86,8 +79,7 @@ SETTINGS = _settings()
 
 
 def nudged_params(notebook: str, direction: int, notebooks_dir=None) -> dict:
-    """Every float science parameter of ``notebook`` (and every list of floats) moved one
-    ulp in ``direction`` (+1 or -1), the time grid excepted: papermill parameters."""
+    """Every float (or list of floats) science parameter but the time grid, one ulp on."""
     from ..parameters import science_defaults
 
     def nudge(v):
@@ -105,8 +97,8 @@ def nudged_params(notebook: str, direction: int, notebooks_dir=None) -> dict:
 
 
 def ensemble(notebook: str, notebooks_dir=None) -> list[dict]:
-    """The runs of ``notebook``'s ensemble, ``{"setting", "env", "params"}`` each (an ulp
-    run that would nudge nothing is left out: it would repeat the run as is)."""
+    """``notebook``'s runs, ``{"setting", "env", "params"}`` (an ulp run nudging nothing
+    left out)."""
     runs = []
     for s in SETTINGS:
         params = nudged_params(notebook, s["nudge"], notebooks_dir) if "nudge" in s else {}
@@ -136,11 +128,9 @@ def _stop(procs):
 
 def run_members(members, quick: bool, scratch: Path, jobs: int = 2, notebooks_dir=None,
                 say=print) -> tuple[list[dict], dict]:
-    """Execute each ``(notebook, tag, setting, env, params)`` in its own process group
-    (``env`` added to its environment, ``params`` as papermill parameters) into
-    ``scratch/<mode>/<notebook>/<tag>/``, ``jobs`` at a time; return each run's results (in
-    the order given) and the seconds per notebook. SIGINT/SIGTERM stop every run's process
-    group before the ``KeyboardInterrupt`` goes on; a failed run raises a ``NiteError``."""
+    """Execute each ``(notebook, tag, setting, env, params)`` in its own process group into
+    ``scratch/<mode>/<notebook>/<tag>/``, ``jobs`` at a time: each run's results and the
+    seconds per notebook. SIGINT/SIGTERM stop every group, then raise KeyboardInterrupt."""
     mode = "quick" if quick else "full"
     running, procs, seconds, results = [], [], {}, [None] * len(members)
 
@@ -199,9 +189,8 @@ def _member(spec_path: str) -> int:
 
 
 def spreads(runs: list[tuple[str, dict]]) -> dict[str, dict]:
-    """The spread of every result over ``runs`` ((setting, recorded results) each):
-    ``{"spread", "min", "max", "ensemble", "settings"}`` for a finite number in every run,
-    ``{"problem"}`` for a number in some runs only or a label that differs between runs."""
+    """The spread of every result over ``runs`` ((setting, results) each), or a problem (a
+    number in some runs only, a label that differs)."""
     out, settings = {}, [s for s, _ in runs]
     for name in sorted(set().union(*(r.keys() for _, r in runs))):
         vals = [r.get(name, {}).get("value") for _, r in runs]
@@ -220,9 +209,8 @@ def spreads(runs: list[tuple[str, dict]]) -> dict[str, dict]:
 
 def write_sensitivity(path: Path, found: dict[str, dict], state: dict,
                       notebooks_dir=None) -> tuple[list[str], list[str]]:
-    """Write each ``regression`` value's sensitivity (``found``: :func:`spreads` of its
-    notebook's runs, stamped with ``state``'s commit) into reference file ``path``, which
-    must stay valid; return what was written and what was refused."""
+    """Write each ``regression`` value's spread (``found``, stamped with ``state``) into
+    reference file ``path``; what was written, what was refused."""
     data = json.loads(Path(path).read_text())
     wrote, refused = [], []
     stamp = {"date": time.strftime("%Y-%m-%d"), "commit": state.get("commit")}
@@ -262,17 +250,15 @@ def write_sensitivity(path: Path, found: dict[str, dict], state: dict,
 def sensitivity(notebooks=None, modes=("full", "quick"), jobs: int = 2, reference_dir=None,
                 quick_reference_dir=None, notebooks_dir=None, require_clean: bool = True,
                 say=print) -> int:
-    """``make sensitivity``: run the ensembles of ``notebooks`` (default all) in ``modes``,
-    ``jobs`` at a time, and write the spreads; 0 all written, 1 some refused (each said in
-    one line). A dirty tree is refused (a spread names the commit that computed it)."""
+    """``make sensitivity``: run the ensembles and write the spreads; 0 all written, 1 some
+    refused. A dirty tree is refused (a spread names the commit that computed it)."""
     names = list(notebooks or paths.notebook_names(notebooks_dir))
     for nb in names:
         paths.check_notebook(nb, notebooks_dir)
     state = git_state()
     if require_clean and (state["commit"] is None or state["dirty"]):
-        raise NiteError("sensitivity: the working tree has uncommitted changes or is not a git "
-                        "checkout, so a spread would name no commit that computed it; fix: "
-                        "commit them (git status), then rerun make sensitivity")
+        raise NiteError("sensitivity: the working tree is dirty or no git checkout; fix: "
+                        "commit the changes (git status), then rerun make sensitivity")
     ref_dirs = {"full": Path(reference_dir or paths.REFERENCE),
                 "quick": Path(quick_reference_dir or paths.QUICK_REFERENCE)}
     scratch, refused_all, t_all = SCRATCH / f"run-{os.getpid()}", [], time.time()
