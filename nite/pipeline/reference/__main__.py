@@ -85,21 +85,20 @@ def _run(ns) -> int:
                                                  nbs)
     allrows = rows + figs
     bad = [r for r in allrows if r.verdict in FAILING]
-    skipped = [r for r in allrows if r.verdict == "n/a"]
-    not_reproduced = sum(r.verdict == "not reproduced" for r in allrows)
+    count = {v: sum(r.verdict == v for r in allrows) for v in ("n/a", "not reproduced")}
     print(format_table(rows) + ("\n\n" + format_figure_table(figs) if figs else ""))
-    print(f"\ncheck: {len(allrows) - len(bad) - len(skipped) - not_reproduced} passed, "
-          f"{len(bad)} failed"
-          + (f", {not_reproduced} not reproduced (documented)" if not_reproduced else "")
-          + (f", {len(skipped)} n/a (non-default parameters)" if skipped else "")
+    print(f"\ncheck: {len(allrows) - len(bad) - sum(count.values())} passed, {len(bad)} failed"
+          + (f", {count['not reproduced']} not reproduced (documented)"
+             if count["not reproduced"] else "")
+          + (f", {count['n/a']} n/a (non-default parameters)" if count["n/a"] else "")
           + f"; of {len(rows)} number checks and {len(figs)} curve checks")
-    if skipped and not ns.allow_na:
+    if count["n/a"] and not ns.allow_na:
         # the gate checks what the defaults compute: results that claim other parameters
         # (a make section, a quick build, or an edited file) verify nothing
-        print(f"check: error: {len(skipped)} checks of "
-              f"{', '.join(sorted({r.notebook for r in skipped}))} were not applied (results "
-              "from non-default parameters or quick mode); run `make report` to check the "
-              "defaults", file=sys.stderr)
+        nbs_na = sorted({r.notebook for r in allrows if r.verdict == "n/a"})
+        print(f"check: error: {count['n/a']} checks of {', '.join(nbs_na)} were not applied "
+              "(results from non-default parameters or quick mode); run `make report` to "
+              "check the defaults", file=sys.stderr)
         return 1
     if bad:
         print("\nDrifted or missing:")

@@ -30,7 +30,7 @@ from .data import (
     write_json,
 )
 
-__all__ = ["accept", "accept_quick", "lock_figure", "relock", "TOLERANCES"]
+__all__ = ["accept", "accept_quick", "lock_figure", "TOLERANCES"]
 
 _TIGHT = {"abs": 1e-12, "rel": 1e-6}
 #: the tolerance each kind of figure series is locked with, and why
@@ -75,10 +75,10 @@ def _require_clean(root, results) -> dict:
     return state
 
 
-def relock(c: dict, key: str, new) -> tuple[str, str]:
-    """Whether regression entry ``c`` (compared by ``key``: value or equals) re-locks to the
-    recorded ``new``: ("same", ""), ("within", "") its tolerance, or ("moved", a text naming
-    old, new, the change and the tolerance)."""
+def _relock(c: dict, key: str, new, stamp: dict) -> tuple[str, str]:
+    """Whether regression entry ``c`` (compared by ``key``: value or equals) moves to the
+    recorded ``new``: ("same" or "within" its tolerance, "") or ("moved", old, new, change
+    and tolerance), re-locked then (a sensitivity that did not see ``new`` dropped)."""
     old = c[key]
     if new == old and type(new) is type(old):
         return "same", ""
@@ -86,25 +86,15 @@ def relock(c: dict, key: str, new) -> tuple[str, str]:
     tol, tol_text = value_tolerance(c, old) if numbers else (0.0, "exact")
     if numbers and abs(new - old) <= tol:
         return "within", ""
-    shown = f"{format_value(old)} -> {format_value(new)}"
-    if is_number(old) and is_number(new) and not isinstance(old, int):
-        # as many digits as it takes to tell them apart (6 at least)
-        shown = next((f"{a} -> {b}" for d in range(6, 18)
-                      if (a := f"{old:.{d}g}") != (b := f"{new:.{d}g}")), shown)
-    change = f"moved {new - old:+.3g}, " if numbers else ""
-    return "moved", f"{shown} ({change}tolerance {tol_text})"
-
-
-def _relock(c: dict, key: str, new, stamp: dict) -> tuple[str, str]:
-    """:func:`relock`, and re-lock ``c`` if it moved (a sensitivity that did not see the new
-    value dropped for the tolerance it replaced)."""
-    how, text = relock(c, key, new)
-    if how != "moved":
-        return how, text
     if key == "value" and not is_number(new):
         raise ReferenceError(f"accept: {c['name']} recorded {format_value(new)}, not a finite "
                              "number, so it cannot be locked; fix: the notebook, then make "
                              "report")
+    text = f"{format_value(old)} -> {format_value(new)}"
+    if is_number(old) and is_number(new) and not isinstance(old, int):   # digits telling them apart
+        text = next((f"{a} -> {b}" for d in range(6, 18)
+                     if (a := f"{old:.{d}g}") != (b := f"{new:.{d}g}")), text)
+    text += f" ({f'moved {new - old:+.3g}, ' if numbers else ''}tolerance {tol_text})"
     c[key], c["locked"] = new, stamp
     s = c.get("sensitivity")
     if s is not None and not s["min"] <= new <= s["max"]:
@@ -113,7 +103,7 @@ def _relock(c: dict, key: str, new, stamp: dict) -> tuple[str, str]:
         c.update(back)
         text += (" (its sensitivity was measured on other code: dropped, tolerance back to "
                  f"{', '.join(f'{k} {v:g}' for k, v in back.items())}; rerun make sensitivity)")
-    return how, text
+    return "moved", text
 
 
 def _blockers(rows, what: str):
