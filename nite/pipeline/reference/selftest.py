@@ -230,10 +230,11 @@ def _inflated_stderr(refs, figs, envs) -> list[str]:
     return []
 
 
-def _figures(figures_dir, figure_reference_dir, results_dir, notebooks_dir) -> list[str]:
+def _figures(figures_dir, figure_reference_dir, results_dir, notebooks_dir):
     """The hostile figure references and the inflated error bars refused; every curve
     check's series moved in a copy of its figure data must fail: a point-by-point series'
-    middle point by 10 tolerances, a switching series' steady window by 2 x ``mean_abs``."""
+    middle point by 10 tolerances, a switching series' steady window by 2 x ``mean_abs``.
+    The lines, and the number of curve checks."""
     src = Path(figure_reference_dir or paths.FIGURE_REFERENCE)
     name = sorted(load_figure_reference(src, notebooks_dir))[0]
 
@@ -286,7 +287,7 @@ def _figures(figures_dir, figure_reference_dir, results_dir, notebooks_dir) -> l
             raise NiteError(f"selftest: {r.name}: {how} did not fail the curve check; a check "
                             "that cannot fail is a defect")
         lines.append(f"figure {r.figure}, {r.series}: {how} -> fail (as it must)")
-    return lines
+    return lines, len(base)
 
 
 def _ratio(row) -> float:
@@ -368,16 +369,15 @@ def selftest(results_dir=None, reference_dir=None, notebooks_dir=None, figures_d
                      lambda d, case: _hostile_files(d, sorted(refs)[0], case),
                      lambda d: load_reference(d, notebooks_dir), ignore=("figures", "quick"))
     numbers = _numbers(refs, load_results(src), notebooks_dir, reference_dir)
-    curves = _figures(figures_dir, figure_reference_dir, src, notebooks_dir)
-    figs = run_figure_checks(figures_dir, figure_reference_dir, src, notebooks_dir)
+    curves, n_figs = _figures(figures_dir, figure_reference_dir, src, notebooks_dir)
     caught = [ln for ln in curves if ln.endswith("-> fail (as it must)")]
-    if len(numbers) != len(base) or len(caught) != len(figs):
+    if len(numbers) != len(base) or len(caught) != n_figs:
         raise NiteError(f"selftest: {len(numbers)} of {len(base)} number checks and "
-                        f"{len(caught)} of {len(figs)} curve checks were mutated; every check "
+                        f"{len(caught)} of {n_figs} curve checks were mutated; every check "
                         "must be")
     lines += numbers + curves
     if real_changes:
         lines += _real_changes(rdir / "quick" if reference_dir else None, notebooks_dir)
     return lines + [f"selftest: {len(numbers) + len(caught)} checks mutated and caught, of "
-                    f"{len(base) + len(figs)} loaded ({len(numbers)} number checks, "
+                    f"{len(base) + n_figs} loaded ({len(numbers)} number checks, "
                     f"{len(caught)} curve checks); none skipped"]
