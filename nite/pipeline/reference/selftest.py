@@ -310,43 +310,41 @@ def _real_changes(quick_reference_dir=None, notebooks_dir=None, jobs: int = 2,
     from .sensitivity import run_members
 
     qdir = Path(quick_reference_dir or paths.QUICK_REFERENCE)
+    refs = load_reference(qdir, notebooks_dir)
     members = [(nb, "as-is", "as is", {}, {}) for nb in sorted({c[0] for c in cases})]
     members += [(nb, f"change{i}", what, {}, params)
                 for i, (nb, what, params, _) in enumerate(cases)]
     scratch = paths.BUILD / "selftest" / f"run-{os.getpid()}"
     try:
         got, _ = run_members(members, True, scratch, jobs, notebooks_dir, say=lambda _: None)
-        lines = []
-        for (nb, tag, what, _, _), results in zip(members, got, strict=True):
-            case = cases[int(tag[len("change"):])] if tag != "as-is" else None
-            for new, old in (case[3] if case else {}).items():
-                results = {k.replace(new, old): v for k, v in results.items()}
-            d = scratch / "check" / nb / tag
-            d.mkdir(parents=True)
-            params = {k: v for k, v in notebook_defaults(nb, notebooks_dir).items()
-                      if k not in ("results_dir", "figures_dir")}
-            (d / f"{nb}.json").write_text(json.dumps(
-                {"notebook": nb, "params": {**params, "quick": True}, "results": results}))
-            rows = [r for r in run_checks(d, qdir, notebooks_dir) if r.notebook == nb]
-            bad = [r for r in rows if r.verdict in FAILING]
-            if case is None and (bad or not rows):
-                raise NiteError(f"selftest: {nb} as is does not pass its quick references "
-                                f"({bad[0].name if bad else 'no checks'}); the real-change "
-                                "cases would prove nothing: fix the references first")
-            failed = [r for r in bad if r.verdict == "fail" and r.difference is not None]
-            if case is not None and not failed:
-                raise NiteError(f"selftest: {what} passed every quick check of {nb}")
-            if case is not None:
-                worst = max(failed, key=_ratio)
-                lines.append(f"real change, {what}: {len(failed)} of {len(rows)} checks of "
-                             f"quick/{nb} fail (as they must); {worst.name} moved "
-                             f"{worst.difference:+.3g}, {_ratio(worst):.3g} x its tolerance "
-                             f"{worst.tolerance}")
-        return lines
     finally:
         shutil.rmtree(scratch, ignore_errors=True)
         with contextlib.suppress(OSError):
             scratch.parent.rmdir()
+    lines = []
+    for (nb, tag, what, _, _), results in zip(members, got, strict=True):
+        case = cases[int(tag[len("change"):])] if tag != "as-is" else None
+        for new, old in (case[3] if case else {}).items():
+            results = {k.replace(new, old): v for k, v in results.items()}
+        params = {k: v for k, v in notebook_defaults(nb, notebooks_dir).items()
+                  if k not in ("results_dir", "figures_dir")}
+        rows = check_rows({nb: refs[nb]}, {nb: {"params": {**params, "quick": True},
+                                                "results": results}}, notebooks_dir, qdir)
+        bad = [r for r in rows if r.verdict in FAILING]
+        if case is None:
+            if bad or not rows:
+                raise NiteError(f"selftest: {nb} as is does not pass its quick references "
+                                f"({bad[0].name if bad else 'no checks'}); the real-change "
+                                "cases would prove nothing: fix the references first")
+            continue
+        failed = [r for r in bad if r.verdict == "fail" and r.difference is not None]
+        if not failed:
+            raise NiteError(f"selftest: {what} passed every quick check of {nb}")
+        worst = max(failed, key=_ratio)
+        lines.append(f"real change, {what}: {len(failed)} of {len(rows)} checks of quick/{nb} "
+                     f"fail (as they must); {worst.name} moved {worst.difference:+.3g}, "
+                     f"{_ratio(worst):.3g} x its tolerance {worst.tolerance}")
+    return lines
 
 
 def selftest(results_dir=None, reference_dir=None, notebooks_dir=None, figures_dir=None,
