@@ -1,17 +1,10 @@
 """Checking recorded results against ``data/reference`` (``make check``, ``make accept``).
 
-* :mod:`.data` — reading and validating reference files, the bounds on tolerances, the
-  ``ReferenceError``, writing locks (a leaf);
-* :mod:`.checks` — number checks (``Check``, :func:`run_checks`) and figure-data checks
-  (``FigureCheck``, :func:`run_figure_checks`, :func:`draw_overlay`);
-* :mod:`.accept` — re-locking (``make accept``, ``accept --quick``);
-* :mod:`.selftest` — showing every check can fail;
-* :mod:`.sensitivity` — measured tolerances (``make sensitivity``);
-* :mod:`.__main__` — ``python -m nite.pipeline.reference check|accept|selftest|sensitivity``.
-
-This package imports only the first three: the selftest and the sensitivity run notebooks
-(:mod:`nite.pipeline.build`), which the report, importing this package, must not pull in.
-What a notebook saves is :mod:`nite.pipeline.results`, which imports none of this.
+:mod:`.data` reads and validates reference files and bounds their tolerances (a leaf);
+:mod:`.checks` holds the number and figure-data checks; :mod:`.accept` re-locks;
+:mod:`.selftest` shows every check can fail; :mod:`.sensitivity` measures tolerances;
+:mod:`.__main__` is the command line. This package imports only the first three: the
+selftest and the sensitivity run notebooks, which the report, importing this, must not.
 """
 
 from .accept import accept, accept_quick, lock_figure
