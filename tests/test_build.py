@@ -73,7 +73,7 @@ def test_a_notebook_that_fails_after_saving_leaves_the_outputs_as_they_were(fold
     assert (folders["results_dir"] / "99_nb.json").read_text() == "last good"
     failed = folders["out_dir"].parent / "failed" / "99_nb"
     assert (failed / "figures" / "figA.svg").read_text() == "new 2"      # kept to debug
-    assert not (folders["out_dir"] / ".staging" / "99_nb").exists()
+    assert not (folders["out_dir"].parent / "staging" / "99_nb").exists()
 
 
 @pytest.mark.slow
@@ -92,8 +92,7 @@ def test_a_notebook_that_succeeds_is_promoted_with_its_time_split(folders):
     assert ph["cells"] >= 0.3                          # the sleeping cell
     assert meta["top_cells"][0]["first_line"].startswith("import time")
     assert sum(ph.values()) == pytest.approx(meta["total"], abs=0.5)
-    assert not (folders["out_dir"] / ".staging").exists() or \
-        not any((folders["out_dir"] / ".staging").iterdir())
+    assert not any((folders["out_dir"].parent / "staging").iterdir())
 
 
 def test_build_parameters_and_bad_values_are_refused_before_running(folders):
@@ -145,14 +144,15 @@ def test_a_promotion_cut_short_is_finished_by_the_next_run(layout):
     (stage / "results" / "99_nb.json").write_text("new")
     (stage / "99_nb.ipynb").write_text("new")
     (layout["FIGURES"] / "f2.svg").write_text("old")
-    plan = build._staged_plan(stage, layout["EXECUTED"] / "99_nb.ipynb", layout["RESULTS"],
-                              layout["FIGURES"])
+    plan = build._plan(stage, "99_nb", layout["EXECUTED"] / "99_nb.ipynb", layout["RESULTS"],
+                       layout["FIGURES"], layout["MANIFESTS"] / "99_nb.json")
     assert plan[-1][1].name == "99_nb.ipynb"           # make's target moves last
     build._write_atomic(stage / build.PROMOTE_PLAN,
                         json.dumps([[str(s), str(d)] for s, d in plan]))
     os.replace(plan[0][0], plan[0][1])                 # ... and the build dies here
     said = clean_debris(["99_nb"], say=lambda m: None)
-    assert said == ["finished promoting 99_nb (3 files)"]
+    assert said == ["finished promoting 99_nb (4 files)"]
+    assert build._output_problems("99_nb") == []
     assert (layout["FIGURES"] / "f2.svg").read_text() == "new"
     assert (layout["EXECUTED"] / "99_nb.ipynb").read_text() == "new"
     assert not stage.exists()
@@ -163,14 +163,14 @@ def test_debris_of_an_interrupted_build_is_removed_and_reported(layout):
     unfinished.mkdir(parents=True)
     (unfinished / "half.svg").write_text("half")
     junk = [layout["EXECUTED"] / ".99_nb.ipynb.123.tmp", layout["PARAMS"] / ".99_nb.json.9.tmp",
-            layout["RESULTS"] / "99_nb.json.tmp"]
+            layout["RESULTS"] / ".99_nb.json.5.tmp", layout["FIGURES"] / ".figB.tmp.png"]
     for j in junk:
         j.write_text("junk")
     keep = layout["FIGURES"] / "figA.svg"
     keep.write_text("good")
     messages = []
     done = clean_debris(["99_nb"], say=messages.append)
-    assert len(done) == 4 and len(messages) == 1 and "interrupted build" in messages[0]
+    assert len(done) == 5 and len(messages) == 1 and "interrupted build" in messages[0]
     assert not any(j.exists() for j in junk) and not (layout["STAGING"] / "99_nb").exists()
     assert keep.read_text() == "good"
     assert clean_debris(["99_nb"], say=messages.append) == [] and len(messages) == 1
@@ -302,16 +302,13 @@ def test_outputs_are_verified_against_their_manifest(layout, tmp_path):
     assert [f["path"] for f in record["files"]] == [
         "reports/figures/figA.svg", "reports/results/99_nb.json", "build/executed/99_nb.ipynb"]
     assert build._output_problems("99_nb") == []
-    said = []
-    assert build._verify_outputs(["99_nb"], say=said.append) == [] and said == []
     ex = layout["EXECUTED"] / "99_nb.ipynb"
     ex.write_bytes(ex.read_bytes()[:50])
     (layout["RESULTS"] / "99_nb.json").unlink()
     (layout["FIGURES"] / "figA.svg").write_text("edited")
-    assert build._verify_outputs(["99_nb"], say=said.append) == ["99_nb"]
-    assert said == ["build: 99_nb: reports/figures/figA.svg is not what the build wrote; "
-                    "reports/results/99_nb.json is missing; build/executed/99_nb.ipynb is "
-                    "corrupt (not JSON): re-executing it"]
+    assert build._output_problems("99_nb") == [
+        "reports/figures/figA.svg is not what the build wrote",
+        "reports/results/99_nb.json is missing", "build/executed/99_nb.ipynb is corrupt (not JSON)"]
     assert ex.read_bytes()                                       # nothing is deleted
     (layout["MANIFESTS"] / "99_nb.json").unlink()
     assert build._output_problems("99_nb") == [
@@ -397,16 +394,16 @@ def _enospc(*args, **kwargs):
 def test_a_full_disk_while_writing_the_outputs_is_one_line_and_keeps_the_last_good(
         folders, monkeypatch):
     (folders["notebooks_dir"] / "99_nb.ipynb").write_text(json.dumps(notebook([SAVE], PARAMS)))
-    monkeypatch.setattr(build, "_write_manifest", _enospc)
+    monkeypatch.setattr(build, "_plan", _enospc)
     with pytest.raises(NiteError) as info:
         execute("99_nb", {"x": 2}, **folders)
     msg = str(info.value)
-    assert "\n" not in msg and "no space left on the device while writing " \
-        "reports/results/99_nb.json" in msg and "make clean" in msg
+    assert "\n" not in msg and "no space left on device writing reports/results/99_nb.json: " \
+        "free space" in msg and msg.endswith("the last good outputs are kept")
     assert (folders["figures_dir"] / "figA.svg").read_text() == "last good"
     assert (folders["results_dir"] / "99_nb.json").read_text() == "last good"
     assert not (folders["out_dir"] / "99_nb.ipynb").exists()
-    assert not (folders["out_dir"] / ".staging" / "99_nb").exists()
+    assert not (folders["out_dir"].parent / "staging" / "99_nb").exists()
 
 
 @pytest.mark.slow
@@ -445,10 +442,10 @@ def test_a_lock_file_of_another_user_is_one_line(layout, monkeypatch):
 
 @pytest.mark.parametrize("err, fix", [
     (OSError(errno.ENOSPC, "No space left on device", "build/params/.03.json.1.tmp"),
-     "no space left on the device while writing build/params/.03.json.1.tmp"),
+     "no space left on device writing build/params/.03.json.1.tmp: free space"),
     (PermissionError(errno.EACCES, "Permission denied", "reports/results"),
-     "cannot write reports/results (Permission denied): make it writable"),
-    (OSError(errno.EROFS, "Read-only file system", "build"), "cannot write build"),
+     "permission denied on reports/results: make it yours to read and write"),
+    (OSError(errno.EROFS, "Read-only file system", "build"), "read-only file system writing build"),
 ])
 def test_an_os_error_in_the_driver_is_one_line_and_exit_2(monkeypatch, capsys, err, fix):
     def fail(*a, **k):
@@ -470,8 +467,8 @@ def test_a_venv_without_papermill_says_run_make_install():
                              text=True, timeout=120, env=env, cwd=paths.ROOT)
         lines = out.stderr.strip().splitlines()
         assert out.returncode == 2 and len(lines) == 1, out.stderr
-        assert "lacks papermill" in lines[0] and lines[0].endswith(
-            "run make install (it reinstalls .venv from requirements.lock)")
+        assert "the package papermill is missing from this environment" in lines[0]
+        assert lines[0].endswith("run make install")
 
 
 def test_execute_calls_stock_papermill_on_python3_without_kernel_log_lines(folders,
@@ -503,5 +500,5 @@ def test_execute_calls_stock_papermill_on_python3_without_kernel_log_lines(folde
     assert kw["parameters"]["x"] == 4
     assert (folders["figures_dir"] / "figA.svg").read_text() == "new"
     assert (folders["out_dir"] / "99_nb.ipynb").exists()
-    assert not (folders["out_dir"] / ".staging" / "99_nb").exists()
+    assert not (folders["out_dir"].parent / "staging" / "99_nb").exists()
     assert os.environ["TQDM_DISABLE"] == "1"

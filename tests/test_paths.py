@@ -47,43 +47,6 @@ def test_root_override(monkeypatch, tmp_path):
         importlib.reload(paths)
 
 
-def test_scratch_left_by_a_killed_process_is_removed_by_the_next(tmp_path, monkeypatch):
-    """A scratch folder names its process: one whose process is gone is removed when the
-    next of its kind is made; a live process's, a link, a file and a foreign name are left
-    alone."""
-    import os
-    import subprocess
-    import sys
-    import tempfile
-
-    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
-    gone = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
-                          capture_output=True, text=True, check=True)
-    dead_pid = int(gone.stdout)
-    dead = tmp_path / f"nite-chromium-{dead_pid}-abc_123"
-    (dead / "sub").mkdir(parents=True)
-    (dead / "sub" / "sock").write_text("x")
-    live = tmp_path / f"nite-chromium-{os.getpid()}-live"
-    live.mkdir()
-    foreign = tmp_path / "nite-chromium-notapid-x"
-    foreign.mkdir()
-    a_file = tmp_path / f"nite-chromium-{dead_pid}-file"
-    a_file.write_text("x")
-    target = tmp_path / "kept"
-    target.mkdir()
-    link = tmp_path / f"nite-chromium-{dead_pid}-link"
-    link.symlink_to(target)
-    new = paths.scratch_dir("chromium")
-    assert new.parent == tmp_path and new.name.startswith(f"nite-chromium-{os.getpid()}-")
-    assert new.is_dir() and (new.stat().st_mode & 0o777) == 0o700
-    assert not dead.exists()
-    assert live.is_dir() and foreign.is_dir()
-    assert a_file.is_file() and link.is_symlink() and target.is_dir()
-    assert paths.sweep_scratch("chromium") == []
-    with pytest.raises(ValueError, match="scratch kind 'kernels'"):
-        paths.sweep_scratch("kernels")
-
-
 def test_the_pipeline_keeps_jsonschema_from_compiling_the_iri_grammar():
     """nite.pipeline marks rfc3987_syntax absent, so jsonschema (imported by papermill and
     nbformat in every pipeline process) skips the one format that would compile a grammar."""

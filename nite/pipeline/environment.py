@@ -1,11 +1,9 @@
 """The lock file (``requirements.lock``) and whether this environment is the one it pins.
 
-``make install`` installs exactly the lock's versions (with their hashes), the environment
-the references were locked in; ``make test-latest`` and ``make test-oldest`` run elsewhere.
-A test that asserts bits locked in the lock's environment (marker ``locked_env``,
-``tests/conftest.py``) skips, naming the differences, where :func:`lock_differences` finds
-any: a package of :data:`nite.environment.PACKAGES` (the ones that can move a number)
-installed at another version than the lock pins.
+``make install`` installs exactly the lock's versions, the environment the references were
+locked in. A test asserting bits locked there (marker ``locked_env``, ``tests/conftest.py``)
+skips, naming the differences, where :func:`lock_differences` finds a package of
+:data:`nite.environment.PACKAGES` (the ones that can move a number) at another version.
 """
 
 from __future__ import annotations
@@ -31,34 +29,15 @@ def _normal(name: str) -> str:
 
 
 def lock_pins(lock=None) -> dict[str, str]:
-    """Every ``name==version`` the lock pins, by normalized name.
-
-    Parameters
-    ----------
-    lock : path, optional
-        The lock file (default :data:`LOCK_FILE`).
-
-    Returns
-    -------
-    dict
-        e.g. ``{"numpy": "2.4.6", "scipy": "1.17.1", ...}``.
-
-    Raises
-    ------
-    NiteError
-        The file cannot be read, or pins nothing.
-    """
+    """Every ``name==version`` the lock (default :data:`LOCK_FILE`) pins, by normalized name,
+    e.g. ``{"numpy": "2.4.6", ...}``; a NiteError when it cannot be read or pins nothing."""
     path = Path(lock) if lock else LOCK_FILE
     try:
         text = path.read_text(encoding="utf-8")
     except OSError as exc:
         raise NiteError(f"{path}: cannot be read ({exc.strerror}); fix: restore it with git "
                         "checkout -- requirements.lock, or make it with make lock") from None
-    pins = {}
-    for line in text.splitlines():
-        m = _PIN.match(line)
-        if m:
-            pins[_normal(m.group(1))] = m.group(2)
+    pins = {_normal(m.group(1)): m.group(2) for m in map(_PIN.match, text.splitlines()) if m}
     if not pins:
         raise NiteError(f"{path}: pins no package (no name==version line); fix: make it "
                         "with make lock")
@@ -66,35 +45,19 @@ def lock_pins(lock=None) -> dict[str, str]:
 
 
 def lock_differences(lock=None, versions: dict | None = None) -> list[str]:
-    """How the installed versions of the packages that can move a number differ from the
-    lock's pins: one ``"numpy 2.4.6 (the lock: 2.4.5)"`` per package, empty when none does.
-
-    Parameters
-    ----------
-    lock : path, optional
-        The lock file (default :data:`LOCK_FILE`).
-    versions : dict, optional
-        Installed versions by name (default :func:`nite.environment.package_versions`, read
-        from the installed metadata: nothing is imported); a fingerprint's ``packages``.
-
-    Returns
-    -------
-    list of str
-    """
+    """How the installed versions (``versions``, default the installed metadata: nothing is
+    imported) of the packages that can move a number differ from the lock's pins: one
+    ``"numpy 2.4.6 (the lock: 2.4.5)"`` per package, empty when none does."""
     pins = lock_pins(lock)
     have = package_versions() if versions is None else versions
     out = []
     for name in PACKAGES:
         want = pins.get(_normal(name))
-        if want is None:
-            continue                        # not a dependency the lock pins
-        got = have.get(name)
-        if got != want:
-            out.append(f"{name} {got or 'not installed'} (the lock: {want})")
+        if want is not None and have.get(name) != want:       # None: not a pinned dependency
+            out.append(f"{name} {have.get(name) or 'not installed'} (the lock: {want})")
     return out
 
 
 def same_as_lock(lock=None, versions: dict | None = None) -> bool:
-    """Whether every package that can move a number is installed at the lock's version
-    (:func:`lock_differences` is empty)."""
+    """Whether every package that can move a number is at the lock's version."""
     return not lock_differences(lock, versions)
