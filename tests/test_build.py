@@ -18,6 +18,17 @@ from nite.pipeline import build, paths
 from nite.pipeline.build import KERNEL_NAME, execute, parse_params
 
 build_lock, clean_debris = build._lock, build._clean_debris
+KERNEL_VARS = ("TQDM_DISABLE", "PYTHONHASHSEED", "NITE_ROOT", "PYTHONPATH")
+
+
+def _restore_kernel_vars(monkeypatch):
+    """execute() puts its kernels' variables into os.environ (NITE_ROOT: a temporary root):
+    restored after the test, so that no later test's subprocess inherits them."""
+    for k in KERNEL_VARS:
+        old = os.environ.get(k)
+        monkeypatch.setenv(k, old or "")
+        if old is None:
+            monkeypatch.delenv(k)
 
 PARAMS = "x = 1\nquick = False\nresults_dir = None\nfigures_dir = None"
 SAVE = ("import pathlib\nd = pathlib.Path(figures_dir); d.mkdir(parents=True, exist_ok=True)\n"
@@ -127,11 +138,7 @@ def layout(tmp_path, monkeypatch):
     monkeypatch.setattr(build, "RENDER_STAMP", root / "build" / "render.stamp")
     for k in ("EXECUTED", "PARAMS", "FIGURES", "RESULTS"):
         names[k].mkdir(parents=True)
-    # execute() puts its kernels' variables into os.environ (NITE_ROOT: this temporary
-    # root); saved here so that they are restored after the test and no later test's
-    # subprocess inherits a root that no longer exists
-    for k, v in build._kernel_environ(os.environ).items():
-        monkeypatch.setenv(k, os.environ.get(k, v))
+    _restore_kernel_vars(monkeypatch)
     return names
 
 
@@ -144,12 +151,12 @@ def test_a_promotion_cut_short_is_finished_by_the_next_run(layout):
     (stage / "results" / "99_nb.json").write_text("new")
     (stage / "99_nb.ipynb").write_text("new")
     (layout["FIGURES"] / "f2.svg").write_text("old")
-    plan = build._plan(stage, "99_nb", layout["EXECUTED"] / "99_nb.ipynb", layout["RESULTS"],
-                       layout["FIGURES"], layout["MANIFESTS"] / "99_nb.json")
-    assert plan[-1][1].name == "99_nb.ipynb"           # make's target moves last
-    build._write_atomic(stage / build.PROMOTE_PLAN,
-                        json.dumps([[str(s), str(d)] for s, d in plan]))
-    os.replace(plan[0][0], plan[0][1])                 # ... and the build dies here
+    build._plan(stage, "99_nb", layout["EXECUTED"] / "99_nb.ipynb", layout["RESULTS"],
+                layout["FIGURES"], layout["MANIFESTS"] / "99_nb.json")
+    plan = json.loads((stage / build.PROMOTE_PLAN).read_text())
+    assert [os.path.basename(d) for _, d in plan] == [
+        "f1.svg", "f2.svg", "99_nb.json", "99_nb.json", "99_nb.ipynb"]  # make's target last
+    os.replace(*plan[0])                               # ... and the build dies here
     said = clean_debris(["99_nb"], say=lambda m: None)
     assert said == ["finished promoting 99_nb (4 files)"]
     assert build._output_problems("99_nb") == []
@@ -179,7 +186,7 @@ def test_debris_of_an_interrupted_build_is_removed_and_reported(layout):
 def test_the_stage_of_a_notebook_another_build_executes_is_left_alone(layout):
     stage = layout["STAGING"] / "99_nb" / "figures"
     stage.mkdir(parents=True)
-    with build._notebook_lock("99_nb"):             # another build executes it right now
+    with build._lock("99_nb"):             # another build executes it right now
         assert clean_debris(["99_nb"], say=lambda m: None) == []
     assert stage.is_dir()
     assert clean_debris(["99_nb"], say=lambda m: None) == [
@@ -187,16 +194,15 @@ def test_the_stage_of_a_notebook_another_build_executes_is_left_alone(layout):
 
 
 def test_a_second_build_waits_for_the_lock_or_is_refused(layout, capsys):
-    lock = layout["LOCK"]
     got = []
-    with build_lock(lock):
+    with build_lock():
         with pytest.raises(NiteError, match=r"another build is running in this checkout "
                                             r"\(build/build.lock is held\): wait"):
-            with build_lock(lock, wait=False):
+            with build_lock(wait=False):
                 pass
 
         def second():
-            with build_lock(lock):
+            with build_lock():
                 got.append(time.monotonic())
 
         waiter = threading.Thread(target=second)
@@ -399,7 +405,7 @@ def test_a_full_disk_while_writing_the_outputs_is_one_line_and_keeps_the_last_go
         execute("99_nb", {"x": 2}, **folders)
     msg = str(info.value)
     assert "\n" not in msg and "no space left on device writing reports/results/99_nb.json: " \
-        "free space" in msg and msg.endswith("the last good outputs are kept")
+        "free space" in msg and "the last good outputs are kept" in msg
     assert (folders["figures_dir"] / "figA.svg").read_text() == "last good"
     assert (folders["results_dir"] / "99_nb.json").read_text() == "last good"
     assert not (folders["out_dir"] / "99_nb.ipynb").exists()
@@ -412,17 +418,18 @@ def test_a_full_disk_during_the_promotion_is_finished_by_the_next_build(layout, 
     nbs = tmp_path / "nbs"
     nbs.mkdir()
     (nbs / "99_nb.ipynb").write_text(json.dumps(notebook([SAVE], PARAMS)))
-    real_move = build._move
-    monkeypatch.setattr(build, "_move", _enospc)
-    with pytest.raises(NiteError, match="could not be put in place: no space left"):
+    real_move = build.shutil.move
+    monkeypatch.setattr(build.shutil, "move", _enospc)
+    with pytest.raises(NiteError, match=r"could not be put in place \(the next build finishes "
+                                        r"it\): no space left"):
         execute("99_nb", {"x": 7}, notebooks_dir=nbs)
-    monkeypatch.setattr(build, "_move", real_move)
+    monkeypatch.setattr(build.shutil, "move", real_move)
     assert clean_debris(["99_nb"], say=lambda m: None) == ["finished promoting 99_nb (4 files)"]
     assert build._output_problems("99_nb") == []
     assert (layout["FIGURES"] / "figA.svg").read_text() == "new 7"
 
 
-def test_a_lock_file_of_another_user_is_one_line(layout, monkeypatch):
+def test_a_lock_file_of_another_user_is_one_line(layout, monkeypatch, capsys):
     real_open = os.open
 
     def refuse(path, *a, **k):
@@ -431,13 +438,10 @@ def test_a_lock_file_of_another_user_is_one_line(layout, monkeypatch):
         return real_open(path, *a, **k)
 
     monkeypatch.setattr(os, "open", refuse)
-    layout["LOCK"].parent.mkdir(parents=True, exist_ok=True)
-    with pytest.raises(NiteError) as info:
-        with build_lock(layout["LOCK"]):
-            pass
-    assert str(info.value).startswith("cannot open the build lock build/build.lock "
-                                      "(Permission denied")
-    assert "rm -f 'build/build.lock'" in str(info.value)
+    assert build.main(["params"]) == 2
+    (line,) = capsys.readouterr().err.strip().splitlines()
+    assert line.startswith("make report: error: permission denied on ") and \
+        line.split(" on ")[1].startswith(f"{layout['LOCK']}: make it yours")
 
 
 @pytest.mark.parametrize("err, fix", [
@@ -490,8 +494,7 @@ def test_execute_calls_stock_papermill_on_python3_without_kernel_log_lines(folde
             json.dump(nb, f)
 
     monkeypatch.setattr(pm, "execute_notebook", fake)
-    for k, v in build._kernel_environ(os.environ).items():     # restored after the test
-        monkeypatch.setenv(k, os.environ.get(k, v))
+    _restore_kernel_vars(monkeypatch)
     (folders["notebooks_dir"] / "99_nb.ipynb").write_text(json.dumps(notebook([SAVE], PARAMS)))
     execute("99_nb", {"x": 4}, **folders)
     (kw,) = calls

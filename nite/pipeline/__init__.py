@@ -1,10 +1,7 @@
 """The reproduction pipeline: execute the notebooks, record results, check them, render.
 
 Science lives in :mod:`nite` and never imports this package, so the build can tell a
-science edit (re-execute notebooks) from a pipeline edit (re-render only). Modules:
-``paths`` (every path, once), ``parameters`` (a notebook's parameters cell), ``results``
-(what a notebook records), ``reference`` (the reference data and the drift check),
-``build`` (the steps make runs), ``report`` (HTML and PDF), ``course`` (the course kit).
+science edit (re-execute notebooks) from a pipeline edit (re-render only).
 
 One import-time setting lives here, as every pipeline process imports this package first:
 jsonschema (imported by papermill, nbformat and the reference check) imports the optional

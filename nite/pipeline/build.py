@@ -1,26 +1,21 @@
-"""The build's Python steps (``python -m nite.pipeline.build STEP``); make decides which run,
+"""The build's Python steps, ``python -m nite.pipeline.build STEP``: make decides which run,
 and none of them runs make.
 
-``params``
-    First, every time: checks the section asked for (``make section`` passes NB and PARAMS as
-    data in ``NITE_NB``/``NITE_PARAMS``), removes what an interrupted build left, writes each
-    notebook's ``build/params/NB.json`` atomically and only when it changes (so make
-    re-executes exactly what changed), touches it when the notebook's outputs are missing or
-    corrupt (checked against its manifest), and touches ``build/render.stamp`` when the
-    report's recorded verdict is not its own.
-``execute NB``
-    papermill's stock ``execute_notebook`` on the standard ``python3`` kernel. The notebook
-    writes into ``build/staging/NB/``; only when it succeeds are its files promoted by atomic
-    renames into ``reports/figures``, ``reports/results`` and last ``build/executed/NB.ipynb``
-    (make's target). A failed run goes to ``build/failed/NB/``; SIGINT/SIGTERM stop the kernel
-    and its workers and remove the stage. Either way the last good outputs stay.
-``verdict``
-    The last recipe of ``make report``/``make section``: exits with the status the report step
-    recorded (``build/verdict.json``), printing its line when it is a failure, so a rerun
-    after a failed build still fails until a build makes it pass.
+``params``, first, every time: checks the section asked for (``make section`` passes NB and
+PARAMS as data, in ``NITE_NB``/``NITE_PARAMS``), removes what an interrupted build left,
+writes each ``build/params/NB.json`` atomically and only when it changes (so make re-executes
+exactly what changed), touches it when the notebook's outputs are missing or corrupt (against
+its manifest), and touches ``build/render.stamp`` when the report's verdict is not its own.
+``execute NB``: papermill's stock ``execute_notebook`` on the standard ``python3`` kernel,
+into ``build/staging/NB/``; only a run that succeeds is promoted, by renames, into
+``reports/figures``, ``reports/results`` and last ``build/executed/NB.ipynb`` (make's target).
+A failed run goes to ``build/failed/NB/``; SIGINT/SIGTERM stop the kernel and its workers and
+remove the stage; either way the last good outputs stay. ``verdict``, the last recipe of
+``make report``/``make section``: exits with the status the report step recorded
+(``build/verdict.json``), printing its line when it is a failure.
 
-Builds in one checkout are serialised with :mod:`filelock` (``flock`` underneath, released
-when a process dies, so never stale): ``params`` holds the build lock, each ``execute`` its
+Builds in one checkout are serialised with :mod:`filelock` (``flock``, released when a
+process dies, so never stale): ``params`` holds the build lock, each ``execute`` its
 notebook's lock, and debris is removed only under the lock of the notebook it belongs to.
 """
 
@@ -35,7 +30,6 @@ if __name__ == "__main__":
 
 import contextlib
 import datetime as _dt
-import errno
 import hashlib
 import importlib.util
 import json
@@ -69,17 +63,14 @@ RENDER_STAMP = paths.BUILD / "render.stamp"
 _IMPORTED = time.time()
 
 
-class Interrupted(KeyboardInterrupt):
-    """SIGTERM or SIGINT arrived: stop, clean up, keep the last good outputs."""
-
-
 def _on_signal(signum, frame):
-    raise Interrupted(signal.Signals(signum).name)
+    raise KeyboardInterrupt(signal.Signals(signum).name)
 
 
 @contextlib.contextmanager
 def _signals_interrupt():
-    """Within the block SIGTERM, like SIGINT, raises :class:`Interrupted`."""
+    """Within the block SIGTERM, like SIGINT, raises KeyboardInterrupt (naming the signal) so
+    that the step stops and cleans up (signals reach only the main thread)."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
@@ -102,74 +93,55 @@ def _write_atomic(path: Path, text: str) -> None:
 
 
 def _sha256(path: Path) -> str:
-    with open(path, "rb") as f:
-        return hashlib.file_digest(f, "sha256").hexdigest()
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
 def _shown(path: Path) -> str:
     """``path`` relative to the checkout when it lies inside, else as it is."""
-    try:
+    with contextlib.suppress(ValueError):
         return str(Path(path).relative_to(paths.ROOT))
-    except ValueError:
-        return str(path)
+    return str(path)
 
 
 def _line(exc: BaseException) -> str:
     """An error as one line; a missing package or a failed write names its fix."""
-    if isinstance(exc, NiteError):
-        return str(exc)
-    known = missing_package(exc) or write_failure(exc)
-    if known is not None:
-        return str(known)
-    where = f": {_shown(exc.filename)}" if getattr(exc, "filename", None) else ""
-    return f"{getattr(exc, 'strerror', None) or exc}{where}"
+    known = exc if isinstance(exc, NiteError) else missing_package(exc) or write_failure(exc)
+    return str(known or exc)
 
-
-# ---- locks and debris -----------------------------------------------------------------------
 
 @contextlib.contextmanager
-def _lock(lock: Path = paths.LOCK, wait: bool = True, what: str = "another build"):
-    """Hold the :class:`filelock.FileLock` ``lock``; when another process holds it, wait,
-    saying so in one line, or (``wait=False``) raise a NiteError."""
+def _lock(notebook: str | None = None, wait: bool = True):
+    """Hold the build lock, or ``notebook``'s (a :class:`filelock.FileLock`); when another
+    process holds it, wait, saying so in one line, or (``wait=False``) raise a NiteError."""
     from filelock import FileLock, Timeout
 
+    lock = LOCKS / f"{paths.notebook_path(notebook).stem}.lock" if notebook else paths.LOCK
+    what = f"another build executing {notebook}" if notebook else "another build"
+    lock.parent.mkdir(parents=True, exist_ok=True)
+    fl = FileLock(lock)
     try:
-        lock.parent.mkdir(parents=True, exist_ok=True)
-        fl = FileLock(lock)
-        try:
-            fl.acquire(timeout=0)
-        except Timeout:
-            if not wait:
-                raise NiteError(f"{what} is running in this checkout ({_shown(lock)} is "
-                                "held): wait for it to finish") from None
-            print(f"build: waiting for {what} to finish", file=sys.stderr, flush=True)
-            fl.acquire()
-    except PermissionError as exc:
-        raise NiteError(f"cannot open the build lock {_shown(lock)} ({exc.strerror}): "
-                        f"remove it (rm -f '{_shown(lock)}') or build as its owner") from None
+        fl.acquire(timeout=0)
+    except Timeout:
+        if not wait:
+            raise NiteError(f"{what} is running in this checkout ({_shown(lock)} is held): "
+                            "wait for it to finish") from None
+        print(f"build: waiting for {what} to finish", file=sys.stderr, flush=True)
+        fl.acquire()
     try:
         yield
     finally:
         fl.release()
 
 
-def _notebook_lock(notebook: str, wait: bool = True):
-    paths.notebook_path(notebook)                       # the name check
-    return _lock(LOCKS / f"{notebook}.lock", wait, f"another build executing {notebook}")
-
-
 def _clean_debris(names=None, say=print) -> list[str]:
     """Under each notebook's lock (skipping one another build executes now): finish a
     promotion a crash cut short, remove an unfinished stage and the temporary files an
     interrupted step left; say what was done in one line, and return it."""
-    staged = [p.name for p in paths.STAGING.iterdir()] if paths.STAGING.is_dir() else []
-    names = names if names is not None else paths.notebook_names()
+    staged = {p.name for p in paths.STAGING.glob("*")}
     done = []
-    for name in sorted(set(staged) | set(names)):
-        if not paths.NOTEBOOK_NAME.fullmatch(name):
-            continue
+    for name in sorted(staged | set(paths.notebook_names() if names is None else names)):
         try:
-            with _notebook_lock(name, wait=False):
+            with _lock(name, wait=False):
                 stage = paths.STAGING / name
                 if (stage / PROMOTE_PLAN).exists():
                     done.append(f"finished promoting {name} ({_roll_forward(stage)} files)")
@@ -179,40 +151,22 @@ def _clean_debris(names=None, say=print) -> list[str]:
                 # temporary files are named .<target>.<pid>.tmp; figures name no notebook
                 for d in (paths.EXECUTED, paths.RESULTS, paths.PARAMS, paths.MANIFESTS,
                           paths.FIGURES):
-                    pattern = ".*.tmp*" if d == paths.FIGURES else f".{name}.*tmp*"
-                    for p in sorted(d.glob(pattern)) if d.is_dir() else []:
-                        if p.is_file():
-                            p.unlink(missing_ok=True)
-                            done.append(f"removed {_shown(p)}")
-        except NiteError:
-            continue                                   # executing now, in another build
+                    for p in sorted(d.glob(".*.tmp*" if d == paths.FIGURES else
+                                           f".{name}.*tmp*")):
+                        p.unlink(missing_ok=True)
+                        done.append(f"removed {_shown(p)}")
+        except NiteError:           # executing now, in another build (or not a notebook's name)
+            continue
     if done:
         say("build: an interrupted build left debris: " + "; ".join(done))
     return done
 
 
-# ---- staging, promotion, and the manifest that verifies what was promoted ---------------------
-
-def _move(src: Path, dest: Path) -> None:
-    """Rename ``src`` to ``dest`` atomically (through a copy beside ``dest`` across file
-    systems)."""
-    dest.parent.mkdir(parents=True, exist_ok=True)
-    try:
-        os.replace(src, dest)
-    except OSError as exc:
-        if exc.errno != errno.EXDEV:
-            raise
-        tmp = dest.with_name(f".{dest.name}.{os.getpid()}.tmp")
-        shutil.copy2(src, tmp)
-        os.replace(tmp, dest)
-        src.unlink()
-
-
 def _plan(stage: Path, notebook: str, executed: Path, results: Path, figures: Path,
-          manifest: Path) -> list[tuple[Path, Path]]:
-    """What moves where: figures, results, the manifest, and last the executed notebook
-    (make's target). The manifest, written into the stage here, records every destination
-    with the sha256 of what will land there."""
+          manifest: Path) -> None:
+    """Write into the stage the manifest (every destination with the sha256 of what will land
+    there) and the plan of what moves where: figures, results, the manifest, and last the
+    executed notebook (make's target)."""
     pairs = [(f, dest / f.name) for sub, dest in (("figures", figures), ("results", results))
              for f in sorted((stage / sub).glob("*")) if f.is_file()]
     pairs.append((stage / executed.name, executed))
@@ -220,22 +174,19 @@ def _plan(stage: Path, notebook: str, executed: Path, results: Path, figures: Pa
              for s, d in pairs]
     _write_atomic(stage / "manifest.json",
                   json.dumps({"notebook": notebook, "files": files}, indent=1) + "\n")
-    return pairs[:-1] + [(stage / "manifest.json", manifest)] + pairs[-1:]
-
-
-def _promote(stage: Path, pairs) -> int:
-    """Move the staged files into place. The plan is written first, so a crash half-way is
-    rolled forward by the next build: every staged file was complete before the first
-    rename."""
+    pairs.insert(-1, (stage / "manifest.json", manifest))
     _write_atomic(stage / PROMOTE_PLAN, json.dumps([[str(s), str(d)] for s, d in pairs]))
-    return _roll_forward(stage)
 
 
 def _roll_forward(stage: Path) -> int:
+    """Move the staged files as planned, by renames (across file systems shutil copies; a
+    copy cut short shows in the manifest's check), and remove the stage. A crash half-way is
+    finished by the next build: every staged file was complete before the first move."""
     moved = 0
     for src, dest in json.loads((stage / PROMOTE_PLAN).read_text()):
         if Path(src).exists():
-            _move(Path(src), Path(dest))
+            Path(dest).parent.mkdir(parents=True, exist_ok=True)
+            shutil.move(src, dest)
             moved += 1
     shutil.rmtree(stage, ignore_errors=True)
     return moved
@@ -259,16 +210,13 @@ def _output_problems(notebook: str) -> list[str]:
     problems = []
     for path, sha in files:
         try:
-            if _sha256(path) == sha:
-                continue
-            corrupt = False
-            if path.suffix in (".json", ".ipynb"):
-                try:
-                    json.loads(path.read_bytes())
-                except ValueError:
-                    corrupt = True
-            problems.append(f"{_shown(path)} is "
-                            + ("corrupt (not JSON)" if corrupt else "not what the build wrote"))
+            data = path.read_bytes()
+            if hashlib.sha256(data).hexdigest() != sha:
+                if path.suffix in (".json", ".ipynb"):
+                    json.loads(data)
+                problems.append(f"{_shown(path)} is not what the build wrote")
+        except ValueError:
+            problems.append(f"{_shown(path)} is corrupt (not JSON)")
         except FileNotFoundError:
             problems.append(f"{_shown(path)} is missing")
         except OSError as exc:
@@ -276,9 +224,7 @@ def _output_problems(notebook: str) -> list[str]:
     return problems
 
 
-# ---- the params and verdict steps ------------------------------------------------------------
-
-def _prepare(section: str | None = None, section_params: str = "", say=print) -> list[Path]:
+def _prepare(section: str | None = None, section_params: str = "", say=print) -> None:
     """The ``params`` step: check the section asked for (a NiteError when it is unknown or its
     parameters are bad), clean up, write every notebook's parameter file, and touch what must
     be remade (a notebook whose outputs are lost, the report whose verdict is)."""
@@ -289,17 +235,14 @@ def _prepare(section: str | None = None, section_params: str = "", say=print) ->
         section = paths.check_notebook(section)
         section_params = parse_params(section, section_params)
     for name in NOTEBOOK_MODULES:                 # looked up, not imported (it is quicker)
-        try:
-            found = importlib.util.find_spec(name) is not None
-        except (ImportError, ValueError):
-            found = False
-        if not found:
-            raise missing_package(ModuleNotFoundError(name=name))
+        with contextlib.suppress(ImportError, ValueError):
+            if importlib.util.find_spec(name):
+                continue
+        raise missing_package(ModuleNotFoundError(name=name))
     with _lock():
         _clean_debris(names, say=say)
         params_dir = paths.output_dir(paths.PARAMS, "parameters folder")
         params_dir.mkdir(parents=True, exist_ok=True)
-        files = []
         for name in names:
             path = params_dir / f"{name}.json"
             # every notebook's cell is checked, not only the section's
@@ -307,7 +250,6 @@ def _prepare(section: str | None = None, section_params: str = "", say=print) ->
                               sort_keys=True)
             if not path.exists() or path.read_text() != body:
                 _write_atomic(path, body)
-            files.append(path)
             # make has read its targets' times already, but not those of the files this
             # step makes: to re-execute or re-render, touch what the target depends on
             problems = _output_problems(name)
@@ -321,7 +263,6 @@ def _prepare(section: str | None = None, section_params: str = "", say=print) ->
             say(f"build: {_shown(paths.REPORT_HTML)} has no recorded verdict of its checks "
                 "(or changed since): rendering it again")
             os.utime(RENDER_STAMP)
-    return files
 
 
 def _verdict_step(section: str | None = None) -> int:
@@ -343,58 +284,42 @@ def _verdict_step(section: str | None = None) -> int:
     return rc
 
 
-# ---- executing one notebook ------------------------------------------------------------------
-
 def _epoch(iso) -> float | None:
-    if not iso:
-        return None
-    t = _dt.datetime.fromisoformat(str(iso).replace("Z", "+00:00"))
-    return (t if t.tzinfo else t.replace(tzinfo=_dt.UTC)).timestamp()   # papermill: UTC
+    if iso:                                 # papermill's times are UTC, with or without a Z
+        t = _dt.datetime.fromisoformat(str(iso))
+        return (t if t.tzinfo else t.replace(tzinfo=_dt.UTC)).timestamp()
 
 
 def phases(nb, t_start: float, t_call: float, t_done: float) -> dict:
-    """Where one execution spent its time, in seconds, from papermill's per-cell
-    ``start_time``/``end_time``/``duration``, with ``t_start``, ``t_call``, ``t_done`` the
-    epoch times of this step's import, the call to papermill and its return.
-
-    ``{"phases": {...}, "total": s, "top_cells": [the slowest five: {"cell": index, "in":
-    execution count, "seconds": s, "first_line": the line that simulates, else the first
-    that does something}]}``; the phases are ``startup`` (import to papermill's call),
-    ``kernel_start`` (to the first cell), ``imports`` (the set-up cell, the first after the
-    parameters), ``cells`` (the others and the gaps between) and ``shutdown``.
-    """
-    meta = [(i, c, c.metadata.get("papermill", {})) for i, c in enumerate(nb.cells)
+    """Where one execution spent its time, in seconds, from papermill's per-cell times and
+    the epoch times of this step's import (``t_start``), its call to papermill and the
+    return: ``startup`` (import to the call), ``kernel_start`` (to the first cell),
+    ``imports`` (the set-up cell, the first after the parameters), ``cells`` (the others and
+    the gaps between) and ``shutdown``; with the ``total`` and the slowest five cells
+    (``{"cell": index, "in": execution count, "seconds", "first_line"}``)."""
+    code = [(i, c, c.metadata.get("papermill", {})) for i, c in enumerate(nb.cells)
             if c.cell_type == "code"]
-    starts = [_epoch(m.get("start_time")) for _, _, m in meta]
-    ends = [_epoch(m.get("end_time")) for _, _, m in meta]
-    first = next((s for s in starts if s is not None), None)
-    last = next((e for e in reversed(ends) if e is not None), None)
-    setup = next((i for i, c, _ in meta if not ({"parameters", "injected-parameters"}
-                                                  & set(c.metadata.get("tags", [])))), None)
-    imports = cellsum = 0.0
+    starts = [t for t in (_epoch(m.get("start_time")) for *_, m in code) if t]
+    ends = [t for t in (_epoch(m.get("end_time")) for *_, m in code) if t]
+    first, last = (starts[0], ends[-1]) if starts and ends else (t_call, t_call)
+    setup = next((i for i, c, _ in code if not ({"parameters", "injected-parameters"}
+                                                 & set(c.metadata.get("tags", [])))), None)
     timed = []
-    for i, c, m in meta:
-        dur = float(m.get("duration") or 0.0)
-        if i == setup:
-            imports += dur
-        else:
-            cellsum += dur
+    for i, c, m in code:
         src = c.source.strip().splitlines()
+        # the cell's first line that simulates, else the first that does something
         doing = [ln for ln in src if ln.strip() and not ln.lstrip().startswith(
             ("import ", "from ", "#", "%"))]
-        sims = [ln for ln in doing if re.search(r"\b(simulate|sweep|monte_carlo_point)\(",
-                                                ln)]
-        timed.append((dur, i, (sims or doing or src or [""])[0][:60], c.get("execution_count")))
-    split = {
-        "startup": round(t_call - t_start, 3),
-        "kernel_start": round((first - t_call) if first else 0.0, 3),
-        "imports": round(imports, 3),
-        "cells": round((last - first - imports) if first and last else cellsum, 3),
-        "shutdown": round((t_done - last) if last else 0.0, 3),
-    }
+        sims = [ln for ln in doing if re.search(r"\b(simulate|sweep|monte_carlo_point)\(", ln)]
+        timed.append((float(m.get("duration") or 0.0), i, (sims or doing or src or [""])[0][:60],
+                      c.get("execution_count")))
+    imports = sum(d for d, i, *_ in timed if i == setup)
+    split = {"startup": t_call - t_start, "kernel_start": first - t_call, "imports": imports,
+             "cells": last - first - imports, "shutdown": t_done - last}
     top = [{"cell": i, "seconds": round(d, 3), "first_line": line, "in": n}
            for d, i, line, n in sorted(timed, key=lambda t: (-t[0], t[1]))[:5]]
-    return {"phases": split, "total": round(t_done - t_start, 3), "top_cells": top}
+    return {"phases": {k: round(v, 3) for k, v in split.items()},
+            "total": round(t_done - t_start, 3), "top_cells": top}
 
 
 def _stop_kernels() -> None:
@@ -419,36 +344,17 @@ def _stop_kernels() -> None:
                     os.waitpid(k, os.WNOHANG)
 
 
-def _kernel_environ(base) -> dict:
-    """What :func:`execute` adds to ``base`` for its kernels: no progress bars (tqdm's own
-    switch), fixed hashing, the project root, and this checkout first on ``PYTHONPATH``."""
-    here = str(paths.PACKAGE.parents[1])
-    rest = [q for q in base.get("PYTHONPATH", "").split(os.pathsep) if q and q != here]
-    return {"TQDM_DISABLE": "1", "PYTHONHASHSEED": "0", "NITE_ROOT": str(paths.ROOT),
-            "PYTHONPATH": os.pathsep.join([here, *rest])}
-
-
-def _rel(path: Path, start: Path) -> str:
-    """``path`` relative to ``start`` when both lie in the checkout, else absolute."""
-    root, path, start = paths.ROOT.resolve(), path.resolve(), start.resolve()
-    if root in path.parents and root in start.parents:
-        return os.path.relpath(path, start)
-    return str(path)
-
-
 def execute(notebook: str, params: dict | None = None, out_dir: Path | None = None,
             results_dir=None, figures_dir=None, notebooks_dir=None, timeout=1800,
             quick: bool = False) -> Path:
-    """Execute ``notebooks_dir/<notebook>.ipynb`` with papermill, staged, and return the
-    executed notebook: it, the results and the figures reach ``out_dir``, ``results_dir``
-    and ``figures_dir`` (default ``build/executed``, ``reports/results``,
-    ``reports/figures``) only when it succeeds. ``params`` are checked against its parameters
-    cell and may hold ``quick`` (its short run); ``timeout`` is seconds per cell.
+    """Execute ``notebooks_dir/<notebook>.ipynb`` with papermill, staged: the executed
+    notebook (returned), its results and figures reach ``out_dir``, ``results_dir`` and
+    ``figures_dir`` (default ``build/executed``, ``reports/``) only if it succeeds.
+    ``params`` are checked against its parameters cell and may hold ``quick``.
 
-    A bad name or parameter, or a failed run (naming the cell; the partial run kept in the
-    failed folder) raises a one-line NiteError; SIGINT or SIGTERM stop the kernels, remove the
-    stage and raise :class:`Interrupted`. Either way the output folders are as they were.
-    """
+    A bad name or parameter, or a failed run (the partial run kept in the failed folder),
+    raises a one-line NiteError naming the cell; SIGINT or SIGTERM stop the kernels, remove
+    the stage and raise KeyboardInterrupt; either way the outputs are as they were."""
     try:
         import nbformat
         import papermill as pm
@@ -469,12 +375,18 @@ def execute(notebook: str, params: dict | None = None, out_dir: Path | None = No
     shutil.rmtree(stage, ignore_errors=True)
     for sub in ("results", "figures"):
         (stage / sub).mkdir(parents=True)
-    run.update(results_dir=_rel(stage / "results", src.parent),
-               figures_dir=_rel(stage / "figures", src.parent))
+    # relative to the notebook, as a user's own run would give them
+    run.update({f"{sub}_dir": os.path.relpath((stage / sub).resolve(), src.parent.resolve())
+                for sub in ("results", "figures")})
     if quick:
         run["quick"] = True
     staged_nb = stage / executed.name
-    os.environ.update(_kernel_environ(os.environ))
+    # for the kernels: no progress bars (tqdm's own switch), fixed hashing, the project root,
+    # and this checkout first on PYTHONPATH
+    here = str(paths.PACKAGE.parents[1])
+    rest = [q for q in os.environ.get("PYTHONPATH", "").split(os.pathsep) if q and q != here]
+    os.environ.update(TQDM_DISABLE="1", PYTHONHASHSEED="0", NITE_ROOT=str(paths.ROOT),
+                      PYTHONPATH=os.pathsep.join([here, *rest]))
     t_call = time.time()
     with _signals_interrupt():
         try:
@@ -483,15 +395,13 @@ def execute(notebook: str, params: dict | None = None, out_dir: Path | None = No
                                     kernel_name=KERNEL_NAME, cwd=str(src.parent),
                                     progress_bar=False, log_output=False,
                                     execution_timeout=timeout,
-                                    # every cell has run and the notebook is written: a
-                                    # graceful shutdown only waits
+                                    # all is written: a graceful shutdown only waits; and the
+                                    # interrupt before the stop, which ipykernel logs, unlogged
                                     shutdown_kernel="immediate",
-                                    # jupyter_client interrupts a kernel before it stops it;
-                                    # ipykernel logs that at ERROR level on the build's stderr
                                     extra_arguments=["--IPKernelApp.log_level=CRITICAL"])
             finally:
                 _stop_kernels()             # and whatever they left (a sweep's workers)
-        except Interrupted:
+        except KeyboardInterrupt:
             shutil.rmtree(stage, ignore_errors=True)
             raise
         except Exception as exc:
@@ -518,20 +428,19 @@ def execute(notebook: str, params: dict | None = None, out_dir: Path | None = No
                                                                 "plotting")
                                          if isinstance(within.get(k), (int, float))})
                 _write_atomic(prov, json.dumps(record | timing, indent=2) + "\n")
-            pairs = _plan(stage, notebook, executed, Path(results_dir or paths.RESULTS),
-                          Path(figures_dir or paths.FIGURES), manifest)
-        except BaseException as exc:      # a full disk, an interrupt: nothing was promoted
-            shutil.rmtree(stage, ignore_errors=True)
-            if isinstance(exc, OSError):
-                raise NiteError(f"notebook {notebook} ran, but its outputs could not be "
-                                f"written: {_line(exc)}; the last good outputs are kept"
-                                ) from None
-            raise
-        try:
-            _promote(stage, pairs)
-        except OSError as exc:          # the plan stays: the next build finishes the moves
-            raise NiteError(f"notebook {notebook} ran, but its outputs could not be put in "
-                            f"place: {_line(exc)}") from None
+            _plan(stage, notebook, executed, Path(results_dir or paths.RESULTS),
+                  Path(figures_dir or paths.FIGURES), manifest)
+            _roll_forward(stage)
+        except BaseException as exc:      # a full disk, an interrupt
+            planned = (stage / PROMOTE_PLAN).exists()
+            if not planned:                 # nothing was promoted; else the next build ends it
+                shutil.rmtree(stage, ignore_errors=True)
+            if not isinstance(exc, OSError):
+                raise
+            how = ("put in place (the next build finishes it)" if planned else
+                   "written (the last good outputs are kept)")
+            raise NiteError(f"notebook {notebook} ran, but its outputs could not be {how}: "
+                            f"{_line(exc)}") from None
     print(f"executed {notebook} in {t_done - t_call:.1f} s", file=sys.stderr)
     return executed
 
@@ -541,11 +450,9 @@ def longest_first(names=None, results_dir: Path = paths.RESULTS) -> list[str]:
     longest last run first (its ``<nb>.provenance.json``'s ``total`` in ``results_dir``), one
     never run ahead of all, ties by name; with ``-j2`` the two slots then finish together."""
     def last_total(name):
-        try:
-            return float(json.loads(
-                (results_dir / f"{name}.provenance.json").read_text())["total"])
-        except (OSError, ValueError, KeyError, TypeError):
-            return float("inf")
+        with contextlib.suppress(OSError, ValueError, KeyError, TypeError):
+            return float(json.loads((results_dir / f"{name}.provenance.json").read_text())["total"])
+        return float("inf")
 
     names = list(names if names is not None else paths.notebook_names())
     return sorted(names, key=lambda n: (-last_total(n), n))
@@ -563,7 +470,6 @@ def main(argv=None) -> int:
     pa = sub.add_parser("params", help="clean up and write every notebook's parameters")
     e = sub.add_parser("execute", help="execute one notebook (what make runs)")
     e.add_argument("notebook")
-    e.add_argument("--quick", action="store_true")
     v = sub.add_parser("verdict", help="the report's recorded verdict: its line and exit status")
     for p in (pa, v):
         p.add_argument("--section", action="store_true",
@@ -581,8 +487,8 @@ def main(argv=None) -> int:
             paths.check_notebook(ns.notebook)
             pf = paths.PARAMS / f"{ns.notebook}.json"
             params = json.loads(pf.read_text() or "{}") if pf.exists() else {}
-            with _notebook_lock(ns.notebook):
-                execute(ns.notebook, params, quick=ns.quick)
+            with _lock(ns.notebook):
+                execute(ns.notebook, params)
         elif ns.cmd == "verdict":
             return _verdict_step(section)
         elif ns.cmd == "quick":
@@ -594,18 +500,14 @@ def main(argv=None) -> int:
         else:
             print(" ".join(longest_first()))
         return 0
-    except KeyboardInterrupt as exc:       # Interrupted (SIGINT, SIGTERM) or a plain one
+    except KeyboardInterrupt as exc:       # SIGINT or SIGTERM
         print(f"build: stopped by {str(exc) or 'SIGINT'}; the last good outputs are kept",
               file=sys.stderr)
         return 130
     except (NiteError, OSError, ImportError) as exc:
-        if ns.cmd != "params":
-            what, tail = "build", ""
-        elif section is None:
-            what, tail = "make report", ""
-        else:
-            what, tail = "make section", "; nothing ran"
-        print(f"{what}: error: {_line(exc)}{tail}", file=sys.stderr)
+        what = "build" if ns.cmd != "params" else "make report" if section is None else ""
+        print(f"{what or 'make section'}: error: {_line(exc)}{'' if what else '; nothing ran'}",
+              file=sys.stderr)
         return 2
 
 

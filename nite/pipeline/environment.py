@@ -23,8 +23,7 @@ LOCK_FILE = paths.ROOT / "requirements.lock"
 _PIN = re.compile(r"^([A-Za-z0-9][A-Za-z0-9._-]*)(?:\[[^\]]*\])?==([^\s;\\]+)")
 
 
-def _normal(name: str) -> str:
-    """PEP 503's normal form of a distribution name."""
+def _normal(name: str) -> str:                      # PEP 503's normal form
     return re.sub(r"[-_.]+", "-", name).lower()
 
 
@@ -35,12 +34,11 @@ def lock_pins(lock=None) -> dict[str, str]:
     try:
         text = path.read_text(encoding="utf-8")
     except OSError as exc:
-        raise NiteError(f"{path}: cannot be read ({exc.strerror}); fix: restore it with git "
-                        "checkout -- requirements.lock, or make it with make lock") from None
+        raise NiteError(f"{path}: cannot be read ({exc.strerror}); fix: git checkout -- "
+                        "requirements.lock, or make lock") from None
     pins = {_normal(m.group(1)): m.group(2) for m in map(_PIN.match, text.splitlines()) if m}
     if not pins:
-        raise NiteError(f"{path}: pins no package (no name==version line); fix: make it "
-                        "with make lock")
+        raise NiteError(f"{path}: pins no package (no name==version line); fix: make lock")
     return pins
 
 

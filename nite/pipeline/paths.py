@@ -11,13 +11,11 @@ import os
 import re
 from pathlib import Path
 
-__all__ = [
-    "ROOT", "PACKAGE", "TEMPLATES", "NOTEBOOKS", "LABS", "DATA", "REFERENCE", "FIGURE_REFERENCE",
-    "QUICK_REFERENCE", "REPORTS", "FIGURES", "RESULTS", "COURSE", "REPORT_HTML", "REPORT_PDF",
-    "BENCH_JSON", "BUILD", "EXECUTED", "FAILED", "PARAMS", "STAGING", "LOCK", "MANIFESTS",
-    "VERDICT", "NOTEBOOK_NAME", "notebook_path", "notebook_names", "check_notebook",
-    "output_dir",
-]
+__all__ = ["ROOT", "PACKAGE", "TEMPLATES", "NOTEBOOKS", "LABS", "DATA", "REFERENCE",
+           "FIGURE_REFERENCE", "QUICK_REFERENCE", "REPORTS", "FIGURES", "RESULTS", "COURSE",
+           "REPORT_HTML", "REPORT_PDF", "BENCH_JSON", "BUILD", "EXECUTED", "FAILED", "PARAMS",
+           "STAGING", "LOCK", "MANIFESTS", "VERDICT", "NOTEBOOK_NAME", "notebook_path",
+           "notebook_names", "check_notebook", "output_dir"]
 
 
 def _root() -> Path:
@@ -52,10 +50,8 @@ FAILED = BUILD / "failed"
 PARAMS = BUILD / "params"
 STAGING = BUILD / "staging"
 LOCK = BUILD / "build.lock"
-#: what each notebook's last successful execution wrote, with digests (``<nb>.json``)
-MANIFESTS = BUILD / "manifests"
-#: the checks' verdict of the report last rendered (its exit status and the report's digest)
-VERDICT = BUILD / "verdict.json"
+MANIFESTS = BUILD / "manifests"     # <nb>.json: what its last run wrote, with digests
+VERDICT = BUILD / "verdict.json"    # the report's verdict, with the report's digest
 
 #: what a notebook's name looks like: ``03_theorem`` (no separators, no dots, bounded)
 NOTEBOOK_NAME = re.compile(r"[0-9][0-9A-Za-z_-]{0,63}")
