@@ -131,11 +131,10 @@ def layout(tmp_path, monkeypatch):
              "REPORTS": root / "reports", "FIGURES": root / "reports" / "figures",
              "RESULTS": root / "reports" / "results", "MANIFESTS": root / "build" / "manifests",
              "VERDICT": root / "build" / "verdict.json",
-             "REPORT_HTML": root / "reports" / "report.html"}
+             "REPORT_HTML": root / "reports" / "report.html", "LOCKS": root / "build" / "locks",
+             "RENDER_STAMP": root / "build" / "render.stamp"}
     for k, v in names.items():
         monkeypatch.setattr(paths, k, v)
-    monkeypatch.setattr(build, "LOCKS", root / "build" / "locks")
-    monkeypatch.setattr(build, "RENDER_STAMP", root / "build" / "render.stamp")
     for k in ("EXECUTED", "PARAMS", "FIGURES", "RESULTS"):
         names[k].mkdir(parents=True)
     _restore_kernel_vars(monkeypatch)
@@ -170,7 +169,7 @@ def test_debris_of_an_interrupted_build_is_removed_and_reported(layout):
     unfinished.mkdir(parents=True)
     (unfinished / "half.svg").write_text("half")
     junk = [layout["EXECUTED"] / ".99_nb.ipynb.123.tmp", layout["PARAMS"] / ".99_nb.json.9.tmp",
-            layout["RESULTS"] / ".99_nb.json.5.tmp", layout["FIGURES"] / ".figB.tmp.png"]
+            layout["RESULTS"] / ".99_nb.json.5.tmp", layout["FIGURES"] / ".figB.svg.7.tmp"]
     for j in junk:
         j.write_text("junk")
     keep = layout["FIGURES"] / "figA.svg"

@@ -6,17 +6,17 @@ PARAMS as data, in ``NITE_NB``/``NITE_PARAMS``), removes what an interrupted bui
 writes each ``build/params/NB.json`` atomically and only when it changes (so make re-executes
 exactly what changed), touches it when the notebook's outputs are missing or corrupt (against
 its manifest), and touches ``build/render.stamp`` when the report's verdict is not its own.
-``execute NB``: papermill's stock ``execute_notebook`` on the standard ``python3`` kernel,
-into ``build/staging/NB/``; only a run that succeeds is promoted, by renames, into
-``reports/figures``, ``reports/results`` and last ``build/executed/NB.ipynb`` (make's target).
-A failed run goes to ``build/failed/NB/``; SIGINT/SIGTERM stop the kernel and its workers and
-remove the stage; either way the last good outputs stay. ``verdict``, the last recipe of
-``make report``/``make section``: exits with the status the report step recorded
-(``build/verdict.json``), printing its line when it is a failure.
+``execute NB``: papermill's stock ``execute_notebook`` on the standard ``python3`` kernel.
+``verdict``, the last recipe of ``make report``/``make section``: exits with the status the
+report step recorded (``build/verdict.json``), printing its line when it is a failure.
 
-Builds in one checkout are serialised with :mod:`filelock` (``flock``, released when a
-process dies, so never stale): ``params`` holds the build lock, each ``execute`` its
-notebook's lock, and debris is removed only under the lock of the notebook it belongs to.
+Hand-written, as papermill has no transaction and jupyter_client stops a kernel but not its
+workers: the notebook writes into ``build/staging/NB/``, and only a run that succeeds is
+promoted, by renames, into ``reports/`` and last ``build/executed/NB.ipynb`` (make's
+target); a failed run goes to ``build/failed/NB/``; SIGINT/SIGTERM stop the kernel's process
+group and remove the stage. Builds in one checkout are serialised with :mod:`filelock`:
+``params`` holds the build lock, each ``execute`` its notebook's, and debris is removed only
+under the lock of the notebook it belongs to.
 """
 
 from __future__ import annotations
@@ -55,10 +55,6 @@ KERNEL_NAME = "python3"
 NOTEBOOK_MODULES = ("papermill", "nbformat", "nbconvert", "ipykernel", "jupyter_client",
                     "filelock")
 PROMOTE_PLAN = "PROMOTE.json"
-LOCKS = paths.BUILD / "locks"
-#: a prerequisite of the report, touched when it must be rendered again though nothing it is
-#: made from changed (its recorded verdict is lost or not its own)
-RENDER_STAMP = paths.BUILD / "render.stamp"
 #: when this module was imported: the "startup" phase runs from here to papermill's call
 _IMPORTED = time.time()
 
@@ -115,7 +111,7 @@ def _lock(notebook: str | None = None, wait: bool = True):
     process holds it, wait, saying so in one line, or (``wait=False``) raise a NiteError."""
     from filelock import FileLock, Timeout
 
-    lock = LOCKS / f"{paths.notebook_path(notebook).stem}.lock" if notebook else paths.LOCK
+    lock = paths.LOCKS / f"{paths.notebook_path(notebook).stem}.lock" if notebook else paths.LOCK
     what = f"another build executing {notebook}" if notebook else "another build"
     lock.parent.mkdir(parents=True, exist_ok=True)
     fl = FileLock(lock)
@@ -151,8 +147,8 @@ def _clean_debris(names=None, say=print) -> list[str]:
                 # temporary files are named .<target>.<pid>.tmp; figures name no notebook
                 for d in (paths.EXECUTED, paths.RESULTS, paths.PARAMS, paths.MANIFESTS,
                           paths.FIGURES):
-                    for p in sorted(d.glob(".*.tmp*" if d == paths.FIGURES else
-                                           f".{name}.*tmp*")):
+                    for p in sorted(d.glob(".*.tmp" if d == paths.FIGURES else
+                                           f".{name}.*.tmp")):
                         p.unlink(missing_ok=True)
                         done.append(f"removed {_shown(p)}")
         except NiteError:           # executing now, in another build (or not a notebook's name)
@@ -256,13 +252,14 @@ def _prepare(section: str | None = None, section_params: str = "", say=print) ->
             if problems:
                 say(f"build: {name}: {'; '.join(problems)[:400]}: re-executing it")
                 os.utime(path)
-        if not RENDER_STAMP.exists():        # old, but not 0: make reads 0 as "no such file"
-            RENDER_STAMP.touch()
-            os.utime(RENDER_STAMP, (1e9, 1e9))
+        stamp = paths.RENDER_STAMP
+        if not stamp.exists():               # old, but not 0: make reads 0 as "no such file"
+            stamp.touch()
+            os.utime(stamp, (1e9, 1e9))
         if paths.REPORT_HTML.exists() and read_verdict() is None:
             say(f"build: {_shown(paths.REPORT_HTML)} has no recorded verdict of its checks "
                 "(or changed since): rendering it again")
-            os.utime(RENDER_STAMP)
+            os.utime(stamp)
 
 
 def _verdict_step(section: str | None = None) -> int:
@@ -355,11 +352,9 @@ def execute(notebook: str, params: dict | None = None, out_dir: Path | None = No
     A bad name or parameter, or a failed run (the partial run kept in the failed folder),
     raises a one-line NiteError naming the cell; SIGINT or SIGTERM stop the kernels, remove
     the stage and raise KeyboardInterrupt; either way the outputs are as they were."""
-    try:
-        import nbformat
-        import papermill as pm
-    except ImportError as exc:
-        raise missing_package(exc) or exc from None
+    import nbformat
+    import papermill as pm
+
     nb_dir = Path(notebooks_dir or paths.NOTEBOOKS)
     src = paths.notebook_path(notebook, nb_dir)
     if not src.exists():
@@ -505,8 +500,9 @@ def main(argv=None) -> int:
               file=sys.stderr)
         return 130
     except (NiteError, OSError, ImportError) as exc:
-        what = "build" if ns.cmd != "params" else "make report" if section is None else ""
-        print(f"{what or 'make section'}: error: {_line(exc)}{'' if what else '; nothing ran'}",
+        in_section = ns.cmd == "params" and section is not None
+        who = "build" if ns.cmd != "params" else "make section" if in_section else "make report"
+        print(f"{who}: error: {_line(exc)}{'; nothing ran' if in_section else ''}",
               file=sys.stderr)
         return 2
 

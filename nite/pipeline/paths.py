@@ -14,8 +14,8 @@ from pathlib import Path
 __all__ = ["ROOT", "PACKAGE", "TEMPLATES", "NOTEBOOKS", "LABS", "DATA", "REFERENCE",
            "FIGURE_REFERENCE", "QUICK_REFERENCE", "REPORTS", "FIGURES", "RESULTS", "COURSE",
            "REPORT_HTML", "REPORT_PDF", "BENCH_JSON", "BUILD", "EXECUTED", "FAILED", "PARAMS",
-           "STAGING", "LOCK", "MANIFESTS", "VERDICT", "NOTEBOOK_NAME", "notebook_path",
-           "notebook_names", "check_notebook", "output_dir"]
+           "STAGING", "LOCK", "LOCKS", "RENDER_STAMP", "MANIFESTS", "VERDICT", "NOTEBOOK_NAME",
+           "notebook_path", "notebook_names", "check_notebook", "output_dir"]
 
 
 def _root() -> Path:
@@ -50,6 +50,8 @@ FAILED = BUILD / "failed"
 PARAMS = BUILD / "params"
 STAGING = BUILD / "staging"
 LOCK = BUILD / "build.lock"
+LOCKS = BUILD / "locks"             # <nb>.lock: held while a build executes it
+RENDER_STAMP = BUILD / "render.stamp"   # touched to have make render the report again
 MANIFESTS = BUILD / "manifests"     # <nb>.json: what its last run wrote, with digests
 VERDICT = BUILD / "verdict.json"    # the report's verdict, with the report's digest
 
