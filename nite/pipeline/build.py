@@ -130,9 +130,8 @@ def _lock(notebook: str | None = None, wait: bool = True):
 
 
 def _clean_debris(names=None, say=print) -> list[str]:
-    """Under each notebook's lock (skipping one another build executes now): finish a
-    promotion a crash cut short, remove an unfinished stage and the temporary files an
-    interrupted step left; say what was done in one line, and return it."""
+    """Under each notebook's lock (one another build executes now is skipped): finish a cut
+    short promotion, remove an unfinished stage and temporary files; say so in one line."""
     staged = {p.name for p in paths.STAGING.glob("*")}
     done = []
     for name in sorted(staged | set(paths.notebook_names() if names is None else names)):
@@ -160,9 +159,8 @@ def _clean_debris(names=None, say=print) -> list[str]:
 
 def _plan(stage: Path, notebook: str, executed: Path, results: Path, figures: Path,
           manifest: Path) -> None:
-    """Write into the stage the manifest (every destination with the sha256 of what will land
-    there) and the plan of what moves where: figures, results, the manifest, and last the
-    executed notebook (make's target)."""
+    """Write into the stage its manifest (each destination, the sha256 of what lands there)
+    and the plan: figures, results, the manifest, last the executed notebook (make's target)."""
     pairs = [(f, dest / f.name) for sub, dest in (("figures", figures), ("results", results))
              for f in sorted((stage / sub).glob("*")) if f.is_file()]
     pairs.append((stage / executed.name, executed))
@@ -221,9 +219,8 @@ def _output_problems(notebook: str) -> list[str]:
 
 
 def _prepare(section: str | None = None, section_params: str = "", say=print) -> None:
-    """The ``params`` step: check the section asked for (a NiteError when it is unknown or its
-    parameters are bad), clean up, write every notebook's parameter file, and touch what must
-    be remade (a notebook whose outputs are lost, the report whose verdict is)."""
+    """The ``params`` step: check the section (a NiteError when unknown or its parameters are
+    bad), clean up, write the parameter files, touch what must be remade."""
     names = paths.notebook_names()
     if section is not None:
         if not section:
@@ -289,11 +286,9 @@ def _epoch(iso) -> float | None:
 
 def phases(nb, t_start: float, t_call: float, t_done: float) -> dict:
     """Where one execution spent its time, in seconds, from papermill's per-cell times and
-    the epoch times of this step's import (``t_start``), its call to papermill and the
-    return: ``startup`` (import to the call), ``kernel_start`` (to the first cell),
-    ``imports`` (the set-up cell, the first after the parameters), ``cells`` (the others and
-    the gaps between) and ``shutdown``; with the ``total`` and the slowest five cells
-    (``{"cell": index, "in": execution count, "seconds", "first_line"}``)."""
+    the epoch times of this module's import, the call to papermill and its return: phases
+    ``startup``, ``kernel_start``, ``imports`` (the set-up cell), ``cells`` (the others and the
+    gaps) and ``shutdown``; the ``total``; the five slowest ``top_cells``."""
     code = [(i, c, c.metadata.get("papermill", {})) for i, c in enumerate(nb.cells)
             if c.cell_type == "code"]
     starts = [t for t in (_epoch(m.get("start_time")) for *_, m in code) if t]
@@ -346,12 +341,10 @@ def execute(notebook: str, params: dict | None = None, out_dir: Path | None = No
             quick: bool = False) -> Path:
     """Execute ``notebooks_dir/<notebook>.ipynb`` with papermill, staged: the executed
     notebook (returned), its results and figures reach ``out_dir``, ``results_dir`` and
-    ``figures_dir`` (default ``build/executed``, ``reports/``) only if it succeeds.
-    ``params`` are checked against its parameters cell and may hold ``quick``.
-
-    A bad name or parameter, or a failed run (the partial run kept in the failed folder),
-    raises a one-line NiteError naming the cell; SIGINT or SIGTERM stop the kernels, remove
-    the stage and raise KeyboardInterrupt; either way the outputs are as they were."""
+    ``figures_dir`` (default ``build/executed``, ``reports/``) only if it succeeds. ``params``
+    are checked against its parameters cell and may hold ``quick``. A failure is a one-line
+    NiteError naming the cell (the partial run kept in the failed folder); SIGINT or SIGTERM
+    stop the kernels, remove the stage and raise KeyboardInterrupt."""
     import nbformat
     import papermill as pm
 
