@@ -18,6 +18,17 @@ from nite.pipeline import build, paths
 from nite.pipeline.build import KERNEL_NAME, execute, parse_params
 
 build_lock, clean_debris = build._lock, build._clean_debris
+KERNEL_VARS = ("TQDM_DISABLE", "PYTHONHASHSEED", "NITE_ROOT", "PYTHONPATH")
+
+
+def _restore_kernel_vars(monkeypatch):
+    """execute() puts its kernels' variables into os.environ (NITE_ROOT: a temporary root):
+    restored after the test, so that no later test's subprocess inherits them."""
+    for k in KERNEL_VARS:
+        old = os.environ.get(k)
+        monkeypatch.setenv(k, old or "")
+        if old is None:
+            monkeypatch.delenv(k)
 
 PARAMS = "x = 1\nquick = False\nresults_dir = None\nfigures_dir = None"
 SAVE = ("import pathlib\nd = pathlib.Path(figures_dir); d.mkdir(parents=True, exist_ok=True)\n"
@@ -73,7 +84,7 @@ def test_a_notebook_that_fails_after_saving_leaves_the_outputs_as_they_were(fold
     assert (folders["results_dir"] / "99_nb.json").read_text() == "last good"
     failed = folders["out_dir"].parent / "failed" / "99_nb"
     assert (failed / "figures" / "figA.svg").read_text() == "new 2"      # kept to debug
-    assert not (folders["out_dir"] / ".staging" / "99_nb").exists()
+    assert not (folders["out_dir"].parent / "staging" / "99_nb").exists()
 
 
 @pytest.mark.slow
@@ -92,8 +103,7 @@ def test_a_notebook_that_succeeds_is_promoted_with_its_time_split(folders):
     assert ph["cells"] >= 0.3                          # the sleeping cell
     assert meta["top_cells"][0]["first_line"].startswith("import time")
     assert sum(ph.values()) == pytest.approx(meta["total"], abs=0.5)
-    assert not (folders["out_dir"] / ".staging").exists() or \
-        not any((folders["out_dir"] / ".staging").iterdir())
+    assert not any((folders["out_dir"].parent / "staging").iterdir())
 
 
 def test_build_parameters_and_bad_values_are_refused_before_running(folders):
@@ -121,18 +131,13 @@ def layout(tmp_path, monkeypatch):
              "REPORTS": root / "reports", "FIGURES": root / "reports" / "figures",
              "RESULTS": root / "reports" / "results", "MANIFESTS": root / "build" / "manifests",
              "VERDICT": root / "build" / "verdict.json",
-             "REPORT_HTML": root / "reports" / "report.html"}
+             "REPORT_HTML": root / "reports" / "report.html", "LOCKS": root / "build" / "locks",
+             "RENDER_STAMP": root / "build" / "render.stamp"}
     for k, v in names.items():
         monkeypatch.setattr(paths, k, v)
-    monkeypatch.setattr(build, "LOCKS", root / "build" / "locks")
-    monkeypatch.setattr(build, "RENDER_STAMP", root / "build" / "render.stamp")
     for k in ("EXECUTED", "PARAMS", "FIGURES", "RESULTS"):
         names[k].mkdir(parents=True)
-    # execute() puts its kernels' variables into os.environ (NITE_ROOT: this temporary
-    # root); saved here so that they are restored after the test and no later test's
-    # subprocess inherits a root that no longer exists
-    for k, v in build._kernel_environ(os.environ).items():
-        monkeypatch.setenv(k, os.environ.get(k, v))
+    _restore_kernel_vars(monkeypatch)
     return names
 
 
@@ -145,14 +150,15 @@ def test_a_promotion_cut_short_is_finished_by_the_next_run(layout):
     (stage / "results" / "99_nb.json").write_text("new")
     (stage / "99_nb.ipynb").write_text("new")
     (layout["FIGURES"] / "f2.svg").write_text("old")
-    plan = build._staged_plan(stage, layout["EXECUTED"] / "99_nb.ipynb", layout["RESULTS"],
-                              layout["FIGURES"])
-    assert plan[-1][1].name == "99_nb.ipynb"           # make's target moves last
-    build._write_atomic(stage / build.PROMOTE_PLAN,
-                        json.dumps([[str(s), str(d)] for s, d in plan]))
-    os.replace(plan[0][0], plan[0][1])                 # ... and the build dies here
+    build._plan(stage, "99_nb", layout["EXECUTED"] / "99_nb.ipynb", layout["RESULTS"],
+                layout["FIGURES"], layout["MANIFESTS"] / "99_nb.json")
+    plan = json.loads((stage / build.PROMOTE_PLAN).read_text())
+    assert [os.path.basename(d) for _, d in plan] == [
+        "f1.svg", "f2.svg", "99_nb.json", "99_nb.json", "99_nb.ipynb"]  # make's target last
+    os.replace(*plan[0])                               # ... and the build dies here
     said = clean_debris(["99_nb"], say=lambda m: None)
-    assert said == ["finished promoting 99_nb (3 files)"]
+    assert said == ["finished promoting 99_nb (4 files)"]
+    assert build._output_problems("99_nb") == []
     assert (layout["FIGURES"] / "f2.svg").read_text() == "new"
     assert (layout["EXECUTED"] / "99_nb.ipynb").read_text() == "new"
     assert not stage.exists()
@@ -163,14 +169,14 @@ def test_debris_of_an_interrupted_build_is_removed_and_reported(layout):
     unfinished.mkdir(parents=True)
     (unfinished / "half.svg").write_text("half")
     junk = [layout["EXECUTED"] / ".99_nb.ipynb.123.tmp", layout["PARAMS"] / ".99_nb.json.9.tmp",
-            layout["RESULTS"] / "99_nb.json.tmp"]
+            layout["RESULTS"] / ".99_nb.json.5.tmp", layout["FIGURES"] / ".figB.svg.7.tmp"]
     for j in junk:
         j.write_text("junk")
     keep = layout["FIGURES"] / "figA.svg"
     keep.write_text("good")
     messages = []
     done = clean_debris(["99_nb"], say=messages.append)
-    assert len(done) == 4 and len(messages) == 1 and "interrupted build" in messages[0]
+    assert len(done) == 5 and len(messages) == 1 and "interrupted build" in messages[0]
     assert not any(j.exists() for j in junk) and not (layout["STAGING"] / "99_nb").exists()
     assert keep.read_text() == "good"
     assert clean_debris(["99_nb"], say=messages.append) == [] and len(messages) == 1
@@ -179,7 +185,7 @@ def test_debris_of_an_interrupted_build_is_removed_and_reported(layout):
 def test_the_stage_of_a_notebook_another_build_executes_is_left_alone(layout):
     stage = layout["STAGING"] / "99_nb" / "figures"
     stage.mkdir(parents=True)
-    with build._notebook_lock("99_nb"):             # another build executes it right now
+    with build._lock("99_nb"):             # another build executes it right now
         assert clean_debris(["99_nb"], say=lambda m: None) == []
     assert stage.is_dir()
     assert clean_debris(["99_nb"], say=lambda m: None) == [
@@ -187,16 +193,15 @@ def test_the_stage_of_a_notebook_another_build_executes_is_left_alone(layout):
 
 
 def test_a_second_build_waits_for_the_lock_or_is_refused(layout, capsys):
-    lock = layout["LOCK"]
     got = []
-    with build_lock(lock):
+    with build_lock():
         with pytest.raises(NiteError, match=r"another build is running in this checkout "
                                             r"\(build/build.lock is held\): wait"):
-            with build_lock(lock, wait=False):
+            with build_lock(wait=False):
                 pass
 
         def second():
-            with build_lock(lock):
+            with build_lock():
                 got.append(time.monotonic())
 
         waiter = threading.Thread(target=second)
@@ -302,16 +307,13 @@ def test_outputs_are_verified_against_their_manifest(layout, tmp_path):
     assert [f["path"] for f in record["files"]] == [
         "reports/figures/figA.svg", "reports/results/99_nb.json", "build/executed/99_nb.ipynb"]
     assert build._output_problems("99_nb") == []
-    said = []
-    assert build._verify_outputs(["99_nb"], say=said.append) == [] and said == []
     ex = layout["EXECUTED"] / "99_nb.ipynb"
     ex.write_bytes(ex.read_bytes()[:50])
     (layout["RESULTS"] / "99_nb.json").unlink()
     (layout["FIGURES"] / "figA.svg").write_text("edited")
-    assert build._verify_outputs(["99_nb"], say=said.append) == ["99_nb"]
-    assert said == ["build: 99_nb: reports/figures/figA.svg is not what the build wrote; "
-                    "reports/results/99_nb.json is missing; build/executed/99_nb.ipynb is "
-                    "corrupt (not JSON): re-executing it"]
+    assert build._output_problems("99_nb") == [
+        "reports/figures/figA.svg is not what the build wrote",
+        "reports/results/99_nb.json is missing", "build/executed/99_nb.ipynb is corrupt (not JSON)"]
     assert ex.read_bytes()                                       # nothing is deleted
     (layout["MANIFESTS"] / "99_nb.json").unlink()
     assert build._output_problems("99_nb") == [
@@ -397,16 +399,16 @@ def _enospc(*args, **kwargs):
 def test_a_full_disk_while_writing_the_outputs_is_one_line_and_keeps_the_last_good(
         folders, monkeypatch):
     (folders["notebooks_dir"] / "99_nb.ipynb").write_text(json.dumps(notebook([SAVE], PARAMS)))
-    monkeypatch.setattr(build, "_write_manifest", _enospc)
+    monkeypatch.setattr(build, "_plan", _enospc)
     with pytest.raises(NiteError) as info:
         execute("99_nb", {"x": 2}, **folders)
     msg = str(info.value)
-    assert "\n" not in msg and "no space left on the device while writing " \
-        "reports/results/99_nb.json" in msg and "make clean" in msg
+    assert "\n" not in msg and "no space left on device writing reports/results/99_nb.json: " \
+        "free space" in msg and "the last good outputs are kept" in msg
     assert (folders["figures_dir"] / "figA.svg").read_text() == "last good"
     assert (folders["results_dir"] / "99_nb.json").read_text() == "last good"
     assert not (folders["out_dir"] / "99_nb.ipynb").exists()
-    assert not (folders["out_dir"] / ".staging" / "99_nb").exists()
+    assert not (folders["out_dir"].parent / "staging" / "99_nb").exists()
 
 
 @pytest.mark.slow
@@ -415,17 +417,18 @@ def test_a_full_disk_during_the_promotion_is_finished_by_the_next_build(layout, 
     nbs = tmp_path / "nbs"
     nbs.mkdir()
     (nbs / "99_nb.ipynb").write_text(json.dumps(notebook([SAVE], PARAMS)))
-    real_move = build._move
-    monkeypatch.setattr(build, "_move", _enospc)
-    with pytest.raises(NiteError, match="could not be put in place: no space left"):
+    real_move = build.shutil.move
+    monkeypatch.setattr(build.shutil, "move", _enospc)
+    with pytest.raises(NiteError, match=r"could not be put in place \(the next build finishes "
+                                        r"it\): no space left"):
         execute("99_nb", {"x": 7}, notebooks_dir=nbs)
-    monkeypatch.setattr(build, "_move", real_move)
+    monkeypatch.setattr(build.shutil, "move", real_move)
     assert clean_debris(["99_nb"], say=lambda m: None) == ["finished promoting 99_nb (4 files)"]
     assert build._output_problems("99_nb") == []
     assert (layout["FIGURES"] / "figA.svg").read_text() == "new 7"
 
 
-def test_a_lock_file_of_another_user_is_one_line(layout, monkeypatch):
+def test_a_lock_file_of_another_user_is_one_line(layout, monkeypatch, capsys):
     real_open = os.open
 
     def refuse(path, *a, **k):
@@ -434,21 +437,18 @@ def test_a_lock_file_of_another_user_is_one_line(layout, monkeypatch):
         return real_open(path, *a, **k)
 
     monkeypatch.setattr(os, "open", refuse)
-    layout["LOCK"].parent.mkdir(parents=True, exist_ok=True)
-    with pytest.raises(NiteError) as info:
-        with build_lock(layout["LOCK"]):
-            pass
-    assert str(info.value).startswith("cannot open the build lock build/build.lock "
-                                      "(Permission denied")
-    assert "rm -f 'build/build.lock'" in str(info.value)
+    assert build.main(["params"]) == 2
+    (line,) = capsys.readouterr().err.strip().splitlines()
+    assert line.startswith("make report: error: permission denied on ") and \
+        line.split(" on ")[1].startswith(f"{layout['LOCK']}: make it yours")
 
 
 @pytest.mark.parametrize("err, fix", [
     (OSError(errno.ENOSPC, "No space left on device", "build/params/.03.json.1.tmp"),
-     "no space left on the device while writing build/params/.03.json.1.tmp"),
+     "no space left on device writing build/params/.03.json.1.tmp: free space"),
     (PermissionError(errno.EACCES, "Permission denied", "reports/results"),
-     "cannot write reports/results (Permission denied): make it writable"),
-    (OSError(errno.EROFS, "Read-only file system", "build"), "cannot write build"),
+     "permission denied on reports/results: make it yours to read and write"),
+    (OSError(errno.EROFS, "Read-only file system", "build"), "read-only file system writing build"),
 ])
 def test_an_os_error_in_the_driver_is_one_line_and_exit_2(monkeypatch, capsys, err, fix):
     def fail(*a, **k):
@@ -470,8 +470,8 @@ def test_a_venv_without_papermill_says_run_make_install():
                              text=True, timeout=120, env=env, cwd=paths.ROOT)
         lines = out.stderr.strip().splitlines()
         assert out.returncode == 2 and len(lines) == 1, out.stderr
-        assert "lacks papermill" in lines[0] and lines[0].endswith(
-            "run make install (it reinstalls .venv from requirements.lock)")
+        assert "the package papermill is missing from this environment" in lines[0]
+        assert lines[0].endswith("run make install")
 
 
 def test_execute_calls_stock_papermill_on_python3_without_kernel_log_lines(folders,
@@ -493,8 +493,7 @@ def test_execute_calls_stock_papermill_on_python3_without_kernel_log_lines(folde
             json.dump(nb, f)
 
     monkeypatch.setattr(pm, "execute_notebook", fake)
-    for k, v in build._kernel_environ(os.environ).items():     # restored after the test
-        monkeypatch.setenv(k, os.environ.get(k, v))
+    _restore_kernel_vars(monkeypatch)
     (folders["notebooks_dir"] / "99_nb.ipynb").write_text(json.dumps(notebook([SAVE], PARAMS)))
     execute("99_nb", {"x": 4}, **folders)
     (kw,) = calls
@@ -503,5 +502,5 @@ def test_execute_calls_stock_papermill_on_python3_without_kernel_log_lines(folde
     assert kw["parameters"]["x"] == 4
     assert (folders["figures_dir"] / "figA.svg").read_text() == "new"
     assert (folders["out_dir"] / "99_nb.ipynb").exists()
-    assert not (folders["out_dir"] / ".staging" / "99_nb").exists()
+    assert not (folders["out_dir"].parent / "staging" / "99_nb").exists()
     assert os.environ["TQDM_DISABLE"] == "1"
