@@ -22,8 +22,8 @@ EXECUTED  := $(NB_ORDER:%=build/executed/%.ipynb)
 # report or its template (editing those re-renders, it never re-executes)
 SCIENCE     := $(wildcard nite/*.py)
 NB_PIPELINE := $(wildcard $(addprefix nite/pipeline/,__init__.py paths.py parameters.py results.py))
-# the report's sources: the pipeline but for the build's and the course's steps
-REPORT_SRC  := $(filter-out $(NB_PIPELINE) nite/pipeline/build.py nite/pipeline/course.py, \
+# the report's sources: the pipeline but for the build's step
+REPORT_SRC  := $(filter-out $(NB_PIPELINE) nite/pipeline/build.py, \
                  $(wildcard nite/pipeline/*.py nite/pipeline/*/*.py nite/pipeline/*.json \
                             nite/pipeline/templates/*/* nite/pipeline/templates/*))
 PARAM_FILES := $(NOTEBOOKS:%=build/params/%.json)
