@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from collections import Counter
 from pathlib import Path
 
 from ...errors import NiteError
@@ -84,10 +85,10 @@ def _run(ns) -> int:
     figs = [] if ns.quick else run_figure_checks(ns.figures, ns.figure_reference, ns.results,
                                                  nbs)
     allrows = rows + figs
+    count = Counter(r.verdict for r in allrows)
     bad = [r for r in allrows if r.verdict in FAILING]
-    count = {v: sum(r.verdict == v for r in allrows) for v in ("n/a", "not reproduced")}
     print(format_table(rows) + ("\n\n" + format_figure_table(figs) if figs else ""))
-    print(f"\ncheck: {len(allrows) - len(bad) - sum(count.values())} passed, {len(bad)} failed"
+    print(f"\ncheck: {count['pass']} passed, {len(bad)} failed"
           + (f", {count['not reproduced']} not reproduced (documented)"
              if count["not reproduced"] else "")
           + (f", {count['n/a']} n/a (non-default parameters)" if count["n/a"] else "")

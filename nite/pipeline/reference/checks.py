@@ -58,12 +58,12 @@ class Check:
     notebook: str
     name: str
     kind: str
-    ours: object
-    reference: str
-    tolerance: str
-    difference: float | None
-    verdict: str
-    source: str
+    ours: object = None
+    reference: str = ""
+    tolerance: str = ""
+    difference: float | None = None
+    verdict: str = "fail"
+    source: str = ""
     note: str = ""
     locked: dict | None = None
 
@@ -133,10 +133,10 @@ def check_rows(refs: dict, results: dict, notebooks_dir=None, reference_dir=None
         changed = rec is not None and not default_run(rec, nb, notebooks_dir,
                                                       ref.get("mode") == "quick")
         for c in ref["checks"]:
-            note = f"not reproduced: {c['why']}" if c.get("expect") == "fail" else \
-                c.get("note", "")
-            row = Check(nb, c["name"], c["kind"], None, "", "", None, "n/a", c["source"], note,
-                        c.get("locked"))
+            fails = c.get("expect") == "fail"        # failing is expected, passing is news
+            row = Check(nb, c["name"], c["kind"], verdict="n/a", source=c["source"],
+                        note=f"not reproduced: {c['why']}" if fails else c.get("note", ""),
+                        locked=c.get("locked"))
             rows.append(row)
             if rec is None or c["name"] not in rec["results"]:
                 row.verdict = "n/a" if changed else "missing"
@@ -149,15 +149,12 @@ def check_rows(refs: dict, results: dict, notebooks_dir=None, reference_dir=None
             except KeyError as exc:
                 ok, row.reference = False, f"missing result {exc}"
             row.ours = rec["results"][c["name"]]["value"]
-            if changed:
-                continue
-            if c.get("expect") == "fail":   # failing is expected, passing is news
-                row.verdict = "fail" if ok else "not reproduced"
-                if ok:
-                    row.note = "expected to fail (documented non-reproduction) but passed: " \
-                               "review the entry"
-            else:
-                row.verdict = "pass" if ok else "fail"
+            if not changed:
+                row.verdict = ("fail" if ok else "not reproduced") if fails else \
+                    ("pass" if ok else "fail")
+            if not changed and fails and ok:
+                row.note = "expected to fail (documented non-reproduction) but passed: " \
+                           "review the entry"
     return rows
 
 
@@ -277,8 +274,7 @@ def _pointwise(s: dict, mine: dict, row: FigureCheck):
 
 
 def _envelope(s: dict, mine: dict, row: FigureCheck, why: str):
-    """Fill ``row`` over the steady window: the mean within ``mean_abs`` of the reference's,
-    the envelope (min, max) each within ``band_abs``."""
+    """Fill ``row``: steady-window mean within ``mean_abs``, min and max within ``band_abs``."""
     sw = s["switching"]
     row.kind = "figure:switching"
     row.tolerance = f"mean ±{sw['mean_abs']:g}, envelope ±{sw['band_abs']:g} over {sw['window']}"
@@ -336,14 +332,10 @@ def stderr_problem(ref: dict, ours: dict | None, name: str = "") -> str | None:
 def compare_figure(name: str, ref: dict, ours: dict | None, applicable: bool = True,
                    environment: dict | None = None, pointwise: bool = False,
                    check_stderr: bool = True) -> list[FigureCheck]:
-    """One :class:`FigureCheck` per reference series of figure ``name`` against its figure
-    data ``ours`` (None: missing), and a failing one per series the reference does not lock.
-
-    Not ``applicable`` (quick mode, non-default parameters): n/a. A ``switching`` series is
-    compared point by point only when ``environment`` matches the lock's or ``pointwise``
-    (``make accept``), else by its envelope. ``check_stderr``: raise a
-    :class:`ReferenceError` on implausible stored standard errors (:func:`stderr_problem`).
-    """
+    """A :class:`FigureCheck` per series of reference ``ref`` against figure data ``ours``
+    (None: missing), a failing one per series it does not lock; n/a if not ``applicable``. A
+    switching series goes point by point if ``pointwise`` or ``environment`` is the lock's;
+    ``check_stderr`` refuses implausible stored standard errors (:func:`stderr_problem`)."""
     why = "forced" if pointwise else ""
     if not pointwise and any("switching" in s for s in ref["series"]):
         pointwise, why = same_environment((ref.get("locked") or {}).get("environment"),
@@ -352,10 +344,11 @@ def compare_figure(name: str, ref: dict, ours: dict | None, applicable: bool = T
     rows = []
     for i, s in enumerate(ref["series"]):
         spec, mine = s["tolerance"], by_id.get(s["id"])
-        row = FigureCheck(ref["notebook"], f"{name}/{s['id']}", f"figure:{s['kind']}", None,
-                          "", f"{spec['k_stderr']:g} stderr" if "k_stderr" in spec else
-                          f"rel {spec.get('rel', 0):.0e}", None, "fail", ref["source"],
-                          figure=name, series=s["id"], points=len(s["y"]))
+        tol = f"{spec['k_stderr']:g} stderr" if "k_stderr" in spec else \
+            f"rel {spec.get('rel', 0):.0e}"
+        row = FigureCheck(ref["notebook"], f"{name}/{s['id']}", f"figure:{s['kind']}",
+                          tolerance=tol, source=ref["source"], figure=name, series=s["id"],
+                          points=len(s["y"]))
         rows.append(row)
         if not applicable:
             row.verdict, row.note = "n/a", "run in quick mode or with non-default parameters"
@@ -370,9 +363,9 @@ def compare_figure(name: str, ref: dict, ours: dict | None, applicable: bool = T
             row.tolerance += f"; pointwise: {why}" if "switching" in s else ""
             _pointwise(s, mine, row)
     locked = {s["id"] for s in ref["series"]}
-    rows += [FigureCheck(ref["notebook"], f"{name}/{sid}", "figure:new", None, "", "", None,
-                         "fail", ref["source"], "a series the reference does not lock: "
-                         "re-lock with make accept", figure=name, series=sid)
+    rows += [FigureCheck(ref["notebook"], f"{name}/{sid}", "figure:new", source=ref["source"],
+                         note="a series the reference does not lock: re-lock with make accept",
+                         figure=name, series=sid)
              for sid in by_id if sid not in locked and applicable]
     return rows
 
@@ -401,9 +394,8 @@ def run_figure_checks(figures_dir=None, figure_reference_dir=None, results_dir=N
         for r in compared:
             r.locked = ref.get("locked")
         rows += compared
-    rows += [FigureCheck(data["notebook"], name, "figure:new", None, "", "", None, "fail", "",
-                         "figure data without a reference: lock it with make accept",
-                         figure=name)
+    rows += [FigureCheck(data["notebook"], name, "figure:new", figure=name,
+                         note="figure data without a reference: lock it with make accept")
              for name, data in figs.items() if name not in refs and data.get("notebook")
              and not data.get("quick") and applicable(data["notebook"])]
     return rows

@@ -10,7 +10,6 @@ references. The untouched results must pass first. Every check counts; none is s
 
 from __future__ import annotations
 
-import contextlib
 import json
 import math
 import os
@@ -134,8 +133,7 @@ def _hostile_series(s: dict, case: dict) -> dict:
 
 
 def _refused(src: Path, shown: str, cases: dict, spoil, load, ignore=()) -> list[str]:
-    """For each case, a copy of folder ``src`` spoiled (``spoil(folder, case)``) must make
-    ``load(folder)`` raise a :class:`ReferenceError`: one line per case."""
+    """Each case spoils a copy of ``src``, which ``load`` must refuse: one line per case."""
     lines = []
     for what, case in cases.items():
         with tempfile.TemporaryDirectory() as tmp:
@@ -152,9 +150,7 @@ def _refused(src: Path, shown: str, cases: dict, spoil, load, ignore=()) -> list
 
 
 def _mutation(c: dict, values: dict) -> tuple[object, str]:
-    """The recorded value that must turn check ``c`` to "fail", and what was done: moved by
-    10 tolerances, an exact value changed, a bound crossed (mirrored across it), |x| at 1.5
-    x its abs_below. An expected failure is made to pass instead (which is drift)."""
+    """The recorded value that must fail ``c`` (an expected failure: pass), and what it did."""
     name, expect_fail = c["name"], c.get("expect") == "fail"
     ours = as_number(values[name]["value"])
     if "equals" in c:
@@ -187,8 +183,7 @@ def _mutation(c: dict, values: dict) -> tuple[object, str]:
 
 
 def _numbers(refs: dict, results: dict, notebooks_dir, reference_dir) -> list[str]:
-    """Mutate the recorded result of every number check, one at a time, in memory, and
-    require that check to fail."""
+    """Every number check's result mutated in memory, one at a time, must fail it."""
     lines = []
     for nb, ref in refs.items():
         rec = results.get(nb)
@@ -209,8 +204,7 @@ def _numbers(refs: dict, results: dict, notebooks_dir, reference_dir) -> list[st
 
 
 def _inflated_stderr(refs, figs, envs) -> list[str]:
-    """A Monte Carlo reference (else an ensemble) moved by 15 % with its error bars inflated
-    to 0.04 x max|y| must be refused (issue 17's attack)."""
+    """A Monte Carlo (else ensemble) reference moved 15 % with inflated bars is refused."""
     for kind in ("monte_carlo", "ensemble"):
         for fig, ref in refs.items():
             for j, s in enumerate(ref["series"]):
@@ -231,12 +225,11 @@ def _inflated_stderr(refs, figs, envs) -> list[str]:
 
 
 def _figures(figures_dir, figure_reference_dir, results_dir, notebooks_dir):
-    """The hostile figure references and the inflated error bars refused; every curve
-    check's series moved in a copy of its figure data must fail: a point-by-point series'
-    middle point by 10 tolerances, a switching series' steady window by 2 x ``mean_abs``.
-    The lines, and the number of curve checks."""
+    """The figure cases of the module docstring: the lines, and the number of curve checks
+    (a series' middle point moved 10 tolerances, a switching window 2 x ``mean_abs``)."""
     src = Path(figure_reference_dir or paths.FIGURE_REFERENCE)
-    name = sorted(load_figure_reference(src, notebooks_dir))[0]
+    refs = load_figure_reference(src, notebooks_dir)
+    name = sorted(refs)[0]
 
     def spoil(d, case):
         data = json.loads((d / f"{name}.json").read_text())
@@ -250,15 +243,14 @@ def _figures(figures_dir, figure_reference_dir, results_dir, notebooks_dir):
     if bad := [r for r in base if r.verdict != "pass"]:
         raise NiteError(f"selftest needs passing figure data of the default parameters first "
                         f"({bad[0].name} is {bad[0].verdict}): run make report and make check")
-    refs = load_figure_reference(figure_reference_dir, notebooks_dir)
     figs, results = load_figure_data(figures_dir), load_results(results_dir)
     envs = {fig: (results.get(refs[fig]["notebook"]) or {}).get("environment") for fig in refs}
     lines += _inflated_stderr(refs, figs, envs)
     for r in base:
         ref_s = next(x for x in refs[r.figure]["series"] if x["id"] == r.series)
-        data = dict(figs[r.figure], series=list(figs[r.figure]["series"]))
-        k = next(j for j, x in enumerate(data["series"]) if x["id"] == r.series)
-        s = data["series"][k] = dict(data["series"][k], y=list(data["series"][k]["y"]))
+        data = dict(figs[r.figure], series=[dict(x, y=list(x["y"]))
+                                            for x in figs[r.figure]["series"]])
+        s = next(x for x in data["series"] if x["id"] == r.series)
         if r.kind == "figure:switching":
             sw = ref_s["switching"]
             s["y"] = [y + 2 * sw["mean_abs"] if y is not None and
@@ -315,12 +307,7 @@ def _real_changes(quick_reference_dir=None, notebooks_dir=None, jobs: int = 2,
     members += [(nb, f"change{i}", what, {}, params)
                 for i, (nb, what, params, _) in enumerate(cases)]
     scratch = paths.BUILD / "selftest" / f"run-{os.getpid()}"
-    try:
-        got, _ = run_members(members, True, scratch, jobs, notebooks_dir, say=lambda _: None)
-    finally:
-        shutil.rmtree(scratch, ignore_errors=True)
-        with contextlib.suppress(OSError):
-            scratch.parent.rmdir()
+    got, _ = run_members(members, True, scratch, jobs, notebooks_dir, say=lambda _: None)
     lines = []
     for (nb, tag, what, _, _), results in zip(members, got, strict=True):
         case = cases[int(tag[len("change"):])] if tag != "as-is" else None

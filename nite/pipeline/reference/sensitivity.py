@@ -129,8 +129,9 @@ def _stop(procs):
 def run_members(members, quick: bool, scratch: Path, jobs: int = 2, notebooks_dir=None,
                 say=print) -> tuple[list[dict], dict]:
     """Execute each ``(notebook, tag, setting, env, params)`` in its own process group into
-    ``scratch/<mode>/<notebook>/<tag>/``, ``jobs`` at a time: each run's results and the
-    seconds per notebook. SIGINT/SIGTERM stop every group, then raise KeyboardInterrupt."""
+    ``scratch/<mode>/<notebook>/<tag>/``, ``jobs`` at a time, ``scratch`` removed however it
+    ends: each run's results and the seconds per notebook. SIGINT/SIGTERM stop every group,
+    then raise KeyboardInterrupt."""
     mode = "quick" if quick else "full"
     running, procs, seconds, results = [], [], {}, [None] * len(members)
 
@@ -173,6 +174,9 @@ def run_members(members, quick: bool, scratch: Path, jobs: int = 2, notebooks_di
     finally:
         _stop(procs)
         signal.signal(signal.SIGTERM, old)
+        shutil.rmtree(scratch, ignore_errors=True)
+        with contextlib.suppress(OSError):
+            scratch.parent.rmdir()
     return results, seconds
 
 
@@ -262,29 +266,24 @@ def sensitivity(notebooks=None, modes=("full", "quick"), jobs: int = 2, referenc
     ref_dirs = {"full": Path(reference_dir or paths.REFERENCE),
                 "quick": Path(quick_reference_dir or paths.QUICK_REFERENCE)}
     scratch, refused_all, t_all = SCRATCH / f"run-{os.getpid()}", [], time.time()
-    try:
-        for mode in modes:
-            t0 = time.time()
-            members = [(nb, f"run{i}", m["setting"], m["env"], m["params"])
-                       for nb in names for i, m in enumerate(ensemble(nb, notebooks_dir))]
-            got, secs = run_members(members, mode == "quick", scratch, jobs, notebooks_dir, say)
-            for nb in names:
-                runs = [(m[2], r) for m, r in zip(members, got, strict=True) if m[0] == nb]
-                p = ref_dirs[mode] / f"{nb}.json"
-                if not p.exists():
-                    continue
-                wrote, refused = write_sensitivity(p, spreads(runs), state, notebooks_dir)
-                for line in wrote + refused:
-                    say(f"sensitivity: {line}")
-                refused_all += refused
-                say(f"sensitivity: {nb} ({mode}): {len(runs)} runs, {secs.get(nb, 0):.0f} s of "
-                    "run time")
-            say(f"sensitivity: {mode} ensembles of {len(names)} notebooks in "
-                f"{time.time() - t0:.0f} s wall")
-    finally:
-        shutil.rmtree(scratch, ignore_errors=True)
-        with contextlib.suppress(OSError):
-            SCRATCH.rmdir()
+    for mode in modes:
+        t0 = time.time()
+        members = [(nb, f"run{i}", m["setting"], m["env"], m["params"])
+                   for nb in names for i, m in enumerate(ensemble(nb, notebooks_dir))]
+        got, secs = run_members(members, mode == "quick", scratch, jobs, notebooks_dir, say)
+        for nb in names:
+            runs = [(m[2], r) for m, r in zip(members, got, strict=True) if m[0] == nb]
+            p = ref_dirs[mode] / f"{nb}.json"
+            if not p.exists():
+                continue
+            wrote, refused = write_sensitivity(p, spreads(runs), state, notebooks_dir)
+            for line in wrote + refused:
+                say(f"sensitivity: {line}")
+            refused_all += refused
+            say(f"sensitivity: {nb} ({mode}): {len(runs)} runs, {secs.get(nb, 0):.0f} s of "
+                "run time")
+        say(f"sensitivity: {mode} ensembles of {len(names)} notebooks in "
+            f"{time.time() - t0:.0f} s wall")
     say(f"sensitivity: done in {time.time() - t_all:.0f} s wall"
         + (f"; {len(refused_all)} entries refused (above)" if refused_all else ""))
     return 1 if refused_all else 0
