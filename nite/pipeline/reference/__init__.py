@@ -7,34 +7,11 @@
 selftest and the sensitivity run notebooks, which the report, importing this, must not.
 """
 
-from .accept import accept, accept_quick, lock_figure
-from .checks import (
-    Check,
-    FigureCheck,
-    compare_figure,
-    draw_overlay,
-    format_figure_table,
-    format_table,
-    run_checks,
-    run_figure_checks,
-    verdict_exit_code,
-)
-from .data import (
-    FLOOR_ULPS,
-    K_STDERR,
-    SPREAD_MULTIPLE,
-    ReferenceError,
-    format_value,
-    load_figure_reference,
-    load_reference,
-    sensitivity_tolerance,
-    series_tolerance_problem,
-    tolerance_problem,
-)
+from . import accept as _accept
+from . import checks as _checks
+from . import data as _data
+from .accept import *  # noqa: F403
+from .checks import *  # noqa: F403
+from .data import *  # noqa: F403
 
-__all__ = ["run_checks", "run_figure_checks", "verdict_exit_code", "format_value",
-           "format_table", "format_figure_table", "draw_overlay", "Check", "FigureCheck",
-           "ReferenceError", "load_reference", "load_figure_reference", "compare_figure",
-           "accept", "accept_quick", "lock_figure", "tolerance_problem",
-           "sensitivity_tolerance", "series_tolerance_problem", "SPREAD_MULTIPLE",
-           "FLOOR_ULPS", "K_STDERR"]
+__all__ = [*_accept.__all__, *_checks.__all__, *_data.__all__]

@@ -76,9 +76,8 @@ def _require_clean(root, results) -> dict:
 
 
 def _relock(c: dict, key: str, new, stamp: dict) -> tuple[str, str]:
-    """Whether regression entry ``c`` (compared by ``key``: value or equals) moves to the
-    recorded ``new``: ("same" or "within" its tolerance, "") or ("moved", old, new, change
-    and tolerance), re-locked then (a sensitivity that did not see ``new`` dropped)."""
+    """Re-lock ``c[key]`` to ``new`` if it moved beyond its tolerance: ("same" | "within",
+    "") or ("moved", what changed), a sensitivity that did not see ``new`` dropped."""
     old = c[key]
     if new == old and type(new) is type(old):
         return "same", ""
@@ -141,12 +140,10 @@ def accept(results_dir=None, reference_dir=None, notebooks_dir=None, figures_dir
     fdir = Path(figure_reference_dir or paths.FIGURE_REFERENCE)
     frefs = load_figure_reference(fdir, notebooks_dir) if any(fdir.glob("*.json")) else {}
     figs = load_figure_data(figures_dir)
-    rows = check_rows(refs, results, notebooks_dir, d) + [
-        Check(f["notebook"], f"figure {name}", "regression", None, "", "", None, "missing",
-              f["source"]) for name, f in frefs.items()
-        if name not in figs and default_run(results.get(f["notebook"]), f["notebook"],
-                                            notebooks_dir)]
-    _blockers(rows, "accept")
+    _blockers(check_rows(refs, results, notebooks_dir, d) + [
+        Check(f["notebook"], f"figure {name}", "regression", verdict="missing")
+        for name, f in frefs.items() if name not in figs
+        and default_run(results.get(f["notebook"]), f["notebook"], notebooks_dir)], "accept")
     moved, notes, within = [], [], 0
     for nb, data in refs.items():
         rec = results.get(nb)
@@ -243,9 +240,8 @@ def lock_figure(data: dict, source: str = "regression: nite's own figure data, l
 
 
 def _accept_figures(figs, frefs, d: Path, results, notebooks_dir, state):
-    """Re-lock every figure of a full default run whose data moved beyond its tolerance
-    (lines, and the count of series changed within it): a series within tolerance keeps its
-    old data (and stamp), implausible stored error bars count as moved, switching is kept."""
+    """Re-lock each figure that moved (series within tolerance keep their data and stamp,
+    implausible error bars count as moved): the lines, and the count changed within it."""
     d.mkdir(parents=True, exist_ok=True)
     changes, within = [], 0
     for name, data in figs.items():

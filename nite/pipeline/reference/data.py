@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import time
 from collections import namedtuple
 from functools import lru_cache
@@ -259,10 +260,7 @@ def _file_scale(checks) -> float:
 
 def result_stem(name: str) -> str:
     """The result a recorded name is a statistic of (``p_error_7V_lo`` -> ``p_error_7V``)."""
-    for suffix in ("_lo", "_hi", "_stderr"):
-        if name.endswith(suffix) and len(name) > len(suffix):
-            return name[: -len(suffix)]
-    return name
+    return re.sub(r"(.)_(lo|hi|stderr)$", r"\1", name)
 
 
 def _operand(c: dict):
@@ -411,12 +409,11 @@ def lock_stamp(state: dict, environment=None) -> dict:
         raise ReferenceError("accept: refusing to stamp a lock from a dirty tree (it would "
                              "name a commit that did not compute the numbers); fix: commit or "
                              "discard the changes, rerun make report, then make accept")
-    stamp = {"date": time.strftime("%Y-%m-%d"), "commit": state.get("commit")}
-    if stamp["commit"] is not None:
-        stamp["dirty"] = False
-    if isinstance(environment, dict) and environment:
-        stamp["environment"] = environment
-    return stamp
+    commit = state.get("commit")
+    return {"date": time.strftime("%Y-%m-%d"), "commit": commit,
+            **({"dirty": False} if commit is not None else {}),
+            **({"environment": environment} if isinstance(environment, dict) and environment
+               else {})}
 
 
 def beside(results_dir, reference_dir, figures_dir=None, figure_reference_dir=None):

@@ -205,23 +205,24 @@ def _numbers(refs: dict, results: dict, notebooks_dir, reference_dir) -> list[st
 
 def _inflated_stderr(refs, figs, envs) -> list[str]:
     """A Monte Carlo (else ensemble) reference moved 15 % with inflated bars is refused."""
-    for kind in ("monte_carlo", "ensemble"):
-        for fig, ref in refs.items():
-            for j, s in enumerate(ref["series"]):
-                if fig not in figs or s["kind"] != kind or "k_stderr" not in s["tolerance"]:
-                    continue
-                hostile = dict(s, y=[None if y is None else 1.15 * y for y in s["y"]],
-                               stderr=[0.04 * series_scale(s)] * len(s["y"]))
-                spoiled = dict(ref, series=[*ref["series"][:j], hostile, *ref["series"][j + 1:]])
-                try:
-                    rows = compare_figure(fig, spoiled, figs[fig], environment=envs[fig])
-                except ReferenceError as exc:
-                    return [f"figure reference {fig} with {s['id']} moved by 15 % and its error "
-                            f"bars inflated to 0.04 x max|y|: refused -- {exc}"]
-                verdict = next(r.verdict for r in rows if r.series == s["id"])
-                raise NiteError(f"selftest: {fig}, {s['id']} moved by 15 % with inflated error "
-                                f"bars was not refused (verdict {verdict})")
-    return []
+    found = [(fig, j, s) for kind in ("monte_carlo", "ensemble") for fig in refs if fig in figs
+             for j, s in enumerate(refs[fig]["series"])
+             if s["kind"] == kind and "k_stderr" in s["tolerance"]]
+    if not found:
+        return []
+    fig, j, s = found[0]
+    series = list(refs[fig]["series"])
+    series[j] = dict(s, y=[None if y is None else 1.15 * y for y in s["y"]],
+                     stderr=[0.04 * series_scale(s)] * len(s["y"]))
+    try:
+        rows = compare_figure(fig, dict(refs[fig], series=series), figs[fig],
+                              environment=envs[fig])
+    except ReferenceError as exc:
+        return [f"figure reference {fig} with {s['id']} moved by 15 % and its error bars "
+                f"inflated to 0.04 x max|y|: refused -- {exc}"]
+    verdict = next(r.verdict for r in rows if r.series == s["id"])
+    raise NiteError(f"selftest: {fig}, {s['id']} moved by 15 % with inflated error bars was "
+                    f"not refused (verdict {verdict})")
 
 
 def _figures(figures_dir, figure_reference_dir, results_dir, notebooks_dir):
