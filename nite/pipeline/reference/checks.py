@@ -158,13 +158,6 @@ def check_rows(refs: dict, results: dict, notebooks_dir=None, reference_dir=None
     return rows
 
 
-def _lock_environment(rows) -> dict | None:
-    """The environment of the newest lock stamp among ``rows`` that records one."""
-    stamps = [r.locked for r in rows if isinstance(r.locked, dict)
-              and isinstance(r.locked.get("environment"), dict)]
-    return max(stamps, key=lambda s: str(s.get("date", "")))["environment"] if stamps else None
-
-
 def environment_notes(rows, results_dir=None) -> list[str]:
     """For each notebook with a failing check, one line on how its results' environment
     differs from its lock's (the newest stamp among its failing checks that records one,
@@ -178,9 +171,10 @@ def environment_notes(rows, results_dir=None) -> list[str]:
         results = {}
     out = []
     for nb in bad:
-        mine = [r for r in rows if r.notebook == nb]
-        locked = _lock_environment([r for r in mine if r.verdict in FAILING]) or \
-            _lock_environment(mine)
+        stamps = [(r.verdict in FAILING, str(r.locked.get("date", "")), r.locked["environment"])
+                  for r in rows if r.notebook == nb and isinstance(r.locked, dict)
+                  and isinstance(r.locked.get("environment"), dict)]
+        locked = max(stamps, key=lambda t: t[:2])[2] if stamps else None
         now = (results.get(nb) or {}).get("environment")
         if locked is None:
             note = "the lock records no environment; re-lock with make accept to record one"

@@ -294,24 +294,22 @@ def _ratio(row) -> float:
 
 def _real_changes(quick_reference_dir=None, notebooks_dir=None, jobs: int = 2,
                   cases=REAL_CHANGES) -> list[str]:
-    """Rerun each notebook of ``cases`` in quick mode as is and with each change (into
-    ``build/selftest``, removed afterwards): as is must pass its quick references, each
-    change must fail a value check of them. A changed run's results are relabelled with the
-    default parameters (a change made in the code leaves them as they were), and a name
-    carrying the changed parameter gets the name it replaces."""
+    """Each notebook of ``cases`` in quick mode as is must pass its quick references, each
+    change must fail one; a changed run is relabelled with the default parameters (as a
+    change of the code would leave them) and its names with the names they replace."""
     from ..parameters import notebook_defaults
     from .sensitivity import run_members
 
     qdir = Path(quick_reference_dir or paths.QUICK_REFERENCE)
     refs = load_reference(qdir, notebooks_dir)
-    members = [(nb, "as-is", "as is", {}, {}) for nb in sorted({c[0] for c in cases})]
-    members += [(nb, f"change{i}", what, {}, params)
-                for i, (nb, what, params, _) in enumerate(cases)]
+    as_is = sorted({c[0] for c in cases})
+    members = [(nb, "as-is", "as is", {}, {}) for nb in as_is] + [
+        (nb, f"change{i}", what, {}, params) for i, (nb, what, params, _) in enumerate(cases)]
     scratch = paths.BUILD / "selftest" / f"run-{os.getpid()}"
     got, _ = run_members(members, True, scratch, jobs, notebooks_dir, say=lambda _: None)
     lines = []
-    for (nb, tag, what, _, _), results in zip(members, got, strict=True):
-        case = cases[int(tag[len("change"):])] if tag != "as-is" else None
+    for (nb, _, what, _, _), case, results in zip(members, [None] * len(as_is) + list(cases),
+                                                  got, strict=True):
         for new, old in (case[3] if case else {}).items():
             results = {k.replace(new, old): v for k, v in results.items()}
         params = {k: v for k, v in notebook_defaults(nb, notebooks_dir).items()

@@ -99,12 +99,10 @@ def nudged_params(notebook: str, direction: int, notebooks_dir=None) -> dict:
 def ensemble(notebook: str, notebooks_dir=None) -> list[dict]:
     """``notebook``'s runs, ``{"setting", "env", "params"}`` (an ulp run nudging nothing
     left out)."""
-    runs = []
+    runs = [{"setting": s["name"], "env": dict(s["env"]), "params": {}}
+            for s in SETTINGS if "nudge" not in s]       # SETTINGS lists the nudges last
     for s in SETTINGS:
-        params = nudged_params(notebook, s["nudge"], notebooks_dir) if "nudge" in s else {}
-        if "nudge" not in s:
-            runs.append({"setting": s["name"], "env": dict(s["env"]), "params": {}})
-        elif params:
+        if "nudge" in s and (params := nudged_params(notebook, s["nudge"], notebooks_dir)):
             runs.append({"setting": f"{s['name']}: {', '.join(sorted(params))}", "env": {},
                          "params": params})
     return runs
@@ -223,10 +221,8 @@ def write_sensitivity(path: Path, found: dict[str, dict], state: dict,
             continue
         f, where = found.get(c["name"]), f"{Path(path).parent.name}/{Path(path).name} {c['name']}"
         if "abs" in c and not c.get("rel") and "sensitivity" not in c:
-            # a hand-set absolute tolerance (the LMI margin's: the solver's tolerance; the
-            # quick BLDC errors': their sampling error) says how far the number may honestly
-            # move with another solver release; a spread over this machine's dispatch
-            # settings would be far tighter than that
+            # a hand-set abs (a solver's tolerance, a sampling error) says how far the number
+            # may honestly move; this machine's spread would be far tighter
             wrote.append(f"{where}: kept its stated tolerance ±{format_value(c['abs'])} "
                          f"(spread {format_value(f['spread']) if f and 'spread' in f else 'n/a'})")
             continue
