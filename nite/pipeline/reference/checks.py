@@ -412,10 +412,7 @@ def draw_overlay(figure: str, figures_dir=None, figure_reference_dir=None, out_d
     """Draw a figure's data over its reference into ``<figures_dir>/drift/<figure>.png`` (the
     report embeds it): one panel per axes with a drifted series (or of ``series``; every
     axes when none drifted), the reference dashed, ours solid, the worst point circled."""
-    import matplotlib
-
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure  # no pyplot: no backend, no global figure
 
     fdir = Path(figures_dir or paths.FIGURES)
     ref = load_figure_reference(figure_reference_dir, notebooks_dir).get(figure)
@@ -427,7 +424,8 @@ def draw_overlay(figure: str, figures_dir=None, figure_reference_dir=None, out_d
     chosen = [s for s in ref["series"] if s["id"] in bad] or ref["series"]
     axes_ids = sorted({int(s["id"].split("/")[0]) for s in chosen})
     by_id = {s["id"]: s for s in ours["series"]}
-    fig, axs = plt.subplots(len(axes_ids), 1, figsize=(8, 2.8 * len(axes_ids)), squeeze=False)
+    fig = Figure(figsize=(8, 2.8 * len(axes_ids)))
+    axs = fig.subplots(len(axes_ids), 1, squeeze=False)
     for ax, ai in zip(axs[:, 0], axes_ids, strict=True):
         mine = [s for s in chosen if int(s["id"].split("/")[0]) == ai]
         for k, s in enumerate(mine):
@@ -447,6 +445,5 @@ def draw_overlay(figure: str, figures_dir=None, figure_reference_dir=None, out_d
     out.mkdir(parents=True, exist_ok=True)
     path, tmp = out / f"{figure}.png", out / f".{figure}.png.tmp"
     fig.savefig(tmp, format="png", dpi=90, metadata={"Software": None})
-    plt.close(fig)
     tmp.replace(path)
     return path
