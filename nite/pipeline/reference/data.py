@@ -300,7 +300,7 @@ def reference_problem(c: dict, checks) -> str | None:
 
 def arr(v) -> np.ndarray:
     """A JSON list of numbers (None for a gap) as a float array (NaN for a gap)."""
-    return np.array([np.nan if e is None else e for e in v], dtype=float)
+    return np.array(v, dtype=float)          # numpy reads None as NaN
 
 
 def series_scale(s: dict) -> float:
