@@ -366,10 +366,9 @@ def compare_figure(name: str, ref: dict, ours: dict | None, applicable: bool = T
 
 def run_figure_checks(figures_dir=None, figure_reference_dir=None, results_dir=None,
                       notebooks_dir=None) -> list[FigureCheck]:
-    """Every locked figure's series against the figure data of the last run (defaults
-    ``reports/figures``, ``data/reference/figures``, ``reports/results``): n/a for a quick or
-    non-default run, missing without figure data; figure data of a full default run without
-    a reference fails (lock it with ``make accept``)."""
+    """Every locked figure's series against the last run's figure data (n/a for a quick or
+    non-default run, missing without data); a full default run's figure without a reference
+    fails (lock it with ``make accept``)."""
     refs = load_figure_reference(figure_reference_dir, notebooks_dir)
     figs, results = load_figure_data(figures_dir), load_results(results_dir)
 

@@ -335,10 +335,9 @@ def _real_changes(quick_reference_dir=None, notebooks_dir=None, jobs: int = 2,
 
 def selftest(results_dir=None, reference_dir=None, notebooks_dir=None, figures_dir=None,
              figure_reference_dir=None, real_changes: bool = True) -> list[str]:
-    """Show that the checks can fail (the module docstring), one line per case; the last
-    counts the checks mutated and caught, which must be every check loaded. Raises a
-    :class:`~nite.errors.NiteError` when a case was not caught or the real results do not
-    pass; ``real_changes=False`` skips the notebook runs of :data:`REAL_CHANGES`."""
+    """Show that every check can fail (the module docstring), one line per case, the last
+    counting the checks caught; a :class:`~nite.errors.NiteError` if a case is not caught or
+    the results do not pass. ``real_changes=False`` skips the runs of :data:`REAL_CHANGES`."""
     figures_dir, figure_reference_dir = beside(results_dir, reference_dir, figures_dir,
                                                figure_reference_dir)
     src = Path(results_dir or paths.RESULTS)
