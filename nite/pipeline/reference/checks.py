@@ -58,12 +58,12 @@ class Check:
     notebook: str
     name: str
     kind: str
-    ours: object
-    reference: str
-    tolerance: str
-    difference: float | None
-    verdict: str
-    source: str
+    ours: object = None
+    reference: str = ""
+    tolerance: str = ""
+    difference: float | None = None
+    verdict: str = "fail"
+    source: str = ""
     note: str = ""
     locked: dict | None = None
 
@@ -133,10 +133,10 @@ def check_rows(refs: dict, results: dict, notebooks_dir=None, reference_dir=None
         changed = rec is not None and not default_run(rec, nb, notebooks_dir,
                                                       ref.get("mode") == "quick")
         for c in ref["checks"]:
-            note = f"not reproduced: {c['why']}" if c.get("expect") == "fail" else \
-                c.get("note", "")
-            row = Check(nb, c["name"], c["kind"], None, "", "", None, "n/a", c["source"], note,
-                        c.get("locked"))
+            fails = c.get("expect") == "fail"        # failing is expected, passing is news
+            row = Check(nb, c["name"], c["kind"], verdict="n/a", source=c["source"],
+                        note=f"not reproduced: {c['why']}" if fails else c.get("note", ""),
+                        locked=c.get("locked"))
             rows.append(row)
             if rec is None or c["name"] not in rec["results"]:
                 row.verdict = "n/a" if changed else "missing"
@@ -149,23 +149,13 @@ def check_rows(refs: dict, results: dict, notebooks_dir=None, reference_dir=None
             except KeyError as exc:
                 ok, row.reference = False, f"missing result {exc}"
             row.ours = rec["results"][c["name"]]["value"]
-            if changed:
-                continue
-            if c.get("expect") == "fail":   # failing is expected, passing is news
-                row.verdict = "fail" if ok else "not reproduced"
-                if ok:
-                    row.note = "expected to fail (documented non-reproduction) but passed: " \
-                               "review the entry"
-            else:
-                row.verdict = "pass" if ok else "fail"
+            if not changed:
+                row.verdict = ("fail" if ok else "not reproduced") if fails else \
+                    ("pass" if ok else "fail")
+            if not changed and fails and ok:
+                row.note = "expected to fail (documented non-reproduction) but passed: " \
+                           "review the entry"
     return rows
-
-
-def _lock_environment(rows) -> dict | None:
-    """The environment of the newest lock stamp among ``rows`` that records one."""
-    stamps = [r.locked for r in rows if isinstance(r.locked, dict)
-              and isinstance(r.locked.get("environment"), dict)]
-    return max(stamps, key=lambda s: str(s.get("date", "")))["environment"] if stamps else None
 
 
 def environment_notes(rows, results_dir=None) -> list[str]:
@@ -181,9 +171,10 @@ def environment_notes(rows, results_dir=None) -> list[str]:
         results = {}
     out = []
     for nb in bad:
-        mine = [r for r in rows if r.notebook == nb]
-        locked = _lock_environment([r for r in mine if r.verdict in FAILING]) or \
-            _lock_environment(mine)
+        stamps = [(r.verdict in FAILING, str(r.locked.get("date", "")), r.locked["environment"])
+                  for r in rows if r.notebook == nb and isinstance(r.locked, dict)
+                  and isinstance(r.locked.get("environment"), dict)]
+        locked = max(stamps, key=lambda t: t[:2])[2] if stamps else None
         now = (results.get(nb) or {}).get("environment")
         if locked is None:
             note = "the lock records no environment; re-lock with make accept to record one"
@@ -277,8 +268,7 @@ def _pointwise(s: dict, mine: dict, row: FigureCheck):
 
 
 def _envelope(s: dict, mine: dict, row: FigureCheck, why: str):
-    """Fill ``row`` over the steady window: the mean within ``mean_abs`` of the reference's,
-    the envelope (min, max) each within ``band_abs``."""
+    """Fill ``row``: steady-window mean within ``mean_abs``, min and max within ``band_abs``."""
     sw = s["switching"]
     row.kind = "figure:switching"
     row.tolerance = f"mean ±{sw['mean_abs']:g}, envelope ±{sw['band_abs']:g} over {sw['window']}"
@@ -336,14 +326,10 @@ def stderr_problem(ref: dict, ours: dict | None, name: str = "") -> str | None:
 def compare_figure(name: str, ref: dict, ours: dict | None, applicable: bool = True,
                    environment: dict | None = None, pointwise: bool = False,
                    check_stderr: bool = True) -> list[FigureCheck]:
-    """One :class:`FigureCheck` per reference series of figure ``name`` against its figure
-    data ``ours`` (None: missing), and a failing one per series the reference does not lock.
-
-    Not ``applicable`` (quick mode, non-default parameters): n/a. A ``switching`` series is
-    compared point by point only when ``environment`` matches the lock's or ``pointwise``
-    (``make accept``), else by its envelope. ``check_stderr``: raise a
-    :class:`ReferenceError` on implausible stored standard errors (:func:`stderr_problem`).
-    """
+    """A :class:`FigureCheck` per series of reference ``ref`` against figure data ``ours``
+    (None: missing), a failing one per series it does not lock; n/a if not ``applicable``. A
+    switching series goes point by point if ``pointwise`` or ``environment`` is the lock's;
+    ``check_stderr`` refuses implausible stored standard errors (:func:`stderr_problem`)."""
     why = "forced" if pointwise else ""
     if not pointwise and any("switching" in s for s in ref["series"]):
         pointwise, why = same_environment((ref.get("locked") or {}).get("environment"),
@@ -352,10 +338,11 @@ def compare_figure(name: str, ref: dict, ours: dict | None, applicable: bool = T
     rows = []
     for i, s in enumerate(ref["series"]):
         spec, mine = s["tolerance"], by_id.get(s["id"])
-        row = FigureCheck(ref["notebook"], f"{name}/{s['id']}", f"figure:{s['kind']}", None,
-                          "", f"{spec['k_stderr']:g} stderr" if "k_stderr" in spec else
-                          f"rel {spec.get('rel', 0):.0e}", None, "fail", ref["source"],
-                          figure=name, series=s["id"], points=len(s["y"]))
+        tol = f"{spec['k_stderr']:g} stderr" if "k_stderr" in spec else \
+            f"rel {spec.get('rel', 0):.0e}"
+        row = FigureCheck(ref["notebook"], f"{name}/{s['id']}", f"figure:{s['kind']}",
+                          tolerance=tol, source=ref["source"], figure=name, series=s["id"],
+                          points=len(s["y"]))
         rows.append(row)
         if not applicable:
             row.verdict, row.note = "n/a", "run in quick mode or with non-default parameters"
@@ -370,19 +357,18 @@ def compare_figure(name: str, ref: dict, ours: dict | None, applicable: bool = T
             row.tolerance += f"; pointwise: {why}" if "switching" in s else ""
             _pointwise(s, mine, row)
     locked = {s["id"] for s in ref["series"]}
-    rows += [FigureCheck(ref["notebook"], f"{name}/{sid}", "figure:new", None, "", "", None,
-                         "fail", ref["source"], "a series the reference does not lock: "
-                         "re-lock with make accept", figure=name, series=sid)
+    rows += [FigureCheck(ref["notebook"], f"{name}/{sid}", "figure:new", source=ref["source"],
+                         note="a series the reference does not lock: re-lock with make accept",
+                         figure=name, series=sid)
              for sid in by_id if sid not in locked and applicable]
     return rows
 
 
 def run_figure_checks(figures_dir=None, figure_reference_dir=None, results_dir=None,
                       notebooks_dir=None) -> list[FigureCheck]:
-    """Every locked figure's series against the figure data of the last run (defaults
-    ``reports/figures``, ``data/reference/figures``, ``reports/results``): n/a for a quick or
-    non-default run, missing without figure data; figure data of a full default run without
-    a reference fails (lock it with ``make accept``)."""
+    """Every locked figure's series against the last run's figure data (n/a for a quick or
+    non-default run, missing without data); a full default run's figure without a reference
+    fails (lock it with ``make accept``)."""
     refs = load_figure_reference(figure_reference_dir, notebooks_dir)
     figs, results = load_figure_data(figures_dir), load_results(results_dir)
 
@@ -401,9 +387,8 @@ def run_figure_checks(figures_dir=None, figure_reference_dir=None, results_dir=N
         for r in compared:
             r.locked = ref.get("locked")
         rows += compared
-    rows += [FigureCheck(data["notebook"], name, "figure:new", None, "", "", None, "fail", "",
-                         "figure data without a reference: lock it with make accept",
-                         figure=name)
+    rows += [FigureCheck(data["notebook"], name, "figure:new", figure=name,
+                         note="figure data without a reference: lock it with make accept")
              for name, data in figs.items() if name not in refs and data.get("notebook")
              and not data.get("quick") and applicable(data["notebook"])]
     return rows
@@ -426,10 +411,7 @@ def draw_overlay(figure: str, figures_dir=None, figure_reference_dir=None, out_d
     """Draw a figure's data over its reference into ``<figures_dir>/drift/<figure>.png`` (the
     report embeds it): one panel per axes with a drifted series (or of ``series``; every
     axes when none drifted), the reference dashed, ours solid, the worst point circled."""
-    import matplotlib
-
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure  # no pyplot: no backend, no global figure
 
     fdir = Path(figures_dir or paths.FIGURES)
     ref = load_figure_reference(figure_reference_dir, notebooks_dir).get(figure)
@@ -441,7 +423,8 @@ def draw_overlay(figure: str, figures_dir=None, figure_reference_dir=None, out_d
     chosen = [s for s in ref["series"] if s["id"] in bad] or ref["series"]
     axes_ids = sorted({int(s["id"].split("/")[0]) for s in chosen})
     by_id = {s["id"]: s for s in ours["series"]}
-    fig, axs = plt.subplots(len(axes_ids), 1, figsize=(8, 2.8 * len(axes_ids)), squeeze=False)
+    fig = Figure(figsize=(8, 2.8 * len(axes_ids)))
+    axs = fig.subplots(len(axes_ids), 1, squeeze=False)
     for ax, ai in zip(axs[:, 0], axes_ids, strict=True):
         mine = [s for s in chosen if int(s["id"].split("/")[0]) == ai]
         for k, s in enumerate(mine):
@@ -461,6 +444,5 @@ def draw_overlay(figure: str, figures_dir=None, figure_reference_dir=None, out_d
     out.mkdir(parents=True, exist_ok=True)
     path, tmp = out / f"{figure}.png", out / f".{figure}.png.tmp"
     fig.savefig(tmp, format="png", dpi=90, metadata={"Software": None})
-    plt.close(fig)
     tmp.replace(path)
     return path

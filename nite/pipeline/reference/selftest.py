@@ -10,7 +10,6 @@ references. The untouched results must pass first. Every check counts; none is s
 
 from __future__ import annotations
 
-import contextlib
 import json
 import math
 import os
@@ -134,8 +133,7 @@ def _hostile_series(s: dict, case: dict) -> dict:
 
 
 def _refused(src: Path, shown: str, cases: dict, spoil, load, ignore=()) -> list[str]:
-    """For each case, a copy of folder ``src`` spoiled (``spoil(folder, case)``) must make
-    ``load(folder)`` raise a :class:`ReferenceError`: one line per case."""
+    """Each case spoils a copy of ``src``, which ``load`` must refuse: one line per case."""
     lines = []
     for what, case in cases.items():
         with tempfile.TemporaryDirectory() as tmp:
@@ -152,9 +150,7 @@ def _refused(src: Path, shown: str, cases: dict, spoil, load, ignore=()) -> list
 
 
 def _mutation(c: dict, values: dict) -> tuple[object, str]:
-    """The recorded value that must turn check ``c`` to "fail", and what was done: moved by
-    10 tolerances, an exact value changed, a bound crossed (mirrored across it), |x| at 1.5
-    x its abs_below. An expected failure is made to pass instead (which is drift)."""
+    """The recorded value that must fail ``c`` (an expected failure: pass), and what it did."""
     name, expect_fail = c["name"], c.get("expect") == "fail"
     ours = as_number(values[name]["value"])
     if "equals" in c:
@@ -187,8 +183,7 @@ def _mutation(c: dict, values: dict) -> tuple[object, str]:
 
 
 def _numbers(refs: dict, results: dict, notebooks_dir, reference_dir) -> list[str]:
-    """Mutate the recorded result of every number check, one at a time, in memory, and
-    require that check to fail."""
+    """Every number check's result mutated in memory, one at a time, must fail it."""
     lines = []
     for nb, ref in refs.items():
         rec = results.get(nb)
@@ -209,34 +204,33 @@ def _numbers(refs: dict, results: dict, notebooks_dir, reference_dir) -> list[st
 
 
 def _inflated_stderr(refs, figs, envs) -> list[str]:
-    """A Monte Carlo reference (else an ensemble) moved by 15 % with its error bars inflated
-    to 0.04 x max|y| must be refused (issue 17's attack)."""
-    for kind in ("monte_carlo", "ensemble"):
-        for fig, ref in refs.items():
-            for j, s in enumerate(ref["series"]):
-                if fig not in figs or s["kind"] != kind or "k_stderr" not in s["tolerance"]:
-                    continue
-                hostile = dict(s, y=[None if y is None else 1.15 * y for y in s["y"]],
-                               stderr=[0.04 * series_scale(s)] * len(s["y"]))
-                spoiled = dict(ref, series=[*ref["series"][:j], hostile, *ref["series"][j + 1:]])
-                try:
-                    rows = compare_figure(fig, spoiled, figs[fig], environment=envs[fig])
-                except ReferenceError as exc:
-                    return [f"figure reference {fig} with {s['id']} moved by 15 % and its error "
-                            f"bars inflated to 0.04 x max|y|: refused -- {exc}"]
-                verdict = next(r.verdict for r in rows if r.series == s["id"])
-                raise NiteError(f"selftest: {fig}, {s['id']} moved by 15 % with inflated error "
-                                f"bars was not refused (verdict {verdict})")
-    return []
+    """A Monte Carlo (else ensemble) reference moved 15 % with inflated bars is refused."""
+    found = [(fig, j, s) for kind in ("monte_carlo", "ensemble") for fig in refs if fig in figs
+             for j, s in enumerate(refs[fig]["series"])
+             if s["kind"] == kind and "k_stderr" in s["tolerance"]]
+    if not found:
+        return []
+    fig, j, s = found[0]
+    series = list(refs[fig]["series"])
+    series[j] = dict(s, y=[None if y is None else 1.15 * y for y in s["y"]],
+                     stderr=[0.04 * series_scale(s)] * len(s["y"]))
+    try:
+        rows = compare_figure(fig, dict(refs[fig], series=series), figs[fig],
+                              environment=envs[fig])
+    except ReferenceError as exc:
+        return [f"figure reference {fig} with {s['id']} moved by 15 % and its error bars "
+                f"inflated to 0.04 x max|y|: refused -- {exc}"]
+    verdict = next(r.verdict for r in rows if r.series == s["id"])
+    raise NiteError(f"selftest: {fig}, {s['id']} moved by 15 % with inflated error bars was "
+                    f"not refused (verdict {verdict})")
 
 
 def _figures(figures_dir, figure_reference_dir, results_dir, notebooks_dir):
-    """The hostile figure references and the inflated error bars refused; every curve
-    check's series moved in a copy of its figure data must fail: a point-by-point series'
-    middle point by 10 tolerances, a switching series' steady window by 2 x ``mean_abs``.
-    The lines, and the number of curve checks."""
+    """The figure cases of the module docstring: the lines, and the number of curve checks
+    (a series' middle point moved 10 tolerances, a switching window 2 x ``mean_abs``)."""
     src = Path(figure_reference_dir or paths.FIGURE_REFERENCE)
-    name = sorted(load_figure_reference(src, notebooks_dir))[0]
+    refs = load_figure_reference(src, notebooks_dir)
+    name = sorted(refs)[0]
 
     def spoil(d, case):
         data = json.loads((d / f"{name}.json").read_text())
@@ -250,15 +244,14 @@ def _figures(figures_dir, figure_reference_dir, results_dir, notebooks_dir):
     if bad := [r for r in base if r.verdict != "pass"]:
         raise NiteError(f"selftest needs passing figure data of the default parameters first "
                         f"({bad[0].name} is {bad[0].verdict}): run make report and make check")
-    refs = load_figure_reference(figure_reference_dir, notebooks_dir)
     figs, results = load_figure_data(figures_dir), load_results(results_dir)
     envs = {fig: (results.get(refs[fig]["notebook"]) or {}).get("environment") for fig in refs}
     lines += _inflated_stderr(refs, figs, envs)
     for r in base:
         ref_s = next(x for x in refs[r.figure]["series"] if x["id"] == r.series)
-        data = dict(figs[r.figure], series=list(figs[r.figure]["series"]))
-        k = next(j for j, x in enumerate(data["series"]) if x["id"] == r.series)
-        s = data["series"][k] = dict(data["series"][k], y=list(data["series"][k]["y"]))
+        data = dict(figs[r.figure], series=[dict(x, y=list(x["y"]))
+                                            for x in figs[r.figure]["series"]])
+        s = next(x for x in data["series"] if x["id"] == r.series)
         if r.kind == "figure:switching":
             sw = ref_s["switching"]
             s["y"] = [y + 2 * sw["mean_abs"] if y is not None and
@@ -301,29 +294,22 @@ def _ratio(row) -> float:
 
 def _real_changes(quick_reference_dir=None, notebooks_dir=None, jobs: int = 2,
                   cases=REAL_CHANGES) -> list[str]:
-    """Rerun each notebook of ``cases`` in quick mode as is and with each change (into
-    ``build/selftest``, removed afterwards): as is must pass its quick references, each
-    change must fail a value check of them. A changed run's results are relabelled with the
-    default parameters (a change made in the code leaves them as they were), and a name
-    carrying the changed parameter gets the name it replaces."""
+    """Each notebook of ``cases`` in quick mode as is must pass its quick references, each
+    change must fail one; a changed run is relabelled with the default parameters (as a
+    change of the code would leave them) and its names with the names they replace."""
     from ..parameters import notebook_defaults
     from .sensitivity import run_members
 
     qdir = Path(quick_reference_dir or paths.QUICK_REFERENCE)
     refs = load_reference(qdir, notebooks_dir)
-    members = [(nb, "as-is", "as is", {}, {}) for nb in sorted({c[0] for c in cases})]
-    members += [(nb, f"change{i}", what, {}, params)
-                for i, (nb, what, params, _) in enumerate(cases)]
+    as_is = sorted({c[0] for c in cases})
+    members = [(nb, "as-is", "as is", {}, {}) for nb in as_is] + [
+        (nb, f"change{i}", what, {}, params) for i, (nb, what, params, _) in enumerate(cases)]
     scratch = paths.BUILD / "selftest" / f"run-{os.getpid()}"
-    try:
-        got, _ = run_members(members, True, scratch, jobs, notebooks_dir, say=lambda _: None)
-    finally:
-        shutil.rmtree(scratch, ignore_errors=True)
-        with contextlib.suppress(OSError):
-            scratch.parent.rmdir()
+    got, _ = run_members(members, True, scratch, jobs, notebooks_dir, say=lambda _: None)
     lines = []
-    for (nb, tag, what, _, _), results in zip(members, got, strict=True):
-        case = cases[int(tag[len("change"):])] if tag != "as-is" else None
+    for (nb, _, what, _, _), case, results in zip(members, [None] * len(as_is) + list(cases),
+                                                  got, strict=True):
         for new, old in (case[3] if case else {}).items():
             results = {k.replace(new, old): v for k, v in results.items()}
         params = {k: v for k, v in notebook_defaults(nb, notebooks_dir).items()
@@ -349,10 +335,9 @@ def _real_changes(quick_reference_dir=None, notebooks_dir=None, jobs: int = 2,
 
 def selftest(results_dir=None, reference_dir=None, notebooks_dir=None, figures_dir=None,
              figure_reference_dir=None, real_changes: bool = True) -> list[str]:
-    """Show that the checks can fail (the module docstring), one line per case; the last
-    counts the checks mutated and caught, which must be every check loaded. Raises a
-    :class:`~nite.errors.NiteError` when a case was not caught or the real results do not
-    pass; ``real_changes=False`` skips the notebook runs of :data:`REAL_CHANGES`."""
+    """Show that every check can fail (the module docstring), one line per case, the last
+    counting the checks caught; a :class:`~nite.errors.NiteError` if a case is not caught or
+    the results do not pass. ``real_changes=False`` skips the runs of :data:`REAL_CHANGES`."""
     figures_dir, figure_reference_dir = beside(results_dir, reference_dir, figures_dir,
                                                figure_reference_dir)
     src = Path(results_dir or paths.RESULTS)

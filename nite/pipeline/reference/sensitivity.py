@@ -99,12 +99,10 @@ def nudged_params(notebook: str, direction: int, notebooks_dir=None) -> dict:
 def ensemble(notebook: str, notebooks_dir=None) -> list[dict]:
     """``notebook``'s runs, ``{"setting", "env", "params"}`` (an ulp run nudging nothing
     left out)."""
-    runs = []
+    runs = [{"setting": s["name"], "env": dict(s["env"]), "params": {}}
+            for s in SETTINGS if "nudge" not in s]       # SETTINGS lists the nudges last
     for s in SETTINGS:
-        params = nudged_params(notebook, s["nudge"], notebooks_dir) if "nudge" in s else {}
-        if "nudge" not in s:
-            runs.append({"setting": s["name"], "env": dict(s["env"]), "params": {}})
-        elif params:
+        if "nudge" in s and (params := nudged_params(notebook, s["nudge"], notebooks_dir)):
             runs.append({"setting": f"{s['name']}: {', '.join(sorted(params))}", "env": {},
                          "params": params})
     return runs
@@ -129,8 +127,9 @@ def _stop(procs):
 def run_members(members, quick: bool, scratch: Path, jobs: int = 2, notebooks_dir=None,
                 say=print) -> tuple[list[dict], dict]:
     """Execute each ``(notebook, tag, setting, env, params)`` in its own process group into
-    ``scratch/<mode>/<notebook>/<tag>/``, ``jobs`` at a time: each run's results and the
-    seconds per notebook. SIGINT/SIGTERM stop every group, then raise KeyboardInterrupt."""
+    ``scratch/<mode>/<notebook>/<tag>/``, ``jobs`` at a time, ``scratch`` removed however it
+    ends: each run's results and the seconds per notebook. SIGINT/SIGTERM stop every group,
+    then raise KeyboardInterrupt."""
     mode = "quick" if quick else "full"
     running, procs, seconds, results = [], [], {}, [None] * len(members)
 
@@ -173,6 +172,9 @@ def run_members(members, quick: bool, scratch: Path, jobs: int = 2, notebooks_di
     finally:
         _stop(procs)
         signal.signal(signal.SIGTERM, old)
+        shutil.rmtree(scratch, ignore_errors=True)
+        with contextlib.suppress(OSError):
+            scratch.parent.rmdir()
     return results, seconds
 
 
@@ -219,10 +221,8 @@ def write_sensitivity(path: Path, found: dict[str, dict], state: dict,
             continue
         f, where = found.get(c["name"]), f"{Path(path).parent.name}/{Path(path).name} {c['name']}"
         if "abs" in c and not c.get("rel") and "sensitivity" not in c:
-            # a hand-set absolute tolerance (the LMI margin's: the solver's tolerance; the
-            # quick BLDC errors': their sampling error) says how far the number may honestly
-            # move with another solver release; a spread over this machine's dispatch
-            # settings would be far tighter than that
+            # a hand-set abs (a solver's tolerance, a sampling error) says how far the number
+            # may honestly move; this machine's spread would be far tighter
             wrote.append(f"{where}: kept its stated tolerance ±{format_value(c['abs'])} "
                          f"(spread {format_value(f['spread']) if f and 'spread' in f else 'n/a'})")
             continue
@@ -262,29 +262,24 @@ def sensitivity(notebooks=None, modes=("full", "quick"), jobs: int = 2, referenc
     ref_dirs = {"full": Path(reference_dir or paths.REFERENCE),
                 "quick": Path(quick_reference_dir or paths.QUICK_REFERENCE)}
     scratch, refused_all, t_all = SCRATCH / f"run-{os.getpid()}", [], time.time()
-    try:
-        for mode in modes:
-            t0 = time.time()
-            members = [(nb, f"run{i}", m["setting"], m["env"], m["params"])
-                       for nb in names for i, m in enumerate(ensemble(nb, notebooks_dir))]
-            got, secs = run_members(members, mode == "quick", scratch, jobs, notebooks_dir, say)
-            for nb in names:
-                runs = [(m[2], r) for m, r in zip(members, got, strict=True) if m[0] == nb]
-                p = ref_dirs[mode] / f"{nb}.json"
-                if not p.exists():
-                    continue
-                wrote, refused = write_sensitivity(p, spreads(runs), state, notebooks_dir)
-                for line in wrote + refused:
-                    say(f"sensitivity: {line}")
-                refused_all += refused
-                say(f"sensitivity: {nb} ({mode}): {len(runs)} runs, {secs.get(nb, 0):.0f} s of "
-                    "run time")
-            say(f"sensitivity: {mode} ensembles of {len(names)} notebooks in "
-                f"{time.time() - t0:.0f} s wall")
-    finally:
-        shutil.rmtree(scratch, ignore_errors=True)
-        with contextlib.suppress(OSError):
-            SCRATCH.rmdir()
+    for mode in modes:
+        t0 = time.time()
+        members = [(nb, f"run{i}", m["setting"], m["env"], m["params"])
+                   for nb in names for i, m in enumerate(ensemble(nb, notebooks_dir))]
+        got, secs = run_members(members, mode == "quick", scratch, jobs, notebooks_dir, say)
+        for nb in names:
+            runs = [(m[2], r) for m, r in zip(members, got, strict=True) if m[0] == nb]
+            p = ref_dirs[mode] / f"{nb}.json"
+            if not p.exists():
+                continue
+            wrote, refused = write_sensitivity(p, spreads(runs), state, notebooks_dir)
+            for line in wrote + refused:
+                say(f"sensitivity: {line}")
+            refused_all += refused
+            say(f"sensitivity: {nb} ({mode}): {len(runs)} runs, {secs.get(nb, 0):.0f} s of "
+                "run time")
+        say(f"sensitivity: {mode} ensembles of {len(names)} notebooks in "
+            f"{time.time() - t0:.0f} s wall")
     say(f"sensitivity: done in {time.time() - t_all:.0f} s wall"
         + (f"; {len(refused_all)} entries refused (above)" if refused_all else ""))
     return 1 if refused_all else 0
