@@ -35,8 +35,11 @@ def _dirs(build):
 def rendered(quick_build, tmp_path_factory):
     """The report of the quick build: HTML always, the PDF where a browser exists."""
     out = tmp_path_factory.mktemp("report")
+    from bs4 import BeautifulSoup
+
     r = report.render(out / "r.html", out / "r.pdf", **_dirs(quick_build))
-    return r, r.html.read_text(encoding="utf-8")
+    # the summary is not written through BeautifulSoup: its attributes quoted as the rest
+    return r, str(BeautifulSoup(r.html.read_text(encoding="utf-8"), "html.parser"))
 
 
 def _ids(text):

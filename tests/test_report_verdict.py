@@ -8,7 +8,7 @@ import re
 
 import pytest
 
-from nite.pipeline import paths, report
+from nite.pipeline import paths
 from nite.pipeline.reference import Check, FigureCheck
 from nite.pipeline.report import checks, provenance
 from nite.pipeline.report.step import _for_print
@@ -122,23 +122,24 @@ def test_a_code_snippet_is_cut_at_a_token_boundary(line, cut):
 
 
 def test_the_verdict_record_belongs_to_one_report(tmp_path, monkeypatch):
-    from nite.pipeline.report.verdict import record as _record
+    from nite.pipeline.build import read_verdict
+    from nite.pipeline.report.step import _record
 
     monkeypatch.setattr(paths, "VERDICT", tmp_path / "build" / "verdict.json")
     monkeypatch.setattr(paths, "REPORT_HTML", tmp_path / "report.html")
     paths.REPORT_HTML.write_text("<html>one</html>")
-    assert report.read_verdict() is None
+    assert read_verdict() is None
     _record(1, "report: regression drift in 05_bldc (6 numbers)")
-    rec = report.read_verdict()
+    rec = read_verdict()
     assert rec["rc"] == 1 and rec["line"].endswith("(6 numbers)")
     assert sorted(json.loads(paths.VERDICT.read_text())) == ["html", "line", "rc"]
     assert [p.name for p in paths.VERDICT.parent.iterdir()] == ["verdict.json"]
     paths.REPORT_HTML.write_text("<html>two</html>")        # another report: not its verdict
-    assert report.read_verdict() is None
+    assert read_verdict() is None
     _record(None)
     assert not paths.VERDICT.exists()
     paths.VERDICT.write_text('{"rc": true, "html": "x", "line": ""}')
-    assert report.read_verdict() is None
+    assert read_verdict() is None
 
 
 def test_provenance_headers_are_short_words():

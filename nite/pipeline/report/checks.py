@@ -1,100 +1,78 @@
 """The report's checks: the tables of number and figure-data checks, the links between
-checks and figures, the status banner and the verdict line the render step ends with."""
+checks and figures, the status banner and the verdict line the report step ends with."""
 
 from __future__ import annotations
 
 import base64
-import html
 import re
 from collections import Counter
+from html import escape
 from pathlib import Path
 
-from ..reference import draw_overlay, verdict_exit_code
-from ..reference import format_value as _fmt
+from ..reference import draw_overlay, format_value
+from ..reference import verdict_exit_code as exit_code
 
-__all__ = ["FAILING", "READER_KINDS", "verdict", "verdict_line", "exit_code", "links",
-           "summary_html", "figure_check_html"]
+__all__ = ["READER_KINDS", "verdict", "verdict_line", "exit_code", "links", "summary_html",
+           "figure_check_html"]
 
-VERDICT_CLASS = {"pass": "v-pass", "fail": "v-fail", "missing": "v-missing", "n/a": "v-na",
-                 "not reproduced": "v-not-reproduced"}
 FAILING = ("fail", "missing")
 #: the kinds that say whether the paper holds (the others say whether anything moved)
 READER_KINDS = ("paper", "claim", "theory")
-
-
-def _get(row, name, default=None):
-    return row.get(name, default) if isinstance(row, dict) else getattr(row, name, default)
-
-
-def _v(row) -> str:
-    return str(_get(row, "verdict", "?"))
+_ORDER = ("pass", "fail", "missing", "not reproduced", "n/a")
 
 
 def _slug(text: str) -> str:
     return re.sub(r"[^A-Za-z0-9_.-]+", "-", text).strip("-") or "x"
 
 
+def _unique(base: str, used: set) -> str:
+    """``base``, or ``base-2``, ``base-3``, ... : the first not in ``used`` (then in it)."""
+    k, out = 1, base
+    while out in used:
+        k += 1
+        out = f"{base}-{k}"
+    used.add(out)
+    return out
+
+
 def _counts(verdicts) -> str:
     counts = Counter(verdicts)
-    order = ("pass", "fail", "missing", "not reproduced", "n/a")
-    return ", ".join(f"{counts[k]} {k}" for k in order if k in counts) or "none"
+    return ", ".join(f"{counts[k]} {k}" for k in _ORDER if k in counts) or "none"
 
 
 def _verdict(v: str) -> str:
-    return f"<span class='{VERDICT_CLASS.get(v, '')}'>{html.escape(v)}</span>"
+    return f"<span class='v-{_slug(v.replace('/', ''))}'>{escape(v)}</span>"
 
-
-def exit_code(rows) -> int:
-    """1 when any check failed or is missing, or when there are none; else 0."""
-    return verdict_exit_code(rows)
-
-
-# ---- the verdict ---------------------------------------------------------------------
 
 def _plural(n: int, word: str) -> str:
     return f"{n} {word}{'' if n == 1 else 's'}"
 
 
 def verdict(checks, fig_rows, link=None) -> tuple[str, str]:
-    """The build's verdict in one line, and its status.
-
-    Parameters
-    ----------
-    checks : list of Check
-        The number checks.
-    fig_rows : list
-        The figure-data check rows (one per figure series).
-    link : callable, optional
-        ``link(notebook, row)`` -> HTML naming ``notebook`` with a link to ``row`` (its first
-        failing row of that kind); default: plain text, no links.
-
-    Returns
-    -------
-    (str, str)
-        ``("pass" | "fail" | "missing", line)``: *fail* when a check failed, *missing* when
-        none failed but some have no result. With ``link`` the line is HTML.
-    """
-    esc = html.escape if link else str
+    """The build's verdict in one line and its status, ``"pass"``, ``"fail"`` (a check
+    failed) or ``"missing"`` (none failed, some have no result). ``link(notebook, row)``, if
+    given, names a notebook with a link to ``row``, its first failing row of that kind, and
+    the line is HTML."""
+    esc = escape if link else str
     name = link or (lambda nb, row: nb)
     reader = [c for c in checks if c.kind in READER_KINDS]
-    paper, drift, missing = {}, {}, {}     # notebook -> (first row, Counter)
-    for c in checks:
-        book = {"fail": paper if c.kind in READER_KINDS else drift,
-                "missing": missing}.get(c.verdict)
+    paper, drift, missing = {}, {}, {}     # notebook -> (first row, Counter of units)
+    for c in [*checks, *fig_rows]:
+        curve = c.kind.startswith("figure:")
+        book, unit = {"fail": (drift, "curve" if curve else "number"),
+                      "missing": (missing, "check")}.get(c.verdict, (None, ""))
+        if book is drift and c.kind in READER_KINDS:
+            book, unit = paper, c.kind
         if book is not None:
-            unit = c.kind if book is paper else ("number" if book is drift else "check")
             book.setdefault(c.notebook, (c, Counter()))[1][unit] += 1
-    for r in fig_rows:
-        book = {"fail": drift, "missing": missing}.get(_v(r))
-        if book is not None:
-            nb = str(_get(r, "notebook", ""))
-            book.setdefault(nb, (r, Counter()))[1]["curve" if book is drift else "check"] += 1
 
     def each(book, order):
         return ", ".join(
             f"{name(nb, row)} ({', '.join(_plural(n[k], k) for k in order if n[k])})"
             for nb, (row, n) in sorted(book.items()))
 
+    if not checks and not fig_rows:
+        return "fail", esc("no checks were run: a report that checks nothing fails")
     parts = []
     if paper:
         parts.append("PAPER CHECKS FAIL in " + each(paper, READER_KINDS))
@@ -102,32 +80,28 @@ def verdict(checks, fig_rows, link=None) -> tuple[str, str]:
         parts.append("regression drift in " + each(drift, ("number", "curve")))
     if missing:
         parts.append("results missing in " + each(missing, ("check",)))
-    if not checks and not fig_rows:
-        return "fail", esc("no checks were run: a report that checks nothing fails")
-    if not paper:
+    if not paper and all(c.verdict == "pass" for c in reader):
+        parts.append(f"all {len(reader)} paper, claim and theory checks pass")
+    elif not paper:
         how = _counts(c.verdict for c in reader)
-        if all(c.verdict == "pass" for c in reader):
-            parts.append(f"all {len(reader)} paper, claim and theory checks pass")
-        else:
-            parts.append(f"no paper, claim or theory check fails ({how})")
+        parts.append(f"no paper, claim or theory check fails ({how})")
     if not (paper or drift or missing):
         reg = [c for c in checks if c.kind not in READER_KINDS]
         parts.append(f"no regression drift ({_plural(len(reg), 'number')}: "
                      f"{_counts(c.verdict for c in reg)}; {_plural(len(fig_rows), 'curve')}: "
-                     f"{_counts(_v(r) for r in fig_rows)})")
-    status = "fail" if paper or drift else "missing" if missing else "pass"
-    return status, "; ".join(parts)
+                     f"{_counts(r.verdict for r in fig_rows)})")
+    return "fail" if paper or drift else "missing" if missing else "pass", "; ".join(parts)
 
 
 def verdict_line(checks, fig_rows) -> str:
-    """The render step's last line: :func:`verdict` in plain text, ``report:`` first."""
+    """The report step's last line: :func:`verdict` in plain text, ``report:`` first."""
     return f"report: {verdict(checks, fig_rows)[1]}"
 
 
 def _banner(checks, fig_rows, ids, fig_ids) -> str:
     def link(nb, row):
         target = ids.get(id(row)) or fig_ids.get(id(row))
-        return f"<a href='#{target}'>{html.escape(nb)}</a>" if target else html.escape(nb)
+        return f"<a href='#{target}'>{escape(nb)}</a>" if target else escape(nb)
 
     status, line = verdict(checks, fig_rows, link)
     word = {"pass": "Every check passes", "fail": "Checks fail",
@@ -136,19 +110,15 @@ def _banner(checks, fig_rows, ids, fig_ids) -> str:
             f"<b>{word}:</b> {line}.</div>")
 
 
-# ---- the tables --------------------------------------------------------------------
-
 _FIG_IN_NAME = re.compile(r"fig(\d+)([a-z]?)", re.I)
 _FIG_IN_TEXT = re.compile(r"\bFigs?\.\s*(\d+)(?:\s*\(?([a-z])\)?)?")
 
 
 def _check_figure(check, figures: set[str]) -> str | None:
-    """The figure a number check is about: the reference entry's ``figure`` if it names
-    one, else the first figure named in its result name or its source, if that figure is
-    in the report."""
-    explicit = getattr(check, "figure", None)
-    if explicit:
-        return explicit if explicit in figures else None
+    """The figure a number check is about: its reference entry's ``figure``, else the first
+    figure in the report named in its result name or its source."""
+    if getattr(check, "figure", None):
+        return check.figure if check.figure in figures else None
     for text, pat in ((check.name, _FIG_IN_NAME), (check.source, _FIG_IN_TEXT)):
         for m in pat.finditer(text or ""):
             num, sub = int(m.group(1)), (m.group(2) or "").lower()
@@ -158,12 +128,24 @@ def _check_figure(check, figures: set[str]) -> str | None:
     return None
 
 
-_CHECK_HEAD = ("<thead><tr><th>result</th><th>kind</th><th>ours</th><th>reference</th>"
-               "<th>tolerance</th><th>difference</th><th>verdict</th></tr></thead>")
+def _table(head, rows) -> str:
+    head = "".join(f"<th>{h}</th>" for h in head)
+    return (f"<table class='nite-summary'><thead><tr>{head}</tr></thead>"
+            f"<tbody>{''.join(rows)}</tbody></table>")
 
 
-def _table(head: str, rows) -> str:
-    return f"<table class='nite-summary'>{head}<tbody>{''.join(rows)}</tbody></table>"
+def _row(rid, name, *cells, num=(), src="", span=7) -> str:
+    """A check row: ``name`` (HTML), ``cells`` (text; those at the positions ``num`` are
+    numbers), the verdict last; then the row of its source, if any."""
+    *cells, v = cells
+    tds = "".join(("<td class='num'>" if i in num else "<td>") + f"{escape(str(c))}</td>"
+                  for i, c in enumerate(cells))
+    out = (f"<tr class='check' id='{rid}'><td class='name'>{name}</td>{tds}"
+           f"<td>{_verdict(v)}</td></tr>")
+    return out + (f"<tr class='src'><td colspan='{span}'>{src}</td></tr>" if src else "")
+
+
+_CHECK_HEAD = ("result", "kind", "ours", "reference", "tolerance", "difference", "verdict")
 
 
 def _check_rows(checks, ids, fig_of, sections) -> list[str]:
@@ -171,22 +153,16 @@ def _check_rows(checks, ids, fig_of, sections) -> list[str]:
     for c in checks:
         if c.notebook != last_nb:
             last_nb = c.notebook
-            target = sections.get(c.notebook)
-            title = html.escape(c.notebook)
-            if target:
-                title = f"<a href='#{target[0]}'>{html.escape(target[1])}</a>"
+            sid, title = sections.get(c.notebook, (None, c.notebook))
+            title = f"<a href='#{sid}'>{escape(title)}</a>" if sid else escape(title)
             rows.append(f"<tr class='nb'><td colspan='7'>{title}</td></tr>")
-        diff = "" if c.difference is None else f"{c.difference:+.3g}"
-        note = "" if c.kind == "regression" or not c.note else f" <i>({html.escape(c.note)})</i>"
+        note = "" if c.kind == "regression" or not c.note else f" <i>({escape(c.note)})</i>"
         fig = fig_of.get(id(c))
-        fig_link = f" <a class='to-fig' href='#fig-{fig}'>[{fig}]</a>" if fig else ""
-        rows.append(
-            f"<tr class='check' id='{ids[id(c)]}'><td class='name'>{html.escape(c.name)}"
-            f"{fig_link}</td><td>{c.kind}</td><td class='num'>{html.escape(_fmt(c.ours))}</td>"
-            f"<td class='num'>{html.escape(c.reference)}</td><td class='num'>"
-            f"{html.escape(c.tolerance)}</td><td class='num'>{diff}</td>"
-            f"<td>{_verdict(c.verdict)}</td></tr>"
-            f"<tr class='src'><td colspan='7'>{html.escape(c.source)}{note}</td></tr>")
+        fig = f" <a class='to-fig' href='#fig-{fig}'>[{fig}]</a>" if fig else ""
+        rows.append(_row(ids[id(c)], escape(c.name) + fig, c.kind, format_value(c.ours),
+                         c.reference, c.tolerance,
+                         "" if c.difference is None else f"{c.difference:+.3g}", c.verdict,
+                         num=(1, 2, 3, 4), src=escape(c.source) + note))
     return rows
 
 
@@ -197,49 +173,31 @@ def figure_check_html(fig_rows, fig_ids, overlays) -> str:
         return "<p>No figure-data checks in this build (no figure is locked).</p>"
     by_fig: dict[str, list] = {}
     for r in fig_rows:
-        by_fig.setdefault(str(_get(r, "figure", "")), []).append(r)
+        by_fig.setdefault(r.figure, []).append(r)
     lines = []
     for name, rows in by_fig.items():
-        verdicts = [_v(r) for r in rows]
-        worst = next((v for v in ("fail", "missing", "not reproduced", "n/a") if v in verdicts),
-                     "pass")
-        kinds = sorted({str(_get(r, "kind", "")).removeprefix("figure:") for r in rows})
-        lines.append(
-            f"<tr class='check' id='figcheck-{_slug(name)}'><td class='name'>"
-            f"<a href='#fig-{html.escape(name)}'>{html.escape(name)}</a></td>"
-            f"<td>{html.escape(str(_get(rows[0], 'notebook', '')))}</td>"
-            f"<td>{html.escape(', '.join(k for k in kinds if k))}</td>"
-            f"<td class='num'>{verdicts.count('pass')} of {len(rows)}</td>"
-            f"<td>{_verdict(worst)}</td></tr>")
-    out = [_table("<thead><tr><th>figure</th><th>notebook</th><th>series kinds</th>"
-                  "<th>series passed</th><th>verdict</th></tr></thead>", lines)]
-    rows = []
-    for r in (r for r in fig_rows if _v(r) not in ("pass", "n/a")):
-        name, diff = str(_get(r, "figure", "")), _get(r, "difference")
-        rows.append(
-            f"<tr class='check' id='{fig_ids[id(r)]}'><td class='name'>"
-            f"<a href='#fig-{html.escape(name)}'>{html.escape(name)}</a></td>"
-            f"<td>{html.escape(str(_get(r, 'series', '')))}</td>"
-            f"<td class='num'>{html.escape(_fmt(_get(r, 'worst_x', '')))}</td>"
-            f"<td class='num'>{html.escape(_fmt(_get(r, 'ours', '')))}</td>"
-            f"<td class='num'>{html.escape(str(_get(r, 'reference', '')))}</td>"
-            f"<td class='num'>{html.escape(str(_get(r, 'tolerance', '')))}</td>"
-            f"<td class='num'>{'' if diff is None else f'{diff:+.3g}'}</td>"
-            f"<td>{_verdict(_v(r))}</td></tr>")
-        src = " ".join(str(x) for x in (_get(r, "source", ""), _get(r, "note", "")) if x)
-        if src:
-            rows.append(f"<tr class='src'><td colspan='8'>{html.escape(src)}</td></tr>")
+        verdicts = [r.verdict for r in rows]
+        worst = next((v for v in _ORDER[1:] if v in verdicts), "pass")
+        kinds = sorted({r.kind.removeprefix("figure:") for r in rows} - {""})
+        lines.append(_row(f"figcheck-{_slug(name)}", f"<a href='#fig-{escape(name)}'>"
+                          f"{escape(name)}</a>", rows[0].notebook, ", ".join(kinds),
+                          f"{verdicts.count('pass')} of {len(rows)}", worst, num=(2,)))
+    out = [_table(("figure", "notebook", "series kinds", "series passed", "verdict"), lines)]
+    rows = [_row(fig_ids[id(r)], f"<a href='#fig-{escape(r.figure)}'>{escape(r.figure)}</a>",
+                 r.series, format_value(r.worst_x), format_value(r.ours), r.reference,
+                 r.tolerance, "" if r.difference is None else f"{r.difference:+.3g}", r.verdict,
+                 num=(1, 2, 3, 4, 5), span=8,
+                 src=escape(" ".join(str(x) for x in (r.source, r.note) if x)))
+            for r in fig_rows if r.verdict not in ("pass", "n/a")]
     if rows:
         out.append("<p>Series that did not pass, at their worst point:</p>" + _table(
-            "<thead><tr><th>figure</th><th>series</th><th>worst x</th><th>ours</th>"
-            "<th>reference</th><th>tolerance</th><th>difference</th><th>verdict</th>"
-            "</tr></thead>", rows))
-    for name, png in overlays:
-        out.append(f"<div class='nite-overlay' id='overlay-{html.escape(name)}'><img alt='"
-                   f"{html.escape(name)}: ours against the locked reference' "
-                   f"src='data:image/png;base64,{png}'/><p class='nite-overlay-caption'>"
-                   f"{html.escape(name)} drifted: ours (solid) against the locked reference "
-                   "(dashed), the worst point circled</p></div>")
+            ("figure", "series", "worst x", "ours", "reference", "tolerance", "difference",
+             "verdict"), rows))
+    out += [f"<div class='nite-overlay' id='overlay-{escape(name)}'><img alt='{escape(name)}: "
+            f"ours against the locked reference' src='data:image/png;base64,{png}'/><p "
+            f"class='nite-overlay-caption'>{escape(name)} drifted: ours (solid) against the "
+            "locked reference (dashed), the worst point circled</p></div>"
+            for name, png in overlays]
     return "".join(out)
 
 
@@ -247,43 +205,35 @@ def links(checks, fig_rows, shown, figures_dir, fig_ref, notebooks_dir):
     """The ids of the check rows, the figure of each check, the drift overlays (a drifted
     figure drawn against its reference, base64 PNG) and the function that writes a
     figure's links to its checks."""
-    ids, used = {}, set()
-    for c in checks:
-        base = f"check-{_slug(c.notebook)}-{c.kind}-{_slug(c.name)}"
-        k, cid = 1, base
-        while cid in used:
-            k += 1
-            cid = f"{base}-{k}"
-        used.add(cid)
-        ids[id(c)] = cid
-    fig_ids = {id(r): f"figcheck-{_slug(str(_get(r, 'figure', '')))}-{i}"
-               for i, r in enumerate(fig_rows)}
+    used: set = set()
+    ids = {id(c): _unique(f"check-{_slug(c.notebook)}-{c.kind}-{_slug(c.name)}", used)
+           for c in checks}
+    fig_ids = {id(r): f"figcheck-{_slug(r.figure)}-{i}" for i, r in enumerate(fig_rows)}
     fig_of = {id(c): f for c in checks if (f := _check_figure(c, shown))}
     overlays = []       # a new figure has no reference to draw over
-    for name in dict.fromkeys(str(_get(r, "figure", "")) for r in fig_rows
-                              if _v(r) in FAILING and _get(r, "kind") != "figure:new"):
+    for name in dict.fromkeys(r.figure for r in fig_rows
+                              if r.verdict in FAILING and r.kind != "figure:new"):
         png = draw_overlay(name, figures_dir=figures_dir, figure_reference_dir=fig_ref,
                            notebooks_dir=notebooks_dir)
         overlays.append((name, base64.b64encode(Path(png).read_bytes()).decode("ascii")))
 
     def fig_checks_of(name):
-        parts = []
         mine = [c for c in checks if fig_of.get(id(c)) == name]
-        parts += [f"<a href='#{ids[id(c)]}'>{html.escape(c.name)} ({c.kind}): "
-                  f"{_verdict(c.verdict)}</a>" for c in mine if c.kind in READER_KINDS]
+        parts = [f"<a href='#{ids[id(c)]}'>{escape(c.name)} ({c.kind}): "
+                 f"{_verdict(c.verdict)}</a>" for c in mine if c.kind in READER_KINDS]
         reg = [c for c in mine if c.kind not in READER_KINDS]
         if reg:
             parts.append(f"<a href='#{ids[id(reg[0])]}'>{len(reg)} regression: "
                          f"{_counts(c.verdict for c in reg)}</a>")
-        frs = [r for r in fig_rows if str(_get(r, "figure", "")) == name]
+        frs = [r for r in fig_rows if r.figure == name]
+        bad = [r for r in frs if r.verdict not in ("pass", "n/a")]
         if frs:
-            bad = [r for r in frs if _v(r) not in ("pass", "n/a")]
             target = fig_ids[id(bad[0])] if bad else f"figcheck-{_slug(name)}"
             parts.append(f"<a href='#{target}'>figure data, {len(frs)} series: "
-                         f"{_counts(_v(r) for r in frs)}</a>")
-            if any(n == name for n, _ in overlays):
-                parts.append(f"<a href='#overlay-{name}'>drift drawn against the reference</a>")
-        return "; ".join(parts) if parts else "none (no number or curve is locked for it)"
+                         f"{_counts(r.verdict for r in frs)}</a>")
+        if any(n == name for n, _ in overlays):
+            parts.append(f"<a href='#overlay-{name}'>drift drawn against the reference</a>")
+        return "; ".join(parts) or "none (no number or curve is locked for it)"
 
     return ids, fig_ids, fig_of, overlays, fig_checks_of
 
@@ -293,7 +243,7 @@ def summary_html(checks, fig_rows, overlays, ids, fig_ids, fig_of, sections) -> 
     the caller) and the summary of every check."""
     reader = [c for c in checks if c.kind in READER_KINDS]
     regression = [c for c in checks if c.kind not in READER_KINDS]
-    reg_bad = any(c.verdict in FAILING for c in regression)
+    fold = " open" if any(c.verdict in FAILING for c in regression) else ""
     return f"""
 <h1 class="nite-title" id="top">Na, Jo &amp; Eun (2019), reproduced with nite</h1>
 {_banner(checks, fig_rows, ids, fig_ids)}
@@ -304,7 +254,7 @@ systems with disturbance observers and saturating actuators</i>, J. Franklin Ins
 <nav class="nite-toc" id="contents"></nav>
 <h2 id="summary">Reproduction summary</h2>
 <p><b>The paper's claims</b> ({len(reader)} checks): {_counts(c.verdict for c in reader)}.
-<b>Figure data</b> ({len(fig_rows)} checks): {_counts(_v(r) for r in fig_rows)}.
+<b>Figure data</b> ({len(fig_rows)} checks): {_counts(r.verdict for r in fig_rows)}.
 <b>Regression</b> ({len(regression)} checks): {_counts(c.verdict for c in regression)}.</p>
 <p><i>paper</i>: a number the paper states; <i>claim</i>: a statement of the paper written
 as an inequality; <i>theory</i>: nite's own prediction against nite's simulation. These say
@@ -320,7 +270,7 @@ Each row links to its figure, and each figure back to its checks.</p>
 <h3 id="figure-checks">Figure data against the locked curves</h3>
 {figure_check_html(fig_rows, fig_ids, overlays)}
 <h3 id="regression-checks">Regression checks</h3>
-<details class="nite-regression" id="regression"{' open' if reg_bad else ''}><summary>
+<details class="nite-regression" id="regression"{fold}><summary>
 {len(regression)} regression checks: {_counts(c.verdict for c in regression)}</summary>
 {_table(_CHECK_HEAD, _check_rows(regression, ids, fig_of, sections))}</details>
 """

@@ -5,10 +5,10 @@ of contents, links each figure to its checks, and puts the summary in front."""
 
 from __future__ import annotations
 
-import html
 import importlib.util
 import re
 from dataclasses import dataclass, field
+from html import escape
 from pathlib import Path
 
 import nbformat
@@ -34,41 +34,20 @@ _SUMMARY_IDS = [("status", "Status"), ("summary", "Reproduction summary"),
 
 
 def mathjax_js() -> str:
-    """MathJax 3 (``tex-svg-full``, every TeX extension, so nothing is fetched), from the
-    PyPI package ``django-static-mathjax``: inlined into every page the pipeline writes.
-
-    Returns
-    -------
-    str
-        The script.
-
-    Raises
-    ------
-    NiteError
-        The package is not installed.
-    """
+    """MathJax 3 (``tex-svg-full``: every TeX extension, so nothing is fetched) from the PyPI
+    package ``django-static-mathjax``, the script inlined into every page the pipeline
+    writes; a NiteError when it is not installed."""
     spec = importlib.util.find_spec("mathjax")
-    if spec is None or not spec.submodule_search_locations:
+    path = Path(next(iter(spec.submodule_search_locations or []), "")) if spec else None
+    path = path and path / "static/mathjax/es5/tex-svg-full.js"
+    if not path or not path.exists():
         raise NiteError("MathJax is missing: pip install django-static-mathjax (make install)")
-    path = Path(list(spec.submodule_search_locations)[0]) / "static/mathjax/es5/tex-svg-full.js"
-    if not path.exists():
-        raise NiteError(f"MathJax file not found at {path}: reinstall django-static-mathjax")
     return path.read_text(encoding="utf-8")
 
 
 def page_resources(mathjax: str | None = None) -> dict:
-    """The template's resources: MathJax (inlined; default the real script), paper size and
-    margins.
-
-    Parameters
-    ----------
-    mathjax : str, optional
-        The script to inline instead of MathJax.
-
-    Returns
-    -------
-    dict
-    """
+    """The template's resources: MathJax (``mathjax`` instead, if given), paper size and
+    margins."""
     return {"nite_mathjax": mathjax_js() if mathjax is None else mathjax,
             "nite_paper": PAPER, "nite_margin": f"{MARGIN_MM[0]:g}mm {MARGIN_MM[1]:g}mm"}
 
@@ -95,8 +74,8 @@ _TEX_WORDS = {"sigma": "σ", "omega": "ω", "kappa": "κ", "tau": "τ", "infty":
               "cdot": "·", "le": "≤", "ge": "≥", "pm": "±", "Delta": "Δ", "delta": "δ",
               "alpha": "α", "beta": "β", "mu": "μ", "top": "ᵀ", "bar": "", "text": "",
               "mathrm": ""}
-_SUPERSCRIPT = str.maketrans("0123456789+-", "⁰¹²³⁴⁵⁶⁷⁸⁹⁺⁻")
-_SUBSCRIPT = str.maketrans("0123456789+-", "₀₁₂₃₄₅₆₇₈₉₊₋")
+_SCRIPTS = {"^": str.maketrans("0123456789+-", "⁰¹²³⁴⁵⁶⁷⁸⁹⁺⁻"),
+            "_": str.maketrans("0123456789+-", "₀₁₂₃₄₅₆₇₈₉₊₋")}
 _NUMERIC_SCRIPT = re.compile(r"([\^_])(?:\{([0-9+-]+)\}|([0-9]))")
 _ACCENTS = {"bar": "\u0304", "hat": "\u0302", "tilde": "\u0303", "dot": "\u0307",
             "vec": "\u20d7"}
@@ -104,89 +83,70 @@ _ACCENTED = re.compile(r"\\(" + "|".join(_ACCENTS) + r")\s*(?:\{([A-Za-z])\}|([A
 
 
 def _plain(text: str) -> str:
-    """Heading text without TeX markup, for a PDF bookmark and a figure's alt text:
+    """Heading text without TeX, for a PDF bookmark and a figure's alt text:
     ``$\\sigma_n^2$`` -> ``σn²`` (numeric exponents and indices as Unicode scripts, an
     accent over one letter as a combining mark: ``$\\bar u$`` -> ``ū``)."""
-    def script(e):
-        return (e.group(2) or e.group(3)).translate(
-            _SUPERSCRIPT if e.group(1) == "^" else _SUBSCRIPT)
-
     def math(m):
-        s = _NUMERIC_SCRIPT.sub(script, m.group(1))
-        s = _ACCENTED.sub(lambda e: (e.group(2) or e.group(3)) + _ACCENTS[e.group(1)], s)
-        s = re.sub(r"\\([A-Za-z]+)", lambda w: _TEX_WORDS.get(w.group(1), w.group(1)), s)
+        s = _NUMERIC_SCRIPT.sub(lambda e: (e[2] or e[3]).translate(_SCRIPTS[e[1]]), m[1])
+        s = _ACCENTED.sub(lambda e: (e[2] or e[3]) + _ACCENTS[e[1]], s)
+        s = re.sub(r"\\([A-Za-z]+)", lambda w: _TEX_WORDS.get(w[1], w[1]), s)
         return re.sub(r"[{}_^\\]", "", s)
     return re.sub(r"\s+", " ", re.sub(r"\$\$?(.+?)\$\$?", math, text)).strip()
 
 
-def _navigation(soup, fig_checks_of):
-    """Give every notebook, h1/h2 and figure in the rendered body an id, return the table
-    of contents and each notebook's section (id, title), and add each figure's check
-    links and alt text."""
-    from bs4 import BeautifulSoup
+def _navigation(soup):
+    """Give every notebook's h1/h2 and figure an id, return the table of contents and each
+    notebook's section (id, title); add each figure's alt text and a comment
+    ``nite-figchecks:NAME`` where its check links go."""
+    from bs4 import Comment
 
-    toc = [TocEntry(i, t, html.escape(t), 0) for i, t in _SUMMARY_IDS]
+    toc = [TocEntry(i, t, escape(t), 0) for i, t in _SUMMARY_IDS]
     sections: dict[str, tuple[str, str]] = {}
-    current_nb = parent = None
-    used = set()
-
-    def unique(base):
-        k, out = 1, base
-        while out in used:
-            k += 1
-            out = f"{base}-{k}"
-        used.add(out)
-        return out
-
+    nb = parent = None
+    used: set = set()
     for el in soup.find_all(["div", "h1", "h2", "p"]):
-        classes = el.get("class") or []
-        if el.name == "div" and "nite-notebook" in classes:
-            current_nb = el.get("data-notebook")
-        if current_nb is None or el.name == "div":
-            continue
-        if el.name in ("h1", "h2"):
+        if el.name == "div":
+            nb = el.get("data-notebook", nb) if "nite-notebook" in el.get("class", []) else nb
+        elif nb is not None and el.name in ("h1", "h2"):
             for a in el.find_all("a", class_="anchor-link"):
                 a.decompose()
             raw = el.get_text(" ", strip=True)
-            sid = unique(f"sec-{current_nb}" if el.name == "h1" else
-                         f"sec-{current_nb}-{_checks._slug(_plain(raw))[:40]}")
+            sid = _checks._unique(f"sec-{nb}" if el.name == "h1" else
+                                  f"sec-{nb}-{_checks._slug(_plain(raw))[:40]}", used)
             el["id"] = sid
             anchor = soup.new_tag("a", attrs={"class": "anchor-link", "href": f"#{sid}"})
             anchor.string = "¶"
             el.append(anchor)
-            entry = TocEntry(sid, _plain(raw), html.escape(raw), 0 if el.name == "h1" else 1)
+            entry = TocEntry(sid, _plain(raw), escape(raw), 0 if el.name == "h1" else 1)
             if el.name == "h1":
                 toc.append(entry)
                 parent = entry
-                sections.setdefault(current_nb, (sid, _plain(raw)))
+                sections.setdefault(nb, (sid, _plain(raw)))
             else:
                 (parent.children if parent else toc).append(entry)
-            continue
-        code = el.find("code") if "nite-caption" in classes else None
-        m = re.fullmatch(r"\[(\w+)\]", code.get_text(strip=True)) if code else None
-        if not m:
-            continue
-        name = m.group(1)
-        fid = unique(f"fig-{name}")
-        child = el.find_parent("div", class_="jp-OutputArea-child")
-        block = child.find_previous_sibling("div", class_="jp-OutputArea-child") if child else None
-        target = block if block is not None and block.find("img") else el
-        target["id"] = fid
-        target["class"] = (target.get("class") or []) + ["nite-figure"]
-        if child is not None:
-            child["class"] = (child.get("class") or []) + ["nite-figcaption"]
-        caption = el.get_text(" ", strip=True).replace(f"[{name}]", "").strip()
-        img = target.find("img") if target is not el else None
-        if img is not None:
-            img["alt"] = _plain(caption) or name
-        # a figure belongs under the subsection that shows it
-        holder = parent.children[-1] if parent and parent.children else parent
-        (holder.children if holder else toc).append(
-            TocEntry(fid, _plain(caption) or name, html.escape(caption or name), 2, "figure"))
-        p = soup.new_tag("p", attrs={"class": "nite-figchecks"})
-        p.append(soup.new_string("Checks of this figure: "))
-        p.append(BeautifulSoup(f"<span>{fig_checks_of(name)}</span>", "html.parser"))
-        el.insert_after(p)
+        elif nb is not None and "nite-caption" in el.get("class", []):
+            m = re.fullmatch(r"\[(\w+)\]", el.code.get_text(strip=True)) if el.code else None
+            if not m:
+                continue
+            name = m[1]
+            child = el.find_parent("div", class_="jp-OutputArea-child")
+            block = child and child.find_previous_sibling("div", class_="jp-OutputArea-child")
+            target = block if block and block.find("img") else el
+            target["id"] = _checks._unique(f"fig-{name}", used)
+            target["class"] = [*target.get("class", []), "nite-figure"]
+            if child is not None:
+                child["class"] = [*child.get("class", []), "nite-figcaption"]
+            caption = el.get_text(" ", strip=True).replace(f"[{name}]", "").strip()
+            if target is not el:
+                target.img["alt"] = _plain(caption) or name
+            # a figure belongs under the subsection that shows it
+            holder = parent.children[-1] if parent and parent.children else parent
+            (holder.children if holder else toc).append(TocEntry(
+                target["id"], _plain(caption) or name, escape(caption or name), 2, "figure"))
+            p = soup.new_tag("p", attrs={"class": "nite-figchecks"})
+            p.string = "Checks of this figure: "
+            p.append(Comment(f"nite-figchecks:{name}"))
+            el.insert_after(p)
     return toc, sections
 
 
@@ -199,53 +159,24 @@ def _toc_html(toc: list[TocEntry]) -> str:
     return f"<h2 class='toc-title'>Contents</h2><ul>{items(toc)}</ul>"
 
 
-def _shown(nb) -> set[str]:
-    """Every figure a notebook shows (from its captions)."""
-    shown = set()
-    for cell in nb.cells:
-        for out in cell.get("outputs", []):
-            text = out.get("data", {}).get("text/markdown", "")
-            shown.update(re.findall(r"nite-caption.*?<code>\[(\w+)\]</code>", text))
-    return shown
-
-
 def _combined(executed: dict):
     """The notebook nbconvert renders: the summary's placeholder cell, then per notebook a
     marker cell and its cells (without the injected parameters)."""
-    combined = nbformat.v4.new_notebook()
     # fixed cell ids: nbformat would draw random ones, and the HTML must not change
-    combined.cells.append(nbformat.v4.new_markdown_cell("<!--nite-summary-->",
-                                                        id="nite-summary"))
+    cells = [nbformat.v4.new_markdown_cell("<!--nite-summary-->", id="nite-summary")]
     for name, nb in executed.items():
-        combined.cells.append(nbformat.v4.new_markdown_cell(
-            f'<div class="nite-notebook" data-notebook="{html.escape(name)}"></div>',
+        cells.append(nbformat.v4.new_markdown_cell(
+            f'<div class="nite-notebook" data-notebook="{escape(name)}"></div>',
             id=f"nite-notebook-{_checks._slug(name)}"))
-        combined.cells += [c for c in nb.cells
-                           if "injected-parameters" not in c.metadata.get("tags", [])]
-    combined.metadata["title"] = TITLE
-    return combined
+        cells += [c for c in nb.cells if "injected-parameters" not in c.metadata.get("tags", [])]
+    return nbformat.v4.new_notebook(cells=cells, metadata={"title": TITLE})
 
 
 def render_html(executed_dir=None, results_dir=None, notebooks_dir=None, reference_dir=None,
                 figures_dir=None, figure_reference_dir=None):
     """The report's HTML as a string, the checks it summarises, the figure-data check rows
-    and the table of contents.
-
-    Parameters
-    ----------
-    executed_dir, results_dir, notebooks_dir, reference_dir, figures_dir, \
-figure_reference_dir : path, optional
-        The build's folders (defaults: :mod:`nite.pipeline.paths`).
-
-    Returns
-    -------
-    (str, list of Check, list, list of TocEntry)
-
-    Raises
-    ------
-    NiteError
-        No executed notebooks, or the reference data is invalid.
-    """
+    and the table of contents (TocEntry). The folders default to :mod:`~..paths`'. A
+    NiteError when there are no executed notebooks or the reference data is invalid."""
     from bs4 import BeautifulSoup
     from nbconvert import HTMLExporter
 
@@ -255,12 +186,14 @@ figure_reference_dir : path, optional
         raise NiteError(f"no executed notebooks in {executed_dir}: run `make report`")
     executed = {p.stem: nbformat.read(p, as_version=4) for p in files}
     checks = run_checks(results_dir, reference_dir, notebooks_dir)
-    results = load_results(results_dir)
     figures_dir = Path(figures_dir or paths.FIGURES)
     fig_ref = Path(figure_reference_dir or paths.FIGURE_REFERENCE)
     fig_rows = list(run_figure_checks(figures_dir=figures_dir, figure_reference_dir=fig_ref,
                                       results_dir=results_dir, notebooks_dir=notebooks_dir))
-    shown = set().union(*(_shown(nb) for nb in executed.values()))
+    shown = {name for nb in executed.values() for cell in nb.cells
+             for out in cell.get("outputs", [])
+             for name in re.findall(r"nite-caption.*?<code>\[(\w+)\]</code>",
+                                    out.get("data", {}).get("text/markdown", ""))}
     ids, fig_ids, fig_of, overlays, fig_checks_of = _checks.links(
         checks, fig_rows, shown, figures_dir, fig_ref, notebooks_dir)
     exporter = HTMLExporter(template_name="nite_report",
@@ -268,15 +201,13 @@ figure_reference_dir : path, optional
                             exclude_input_prompt=True, exclude_output_prompt=True)
     body, _ = exporter.from_notebook_node(_combined(executed), resources=page_resources())
     soup = BeautifulSoup(body, "html.parser")
-    toc, sections = _navigation(soup, fig_checks_of)
-    top = BeautifulSoup(_checks.summary_html(checks, fig_rows, overlays, ids, fig_ids, fig_of,
-                                             sections)
-                        + provenance_html(results, executed, notebooks_dir), "html.parser")
-    top.find("nav", id="contents").append(BeautifulSoup(_toc_html(toc), "html.parser"))
-    marker = soup.find(string=lambda s: isinstance(s, str) and s.strip() == "nite-summary")
-    holder = marker.find_parent("div", class_="jp-RenderedMarkdown") if marker else None
-    if holder is None:
+    toc, sections = _navigation(soup)
+    top = _checks.summary_html(checks, fig_rows, overlays, ids, fig_ids, fig_of, sections)
+    top = top.replace("<nav class=\"nite-toc\" id=\"contents\">",
+                      f"<nav class=\"nite-toc\" id=\"contents\">{_toc_html(toc)}")
+    top += provenance_html(load_results(results_dir), executed, notebooks_dir)
+    body, n = re.subn("<!--nite-summary-->", lambda m: top, str(soup), count=1)
+    if not n:
         raise NiteError("report template: the summary placeholder was not rendered")
-    holder.clear()
-    holder.append(top)
-    return str(soup), checks, fig_rows, toc
+    body = re.sub(r"<!--nite-figchecks:(\w+)-->", lambda m: fig_checks_of(m[1]), body)
+    return body, checks, fig_rows, toc

@@ -2,9 +2,8 @@
 under ``--virtual-time-budget``), bookmarks with pypdf's ``PdfWriter.add_outline_item``,
 ``--dump-dom`` for a page's typeset DOM, and the text measurements the layout tests use.
 
-Hand-written parts: :func:`pdf_words` reads poppler's ``pdftotext -bbox`` because pypdf
-cannot measure text widths in the subset fonts Chromium embeds; :func:`_kill_strays` ends
-Chromium's crash handler, which leaves the browser's process group and outlives it."""
+Hand-written: :func:`pdf_words` reads poppler's ``pdftotext -bbox``, because pypdf cannot
+measure text widths in the subset fonts Chromium embeds."""
 
 from __future__ import annotations
 
@@ -28,90 +27,13 @@ __all__ = ["BROWSERS", "find_chromium", "print_pdf", "dump_dom", "mathjax_errors
 
 #: browsers tried, in this order, after ``$CHROME``
 BROWSERS = ("chromium", "chromium-browser", "google-chrome")
-_MM = 72 / 25.4
-#: headless, no first-run work, nothing fetched; MathJax's typesetting runs inside the
-#: virtual time budget (milliseconds of page time before the page is printed or dumped)
+#: headless, nothing fetched, no crash handler (it would outlive the browser); MathJax
+#: typesets inside the virtual time budget (ms of page time before the print or dump)
 _FLAGS = ("--headless", "--no-sandbox", "--disable-gpu", "--no-first-run",
           "--disable-background-networking", "--disable-component-update", "--disable-sync",
-          "--disable-extensions", "--virtual-time-budget=120000")
-
-
-def find_chromium() -> str | None:
-    """The browser that prints the PDF: ``$CHROME`` if set (a name on PATH or a path),
-    else the first of :data:`BROWSERS` on PATH; None when there is none."""
-    env = os.environ.get("CHROME")
-    if env:
-        return shutil.which(env)
-    return next((p for p in map(shutil.which, BROWSERS) if p), None)
-
-
-def no_browser_reason() -> str:
-    """Why :func:`find_chromium` found none, in a few words."""
-    env = os.environ.get("CHROME")
-    if env:
-        return f"$CHROME={env[:120]!r} is not an executable browser"
-    return f"no browser found ({', '.join(BROWSERS)}, or set $CHROME)"
-
-
-def _kill_strays(profile: str) -> None:
-    """End every process still running with ``profile`` in its command line (Chromium's
-    crash handler, which writes into the profile after it was removed)."""
-    me = os.getpid()
-    for entry in Path("/proc").glob("[0-9]*"):
-        try:
-            pid = int(entry.name)
-            if pid != me and profile.encode() in (entry / "cmdline").read_bytes():
-                os.kill(pid, signal.SIGKILL)
-        except (OSError, ValueError):
-            continue
-
-
-def _chromium(*args: str, timeout: float, stdout=subprocess.DEVNULL) -> subprocess.Popen:
-    """Start headless Chromium with a throw-away profile (``proc.nite_profile``)."""
-    exe = find_chromium()
-    if exe is None:
-        raise NiteError(no_browser_reason())
-    profile = tempfile.mkdtemp(prefix="nite-chromium-")
-    # Chromium puts a socket in its temporary folder and aborts when that path exceeds the
-    # 107 bytes a socket's name may have: with a long $TMPDIR it gets a short one of its own
-    short = None if len(tempfile.gettempdir()) < 40 else tempfile.mkdtemp(
-        prefix="nite-", dir="/tmp" if os.path.isdir("/tmp") else None)
-    env = dict(os.environ, TMPDIR=short) if short else None
-    proc = subprocess.Popen([exe, *_FLAGS, f"--user-data-dir={profile}", *args],
-                            stdout=stdout, stderr=subprocess.DEVNULL, env=env,
-                            stdin=subprocess.DEVNULL, start_new_session=True)
-    proc.nite_profile, proc.nite_tmp, proc.nite_timeout = profile, short, timeout
-    return proc
-
-
-def _finish(procs) -> list:
-    """Wait for the browsers of :func:`_chromium` (their output, in order); on a timeout,
-    an error or a stop signal, kill them; always remove their profiles."""
-    try:
-        outs = []
-        for p in procs:
-            try:
-                out, _ = p.communicate(timeout=p.nite_timeout)
-            except subprocess.TimeoutExpired:
-                raise NiteError(f"the browser did not finish within {p.nite_timeout:g} s") \
-                    from None
-            if p.returncode != 0:
-                raise NiteError(f"the browser failed (exit {p.returncode})")
-            outs.append(out)
-        return outs
-    finally:
-        for p in procs:
-            if p.poll() is None:
-                os.killpg(p.pid, signal.SIGKILL)
-                p.wait()
-            _kill_strays(p.nite_profile)
-            for folder in (p.nite_profile, p.nite_tmp):
-                if folder:
-                    shutil.rmtree(folder, ignore_errors=True)
-
-
-#: for the printed copy (:func:`print_pdf` with ``math``): once MathJax has typeset, the
-#: page's title lists its errors; Chromium writes the title as the PDF's ``/Title``
+          "--disable-extensions", "--disable-breakpad", "--virtual-time-budget=120000")
+#: for the printed copy: once MathJax has typeset, the page's title lists its errors;
+#: Chromium writes the title as the PDF's ``/Title``
 MATH_STATUS = """<script>
 window.MathJax && MathJax.startup.promise.then(() => {
   const bad = Array.from(document.querySelectorAll('[data-mjx-error], [data-mml-node="merror"]'))
@@ -122,45 +44,72 @@ window.MathJax && MathJax.startup.promise.then(() => {
 </script>"""
 
 
+def find_chromium() -> str | None:
+    """The browser that prints the PDF: ``$CHROME`` if set (a name on PATH or a path),
+    else the first of :data:`BROWSERS` on PATH; None when there is none."""
+    env = os.environ.get("CHROME")
+    return shutil.which(env) if env else next(filter(None, map(shutil.which, BROWSERS)), None)
+
+
+def no_browser_reason() -> str:
+    """Why :func:`find_chromium` found none, in a few words."""
+    env = os.environ.get("CHROME")
+    if env:
+        return f"$CHROME={env[:120]!r} is not an executable browser"
+    return f"no browser found ({', '.join(BROWSERS)}, or set $CHROME)"
+
+
+def _browser(*args: str, timeout: float) -> bytes:
+    """Run headless Chromium with a throw-away profile and return its output; on a timeout,
+    an error or a stop signal its process group is killed, and the profile always removed."""
+    exe = find_chromium()
+    if exe is None:
+        raise NiteError(no_browser_reason())
+    profile = tempfile.mkdtemp(prefix="nite-chromium-")
+    # Chromium puts a socket in its temporary folder and aborts when that path exceeds the
+    # 107 bytes a socket's name may have: with a long $TMPDIR it gets a short one of its own
+    short = None if len(tempfile.gettempdir()) < 40 else tempfile.mkdtemp(
+        prefix="nite-", dir="/tmp" if os.path.isdir("/tmp") else None)
+    proc = subprocess.Popen([exe, *_FLAGS, f"--user-data-dir={profile}", *args],
+                            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
+                            stdin=subprocess.DEVNULL, start_new_session=True,
+                            env=dict(os.environ, TMPDIR=short) if short else None)
+    try:
+        out, _ = proc.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        raise NiteError(f"the browser did not finish within {timeout:g} s") from None
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+        for folder in (profile, short):
+            if folder:
+                shutil.rmtree(folder, ignore_errors=True)
+    if proc.returncode != 0:
+        raise NiteError(f"the browser failed (exit {proc.returncode})")
+    return out
+
+
 def print_pdf(html_path: Path, pdf_path: Path, timeout: float = 240,
               math: bool = False) -> list[str] | None:
     """Print ``html_path`` to ``pdf_path`` (the page's CSS ``@page`` size, no header or
-    footer) with headless Chromium's ``--print-to-pdf``, after MathJax ran.
-
-    ``--print-to-pdf`` cannot also hand back the page's DOM (``--dump-dom`` is a second
-    browser run, typesetting again): with ``math`` the page carries :data:`MATH_STATUS`,
-    which writes MathJax's errors into its title, read back from the PDF's ``/Title``.
-
-    Parameters
-    ----------
-    html_path, pdf_path : Path
-        The page and the PDF to write.
-    timeout : float
-        Seconds the browser may take.
-    math : bool
-        Return MathJax's errors (the page holds :data:`MATH_STATUS`).
-
-    Returns
-    -------
-    list of str or None
-        With ``math``, MathJax's errors (or that it did not finish); else None.
-
-    Raises
-    ------
-    NiteError
-        No browser, or it did not write a PDF.
-    """
-    from pypdf import PdfReader
-
-    url = Path(html_path).resolve().as_uri()
-    _finish([_chromium("--no-pdf-header-footer", f"--print-to-pdf={Path(pdf_path).resolve()}",
-                       url, timeout=timeout)])
+    footer) with headless Chromium's ``--print-to-pdf``, after MathJax ran. With ``math``
+    the page holds :data:`MATH_STATUS` and MathJax's errors are returned, read back from
+    the PDF's ``/Title`` (``--dump-dom`` would be a second browser run, typesetting again).
+    A NiteError when there is no browser or it wrote no PDF."""
+    _browser("--no-pdf-header-footer", f"--print-to-pdf={Path(pdf_path).resolve()}",
+             Path(html_path).resolve().as_uri(), timeout=timeout)
     data = Path(pdf_path).read_bytes() if Path(pdf_path).exists() else b""
     if len(data) < 1000 or not data.startswith(b"%PDF"):
         raise NiteError(f"the browser could not print the PDF ({len(data)} bytes)")
-    if not math:
-        return None
-    title = str((PdfReader(str(pdf_path)).metadata or {}).get("/Title", ""))
+    return _title_errors(data) if math else None
+
+
+def _title_errors(data: bytes) -> list[str]:
+    """MathJax's errors from the title :data:`MATH_STATUS` gave the printed PDF ``data``."""
+    from pypdf import PdfReader
+
+    title = str((PdfReader(io.BytesIO(data)).metadata or {}).get("/Title", ""))
     try:
         return [str(e) for e in json.loads(title.removeprefix("nite-mathjax "))]
     except ValueError:
@@ -168,16 +117,8 @@ def print_pdf(html_path: Path, pdf_path: Path, timeout: float = 240,
 
 
 def dump_dom(html_path: Path, timeout: float = 180) -> str:
-    """The DOM of ``html_path`` after its scripts (MathJax) ran, from headless Chromium
-    (at most ``timeout`` seconds).
-
-    Raises
-    ------
-    NiteError
-        No browser, or it failed.
-    """
-    url = Path(html_path).resolve().as_uri()
-    out = _finish([_chromium("--dump-dom", url, timeout=timeout, stdout=subprocess.PIPE)])[0]
+    """The DOM of ``html_path`` after its scripts (MathJax) ran, from headless Chromium."""
+    out = _browser("--dump-dom", Path(html_path).resolve().as_uri(), timeout=timeout)
     if not out.strip():
         raise NiteError(f"the browser could not load {html_path} (an empty page)")
     return out.decode("utf-8", "replace")
@@ -190,65 +131,43 @@ def mathjax_errors(dom: str) -> list[str]:
     # copy repeats its error
     dom = re.sub(r"<(script|style|mjx-assistive-mml)\b.*?</\1>", "", dom, flags=re.S | re.I)
     out = [html.unescape(m) for m in re.findall(r'data-mjx-error="([^"]*)"', dom)]
-    n_merror = len(re.findall(r'data-mml-node="merror"', dom))
-    out += ["merror node"] * max(0, n_merror - len(out))
-    if 'data-mathjax="done"' not in dom:
-        out.append("MathJax did not finish typesetting")
-    return out
+    out += ["merror node"] * max(0, dom.count('data-mml-node="merror"') - len(out))
+    return out + ([] if 'data-mathjax="done"' in dom else ["MathJax did not finish typesetting"])
 
 
-def add_outline(pdf_in: Path, pdf_out: Path, toc) -> int:
-    """Copy ``pdf_in`` to ``pdf_out`` with a bookmark for every table-of-contents entry.
-
-    Chromium writes a named destination for every linked element id; the table of contents
-    links every entry, so each bookmark goes to the page and height where the browser put
-    its heading or figure. Written as an incremental update (pypdf's ``incremental=True``).
-
-    Parameters
-    ----------
-    pdf_in, pdf_out : Path
-    toc : list of TocEntry
-
-    Returns
-    -------
-    int
-        The number of bookmarks.
-
-    Raises
-    ------
-    NiteError
-        An entry has no destination in the PDF (the table of contents did not link it).
-    """
+def add_outline(pdf_in: Path, pdf_out: Path, toc) -> tuple[int, int]:
+    """Copy ``pdf_in`` to ``pdf_out`` with a bookmark for every table-of-contents entry
+    (an incremental update: Chromium's bytes kept, the outline appended); the number of
+    bookmarks and of pages. Chromium writes a named destination for every linked element
+    id and the table of contents links every entry, so each bookmark goes where the browser
+    put its heading or figure; a NiteError names an entry without one."""
     from pypdf import PdfReader, PdfWriter
     from pypdf.generic import Fit
 
     # Chromium's PDFs have a trailer /Size one short of their object count; pypdf warns
     logging.getLogger("pypdf").setLevel(logging.ERROR)
-    # an incremental update: Chromium's bytes kept, the outline and catalog appended
     reader = PdfReader(io.BytesIO(Path(pdf_in).read_bytes()))
     writer = PdfWriter(reader, incremental=True)
     dests = reader.named_destinations
-    n = 0
+    entries = []
 
-    def add(entries, parent):
-        nonlocal n
-        for e in entries:
+    def add(items, parent):
+        for e in items:
             d = dests.get(e.id) or dests.get(f"/{e.id}")
             if d is None:
                 raise NiteError(f"the PDF has no destination for {e.id!r}: the table of "
                                 "contents must link it")
-            item = writer.add_outline_item(
-                title=e.title, page_number=reader.get_destination_page_number(d), parent=parent,
-                fit=Fit.xyz(left=0, top=float(d.get("/Top", 0) or 0)))
-            n += 1
-            add(e.children, item)
+            entries.append(writer.add_outline_item(
+                title=e.title, page_number=reader.get_destination_page_number(d),
+                parent=parent, fit=Fit.xyz(left=0, top=float(d.get("/Top", 0) or 0))))
+            add(e.children, entries[-1])
 
     add(toc, None)
     writer.page_mode = "/UseOutlines"
     writer.add_metadata({"/Title": TITLE})
     with open(pdf_out, "wb") as fh:
         writer.write(fh)
-    return n
+    return len(entries), len(reader.pages)
 
 
 def pdf_outline(pdf_path: Path) -> list[tuple[int, str, int, float]]:
@@ -270,18 +189,8 @@ def pdf_outline(pdf_path: Path) -> list[tuple[int, str, int, float]]:
 
 
 def pdf_words(pdf_path: Path) -> list[dict]:
-    """Every word of ``pdf_path`` with its box, from poppler's ``pdftotext -bbox``.
-
-    Returns
-    -------
-    list of dict
-        page (1-based), width, height, x0, y0, x1, y1 (points, y downward), text.
-
-    Raises
-    ------
-    NiteError
-        ``pdftotext`` is not installed (Debian: poppler-utils).
-    """
+    """Every word of ``pdf_path`` with its box from poppler's ``pdftotext -bbox``: page
+    (from 1), width, height, x0, y0, x1, y1 (points, y downward), text."""
     exe = shutil.which("pdftotext")
     if exe is None:
         raise NiteError("pdftotext is needed to measure text positions: install "
@@ -291,19 +200,15 @@ def pdf_words(pdf_path: Path) -> list[dict]:
     if proc.returncode != 0:
         raise NiteError(f"pdftotext failed on {pdf_path} (exit {proc.returncode})")
     words, page, size = [], 0, (0.0, 0.0)
-    for line in proc.stdout.splitlines():
-        m = re.search(r'<page width="([\d.]+)" height="([\d.]+)"', line)
-        if m:
-            page += 1
-            size = (float(m.group(1)), float(m.group(2)))
-            continue
-        m = re.search(r'<word xMin="([-\d.]+)" yMin="([-\d.]+)" xMax="([-\d.]+)" '
-                      r'yMax="([-\d.]+)">(.*)</word>', line)
-        if m:
+    for m in re.finditer(r'<page width="([\d.]+)" height="([\d.]+)"|<word xMin="([-\d.]+)" '
+                         r'yMin="([-\d.]+)" xMax="([-\d.]+)" yMax="([-\d.]+)">(.*)</word>',
+                         proc.stdout):
+        if m[1]:
+            page, size = page + 1, (float(m[1]), float(m[2]))
+        else:
             words.append({"page": page, "width": size[0], "height": size[1],
-                          "x0": float(m.group(1)), "y0": float(m.group(2)),
-                          "x1": float(m.group(3)), "y1": float(m.group(4)),
-                          "text": html.unescape(m.group(5))})
+                          "x0": float(m[3]), "y0": float(m[4]), "x1": float(m[5]),
+                          "y1": float(m[6]), "text": html.unescape(m[7])})
     return words
 
 
@@ -314,7 +219,7 @@ def text_overflow(pdf_path: Path, right_margin_mm: float = MARGIN_MM[1],
     edge, so clipped text shows as text in the margin. Empty when all text fits."""
     out = []
     for w in pdf_words(pdf_path):
-        limit = w["width"] - right_margin_mm * _MM + slack
+        limit = w["width"] - right_margin_mm * 72 / 25.4 + slack
         if w["x1"] > limit or w["x0"] < -slack:
             out.append(f"page {w['page']}: {w['text'][:60]!r} spans x = {w['x0']:.0f}.."
                        f"{w['x1']:.0f} pt, past the printable width ({limit - slack:.0f} pt "

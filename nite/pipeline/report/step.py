@@ -4,6 +4,9 @@ leaves the last good report as it was), end with the verdict line and record it 
 
 from __future__ import annotations
 
+import argparse
+import hashlib
+import json
 import os
 import re
 import signal
@@ -19,37 +22,27 @@ from .. import paths
 from .checks import exit_code, verdict_line
 from .html import PAPER, render_html
 from .pdf import MATH_STATUS, add_outline, find_chromium, no_browser_reason, print_pdf
-from .verdict import record as _record
 
 __all__ = ["Rendered", "render", "stale_pdf_path", "main"]
 
 
-def _tmp_beside(target: Path, suffix: str) -> Path:
-    fd, name = tempfile.mkstemp(prefix=f".{target.stem}.", suffix=f".tmp{suffix}",
-                                dir=target.parent)
-    os.close(fd)
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(name, 0o666 & ~umask)   # mkstemp makes 0600: the report is for sharing
-    return Path(name)
-
-
 @dataclass
 class Rendered:
-    """What :func:`render` wrote."""
+    """What :func:`render` wrote; unpacks as (html, pdf, checks)."""
     html: Path
     pdf: Path | None
     checks: list
     figure_checks: list
     toc: list
     bookmarks: int = 0
+    pages: int = 0
     pdf_skipped: str = ""       # why no PDF was written ("" when it was)
     stale_pdf: Path | None = None
     seconds: dict = field(default_factory=dict)   # {"html": s, "pdf": s, "outline": s}
     #: MathJax's errors in the printed page (empty when none, or when no PDF was printed)
     mathjax_errors: list = field(default_factory=list)
 
-    def __iter__(self):        # html, pdf, checks = render(...)
+    def __iter__(self):
         return iter((self.html, self.pdf, self.checks))
 
 
@@ -66,30 +59,23 @@ def _for_print(body: str) -> str:
     return head + MATH_STATUS + sep + tail if sep else tail + MATH_STATUS
 
 
+def _tmp_beside(target: Path, suffix: str, tmp: list) -> Path:
+    fd, name = tempfile.mkstemp(prefix=f".{target.stem}.", suffix=f".tmp{suffix}",
+                                dir=target.parent)
+    os.close(fd)
+    tmp.append(Path(name))
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(name, 0o666 & ~umask)   # mkstemp makes 0600: the report is for sharing
+    return Path(name)
+
+
 def render(html_out=None, pdf_out=None, pdf: bool | None = None, **kw) -> Rendered:
-    """Write the HTML report and, if a browser is found (or ``pdf=True``), the PDF.
-
-    Parameters
-    ----------
-    html_out, pdf_out : path, optional
-        Targets (default ``reports/report.html``; the PDF by default beside the HTML, with
-        its name and ``.pdf``).
-    pdf : bool or None
-        None: print the PDF when a browser is found; True: require it; False: skip it.
-    **kw
-        Folders passed on to :func:`render_html`.
-
-    Returns
-    -------
-    Rendered
-        Paths written, the checks and the table of contents; unpacks as (html, pdf, checks).
-
-    Raises
-    ------
-    NiteError
-        No executed notebooks, invalid references, or the PDF was required and could not
-        be printed (the HTML is written all the same).
-    """
+    """Write the HTML report (default ``reports/report.html``) and, if a browser is found
+    (``pdf`` None) or ``pdf`` is True, the PDF (by default beside the HTML); ``kw`` are
+    the folders of :func:`~.html.render_html`. Without a new PDF an old one is renamed
+    :func:`stale_pdf_path`. A NiteError when there are no executed notebooks, the
+    references are invalid, or a required PDF could not be printed (the HTML is written)."""
     html_out = Path(html_out or paths.REPORT_HTML)
     # an HTML written elsewhere never touches (or renames as stale) the report's own PDF
     pdf_target = Path(pdf_out) if pdf_out else html_out.with_suffix(".pdf")
@@ -98,8 +84,8 @@ def render(html_out=None, pdf_out=None, pdf: bool | None = None, **kw) -> Render
     want = (find_chromium() is not None) if pdf is None else pdf
     t0 = time.perf_counter()
     body, checks, fig_rows, toc = render_html(**kw)
-    r = Rendered(html_out, None, checks, fig_rows, toc)
-    r.seconds["html"] = time.perf_counter() - t0
+    r = Rendered(html_out, None, checks, fig_rows, toc,
+                 seconds={"html": time.perf_counter() - t0})
     r.pdf_skipped = "--no-pdf" if pdf is False else "" if want else no_browser_reason()
     tmp: list[Path] = []
     error = None
@@ -107,19 +93,18 @@ def render(html_out=None, pdf_out=None, pdf: bool | None = None, **kw) -> Render
         # a full disk or an unwritable folder: one line naming the file and the fix
         # (EnvironmentFailure), nothing replaced, the temporary files removed
         with writing(html_out):
-            tmp_html = _tmp_beside(html_out, ".html")
-            tmp.append(tmp_html)
+            tmp_html = _tmp_beside(html_out, ".html", tmp)
             tmp_html.write_text(body, encoding="utf-8")
         if want:
             with writing(pdf_target):
                 pdf_target.parent.mkdir(parents=True, exist_ok=True)
-                tmp += [_tmp_beside(html_out, ".html"), _tmp_beside(pdf_target, ".pdf"),
-                        _tmp_beside(pdf_target, ".pdf")]
-                tmp[1].write_text(_for_print(body), encoding="utf-8")
-                error = _print(tmp[1], tmp[2], tmp[3], toc, r)
+                page = _tmp_beside(html_out, ".html", tmp)
+                page.write_text(_for_print(body), encoding="utf-8")
+                printed, final = (_tmp_beside(pdf_target, ".pdf", tmp) for _ in range(2))
+                error = _print(page, printed, final, toc, r)
             if error is None:
                 tmp_html.replace(html_out)
-                tmp[3].replace(pdf_target)
+                final.replace(pdf_target)
                 r.pdf = pdf_target
         if r.pdf is None:
             tmp_html.replace(html_out)
@@ -141,7 +126,7 @@ def _print(page: Path, printed: Path, final: Path, toc, r: Rendered) -> NiteErro
         t1 = time.perf_counter()
         r.mathjax_errors = print_pdf(page, printed, math=True)
         t2 = time.perf_counter()
-        r.bookmarks = add_outline(printed, final, toc)
+        r.bookmarks, r.pages = add_outline(printed, final, toc)
         r.seconds.update(pdf=t2 - t1, outline=time.perf_counter() - t2)
     except EnvironmentFailure:
         raise                   # a full disk is not "no PDF this time": nothing is replaced
@@ -151,31 +136,35 @@ def _print(page: Path, printed: Path, final: Path, toc, r: Rendered) -> NiteErro
     return None
 
 
-# ---- the command ---------------------------------------------------------------------
+def _record(rc: int | None, line: str = "") -> None:
+    """Write ``{"rc", "html", "line"}`` to ``build/verdict.json`` whole or not at all
+    (``html``: the sha256 of ``reports/report.html``, so that a build that renders nothing
+    can say the verdict again, :func:`nite.pipeline.build.read_verdict`); with ``rc`` None
+    remove it (no report was rendered, so the next build renders again)."""
+    target = paths.VERDICT
+    if rc is None:
+        target.unlink(missing_ok=True)
+        return
+    target.parent.mkdir(parents=True, exist_ok=True)
+    tmp = target.with_name(f".{target.name}.{os.getpid()}.tmp")
+    try:
+        digest = hashlib.sha256(paths.REPORT_HTML.read_bytes()).hexdigest()
+        tmp.write_text(json.dumps({"rc": rc, "html": digest, "line": line}) + "\n",
+                       encoding="utf-8")
+        tmp.replace(target)
+    finally:
+        tmp.unlink(missing_ok=True)
+
 
 @entry_point("report")
 def main(argv=None) -> int:
     """``python -m nite.pipeline.report``: exit 0 when every check passes, 1 when a check
-    failed or is missing (the report is written and shows it), 2 on an error.
-
-    Parameters
-    ----------
-    argv : list of str, optional
-
-    Returns
-    -------
-    int
-    """
-    import argparse
-
+    failed or is missing (the report is written and shows it), 2 on an error."""
     ap = argparse.ArgumentParser(prog="python -m nite.pipeline.report")
-    ap.add_argument("--executed", default=None)
-    ap.add_argument("--results", default=None)
-    ap.add_argument("--figures", default=None)
-    ap.add_argument("--html", default=None, help="the HTML report (default: "
-                    "reports/report.html)")
-    ap.add_argument("--pdf", default=None, help="the PDF (default: beside the HTML, with its "
-                    "name)")
+    for opt in ("--executed", "--results", "--figures"):
+        ap.add_argument(opt)
+    ap.add_argument("--html", help="the HTML report (default: reports/report.html)")
+    ap.add_argument("--pdf", help="the PDF (default: beside the HTML, with its name)")
     ap.add_argument("--no-pdf", action="store_true")
     ns = ap.parse_args(argv)
     # the build stops this step with SIGTERM: unwind (SystemExit), so that the browser is
@@ -197,15 +186,14 @@ def main(argv=None) -> int:
         if own:
             signal.signal(signal.SIGTERM, before)     # main() called from Python: as it was
         if default:
-            _record(rc if rc in (0, 1) else None, line if rc in (0, 1) else "")
+            _record(rc if rc in (0, 1) else None, line)
 
 
 def _main(ns, t0: float, stopped: list) -> tuple[int, str]:
     try:
-        if ns.html:
-            paths.output_dir(Path(ns.html).parent, "--html folder")
-        if ns.pdf:
-            paths.output_dir(Path(ns.pdf).parent, "--pdf folder")
+        for opt, what in ((ns.html, "--html folder"), (ns.pdf, "--pdf folder")):
+            if opt:
+                paths.output_dir(Path(opt).parent, what)
         r = render(ns.html, ns.pdf, pdf=False if ns.no_pdf else None,
                    executed_dir=ns.executed, results_dir=ns.results, figures_dir=ns.figures)
     except NiteError as exc:
@@ -216,11 +204,7 @@ def _main(ns, t0: float, stopped: list) -> tuple[int, str]:
             raise
         print("report: stopped; the last good report is kept", file=sys.stderr)
         return 128 + (stopped[0] if stopped else signal.SIGINT), ""
-    pages = ""
-    if r.pdf:
-        from pypdf import PdfReader
-
-        pages = f" ({len(PdfReader(str(r.pdf)).pages)} {PAPER} pages, {r.bookmarks} bookmarks)"
+    pages = f" ({r.pages} {PAPER} pages, {r.bookmarks} bookmarks)" if r.pdf else ""
     split = ", ".join(f"{k} {v:.1f} s" for k, v in r.seconds.items())
     print(f"report: wrote {r.html}" + (f" and {r.pdf}{pages}" if r.pdf else "")
           + f" in {time.perf_counter() - t0:.1f} s ({split})")
@@ -234,7 +218,7 @@ def _main(ns, t0: float, stopped: list) -> tuple[int, str]:
         print(f"report: MathJax could not typeset {len(r.mathjax_errors)} formulas in the "
               f"PDF: {'; '.join(r.mathjax_errors[:3])[:300]}", file=sys.stderr)
     rc = exit_code(list(r.checks) + list(r.figure_checks))
-    line = verdict_line(r.checks, r.figure_checks)
     sys.stdout.flush()
+    line = verdict_line(r.checks, r.figure_checks)
     print(line, file=sys.stdout if rc == 0 else sys.stderr, flush=True)
     return rc, line
