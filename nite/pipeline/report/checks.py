@@ -9,6 +9,7 @@ from collections import Counter
 from html import escape
 from pathlib import Path
 
+from .. import paths
 from ..reference import draw_overlay, format_value
 from ..reference import verdict_exit_code as exit_code
 
@@ -19,6 +20,14 @@ FAILING = ("fail", "missing")
 #: the kinds that say whether the paper holds (the others say whether anything moved)
 READER_KINDS = ("paper", "claim", "theory")
 _ORDER = ("pass", "fail", "missing", "not reproduced", "n/a")
+
+
+def template(name: str):
+    """The Jinja template ``name`` of the report's parts (``templates/nite_report/``)."""
+    import jinja2
+
+    return jinja2.Environment(loader=jinja2.FileSystemLoader(paths.TEMPLATES / "nite_report"),
+                              keep_trailing_newline=True).get_template(name)
 
 
 def _slug(text: str) -> str:
@@ -239,38 +248,16 @@ def links(checks, fig_rows, shown, figures_dir, fig_ref, notebooks_dir):
 
 
 def summary_html(checks, fig_rows, overlays, ids, fig_ids, fig_of, sections) -> str:
-    """The report's opening: title, status banner, table of contents (empty, filled by
-    the caller) and the summary of every check."""
+    """The report's opening (``summary.html.j2``): title, status banner, table of contents
+    (empty, filled by the caller) and the summary of every check."""
     reader = [c for c in checks if c.kind in READER_KINDS]
     regression = [c for c in checks if c.kind not in READER_KINDS]
-    fold = " open" if any(c.verdict in FAILING for c in regression) else ""
-    return f"""
-<h1 class="nite-title" id="top">Na, Jo &amp; Eun (2019), reproduced with nite</h1>
-{_banner(checks, fig_rows, ids, fig_ids)}
-<p>G. Na, N. H. Jo, Y. Eun, <i>Performance degradation due to measurement noise in control
-systems with disturbance observers and saturating actuators</i>, J. Franklin Inst. 356 (2019)
-3922–3947. Every figure below was regenerated and every number checked by
-<code>make report</code>; sections follow the paper.</p>
-<nav class="nite-toc" id="contents"></nav>
-<h2 id="summary">Reproduction summary</h2>
-<p><b>The paper's claims</b> ({len(reader)} checks): {_counts(c.verdict for c in reader)}.
-<b>Figure data</b> ({len(fig_rows)} checks): {_counts(r.verdict for r in fig_rows)}.
-<b>Regression</b> ({len(regression)} checks): {_counts(c.verdict for c in regression)}.</p>
-<p><i>paper</i>: a number the paper states; <i>claim</i>: a statement of the paper written
-as an inequality; <i>theory</i>: nite's own prediction against nite's simulation. These say
-whether the paper holds. <i>Regression</i> rows and figure data are this project's own
-locked computations (seeded runs, bit-identical on a rerun; a relative tolerance of 1e-6
-leaves room only for floating-point reassociation across library versions): they say
-whether anything moved, not whether the paper holds.
-<i>not reproduced</i> is a documented deviation (its reason is under the row);
-<i>n/a</i> marks checks of a notebook run with non-default parameters (or in quick mode).
-Each row links to its figure, and each figure back to its checks.</p>
-<h3 id="claims">The paper's claims and their verdicts</h3>
-{_table(_CHECK_HEAD, _check_rows(reader, ids, fig_of, sections))}
-<h3 id="figure-checks">Figure data against the locked curves</h3>
-{figure_check_html(fig_rows, fig_ids, overlays)}
-<h3 id="regression-checks">Regression checks</h3>
-<details class="nite-regression" id="regression"{fold}><summary>
-{len(regression)} regression checks: {_counts(c.verdict for c in regression)}</summary>
-{_table(_CHECK_HEAD, _check_rows(regression, ids, fig_of, sections))}</details>
-"""
+    return template("summary.html.j2").render(
+        banner=_banner(checks, fig_rows, ids, fig_ids), n_reader=len(reader),
+        reader=_counts(c.verdict for c in reader), n_figures=len(fig_rows),
+        figures=_counts(r.verdict for r in fig_rows), n_regression=len(regression),
+        regression=_counts(c.verdict for c in regression),
+        claims_table=_table(_CHECK_HEAD, _check_rows(reader, ids, fig_of, sections)),
+        figure_checks=figure_check_html(fig_rows, fig_ids, overlays),
+        fold=" open" if any(c.verdict in FAILING for c in regression) else "",
+        regression_table=_table(_CHECK_HEAD, _check_rows(regression, ids, fig_of, sections)))

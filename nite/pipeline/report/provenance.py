@@ -14,6 +14,7 @@ from ...environment import table
 from ..parameters import non_default_params
 from ..reference import format_value
 from ..results import git_state
+from .checks import template
 
 __all__ = ["PACKAGES", "PHASES", "PHASE_LABELS", "PARAMS_HEAD", "provenance_html", "snippet"]
 
@@ -133,29 +134,9 @@ def provenance_html(results, executed: dict, notebooks_dir) -> str:
         f"<code>{escape(snippet(str(c.get('first_line', ''))))}</code>"
         for sec, n, c in slow[:5]) + ".</p>"
     versions = ", ".join(f"{p} {_version(p)}" for p in PACKAGES)
-    return f"""
-<h2 id="provenance">Provenance</h2>
-<ul><li>commit <code>{state['commit'] or 'unknown'}</code>, dirty tree: {dirty}</li>
-<li class="nite-date">built {time.strftime('%Y-%m-%d %H:%M:%S %Z')} on
-{escape(platform.platform())}, Python {sys.version.split()[0]}</li>
-<li>{escape(versions)}</li></ul>
-{_environment_html(results, executed)}
-<p>Wall-clock times in seconds of each notebook's last run (after <code>make
-section</code> or a partial rebuild, rows come from different builds). <i>Execution</i> is
-the notebook's run, as the build prints it ("executed NB in ... s"): the Jupyter kernel
-start, the set-up cell (the first code cell), the other cells (and the gaps between cells)
-and the shutdown, which add up to it. <i>Wait</i> comes before it: the build step's own
-start. <i>Numba compile</i>, <i>simulation</i> and <i>plotting</i> are parts of the cells:
-numba compiling a simulator (loading one from the disk cache is not compiling; the column
-is left out when no notebook compiled), simulate's step loops, and saving and showing the
-figures. They are summed over threads, so they can exceed the cells' time when a sweep
-runs on several threads. The notebooks run in parallel, so the executions add up to more
-than the build's wall time, and every column grows when other work shares the machine's
-cores: compare builds made under the same load. <code>make report</code> prints the
-report's own render time when it finishes.{phase_note}</p>
-<table class="nite-summary nite-provenance">
-<thead><tr><th>notebook</th><th>execution</th>
-{phase_head}<th>{PARAMS_HEAD}</th></tr></thead>
-<tbody>{rows}</tbody></table>
-{slow_html}
-"""
+    return template("provenance.html.j2").render(
+        commit=state["commit"] or "unknown", dirty=dirty,
+        date=time.strftime("%Y-%m-%d %H:%M:%S %Z"), platform=escape(platform.platform()),
+        python=sys.version.split()[0], versions=escape(versions),
+        environment=_environment_html(results, executed), phase_note=phase_note,
+        phase_head=phase_head, params_head=PARAMS_HEAD, rows=rows, slow=slow_html)
