@@ -42,6 +42,24 @@ def rendered(quick_build, tmp_path_factory):
     return r, str(BeautifulSoup(r.html.read_text(encoding="utf-8"), "html.parser"))
 
 
+def _pdf_outline(pdf_path):
+    """The PDF's bookmarks as (depth, title, page index, top) in order."""
+    from pypdf import PdfReader
+
+    reader = PdfReader(str(pdf_path))
+    out = []
+
+    def walk(items, depth):
+        for it in items:
+            if isinstance(it, list):
+                walk(it, depth + 1)
+            else:
+                out.append((depth, str(it.title), reader.get_destination_page_number(it),
+                            float(it.get("/Top", 0) or 0)))
+    walk(reader.outline, 0)
+    return out
+
+
 def _ids(text):
     return set(re.findall(r'\sid="([^"]+)"', text)) | set(re.findall(r"\sid='([^']+)'", text))
 
@@ -261,7 +279,7 @@ def test_pdf_has_bookmarks_for_every_section_and_figure(rendered):
     r, _ = rendered
     assert r.pdf is not None and r.pdf.exists()
     reader = PdfReader(str(r.pdf))
-    outline = report.pdf_outline(r.pdf)
+    outline = _pdf_outline(r.pdf)
     entries = list(report_html.flatten(r.toc))
     assert r.bookmarks == len(entries) == len(outline)
     assert [t for _, t, _, _ in outline] == [e.title for e in entries]
@@ -314,7 +332,7 @@ def test_overflow_check_finds_clipped_text(tmp_path):
 def test_pdf_pages_are_filled_and_headings_stay_with_their_content(rendered):
     r, _ = rendered
     words = report.pdf_words(r.pdf)
-    outline = report.pdf_outline(r.pdf)
+    outline = _pdf_outline(r.pdf)
     height = words[0]["height"]
     n_pages = max(w["page"] for w in words)
     bottom = {}

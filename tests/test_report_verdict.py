@@ -101,8 +101,10 @@ def test_the_printed_copy_opens_every_collapsed_section():
     page = ('<details class="nite-code"><summary>code</summary></details>'
             '<details class="nite-regression" id="regression" open><summary>x</summary>')
     out = _for_print(page)
-    assert out.count("<details open") == 1 and out.count(" open") == 2
+    assert out.count("<details") == 1 and out.count(" open") == 1       # the code left out
     assert not re.search(r"<details(?![^>]*\bopen\b)", out)
+    out = _for_print(page.replace("nite-code", "other"))
+    assert out.count("<details open") == 1 and out.count(" open") == 2
 
 
 @pytest.mark.parametrize("line, cut", [

@@ -1,22 +1,14 @@
-"""The report: every executed notebook in one HTML file (offline) and, where a browser is
-found, one PDF.
+"""The report: every executed notebook in one offline HTML file and, where a browser is
+found, one PDF. ``python -m nite.pipeline.report`` runs the reference checks on
+``build/executed/``, ``reports/results/`` and ``reports/figures/``, writes
+``reports/report.html`` and ``.pdf`` and ends with one line naming each failing notebook and
+kind of check (recorded in ``build/verdict.json``); exit 0 when every check passes, 1 when
+one failed or is missing, 2 on an error.
 
-``python -m nite.pipeline.report`` reads ``build/executed/*.ipynb``, ``reports/results/`` and
-``reports/figures/``, runs the reference checks, writes ``reports/report.html`` and
-``reports/report.pdf``, and ends with one line naming each failing notebook and the kind of
-check (also recorded in ``build/verdict.json``). Exit 0 when every check passes, 1 when one
-failed or is missing, 2 on an error.
-
-* ``checks``: the check tables, the links between checks and figures, the status banner
-  and the verdict line. ``provenance``: commit, versions, environment, per-notebook times.
-* ``html``: nbconvert's HTML exporter with the ``nite_report`` template (MathJax 3 inlined,
-  nothing loaded from a network), the table of contents and the figures' alt text.
-* ``pdf``: headless Chromium's ``--print-to-pdf`` (every collapsed section opened for
-  print, MathJax's errors carried back), bookmarks with pypdf, text measurements for the
-  layout tests. Without a browser the HTML is still written, one line says how to get the
-  PDF, and an older PDF is renamed ``report.stale.pdf`` so it cannot pass for current.
-* ``step``: the step; every file is written under a temporary name beside its target and
-  moved into place only when complete, so a failed render leaves the last good report.
+``checks``: check tables, banner, verdict line; ``provenance``: commit, versions, times;
+``html``: nbconvert with the ``nite_report`` template, table of contents; ``pdf``: headless
+Chromium's ``--print-to-pdf``, pypdf bookmarks, layout measurements; ``step``: the step,
+every file written under a temporary name and moved into place only when complete.
 """
 
 import importlib
@@ -25,11 +17,11 @@ from ...errors import NiteError, exit_on_import_failure
 
 #: where each name lives, imported on first use: ``python -m`` imports this package before
 #: ``__main__`` can turn a missing package into one line
-_WHERE = {**dict.fromkeys(("main", "render", "Rendered", "stale_pdf_path"), "step"),
+_WHERE = {**dict.fromkeys(("main", "render", "Rendered"), "step"),
           **dict.fromkeys(("render_html", "TocEntry", "mathjax_js", "page_resources", "PAPER",
                            "MARGIN_MM"), "html"),
           **dict.fromkeys(("BROWSERS", "find_chromium", "print_pdf", "dump_dom",
-                           "mathjax_errors", "add_outline", "pdf_outline", "pdf_words",
+                           "mathjax_errors", "add_outline", "pdf_words",
                            "text_overflow", "short_pages"), "pdf"),
           "verdict_line": "checks"}
 

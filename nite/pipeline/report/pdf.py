@@ -23,7 +23,7 @@ from ...errors import NiteError
 from .html import MARGIN_MM, TITLE
 
 __all__ = ["BROWSERS", "find_chromium", "print_pdf", "dump_dom", "mathjax_errors",
-           "add_outline", "pdf_outline", "pdf_words", "text_overflow", "short_pages"]
+           "add_outline", "pdf_words", "text_overflow", "short_pages"]
 
 #: browsers tried, in this order, after ``$CHROME``
 BROWSERS = ("chromium", "chromium-browser", "google-chrome")
@@ -168,24 +168,6 @@ def add_outline(pdf_in: Path, pdf_out: Path, toc) -> tuple[int, int]:
     with open(pdf_out, "wb") as fh:
         writer.write(fh)
     return len(entries), len(reader.pages)
-
-
-def pdf_outline(pdf_path: Path) -> list[tuple[int, str, int, float]]:
-    """The PDF's bookmarks as (depth, title, page index, top) in order."""
-    from pypdf import PdfReader
-
-    reader = PdfReader(str(pdf_path))
-    out = []
-
-    def walk(items, depth):
-        for it in items:
-            if isinstance(it, list):
-                walk(it, depth + 1)
-            else:
-                out.append((depth, str(it.title), reader.get_destination_page_number(it),
-                            float(it.get("/Top", 0) or 0)))
-    walk(reader.outline, 0)
-    return out
 
 
 def pdf_words(pdf_path: Path) -> list[dict]:

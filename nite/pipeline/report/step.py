@@ -23,12 +23,12 @@ from .checks import exit_code, verdict_line
 from .html import PAPER, render_html
 from .pdf import MATH_STATUS, add_outline, find_chromium, no_browser_reason, print_pdf
 
-__all__ = ["Rendered", "render", "stale_pdf_path", "main"]
+__all__ = ["Rendered", "render", "main"]
 
 
 @dataclass
 class Rendered:
-    """What :func:`render` wrote; unpacks as (html, pdf, checks)."""
+    """What :func:`render` wrote."""
     html: Path
     pdf: Path | None
     checks: list
@@ -42,18 +42,12 @@ class Rendered:
     #: MathJax's errors in the printed page (empty when none, or when no PDF was printed)
     mathjax_errors: list = field(default_factory=list)
 
-    def __iter__(self):
-        return iter((self.html, self.pdf, self.checks))
-
-
-def stale_pdf_path(pdf_out: Path) -> Path:
-    """Where an old PDF goes when no new one is printed (``report.stale.pdf``)."""
-    return pdf_out.with_name(f"{pdf_out.stem}.stale{pdf_out.suffix}")
-
 
 def _for_print(body: str) -> str:
-    """The page as printed: every ``<details>`` open, so every row is on paper, and
+    """The page as printed: without the code (print's CSS hides it: less for the browser to
+    parse and style), every other ``<details>`` open, so every row is on paper, and
     MathJax's errors reported in its title (:data:`~.pdf.MATH_STATUS`)."""
+    body = re.sub(r'<details class="nite-code">.*?</details>', "", body, flags=re.S)
     head, sep, tail = re.sub(r"<details\b(?![^>]*\bopen\b)", "<details open",
                              body).rpartition("</body>")
     return head + MATH_STATUS + sep + tail if sep else tail + MATH_STATUS
@@ -74,8 +68,8 @@ def render(html_out=None, pdf_out=None, pdf: bool | None = None, **kw) -> Render
     """Write the HTML report (default ``reports/report.html``) and, if a browser is found
     (``pdf`` None) or ``pdf`` is True, the PDF (by default beside the HTML); ``kw`` are
     the folders of :func:`~.html.render_html`. Without a new PDF an old one is renamed
-    :func:`stale_pdf_path`. A NiteError when there are no executed notebooks, the
-    references are invalid, or a required PDF could not be printed (the HTML is written)."""
+    ``report.stale.pdf``. A NiteError when there are no executed notebooks, the references
+    are invalid, or a wanted PDF could not be printed (the HTML is written all the same)."""
     html_out = Path(html_out or paths.REPORT_HTML)
     # an HTML written elsewhere never touches (or renames as stale) the report's own PDF
     pdf_target = Path(pdf_out) if pdf_out else html_out.with_suffix(".pdf")
@@ -88,7 +82,6 @@ def render(html_out=None, pdf_out=None, pdf: bool | None = None, **kw) -> Render
                  seconds={"html": time.perf_counter() - t0})
     r.pdf_skipped = "--no-pdf" if pdf is False else "" if want else no_browser_reason()
     tmp: list[Path] = []
-    error = None
     try:
         # a full disk or an unwritable folder: one line naming the file and the fix
         # (EnvironmentFailure), nothing replaced, the temporary files removed
@@ -101,39 +94,29 @@ def render(html_out=None, pdf_out=None, pdf: bool | None = None, **kw) -> Render
                 page = _tmp_beside(html_out, ".html", tmp)
                 page.write_text(_for_print(body), encoding="utf-8")
                 printed, final = (_tmp_beside(pdf_target, ".pdf", tmp) for _ in range(2))
-                error = _print(page, printed, final, toc, r)
-            if error is None:
-                tmp_html.replace(html_out)
-                final.replace(pdf_target)
-                r.pdf = pdf_target
-        if r.pdf is None:
-            tmp_html.replace(html_out)
-            if pdf_target.exists():
-                r.stale_pdf = stale_pdf_path(pdf_target)
-                pdf_target.replace(r.stale_pdf)
+                try:
+                    t1 = time.perf_counter()
+                    r.mathjax_errors = print_pdf(page, printed, math=True)
+                    t2 = time.perf_counter()
+                    r.bookmarks, r.pages = add_outline(printed, final, toc)
+                    r.seconds.update(pdf=t2 - t1, outline=time.perf_counter() - t2)
+                    r.pdf = pdf_target
+                except EnvironmentFailure:
+                    raise       # a full disk is not "no PDF this time": nothing is replaced
+                except NiteError as exc:
+                    r.pdf_skipped = str(exc)
+        tmp_html.replace(html_out)
+        if r.pdf:
+            final.replace(pdf_target)
+        elif pdf_target.exists():
+            r.stale_pdf = pdf_target.with_name(f"{pdf_target.stem}.stale{pdf_target.suffix}")
+            pdf_target.replace(r.stale_pdf)
     finally:
         for t in tmp:
             t.unlink(missing_ok=True)
-    if error is not None:
-        raise NiteError(f"{error} (the HTML was written: {html_out})")
+    if want and not r.pdf:
+        raise NiteError(f"{r.pdf_skipped} (the HTML was written: {html_out})")
     return r
-
-
-def _print(page: Path, printed: Path, final: Path, toc, r: Rendered) -> NiteError | None:
-    """Print ``page`` to ``printed``, then ``final`` with its bookmarks; the NiteError that
-    kept it from being printed, or None."""
-    try:
-        t1 = time.perf_counter()
-        r.mathjax_errors = print_pdf(page, printed, math=True)
-        t2 = time.perf_counter()
-        r.bookmarks, r.pages = add_outline(printed, final, toc)
-        r.seconds.update(pdf=t2 - t1, outline=time.perf_counter() - t2)
-    except EnvironmentFailure:
-        raise                   # a full disk is not "no PDF this time": nothing is replaced
-    except NiteError as exc:
-        r.pdf_skipped = str(exc)
-        return exc
-    return None
 
 
 def _record(rc: int | None, line: str = "") -> None:
