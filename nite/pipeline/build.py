@@ -44,7 +44,6 @@ from pathlib import Path
 from ..errors import NiteError, missing_package, write_failure
 from . import paths
 from .parameters import check_params, parse_params
-from .report.verdict import read_verdict
 
 __all__ = ["KERNEL_NAME", "parse_params", "execute", "phases", "longest_first",
            "read_verdict", "main"]
@@ -257,6 +256,19 @@ def _prepare(section: str | None = None, section_params: str = "", say=print) ->
             say(f"build: {_shown(paths.REPORT_HTML)} has no recorded verdict of its checks "
                 "(or changed since): rendering it again")
             os.utime(stamp)
+
+
+def read_verdict() -> dict | None:
+    """The verdict the report step recorded (``build/verdict.json``: rc, the report's
+    sha256, its line), or None when there is none, it is unreadable, or the report changed
+    since (its digest differs)."""
+    try:
+        rec = json.loads(paths.VERDICT.read_bytes())
+        ok = (isinstance(rec["rc"], int) and not isinstance(rec["rc"], bool)
+              and isinstance(rec["line"], str) and rec["html"] == _sha256(paths.REPORT_HTML))
+        return rec if ok else None
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
 
 
 def _verdict_step(section: str | None = None) -> int:
