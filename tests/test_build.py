@@ -132,6 +132,7 @@ def layout(tmp_path, monkeypatch):
              "RESULTS": root / "reports" / "results", "MANIFESTS": root / "build" / "manifests",
              "VERDICT": root / "build" / "verdict.json",
              "REPORT_HTML": root / "reports" / "report.html", "LOCKS": root / "build" / "locks",
+             "REPORT_PDF": root / "reports" / "report.pdf",
              "RENDER_STAMP": root / "build" / "render.stamp"}
     for k, v in names.items():
         monkeypatch.setattr(paths, k, v)
@@ -169,14 +170,17 @@ def test_debris_of_an_interrupted_build_is_removed_and_reported(layout):
     unfinished.mkdir(parents=True)
     (unfinished / "half.svg").write_text("half")
     junk = [layout["EXECUTED"] / ".99_nb.ipynb.123.tmp", layout["PARAMS"] / ".99_nb.json.9.tmp",
-            layout["RESULTS"] / ".99_nb.json.5.tmp", layout["FIGURES"] / ".figB.svg.7.tmp"]
+            layout["RESULTS"] / ".99_nb.json.5.tmp", layout["FIGURES"] / ".figB.svg.7.tmp",
+            # what results.save_figure and Results.save leave when a direct run is killed
+            layout["FIGURES"] / ".fig02.tmp.png", layout["FIGURES"] / ".fig02.tmp.json",
+            layout["RESULTS"] / ".99_nb.provenance.json.tmp"]
     for j in junk:
         j.write_text("junk")
     keep = layout["FIGURES"] / "figA.svg"
     keep.write_text("good")
     messages = []
     done = clean_debris(["99_nb"], say=messages.append)
-    assert len(done) == 5 and len(messages) == 1 and "interrupted build" in messages[0]
+    assert len(done) == 8 and len(messages) == 1 and "interrupted build" in messages[0]
     assert not any(j.exists() for j in junk) and not (layout["STAGING"] / "99_nb").exists()
     assert keep.read_text() == "good"
     assert clean_debris(["99_nb"], say=messages.append) == [] and len(messages) == 1
@@ -326,7 +330,23 @@ def _record(layout, rc, line, html="report"):
     layout["REPORT_HTML"].parent.mkdir(parents=True, exist_ok=True)
     layout["REPORT_HTML"].write_text(html)
     layout["VERDICT"].write_text(json.dumps({"rc": rc, "line": line,
-                                             "html": build._sha256(layout["REPORT_HTML"])}))
+                                             **paths.report_digests()}))
+
+
+def test_a_report_or_pdf_changed_or_lost_since_its_verdict_is_rendered_again(layout):
+    """The recorded verdict holds only for the report and PDF it was recorded with."""
+    layout["REPORT_PDF"].parent.mkdir(parents=True, exist_ok=True)
+    layout["REPORT_PDF"].write_bytes(b"%PDF-1.7 printed")
+    _record(layout, 0, "report: every check passes")
+    assert build.read_verdict()["rc"] == 0
+    layout["REPORT_PDF"].write_bytes(b"")                   # emptied
+    assert build.read_verdict() is None
+    layout["REPORT_PDF"].unlink()                           # deleted
+    assert build.read_verdict() is None
+    _record(layout, 0, "report: every check passes")        # recorded without a PDF
+    assert build.read_verdict()["rc"] == 0
+    layout["REPORT_HTML"].write_text("edited")
+    assert build.read_verdict() is None
 
 
 def test_the_verdict_step_prints_the_recorded_line_and_exits_with_it(layout, capsys):
@@ -504,3 +524,24 @@ def test_execute_calls_stock_papermill_on_python3_without_kernel_log_lines(folde
     assert (folders["out_dir"] / "99_nb.ipynb").exists()
     assert not (folders["out_dir"].parent / "staging" / "99_nb").exists()
     assert os.environ["TQDM_DISABLE"] == "1"
+
+
+def test_remove_dead_takes_only_a_dead_writer_s_temporary_files(tmp_path):
+    """Temporary names carry their writer's pid: a killed render's files go, a running
+    one's stay, and so do names of another pattern."""
+    import subprocess
+    import sys
+
+    from nite.pipeline import paths
+
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
+                          capture_output=True, text=True, check=True).stdout.strip()
+    gone = [tmp_path / f".report.{dead}.abc.tmp.html", tmp_path / f".report.{dead}.x.tmp.pdf"]
+    kept = [tmp_path / f".report.{os.getpid()}.abc.tmp.html", tmp_path / "report.html",
+            tmp_path / ".report.notapid.tmp.html"]
+    for f in gone + kept:
+        f.write_text("x")
+    (tmp_path / f"nite-chromium-{dead}-q1").mkdir()
+    assert sorted(paths.remove_dead(tmp_path, ".report.")) == sorted(gone)
+    assert paths.remove_dead(tmp_path, "nite-chromium-") == [tmp_path / f"nite-chromium-{dead}-q1"]
+    assert all(f.exists() for f in kept) and not any(f.exists() for f in gone)

@@ -161,11 +161,14 @@ def test_every_hostile_reference_is_refused_with_one_line_naming_file_entry_and_
     ('{"notebook": "other", "checks": [{"name": "e", "kind": "paper", "value": 1, '
      '"abs": 1, "source": "p. 1"}]}', "notebook is 'other'"),
     ('[1, 2', "not valid JSON"),
+    ('{"notebook": "00_demo", "checks": [{"name": "e", "kind": "paper", "value": 1, '
+     '"abs": ' + "1" * 5000 + ', "source": "p. 1"}]}', "holds a number JSON cannot read"),
+    ('{"notebook": "00_demo"}\udcff', "not UTF-8 text"),
     ('[' * 100000 + ']' * 100000, "00_demo.json"),
 ])
 def test_more_hostile_references(tmp_path, text, problem):
     ref, res, nbs = write(tmp_path, [PAPER], {"e": -0.4506})
-    (ref / f"{NB}.json").write_text(text)
+    (ref / f"{NB}.json").write_bytes(text.encode("utf-8", "surrogateescape"))
     with pytest.raises(ReferenceError, match=re.escape(problem)):
         load_reference(ref, nbs)
 

@@ -174,3 +174,13 @@ def test_results_imports_none_of_the_checks():
     names = {n.module or "" for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)}
     names |= {a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
     assert not {m for m in names if "reference" in m or "figures" in m or "report" in m}
+
+
+def test_load_figure_data_skips_a_killed_save_s_temporary_file(tmp_path):
+    """``.<name>.tmp.json`` is save_figure's unfinished write, not a figure of its own."""
+    from nite.pipeline.results import load_figure_data
+
+    data = {"series": []}
+    (tmp_path / "fig02.json").write_text(json.dumps(data))
+    (tmp_path / ".fig02.tmp.json").write_text(json.dumps(data))
+    assert list(load_figure_data(tmp_path)) == ["fig02"]

@@ -33,6 +33,7 @@ import datetime as _dt
 import hashlib
 import importlib.util
 import json
+import logging
 import os
 import re
 import shutil
@@ -142,11 +143,12 @@ def _clean_debris(names=None, say=print) -> list[str]:
                 elif stage.is_dir():
                     shutil.rmtree(stage, ignore_errors=True)
                     done.append(f"removed the unfinished run {_shown(stage)}")
-                # temporary files are named .<target>.<pid>.tmp; figures name no notebook
+                # temporary names: .<target>.<pid>.tmp, .<target>.tmp, and a figure's
+                # .<figure>.tmp.<png|svg|json> (a figure's name is not its notebook's)
                 for d in (paths.EXECUTED, paths.RESULTS, paths.PARAMS, paths.MANIFESTS,
                           paths.FIGURES):
-                    for p in sorted(d.glob(".*.tmp" if d == paths.FIGURES else
-                                           f".{name}.*.tmp")):
+                    globs = (".*.tmp", ".*.tmp.*") if d == paths.FIGURES else (f".{name}.*tmp",)
+                    for p in sorted({q for g in globs for q in d.glob(g) if q.is_file()}):
                         p.unlink(missing_ok=True)
                         done.append(f"removed {_shown(p)}")
         except NiteError:           # executing now, in another build (or not a notebook's name)
@@ -259,13 +261,14 @@ def _prepare(section: str | None = None, section_params: str = "", say=print) ->
 
 
 def read_verdict() -> dict | None:
-    """The verdict the report step recorded (``build/verdict.json``: rc, the report's
-    sha256, its line), or None when there is none, it is unreadable, or the report changed
-    since (its digest differs)."""
+    """The verdict the report step recorded (``build/verdict.json``: rc, the sha256 of the
+    report and its PDF, its line), or None when there is none, it is unreadable, or the
+    report or the PDF changed since (a digest differs)."""
     try:
         rec = json.loads(paths.VERDICT.read_bytes())
         ok = (isinstance(rec["rc"], int) and not isinstance(rec["rc"], bool)
-              and isinstance(rec["line"], str) and rec["html"] == _sha256(paths.REPORT_HTML))
+              and isinstance(rec["line"], str)
+              and {k: rec[k] for k in ("html", "pdf")} == paths.report_digests())
         return rec if ok else None
     except (OSError, ValueError, KeyError, TypeError):
         return None
@@ -403,6 +406,9 @@ def execute(notebook: str, params: dict | None = None, out_dir: Path | None = No
                 _stop_kernels()             # and whatever they left (a sweep's workers)
         except KeyboardInterrupt:
             shutil.rmtree(stage, ignore_errors=True)
+            # the process ends here: nbclient's pending task dies with the kernel, which
+            # asyncio would log as a traceback ("Task exception was never retrieved")
+            logging.getLogger("asyncio").setLevel(logging.CRITICAL)
             raise
         except Exception as exc:
             shutil.rmtree(failed, ignore_errors=True)

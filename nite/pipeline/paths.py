@@ -11,7 +11,8 @@ import os
 import re
 from pathlib import Path
 
-__all__ = ["ROOT", "PACKAGE", "TEMPLATES", "NOTEBOOKS", "LABS", "DATA", "REFERENCE",
+__all__ = ["remove_dead", "report_digests",
+           "ROOT", "PACKAGE", "TEMPLATES", "NOTEBOOKS", "LABS", "DATA", "REFERENCE",
            "FIGURE_REFERENCE", "QUICK_REFERENCE", "REPORTS", "FIGURES", "RESULTS", "COURSE",
            "REPORT_HTML", "REPORT_PDF", "BENCH_JSON", "BUILD", "EXECUTED", "FAILED", "PARAMS",
            "STAGING", "LOCK", "LOCKS", "RENDER_STAMP", "MANIFESTS", "VERDICT", "NOTEBOOK_NAME",
@@ -100,3 +101,39 @@ def output_dir(path, what: str = "output folder") -> Path:
         raise NiteError(f"{what} {str(p)[:200]} is outside reports/ and build/: outputs stay "
                         "inside the build's own folders")
     return p
+
+
+def remove_dead(folder: Path, prefix: str) -> list[Path]:
+    """Remove what a killed process left in ``folder``: the files and folders named
+    ``<prefix><pid>.<rest>`` or ``<prefix><pid>-<rest>`` (temporary names carry their
+    writer's pid) whose process no longer runs; one still running is left alone."""
+    import shutil
+
+    out = []
+    for p in sorted(Path(folder).glob(f"{prefix}*")) if Path(folder).is_dir() else []:
+        m = re.match(rf"{re.escape(prefix)}(\d+)[.-]", p.name)
+        if m is None:
+            continue
+        try:
+            os.kill(int(m.group(1)), 0)
+            continue                                  # its writer runs: not debris
+        except ProcessLookupError:
+            pass
+        except (PermissionError, OverflowError):
+            continue
+        if p.is_dir():
+            shutil.rmtree(p, ignore_errors=True)
+        else:
+            p.unlink(missing_ok=True)
+        out.append(p)
+    return out
+
+
+def report_digests() -> dict:
+    """The sha256 of ``reports/report.html`` and of ``reports/report.pdf`` (None when there
+    is none): what the report step records with its verdict and the build compares, so that
+    a report or PDF changed, emptied or deleted since is rendered again."""
+    import hashlib
+
+    return {k: hashlib.sha256(p.read_bytes()).hexdigest() if p.is_file() else None
+            for k, p in (("html", REPORT_HTML), ("pdf", REPORT_PDF))}

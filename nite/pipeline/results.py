@@ -170,7 +170,7 @@ def load_results(results_dir=None) -> dict[str, dict]:
     its ``provenance`` (``{}`` if missing); a file of another shape is a one-line error."""
     d = Path(results_dir) if results_dir else paths.RESULTS
     out = {}
-    for p in sorted(d.glob("*.json")):
+    for p in sorted(d.glob("[!.]*.json")):          # not a temporary .<name>.tmp.json
         if p.stem.endswith(PROVENANCE_SUFFIX):
             continue
         fix = "delete it and rerun make report"
@@ -334,7 +334,7 @@ def load_figure_data(figures_dir=None) -> dict[str, dict]:
     (default ``reports/figures``) by figure name; a file that is not figure data is left out."""
     d = Path(figures_dir) if figures_dir else paths.FIGURES
     out = {}
-    for p in sorted(d.glob("*.json")):
+    for p in sorted(d.glob("[!.]*.json")):          # not a temporary .<name>.tmp.json
         with contextlib.suppress(OSError, json.JSONDecodeError):
             if isinstance(data := json.loads(p.read_text()), dict) and "series" in data:
                 out[p.stem] = data

@@ -72,6 +72,10 @@ def _read(path: Path):
         problem = f"not valid JSON ({exc.msg}, line {exc.lineno}); fix the file"
     except RecursionError:
         problem = "nested too deeply to be a reference file; fix the file"
+    except UnicodeDecodeError as exc:
+        problem = f"not UTF-8 text (byte {exc.start}); fix the file"
+    except ValueError as exc:        # e.g. an integer beyond Python's 4300-digit limit
+        problem = f"holds a number JSON cannot read here ({str(exc)[:80]}); fix the file"
     raise ReferenceError(f"{path}: {problem}")
 
 
@@ -353,7 +357,7 @@ def series_tolerance_problem(s: dict) -> str | None:
 def _load(d: Path, what: str, notebooks_dir, fix: str) -> dict[str, dict]:
     """Every file of folder ``d``, validated as ``what``, by name."""
     kind = "reference" if what == "checks_file" else "figure reference"
-    files = {p.stem: p for p in sorted(d.glob("*.json"))}
+    files = {p.stem: p for p in sorted(d.glob("[!.]*.json"))}   # no editor temp files
     if not files:
         problem = f"has no {kind}s" if d.is_dir() else "does not exist"
         raise ReferenceError(f"{kind} folder {d} {problem}; fix: {fix}")

@@ -20,6 +20,7 @@ import tempfile
 from pathlib import Path
 
 from ...errors import NiteError
+from .. import paths
 from .html import MARGIN_MM, TITLE
 
 __all__ = ["BROWSERS", "find_chromium", "print_pdf", "dump_dom", "mathjax_errors",
@@ -65,7 +66,8 @@ def _browser(*args: str, timeout: float) -> bytes:
     exe = find_chromium()
     if exe is None:
         raise NiteError(no_browser_reason())
-    profile = tempfile.mkdtemp(prefix="nite-chromium-")
+    paths.remove_dead(tempfile.gettempdir(), "nite-chromium-")   # a killed run's profiles
+    profile = tempfile.mkdtemp(prefix=f"nite-chromium-{os.getpid()}-")
     # Chromium puts a socket in its temporary folder and aborts when that path exceeds the
     # 107 bytes a socket's name may have: with a long $TMPDIR it gets a short one of its own
     short = None if len(tempfile.gettempdir()) < 40 else tempfile.mkdtemp(

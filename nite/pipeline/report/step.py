@@ -5,7 +5,6 @@ leaves the last good report as it was), end with the verdict line and record it 
 from __future__ import annotations
 
 import argparse
-import hashlib
 import json
 import os
 import re
@@ -54,7 +53,7 @@ def _for_print(body: str) -> str:
 
 
 def _tmp_beside(target: Path, suffix: str, tmp: list) -> Path:
-    fd, name = tempfile.mkstemp(prefix=f".{target.stem}.", suffix=f".tmp{suffix}",
+    fd, name = tempfile.mkstemp(prefix=f".{target.stem}.{os.getpid()}.", suffix=f".tmp{suffix}",
                                 dir=target.parent)
     os.close(fd)
     tmp.append(Path(name))
@@ -75,6 +74,8 @@ def render(html_out=None, pdf_out=None, pdf: bool | None = None, **kw) -> Render
     pdf_target = Path(pdf_out) if pdf_out else html_out.with_suffix(".pdf")
     with writing(html_out):
         html_out.parent.mkdir(parents=True, exist_ok=True)
+    for t in (html_out, pdf_target):            # what a killed render left beside them
+        paths.remove_dead(t.parent, f".{t.stem}.")
     want = (find_chromium() is not None) if pdf is None else pdf
     t0 = time.perf_counter()
     body, checks, fig_rows, toc = render_html(**kw)
@@ -120,19 +121,20 @@ def render(html_out=None, pdf_out=None, pdf: bool | None = None, **kw) -> Render
 
 
 def _record(rc: int | None, line: str = "") -> None:
-    """Write ``{"rc", "html", "line"}`` to ``build/verdict.json`` whole or not at all
-    (``html``: the sha256 of ``reports/report.html``, so that a build that renders nothing
-    can say the verdict again, :func:`nite.pipeline.build.read_verdict`); with ``rc`` None
+    """Write ``{"rc", "html", "pdf", "line"}`` to ``build/verdict.json`` whole or not at all
+    (the digests of the report and its PDF, :func:`~nite.pipeline.paths.report_digests`, so
+    that a build that renders nothing can say the verdict again,
+    :func:`nite.pipeline.build.read_verdict`); with ``rc`` None
     remove it (no report was rendered, so the next build renders again)."""
     target = paths.VERDICT
     if rc is None:
         target.unlink(missing_ok=True)
         return
     target.parent.mkdir(parents=True, exist_ok=True)
+    paths.remove_dead(target.parent, f".{target.name}.")     # a killed step's record
     tmp = target.with_name(f".{target.name}.{os.getpid()}.tmp")
     try:
-        digest = hashlib.sha256(paths.REPORT_HTML.read_bytes()).hexdigest()
-        tmp.write_text(json.dumps({"rc": rc, "html": digest, "line": line}) + "\n",
+        tmp.write_text(json.dumps({"rc": rc, **paths.report_digests(), "line": line}) + "\n",
                        encoding="utf-8")
         tmp.replace(target)
     finally:
