@@ -85,6 +85,9 @@ def test_a_notebook_that_fails_after_saving_leaves_the_outputs_as_they_were(fold
     failed = folders["out_dir"].parent / "failed" / "99_nb"
     assert (failed / "figures" / "figA.svg").read_text() == "new 2"      # kept to debug
     assert not (folders["out_dir"].parent / "staging" / "99_nb").exists()
+    (folders["notebooks_dir"] / "99_nb.ipynb").write_text(json.dumps(notebook([SAVE], PARAMS)))
+    execute("99_nb", {"x": 3}, **folders)                    # fixed: the failure is stale
+    assert not failed.exists()
 
 
 @pytest.mark.slow

@@ -447,6 +447,7 @@ def execute(notebook: str, params: dict | None = None, out_dir: Path | None = No
                    "written (the last good outputs are kept)")
             raise NiteError(f"notebook {notebook} ran, but its outputs could not be {how}: "
                             f"{_line(exc)}") from None
+    shutil.rmtree(failed, ignore_errors=True)      # an earlier failure's partial run: stale
     print(f"executed {notebook} in {t_done - t_call:.1f} s", file=sys.stderr)
     return executed
 
