@@ -545,6 +545,11 @@ def test_remove_dead_takes_only_a_dead_writer_s_temporary_files(tmp_path):
     for f in gone + kept:
         f.write_text("x")
     (tmp_path / f"nite-chromium-{dead}-q1").mkdir()
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    link = tmp_path / f"nite-chromium-{dead}-link"     # a link in a shared /tmp: never followed
+    link.symlink_to(elsewhere, target_is_directory=True)
+    kept.append(link)
     assert sorted(paths.remove_dead(tmp_path, ".report.")) == sorted(gone)
     assert paths.remove_dead(tmp_path, "nite-chromium-") == [tmp_path / f"nite-chromium-{dead}-q1"]
     assert all(f.exists() for f in kept) and not any(f.exists() for f in gone)

@@ -178,7 +178,8 @@ def execute_lab(name: str, params: dict | None = None, out_dir: Path | None = No
     except pm.PapermillExecutionError as exc:
         raise NiteError(f"lab {name} failed in cell {exc.cell_index}: {exc.ename}: "
                         f"{str(exc.evalue)[:300]}") from None
-    _write_atomic(out_dir / f"{name}{'.student' if student else ''}.ipynb", nbformat.writes(nb))
+    out = out_dir / f"{name}{'.student' if student else ''}.ipynb"
+    paths.write_atomic(out, nbformat.writes(nb))
     return nb
 
 
@@ -299,16 +300,6 @@ Built {built} by `make course` (`python -m nite.course`).
     return nbformat.v4.new_notebook(cells=[nbformat.v4.new_markdown_cell(text)])
 
 
-def _write_atomic(path: Path, data: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        tmp.write_text(data, encoding="utf-8")
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
-
-
 def _sha(data: bytes) -> str:
     return hashlib.sha256(data).hexdigest()
 
@@ -331,11 +322,11 @@ def _hand_out(folder: Path, notebooks: dict[str, str], say=print,
         target, data = folder / f"{name}.ipynb", text.encode("utf-8")
         on_disk = target.read_bytes() if target.exists() else None
         if on_disk is None or on_disk == data or _sha(on_disk) == manifest.get(name):
-            _write_atomic(target, text)
+            paths.write_atomic(target, text)
             manifest[name] = _sha(data)
             continue
         beside = folder / f"{name}.new.ipynb"
-        _write_atomic(beside, text)
+        paths.write_atomic(beside, text)
         kept.append(target)
         say(f"{step}: kept your edited {target.name}; the new version is {beside.name} beside it")
     for name in [n for n in manifest if n not in notebooks]:
@@ -343,7 +334,7 @@ def _hand_out(folder: Path, notebooks: dict[str, str], say=print,
         if not stale.exists() or _sha(stale.read_bytes()) == manifest[name]:
             stale.unlink(missing_ok=True)
             del manifest[name]
-    _write_atomic(folder / MANIFEST, json.dumps(manifest, indent=1, sort_keys=True) + "\n")
+    paths.write_atomic(folder / MANIFEST, json.dumps(manifest, indent=1, sort_keys=True) + "\n")
     return kept
 
 
@@ -386,12 +377,12 @@ def build(out_dir: Path | None = None, labs_dir: Path | None = None, say=print) 
         say(f"course: {name}: {len(fb)} checks correct, executed in {seconds:.1f} s")
     _hand_out(out / "student", {n: p[0] for n, p in pages.items()}, say)
     for name, (_, page) in pages.items():
-        _write_atomic(out / "instructor" / f"{name}.html", page)
+        paths.write_atomic(out / "instructor" / f"{name}.html", page)
     for stale in (out / "instructor").glob("*.html"):
         if stale.stem not in pages:
             stale.unlink()
     index = _index([d["plan"] for d in done.values()], time.strftime("%Y-%m-%d %H:%M"))
-    _write_atomic(out / "index.html", instructor_html(index, "nite — course plan"))
+    paths.write_atomic(out / "index.html", instructor_html(index, "nite — course plan"))
     total = sum(d["plan"]["minutes"] for d in done.values())
     say(f"course: wrote {out / 'index.html'} ({len(names)} labs, {total} min), "
         f"{out / 'student'}/*.ipynb, {out / 'instructor'}/*.html")

@@ -78,16 +78,6 @@ def _signals_interrupt():
             signal.signal(s, h)
 
 
-def _write_atomic(path: Path, text: str) -> None:
-    """Write ``path`` whole or not at all (a temporary file beside it, renamed)."""
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        tmp.write_text(text, encoding="utf-8")
-        tmp.replace(path)
-    finally:
-        tmp.unlink(missing_ok=True)
-
-
 def _sha256(path: Path) -> str:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
@@ -167,10 +157,10 @@ def _plan(stage: Path, notebook: str, executed: Path, results: Path, figures: Pa
     pairs.append((stage / executed.name, executed))
     files = [{"path": _shown(d), "sha256": _sha256(s), "bytes": s.stat().st_size}
              for s, d in pairs]
-    _write_atomic(stage / "manifest.json",
+    paths.write_atomic(stage / "manifest.json",
                   json.dumps({"notebook": notebook, "files": files}, indent=1) + "\n")
     pairs.insert(-1, (stage / "manifest.json", manifest))
-    _write_atomic(stage / PROMOTE_PLAN, json.dumps([[str(s), str(d)] for s, d in pairs]))
+    paths.write_atomic(stage / PROMOTE_PLAN, json.dumps([[str(s), str(d)] for s, d in pairs]))
 
 
 def _roll_forward(stage: Path) -> int:
@@ -243,7 +233,7 @@ def _prepare(section: str | None = None, section_params: str = "", say=print) ->
             body = json.dumps(check_params(name, section_params if name == section else {}),
                               sort_keys=True)
             if not path.exists() or path.read_text() != body:
-                _write_atomic(path, body)
+                paths.write_atomic(path, body)
             # make has read its targets' times already, but not those of the files this
             # step makes: to re-execute or re-render, touch what the target depends on
             problems = _output_problems(name)
@@ -425,7 +415,7 @@ def execute(notebook: str, params: dict | None = None, out_dir: Path | None = No
             nb = nbformat.read(staged_nb, as_version=4)
             timing = phases(nb, _IMPORTED, t_call, t_done)
             nb.metadata.setdefault("nite", {}).update(timing)
-            _write_atomic(staged_nb, nbformat.writes(nb).rstrip("\n") + "\n")
+            paths.write_atomic(staged_nb, nbformat.writes(nb).rstrip("\n") + "\n")
             prov = stage / "results" / f"{notebook}.provenance.json"
             if prov.exists():              # the time split beside the run's other provenance
                 record = json.loads(prov.read_text())
@@ -433,7 +423,7 @@ def execute(notebook: str, params: dict | None = None, out_dir: Path | None = No
                 timing["phases"].update({k: within[k] for k in ("compile", "simulation",
                                                                 "plotting")
                                          if isinstance(within.get(k), (int, float))})
-                _write_atomic(prov, json.dumps(record | timing, indent=2) + "\n")
+                paths.write_atomic(prov, json.dumps(record | timing, indent=2) + "\n")
             _plan(stage, notebook, executed, Path(results_dir or paths.RESULTS),
                   Path(figures_dir or paths.FIGURES), manifest)
             _roll_forward(stage)

@@ -298,9 +298,7 @@ def main(argv=None) -> int:
               "nite.pipeline.parameters --readme", file=sys.stderr)
         return 1
     else:
-        tmp = ns.path.with_name(f".{ns.path.name}.tmp")
-        tmp.write_text(new, encoding="utf-8")
-        tmp.replace(ns.path)
+        paths.write_atomic(ns.path, new)
         print(f"{ns.path.name}: parameter table rewritten from the notebooks")
     return 0
 

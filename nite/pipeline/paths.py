@@ -11,7 +11,7 @@ import os
 import re
 from pathlib import Path
 
-__all__ = ["remove_dead", "report_digests",
+__all__ = ["write_atomic", "remove_dead", "report_digests",
            "ROOT", "PACKAGE", "TEMPLATES", "NOTEBOOKS", "LABS", "DATA", "REFERENCE",
            "FIGURE_REFERENCE", "QUICK_REFERENCE", "REPORTS", "FIGURES", "RESULTS", "COURSE",
            "REPORT_HTML", "REPORT_PDF", "BENCH_JSON", "BUILD", "EXECUTED", "FAILED", "PARAMS",
@@ -103,16 +103,31 @@ def output_dir(path, what: str = "output folder") -> Path:
     return p
 
 
+def write_atomic(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` whole or not at all: into ``.<name>.<pid>.tmp`` beside it,
+    then renamed over it (what a killed writer leaves, :func:`remove_dead` and the build's
+    debris sweep remove)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        tmp.write_text(text, encoding="utf-8")
+        tmp.replace(path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
 def remove_dead(folder: Path, prefix: str) -> list[Path]:
     """Remove what a killed process left in ``folder``: the files and folders named
     ``<prefix><pid>.<rest>`` or ``<prefix><pid>-<rest>`` (temporary names carry their
-    writer's pid) whose process no longer runs; one still running is left alone."""
+    writer's pid) whose process no longer runs; one still running is left alone, and so is
+    anything another user owns or a symbolic link (``/tmp`` is shared)."""
     import shutil
 
     out = []
     for p in sorted(Path(folder).glob(f"{prefix}*")) if Path(folder).is_dir() else []:
         m = re.match(rf"{re.escape(prefix)}(\d+)[.-]", p.name)
-        if m is None:
+        if m is None or p.is_symlink() or p.lstat().st_uid != os.getuid():
             continue
         try:
             os.kill(int(m.group(1)), 0)

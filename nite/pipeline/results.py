@@ -75,13 +75,8 @@ def _plain(value):
 
 def _atomic_write(path: Path, record: dict):
     """``record`` as JSON into ``path`` by a temporary file: the old or the new, never a part."""
-    tmp = path.with_name(f".{path.name}.tmp")
-    try:
-        with writing(path):
-            tmp.write_text(json.dumps(record, indent=2) + "\n", encoding="utf-8")
-            tmp.replace(path)
-    finally:
-        tmp.unlink(missing_ok=True)
+    with writing(path):
+        paths.write_atomic(path, json.dumps(record, indent=2) + "\n")
 
 
 class Results:

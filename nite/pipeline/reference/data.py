@@ -401,9 +401,7 @@ def format_value(x) -> str:
 
 def write_json(path: Path, data):
     """Write ``data`` as indented JSON through a temporary file beside ``path``."""
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(json.dumps(data, indent=2) + "\n")
-    tmp.replace(path)
+    paths.write_atomic(path, json.dumps(data, indent=2) + "\n")
 
 
 def lock_stamp(state: dict, environment=None) -> dict:

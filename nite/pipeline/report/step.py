@@ -130,15 +130,9 @@ def _record(rc: int | None, line: str = "") -> None:
     if rc is None:
         target.unlink(missing_ok=True)
         return
-    target.parent.mkdir(parents=True, exist_ok=True)
     paths.remove_dead(target.parent, f".{target.name}.")     # a killed step's record
-    tmp = target.with_name(f".{target.name}.{os.getpid()}.tmp")
-    try:
-        tmp.write_text(json.dumps({"rc": rc, **paths.report_digests(), "line": line}) + "\n",
-                       encoding="utf-8")
-        tmp.replace(target)
-    finally:
-        tmp.unlink(missing_ok=True)
+    paths.write_atomic(target, json.dumps({"rc": rc, **paths.report_digests(), "line": line})
+                       + "\n")
 
 
 @entry_point("report")
