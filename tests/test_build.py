@@ -168,6 +168,35 @@ def test_a_promotion_cut_short_is_finished_by_the_next_run(layout):
     assert not stage.exists()
 
 
+
+def test_a_promotion_finished_by_the_params_step_renders_the_report_again(layout, monkeypatch,
+                                                                          capsys):
+    """make read the executed notebook's time before the params step put the new one in
+    place, so without the stamp the report would keep showing the old outputs."""
+    nbs = layout["ROOT"] / "notebooks"
+    nbs.mkdir()
+    monkeypatch.setattr(paths, "NOTEBOOKS", nbs)
+    (nbs / "90_a.ipynb").write_text(json.dumps(notebook([], "n = 3\nquick = False")))
+    build._prepare(say=print)
+    _record(layout, 0, "ok")                          # a report with its verdict
+    stamp = layout["RENDER_STAMP"]
+    build._prepare(say=print)
+    assert stamp.stat().st_mtime == 1e9                # nothing to show: no render
+    stage = layout["STAGING"] / "90_a"
+    (stage / "results").mkdir(parents=True)
+    (stage / "figures").mkdir()
+    (stage / "results" / "90_a.json").write_text("new")
+    (stage / "90_a.ipynb").write_text("new")
+    build._plan(stage, "90_a", layout["EXECUTED"] / "90_a.ipynb", layout["RESULTS"],
+                layout["FIGURES"], layout["MANIFESTS"] / "90_a.json")
+    os.replace(*json.loads((stage / build.PROMOTE_PLAN).read_text())[0])  # killed here
+    capsys.readouterr()
+    build._prepare(say=print)
+    assert stamp.stat().st_mtime > 1e9                 # the new outputs get rendered
+    out = capsys.readouterr().out
+    assert "finished promoting 90_a (2 files)" in out
+    assert "does not show the outputs just put in place: rendering it again" in out
+
 def test_debris_of_an_interrupted_build_is_removed_and_reported(layout):
     unfinished = layout["STAGING"] / "99_nb" / "figures"
     unfinished.mkdir(parents=True)

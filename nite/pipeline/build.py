@@ -224,7 +224,8 @@ def _prepare(section: str | None = None, section_params: str = "", say=print) ->
                 continue
         raise missing_package(ModuleNotFoundError(name=name))
     with _lock():
-        _clean_debris(names, say=say)
+        # a promotion a crash cut short, finished now, lands outputs the report has not shown
+        finished = any(d.startswith("finished promoting") for d in _clean_debris(names, say=say))
         params_dir = paths.output_dir(paths.PARAMS, "parameters folder")
         params_dir.mkdir(parents=True, exist_ok=True)
         for name in names:
@@ -244,9 +245,11 @@ def _prepare(section: str | None = None, section_params: str = "", say=print) ->
         if not stamp.exists():               # old, but not 0: make reads 0 as "no such file"
             stamp.touch()
             os.utime(stamp, (1e9, 1e9))
-        if paths.REPORT_HTML.exists() and read_verdict() is None:
-            say(f"build: {_shown(paths.REPORT_HTML)} has no recorded verdict of its checks "
-                "(or changed since): rendering it again")
+        if paths.REPORT_HTML.exists() and (finished or read_verdict() is None):
+            say(f"build: {_shown(paths.REPORT_HTML)} " + (
+                "does not show the outputs just put in place: rendering it again" if finished
+                else "has no recorded verdict of its checks (or changed since): rendering it "
+                "again"))
             os.utime(stamp)
 
 
