@@ -361,8 +361,9 @@ def test_outputs_are_verified_against_their_manifest(layout, tmp_path):
 def _record(layout, rc, line, html="report"):
     layout["REPORT_HTML"].parent.mkdir(parents=True, exist_ok=True)
     layout["REPORT_HTML"].write_text(html)
-    layout["VERDICT"].write_text(json.dumps({"rc": rc, "line": line,
-                                             **paths.report_digests()}))
+    digests = paths.report_digests()
+    layout["VERDICT"].write_text(json.dumps({"rc": rc, "line": line, **digests, "checksum":
+                                             paths.verdict_checksum(rc, line, digests)}))
 
 
 def test_a_report_or_pdf_changed_or_lost_since_its_verdict_is_rendered_again(layout):

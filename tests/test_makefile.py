@@ -284,7 +284,11 @@ def test_a_failed_check_stays_failed_when_the_build_is_rerun(checkout):
         assert section.returncode == 1, section.stderr
     check = make(checkout, "check")
     assert check.returncode == 1 and "FAIL" in check.stdout and "Error" not in check.stderr
-    # a lost verdict is not a pass: the report is rendered (and checked) again
+    # a verdict edited by hand is not a pass: the report is rendered (and checked) again
+    (root / "build" / "verdict.json").write_text(json.dumps({**verdict, "rc": 0}))
+    edited = make(checkout, "report")
+    assert edited.returncode == 1 and "has no recorded verdict" in edited.stderr
+    # a lost verdict is not a pass either
     (root / "build" / "verdict.json").unlink()
     lost = make(checkout, "report")
     assert lost.returncode == 1 and "has no recorded verdict" in lost.stderr

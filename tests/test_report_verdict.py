@@ -134,8 +134,16 @@ def test_the_verdict_record_belongs_to_one_report(tmp_path, monkeypatch):
     _record(1, "report: regression drift in 05_bldc (6 numbers)")
     rec = read_verdict()
     assert rec["rc"] == 1 and rec["line"].endswith("(6 numbers)")
-    assert sorted(json.loads(paths.VERDICT.read_text())) == ["html", "line", "pdf", "rc"]
+    assert sorted(json.loads(paths.VERDICT.read_text())) == ["checksum", "html", "line",
+                                                             "pdf", "rc"]
     assert [p.name for p in paths.VERDICT.parent.iterdir()] == ["verdict.json"]
+    edited = json.loads(paths.VERDICT.read_text())
+    for key, value in (("rc", 0), ("line", "report: every check passes")):
+        paths.VERDICT.write_text(json.dumps({**edited, key: value}))   # a failure made a pass
+        assert read_verdict() is None
+    paths.VERDICT.write_text(json.dumps({k: v for k, v in edited.items() if k != "checksum"}))
+    assert read_verdict() is None
+    _record(1, "report: regression drift in 05_bldc (6 numbers)")
     paths.REPORT_HTML.write_text("<html>two</html>")        # another report: not its verdict
     assert read_verdict() is None
     _record(None)

@@ -255,13 +255,16 @@ def _prepare(section: str | None = None, section_params: str = "", say=print) ->
 
 def read_verdict() -> dict | None:
     """The verdict the report step recorded (``build/verdict.json``: rc, the sha256 of the
-    report and its PDF, its line), or None when there is none, it is unreadable, or the
-    report or the PDF changed since (a digest differs)."""
+    report and its PDF, its line, their checksum), or None when there is none, it is
+    unreadable, the report or the PDF changed since (a digest differs), or the record was
+    edited (its checksum differs)."""
     try:
         rec = json.loads(paths.VERDICT.read_bytes())
+        digests = paths.report_digests()
         ok = (isinstance(rec["rc"], int) and not isinstance(rec["rc"], bool)
               and isinstance(rec["line"], str)
-              and {k: rec[k] for k in ("html", "pdf")} == paths.report_digests())
+              and {k: rec[k] for k in ("html", "pdf")} == digests
+              and rec["checksum"] == paths.verdict_checksum(rec["rc"], rec["line"], digests))
         return rec if ok else None
     except (OSError, ValueError, KeyError, TypeError):
         return None

@@ -7,11 +7,12 @@ outside the checkout set ``NITE_ROOT`` to it. Outputs go only below :data:`REPOR
 
 from __future__ import annotations
 
+import json
 import os
 import re
 from pathlib import Path
 
-__all__ = ["write_atomic", "remove_dead", "report_digests",
+__all__ = ["write_atomic", "remove_dead", "report_digests", "verdict_checksum",
            "ROOT", "PACKAGE", "TEMPLATES", "NOTEBOOKS", "LABS", "DATA", "REFERENCE",
            "FIGURE_REFERENCE", "QUICK_REFERENCE", "REPORTS", "FIGURES", "RESULTS", "COURSE",
            "REPORT_HTML", "REPORT_PDF", "BENCH_JSON", "BUILD", "EXECUTED", "FAILED", "PARAMS",
@@ -142,6 +143,16 @@ def remove_dead(folder: Path, prefix: str) -> list[Path]:
             p.unlink(missing_ok=True)
         out.append(p)
     return out
+
+
+def verdict_checksum(rc, line, digests: dict) -> str:
+    """The sha256 of a verdict record's status, line and report digests, recorded with them:
+    a record edited by hand (``"rc": 1`` made 0) no longer matches and the report is
+    rendered, and checked, again. A checksum against edits, not a signature."""
+    import hashlib
+
+    text = json.dumps([rc, line, digests.get("html"), digests.get("pdf")])
+    return hashlib.sha256(text.encode()).hexdigest()
 
 
 def report_digests() -> dict:

@@ -121,7 +121,8 @@ def render(html_out=None, pdf_out=None, pdf: bool | None = None, **kw) -> Render
 
 
 def _record(rc: int | None, line: str = "") -> None:
-    """Write ``{"rc", "html", "pdf", "line"}`` to ``build/verdict.json`` whole or not at all
+    """Write ``{"rc", "html", "pdf", "line", "checksum"}`` to ``build/verdict.json`` whole
+    or not at all
     (the digests of the report and its PDF, :func:`~nite.pipeline.paths.report_digests`, so
     that a build that renders nothing can say the verdict again,
     :func:`nite.pipeline.build.read_verdict`); with ``rc`` None
@@ -131,8 +132,9 @@ def _record(rc: int | None, line: str = "") -> None:
         target.unlink(missing_ok=True)
         return
     paths.remove_dead(target.parent, f".{target.name}.")     # a killed step's record
-    paths.write_atomic(target, json.dumps({"rc": rc, **paths.report_digests(), "line": line})
-                       + "\n")
+    digests = paths.report_digests()
+    paths.write_atomic(target, json.dumps({"rc": rc, **digests, "line": line, "checksum":
+                                           paths.verdict_checksum(rc, line, digests)}) + "\n")
 
 
 @entry_point("report")
