@@ -78,6 +78,11 @@ _ZBUF = 256
 _DRAWN = (int(Noise.GAUSSIAN), int(Noise.UNIFORM))
 _MAX_SEGMENTS = 100_000
 _MAX_SEED = 2 ** 64 - 1
+#: the most steps one call simulates, over all its runs: a request beyond it (a typo of
+#: ``runs=10000000``) is refused at once rather than left running for hours. The largest
+#: calls here are far below it: the BLDC emulation's 32 runs of 1.05e6 steps (3.4e7), and
+#: make bench's Monte Carlo of 1024 runs of 1.5e5 steps (1.5e8)
+MAX_WORK = 10 ** 12
 
 
 def _physical_memory() -> int:
@@ -560,6 +565,10 @@ def _plan(system, t_final, dt, r, d, d_time, noise, sigma, runs, seed, window, a
         raise SimulationError(f"{nsteps:.3g} steps is too many (at most 2e9): raise dt or "
                               "shorten t_final")
     runs = integer("runs", runs, minimum=1, fix="runs counts realizations")
+    if runs * nsteps > MAX_WORK:
+        raise SimulationError(f"{runs} runs of {nsteps} steps is {runs * nsteps:.3g} steps in "
+                              f"all, too many for one call (at most {MAX_WORK:.0e}): lower runs "
+                              "or t_final, raise dt, or split the runs over several seeds")
     seed = integer("seed", seed, minimum=0, maximum=_MAX_SEED,
                    fix="a seed is a whole number 0 .. 2**64-1")
     noise_hold = integer("noise_hold", noise_hold, minimum=1,
@@ -992,7 +1001,8 @@ def simulate(system, t_final: float, dt: float | None = None, *, r=1.0, d=0.0,
     NiteError, NiteTypeError
         An argument of the wrong type or value; the message names it and the fix.
     SimulationError
-        A request that cannot be run (too many steps, a recording that does not fit).
+        A request that cannot be run (more than 2e9 steps per run or :data:`MAX_WORK` in
+        all, a recording that does not fit).
     DivergenceError
         The state left every bound.
 

@@ -117,6 +117,11 @@ HOSTILE = [
     (("--nominal", "0*s"), "identically zero"),
     (("--filter", "2/(0.1*s+1)**2"), "unit dc gain"),
 ]
+#: refused by simulate, so only through ``nite simulate``
+SIMULATE_HOSTILE = [
+    (("--runs", "10000000"), "steps in all, too many for one call"),
+    (("--runs", "0"), "runs must be >= 1"),
+]
 
 
 _IDS = [f"{c[0]}={c[1][:20]}" for c, _ in HOSTILE]
@@ -128,6 +133,14 @@ def test_hostile_input_is_one_line(capsys, change, fragment):
     lines = err.strip().splitlines()
     assert code == 2 and out == "" and len(lines) == 1, err[:500]
     assert fragment in lines[0] and len(lines[0]) < 500 and "strict=False" not in lines[0]
+
+
+@pytest.mark.parametrize("change, fragment", SIMULATE_HOSTILE)
+def test_hostile_simulate_input_is_one_line_and_refused_at_once(capsys, change, fragment):
+    code, out, err = _main_exit(capsys, *_set(["simulate", *LOOP, *POINT], *change))
+    lines = err.strip().splitlines()
+    assert code == 2 and out == "" and len(lines) == 1, err[:500]
+    assert fragment in lines[0] and len(lines[0]) < 500
 
 
 @pytest.mark.slow       # 18 processes: the same refusals through the installed script

@@ -283,6 +283,20 @@ def test_too_many_runs_are_refused_naming_runs_not_the_recording(loop3):
         simulate(loop3, 3.0, 1e-3, runs=10**9, keep=0)
 
 
+
+def test_a_call_of_more_steps_than_max_work_is_refused_before_it_runs(loop3):
+    """Ten million runs of Fig. 3 (a typo of 10) would run for hours: refused at once, one
+    line naming the fix; the largest call below the bound is accepted."""
+    from nite.simulation import MAX_WORK
+
+    with pytest.raises(SimulationError) as info:
+        simulate(loop3, 150.0, 1e-3, runs=10**7, keep=0)
+    msg = str(info.value)
+    assert "\n" not in msg and msg.startswith("10000000 runs of 150000 steps is 1.5e+12 steps")
+    assert f"at most {MAX_WORK:.0e}): lower runs or t_final, raise dt" in msg
+    with pytest.raises(SimulationError, match="steps in all"):
+        simulate(loop3, 1.0, 1e-3, runs=MAX_WORK // 1000 + 1, keep=0)
+
 def test_statistics_stream_exactly_and_memory_stays_flat(loop3):
     """Streamed mean/stderr equal the per-run sample's; memory (tracemalloc peak of the
     arrays) does not grow with the runs beyond the 8 bytes per run of ``error``."""
