@@ -104,6 +104,7 @@ _WRITE_ERRNOS = {
     errno.EPERM: ("operation not permitted", "make {folder} writable (or write elsewhere)"),
     errno.EROFS: ("read-only file system", "write to a writable file system (or remount "
                   "{folder} read-write)"),
+    errno.EISDIR: ("a folder is in the way", "remove that folder"),
 }
 
 

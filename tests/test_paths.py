@@ -58,3 +58,45 @@ def test_the_pipeline_keeps_jsonschema_from_compiling_the_iri_grammar():
     out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True,
                          check=True).stdout.strip()
     assert out == "None"
+
+
+def test_read_file_takes_only_a_small_enough_regular_file_and_never_waits(tmp_path):
+    """Found by the hostile tester: a FIFO in place of build/verdict.json hung make report,
+    a link to /dev/zero was read until memory ran out."""
+    import errno
+    import os
+
+    good = tmp_path / "good.json"
+    good.write_bytes(b'{"rc": 0}')
+    assert paths.read_file(good) == b'{"rc": 0}'
+    assert paths.read_file(good, limit=9) == b'{"rc": 0}'
+    with pytest.raises(OSError, match="larger than 8 bytes") as info:
+        paths.read_file(good, limit=8)
+    assert info.value.errno == errno.EFBIG
+    fifo = tmp_path / "fifo.json"
+    os.mkfifo(fifo)                               # no writer: a blocking open would hang
+    zero = tmp_path / "zero.json"
+    zero.symlink_to("/dev/zero")
+    folder = tmp_path / "folder.json"
+    folder.mkdir()
+    for path, kind in ((fifo, "not a regular file"), (zero, "not a regular file"),
+                       (folder, "a folder")):
+        with pytest.raises(OSError, match=f"{kind} where a file belongs") as info:
+            paths.read_file(path)
+        assert info.value.errno == errno.EINVAL and info.value.filename == str(path)
+    with pytest.raises(FileNotFoundError):
+        paths.read_file(tmp_path / "missing.json")
+
+
+def test_writing_over_a_folder_is_one_line_naming_the_path(tmp_path):
+    from nite.errors import write_failure
+
+    target = tmp_path / "verdict.json"
+    target.mkdir()
+    with pytest.raises(IsADirectoryError) as info:
+        paths.write_atomic(target, "{}")
+    assert info.value.filename == str(target)
+    assert [p.name for p in tmp_path.iterdir()] == ["verdict.json"]     # no temporary left
+    msg = str(write_failure(info.value))
+    assert msg == f"a folder is in the way writing {target}: remove that folder and run make " \
+                  "report again"

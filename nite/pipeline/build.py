@@ -30,6 +30,7 @@ if __name__ == "__main__":
 
 import contextlib
 import datetime as _dt
+import errno
 import hashlib
 import importlib.util
 import json
@@ -169,6 +170,8 @@ def _roll_forward(stage: Path) -> int:
     finished by the next build: every staged file was complete before the first move."""
     moved = 0
     for src, dest in json.loads((stage / PROMOTE_PLAN).read_text()):
+        if Path(dest).is_dir() and not Path(dest).is_symlink():   # move would go inside it
+            raise IsADirectoryError(errno.EISDIR, "is a folder", dest)
         if Path(src).exists():
             Path(dest).parent.mkdir(parents=True, exist_ok=True)
             shutil.move(src, dest)
@@ -182,7 +185,7 @@ def _output_problems(notebook: str) -> list[str]:
     its manifest records them, or when it has never been executed."""
     mpath = paths.MANIFESTS / f"{notebook}.json"
     try:
-        record = json.loads(mpath.read_bytes())
+        record = json.loads(paths.read_file(mpath, 1 << 24))
         files = [(paths.ROOT / f["path"], str(f["sha256"])) for f in record["files"]]
         if record.get("notebook") != notebook or not files:
             raise ValueError("not this notebook's")
@@ -195,7 +198,7 @@ def _output_problems(notebook: str) -> list[str]:
     problems = []
     for path, sha in files:
         try:
-            data = path.read_bytes()
+            data = paths.read_file(path)
             if hashlib.sha256(data).hexdigest() != sha:
                 if path.suffix in (".json", ".ipynb"):
                     json.loads(data)
@@ -233,7 +236,10 @@ def _prepare(section: str | None = None, section_params: str = "", say=print) ->
             # every notebook's cell is checked, not only the section's
             body = json.dumps(check_params(name, section_params if name == section else {}),
                               sort_keys=True)
-            if not path.exists() or path.read_text() != body:
+            same = False
+            with contextlib.suppress(OSError, UnicodeDecodeError):
+                same = paths.read_file(path, 1 << 20).decode() == body
+            if not (path.exists() and same):      # a FIFO or a folder there: replaced
                 paths.write_atomic(path, body)
             # make has read its targets' times already, but not those of the files this
             # step makes: to re-execute or re-render, touch what the target depends on
@@ -259,10 +265,10 @@ def read_verdict() -> dict | None:
     unreadable, the report or the PDF changed since (a digest differs), or the record was
     edited (its checksum differs)."""
     try:
-        rec = json.loads(paths.VERDICT.read_bytes())
+        rec = json.loads(paths.read_file(paths.VERDICT, 1 << 16))
         digests = paths.report_digests()
-        ok = (isinstance(rec["rc"], int) and not isinstance(rec["rc"], bool)
-              and isinstance(rec["line"], str)
+        ok = (type(rec["rc"]) is int and rec["rc"] in (0, 1, 2)
+              and isinstance(rec["line"], str) and "\n" not in rec["line"]
               and {k: rec[k] for k in ("html", "pdf")} == digests
               and rec["checksum"] == paths.verdict_checksum(rec["rc"], rec["line"], digests))
         return rec if ok else None
@@ -489,7 +495,7 @@ def main(argv=None) -> int:
         elif ns.cmd == "execute":
             paths.check_notebook(ns.notebook)
             pf = paths.PARAMS / f"{ns.notebook}.json"
-            params = json.loads(pf.read_text() or "{}") if pf.exists() else {}
+            params = json.loads(paths.read_file(pf, 1 << 20) or b"{}") if pf.exists() else {}
             with _lock(ns.notebook):
                 execute(ns.notebook, params)
         elif ns.cmd == "verdict":

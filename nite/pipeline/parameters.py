@@ -68,9 +68,12 @@ def _source(notebook: str, notebooks_dir=None) -> tuple[Path, str]:
     """``(path, source)`` of ``notebook``'s cell tagged ``parameters``."""
     path = paths.notebook_path(notebook, notebooks_dir)
     try:
-        nb = json.loads(path.read_text(encoding="utf-8"))
-    except OSError:
+        nb = json.loads(paths.read_file(path).decode("utf-8"))
+    except FileNotFoundError:
         raise NiteError(f"no notebook {path}") from None
+    except OSError as exc:
+        raise NiteError(f"{path} cannot be read ({exc.strerror}); restore it "
+                        f"(git checkout -- {path})") from None
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise NiteError(f"{path} is not a notebook ({getattr(exc, 'msg', exc)})") from None
     cells = nb.get("cells", []) if isinstance(nb, dict) else []

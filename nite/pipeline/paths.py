@@ -7,12 +7,14 @@ outside the checkout set ``NITE_ROOT`` to it. Outputs go only below :data:`REPOR
 
 from __future__ import annotations
 
+import errno
 import json
 import os
 import re
+import stat
 from pathlib import Path
 
-__all__ = ["write_atomic", "remove_dead", "report_digests", "verdict_checksum",
+__all__ = ["read_file", "write_atomic", "remove_dead", "report_digests", "verdict_checksum",
            "ROOT", "PACKAGE", "TEMPLATES", "NOTEBOOKS", "LABS", "DATA", "REFERENCE",
            "FIGURE_REFERENCE", "QUICK_REFERENCE", "REPORTS", "FIGURES", "RESULTS", "COURSE",
            "REPORT_HTML", "REPORT_PDF", "BENCH_JSON", "BUILD", "EXECUTED", "FAILED", "PARAMS",
@@ -104,6 +106,23 @@ def output_dir(path, what: str = "output folder") -> Path:
     return p
 
 
+def read_file(path, limit: int = 256 << 20) -> bytes:
+    """The bytes of ``path`` when it is a regular file of at most ``limit`` bytes; else an
+    OSError that says what stands there, at once: a FIFO, a device or a folder put where
+    the build keeps a file is neither waited on nor read without end."""
+    fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK)
+    mode = os.fstat(fd).st_mode
+    if not stat.S_ISREG(mode):
+        os.close(fd)
+        kind = "a folder" if stat.S_ISDIR(mode) else "not a regular file"
+        raise OSError(errno.EINVAL, f"{kind} where a file belongs", str(path))
+    with open(fd, "rb") as fh:
+        data = fh.read(limit + 1)
+    if len(data) > limit:
+        raise OSError(errno.EFBIG, f"larger than {limit} bytes", str(path))
+    return data
+
+
 def write_atomic(path: Path, text: str) -> None:
     """Write ``text`` to ``path`` whole or not at all: into ``.<name>.<pid>.tmp`` beside it,
     then renamed over it (what a killed writer leaves, :func:`remove_dead` and the build's
@@ -113,7 +132,10 @@ def write_atomic(path: Path, text: str) -> None:
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     try:
         tmp.write_text(text, encoding="utf-8")
-        tmp.replace(path)
+        try:
+            tmp.replace(path)
+        except IsADirectoryError:         # the error names the temporary file: name the path
+            raise IsADirectoryError(errno.EISDIR, "is a folder", str(path)) from None
     finally:
         tmp.unlink(missing_ok=True)
 

@@ -170,7 +170,7 @@ def load_results(results_dir=None) -> dict[str, dict]:
             continue
         fix = "delete it and rerun make report"
         try:
-            rec = json.loads(p.read_text(encoding="utf-8"))
+            rec = json.loads(paths.read_file(p).decode("utf-8"))
         except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
             raise NiteError(f"{p}: not a results file ({type(exc).__name__}); {fix}") from None
         if not (isinstance(rec, dict) and rec.get("notebook") == p.stem
@@ -179,7 +179,9 @@ def load_results(results_dir=None) -> dict[str, dict]:
             raise NiteError(f"{p}: not a results record of notebook {p.stem!r} (needs notebook, "
                             f"params and results with a value each); {fix}")
         prov = p.with_name(f"{p.stem}{PROVENANCE_SUFFIX}.json")
-        rec["provenance"] = json.loads(prov.read_text()) if prov.exists() else {}
+        rec["provenance"] = {}
+        with contextlib.suppress(OSError, ValueError):     # a lost or corrupt one: no times
+            rec["provenance"] = json.loads(paths.read_file(prov)) if prov.exists() else {}
         out[p.stem] = rec
     return out
 
@@ -331,6 +333,6 @@ def load_figure_data(figures_dir=None) -> dict[str, dict]:
     out = {}
     for p in sorted(d.glob("[!.]*.json")):          # not a temporary .<name>.tmp.json
         with contextlib.suppress(OSError, json.JSONDecodeError):
-            if isinstance(data := json.loads(p.read_text()), dict) and "series" in data:
+            if isinstance(data := json.loads(paths.read_file(p)), dict) and "series" in data:
                 out[p.stem] = data
     return out

@@ -63,7 +63,7 @@ def is_number(x) -> bool:
 def _read(path: Path):
     """A file's JSON, non-finite numbers kept for :func:`validate_reference` to refuse."""
     try:
-        return json.loads(Path(path).read_text(encoding="utf-8"), parse_constant=_NonFinite,
+        return json.loads(paths.read_file(path).decode("utf-8"), parse_constant=_NonFinite,
                           parse_float=lambda t: float(t) if math.isfinite(float(t)) else
                           _NonFinite(t))
     except OSError as exc:
