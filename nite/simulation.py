@@ -59,7 +59,7 @@ if TYPE_CHECKING:    # for the annotations only: the kernel loads when a simulat
     from ._kernel import Config, Exogenous, Plant, State
 
 __all__ = ["simulate", "SimulationResult", "piecewise", "noise_samples", "NOISE_MODELS",
-           "memory_estimate", "warm_up"]
+           "memory_estimate", "warm_up", "check_work", "MAX_WORK"]
 
 NOISE_MODELS = tuple(k.label for k in Noise)
 #: realizations per kernel call (lanes)
@@ -79,10 +79,11 @@ _DRAWN = (int(Noise.GAUSSIAN), int(Noise.UNIFORM))
 _MAX_SEGMENTS = 100_000
 _MAX_SEED = 2 ** 64 - 1
 #: the most steps one call simulates, over all its runs: a request beyond it (a typo of
-#: ``runs=10000000``) is refused at once rather than left running for hours. The largest
-#: calls here are far below it: the BLDC emulation's 32 runs of 1.05e6 steps (3.4e7), and
-#: make bench's Monte Carlo of 1024 runs of 1.5e5 steps (1.5e8)
-MAX_WORK = 10 ** 12
+#: ``runs=1000000``) is refused at once rather than left running for an hour: it is a
+#: minute or less of the paper's loops on one core. The largest calls here are far below
+#: it: the BLDC emulation's 32 runs of 1.05e6 steps (3.4e7), and make bench's Monte Carlo
+#: of 1024 runs of 1.5e5 steps (1.5e8)
+MAX_WORK = 10 ** 10
 
 
 def _physical_memory() -> int:
@@ -551,6 +552,25 @@ def _nonzero(d) -> bool:
         return True
 
 
+def check_work(runs: int, nsteps: int) -> None:
+    """Refuse a call of more than :data:`MAX_WORK` steps over all its runs.
+
+    Parameters
+    ----------
+    runs, nsteps : int
+        The realizations and the steps of each.
+
+    Raises
+    ------
+    SimulationError
+        ``runs * nsteps`` exceeds :data:`MAX_WORK`; the message names the fix.
+    """
+    if runs * nsteps > MAX_WORK:
+        raise SimulationError(f"{runs} runs of {nsteps} steps is {runs * nsteps:.3g} steps in "
+                              f"all, too many for one call (at most {MAX_WORK:.0e}): lower runs "
+                              "or t_final, raise dt, or split the runs over several seeds")
+
+
 def _plan(system, t_final, dt, r, d, d_time, noise, sigma, runs, seed, window, averaged,
           averaged_noise, record_every, keep, noise_hold, threads, x0):
     from ._kernel import GIVEN, Config, Exogenous, Plant, kernel_for, sparse_rows
@@ -565,10 +585,7 @@ def _plan(system, t_final, dt, r, d, d_time, noise, sigma, runs, seed, window, a
         raise SimulationError(f"{nsteps:.3g} steps is too many (at most 2e9): raise dt or "
                               "shorten t_final")
     runs = integer("runs", runs, minimum=1, fix="runs counts realizations")
-    if runs * nsteps > MAX_WORK:
-        raise SimulationError(f"{runs} runs of {nsteps} steps is {runs * nsteps:.3g} steps in "
-                              f"all, too many for one call (at most {MAX_WORK:.0e}): lower runs "
-                              "or t_final, raise dt, or split the runs over several seeds")
+    check_work(runs, nsteps)
     seed = integer("seed", seed, minimum=0, maximum=_MAX_SEED,
                    fix="a seed is a whole number 0 .. 2**64-1")
     noise_hold = integer("noise_hold", noise_hold, minimum=1,

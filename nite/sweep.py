@@ -563,8 +563,11 @@ def _check_monte_carlo(system, r, d, sigma, noise, runs, seed, t_final, d_time, 
     window_start = validate.number("window_start", window_start, minimum=0.0)
     if window_start >= t_final:
         raise NiteError(f"window_start must be < t_final = {t_final:g}, got {window_start:g}")
-    validate.number("dt", dt, positive=True)
+    dt = validate.number("dt", dt, positive=True)
     validate.integer("noise_hold", noise_hold, minimum=1)
+    from .simulation import check_work
+
+    check_work(runs, int(round(t_final / dt)))      # every point, before the sweep starts
 
 
 def monte_carlo_point(system, *, r=1.0, d=0.0, sigma=0.0, noise="gaussian", runs=64,

@@ -119,7 +119,7 @@ HOSTILE = [
 ]
 #: refused by simulate, so only through ``nite simulate``
 SIMULATE_HOSTILE = [
-    (("--runs", "10000000"), "steps in all, too many for one call"),
+    (("--runs", "1000000"), "steps in all, too many for one call"),
     (("--runs", "0"), "runs must be >= 1"),
 ]
 

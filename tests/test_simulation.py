@@ -272,9 +272,10 @@ def test_wrong_types_are_type_errors(loop3):
 
 
 def test_recording_that_cannot_fit_is_refused_up_front(loop3):
-    """10 kept runs x 2e9 points would need ~ 480 GB: refused at once, with the estimate."""
+    """4 kept runs x 2e9 points would need ~ 190 GB: refused at once, with the estimate (4
+    runs: 8e9 steps in all, within simulation.MAX_WORK)."""
     with pytest.raises(SimulationError, match=r"needs about [\d.]+ GiB .*record_every"):
-        simulate(loop3, 2e6, 1e-3, runs=10, keep=10, record_every=1)
+        simulate(loop3, 2e6, 1e-3, runs=4, keep=4, record_every=1)
 
 
 def test_too_many_runs_are_refused_naming_runs_not_the_recording(loop3):
@@ -285,14 +286,14 @@ def test_too_many_runs_are_refused_naming_runs_not_the_recording(loop3):
 
 
 def test_a_call_of_more_steps_than_max_work_is_refused_before_it_runs(loop3):
-    """Ten million runs of Fig. 3 (a typo of 10) would run for hours: refused at once, one
-    line naming the fix; the largest call below the bound is accepted."""
+    """A million runs of Fig. 3 (a typo of 10) would run for an hour: refused at once, one
+    line naming the fix, and so is the smallest call above the bound."""
     from nite.simulation import MAX_WORK
 
     with pytest.raises(SimulationError) as info:
-        simulate(loop3, 150.0, 1e-3, runs=10**7, keep=0)
+        simulate(loop3, 150.0, 1e-3, runs=10**6, keep=0)
     msg = str(info.value)
-    assert "\n" not in msg and msg.startswith("10000000 runs of 150000 steps is 1.5e+12 steps")
+    assert "\n" not in msg and msg.startswith("1000000 runs of 150000 steps is 1.5e+11 steps")
     assert f"at most {MAX_WORK:.0e}): lower runs or t_final, raise dt" in msg
     with pytest.raises(SimulationError, match="steps in all"):
         simulate(loop3, 1.0, 1e-3, runs=MAX_WORK // 1000 + 1, keep=0)
