@@ -392,8 +392,19 @@ def test_an_interrupted_dask_sweep_cancels_its_tasks_and_closes_its_client(clust
 
 
 def test_an_unreachable_scheduler_fails_in_bounded_time(monkeypatch):
+    """The bound is Dask's own connect timeout, which the sweep passes (no clock is read)."""
+    import dask.distributed
+
+    timeouts = []
+
+    class Spy(dask.distributed.Client):
+        def __init__(self, *args, **kwargs):
+            timeouts.append(kwargs.get("timeout"))
+            super().__init__(*args, **kwargs)
+
+    monkeypatch.setattr(dask.distributed, "Client", Spy)
     monkeypatch.setattr("nite.sweep.CONNECT_TIMEOUT_S", 2)
-    t0 = time.perf_counter()
-    with pytest.raises(NiteError, match="no Dask scheduler answered at tcp://127.0.0.1:9"):
+    with pytest.raises(NiteError, match="no Dask scheduler answered at tcp://127.0.0.1:9 "
+                                        "within 2 s"):
         sweep(_square, [{"x": 1}], scheduler="tcp://127.0.0.1:9")
-    assert time.perf_counter() - t0 < 30
+    assert timeouts == ["2s"]

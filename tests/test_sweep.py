@@ -67,6 +67,21 @@ def test_local_processes_keep_order():
     assert sweep(_square, []) == []
 
 
+def _no_workers(monkeypatch):
+    """Make starting a pool of processes or threads, or a Dask client, fail the test: what
+    is refused is refused before any worker starts (no clock is read)."""
+    import dask.distributed
+
+    class Refuse:
+        def __init__(self, *args, **kwargs):
+            raise AssertionError("a pool or a cluster was started before the arguments were "
+                                 "checked")
+
+    for name in ("ProcessPoolExecutor", "ThreadPoolExecutor"):
+        monkeypatch.setattr(f"nite.sweep.{name}", Refuse)
+    monkeypatch.setattr(dask.distributed, "Client", Refuse)
+
+
 @pytest.mark.parametrize("kwargs, error, match", [
     (dict(task=3, points=[{}]), NiteTypeError, "callable task"),
     (dict(points="x=1"), NiteTypeError, "points must be a list of dicts"),
@@ -84,13 +99,13 @@ def test_local_processes_keep_order():
      "workers applies to the local pool only"),
     (dict(task=lambda x: x), NiteTypeError, "cannot be sent to worker processes"),
 ])
-def test_bad_sweep_arguments_fail_in_one_line_before_any_worker_starts(kwargs, error, match):
+def test_bad_sweep_arguments_fail_in_one_line_before_any_worker_starts(kwargs, error, match,
+                                                                         monkeypatch):
     args = {"task": _square, "points": [{"x": 1}], **kwargs}
-    t0 = time.perf_counter()
+    _no_workers(monkeypatch)
     with pytest.raises(error, match=match) as info:
         sweep(args.pop("task"), args.pop("points"), **args)
     assert "\n" not in str(info.value)
-    assert time.perf_counter() - t0 < 5.0, "validation must not wait for a pool or a cluster"
 
 
 @pytest.mark.parametrize("scheduler", ["../data/reference", "tcp://host", "$(rm -rf x):1",
@@ -328,12 +343,15 @@ def test_monte_carlo_point_checks_its_arguments(kwargs, error, match):
         monte_carlo_point(args.pop("system"), **args)
 
 
-def test_a_bad_point_is_named_by_index_before_any_worker_starts():
+def test_a_bad_point_is_named_by_index_before_any_worker_starts(monkeypatch):
     pts = [dict(system=paper.eq3(), d=0.4), dict(system=paper.eq3(), d=0.4, runs=0)]
-    t0 = time.perf_counter()
+    _no_workers(monkeypatch)
     with pytest.raises(NiteError, match=r"points\[1\]: runs must be >= 1"):
         sweep(monte_carlo_point, pts)
-    assert time.perf_counter() - t0 < 5.0
+    too_many = [dict(system=paper.eq3(), d=0.4, runs=10**6)]     # 1.1e11 steps a point
+    with pytest.raises(NiteError, match=r"points\[0\]: 1000000 runs of 110000 steps is "
+                                        r"1\.1e\+11 steps in all, too many"):
+        sweep(monte_carlo_point, too_many)
 
 
 def test_max_deviation_finds_the_worst_point_and_counts_divergence():
