@@ -11,6 +11,16 @@ LOCK    := requirements.lock
 LOCK_TOOL := build/lock-tool
 JOBS    ?= $(shell nproc 2>/dev/null || echo 2)
 
+# an installed .venv whose Python cannot run here (copied from another user or machine, or
+# its base Python removed) is said in one line, not as a shell's "Permission denied"
+ifneq ($(wildcard $(STAMP)),)
+ifneq ($(filter-out clean help,$(or $(MAKECMDGOALS),help)),)
+ifeq ($(shell "$(BIN)/python" -c "" 2>/dev/null && echo ok),)
+$(error $(VENV) cannot run here (copied from another user or machine, or its base Python is gone): remove it (rm -rf $(VENV)) and run make again)
+endif
+endif
+endif
+
 NOTEBOOKS := $(sort $(basename $(notdir $(wildcard notebooks/[0-9]*.ipynb))))
 # make -jN starts prerequisites in the order listed: the longest last run first, so that the
 # slots finish together (the same set of notebooks; sorted when the order cannot be had)
