@@ -239,7 +239,7 @@ def _prepare(section: str | None = None, section_params: str = "", say=print) ->
             same = False
             with contextlib.suppress(OSError, UnicodeDecodeError):
                 same = paths.read_file(path, 1 << 20).decode() == body
-            if not (path.exists() and same):      # a FIFO or a folder there: replaced
+            if not same:                           # also a FIFO or a folder there: replaced
                 paths.write_atomic(path, body)
             # make has read its targets' times already, but not those of the files this
             # step makes: to re-execute or re-render, touch what the target depends on

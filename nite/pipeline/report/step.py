@@ -122,11 +122,10 @@ def render(html_out=None, pdf_out=None, pdf: bool | None = None, **kw) -> Render
 
 def _record(rc: int | None, line: str = "") -> None:
     """Write ``{"rc", "html", "pdf", "line", "checksum"}`` to ``build/verdict.json`` whole
-    or not at all
-    (the digests of the report and its PDF, :func:`~nite.pipeline.paths.report_digests`, so
-    that a build that renders nothing can say the verdict again,
-    :func:`nite.pipeline.build.read_verdict`); with ``rc`` None
-    remove it (no report was rendered, so the next build renders again)."""
+    or not at all (the digests of the report and its PDF,
+    :func:`~nite.pipeline.paths.report_digests`, and their checksum, so that a build that
+    renders nothing can say the verdict again, :func:`nite.pipeline.build.read_verdict`);
+    with ``rc`` None remove it (no report was rendered, so the next build renders again)."""
     target = paths.VERDICT
     if rc is None:
         target.unlink(missing_ok=True)
