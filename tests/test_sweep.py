@@ -70,8 +70,6 @@ def test_local_processes_keep_order():
 def _no_workers(monkeypatch):
     """Make starting a pool of processes or threads, or a Dask client, fail the test: what
     is refused is refused before any worker starts (no clock is read)."""
-    import dask.distributed
-
     class Refuse:
         def __init__(self, *args, **kwargs):
             raise AssertionError("a pool or a cluster was started before the arguments were "
@@ -79,6 +77,10 @@ def _no_workers(monkeypatch):
 
     for name in ("ProcessPoolExecutor", "ThreadPoolExecutor"):
         monkeypatch.setattr(f"nite.sweep.{name}", Refuse)
+    try:
+        import dask.distributed
+    except ImportError:                 # make test-oldest installs no Dask: none can start
+        return
     monkeypatch.setattr(dask.distributed, "Client", Refuse)
 
 
