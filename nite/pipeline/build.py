@@ -159,7 +159,7 @@ def _plan(stage: Path, notebook: str, executed: Path, results: Path, figures: Pa
     files = [{"path": _shown(d), "sha256": _sha256(s), "bytes": s.stat().st_size}
              for s, d in pairs]
     paths.write_atomic(stage / "manifest.json",
-                  json.dumps({"notebook": notebook, "files": files}, indent=1) + "\n")
+                       json.dumps({"notebook": notebook, "files": files}, indent=1) + "\n")
     pairs.insert(-1, (stage / "manifest.json", manifest))
     paths.write_atomic(stage / PROMOTE_PLAN, json.dumps([[str(s), str(d)] for s, d in pairs]))
 
@@ -228,7 +228,10 @@ def _prepare(section: str | None = None, section_params: str = "", say=print) ->
         raise missing_package(ModuleNotFoundError(name=name))
     with _lock():
         # a promotion a crash cut short, finished now, lands outputs the report has not shown
-        finished = any(d.startswith("finished promoting") for d in _clean_debris(names, say=say))
+        # (one another build holds is left to it, and its stage stays)
+        plans = [p.parent for p in paths.STAGING.glob(f"*/{PROMOTE_PLAN}")]
+        _clean_debris(names, say=say)
+        finished = any(not stage.exists() for stage in plans)
         params_dir = paths.output_dir(paths.PARAMS, "parameters folder")
         params_dir.mkdir(parents=True, exist_ok=True)
         for name in names:
