@@ -148,7 +148,7 @@ bench: $(STAMP)
 	"$(BIN)/python" benchmarks/run.py
 
 lint: $(STAMP)
-	"$(BIN)/ruff" check nite tests benchmarks
+	"$(BIN)/ruff" check nite tools tests benchmarks
 
 # ---- the report ------------------------------------------------------------------------
 # make decides what runs; each recipe is one Python step (nite.pipeline.build's docstring):
@@ -198,9 +198,9 @@ accept: $(STAMP)
 # the spread of every regression number over runs perturbed at the rounding level (BLAS
 # core types, numpy/numba dispatch, one-ulp parameter nudges), written beside each value:
 # its tolerance then is 10 x that spread. Minutes; never run by make test or CI. A subset:
-# .venv/bin/python -m nite.pipeline.reference sensitivity 03_theorem 04_guidelines
+# .venv/bin/python -m tools.sensitivity 03_theorem 04_guidelines
 sensitivity: $(STAMP)
-	@"$(BIN)/python" -m nite.pipeline.reference sensitivity
+	@"$(BIN)/python" -m tools.sensitivity
 
 # the quick-mode references (what `make test` compares): every notebook in quick mode into
 # build/quick, then locked from there

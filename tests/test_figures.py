@@ -11,9 +11,9 @@ from nite import plotting  # noqa: E402
 from nite.pipeline import paths  # noqa: E402
 from nite.pipeline import reference as figures  # noqa: E402
 from nite.pipeline.reference import compare_figure, draw_overlay, lock_figure  # noqa: E402
-from nite.pipeline.reference.selftest import FIGURE_HOSTILE  # noqa: E402
 from nite.pipeline.results import MAX_POINTS, figure_data  # noqa: E402
 from nite.stats import Z95  # noqa: E402
+from tools.selftest import FIGURE_HOSTILE  # noqa: E402
 
 
 class _Res:
@@ -143,7 +143,7 @@ def test_the_breakers_absurd_fig09_tolerance_is_refused(tmp_path):
 def test_every_hostile_series_tolerance_is_refused(what):
     from nite.pipeline.reference import ReferenceError
     from nite.pipeline.reference.data import validate_reference
-    from nite.pipeline.reference.selftest import _hostile_series
+    from tools.selftest import _hostile_series
 
     s = {"id": "0/0", "kind": "ensemble", "x": [0.0, 1.0], "y": [0.4, -0.5],
          "stderr": [0.001, 0.002],

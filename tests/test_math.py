@@ -5,6 +5,7 @@ cell of every notebook (section notebooks and labs) without an error."""
 import re
 
 import nbformat
+import pdf_layout
 import pytest
 
 from nite.pipeline import paths, report
@@ -77,8 +78,8 @@ def test_mathjax_typesets_every_markdown_cell(tmp_path):
     body, _ = exporter.from_notebook_node(page, resources=report.page_resources())
     html_path = tmp_path / "math.html"
     html_path.write_text(body, encoding="utf-8")
-    dom = report.dump_dom(html_path)
-    errors = report.mathjax_errors(dom)
+    dom = pdf_layout.dump_dom(html_path)
+    errors = pdf_layout.mathjax_errors(dom)
     assert dom.count("<mjx-container") >= n_math
     assert len(errors) == 1 and "exponent" in errors[0].lower(), (
         f"MathJax errors in the notebooks' markdown (only the canary may fail): {errors[:5]}")

@@ -11,11 +11,10 @@ from nite.pipeline.parameters import (
     check_params,
     notebook_defaults,
     notebook_parameters,
-    parameter_table,
     parse_params,
     science_defaults,
-    update_readme,
 )
+from tools.readme import parameter_table, update_readme
 
 
 def test_science_parameters_are_parsed_as_literals():
@@ -227,7 +226,7 @@ def test_update_readme_rewrites_only_its_blocks(tmp_path):
 
 
 def test_the_readme_command(tmp_path, capsys):
-    from nite.pipeline.parameters import main
+    from tools.readme import main
 
     readme = tmp_path / "README.md"
     readme.write_text("<!-- parameter-names:begin -->\n<!-- parameter-names:end -->\n"

@@ -9,7 +9,8 @@ import shlex
 import pytest
 
 from nite.pipeline import paths
-from nite.pipeline.parameters import parse_params, update_readme
+from nite.pipeline.parameters import parse_params
+from tools.readme import update_readme
 
 README = paths.ROOT / "README.md"
 FIRST_SCREEN = 45          # lines
@@ -28,7 +29,7 @@ def _joined(text):
 def test_the_parameter_tables_are_the_notebooks(text):
     assert update_readme(text) == text, (
         "README.md's parameter tables differ from the notebooks' parameters cells: run "
-        "python -m nite.pipeline.parameters --readme")
+        "python -m tools.readme --readme")
     # every science parameter of every notebook is a row of the full table
     from nite.pipeline.parameters import science_defaults
 

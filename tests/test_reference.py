@@ -16,7 +16,7 @@ from nite.pipeline.reference import (
     verdict_exit_code,
 )
 from nite.pipeline.reference.__main__ import main
-from nite.pipeline.reference.selftest import HOSTILE, _hostile_files, selftest
+from tools.selftest import HOSTILE, _hostile_files, selftest
 
 NB = "00_demo"
 FIG = {"figure": "Demo", "name": "demo", "notebook": NB, "quick": False,
@@ -458,7 +458,7 @@ def test_every_file_of_the_project_meets_the_tolerance_bounds():
 def test_selftest_refuses_hostile_references_mutates_every_check_and_moves_curves(tmp_path):
     ref, res, nbs = write(tmp_path, [PAPER], {"e": -0.4506})
     lines = selftest(res, ref, nbs, real_changes=False)
-    from nite.pipeline.reference.selftest import FIGURE_HOSTILE
+    from tools.selftest import FIGURE_HOSTILE
 
     assert len([ln for ln in lines if ": refused -- " in ln]) == len(HOSTILE) + len(FIGURE_HOSTILE)
     assert "00_demo.e (paper, checks[0]): +10 x 5e-05 -> fail (as it must)" in lines
@@ -504,7 +504,7 @@ def test_selftest_mutates_every_number_check_and_every_curve_and_counts_them(tmp
 
 
 def test_selftest_fails_when_a_mutated_check_does_not_fail(tmp_path, monkeypatch):
-    from nite.pipeline.reference import selftest as R
+    import tools.selftest as R
 
     ref, res, nbs = write(tmp_path, EVERY_KIND, EVERY_VALUE)
     monkeypatch.setattr(R, "_mutation", lambda c, values: (values[c["name"]]["value"], "none"))
@@ -843,8 +843,8 @@ def test_project_figure_and_quick_references_are_valid_and_small():
 
 def test_the_checks_package_imports_form_no_cycle():
     """The modules of nite.pipeline.reference import each other in one direction only
-    (imports inside functions count), and the package itself pulls in neither the selftest
-    nor the sensitivity runs (they execute notebooks)."""
+    (imports inside functions count), the package itself pulls in no command line, and
+    nothing in nite imports the checkout's tools/ (not installed with nite)."""
     import ast
     from pathlib import Path
 
@@ -856,7 +856,12 @@ def test_the_checks_package_imports_form_no_cycle():
         tree = ast.parse(p.read_text(encoding="utf-8"))
         deps[p.stem] = {n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)
                         and n.level == 1 and n.module}
-    assert not deps["__init__"] & {"selftest", "sensitivity", "__main__"}
+    assert "__main__" not in deps["__init__"]
+    for p in Path(pkg.__file__).parents[1].rglob("*.py"):
+        tree = ast.parse(p.read_text(encoding="utf-8"))
+        assert not any(isinstance(n, ast.ImportFrom | ast.Import) and any(
+            (getattr(n, "module", None) or a.name).split(".")[0] == "tools" for a in n.names)
+            for n in ast.walk(tree)), f"{p} imports tools/"
     state = {}
 
     def visit(m, path):

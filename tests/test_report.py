@@ -8,6 +8,7 @@ import re
 import shutil
 import threading
 
+import pdf_layout
 import pytest
 
 from nite.pipeline import report
@@ -305,8 +306,8 @@ def test_pdf_has_bookmarks_for_every_section_and_figure(rendered):
 @needs_pdftotext
 def test_pdf_text_stays_inside_the_page(rendered):
     r, _ = rendered
-    assert report.pdf_words(r.pdf), "no words measured"
-    assert report.text_overflow(r.pdf) == []
+    assert pdf_layout.pdf_words(r.pdf), "no words measured"
+    assert pdf_layout.text_overflow(r.pdf) == []
 
 
 @slow
@@ -321,7 +322,7 @@ def test_overflow_check_finds_clipped_text(tmp_path):
                     "'white-space:nowrap'>" + "clipped cell text " * 60 + "</td></tr></table>"
                     "</body></html>")
     report.print_pdf(page, tmp_path / "long.pdf")
-    found = report.text_overflow(tmp_path / "long.pdf")
+    found = pdf_layout.text_overflow(tmp_path / "long.pdf")
     assert found, "a table cell cut off at the right edge was not found"
     assert not any("'fits'" in f for f in found)
 
@@ -331,7 +332,7 @@ def test_overflow_check_finds_clipped_text(tmp_path):
 @needs_pdftotext
 def test_pdf_pages_are_filled_and_headings_stay_with_their_content(rendered):
     r, _ = rendered
-    words = report.pdf_words(r.pdf)
+    words = pdf_layout.pdf_words(r.pdf)
     outline = _pdf_outline(r.pdf)
     height = words[0]["height"]
     n_pages = max(w["page"] for w in words)
@@ -366,7 +367,7 @@ def test_pdf_prints_every_row_and_breaks_no_header_inside_a_word(rendered, quick
     r, _ = rendered
     text = subprocess.run(["pdftotext", "-layout", str(r.pdf), "-"], capture_output=True,
                           text=True, check=True).stdout
-    words = {w["text"] for w in report.pdf_words(r.pdf)}
+    words = {w["text"] for w in pdf_layout.pdf_words(r.pdf)}
     # the provenance header: from "notebook execution" to the first notebook's row
     lines = text.splitlines()
     at = next(i for i, ln in enumerate(lines) if re.match(r"\s*notebook\s+execution\b", ln))
@@ -390,7 +391,7 @@ def test_pdf_prints_every_row_and_breaks_no_header_inside_a_word(rendered, quick
         assert c.name in words or c.name in text, f"row {c.name} is not in the PDF"
     _, line = checks.verdict(r.checks, r.figure_checks)
     assert " ".join(line.split()[:4]) in " ".join(text.split())
-    assert report.short_pages(report.pdf_words(r.pdf)) == []
+    assert pdf_layout.short_pages(pdf_layout.pdf_words(r.pdf)) == []
 
 
 @slow
@@ -402,7 +403,7 @@ def test_short_page_check_finds_a_lone_line(tmp_path):
     page.write_text("<html><body><p>first page</p><p>one more line</p><p>and a third</p>"
                     "<p style='break-before: page'>the sweep on a cluster.</p></body></html>")
     report.print_pdf(page, tmp_path / "lone.pdf")
-    found = report.short_pages(report.pdf_words(tmp_path / "lone.pdf"))
+    found = pdf_layout.short_pages(pdf_layout.pdf_words(tmp_path / "lone.pdf"))
     assert len(found) == 1 and found[0].startswith("page 2: 1 line") and "sweep" in found[0]
 
 
@@ -410,9 +411,9 @@ def test_short_page_check_finds_a_lone_line(tmp_path):
 @needs_browser
 def test_report_has_no_mathjax_errors(rendered):
     r, _ = rendered
-    dom = report.dump_dom(r.html)
+    dom = pdf_layout.dump_dom(r.html)
     assert "mjx-container" in dom
-    assert report.mathjax_errors(dom) == []
+    assert pdf_layout.mathjax_errors(dom) == []
 
 
 def test_figure_checks_are_listed_per_figure_with_failing_series_in_full():

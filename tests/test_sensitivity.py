@@ -22,7 +22,7 @@ from nite.pipeline.reference import (
     run_checks,
     sensitivity_tolerance,
 )
-from nite.pipeline.reference.sensitivity import (
+from tools.sensitivity import (
     GRID_PARAMETER,
     SETTINGS,
     nudged_params,

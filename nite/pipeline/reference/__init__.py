@@ -2,9 +2,9 @@
 
 :mod:`.data` reads and validates reference files and bounds their tolerances (a leaf);
 :mod:`.checks` holds the number and figure-data checks; :mod:`.accept` re-locks;
-:mod:`.selftest` shows every check can fail; :mod:`.sensitivity` measures tolerances;
-:mod:`.__main__` is the command line. This package imports only the first three: the
-selftest and the sensitivity run notebooks, which the report, importing this, must not.
+:mod:`.__main__` is the command line. The tools that maintain the references without being
+a build step live in the checkout's ``tools/``: ``tools.selftest`` shows every check can
+fail (CI), ``tools.sensitivity`` measures tolerances (``make sensitivity``).
 """
 
 from . import accept as _accept

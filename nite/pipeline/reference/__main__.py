@@ -1,8 +1,8 @@
-"""``python -m nite.pipeline.reference check|accept|selftest|sensitivity``.
+"""``python -m nite.pipeline.reference check|accept``.
 
 Exit 0 every check passes, 1 a check failed or is missing (or checks of non-default runs
 were not applied), 2 bad input, bad reference data or a refused accept (one line on
-stderr), 130 a sensitivity run stopped by a signal.
+stderr).
 """
 
 from __future__ import annotations
@@ -10,7 +10,6 @@ from __future__ import annotations
 import argparse
 import sys
 from collections import Counter
-from pathlib import Path
 
 from ...errors import NiteError
 from .. import paths
@@ -31,12 +30,7 @@ __all__ = ["main"]
 def _parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="python -m nite.pipeline.reference",
                                  description="Compare recorded results with data/reference.")
-    ap.add_argument("action", choices=("check", "accept", "selftest", "sensitivity"))
-    ap.add_argument("names", nargs="*", metavar="NB",
-                    help="sensitivity: the notebooks to run (default all)")
-    ap.add_argument("--only", choices=("full", "quick"), default=None,
-                    help="sensitivity: only the full or only the quick ensembles")
-    ap.add_argument("--jobs", type=int, default=2, help="sensitivity: runs at a time (default 2)")
+    ap.add_argument("action", choices=("check", "accept"))
     for name, default in (("results", "reports/results"), ("reference", "data/reference"),
                           ("figures", "reports/figures"),
                           ("figure-reference", "data/reference/figures"),
@@ -54,26 +48,6 @@ def _parser() -> argparse.ArgumentParser:
 def _run(ns) -> int:
     """The action of ``ns``; its exit status (the module docstring)."""
     nbs = ns.notebooks
-    if ns.action == "sensitivity":
-        from .sensitivity import sensitivity
-
-        try:
-            return sensitivity(ns.names or None, (ns.only,) if ns.only else ("full", "quick"),
-                               ns.jobs, ns.reference,
-                               ns.reference and str(Path(ns.reference) / "quick"), nbs)
-        except KeyboardInterrupt as exc:
-            print(f"sensitivity: stopped by {str(exc) or 'SIGINT'}; the runs were stopped and "
-                  "their scratch folder removed, no reference was written for the notebooks "
-                  "not finished", file=sys.stderr)
-            return 130
-    if ns.action == "selftest":
-        from .selftest import selftest
-
-        lines = selftest(ns.results, ns.reference, nbs, ns.figures, ns.figure_reference)
-        print("\n".join(lines) + f"\nselftest: all {len(lines) - 1} cases were caught "
-              "(hostile references refused, every check mutated failed) and the recorded "
-              "results passed")
-        return 0
     if ns.action == "accept":
         if ns.quick and not ns.results:
             raise NiteError("accept --quick needs --results DIR (a quick build's results)")
@@ -118,11 +92,6 @@ def main(argv=None) -> int:
     ns.figures, ns.figure_reference = beside(ns.results, ns.reference, ns.figures,
                                              ns.figure_reference)
     try:
-        if ns.names and ns.action != "sensitivity":
-            raise NiteError(f"{ns.action} takes no notebook names (got {ns.names[0][:40]!r}); "
-                            "fix: leave them out")
-        if ns.jobs < 1:
-            raise NiteError(f"--jobs {ns.jobs}: give at least 1")
         return _run(ns)
     except NiteError as exc:
         print(f"check: error: {exc}", file=sys.stderr)

@@ -7,7 +7,7 @@ one failed or is missing, 2 on an error.
 
 ``checks``: check tables, banner, verdict line; ``provenance``: commit, versions, times;
 ``html``: nbconvert with the ``nite_report`` template, table of contents; ``pdf``: headless
-Chromium's ``--print-to-pdf``, pypdf bookmarks, layout measurements; ``step``: the step,
+Chromium's ``--print-to-pdf``, pypdf bookmarks; ``step``: the step,
 every file written under a temporary name and moved into place only when complete.
 """
 
@@ -20,9 +20,7 @@ from ...errors import NiteError, exit_on_import_failure
 _WHERE = {**dict.fromkeys(("main", "render", "Rendered"), "step"),
           **dict.fromkeys(("render_html", "TocEntry", "mathjax_js", "page_resources", "PAPER",
                            "MARGIN_MM"), "html"),
-          **dict.fromkeys(("BROWSERS", "find_chromium", "print_pdf", "dump_dom",
-                           "mathjax_errors", "add_outline", "pdf_words",
-                           "text_overflow", "short_pages"), "pdf"),
+          **dict.fromkeys(("BROWSERS", "find_chromium", "print_pdf", "add_outline"), "pdf"),
           "verdict_line": "checks"}
 
 __all__ = [*_WHERE, "NiteError"]

@@ -1,5 +1,5 @@
 """Measured tolerances: how far a result moves when only rounding changes (``make
-sensitivity``).
+sensitivity``, ``python -m tools.sensitivity [NB ...]``).
 
 Some results cannot be bit-identical across machines (an interior-point solver's iterates,
 Hall edges one step earlier). For such a ``regression`` value the reference stores the
@@ -27,10 +27,9 @@ import sys
 import time
 from pathlib import Path
 
-from ...errors import NiteError
-from .. import paths
-from ..results import git_state
-from .data import (
+from nite.errors import NiteError
+from nite.pipeline import paths
+from nite.pipeline.reference.data import (
     ReferenceError,
     format_value,
     is_number,
@@ -39,9 +38,10 @@ from .data import (
     validate_reference,
     write_json,
 )
+from nite.pipeline.results import git_state
 
 __all__ = ["SETTINGS", "GRID_PARAMETER", "nudged_params", "numpy_dispatch_groups",
-           "ensemble", "run_members", "spreads", "write_sensitivity", "sensitivity"]
+           "ensemble", "run_members", "spreads", "write_sensitivity", "sensitivity", "main"]
 
 #: parameters that set the time grid or the averaging window: never nudged
 GRID_PARAMETER = re.compile(r"^(dt|t_final|t_end|window_start|window_end)$|(^|_)(dt|time)($|_)")
@@ -80,7 +80,7 @@ SETTINGS = _settings()
 
 def nudged_params(notebook: str, direction: int, notebooks_dir=None) -> dict:
     """Every float (or list of floats) science parameter but the time grid, one ulp on."""
-    from ..parameters import science_defaults
+    from nite.pipeline.parameters import science_defaults
 
     def nudge(v):
         return math.nextafter(v, math.copysign(math.inf, direction))
@@ -142,7 +142,7 @@ def run_members(members, quick: bool, scratch: Path, jobs: int = 2, notebooks_di
             "notebooks_dir": str(notebooks_dir) if notebooks_dir else None}))
         with open(out / "log.txt", "w") as log:
             procs.append(subprocess.Popen(
-                [sys.executable, "-m", "nite.pipeline.reference.sensitivity", "_member",
+                [sys.executable, "-m", "tools.sensitivity", "_member",
                  str(out / "spec.json")], stdout=log, stderr=subprocess.STDOUT,
                 env={**{k: v for k, v in os.environ.items() if k not in _DISPATCH}, **env},
                 start_new_session=True, cwd=str(paths.ROOT)))
@@ -180,7 +180,7 @@ def run_members(members, quick: bool, scratch: Path, jobs: int = 2, notebooks_di
 
 def _member(spec_path: str) -> int:
     """One run of the ensemble (a child process): execute the notebook into its folder."""
-    from .. import build
+    from nite.pipeline import build
 
     spec = json.loads(Path(spec_path).read_text())
     out = Path(spec["out"])
@@ -285,5 +285,38 @@ def sensitivity(notebooks=None, modes=("full", "quick"), jobs: int = 2, referenc
     return 1 if refused_all else 0
 
 
-if __name__ == "__main__":  # pragma: no cover: one run of an ensemble, in its own process
-    raise SystemExit(_member(sys.argv[2]) if sys.argv[1:2] == ["_member"] else 2)
+def main(argv=None) -> int:
+    """The command line on ``argv`` (default ``sys.argv[1:]``): exit 0 every spread written,
+    1 some refused, 2 bad input (one line on stderr), 130 stopped by a signal."""
+    import argparse
+
+    ap = argparse.ArgumentParser(prog="python -m tools.sensitivity",
+                                 description="Measure each regression number's spread under "
+                                             "rounding-level changes.")
+    ap.add_argument("names", nargs="*", metavar="NB", help="the notebooks to run (default all)")
+    ap.add_argument("--only", choices=("full", "quick"), default=None,
+                    help="only the full or only the quick ensembles")
+    ap.add_argument("--jobs", type=int, default=2, help="runs at a time (default 2)")
+    ap.add_argument("--reference", default=None,
+                    help="reference folder (default data/reference; its quick/ beside)")
+    ap.add_argument("--notebooks", default=None, help="notebooks folder (default notebooks)")
+    ns = ap.parse_args(argv)
+    try:
+        if ns.jobs < 1:
+            raise NiteError(f"--jobs {ns.jobs}: give at least 1")
+        return sensitivity(ns.names or None, (ns.only,) if ns.only else ("full", "quick"),
+                           ns.jobs, ns.reference,
+                           ns.reference and str(Path(ns.reference) / "quick"), ns.notebooks)
+    except NiteError as exc:
+        print(f"sensitivity: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt as exc:
+        print(f"sensitivity: stopped by {str(exc) or 'SIGINT'}; the runs were stopped and "
+              "their scratch folder removed, no reference was written for the notebooks "
+              "not finished", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    # ``_member SPEC``: one run of an ensemble, in its own process (:func:`run_members`)
+    raise SystemExit(_member(sys.argv[2]) if sys.argv[1:2] == ["_member"] else main())

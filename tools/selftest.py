@@ -1,4 +1,4 @@
-"""The selftest: every check can fail (``python -m nite.pipeline.reference selftest``).
+"""The selftest: every check can fail (``python -m tools.selftest``, run by CI).
 
 Hostile reference files (:data:`HOSTILE`, :data:`FIGURE_HOSTILE`) must be refused at load;
 on the real recorded results, mutated in memory, every number check's result is moved past
@@ -14,13 +14,13 @@ import json
 import math
 import os
 import shutil
+import sys
 import tempfile
 from pathlib import Path
 
-from ...errors import NiteError
-from .. import paths
-from ..results import load_figure_data, load_results
-from .checks import (
+from nite.errors import NiteError
+from nite.pipeline import paths
+from nite.pipeline.reference.checks import (
     as_number,
     check_rows,
     compare_figure,
@@ -28,7 +28,7 @@ from .checks import (
     run_figure_checks,
     series_tolerance,
 )
-from .data import (
+from nite.pipeline.reference.data import (
     FAILING,
     FLOOR_ULPS,
     ReferenceError,
@@ -40,8 +40,9 @@ from .data import (
     series_scale,
     value_tolerance,
 )
+from nite.pipeline.results import load_figure_data, load_results
 
-__all__ = ["selftest", "HOSTILE", "FIGURE_HOSTILE", "REAL_CHANGES"]
+__all__ = ["selftest", "main", "HOSTILE", "FIGURE_HOSTILE", "REAL_CHANGES"]
 
 #: hostile reference files: each must be refused (exit 2). A dict edits one good check
 #: (``drop``: a key removed, None: that key removed); a string names a whole-file case
@@ -297,8 +298,8 @@ def _real_changes(quick_reference_dir=None, notebooks_dir=None, jobs: int = 2,
     """Each notebook of ``cases`` in quick mode as is must pass its quick references, each
     change must fail one; a changed run is relabelled with the default parameters (as a
     change of the code would leave them) and its names with the names they replace."""
-    from ..parameters import notebook_defaults
-    from .sensitivity import run_members
+    from nite.pipeline.parameters import notebook_defaults
+    from tools.sensitivity import run_members
 
     qdir = Path(quick_reference_dir or paths.QUICK_REFERENCE)
     refs = load_reference(qdir, notebooks_dir)
@@ -364,3 +365,32 @@ def selftest(results_dir=None, reference_dir=None, notebooks_dir=None, figures_d
     return lines + [f"selftest: {len(numbers) + len(caught)} checks mutated and caught, of "
                     f"{len(base) + n_figs} loaded ({len(numbers)} number checks, "
                     f"{len(caught)} curve checks); none skipped"]
+
+
+def main(argv=None) -> int:
+    """The command line on ``argv`` (default ``sys.argv[1:]``): exit 0 every case caught,
+    2 a case not caught, results that do not pass, or bad input (one line on stderr)."""
+    import argparse
+
+    ap = argparse.ArgumentParser(prog="python -m tools.selftest",
+                                 description="Show that every drift check can fail.")
+    for name, default in (("results", "reports/results"), ("reference", "data/reference"),
+                          ("figures", "reports/figures"),
+                          ("figure-reference", "data/reference/figures"),
+                          ("notebooks", "notebooks")):
+        ap.add_argument(f"--{name}", default=None, help=f"{name} folder (default {default})")
+    ns = ap.parse_args(argv)
+    try:
+        lines = selftest(ns.results, ns.reference, ns.notebooks, ns.figures,
+                         ns.figure_reference)
+    except NiteError as exc:
+        print(f"selftest: error: {exc}", file=sys.stderr)
+        return 2
+    print("\n".join(lines) + f"\nselftest: all {len(lines) - 1} cases were caught "
+          "(hostile references refused, every check mutated failed) and the recorded "
+          "results passed")
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit(main())
