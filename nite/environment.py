@@ -69,16 +69,21 @@ def _version(name: str) -> str | None:
         return None
 
 
-def package_versions() -> dict[str, str | None]:
-    """The installed version of each of :data:`PACKAGES` (``None``: not installed), from
-    the installed metadata: cheap, nothing is imported.
+def package_versions(names=PACKAGES) -> dict[str, str | None]:
+    """The installed version of each of ``names`` (default :data:`PACKAGES`; ``None``: not
+    installed), from the installed metadata: cheap, nothing is imported.
+
+    Parameters
+    ----------
+    names : iterable of str, optional
+        Distribution names.
 
     Returns
     -------
     dict
         ``{distribution name: version or None}``.
     """
-    return {name: _version(name) for name in PACKAGES}
+    return {name: _version(name) for name in names}
 
 
 def _cpu_model() -> str:

@@ -79,10 +79,6 @@ def _signals_interrupt():
             signal.signal(s, h)
 
 
-def _sha256(path: Path) -> str:
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
-
-
 def _shown(path: Path) -> str:
     """``path`` relative to the checkout when it lies inside, else as it is."""
     with contextlib.suppress(ValueError):
@@ -107,17 +103,15 @@ def _lock(notebook: str | None = None, wait: bool = True):
     lock.parent.mkdir(parents=True, exist_ok=True)
     fl = FileLock(lock)
     try:
-        fl.acquire(timeout=0)
+        held = fl.acquire(timeout=0)
     except Timeout:
         if not wait:
             raise NiteError(f"{what} is running in this checkout ({_shown(lock)} is held): "
                             "wait for it to finish") from None
         print(f"build: waiting for {what} to finish", file=sys.stderr, flush=True)
-        fl.acquire()
-    try:
+        held = fl.acquire()
+    with held:                                  # released on the way out
         yield
-    finally:
-        fl.release()
 
 
 def _clean_debris(names=None, say=print) -> list[str]:
@@ -156,8 +150,8 @@ def _plan(stage: Path, notebook: str, executed: Path, results: Path, figures: Pa
     pairs = [(f, dest / f.name) for sub, dest in (("figures", figures), ("results", results))
              for f in sorted((stage / sub).glob("*")) if f.is_file()]
     pairs.append((stage / executed.name, executed))
-    files = [{"path": _shown(d), "sha256": _sha256(s), "bytes": s.stat().st_size}
-             for s, d in pairs]
+    files = [{"path": _shown(d), "sha256": hashlib.sha256(s.read_bytes()).hexdigest(),
+              "bytes": s.stat().st_size} for s, d in pairs]
     paths.write_atomic(stage / "manifest.json",
                        json.dumps({"notebook": notebook, "files": files}, indent=1) + "\n")
     pairs.insert(-1, (stage / "manifest.json", manifest))
@@ -233,7 +227,6 @@ def _prepare(section: str | None = None, section_params: str = "", say=print) ->
         _clean_debris(names, say=say)
         finished = any(not stage.exists() for stage in plans)
         params_dir = paths.output_dir(paths.PARAMS, "parameters folder")
-        params_dir.mkdir(parents=True, exist_ok=True)
         for name in names:
             path = params_dir / f"{name}.json"
             # every notebook's cell is checked, not only the section's
@@ -368,24 +361,21 @@ def execute(notebook: str, params: dict | None = None, out_dir: Path | None = No
     import nbformat
     import papermill as pm
 
-    nb_dir = Path(notebooks_dir or paths.NOTEBOOKS)
-    src = paths.notebook_path(notebook, nb_dir)
+    src = paths.notebook_path(notebook, notebooks_dir)
     if not src.exists():
-        paths.check_notebook(notebook, nb_dir)          # raises, listing the valid names
+        paths.check_notebook(notebook, notebooks_dir)   # raises, listing the valid names
     p = dict(params or {})
     quick = bool(p.pop("quick", quick))
-    run = check_params(notebook, p, nb_dir)
+    run = check_params(notebook, p, notebooks_dir)
     executed = Path(out_dir or paths.EXECUTED) / f"{notebook}.ipynb"
-    base = Path(out_dir).parent if out_dir else None      # its own build folder, or build/
-    stage = (base / "staging" if base else paths.STAGING) / notebook
-    failed = (base / "failed" if base else paths.FAILED) / notebook
-    manifest = (base / "manifests" if base else paths.MANIFESTS) / f"{notebook}.json"
+    base = Path(out_dir).parent if out_dir else paths.BUILD   # its own build folder, or build/
+    stage, failed = base / "staging" / notebook, base / "failed" / notebook
+    manifest = base / "manifests" / f"{notebook}.json"
     shutil.rmtree(stage, ignore_errors=True)
     for sub in ("results", "figures"):
         (stage / sub).mkdir(parents=True)
-    # relative to the notebook, as a user's own run would give them
-    run.update({f"{sub}_dir": os.path.relpath((stage / sub).resolve(), src.parent.resolve())
-                for sub in ("results", "figures")})
+        # relative to the notebook, as a user's own run would give them
+        run[f"{sub}_dir"] = os.path.relpath((stage / sub).resolve(), src.parent.resolve())
     if quick:
         run["quick"] = True
     staged_nb = stage / executed.name
@@ -435,9 +425,8 @@ def execute(notebook: str, params: dict | None = None, out_dir: Path | None = No
             if prov.exists():              # the time split beside the run's other provenance
                 record = json.loads(prov.read_text())
                 within = record.get("within_cells") or {}
-                timing["phases"].update({k: within[k] for k in ("compile", "simulation",
-                                                                "plotting")
-                                         if isinstance(within.get(k), (int, float))})
+                timing["phases"].update({k: v for k in ("compile", "simulation", "plotting")
+                                         if isinstance(v := within.get(k), (int, float))})
                 paths.write_atomic(prov, json.dumps(record | timing, indent=2) + "\n")
             _plan(stage, notebook, executed, Path(results_dir or paths.RESULTS),
                   Path(figures_dir or paths.FIGURES), manifest)

@@ -8,11 +8,15 @@ outside the checkout set ``NITE_ROOT`` to it. Outputs go only below :data:`REPOR
 from __future__ import annotations
 
 import errno
+import hashlib
 import json
 import os
 import re
+import shutil
 import stat
 from pathlib import Path
+
+from ..errors import NiteError
 
 __all__ = ["read_file", "write_atomic", "remove_dead", "report_digests", "verdict_checksum",
            "ROOT", "PACKAGE", "TEMPLATES", "NOTEBOOKS", "LABS", "DATA", "REFERENCE",
@@ -68,8 +72,6 @@ def notebook_path(notebook: str, notebooks_dir: Path | None = None) -> Path:
     not a notebook's name (a path, a dot, a separator, too long), so that a name never builds
     a path outside the notebooks folder."""
     if not isinstance(notebook, str) or not NOTEBOOK_NAME.fullmatch(notebook):
-        from ..errors import NiteError
-
         raise NiteError(f"{str(notebook)[:60]!r} is not a notebook name (like 03_theorem)")
     return Path(notebooks_dir or NOTEBOOKS) / f"{notebook}.ipynb"
 
@@ -85,7 +87,6 @@ def check_notebook(notebook, notebooks_dir: Path | None = None) -> str:
     valid names."""
     names = notebook_names(notebooks_dir)
     if not isinstance(notebook, str) or notebook not in names:
-        from ..errors import NiteError
         from ..validate import show
 
         raise NiteError(f"no notebook {show(notebook, 60)}; valid: {', '.join(names)}")
@@ -95,8 +96,6 @@ def check_notebook(notebook, notebooks_dir: Path | None = None) -> str:
 def output_dir(path, what: str = "output folder") -> Path:
     """``path`` resolved, if it lies inside ``reports/`` or ``build/`` (or a folder of
     ``NITE_EXTRA_OUTPUT``, the test suite's temporary folders); otherwise a NiteError."""
-    from ..errors import NiteError
-
     p = Path(path).expanduser().resolve()
     extra = [Path(e) for e in os.environ.get("NITE_EXTRA_OUTPUT", "").split(os.pathsep) if e]
     allowed = [a.resolve() for a in (REPORTS, BUILD, *extra)]
@@ -145,8 +144,6 @@ def remove_dead(folder: Path, prefix: str) -> list[Path]:
     ``<prefix><pid>.<rest>`` or ``<prefix><pid>-<rest>`` (temporary names carry their
     writer's pid) whose process no longer runs; one still running is left alone, and so is
     anything another user owns or a symbolic link (``/tmp`` is shared)."""
-    import shutil
-
     out = []
     for p in sorted(Path(folder).glob(f"{prefix}*")) if Path(folder).is_dir() else []:
         m = re.match(rf"{re.escape(prefix)}(\d+)[.-]", p.name)
@@ -171,8 +168,6 @@ def verdict_checksum(rc, line, digests: dict) -> str:
     """The sha256 of a verdict record's status, line and report digests, recorded with them:
     a record edited by hand (``"rc": 1`` made 0) no longer matches and the report is
     rendered, and checked, again. A checksum against edits, not a signature."""
-    import hashlib
-
     text = json.dumps([rc, line, digests.get("html"), digests.get("pdf")])
     return hashlib.sha256(text.encode()).hexdigest()
 
@@ -181,7 +176,5 @@ def report_digests() -> dict:
     """The sha256 of ``reports/report.html`` and of ``reports/report.pdf`` (None when there
     is none): what the report step records with its verdict and the build compares, so that
     a report or PDF changed, emptied or deleted since is rendered again."""
-    import hashlib
-
     return {k: hashlib.sha256(p.read_bytes()).hexdigest() if p.is_file() else None
             for k, p in (("html", REPORT_HTML), ("pdf", REPORT_PDF))}

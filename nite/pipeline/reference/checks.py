@@ -86,9 +86,7 @@ def _compare(c: dict, values: dict):
         return False, "a number", "", None
     key = next(k for k in ("value", "abs_below", "less_than", "greater_than") if k in c)
     ref, text = c[key], format_value(c[key])
-    if isinstance(ref, str):                      # another recorded result, by name
-        if ref not in values:
-            raise KeyError(ref)
+    if isinstance(ref, str):                      # another recorded result (KeyError if none)
         text, ref = f"{ref} = {format_value(values[ref]['value'])}", as_number(
             values[ref]["value"])
         if key == "value" and (problem := tolerance_problem(c, ref if is_number(ref) else None)):
@@ -118,7 +116,7 @@ def run_checks(results_dir=None, reference_dir=None, notebooks_dir=None) -> list
     to full runs with the default parameters."""
     refs = load_reference(reference_dir, notebooks_dir)
     rows = check_rows(refs, load_results(results_dir), notebooks_dir, reference_dir)
-    if not rows:
+    if not rows:       # the schema already refuses a file without checks: kept as a guard
         raise ReferenceError(f"no checks loaded from {reference_dir or paths.REFERENCE}; fix: "
                              "a drift check that checks nothing cannot pass")
     return rows

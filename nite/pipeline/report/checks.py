@@ -10,13 +10,12 @@ from html import escape
 from pathlib import Path
 
 from .. import paths
-from ..reference import draw_overlay, format_value
+from ..reference import FAILING, draw_overlay, format_value
 from ..reference import verdict_exit_code as exit_code
 
 __all__ = ["READER_KINDS", "verdict", "verdict_line", "exit_code", "links", "summary_html",
            "figure_check_html"]
 
-FAILING = ("fail", "missing")
 #: the kinds that say whether the paper holds (the others say whether anything moved)
 READER_KINDS = ("paper", "claim", "theory")
 _ORDER = ("pass", "fail", "missing", "not reproduced", "n/a")

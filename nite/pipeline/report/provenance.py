@@ -3,14 +3,14 @@ and per notebook its run time, time split, parameters and slowest cells."""
 
 from __future__ import annotations
 
+import json
 import platform
 import re
 import sys
 import time
 from html import escape
-from importlib import metadata
 
-from ...environment import table
+from ...environment import package_versions, table
 from ..parameters import non_default_params
 from ..reference import format_value
 from ..results import git_state
@@ -47,30 +47,19 @@ def snippet(text: str, limit: int = 56, cut: bool | None = None) -> str:
     return " ".join(out.split()) + (" …" if cut else "")
 
 
-def _version(pkg):
-    try:
-        return metadata.version(pkg)
-    except metadata.PackageNotFoundError:
-        return "not installed"
-
-
 def _environment_html(results, executed: dict) -> str:
     """The environment that computed the results (each record's ``environment``): one table
     when every notebook ran in the same one, else one per environment."""
-    groups: list[tuple[dict, list[str]]] = []
+    groups: dict[str, tuple[dict, list[str]]] = {}      # by the environment's JSON
     missing = []
     for name in executed:
         env = (results.get(name) or {}).get("environment")
-        if not isinstance(env, dict):
-            missing.append(name)
-            continue
-        same = next((names for fp, names in groups if fp == env), None)
-        if same is None:
-            groups.append((env, [name]))
+        if isinstance(env, dict):
+            groups.setdefault(json.dumps(env, sort_keys=True), (env, []))[1].append(name)
         else:
-            same.append(name)
+            missing.append(name)
     out = []
-    for fp, names in groups:
+    for fp, names in groups.values():
         who = "every notebook" if len(names) == len(executed) else ", ".join(names)
         rows = "".join(f"<tr><td>{escape(k)}</td><td>{escape(v)}</td></tr>" for k, v in table(fp))
         out.append(f"<p>The environment that computed the results ({escape(who)}): what "
@@ -133,7 +122,8 @@ def provenance_html(results, executed: dict, notebooks_dir) -> str:
         f"{escape(n)} {escape(where(c))}, {sec:.1f} s: "
         f"<code>{escape(snippet(str(c.get('first_line', ''))))}</code>"
         for sec, n, c in slow[:5]) + ".</p>"
-    versions = ", ".join(f"{p} {_version(p)}" for p in PACKAGES)
+    versions = ", ".join(f"{p} {v or 'not installed'}"
+                         for p, v in package_versions(PACKAGES).items())
     return template("provenance.html.j2").render(
         commit=state["commit"] or "unknown", dirty=dirty,
         date=time.strftime("%Y-%m-%d %H:%M:%S %Z"), platform=escape(platform.platform()),

@@ -11,13 +11,13 @@ import re
 import signal
 import sys
 import tempfile
-import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from ...errors import EnvironmentFailure, NiteError, entry_point, writing
 from .. import paths
+from ..build import _signals_interrupt
 from .checks import exit_code, verdict_line
 from .html import PAPER, render_html
 from .pdf import MATH_STATUS, add_outline, find_chromium, no_browser_reason, print_pdf
@@ -147,29 +147,20 @@ def main(argv=None) -> int:
     ap.add_argument("--pdf", help="the PDF (default: beside the HTML, with its name)")
     ap.add_argument("--no-pdf", action="store_true")
     ns = ap.parse_args(argv)
-    # the build stops this step with SIGTERM: unwind (SystemExit), so that the browser is
-    # ended and its profile and the temporary files are removed on the way out
-    stopped = []
-
-    def stop(signum, frame):
-        stopped.append(signum)
-        raise SystemExit(128 + signum)
-
-    own = threading.current_thread() is threading.main_thread()
-    before = signal.signal(signal.SIGTERM, stop) if own else None
     default = ns.html is None or Path(ns.html).resolve() == paths.REPORT_HTML.resolve()
     rc, line = None, ""
     try:
-        rc, line = _main(ns, time.perf_counter(), stopped)
+        # the build stops this step with SIGTERM: unwind (KeyboardInterrupt), so that the
+        # browser is ended and its profile and the temporary files are removed on the way out
+        with _signals_interrupt():
+            rc, line = _main(ns, time.perf_counter())
         return rc
     finally:
-        if own:
-            signal.signal(signal.SIGTERM, before)     # main() called from Python: as it was
         if default:
             _record(rc if rc in (0, 1) else None, line)
 
 
-def _main(ns, t0: float, stopped: list) -> tuple[int, str]:
+def _main(ns, t0: float) -> tuple[int, str]:
     try:
         for opt, what in ((ns.html, "--html folder"), (ns.pdf, "--pdf folder")):
             if opt:
@@ -179,11 +170,9 @@ def _main(ns, t0: float, stopped: list) -> tuple[int, str]:
     except NiteError as exc:
         print(f"report: error: {exc}", file=sys.stderr)
         return 2, ""
-    except (KeyboardInterrupt, SystemExit):
-        if not stopped and not isinstance(sys.exc_info()[1], KeyboardInterrupt):
-            raise
+    except KeyboardInterrupt as exc:               # SIGINT, or SIGTERM (named)
         print("report: stopped; the last good report is kept", file=sys.stderr)
-        return 128 + (stopped[0] if stopped else signal.SIGINT), ""
+        return 128 + signal.Signals[str(exc) or "SIGINT"], ""
     pages = f" ({r.pages} {PAPER} pages, {r.bookmarks} bookmarks)" if r.pdf else ""
     split = ", ".join(f"{k} {v:.1f} s" for k, v in r.seconds.items())
     print(f"report: wrote {r.html}" + (f" and {r.pdf}{pages}" if r.pdf else "")
