@@ -193,7 +193,7 @@ check: $(STAMP)
 	$(RUN)@"$(BIN)/python" -m nite.pipeline.reference check
 
 accept: $(STAMP)
-	@"$(BIN)/python" -m nite.pipeline.reference accept
+	@"$(BIN)/python" -m tools.accept
 
 # the spread of every regression number over runs perturbed at the rounding level (BLAS
 # core types, numpy/numba dispatch, one-ulp parameter nudges), written beside each value:
@@ -206,7 +206,7 @@ sensitivity: $(STAMP)
 # build/quick, then locked from there
 accept-quick: $(STAMP)
 	@$(STEP) quick build/quick
-	@"$(BIN)/python" -m nite.pipeline.reference accept --quick --results build/quick/results
+	@"$(BIN)/python" -m tools.accept --quick --results build/quick/results
 
 # the course kit: student notebooks (solutions removed), instructor pages with notes, a
 # session plan; the labs run two at a time on the standard python3 kernel

@@ -10,9 +10,10 @@ import matplotlib.pyplot as plt  # noqa: E402
 from nite import plotting  # noqa: E402
 from nite.pipeline import paths  # noqa: E402
 from nite.pipeline import reference as figures  # noqa: E402
-from nite.pipeline.reference import compare_figure, draw_overlay, lock_figure  # noqa: E402
+from nite.pipeline.reference import compare_figure, draw_overlay  # noqa: E402
 from nite.pipeline.results import MAX_POINTS, figure_data  # noqa: E402
 from nite.stats import Z95  # noqa: E402
+from tools.accept import lock_figure  # noqa: E402
 from tools.selftest import FIGURE_HOSTILE  # noqa: E402
 
 
@@ -251,7 +252,7 @@ def test_the_check_command_exits_2_on_inflated_error_bars(tmp_path, capsys):
 def test_accept_relocks_only_the_series_that_moved_and_counts_the_others(tmp_path):
     from test_reference import NB, write
 
-    from nite.pipeline.reference import accept
+    from tools.accept import accept
 
     ref, res, nbs = write(tmp_path, [{"name": "e", "kind": "paper", "value": -0.4506,
                                       "abs": 5e-5, "source": "p. 3931"}], {"e": -0.4506},

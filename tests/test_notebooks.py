@@ -99,7 +99,7 @@ def test_every_figure_is_saved(quick_build):
 @pytest.mark.slow
 def test_quick_results_match_their_locked_references(quick_build):
     """Every quick-mode result against data/reference/quick (re-lock with python -m
-    nite.pipeline.reference accept --quick --results DIR after an intended change)."""
+    tools.accept --quick --results DIR after an intended change)."""
     rows = _quick_rows(quick_build / "results")
     bad = _drift(rows)
     assert not bad, "quick-mode drift:\n" + "\n".join(bad[:20])

@@ -9,13 +9,12 @@ from nite.errors import NiteError
 from nite.pipeline import paths
 from nite.pipeline.reference import (
     ReferenceError,
-    accept,
-    accept_quick,
     load_reference,
     run_checks,
     verdict_exit_code,
 )
 from nite.pipeline.reference.__main__ import main
+from tools.accept import accept, accept_quick, lock_figure
 from tools.selftest import HOSTILE, _hostile_files, selftest
 
 NB = "00_demo"
@@ -27,8 +26,6 @@ FIG = {"figure": "Demo", "name": "demo", "notebook": NB, "quick": False,
 def write(tmp, checks, values, params=None, defaults="x = 1\nquick = False\n", fig=True):
     """A one-notebook project: reference (numbers and one locked figure), results, figure
     data and the notebook's parameters cell."""
-    from nite.pipeline.reference import lock_figure
-
     ref, res, nbs, figs = tmp / "ref", tmp / "res", tmp / "nbs", tmp / "figures"
     for d in (ref, res, nbs, figs, ref / "figures"):
         d.mkdir(exist_ok=True)
@@ -682,7 +679,7 @@ def test_accept_refuses_while_a_paper_claim_or_theory_check_fails_or_any_is_miss
 
 
 def test_accept_cannot_write_a_dirty_lock_and_the_schema_refuses_one(tmp_path, capsys):
-    from nite.pipeline.reference.data import lock_stamp as _lock_stamp
+    from tools.accept import lock_stamp as _lock_stamp
 
     with pytest.raises(ReferenceError, match="refusing to stamp a lock from a dirty tree"):
         _lock_stamp({"commit": "abc", "dirty": True})

@@ -15,13 +15,12 @@ from nite.pipeline.reference import (
     FLOOR_ULPS,
     SPREAD_MULTIPLE,
     ReferenceError,
-    accept,
-    accept_quick,
     format_table,
     load_reference,
     run_checks,
     sensitivity_tolerance,
 )
+from tools.accept import accept, accept_quick, lock_figure
 from tools.sensitivity import (
     GRID_PARAMETER,
     SETTINGS,
@@ -186,7 +185,7 @@ def _switching_ref(env):
     data = {"figure": "bldc", "name": "bldc", "notebook": NB, "quick": False,
             "series": [{"id": "0/0: 7 V load", "label": "7 V load", "axes": "", "kind": "curve",
                         "x": x, "y": y}]}
-    ref = F.lock_figure(data)
+    ref = lock_figure(data)
     ref["series"][0]["switching"] = {"window": [6.0, 10.0], "mean_abs": 1.0, "band_abs": 1.5,
                                      "why": "Hall edges"}
     ref["locked"] = {"date": "2026-12-15", "commit": "abc", "dirty": False,

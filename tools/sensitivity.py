@@ -36,9 +36,9 @@ from nite.pipeline.reference.data import (
     sensitivity_problem,
     tolerance_problem,
     validate_reference,
-    write_json,
 )
 from nite.pipeline.results import git_state
+from tools.accept import write_json
 
 __all__ = ["SETTINGS", "GRID_PARAMETER", "nudged_params", "numpy_dispatch_groups",
            "ensemble", "run_members", "spreads", "write_sensitivity", "sensitivity", "main"]

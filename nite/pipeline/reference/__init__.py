@@ -1,17 +1,15 @@
-"""Checking recorded results against ``data/reference`` (``make check``, ``make accept``).
+"""Checking recorded results against ``data/reference`` (``make check``).
 
 :mod:`.data` reads and validates reference files and bounds their tolerances (a leaf);
-:mod:`.checks` holds the number and figure-data checks; :mod:`.accept` re-locks;
-:mod:`.__main__` is the command line. The tools that maintain the references without being
-a build step live in the checkout's ``tools/``: ``tools.selftest`` shows every check can
-fail (CI), ``tools.sensitivity`` measures tolerances (``make sensitivity``).
+:mod:`.checks` holds the number and figure-data checks; :mod:`.__main__` is the command
+line. The pipeline reads the references and never writes them: the tools that do live in
+the checkout's ``tools/`` (``tools.accept`` re-locks, ``make accept``; ``tools.sensitivity``
+measures tolerances, ``make sensitivity``; ``tools.selftest`` shows every check can fail).
 """
 
-from . import accept as _accept
 from . import checks as _checks
 from . import data as _data
-from .accept import *  # noqa: F403
 from .checks import *  # noqa: F403
 from .data import *  # noqa: F403
 
-__all__ = [*_accept.__all__, *_checks.__all__, *_data.__all__]
+__all__ = [*_checks.__all__, *_data.__all__]

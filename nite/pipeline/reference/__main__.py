@@ -1,8 +1,8 @@
-"""``python -m nite.pipeline.reference check|accept``.
+"""``python -m nite.pipeline.reference check`` (``make check``; re-locking is
+``tools.accept``).
 
 Exit 0 every check passes, 1 a check failed or is missing (or checks of non-default runs
-were not applied), 2 bad input, bad reference data or a refused accept (one line on
-stderr).
+were not applied), 2 bad input or bad reference data (one line on stderr).
 """
 
 from __future__ import annotations
@@ -13,7 +13,6 @@ from collections import Counter
 
 from ...errors import NiteError
 from .. import paths
-from .accept import accept, accept_quick
 from .checks import (
     environment_notes,
     format_figure_table,
@@ -30,7 +29,7 @@ __all__ = ["main"]
 def _parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="python -m nite.pipeline.reference",
                                  description="Compare recorded results with data/reference.")
-    ap.add_argument("action", choices=("check", "accept"))
+    ap.add_argument("action", choices=("check",))
     for name, default in (("results", "reports/results"), ("reference", "data/reference"),
                           ("figures", "reports/figures"),
                           ("figure-reference", "data/reference/figures"),
@@ -40,20 +39,14 @@ def _parser() -> argparse.ArgumentParser:
                     help="check: let checks of notebooks run with non-default parameters show "
                          "n/a without failing (by default they fail: they verify nothing)")
     ap.add_argument("--quick", action="store_true",
-                    help="check/accept the quick-mode references (data/reference/quick) "
+                    help="check the quick-mode references (data/reference/quick) "
                          "against the results of a quick build (give --results)")
     return ap
 
 
 def _run(ns) -> int:
-    """The action of ``ns``; its exit status (the module docstring)."""
+    """The check of ``ns``; its exit status (the module docstring)."""
     nbs = ns.notebooks
-    if ns.action == "accept":
-        if ns.quick and not ns.results:
-            raise NiteError("accept --quick needs --results DIR (a quick build's results)")
-        print("\n".join(accept_quick(ns.results, ns.reference, nbs) if ns.quick else
-                        accept(ns.results, ns.reference, nbs, ns.figures, ns.figure_reference)))
-        return 0
     rows = run_checks(ns.results, ns.reference or (paths.QUICK_REFERENCE if ns.quick else None),
                       nbs)
     figs = [] if ns.quick else run_figure_checks(ns.figures, ns.figure_reference, ns.results,

@@ -20,7 +20,6 @@ from __future__ import annotations
 import json
 import math
 import re
-import time
 from collections import namedtuple
 from functools import lru_cache
 from pathlib import Path
@@ -32,7 +31,7 @@ from .. import paths
 
 __all__ = ["ReferenceError", "validate_reference", "load_reference", "load_figure_reference",
            "tolerance_problem", "sensitivity_tolerance", "value_tolerance",
-           "series_tolerance_problem", "format_value", "write_json", "lock_stamp", "beside",
+           "series_tolerance_problem", "format_value", "beside",
            "SPREAD_MULTIPLE", "FLOOR_ULPS", "K_STDERR", "FAILING"]
 
 COMPARISONS = ("value", "equals", "less_than", "greater_than", "abs_below")
@@ -397,25 +396,6 @@ def load_figure_reference(figure_reference_dir=None, notebooks_dir=None) -> dict
 def format_value(x) -> str:
     """How a recorded value is shown in tables (6 significant digits for a float)."""
     return f"{x:.6g}" if isinstance(x, float) else str(x)
-
-
-def write_json(path: Path, data):
-    """Write ``data`` as indented JSON through a temporary file beside ``path``."""
-    paths.write_atomic(path, json.dumps(data, indent=2) + "\n")
-
-
-def lock_stamp(state: dict, environment=None) -> dict:
-    """The ``locked`` stamp of an entry: date, commit, ``"dirty": false`` when a commit is
-    named, and the environment of the results being locked; refused for a dirty tree."""
-    if state.get("dirty"):
-        raise ReferenceError("accept: refusing to stamp a lock from a dirty tree (it would "
-                             "name a commit that did not compute the numbers); fix: commit or "
-                             "discard the changes, rerun make report, then make accept")
-    commit = state.get("commit")
-    return {"date": time.strftime("%Y-%m-%d"), "commit": commit,
-            **({"dirty": False} if commit is not None else {}),
-            **({"environment": environment} if isinstance(environment, dict) and environment
-               else {})}
 
 
 def beside(results_dir, reference_dir, figures_dir=None, figure_reference_dir=None):

@@ -1,4 +1,5 @@
-"""Re-locking the references to recorded results (``make accept``, ``make accept-quick``).
+"""Re-locking the references to recorded results (``make accept``, ``make accept-quick``;
+``python -m tools.accept [--quick --results DIR]``).
 
 Only ``regression`` entries and figure series are re-locked, and only those that moved
 beyond their tolerance (a change within it is counted, not locked: the lock keeps its value,
@@ -11,12 +12,20 @@ dropped and the tolerance it replaced restored.
 from __future__ import annotations
 
 import json
+import sys
+import time
 from pathlib import Path
 
-from .. import paths
-from ..results import git_state, load_figure_data, load_results
-from .checks import Check, check_rows, compare_figure, default_run, stderr_problem
-from .data import (
+from nite.errors import NiteError
+from nite.pipeline import paths
+from nite.pipeline.reference.checks import (
+    Check,
+    check_rows,
+    compare_figure,
+    default_run,
+    stderr_problem,
+)
+from nite.pipeline.reference.data import (
     K_STDERR,
     ReferenceError,
     beside,
@@ -24,13 +33,13 @@ from .data import (
     is_number,
     load_figure_reference,
     load_reference,
-    lock_stamp,
     validate_reference,
     value_tolerance,
-    write_json,
 )
+from nite.pipeline.results import git_state, load_figure_data, load_results
 
-__all__ = ["accept", "accept_quick", "lock_figure", "TOLERANCES"]
+__all__ = ["accept", "accept_quick", "lock_figure", "lock_stamp", "write_json", "TOLERANCES",
+           "main"]
 
 _TIGHT = {"abs": 1e-12, "rel": 1e-6}
 #: the tolerance each kind of figure series is locked with, and why
@@ -54,7 +63,26 @@ NO_COMMIT = {"commit": None, "dirty": None}
 QUICK_SOURCE = "regression, quick mode"
 QUICK_NOTE = ("a quick-mode run is seeded and bit-identical on a rerun; rel 1e-6 (and abs "
               "1e-9 near zero) leave room only for floating-point reassociation across library "
-              "versions; re-lock with python -m nite.pipeline.reference accept --quick")
+              "versions; re-lock with make accept-quick")
+
+
+def write_json(path: Path, data):
+    """Write ``data`` as indented JSON through a temporary file beside ``path``."""
+    paths.write_atomic(path, json.dumps(data, indent=2) + "\n")
+
+
+def lock_stamp(state: dict, environment=None) -> dict:
+    """The ``locked`` stamp of an entry: date, commit, ``"dirty": false`` when a commit is
+    named, and the environment of the results being locked; refused for a dirty tree."""
+    if state.get("dirty"):
+        raise ReferenceError("accept: refusing to stamp a lock from a dirty tree (it would "
+                             "name a commit that did not compute the numbers); fix: commit or "
+                             "discard the changes, rerun make report, then make accept")
+    commit = state.get("commit")
+    return {"date": time.strftime("%Y-%m-%d"), "commit": commit,
+            **({"dirty": False} if commit is not None else {}),
+            **({"environment": environment} if isinstance(environment, dict) and environment
+               else {})}
 
 
 def _require_clean(root, results) -> dict:
@@ -281,3 +309,37 @@ def _accept_figures(figs, frefs, d: Path, results, notebooks_dir, state):
         validate_reference(new, d / f"{name}.json", "figure_file")
         write_json(d / f"{name}.json", new)
     return changes, within
+
+
+def main(argv=None) -> int:
+    """The command line on ``argv`` (default ``sys.argv[1:]``): exit 0 when re-locked (or
+    nothing moved), 2 a refused accept or bad input (one line on stderr)."""
+    import argparse
+
+    ap = argparse.ArgumentParser(prog="python -m tools.accept",
+                                 description="Re-lock the regression references to the "
+                                             "recorded results.")
+    for name, default in (("results", "reports/results"), ("reference", "data/reference"),
+                          ("figures", "reports/figures"),
+                          ("figure-reference", "data/reference/figures"),
+                          ("notebooks", "notebooks")):
+        ap.add_argument(f"--{name}", default=None, help=f"{name} folder (default {default})")
+    ap.add_argument("--quick", action="store_true",
+                    help="lock the quick-mode references (data/reference/quick) from the "
+                         "results of a quick build (give --results)")
+    ns = ap.parse_args(argv)
+    try:
+        if ns.quick and not ns.results:
+            raise NiteError("accept --quick needs --results DIR (a quick build's results)")
+        print("\n".join(accept_quick(ns.results, ns.reference, ns.notebooks) if ns.quick else
+                        accept(ns.results, ns.reference, ns.notebooks, ns.figures,
+                               ns.figure_reference)))
+    except NiteError as exc:           # its messages may name the command already
+        prog = "accept --quick" if ns.quick else "accept"
+        print(f"{prog}: error: {str(exc).removeprefix(f'{prog}: ')}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit(main())
