@@ -382,6 +382,22 @@ def test_a_report_or_pdf_changed_or_lost_since_its_verdict_is_rendered_again(lay
     assert build.read_verdict() is None
 
 
+def test_the_section_verdict_says_what_the_section_ran_with(layout, capsys, monkeypatch):
+    """Other values: they and the n/a of its checks; its defaults: that its checks apply."""
+    nb = paths.notebook_names()[0]
+    monkeypatch.setenv("NITE_NB", nb)
+    _record(layout, 0, "report: every check passes")
+    (layout["PARAMS"] / f"{nb}.json").write_text(json.dumps({"sigma": 0.06}))
+    assert build.main(["verdict", "--section"]) == 0
+    assert capsys.readouterr().out.strip() == (
+        f"section {nb} ran with: sigma=0.06 (its checks show n/a; plain 'make report' restores "
+        "the defaults)")
+    (layout["PARAMS"] / f"{nb}.json").write_text("{}")
+    assert build.main(["verdict", "--section"]) == 0
+    assert capsys.readouterr().out.strip() == f"section {nb} ran with its defaults (its " \
+                                              "checks apply)"
+
+
 def test_the_verdict_step_prints_the_recorded_line_and_exits_with_it(layout, capsys):
     _record(layout, 1, "report: regression drift in 90_tiny (1 number)")
     assert build.main(["verdict"]) == 1

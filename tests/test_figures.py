@@ -267,8 +267,8 @@ def test_accept_relocks_only_the_series_that_moved_and_counts_the_others(tmp_pat
     now["series"][0]["y"][1] = 2.0 * (1 + 1e-9)                   # last place: within rel 1e-6
     (tmp_path / "figures" / "demo.json").write_text(json.dumps(now))
     lines = accept(res, ref, nbs, require_clean=False)
-    assert lines[-1].startswith("accept: 0 moved beyond their tolerance and re-locked (listed "
-                                "above); 1 changed within their tolerance")
+    assert lines[-1].startswith("accept: 0 moved beyond their tolerance and re-locked; 1 "
+                                "changed within their tolerance")
     assert json.loads((ref / "figures" / "demo.json").read_text()) == locked   # untouched
     now["series"][2]["y"][1] = 2.5                                # one series really moves
     (tmp_path / "figures" / "demo.json").write_text(json.dumps(now))

@@ -721,9 +721,9 @@ def test_accept_quick_keeps_last_place_changes_and_hand_set_tolerances(tmp_path)
     ref, res, nbs = write(tmp_path, [PAPER], {"e": -0.45 * (1 + 1e-9), "m": -8.6e-10},
                           params=params)
     lines = accept_quick(res, quick, nbs, require_clean=False)
-    assert lines == ["accept --quick: 0 moved beyond their tolerance and re-locked (listed "
-                     "above); 2 changed within their tolerance (last-place changes, counted, "
-                     "not re-locked: each lock keeps its value, date and commit)"]
+    assert lines == ["accept --quick: 0 moved beyond their tolerance and re-locked; 2 changed "
+                     "within their tolerance (last-place changes, counted, not re-locked: each "
+                     "lock keeps its value, date and commit)"]
     assert p.read_text() == before
     ref, res, nbs = write(tmp_path, [PAPER], {"e": -0.46, "m": -3e-7}, params=params)
     lines = accept_quick(res, quick, nbs, require_clean=False)

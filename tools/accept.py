@@ -149,9 +149,10 @@ def _blockers(rows, what: str):
 
 
 def _summary(what: str, moved: int, within: int) -> str:
-    return (f"{what}: {moved} moved beyond their tolerance and re-locked (listed above); "
-            f"{within} changed within their tolerance (last-place changes, counted, not "
-            "re-locked: each lock keeps its value, date and commit)")
+    return (f"{what}: {moved} moved beyond their tolerance and re-locked"
+            + (" (listed above)" if moved else "") + f"; {within} changed within their "
+            "tolerance (last-place changes, counted, not re-locked: each lock keeps its value, "
+            "date and commit)")
 
 
 def accept(results_dir=None, reference_dir=None, notebooks_dir=None, figures_dir=None,

@@ -7,10 +7,11 @@ spread (max - min) over an ensemble of runs perturbed at the rounding level
 (:data:`SETTINGS`): as is; OpenBLAS kernels of other CPUs; numpy's AVX-512, then AVX2
 dispatch off, with numba compiling for a generic x86-64; every float science parameter one
 ulp up, then down (never the time grid, :data:`GRID_PARAMETER`). The check then passes within
-:data:`~.data.SPREAD_MULTIPLE` x the spread, in place of its abs/rel (kept as ``replaces``;
-a hand-set ``abs`` alone, a solver's tolerance, is kept). A spread above the cap, or whose
-range misses the locked value, is refused (exit 1). Each run executes the notebook in its
-own process group into ``build/sensitivity/``, removed however the command ends.
+:data:`~nite.pipeline.reference.data.SPREAD_MULTIPLE` x the spread, in place of its abs/rel
+(kept as ``replaces``; a hand-set ``abs`` alone, a solver's tolerance, is kept). A spread
+above the cap, or whose range misses the locked value, is refused (exit 1). Each run
+executes the notebook in its own process group into ``build/sensitivity/``, removed however
+the command ends.
 """
 
 from __future__ import annotations

@@ -286,8 +286,9 @@ def _verdict_step(section: str | None = None) -> int:
     elif section:
         pf = paths.PARAMS / f"{paths.check_notebook(section)}.json"
         shown = " ".join(f"{k}={v!r}" for k, v in json.loads(pf.read_text()).items())
-        print(f"section {section} ran with: {shown[:300] or 'its defaults'} (its checks "
-              "show n/a; plain 'make report' restores the defaults)")
+        print(f"section {section} ran with: {shown[:300]} (its checks show n/a; plain "
+              "'make report' restores the defaults)" if shown else
+              f"section {section} ran with its defaults (its checks apply)")
     return rc
 
 

@@ -226,7 +226,8 @@ def parse_params(notebook: str, text: str, notebooks_dir=None) -> dict:
     for item in items:
         name, eq, raw = item.partition("=")
         if not eq or not name.isidentifier():
-            raise NiteError(f"PARAMS item {item[:40]!r} must be NAME=VALUE, e.g. sigma=0.06")
+            raise NiteError(f"PARAMS item {item[:40]!r} must be NAME=VALUE, no space around "
+                            "the =, e.g. sigma=0.06")
         if name in typed:
             raise NiteError(f"PARAMS sets {name} twice: give each parameter once")
         typed[name] = value = _literal(raw)
