@@ -167,7 +167,7 @@ lint: $(STAMP)
 # all. A second build in the same checkout waits at the steps the first one holds.
 STEP = "$(BIN)/python" -m nite.pipeline.build
 
-report: $(STAMP) chromium $(EXECUTED) reports/report.html
+report: $(STAMP) chromium build/render.stamp $(EXECUTED) reports/report.html
 	$(RUN)@exec $(STEP) verdict
 
 # NB and PARAMS reach the steps as data: the raw text, in the environment (target-specific
@@ -175,7 +175,7 @@ report: $(STAMP) chromium $(EXECUTED) reports/report.html
 section: export NITE_NB = $(value NB)
 section: export NITE_PARAMS = $(value PARAMS)
 section: SECTION := --section
-section: $(STAMP) chromium $(EXECUTED) reports/report.html
+section: $(STAMP) chromium build/render.stamp $(EXECUTED) reports/report.html
 	$(RUN)@exec $(STEP) verdict --section
 
 $(PARAM_FILES) build/render.stamp &: $(STAMP) FORCE
