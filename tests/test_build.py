@@ -197,6 +197,39 @@ def test_a_promotion_finished_by_the_params_step_renders_the_report_again(layout
     assert "finished promoting 90_a (2 files)" in out
     assert "does not show the outputs just put in place: rendering it again" in out
 
+def test_a_killed_report_steps_files_go_at_the_next_build_that_renders_nothing(
+        layout, monkeypatch, capsys, tmp_path):
+    """SIGKILL in the print left the step's temporary report and its browser profile; the
+    next build may have nothing to render, so its params step removes them (a running
+    writer's are kept)."""
+    import subprocess
+
+    nbs = layout["ROOT"] / "notebooks"
+    nbs.mkdir()
+    monkeypatch.setattr(paths, "NOTEBOOKS", nbs)
+    (nbs / "90_a.ipynb").write_text(json.dumps(notebook([], "n = 3\nquick = False")))
+    monkeypatch.setenv("TMPDIR", str(tmp_path / "tmp"))
+    (tmp_path / "tmp").mkdir()
+    monkeypatch.setattr("tempfile.tempdir", None)        # gettempdir() reads TMPDIR again
+    dead = subprocess.Popen(["true"])
+    dead.wait()                                          # a pid no process has now
+    reports = layout["REPORT_HTML"].parent
+    reports.mkdir(parents=True, exist_ok=True)
+    left = [reports / f".report.{dead.pid}.abc.tmp.html",
+            reports / f".report.{dead.pid}.x.tmp.pdf",
+            tmp_path / "tmp" / f"nite-chromium-{dead.pid}-q1"]
+    for f in left[:2]:
+        f.write_text("partial")
+    left[2].mkdir()
+    mine = reports / f".report.{os.getpid()}.abc.tmp.html"         # a running writer's
+    mine.write_text("being written")
+    build._prepare(say=print)
+    assert not any(f.exists() for f in left) and mine.exists()
+    out = capsys.readouterr().out
+    assert "removed what a killed report step left: 2 entries in reports" in out
+    assert "removed what a killed report step left: 1 entry in" in out
+
+
 def test_debris_of_an_interrupted_build_is_removed_and_reported(layout):
     unfinished = layout["STAGING"] / "99_nb" / "figures"
     unfinished.mkdir(parents=True)

@@ -225,18 +225,32 @@ def test_update_readme_rewrites_only_its_blocks(tmp_path):
             update_readme(broken, nbs)
 
 
-def test_the_readme_command(tmp_path, capsys):
+def test_the_readme_command(tmp_path, capsys, monkeypatch):
+    """It writes the checkout's own README.md only (no path is taken from the command line);
+    a README that is missing or no regular file is one line, exit 2, in bounded time."""
+    import os
+
+    from nite.pipeline import paths
     from tools.readme import main
 
+    monkeypatch.setattr(paths, "ROOT", tmp_path)
     readme = tmp_path / "README.md"
     readme.write_text("<!-- parameter-names:begin -->\n<!-- parameter-names:end -->\n"
                       "<!-- parameters:begin -->\n<!-- parameters:end -->\n")
-    assert main(["--check", str(readme)]) == 1
-    assert main(["--readme", str(readme)]) == 0
+    assert main(["--check"]) == 1
+    assert main(["--readme"]) == 0
     assert "| `03_theorem` | `r` | float | `1.0` | constant reference |" in readme.read_text()
-    assert main(["--check", str(readme)]) == 0
-    assert main(["--check", str(tmp_path / "nope.md")]) == 2
+    assert main(["--check"]) == 0
     assert not list(tmp_path.glob(".*.tmp"))
+    with pytest.raises(SystemExit):
+        main(["--check", str(readme)])                  # no path argument
+    capsys.readouterr()
+    readme.unlink()
+    os.mkfifo(readme)                                   # neither waited on nor read
+    assert main(["--check"]) == 2
+    assert capsys.readouterr().err.count("\n") == 1
+    readme.unlink()
+    assert main(["--check"]) == 2
 
 
 @pytest.mark.parametrize("content, match", [

@@ -351,11 +351,43 @@ def test_accept_refuses_a_dirty_tree_and_results_of_a_dirty_tree(tmp_path, capsy
     (res / f"{NB}.provenance.json").write_text(json.dumps({"dirty": True, "commit": "abc"}))
     with pytest.raises(ReferenceError, match="computed from a dirty tree"):
         accept(res, ref, nbs, root=tmp_path)
+    # lost or unreadable provenance: nothing tells which code computed the results
+    for broken in (None, '{"dirty": tru', '{"dirty": false}', "[1]"):
+        prov = res / f"{NB}.provenance.json"
+        prov.unlink() if broken is None else prov.write_text(broken)
+        with pytest.raises(ReferenceError, match="no provenance naming the clean commit"):
+            accept(res, ref, nbs, root=tmp_path)
     (res / f"{NB}.provenance.json").write_text(json.dumps({"dirty": False, "commit": "abc"}))
     assert accept(res, ref, nbs, root=tmp_path)[0] == "00_demo.g: 1 -> 2 (moved +1, tolerance " \
                                                       "±1e-06)"
+    # the lock names the commit that computed the numbers, not the checkout's HEAD
+    assert json.loads((ref / f"{NB}.json").read_text())["checks"][0]["locked"]["commit"] == "abc"
     # the command line has no way round it: main() exits 2 with one line on a dirty tree
     assert "--allow-dirty" not in json.dumps(main.__doc__)
+
+
+def test_accept_refuses_a_mistyped_folder_and_a_bad_quick_file(tmp_path, capsys):
+    """A figure folder that does not exist would take every figure as new, unchecked; a
+    quick reference file that cannot be read or is no reference is one line, exit 2."""
+    ref, res, nbs = write(tmp_path, [PAPER], {"e": -0.4506})
+    from tools.accept import main as accept_main
+
+    with pytest.raises(ReferenceError, match="no figure reference folder"):
+        accept(res, ref, nbs, figure_reference_dir=tmp_path / "no" / "such", require_clean=False)
+    assert not (tmp_path / "no").exists()
+    quick = tmp_path / "quick"
+    quick.mkdir()
+    (tmp_path / "q").mkdir()
+    _, qres, _ = write(tmp_path / "q", [PAPER], {"e": -0.45}, params={"x": 1, "quick": True})
+    for bad, problem in (('{"checks": [', "not valid JSON"), ("[1, 2]", "is not of type")):
+        (quick / f"{NB}.json").write_text(bad)
+        with pytest.raises(ReferenceError, match=problem) as exc:
+            accept_quick(qres, quick, nbs, require_clean=False)
+        assert "\n" not in str(exc.value)
+    with pytest.raises(ReferenceError, match="cannot make the folder"):
+        accept_quick(qres, tmp_path / "no" / "such", nbs, require_clean=False)
+    assert accept_main(["--quick", "--results", str(qres), "--reference", str(quick)]) == 2
+    assert len(capsys.readouterr().err.strip().splitlines()) == 1
 
 
 def test_accept_quick_locks_every_recorded_value_and_check_then_passes(tmp_path):

@@ -358,3 +358,16 @@ def test_record_lmi_takes_assumption1s_default_tolerance(tmp_path):
     res = Results(NB, {}, results_dir=tmp_path)
     record_lmi(res, "q3_", types.SimpleNamespace(verdict="marginal", margin=-8.5e-10))
     assert res["lmi_tol"] == 1e-7            # assumption1's default tolerance
+
+
+def test_a_reference_folder_without_references_is_refused_before_any_run(tmp_path,
+                                                                          monkeypatch):
+    """Before: eight runs, then 'done' and exit 0 with nothing written."""
+    import tools.sensitivity as S
+
+    monkeypatch.setattr(S, "run_members", lambda *a, **k: pytest.fail("a run started"))
+    with pytest.raises(ReferenceError, match="does not exist"):
+        S.sensitivity(["01_motivation"], ("quick",), 1, tmp_path / "none", tmp_path / "none",
+                      require_clean=False)
+    assert S.main(["--only", "quick", "--reference", str(tmp_path / "none"),
+                   "01_motivation"]) == 2

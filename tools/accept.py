@@ -33,10 +33,11 @@ from nite.pipeline.reference.data import (
     is_number,
     load_figure_reference,
     load_reference,
+    read_reference,
     validate_reference,
     value_tolerance,
 )
-from nite.pipeline.results import git_state, load_figure_data, load_results
+from nite.pipeline.results import PROVENANCE_SUFFIX, git_state, load_figure_data, load_results
 
 __all__ = ["accept", "accept_quick", "lock_figure", "lock_stamp", "write_json", "TOLERANCES",
            "main"]
@@ -85,8 +86,11 @@ def lock_stamp(state: dict, environment=None) -> dict:
                else {})}
 
 
-def _require_clean(root, results) -> dict:
-    """The git state; refused for a dirty tree or results a dirty tree computed."""
+def _require_clean(root, results) -> dict[str, dict]:
+    """The git state each notebook's locks name: the clean commit its provenance says
+    computed its results. Refused for a dirty tree, and for results whose provenance is
+    lost, unreadable (:func:`~nite.pipeline.results.load_results` reads it as ``{}``), dirty
+    or names no commit: then nothing tells which code computed them."""
     state = git_state(Path(root) if root else paths.ROOT)
     if state["commit"] is None:
         raise ReferenceError("accept: not a git checkout, so no lock can name a commit; fix: "
@@ -94,13 +98,21 @@ def _require_clean(root, results) -> dict:
     if state["dirty"]:
         raise ReferenceError("accept: the working tree has uncommitted changes; fix: commit or "
                              "discard them, rerun make report, then make accept")
+    states = {}
     for nb, rec in sorted(results.items()):
-        prov = rec.get("provenance") or {}
+        prov = rec.get("provenance") if isinstance(rec.get("provenance"), dict) else {}
+        commit = prov.get("commit")
         if prov.get("dirty"):
-            raise ReferenceError(f"accept: the results of {nb} were computed from a dirty tree "
-                                 f"(commit {str(prov.get('commit'))[:12]}); fix: rerun make "
-                                 "report from a clean tree, then make accept")
-    return state
+            why = f"were computed from a dirty tree (commit {str(commit)[:12]})"
+        elif prov.get("dirty") is not False or not isinstance(commit, str) or not commit:
+            why = (f"have no provenance naming the clean commit that computed them "
+                   f"({nb}{PROVENANCE_SUFFIX}.json is missing, unreadable or incomplete)")
+        else:
+            states[nb] = {"commit": commit, "dirty": False}
+            continue
+        raise ReferenceError(f"accept: the results of {nb} {why}; fix: rerun make report from "
+                             "a clean tree, then make accept")
+    return states
 
 
 def _relock(c: dict, key: str, new, stamp: dict) -> tuple[str, str]:
@@ -165,8 +177,12 @@ def accept(results_dir=None, reference_dir=None, notebooks_dir=None, figures_dir
     d = Path(reference_dir or paths.REFERENCE)
     refs = load_reference(d, notebooks_dir)          # validate before touching anything
     results = load_results(results_dir)
-    state = _require_clean(root, results) if require_clean else NO_COMMIT
+    states = _require_clean(root, results) if require_clean else {}
     fdir = Path(figure_reference_dir or paths.FIGURE_REFERENCE)
+    if not fdir.is_dir():       # a mistyped folder would take every figure as new, unchecked
+        raise ReferenceError(f"accept: no figure reference folder {str(fdir)[:200]}; fix: give "
+                             "the folder that holds the figure locks (to lock figures for the "
+                             "first time, create it)")
     frefs = load_figure_reference(fdir, notebooks_dir) if any(fdir.glob("*.json")) else {}
     figs = load_figure_data(figures_dir)
     _blockers(check_rows(refs, results, notebooks_dir, d) + [
@@ -182,7 +198,8 @@ def accept(results_dir=None, reference_dir=None, notebooks_dir=None, figures_dir
             notes.append(f"{nb}: ran in quick mode or with non-default parameters, nothing "
                          "accepted")
             continue
-        stamp, before = lock_stamp(state, rec.get("environment")), len(moved)
+        stamp = lock_stamp(states.get(nb, NO_COMMIT), rec.get("environment"))
+        before = len(moved)
         for c in data["checks"]:
             key = "value" if is_number(c.get("value")) else "equals" if "equals" in c else None
             if c["kind"] == "regression" and key and c["name"] in rec["results"]:
@@ -192,7 +209,7 @@ def accept(results_dir=None, reference_dir=None, notebooks_dir=None, figures_dir
         if len(moved) > before:
             validate_reference(data, d / f"{nb}.json")
             write_json(d / f"{nb}.json", data)
-    fig_moved, fig_within = _accept_figures(figs, frefs, fdir, results, notebooks_dir, state)
+    fig_moved, fig_within = _accept_figures(figs, frefs, fdir, results, notebooks_dir, states)
     return moved + fig_moved + notes + [_summary("accept", len(moved) + len(fig_moved),
                                                  within + fig_within)]
 
@@ -207,7 +224,7 @@ def accept_quick(results_dir, reference_dir=None, notebooks_dir=None, require_cl
     if not results:
         raise ReferenceError(f"accept --quick: no results in {results_dir}; fix: pass the "
                              "results folder of a quick build")
-    state = _require_clean(root, results) if require_clean else NO_COMMIT
+    states = _require_clean(root, results) if require_clean else {}
     for nb, rec in sorted(results.items()):
         if not default_run(rec, nb, notebooks_dir, quick=True):
             raise ReferenceError(f"accept --quick: {nb} was not run in quick mode with its "
@@ -217,15 +234,19 @@ def accept_quick(results_dir, reference_dir=None, notebooks_dir=None, require_cl
         refs = load_reference(d, notebooks_dir)       # validate before touching anything
         _blockers([r for r in check_rows(refs, results, notebooks_dir, d)
                    if r.kind != "regression"], "accept --quick")
-    d.mkdir(parents=True, exist_ok=True)
+    try:
+        d.mkdir(exist_ok=True)                # a new folder, but never a mistyped tree
+    except OSError as exc:
+        raise ReferenceError(f"accept --quick: cannot make the folder {str(d)[:200]} "
+                             f"({exc.strerror}); fix: give an existing folder") from None
     moved, within = [], 0
     for nb, rec in sorted(results.items()):
         p = d / f"{nb}.json"
-        old_data = json.loads(p.read_text()) if p.exists() else {}
+        old_data = read_reference(p) if p.exists() else {}   # bounded, validated
         old = {c["name"]: c for c in old_data.get("checks", []) if c["kind"] == "regression"}
         checks = [c for c in old_data.get("checks", []) if c["kind"] != "regression"]
         unchecked = {e["name"] for e in old_data.get("not_checked", [])}
-        stamp = lock_stamp(state, rec.get("environment"))
+        stamp = lock_stamp(states.get(nb, NO_COMMIT), rec.get("environment"))
         for name, entry in rec["results"].items():
             v, prev = entry["value"], old.get(name, {})
             if name in unchecked or not (isinstance(v, bool | str) or is_number(v)):
@@ -268,10 +289,9 @@ def lock_figure(data: dict, source: str = "regression: nite's own figure data, l
             "source": source, "series": series}
 
 
-def _accept_figures(figs, frefs, d: Path, results, notebooks_dir, state):
+def _accept_figures(figs, frefs, d: Path, results, notebooks_dir, states):
     """Re-lock each figure that moved (series within tolerance keep their data and stamp,
     implausible error bars count as moved): the lines, and the count changed within it."""
-    d.mkdir(parents=True, exist_ok=True)
     changes, within = [], 0
     for name, data in figs.items():
         nb, old = data.get("notebook"), frefs.get(name)
@@ -306,7 +326,7 @@ def _accept_figures(figs, frefs, d: Path, results, notebooks_dir, state):
             changes += [f"figure {name}, {sid}: stored error bars implausible "
                         f"({why.split('; fix')[0]}): re-locked from this run"
                         for sid, why in bars.items()]
-        new["locked"] = lock_stamp(state, results[nb].get("environment"))
+        new["locked"] = lock_stamp(states.get(nb, NO_COMMIT), results[nb].get("environment"))
         validate_reference(new, d / f"{name}.json", "figure_file")
         write_json(d / f"{name}.json", new)
     return changes, within
@@ -338,6 +358,11 @@ def main(argv=None) -> int:
     except NiteError as exc:           # its messages may name the command already
         prog = "accept --quick" if ns.quick else "accept"
         print(f"{prog}: error: {str(exc).removeprefix(f'{prog}: ')}", file=sys.stderr)
+        return 2
+    except OSError as exc:
+        from tools.sensitivity import _oserror
+
+        print(f"accept: error: {_oserror(exc)}", file=sys.stderr)
         return 2
     return 0
 

@@ -5,7 +5,6 @@ they differ, as a test does)."""
 from __future__ import annotations
 
 import sys
-from pathlib import Path
 
 from nite.errors import NiteError
 from nite.pipeline import paths
@@ -53,8 +52,9 @@ def update_readme(text: str, notebooks_dir=None) -> str:
 
 
 def main(argv=None) -> int:
-    """``python -m tools.readme --readme [README]``: rewrite the README's tables
-    in place; ``--check``: exit 1 when they differ; exit 2 and one line on an error."""
+    """``python -m tools.readme --readme``: rewrite the checkout's README.md tables in
+    place; ``--check``: exit 1 when they differ; exit 2 and one line on an error. The file is
+    always the checkout's own README.md: no path is taken from the command line."""
     import argparse
 
     parser = argparse.ArgumentParser(prog="python -m tools.readme",
@@ -62,24 +62,27 @@ def main(argv=None) -> int:
     mode = parser.add_mutually_exclusive_group(required=True)
     mode.add_argument("--readme", action="store_true", help="rewrite them in place")
     mode.add_argument("--check", action="store_true", help="exit 1 when they differ")
-    parser.add_argument("path", nargs="?", type=Path, default=paths.ROOT / "README.md",
-                        help="the README (default: the checkout's README.md)")
     ns = parser.parse_args(argv)
+    path = paths.ROOT / "README.md"
     try:
-        old = ns.path.read_text(encoding="utf-8")
+        old = paths.read_file(path, 4 << 20).decode("utf-8")
         new = update_readme(old)
-    except (OSError, NiteError) as exc:
-        print(f"parameters: error: {str(exc).splitlines()[0]}", file=sys.stderr)
+        if new != old and not ns.check:
+            paths.write_atomic(path, new)
+    except (OSError, UnicodeDecodeError, NiteError) as exc:
+        why = (f"{exc.strerror or exc}" if isinstance(exc, OSError) else
+               "not UTF-8 text" if isinstance(exc, UnicodeDecodeError) else str(exc))
+        print(f"readme: error: {path.name}: {why.splitlines()[0][:300]}; fix: restore it "
+              "(git checkout -- README.md) or make it writable", file=sys.stderr)
         return 2
     if new == old:
-        print(f"{ns.path.name}: the parameter table matches the notebooks")
+        print(f"{path.name}: the parameter table matches the notebooks")
     elif ns.check:
-        print(f"{ns.path.name}: the parameter table differs from the notebooks: run python -m "
+        print(f"{path.name}: the parameter table differs from the notebooks: run python -m "
               "tools.readme --readme", file=sys.stderr)
         return 1
     else:
-        paths.write_atomic(ns.path, new)
-        print(f"{ns.path.name}: parameter table rewritten from the notebooks")
+        print(f"{path.name}: parameter table rewritten from the notebooks")
     return 0
 
 

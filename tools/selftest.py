@@ -14,6 +14,7 @@ import json
 import math
 import os
 import shutil
+import signal
 import sys
 import tempfile
 from pathlib import Path
@@ -41,6 +42,7 @@ from nite.pipeline.reference.data import (
     value_tolerance,
 )
 from nite.pipeline.results import load_figure_data, load_results
+from tools.sensitivity import _oserror
 
 __all__ = ["selftest", "main", "HOSTILE", "FIGURE_HOSTILE", "REAL_CHANGES"]
 
@@ -306,7 +308,8 @@ def _real_changes(quick_reference_dir=None, notebooks_dir=None, jobs: int = 2,
     as_is = sorted({c[0] for c in cases})
     members = [(nb, "as-is", "as is", {}, {}) for nb in as_is] + [
         (nb, f"change{i}", what, {}, params) for i, (nb, what, params, _) in enumerate(cases)]
-    scratch = paths.BUILD / "selftest" / f"run-{os.getpid()}"
+    paths.remove_dead(paths.BUILD / "selftest", "run-")     # what a killed run left
+    scratch = paths.BUILD / "selftest" / f"run-{os.getpid()}.d"
     got, _ = run_members(members, True, scratch, jobs, notebooks_dir, say=lambda _: None)
     lines = []
     for (nb, _, what, _, _), case, results in zip(members, [None] * len(as_is) + list(cases),
@@ -386,6 +389,14 @@ def main(argv=None) -> int:
     except NiteError as exc:
         print(f"selftest: error: {exc}", file=sys.stderr)
         return 2
+    except OSError as exc:
+        print(f"selftest: error: {_oserror(exc)}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt as exc:
+        name = str(exc) if str(exc) in ("SIGINT", "SIGTERM") else "SIGINT"
+        print(f"selftest: stopped by {name}; its runs were stopped and their scratch folder "
+              "removed", file=sys.stderr)
+        return 128 + signal.Signals[name]
     print("\n".join(lines) + f"\nselftest: all {len(lines) - 1} cases were caught "
           "(hostile references refused, every check mutated failed) and the recorded "
           "results passed")

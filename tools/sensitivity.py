@@ -34,6 +34,7 @@ from nite.pipeline.reference.data import (
     ReferenceError,
     format_value,
     is_number,
+    load_reference,
     sensitivity_problem,
     tolerance_problem,
     validate_reference,
@@ -262,7 +263,10 @@ def sensitivity(notebooks=None, modes=("full", "quick"), jobs: int = 2, referenc
                         "commit the changes (git status), then rerun make sensitivity")
     ref_dirs = {"full": Path(reference_dir or paths.REFERENCE),
                 "quick": Path(quick_reference_dir or paths.QUICK_REFERENCE)}
-    scratch, refused_all, t_all = SCRATCH / f"run-{os.getpid()}", [], time.time()
+    for mode in modes:      # before any run: a folder that holds no references writes nothing
+        load_reference(ref_dirs[mode], notebooks_dir)
+    paths.remove_dead(SCRATCH, "run-")                  # what a killed run left
+    scratch, refused_all, t_all = SCRATCH / f"run-{os.getpid()}.d", [], time.time()
     for mode in modes:
         t0 = time.time()
         members = [(nb, f"run{i}", m["setting"], m["env"], m["params"])
@@ -284,6 +288,13 @@ def sensitivity(notebooks=None, modes=("full", "quick"), jobs: int = 2, referenc
     say(f"sensitivity: done in {time.time() - t_all:.0f} s wall"
         + (f"; {len(refused_all)} entries refused (above)" if refused_all else ""))
     return 1 if refused_all else 0
+
+
+def _oserror(exc: OSError) -> str:
+    """A file error in one line: what, on which file (shortened), and the fix."""
+    name = str(exc.filename or "")
+    name = name if len(name) <= 120 else name[:60] + "…" + name[-40:]
+    return f"{exc.strerror or exc} ({name}); fix: give a readable folder or file"
 
 
 def main(argv=None) -> int:
@@ -311,11 +322,15 @@ def main(argv=None) -> int:
     except NiteError as exc:
         print(f"sensitivity: error: {exc}", file=sys.stderr)
         return 2
+    except OSError as exc:
+        print(f"sensitivity: error: {_oserror(exc)}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt as exc:
-        print(f"sensitivity: stopped by {str(exc) or 'SIGINT'}; the runs were stopped and "
-              "their scratch folder removed, no reference was written for the notebooks "
-              "not finished", file=sys.stderr)
-        return 130
+        name = str(exc) if str(exc) in ("SIGINT", "SIGTERM") else "SIGINT"
+        print(f"sensitivity: stopped by {name}; the runs were stopped and their scratch "
+              "folder removed, no reference was written for the notebooks not finished",
+              file=sys.stderr)
+        return 128 + signal.Signals[name]
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -39,6 +39,7 @@ import os
 import re
 import shutil
 import sys
+import tempfile
 import threading
 import time
 from pathlib import Path
@@ -225,6 +226,12 @@ def _prepare(section: str | None = None, section_params: str = "", say=print) ->
         # (one another build holds is left to it, and its stage stays)
         plans = [p.parent for p in paths.STAGING.glob(f"*/{PROMOTE_PLAN}")]
         _clean_debris(names, say=say)
+        # a killed report step's temporary report and browser profile, though nothing renders
+        for folder, prefix in ((paths.REPORT_HTML.parent, f".{paths.REPORT_HTML.stem}."),
+                               (tempfile.gettempdir(), "nite-chromium-")):
+            if gone := paths.remove_dead(folder, prefix):
+                say(f"build: removed what a killed report step left: {len(gone)} "
+                    f"{'entry' if len(gone) == 1 else 'entries'} in {_shown(Path(folder))}")
         finished = any(not stage.exists() for stage in plans)
         params_dir = paths.output_dir(paths.PARAMS, "parameters folder")
         for name in names:

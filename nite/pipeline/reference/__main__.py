@@ -25,11 +25,15 @@ from .data import FAILING, beside
 
 __all__ = ["main"]
 
+#: the commands that moved to the checkout's tools/ (they write the references, or test them)
+_MOVED = {"accept": "python -m tools.accept (make accept)",
+          "selftest": "python -m tools.selftest", "sensitivity": "make sensitivity"}
+
 
 def _parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="python -m nite.pipeline.reference",
                                  description="Compare recorded results with data/reference.")
-    ap.add_argument("action", choices=("check",))
+    ap.add_argument("action", choices=("check", *_MOVED))
     for name, default in (("results", "reports/results"), ("reference", "data/reference"),
                           ("figures", "reports/figures"),
                           ("figure-reference", "data/reference/figures"),
@@ -47,6 +51,8 @@ def _parser() -> argparse.ArgumentParser:
 def _run(ns) -> int:
     """The check of ``ns``; its exit status (the module docstring)."""
     nbs = ns.notebooks
+    if ns.action in _MOVED:
+        raise NiteError(f"{ns.action} is now {_MOVED[ns.action]}, run from the checkout's root")
     rows = run_checks(ns.results, ns.reference or (paths.QUICK_REFERENCE if ns.quick else None),
                       nbs)
     figs = [] if ns.quick else run_figure_checks(ns.figures, ns.figure_reference, ns.results,

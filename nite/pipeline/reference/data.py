@@ -29,9 +29,9 @@ import numpy as np
 from ...errors import NiteError
 from .. import paths
 
-__all__ = ["ReferenceError", "validate_reference", "load_reference", "load_figure_reference",
-           "tolerance_problem", "sensitivity_tolerance", "value_tolerance",
-           "series_tolerance_problem", "format_value", "beside",
+__all__ = ["ReferenceError", "validate_reference", "read_reference", "load_reference",
+           "load_figure_reference", "tolerance_problem", "sensitivity_tolerance",
+           "value_tolerance", "series_tolerance_problem", "format_value", "beside",
            "SPREAD_MULTIPLE", "FLOOR_ULPS", "K_STDERR", "FAILING"]
 
 COMPARISONS = ("value", "equals", "less_than", "greater_than", "abs_below")
@@ -370,12 +370,19 @@ def _load(d: Path, what: str, notebooks_dir, fix: str) -> dict[str, dict]:
         if what == "checks_file" and notebooks and stem not in notebooks:
             raise ReferenceError(f"{p}: no notebook {stem}.ipynb; fix: remove the file or "
                                  "rename it to a notebook's name")
-        out[stem] = data = _read(p)
-        validate_reference(data, p, what)
+        out[stem] = data = read_reference(p, what)
         if what == "figure_file" and notebooks and data["notebook"] not in notebooks:
             raise ReferenceError(f"{p}: notebook is {data['notebook']!r}, which does not exist; "
                                  "fix: remove the file or name the notebook that draws it")
     return out
+
+
+def read_reference(path: Path, what: str = "checks_file"):
+    """One reference file, read (bounded: :func:`~nite.pipeline.paths.read_file`) and
+    validated as ``what``; a one-line :class:`ReferenceError` otherwise."""
+    data = _read(Path(path))
+    validate_reference(data, path, what)
+    return data
 
 
 def load_reference(reference_dir=None, notebooks_dir=None) -> dict[str, dict]:

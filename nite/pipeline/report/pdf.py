@@ -75,12 +75,17 @@ def _browser(*args: str, timeout: float) -> bytes:
     except subprocess.TimeoutExpired:
         raise NiteError(f"the browser did not finish within {timeout:g} s") from None
     finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
-        for folder in (profile, short):
-            if folder:
-                shutil.rmtree(folder, ignore_errors=True)
+        # a second SIGINT/SIGTERM waits until the browser is ended and its profile removed
+        mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
+        try:
+            if proc.poll() is None:
+                os.killpg(proc.pid, signal.SIGKILL)
+                proc.wait()
+            for folder in (profile, short):
+                if folder:
+                    shutil.rmtree(folder, ignore_errors=True)
+        finally:
+            signal.pthread_sigmask(signal.SIG_SETMASK, mask)
     if proc.returncode != 0:
         raise NiteError(f"the browser failed (exit {proc.returncode})")
     return out
