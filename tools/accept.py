@@ -12,12 +12,12 @@ dropped and the tolerance it replaced restored.
 from __future__ import annotations
 
 import json
-import sys
 import time
 from pathlib import Path
 
 from nite.errors import NiteError
 from nite.pipeline import paths
+from nite.pipeline.reference.__main__ import add_folders
 from nite.pipeline.reference.checks import (
     Check,
     check_rows,
@@ -38,6 +38,7 @@ from nite.pipeline.reference.data import (
     value_tolerance,
 )
 from nite.pipeline.results import PROVENANCE_SUFFIX, git_state, load_figure_data, load_results
+from tools._cli import failure_status
 
 __all__ = ["accept", "accept_quick", "lock_figure", "lock_stamp", "write_json", "TOLERANCES",
            "main"]
@@ -340,11 +341,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m tools.accept",
                                  description="Re-lock the regression references to the "
                                              "recorded results.")
-    for name, default in (("results", "reports/results"), ("reference", "data/reference"),
-                          ("figures", "reports/figures"),
-                          ("figure-reference", "data/reference/figures"),
-                          ("notebooks", "notebooks")):
-        ap.add_argument(f"--{name}", default=None, help=f"{name} folder (default {default})")
+    add_folders(ap)
     ap.add_argument("--quick", action="store_true",
                     help="lock the quick-mode references (data/reference/quick) from the "
                          "results of a quick build (give --results)")
@@ -355,15 +352,8 @@ def main(argv=None) -> int:
         print("\n".join(accept_quick(ns.results, ns.reference, ns.notebooks) if ns.quick else
                         accept(ns.results, ns.reference, ns.notebooks, ns.figures,
                                ns.figure_reference)))
-    except NiteError as exc:           # its messages may name the command already
-        prog = "accept --quick" if ns.quick else "accept"
-        print(f"{prog}: error: {str(exc).removeprefix(f'{prog}: ')}", file=sys.stderr)
-        return 2
-    except OSError as exc:
-        from tools.sensitivity import _oserror
-
-        print(f"accept: error: {_oserror(exc)}", file=sys.stderr)
-        return 2
+    except (NiteError, OSError) as exc:
+        return failure_status("accept --quick" if ns.quick else "accept", exc)
     return 0
 
 

@@ -14,13 +14,12 @@ import json
 import math
 import os
 import shutil
-import signal
-import sys
 import tempfile
 from pathlib import Path
 
 from nite.errors import NiteError
 from nite.pipeline import paths
+from nite.pipeline.reference.__main__ import add_folders
 from nite.pipeline.reference.checks import (
     as_number,
     check_rows,
@@ -42,7 +41,7 @@ from nite.pipeline.reference.data import (
     value_tolerance,
 )
 from nite.pipeline.results import load_figure_data, load_results
-from tools.sensitivity import _oserror
+from tools._cli import failure_status
 
 __all__ = ["selftest", "main", "HOSTILE", "FIGURE_HOSTILE", "REAL_CHANGES"]
 
@@ -377,26 +376,14 @@ def main(argv=None) -> int:
 
     ap = argparse.ArgumentParser(prog="python -m tools.selftest",
                                  description="Show that every drift check can fail.")
-    for name, default in (("results", "reports/results"), ("reference", "data/reference"),
-                          ("figures", "reports/figures"),
-                          ("figure-reference", "data/reference/figures"),
-                          ("notebooks", "notebooks")):
-        ap.add_argument(f"--{name}", default=None, help=f"{name} folder (default {default})")
+    add_folders(ap)
     ns = ap.parse_args(argv)
     try:
         lines = selftest(ns.results, ns.reference, ns.notebooks, ns.figures,
                          ns.figure_reference)
-    except NiteError as exc:
-        print(f"selftest: error: {exc}", file=sys.stderr)
-        return 2
-    except OSError as exc:
-        print(f"selftest: error: {_oserror(exc)}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt as exc:
-        name = str(exc) if str(exc) in ("SIGINT", "SIGTERM") else "SIGINT"
-        print(f"selftest: stopped by {name}; its runs were stopped and their scratch folder "
-              "removed", file=sys.stderr)
-        return 128 + signal.Signals[name]
+    except (NiteError, OSError, KeyboardInterrupt) as exc:
+        return failure_status("selftest", exc, "its runs were stopped and their scratch "
+                              "folder removed")
     print("\n".join(lines) + f"\nselftest: all {len(lines) - 1} cases were caught "
           "(hostile references refused, every check mutated failed) and the recorded "
           "results passed")

@@ -40,6 +40,7 @@ from nite.pipeline.reference.data import (
     validate_reference,
 )
 from nite.pipeline.results import git_state
+from tools._cli import failure_status
 from tools.accept import write_json
 
 __all__ = ["SETTINGS", "GRID_PARAMETER", "nudged_params", "numpy_dispatch_groups",
@@ -290,13 +291,6 @@ def sensitivity(notebooks=None, modes=("full", "quick"), jobs: int = 2, referenc
     return 1 if refused_all else 0
 
 
-def _oserror(exc: OSError) -> str:
-    """A file error in one line: what, on which file (shortened), and the fix."""
-    name = str(exc.filename or "")
-    name = name if len(name) <= 120 else name[:60] + "…" + name[-40:]
-    return f"{exc.strerror or exc} ({name}); fix: give a readable folder or file"
-
-
 def main(argv=None) -> int:
     """The command line on ``argv`` (default ``sys.argv[1:]``): exit 0 every spread written,
     1 some refused, 2 bad input (one line on stderr), 130 stopped by a signal."""
@@ -319,18 +313,10 @@ def main(argv=None) -> int:
         return sensitivity(ns.names or None, (ns.only,) if ns.only else ("full", "quick"),
                            ns.jobs, ns.reference,
                            ns.reference and str(Path(ns.reference) / "quick"), ns.notebooks)
-    except NiteError as exc:
-        print(f"sensitivity: error: {exc}", file=sys.stderr)
-        return 2
-    except OSError as exc:
-        print(f"sensitivity: error: {_oserror(exc)}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt as exc:
-        name = str(exc) if str(exc) in ("SIGINT", "SIGTERM") else "SIGINT"
-        print(f"sensitivity: stopped by {name}; the runs were stopped and their scratch "
-              "folder removed, no reference was written for the notebooks not finished",
-              file=sys.stderr)
-        return 128 + signal.Signals[name]
+    except (NiteError, OSError, KeyboardInterrupt) as exc:
+        return failure_status("sensitivity", exc, "the runs were stopped and their scratch "
+                              "folder removed, no reference was written for the notebooks "
+                              "not finished")
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -23,22 +23,27 @@ from .checks import (
 )
 from .data import FAILING, beside
 
-__all__ = ["main"]
+__all__ = ["main", "add_folders"]
 
 #: the commands that moved to the checkout's tools/ (they write the references, or test them)
 _MOVED = {"accept": "python -m tools.accept (make accept)",
           "selftest": "python -m tools.selftest", "sensitivity": "make sensitivity"}
 
 
-def _parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="python -m nite.pipeline.reference",
-                                 description="Compare recorded results with data/reference.")
-    ap.add_argument("action", choices=("check", *_MOVED))
+def add_folders(ap: argparse.ArgumentParser) -> None:
+    """The folder options every command on the references takes (``--results`` etc.)."""
     for name, default in (("results", "reports/results"), ("reference", "data/reference"),
                           ("figures", "reports/figures"),
                           ("figure-reference", "data/reference/figures"),
                           ("notebooks", "notebooks")):
         ap.add_argument(f"--{name}", default=None, help=f"{name} folder (default {default})")
+
+
+def _parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="python -m nite.pipeline.reference",
+                                 description="Compare recorded results with data/reference.")
+    ap.add_argument("action", choices=("check", *_MOVED))
+    add_folders(ap)
     ap.add_argument("--allow-na", action="store_true",
                     help="check: let checks of notebooks run with non-default parameters show "
                          "n/a without failing (by default they fail: they verify nothing)")
