@@ -226,8 +226,7 @@ def test_a_killed_report_steps_files_go_at_the_next_build_that_renders_nothing(
     build._prepare(say=print)
     assert not any(f.exists() for f in left) and mine.exists()
     out = capsys.readouterr().out
-    assert "removed what a killed report step left: 2 entries in reports" in out
-    assert "removed what a killed report step left: 1 entry in" in out
+    assert f"removed what a killed report step left (2 in reports, 1 in {tmp_path}/tmp)" in out
 
 
 def test_debris_of_an_interrupted_build_is_removed_and_reported(layout):

@@ -100,3 +100,20 @@ def test_writing_over_a_folder_is_one_line_naming_the_path(tmp_path):
     msg = str(write_failure(info.value))
     assert msg == f"a folder is in the way writing {target}: remove that folder and run make " \
                   "report again"
+
+
+def test_a_clean_up_cut_short_by_signals_runs_to_its_end_then_stops():
+    """Two stops during it: it starts again each time, and the stop is raised at the end."""
+    done, calls = [], []
+
+    def cleanup():
+        calls.append(1)
+        if len(calls) <= 2:
+            raise KeyboardInterrupt("SIGTERM")
+        done.append(True)
+
+    with pytest.raises(KeyboardInterrupt, match="SIGTERM"):
+        paths.uninterrupted(cleanup)
+    assert done == [True] and len(calls) == 3
+    paths.uninterrupted(lambda: done.append(False))       # no stop: nothing raised
+    assert done == [True, False]

@@ -384,6 +384,15 @@ def test_accept_refuses_a_mistyped_folder_and_a_bad_quick_file(tmp_path, capsys)
         with pytest.raises(ReferenceError, match=problem) as exc:
             accept_quick(qres, quick, nbs, require_clean=False)
         assert "\n" not in str(exc.value)
+    # a bad file found after a good one: the good one is not written first
+    nb2 = "01_later"
+    (nbs / f"{nb2}.ipynb").write_text((nbs / f"{NB}.ipynb").read_text())
+    (qres / f"{nb2}.json").write_text((qres / f"{NB}.json").read_text().replace(NB, nb2))
+    (quick / f"{NB}.json").unlink()
+    (quick / f"{nb2}.json").write_text("[1, 2]")
+    with pytest.raises(ReferenceError, match=f"{nb2}.json"):
+        accept_quick(qres, quick, nbs, require_clean=False)
+    assert not (quick / f"{NB}.json").exists()
     with pytest.raises(ReferenceError, match="cannot make the folder"):
         accept_quick(qres, tmp_path / "no" / "such", nbs, require_clean=False)
     assert accept_main(["--quick", "--results", str(qres), "--reference", str(quick)]) == 2

@@ -240,10 +240,12 @@ def accept_quick(results_dir, reference_dir=None, notebooks_dir=None, require_cl
     except OSError as exc:
         raise ReferenceError(f"accept --quick: cannot make the folder {str(d)[:200]} "
                              f"({exc.strerror}); fix: give an existing folder") from None
+    # every existing file read (bounded) and validated before the first one is written
+    olds = {nb: read_reference(d / f"{nb}.json") if (d / f"{nb}.json").exists() else {}
+            for nb in results}
     moved, within = [], 0
     for nb, rec in sorted(results.items()):
-        p = d / f"{nb}.json"
-        old_data = read_reference(p) if p.exists() else {}   # bounded, validated
+        p, old_data = d / f"{nb}.json", olds[nb]
         old = {c["name"]: c for c in old_data.get("checks", []) if c["kind"] == "regression"}
         checks = [c for c in old_data.get("checks", []) if c["kind"] != "regression"]
         unchecked = {e["name"] for e in old_data.get("not_checked", [])}

@@ -19,6 +19,7 @@ from pathlib import Path
 
 from nite.errors import NiteError
 from nite.pipeline import paths
+from nite.pipeline.build import _signals_interrupt
 from nite.pipeline.reference.__main__ import add_folders
 from nite.pipeline.reference.checks import (
     as_number,
@@ -379,8 +380,9 @@ def main(argv=None) -> int:
     add_folders(ap)
     ns = ap.parse_args(argv)
     try:
-        lines = selftest(ns.results, ns.reference, ns.notebooks, ns.figures,
-                         ns.figure_reference)
+        with _signals_interrupt():      # SIGTERM too ends it by its clean-ups, in one line
+            lines = selftest(ns.results, ns.reference, ns.notebooks, ns.figures,
+                             ns.figure_reference)
     except (NiteError, OSError, KeyboardInterrupt) as exc:
         return failure_status("selftest", exc, "its runs were stopped and their scratch "
                               "folder removed")

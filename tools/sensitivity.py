@@ -30,6 +30,7 @@ from pathlib import Path
 
 from nite.errors import NiteError
 from nite.pipeline import paths
+from nite.pipeline.build import _signals_interrupt
 from nite.pipeline.reference.data import (
     ReferenceError,
     format_value,
@@ -293,7 +294,8 @@ def sensitivity(notebooks=None, modes=("full", "quick"), jobs: int = 2, referenc
 
 def main(argv=None) -> int:
     """The command line on ``argv`` (default ``sys.argv[1:]``): exit 0 every spread written,
-    1 some refused, 2 bad input (one line on stderr), 130 stopped by a signal."""
+    1 some refused, 2 bad input (one line on stderr), 128 + the signal when stopped by
+    SIGINT or SIGTERM."""
     import argparse
 
     ap = argparse.ArgumentParser(prog="python -m tools.sensitivity",
@@ -310,9 +312,10 @@ def main(argv=None) -> int:
     try:
         if ns.jobs < 1:
             raise NiteError(f"--jobs {ns.jobs}: give at least 1")
-        return sensitivity(ns.names or None, (ns.only,) if ns.only else ("full", "quick"),
-                           ns.jobs, ns.reference,
-                           ns.reference and str(Path(ns.reference) / "quick"), ns.notebooks)
+        with _signals_interrupt():
+            return sensitivity(ns.names or None, (ns.only,) if ns.only else ("full", "quick"),
+                               ns.jobs, ns.reference,
+                               ns.reference and str(Path(ns.reference) / "quick"), ns.notebooks)
     except (NiteError, OSError, KeyboardInterrupt) as exc:
         return failure_status("sensitivity", exc, "the runs were stopped and their scratch "
                               "folder removed, no reference was written for the notebooks "

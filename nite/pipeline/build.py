@@ -227,11 +227,11 @@ def _prepare(section: str | None = None, section_params: str = "", say=print) ->
         plans = [p.parent for p in paths.STAGING.glob(f"*/{PROMOTE_PLAN}")]
         _clean_debris(names, say=say)
         # a killed report step's temporary report and browser profile, though nothing renders
-        for folder, prefix in ((paths.REPORT_HTML.parent, f".{paths.REPORT_HTML.stem}."),
-                               (tempfile.gettempdir(), "nite-chromium-")):
-            if gone := paths.remove_dead(folder, prefix):
-                say(f"build: removed what a killed report step left: {len(gone)} "
-                    f"{'entry' if len(gone) == 1 else 'entries'} in {_shown(Path(folder))}")
+        gone = [f"{len(g)} in {_shown(Path(folder))}" for folder, prefix in (
+            (paths.REPORT_HTML.parent, f".{paths.REPORT_HTML.stem}."),
+            (tempfile.gettempdir(), "nite-chromium-")) if (g := paths.remove_dead(folder, prefix))]
+        if gone:
+            say(f"build: removed what a killed report step left ({', '.join(gone)})")
         finished = any(not stage.exists() for stage in plans)
         params_dir = paths.output_dir(paths.PARAMS, "parameters folder")
         for name in names:

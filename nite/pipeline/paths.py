@@ -18,12 +18,12 @@ from pathlib import Path
 
 from ..errors import NiteError
 
-__all__ = ["read_file", "write_atomic", "remove_dead", "report_digests", "verdict_checksum",
-           "ROOT", "PACKAGE", "TEMPLATES", "NOTEBOOKS", "LABS", "DATA", "REFERENCE",
-           "FIGURE_REFERENCE", "QUICK_REFERENCE", "REPORTS", "FIGURES", "RESULTS", "COURSE",
-           "REPORT_HTML", "REPORT_PDF", "BENCH_JSON", "BUILD", "EXECUTED", "FAILED", "PARAMS",
-           "STAGING", "LOCK", "LOCKS", "RENDER_STAMP", "MANIFESTS", "VERDICT", "NOTEBOOK_NAME",
-           "notebook_path", "notebook_names", "check_notebook", "output_dir"]
+__all__ = ["read_file", "write_atomic", "remove_dead", "uninterrupted", "report_digests",
+           "verdict_checksum", "ROOT", "PACKAGE", "TEMPLATES", "NOTEBOOKS", "LABS", "DATA",
+           "REFERENCE", "FIGURE_REFERENCE", "QUICK_REFERENCE", "REPORTS", "FIGURES", "RESULTS",
+           "COURSE", "REPORT_HTML", "REPORT_PDF", "BENCH_JSON", "BUILD", "EXECUTED", "FAILED",
+           "PARAMS", "STAGING", "LOCK", "LOCKS", "RENDER_STAMP", "MANIFESTS", "VERDICT",
+           "NOTEBOOK_NAME", "notebook_path", "notebook_names", "check_notebook", "output_dir"]
 
 
 def _root() -> Path:
@@ -137,6 +137,21 @@ def write_atomic(path: Path, text: str) -> None:
             raise IsADirectoryError(errno.EISDIR, "is a folder", str(path)) from None
     finally:
         tmp.unlink(missing_ok=True)
+
+
+def uninterrupted(cleanup) -> None:
+    """Run ``cleanup()`` (which must be safe to run again) to its end: a stop by SIGINT or
+    SIGTERM (a KeyboardInterrupt) during it starts it again, and is raised once it is done,
+    so that repeated signals cannot leave half of what it removes behind."""
+    stop = None
+    while True:
+        try:
+            cleanup()
+            break
+        except KeyboardInterrupt as exc:
+            stop = exc
+    if stop is not None:
+        raise stop
 
 
 def remove_dead(folder: Path, prefix: str) -> list[Path]:

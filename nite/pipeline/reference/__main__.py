@@ -56,8 +56,6 @@ def _parser() -> argparse.ArgumentParser:
 def _run(ns) -> int:
     """The check of ``ns``; its exit status (the module docstring)."""
     nbs = ns.notebooks
-    if ns.action in _MOVED:
-        raise NiteError(f"{ns.action} is now {_MOVED[ns.action]}, run from the checkout's root")
     rows = run_checks(ns.results, ns.reference or (paths.QUICK_REFERENCE if ns.quick else None),
                       nbs)
     figs = [] if ns.quick else run_figure_checks(ns.figures, ns.figure_reference, ns.results,
@@ -93,6 +91,10 @@ def _run(ns) -> int:
 def main(argv=None) -> int:
     """Run the command line on ``argv`` (default ``sys.argv[1:]``); the exit status."""
     ns = _parser().parse_args(argv)
+    if ns.action in _MOVED:
+        print(f"{ns.action}: moved: it is now {_MOVED[ns.action]}, run from the checkout's "
+              "root", file=sys.stderr)
+        return 2
     ns.figures, ns.figure_reference = beside(ns.results, ns.reference, ns.figures,
                                              ns.figure_reference)
     try:

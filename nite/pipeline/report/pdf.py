@@ -4,6 +4,7 @@ under ``--virtual-time-budget``) and bookmarks with pypdf's ``PdfWriter.add_outl
 
 from __future__ import annotations
 
+import contextlib
 import io
 import json
 import logging
@@ -75,17 +76,15 @@ def _browser(*args: str, timeout: float) -> bytes:
     except subprocess.TimeoutExpired:
         raise NiteError(f"the browser did not finish within {timeout:g} s") from None
     finally:
-        # a second SIGINT/SIGTERM waits until the browser is ended and its profile removed
-        mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
-        try:
-            if proc.poll() is None:
-                os.killpg(proc.pid, signal.SIGKILL)
-                proc.wait()
+        def end():
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(proc.pid, signal.SIGKILL)     # the browser and its helpers
+            proc.wait()
             for folder in (profile, short):
                 if folder:
                     shutil.rmtree(folder, ignore_errors=True)
-        finally:
-            signal.pthread_sigmask(signal.SIG_SETMASK, mask)
+
+        paths.uninterrupted(end)        # a second SIGINT/SIGTERM cannot cut it short
     if proc.returncode != 0:
         raise NiteError(f"the browser failed (exit {proc.returncode})")
     return out

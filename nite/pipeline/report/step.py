@@ -113,8 +113,7 @@ def render(html_out=None, pdf_out=None, pdf: bool | None = None, **kw) -> Render
             r.stale_pdf = pdf_target.with_name(f"{pdf_target.stem}.stale{pdf_target.suffix}")
             pdf_target.replace(r.stale_pdf)
     finally:
-        for t in tmp:
-            t.unlink(missing_ok=True)
+        paths.uninterrupted(lambda: [t.unlink(missing_ok=True) for t in tmp])
     if want and not r.pdf:
         raise NiteError(f"{r.pdf_skipped} (the HTML was written: {html_out})")
     return r
