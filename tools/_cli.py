@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
-import signal
 import sys
+
+from nite.pipeline.build import stopped_by
 
 __all__ = ["file_error", "failure_status"]
 
@@ -20,10 +21,10 @@ def failure_status(prog: str, exc: BaseException, stopped: str = "") -> int:
     a file error, 128 + the signal for a stop by SIGINT or SIGTERM (``stopped`` says what
     was cleaned up). The line does not repeat ``prog`` where the message starts with it."""
     if isinstance(exc, KeyboardInterrupt):
-        name = str(exc) if str(exc) in ("SIGINT", "SIGTERM") else "SIGINT"
-        print(f"{prog}: stopped by {name}" + (f"; {stopped}" if stopped else ""),
+        sig = stopped_by(exc)
+        print(f"{prog}: stopped by {sig.name}" + (f"; {stopped}" if stopped else ""),
               file=sys.stderr)
-        return 128 + signal.Signals[name]
+        return 128 + sig
     text = file_error(exc) if isinstance(exc, OSError) else str(exc)
     print(f"{prog}: error: {text.removeprefix(f'{prog}: ')}", file=sys.stderr)
     return 2

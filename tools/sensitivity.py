@@ -152,33 +152,34 @@ def run_members(members, quick: bool, scratch: Path, jobs: int = 2, notebooks_di
                 start_new_session=True, cwd=str(paths.ROOT)))
         return k, procs[-1], time.time(), out
 
-    def on_term(signum, frame):
-        raise KeyboardInterrupt("SIGTERM")
-
-    old = signal.signal(signal.SIGTERM, on_term)
-    try:
-        queue = list(range(len(members)))
-        while queue or running:
-            while queue and len(running) < max(1, jobs):
-                running.append(start(queue.pop(0)))
-            time.sleep(0.2)
-            for item in [r for r in running if r[1].poll() is not None]:
-                running.remove(item)
-                k, p, t0, out = item
-                nb, tag, setting = members[k][:3]
-                if p.returncode != 0:
-                    tail = (out / "log.txt").read_text(errors="replace").strip().splitlines()
-                    raise NiteError(f"sensitivity: {nb} ({mode}, {setting}) failed: "
-                                    f"{tail[-1][:300] if tail else p.returncode}")
-                results[k] = json.loads((out / "results" / f"{nb}.json").read_text())["results"]
-                seconds[nb] = seconds.get(nb, 0.0) + time.time() - t0
-                say(f"sensitivity: {nb} ({mode}) {tag}: {setting} ({time.time() - t0:.1f} s)")
-    finally:
+    def end():
         _stop(procs)
-        signal.signal(signal.SIGTERM, old)
         shutil.rmtree(scratch, ignore_errors=True)
         with contextlib.suppress(OSError):
             scratch.parent.rmdir()
+
+    try:
+        with _signals_interrupt():              # SIGTERM, like SIGINT: stop every group
+            queue = list(range(len(members)))
+            while queue or running:
+                while queue and len(running) < max(1, jobs):
+                    running.append(start(queue.pop(0)))
+                time.sleep(0.2)
+                for item in [r for r in running if r[1].poll() is not None]:
+                    running.remove(item)
+                    k, p, t0, out = item
+                    nb, tag, setting = members[k][:3]
+                    if p.returncode != 0:
+                        tail = (out / "log.txt").read_text(errors="replace").strip().splitlines()
+                        raise NiteError(f"sensitivity: {nb} ({mode}, {setting}) failed: "
+                                        f"{tail[-1][:300] if tail else p.returncode}")
+                    results[k] = json.loads(
+                        (out / "results" / f"{nb}.json").read_text())["results"]
+                    seconds[nb] = seconds.get(nb, 0.0) + time.time() - t0
+                    say(f"sensitivity: {nb} ({mode}) {tag}: {setting} "
+                        f"({time.time() - t0:.1f} s)")
+    finally:
+        paths.uninterrupted(end)
     return results, seconds
 
 

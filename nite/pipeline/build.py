@@ -48,7 +48,7 @@ from ..errors import NiteError, missing_package, write_failure
 from . import paths
 from .parameters import check_params, parse_params
 
-__all__ = ["KERNEL_NAME", "parse_params", "execute", "phases", "longest_first",
+__all__ = ["KERNEL_NAME", "parse_params", "execute", "phases", "longest_first", "stopped_by",
            "read_verdict", "main"]
 
 #: the standard kernelspec every Jupyter has; run from the venv it is the venv's ipykernel
@@ -63,6 +63,12 @@ _IMPORTED = time.time()
 
 def _on_signal(signum, frame):
     raise KeyboardInterrupt(signal.Signals(signum).name)
+
+
+def stopped_by(exc: KeyboardInterrupt) -> signal.Signals:
+    """The signal a KeyboardInterrupt stands for: the one :func:`_signals_interrupt` named,
+    else SIGINT (Python's own)."""
+    return signal.Signals[str(exc)] if str(exc) in ("SIGINT", "SIGTERM") else signal.SIGINT
 
 
 @contextlib.contextmanager

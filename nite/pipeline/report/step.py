@@ -8,7 +8,6 @@ import argparse
 import json
 import os
 import re
-import signal
 import sys
 import tempfile
 import time
@@ -17,7 +16,7 @@ from pathlib import Path
 
 from ...errors import EnvironmentFailure, NiteError, entry_point, writing
 from .. import paths
-from ..build import _signals_interrupt
+from ..build import _signals_interrupt, stopped_by
 from .checks import exit_code, verdict_line
 from .html import PAPER, render_html
 from .pdf import MATH_STATUS, add_outline, find_chromium, no_browser_reason, print_pdf
@@ -171,7 +170,7 @@ def _main(ns, t0: float) -> tuple[int, str]:
         return 2, ""
     except KeyboardInterrupt as exc:               # SIGINT, or SIGTERM (named)
         print("report: stopped; the last good report is kept", file=sys.stderr)
-        return 128 + signal.Signals[str(exc) or "SIGINT"], ""
+        return 128 + stopped_by(exc), ""
     pages = f" ({r.pages} {PAPER} pages, {r.bookmarks} bookmarks)" if r.pdf else ""
     split = ", ".join(f"{k} {v:.1f} s" for k, v in r.seconds.items())
     print(f"report: wrote {r.html}" + (f" and {r.pdf}{pages}" if r.pdf else "")
