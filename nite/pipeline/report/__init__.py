@@ -7,7 +7,7 @@ one failed or is missing, 2 on an error.
 
 ``checks``: check tables, banner, verdict line; ``provenance``: commit, versions, times;
 ``html``: nbconvert with the ``nite_report`` template, table of contents; ``pdf``: headless
-Chromium's ``--print-to-pdf``, pypdf bookmarks; ``step``: the step,
+Chromium's ``--print-to-pdf``, pikepdf bookmarks; ``step``: the step,
 every file written under a temporary name and moved into place only when complete.
 """
 

@@ -1,13 +1,13 @@
 """The report's PDF: headless Chromium's own ``--print-to-pdf`` (after MathJax typeset,
-under ``--virtual-time-budget``) and bookmarks with pypdf's ``PdfWriter.add_outline_item``.
-(The layout tests' text measurements are ``tests/pdf_layout.py``.)"""
+under ``--virtual-time-budget``) and bookmarks with pikepdf's ``Pdf.open_outline`` (qpdf:
+it reads only the objects it needs, where pypdf's writer parses every object of the tagged
+PDF). (The layout tests' text measurements are ``tests/pdf_layout.py``.)"""
 
 from __future__ import annotations
 
 import contextlib
 import io
 import json
-import logging
 import os
 import shutil
 import signal
@@ -107,9 +107,10 @@ def print_pdf(html_path: Path, pdf_path: Path, timeout: float = 240,
 
 def _title_errors(data: bytes) -> list[str]:
     """MathJax's errors from the title :data:`MATH_STATUS` gave the printed PDF ``data``."""
-    from pypdf import PdfReader
+    import pikepdf
 
-    title = str((PdfReader(io.BytesIO(data)).metadata or {}).get("/Title", ""))
+    with pikepdf.open(io.BytesIO(data)) as pdf:
+        title = str(pdf.docinfo.get("/Title", ""))
     try:
         return [str(e) for e in json.loads(title.removeprefix("nite-mathjax "))]
     except ValueError:
@@ -117,35 +118,39 @@ def _title_errors(data: bytes) -> list[str]:
 
 
 def add_outline(pdf_in: Path, pdf_out: Path, toc) -> tuple[int, int]:
-    """Copy ``pdf_in`` to ``pdf_out`` with a bookmark for every table-of-contents entry
-    (an incremental update: Chromium's bytes kept, the outline appended); the number of
-    bookmarks and of pages. Chromium writes a named destination for every linked element
-    id and the table of contents links every entry, so each bookmark goes where the browser
-    put its heading or figure; a NiteError names an entry without one."""
-    from pypdf import PdfReader, PdfWriter
-    from pypdf.generic import Fit
+    """Copy ``pdf_in`` to ``pdf_out`` with a bookmark for every table-of-contents entry; the
+    number of bookmarks and of pages. Chromium writes a named destination for every linked
+    element id and the table of contents links every entry, so each bookmark goes where the
+    browser put its heading or figure; a NiteError names an entry without one. The same
+    input gives the same bytes (the file's /ID is derived from its content)."""
+    import pikepdf
+    from pikepdf import Name, OutlineItem
 
-    # Chromium's PDFs have a trailer /Size one short of their object count; pypdf warns
-    logging.getLogger("pypdf").setLevel(logging.ERROR)
-    reader = PdfReader(io.BytesIO(Path(pdf_in).read_bytes()))
-    writer = PdfWriter(reader, incremental=True)
-    dests = reader.named_destinations
-    entries = []
+    with pikepdf.open(pdf_in) as pdf:
+        # named destinations: Chromium's /Dests dictionary, or a name tree (PDF 1.2 on)
+        names = pdf.Root.get("/Names", {}).get("/Dests")
+        tree = pikepdf.NameTree(names) if names is not None else {}
+        dests = pdf.Root.get("/Dests", {})
+        n = 0
 
-    def add(items, parent):
-        for e in items:
-            d = dests.get(e.id) or dests.get(f"/{e.id}")
-            if d is None:
-                raise NiteError(f"the PDF has no destination for {e.id!r}: the table of "
-                                "contents must link it")
-            entries.append(writer.add_outline_item(
-                title=e.title, page_number=reader.get_destination_page_number(d),
-                parent=parent, fit=Fit.xyz(left=0, top=float(d.get("/Top", 0) or 0))))
-            add(e.children, entries[-1])
+        def add(items, into):
+            nonlocal n
+            for e in items:
+                d = dests.get(f"/{e.id}") or tree.get(e.id)
+                d = d.get("/D") if isinstance(d, pikepdf.Dictionary) else d
+                if d is None:
+                    raise NiteError(f"the PDF has no destination for {e.id!r}: the table of "
+                                    "contents must link it")
+                top = d[3] if len(d) > 3 and d[1] == Name.XYZ else None
+                item = OutlineItem(e.title, pikepdf.Page(d[0]).index, "XYZ", left=0,
+                                   top=float(top or 0))
+                into.append(item)
+                n += 1
+                add(e.children, item.children)
 
-    add(toc, None)
-    writer.page_mode = "/UseOutlines"
-    writer.add_metadata({"/Title": TITLE})
-    with open(pdf_out, "wb") as fh:
-        writer.write(fh)
-    return len(entries), len(reader.pages)
+        with pdf.open_outline() as outline:
+            add(toc, outline.root)
+        pdf.Root.PageMode = Name.UseOutlines
+        pdf.docinfo["/Title"] = TITLE
+        pdf.save(pdf_out, deterministic_id=True)
+        return n, len(pdf.pages)
