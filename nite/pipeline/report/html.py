@@ -150,6 +150,10 @@ def _navigation(soup):
     return toc, sections
 
 
+#: a code cell's input, folded by the template
+FOLDED_CODE = re.compile(r'<details class="nite-code">.*?</details>', re.S)
+
+
 def _toc_html(toc: list[TocEntry]) -> str:
     def items(entries):
         return "".join(
@@ -200,6 +204,11 @@ def render_html(executed_dir=None, results_dir=None, notebooks_dir=None, referen
                             extra_template_basedirs=[str(paths.TEMPLATES)],
                             exclude_input_prompt=True, exclude_output_prompt=True)
     body, _ = exporter.from_notebook_node(_combined(executed), resources=page_resources())
+    # the folded code holds three quarters of the page's tags and nothing below reads it:
+    # it waits outside the parse
+    code: list[str] = []
+    body = FOLDED_CODE.sub(lambda m: code.append(m[0]) or f"<!--nite-code:{len(code) - 1}-->",
+                           body)
     soup = BeautifulSoup(body, "html.parser")
     toc, sections = _navigation(soup)
     top = _checks.summary_html(checks, fig_rows, overlays, ids, fig_ids, fig_of, sections)
@@ -210,4 +219,5 @@ def render_html(executed_dir=None, results_dir=None, notebooks_dir=None, referen
     if not n:
         raise NiteError("report template: the summary placeholder was not rendered")
     body = re.sub(r"<!--nite-figchecks:(\w+)-->", lambda m: fig_checks_of(m[1]), body)
+    body = re.sub(r"<!--nite-code:(\d+)-->", lambda m: code[int(m[1])], body)
     return body, checks, fig_rows, toc

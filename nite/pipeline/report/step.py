@@ -18,7 +18,7 @@ from ...errors import EnvironmentFailure, NiteError, entry_point, writing
 from .. import paths
 from ..build import _signals_interrupt, stopped_by
 from .checks import exit_code, verdict_line
-from .html import PAPER, render_html
+from .html import FOLDED_CODE, PAPER, render_html
 from .pdf import MATH_STATUS, add_outline, find_chromium, no_browser_reason, print_pdf
 
 __all__ = ["Rendered", "render", "main"]
@@ -45,7 +45,7 @@ def _for_print(body: str) -> str:
     """The page as printed: without the code (print's CSS hides it: less for the browser to
     parse and style), every other ``<details>`` open, so every row is on paper, and
     MathJax's errors reported in its title (:data:`~.pdf.MATH_STATUS`)."""
-    body = re.sub(r'<details class="nite-code">.*?</details>', "", body, flags=re.S)
+    body = FOLDED_CODE.sub("", body)
     head, sep, tail = re.sub(r"<details\b(?![^>]*\bopen\b)", "<details open",
                              body).rpartition("</body>")
     return head + MATH_STATUS + sep + tail if sep else tail + MATH_STATUS
