@@ -81,5 +81,29 @@ def test_mathjax_typesets_every_markdown_cell(tmp_path):
     dom = pdf_layout.dump_dom(html_path)
     errors = pdf_layout.mathjax_errors(dom)
     assert dom.count("<mjx-container") >= n_math
+    # the page a reader opens keeps the hidden MathML screen readers read
+    assert dom.count("<mjx-assistive-mml") == dom.count("<mjx-container")
     assert len(errors) == 1 and "exponent" in errors[0].lower(), (
         f"MathJax errors in the notebooks' markdown (only the canary may fail): {errors[:5]}")
+
+
+@pytest.mark.slow     # a headless browser
+@pytest.mark.skipif(report.find_chromium() is None, reason="no browser (chromium, "
+                    "chromium-browser, google-chrome or $CHROME) to typeset with MathJax")
+def test_the_printed_copy_is_typeset_without_hidden_mathml(tmp_path):
+    """The copy Chromium prints (``_for_print``) typesets every formula but builds no
+    hidden MathML, which a PDF does not keep."""
+    from nbconvert import HTMLExporter
+
+    from nite.pipeline.report.step import _for_print
+
+    page = nbformat.v4.new_notebook(cells=[nbformat.v4.new_markdown_cell(
+        r"$\sigma_n$, $\kappa = \sigma_n/\bar u$ and $$h(\bar u;\kappa)$$")])
+    exporter = HTMLExporter(template_name="nite_report",
+                            extra_template_basedirs=[str(paths.TEMPLATES)])
+    body, _ = exporter.from_notebook_node(page, resources=report.page_resources())
+    html_path = tmp_path / "print.html"
+    html_path.write_text(_for_print(body), encoding="utf-8")
+    dom = pdf_layout.dump_dom(html_path)
+    assert dom.count("<mjx-container") == 3 and "<mjx-assistive-mml" not in dom
+    assert pdf_layout.mathjax_errors(dom) == []

@@ -43,9 +43,10 @@ class Rendered:
 
 def _for_print(body: str) -> str:
     """The page as printed: without the code (print's CSS hides it: less for the browser to
-    parse and style), every other ``<details>`` open, so every row is on paper, and
-    MathJax's errors reported in its title (:data:`~.pdf.MATH_STATUS`)."""
-    body = FOLDED_CODE.sub("", body)
+    parse and style), every other ``<details>`` open, so every row is on paper, marked
+    ``nite-print`` (MathJax then skips the hidden MathML the template's config describes),
+    and MathJax's errors reported in its title (:data:`~.pdf.MATH_STATUS`)."""
+    body = re.sub(r"<html\b", '<html class="nite-print"', FOLDED_CODE.sub("", body), count=1)
     head, sep, tail = re.sub(r"<details\b(?![^>]*\bopen\b)", "<details open",
                              body).rpartition("</body>")
     return head + MATH_STATUS + sep + tail if sep else tail + MATH_STATUS
