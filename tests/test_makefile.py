@@ -354,11 +354,14 @@ def test_a_parameters_cell_of_the_wrong_type_fails_at_that_notebook(checkout):
     (root / "notebooks" / "90_tiny.ipynb").write_text(json.dumps(notebook([RECORD], typed)))
     r = make(checkout, "report")
     assert r.returncode == 2
-    assert "90_tiny (parameters cell of 90_tiny.ipynb): n must be a whole number, got '3' " \
-           "(declared n: int); fix the default in the cell" in r.stderr
-    rest = r.stderr.strip().splitlines()[1:]              # make's own "*** ... Error 2"
-    assert len(rest) <= 1 and all(ln.startswith("make: *** ") for ln in rest)
-    assert not (root / "build" / "executed").exists()
+    # the notebook's own step refuses it before its kernel starts (the others run on)
+    errors = [ln for ln in r.stderr.splitlines() if "error" in ln.lower()
+              and not ln.startswith("make: *** ")]
+    assert errors == ["build: error: 90_tiny (parameters cell of 90_tiny.ipynb): n must "
+                      "be a whole number, got '3' (declared n: int); fix the default in the "
+                      "cell"], r.stderr
+    assert not (root / "build" / "executed" / "90_tiny.ipynb").exists()
+    assert not (root / "build" / "staging" / "90_tiny").exists()
 
 
 def test_an_enumerated_value_and_a_list_with_spaces(checkout):

@@ -242,8 +242,9 @@ def _prepare(section: str | None = None, section_params: str = "", say=print) ->
         params_dir = paths.output_dir(paths.PARAMS, "parameters folder")
         for name in names:
             path = params_dir / f"{name}.json"
-            # every notebook's cell is checked, not only the section's
-            body = json.dumps(check_params(name, section_params if name == section else {}),
+            # the section's parameters are checked against its cell here; every other cell
+            # when its notebook runs (importing papermill is most of this step's time)
+            body = json.dumps(check_params(name, section_params) if name == section else {},
                               sort_keys=True)
             same = False
             with contextlib.suppress(OSError, UnicodeDecodeError):
