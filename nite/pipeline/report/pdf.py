@@ -105,11 +105,36 @@ def print_pdf(html_path: Path, pdf_path: Path, timeout: float = 240,
     return _title_errors(data) if math else None
 
 
-def _title_errors(data: bytes) -> list[str]:
-    """MathJax's errors from the title :data:`MATH_STATUS` gave the printed PDF ``data``."""
+#: what qpdf says of every PDF Chromium writes (its trailer's /Size is one short): harmless
+_CHROMIUM_WARNING = "is not one plus the highest object number"
+
+
+def _damage(pdf) -> None:
+    """A NiteError when qpdf had to repair ``pdf`` (a truncated or damaged print is never
+    passed on); qpdf's warnings so far, each read once."""
+    bad = [str(w) for w in pdf.get_warnings() if _CHROMIUM_WARNING not in str(w)]
+    if bad:
+        raise NiteError(f"the browser's PDF is damaged ({bad[0][:120]}): print it again")
+
+
+@contextlib.contextmanager
+def _opened(src):
+    """The printed PDF (a path or a stream) opened with pikepdf and checked by
+    :func:`_damage`; qpdf's errors while it is open are one NiteError."""
     import pikepdf
 
-    with pikepdf.open(io.BytesIO(data)) as pdf:
+    try:
+        with pikepdf.open(src, attempt_recovery=False) as pdf:
+            _damage(pdf)
+            yield pdf
+    except pikepdf.PdfError as exc:         # "<file or stream>: what qpdf found"
+        raise NiteError(f"the browser's PDF cannot be read ({str(exc).split(': ', 1)[-1][:120]}"
+                        "): print it again") from None
+
+
+def _title_errors(data: bytes) -> list[str]:
+    """MathJax's errors from the title :data:`MATH_STATUS` gave the printed PDF ``data``."""
+    with _opened(io.BytesIO(data)) as pdf:
         title = str(pdf.docinfo.get("/Title", ""))
     try:
         return [str(e) for e in json.loads(title.removeprefix("nite-mathjax "))]
@@ -121,12 +146,23 @@ def add_outline(pdf_in: Path, pdf_out: Path, toc) -> tuple[int, int]:
     """Copy ``pdf_in`` to ``pdf_out`` with a bookmark for every table-of-contents entry; the
     number of bookmarks and of pages. Chromium writes a named destination for every linked
     element id and the table of contents links every entry, so each bookmark goes where the
-    browser put its heading or figure; a NiteError names an entry without one. The same
-    input gives the same bytes (the file's /ID is derived from its content)."""
+    browser put its heading or figure; a NiteError names an entry without one, and a
+    damaged PDF is one too (:func:`_opened`). The same input gives the same bytes (the
+    file's /ID is derived from its content)."""
     import pikepdf
     from pikepdf import Name, OutlineItem
 
-    with pikepdf.open(pdf_in) as pdf:
+    def where(e, d):
+        """(page index, top) of destination ``d`` (an array, or a dictionary's /D)."""
+        d = d.get("/D") if isinstance(d, pikepdf.Dictionary) else d
+        try:
+            top = d[3] if len(d) > 3 and d[1] == Name.XYZ else None
+            return pikepdf.Page(d[0]).index, float(top or 0)
+        except (TypeError, ValueError, IndexError, AttributeError):
+            raise NiteError(f"the PDF's destination for {e.id!r} is not a place on a page: "
+                            "print it again") from None
+
+    with _opened(pdf_in) as pdf:
         # named destinations: Chromium's /Dests dictionary, or a name tree (PDF 1.2 on)
         names = pdf.Root.get("/Names", {}).get("/Dests")
         tree = pikepdf.NameTree(names) if names is not None else {}
@@ -137,13 +173,11 @@ def add_outline(pdf_in: Path, pdf_out: Path, toc) -> tuple[int, int]:
             nonlocal n
             for e in items:
                 d = dests.get(f"/{e.id}") or tree.get(e.id)
-                d = d.get("/D") if isinstance(d, pikepdf.Dictionary) else d
                 if d is None:
                     raise NiteError(f"the PDF has no destination for {e.id!r}: the table of "
                                     "contents must link it")
-                top = d[3] if len(d) > 3 and d[1] == Name.XYZ else None
-                item = OutlineItem(e.title, pikepdf.Page(d[0]).index, "XYZ", left=0,
-                                   top=float(top or 0))
+                page, top = where(e, d)
+                item = OutlineItem(e.title, page, "XYZ", left=0, top=top)
                 into.append(item)
                 n += 1
                 add(e.children, item.children)
@@ -152,5 +186,7 @@ def add_outline(pdf_in: Path, pdf_out: Path, toc) -> tuple[int, int]:
             add(toc, outline.root)
         pdf.Root.PageMode = Name.UseOutlines
         pdf.docinfo["/Title"] = TITLE
-        pdf.save(pdf_out, deterministic_id=True)
+        _damage(pdf)                        # what reading the destinations found
+        with open(pdf_out, "wb") as fh:     # the caller's temporary file, nothing beside it
+            pdf.save(fh, deterministic_id=True)
         return n, len(pdf.pages)
