@@ -354,7 +354,7 @@ def test_a_parameters_cell_of_the_wrong_type_fails_at_that_notebook(checkout):
     (root / "notebooks" / "90_tiny.ipynb").write_text(json.dumps(notebook([RECORD], typed)))
     r = make(checkout, "report")
     assert r.returncode == 2
-    # the notebook's own step refuses it before its kernel starts (the others run on)
+    # the notebook's own step refuses it before its kernel starts (jobs already started finish)
     errors = [ln for ln in r.stderr.splitlines() if "error" in ln.lower()
               and not ln.startswith("make: *** ")]
     assert errors == ["build: error: 90_tiny (parameters cell of 90_tiny.ipynb): n must "

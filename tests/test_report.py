@@ -152,6 +152,69 @@ def test_figure_of_a_check_is_inferred_from_its_name_or_source():
     assert checks._check_figure(c, figs) is None
 
 
+def test_folded_code_is_held_aside_and_put_back_whatever_the_page_says():
+    code = ['<details class="nite-code"><summary>code</summary><pre>x = 1</pre></details>',
+            '<details class="nite-code"><pre>print("<!--nite-code:0-->")</pre></details>']
+    # a notebook's output that looks like a placeholder stays as it was
+    page = f"<p>a</p>{code[0]}<p><!--nite-code:0--> <!--nite-code:7--></p>{code[1]}<p>b</p>"
+    held, put_back = report_html.hold_code(page)
+    assert "nite-code\"" not in held and held.count("<!--nite-code-") == 2
+    assert put_back(held) == page
+    assert put_back(held.replace("<p>a</p>", "<p>A</p>")) == page.replace("<p>a</p>", "<p>A</p>")
+
+
+def test_the_printed_copy_is_marked_drops_the_code_and_opens_every_row():
+    from nite.pipeline.report.step import _for_print
+
+    page = ('<!DOCTYPE html>\n<html lang="en"><head><script>// <html class="x"> in a comment'
+            '</script></head><body><details class="nite-code"><pre>x</pre></details>'
+            "<details><summary>rows</summary>r</details></body></html>")
+    printed = _for_print(page)
+    assert printed.count('<html class="nite-print" lang="en">') == 1
+    assert "nite-code" not in printed and "<details open>" in printed
+    assert printed.index("nite-mathjax") < printed.index("</body>")
+
+
+def _tiny_pdf(path, dests):
+    import pikepdf
+
+    pdf = pikepdf.new()
+    pdf.add_blank_page()
+    pdf.Root.Dests = pikepdf.Dictionary({f"/{k}": v(pdf) for k, v in dests.items()})
+    pdf.save(path)
+    return path
+
+
+def test_bookmarks_go_to_their_destinations_and_a_damaged_pdf_is_one_line(tmp_path):
+    import pikepdf
+
+    from nite.errors import NiteError
+    from nite.pipeline.report import pdf as report_pdf
+
+    entry = report_html.TocEntry("sec-a", "A", "A", 0)
+    good = _tiny_pdf(tmp_path / "good.pdf", {"sec-a": lambda p: pikepdf.Array(
+        [p.pages[0].obj, pikepdf.Name.XYZ, 0, 700, 0])})
+    assert report_pdf.add_outline(good, tmp_path / "out.pdf", [entry]) == (1, 1)
+    with pikepdf.open(tmp_path / "out.pdf") as out, out.open_outline() as outline:
+        (item,) = outline.root
+        assert item.title == "A" and out.Root.PageMode == pikepdf.Name.UseOutlines
+    assert report_pdf._title_errors(good.read_bytes()) == ["MathJax did not finish typesetting"]
+    # a destination that is no place on a page, a missing one, a truncated file
+    odd = _tiny_pdf(tmp_path / "odd.pdf", {"sec-a": lambda p: pikepdf.Array(
+        [0, pikepdf.Name.XYZ, 0, 700, 0])})
+    with pytest.raises(NiteError, match="destination for 'sec-a' is not a place on a page"):
+        report_pdf.add_outline(odd, tmp_path / "out2.pdf", [entry])
+    with pytest.raises(NiteError, match="no destination for 'sec-b'"):
+        report_pdf.add_outline(good, tmp_path / "out3.pdf",
+                               [report_html.TocEntry("sec-b", "B", "B", 0)])
+    cut = tmp_path / "cut.pdf"
+    cut.write_bytes(good.read_bytes()[:-60])
+    for call in (lambda: report_pdf.add_outline(cut, tmp_path / "out4.pdf", [entry]),
+                 lambda: report_pdf._title_errors(cut.read_bytes())):
+        with pytest.raises(NiteError, match=r"^the browser's PDF cannot be read \(.*\): print"):
+            call()
+
+
 def test_plain_text_of_a_title_keeps_numeric_exponents_and_indices():
     # a figure's alt text and PDF bookmark: sigma_n^2 used to read "σn2", h_{-2}^{2} "h-22"
     assert report_html._plain(r"Fig. 2, $\sigma_n^2 = 0$") == "Fig. 2, σn² = 0"

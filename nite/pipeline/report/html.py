@@ -5,6 +5,7 @@ of contents, links each figure to its checks, and puts the summary in front."""
 
 from __future__ import annotations
 
+import hashlib
 import importlib.util
 import re
 from dataclasses import dataclass, field
@@ -154,6 +155,18 @@ def _navigation(soup):
 FOLDED_CODE = re.compile(r'<details class="nite-code">.*?</details>', re.S)
 
 
+def hold_code(body: str):
+    """``body`` with each :data:`FOLDED_CODE` block replaced by a comment, and the function
+    that puts them back. The comments carry a digest of ``body``, so no text of the page
+    (a notebook may print anything) can stand for one."""
+    code: list[str] = []
+    tag = f"nite-code-{hashlib.sha256(body.encode()).hexdigest()[:16]}"
+    held = FOLDED_CODE.sub(lambda m: code.append(m[0]) or f"<!--{tag}:{len(code) - 1}-->",
+                           body)
+    return held, lambda text: re.sub(f"<!--{tag}:([0-9]+)-->", lambda m: code[int(m[1])],
+                                     text)
+
+
 def _toc_html(toc: list[TocEntry]) -> str:
     def items(entries):
         return "".join(
@@ -206,9 +219,7 @@ def render_html(executed_dir=None, results_dir=None, notebooks_dir=None, referen
     body, _ = exporter.from_notebook_node(_combined(executed), resources=page_resources())
     # the folded code holds three quarters of the page's tags and nothing below reads it:
     # it waits outside the parse
-    code: list[str] = []
-    body = FOLDED_CODE.sub(lambda m: code.append(m[0]) or f"<!--nite-code:{len(code) - 1}-->",
-                           body)
+    body, put_back = hold_code(body)
     soup = BeautifulSoup(body, "html.parser")
     toc, sections = _navigation(soup)
     top = _checks.summary_html(checks, fig_rows, overlays, ids, fig_ids, fig_of, sections)
@@ -219,5 +230,5 @@ def render_html(executed_dir=None, results_dir=None, notebooks_dir=None, referen
     if not n:
         raise NiteError("report template: the summary placeholder was not rendered")
     body = re.sub(r"<!--nite-figchecks:(\w+)-->", lambda m: fig_checks_of(m[1]), body)
-    body = re.sub(r"<!--nite-code:(\d+)-->", lambda m: code[int(m[1])], body)
+    body = put_back(body)
     return body, checks, fig_rows, toc
