@@ -21,8 +21,8 @@ from ..results import load_results
 from . import checks as _checks
 from .provenance import provenance_html
 
-__all__ = ["TocEntry", "PAPER", "MARGIN_MM", "TITLE", "mathjax_js", "page_resources",
-           "render_html", "flatten"]
+__all__ = ["TocEntry", "PAPER", "MARGIN_MM", "TITLE", "FOLDED_CODE", "mathjax_js",
+           "page_resources", "hold_code", "render_html", "flatten"]
 
 #: the paper size of the PDF (the CSS ``@page`` size in the template): A4, the paper's own
 PAPER = "A4"
