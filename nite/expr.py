@@ -279,6 +279,37 @@ class Rational:
             out = out * self
         return out
 
+    def ss(self):
+        """A state-space realization (A, B, C, D): the controllable canonical form of
+        scipy's ``tf2ss``, the one python-control's ``control.ss`` makes without slycot.
+
+        The same float operations on the same coefficients, so the same bits as
+        ``control.ss(self.tf())``, without importing python-control or scipy.signal (1.5 s
+        of every fresh process, the simulator's and the LMI test's whole need of them).
+
+        Returns
+        -------
+        A, B, C, D : numpy.ndarray
+            ``(n, n)``, ``(n, 1)``, ``(1, n)`` and ``(1, 1)``; n = 0 for a constant.
+
+        Raises
+        ------
+        ExpressionError
+            The function is improper (no realization has a finite D).
+        """
+        num, den = self.num, self.den
+        if num.size > den.size:
+            raise ExpressionError(f"{self.text()} is improper: it has no state-space "
+                                  "realization")
+        if den.size == 1:
+            return (np.zeros((0, 0)), np.zeros((0, 1)), np.zeros((1, 0)),
+                    np.array([[num[0] / den[0]]]))
+        num, den = num / den[0], den / den[0]
+        num = np.concatenate([np.zeros(den.size - num.size), num])
+        n = den.size - 1
+        return (np.vstack([-den[1:], np.eye(n - 1, n)]), np.eye(n, 1),
+                (num[1:] - num[0] * den[1:])[None, :], np.array([[num[0]]]))
+
     # ---- python-control ------------------------------------------------------------
     def tf(self):
         """The python-control TransferFunction (imports python-control).

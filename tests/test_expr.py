@@ -123,3 +123,27 @@ def test_as_rational_refuses_other_types(bad):
 
     with pytest.raises(NiteTypeError, match="expected an expression string"):
         as_rational(bad, "plant P")
+
+
+def test_ss_is_python_controls_realization_bit_for_bit():
+    """Rational.ss() is the canonical form control.ss(tf) makes (scipy's tf2ss), to the bit:
+    constants, proper and strictly proper functions, coefficients over six decades."""
+    import control
+
+    rng = np.random.default_rng(3)
+    cases = [parse_rational(e) for e in ("4", "2/(s*(s+3))", "1/(0.1*s+1)**2", "0*s + 5",
+                                         "(s**2+4*s)/(0.01*s**2+0.2*s+1)", "3/(2*s+1)")]
+    for _ in range(200):
+        n = int(rng.integers(1, 7))
+        cases.append(Rational(rng.normal(size=int(rng.integers(1, n + 2))) * 10.0 ** rng.uniform(-3, 3),
+                              rng.normal(size=n + 1) * 10.0 ** rng.uniform(-3, 3)))
+    for r in cases:
+        ref = control.ss(r.tf())
+        for mine, theirs in zip(r.ss(), (ref.A, ref.B, ref.C, ref.D)):
+            theirs = np.asarray(theirs, dtype=float)
+            assert mine.shape == theirs.shape and np.array_equal(mine, theirs), r.text()
+
+
+def test_ss_of_an_improper_function_is_refused():
+    with pytest.raises(ExpressionError, match="improper"):
+        parse_rational("s**2/(s+1)").ss()
