@@ -106,7 +106,8 @@ class DOBLoop:
     -----
     ``loop.P`` (etc.) are python-control ``TransferFunction`` objects, built on first use;
     ``loop.blocks`` holds the same functions as numpy :class:`~nite.expr.Rational`, which is
-    all that Theorem 1 needs (no python-control import).
+    all that Theorem 1, the continuous simulation and the LMI test need (no python-control
+    import).
 
     Examples
     --------
@@ -337,15 +338,26 @@ class DOBLoop:
         """
         import control
 
+        return control.ss(self.H_rational.tf())
+
+    @cached_property
+    def H_rational(self) -> Rational:
+        """H(s) of Eq. (6) as a :class:`Rational`, common factors cancelled exactly: the
+        function :attr:`H` realizes (``H_rational.ss()`` gives its very matrices).
+
+        Returns
+        -------
+        Rational
+            L / (1 + L), L = C P + W P - Q.
+        """
         L = self.loop_gain_rational
-        H = (L / (1 + L)).cancel()
-        return control.ss(H.tf())
+        return (L / (1 + L)).cancel()
 
     # ---- realizations ------------------------------------------------------------------
     def realization(self):
         """Continuous realization of Fig. 1, inputs [v, r, d, n], outputs [u, y].
 
-        Built with python-control's interconnect from the blocks P, C, W, Q; the plant
+        Composed from the blocks P, C, W, Q (exactly, without python-control); the plant
         output stays inside the linear part, the noise enters as an input (``Cs = 0``).
         Computed once: every call returns the same (frozen) :class:`LoopRealization`.
 
@@ -361,21 +373,34 @@ class DOBLoop:
         return cached
 
     def _build_realization(self):
-        import control
+        """Fig. 1 composed from the blocks' :meth:`Rational.ss`, states [P, C, W, Q]:
 
-        blocks = [
-            _ss(self.P, "P", "vp", "y"),
-            _ss(self.C, "C", "e", "uc"),
-            _ss(self.W, "W", "ym", "z1"),
-            _ss(self.Q, "Q", "v", "z2"),
-            _sum(["v", "d"], "vp", "plant_in"),
-            _sum(["y", "n"], "ym", "sensor"),
-            _sum(["r", "-ym"], "e", "error"),
-            _sum(["uc", "-z1", "z2"], "u", "control"),
-        ]
-        sys = control.interconnect(blocks, inplist=["v", "r", "d", "n"], outlist=["u", "y"],
-                                   check_unused=False)
-        return self._to_realization(sys, sensor_reads_state=False, dt=None, sensor=None)
+            vp = v + d,  y = Cp xp,  ym = y + n,  e = r - ym,
+            u = (Cc xc + Dc e) - (Cw xw + Dw ym) + (Cq xq + Dq v).
+
+        Each entry is one product or sum of the blocks' coefficients. The same diagram
+        through ``control.interconnect`` (the tests' reference) is linearized by forward
+        differences, ``(f(eps e_i) - f(0)) / eps``, which leaves some entries an ulp off
+        (Eq. 3's Q3 variant and Eq. 17); building it here also spares every simulation the
+        import of python-control and scipy.signal.
+        """
+        (Ap, Bp, Cp, _), (Ac, Bc, Cc, Dc), (Aw, Bw, Cw, Dw), (Aq, Bq, Cq, Dq) = (
+            b.ss() for b in (self.blocks["P"], self.blocks["C"], self.W_rational.cancel(),
+                             self.blocks["Q"]))
+        o = np.cumsum([0, len(Ap), len(Ac), len(Aw), len(Aq)])
+        p, c, w, q = (slice(o[i], o[i + 1]) for i in range(4))
+        A, B, Cm, D = np.zeros((o[4], o[4])), np.zeros((o[4], 4)), np.zeros((2, o[4])), \
+            np.zeros((2, 4))                            # inputs [v, r, d, n], outputs [u, y]
+        A[p, p], A[c, p], A[c, c] = Ap, -Bc * Cp, Ac
+        A[w, p], A[w, w], A[q, q] = Bw * Cp, Aw, Aq
+        B[p, 0] = B[p, 2] = Bp[:, 0]
+        B[c, 1], B[c, 3], B[w, 3], B[q, 0] = Bc[:, 0], -Bc[:, 0], Bw[:, 0], Bq[:, 0]
+        Cm[0, p] = -Dc[0, 0] * Cp[0] - Dw[0, 0] * Cp[0]
+        Cm[0, c], Cm[0, w], Cm[0, q], Cm[1, p] = Cc[0], -Cw[0], Cq[0], Cp[0]
+        D[0] = Dq[0, 0], Dc[0, 0], 0.0, -Dc[0, 0] - Dw[0, 0]
+        # + 0.0: a product's -0.0 is 0.0, as in the interconnect's differences
+        return self._to_realization(A + 0.0, B + 0.0, Cm + 0.0, D + 0.0,
+                                    sensor_reads_state=False, dt=None, sensor=None)
 
     def sampled(self, fs: float, sensor=None):
         """Sampled-data realization: plant by zero-order hold, controller by Tustin at ``fs``.
@@ -423,12 +448,13 @@ class DOBLoop:
         ]
         sys = control.interconnect(blocks, inplist=["v", "r", "d", "s"], outlist=["u", "y"],
                                    check_unused=False)
-        return self._to_realization(sys, sensor_reads_state=True, dt=dt, sensor=sensor)
+        return self._to_realization(sys.A, sys.B, sys.C, sys.D, sensor_reads_state=True,
+                                    dt=dt, sensor=sensor)
 
-    def _to_realization(self, sys, sensor_reads_state, dt, sensor):
+    def _to_realization(self, A, B, Cm, D, sensor_reads_state, dt, sensor):
         from .realization import LoopRealization
 
-        A, B, Cm, D = (np.asarray(m, dtype=float) for m in (sys.A, sys.B, sys.C, sys.D))
+        A, B, Cm, D = (np.asarray(m, dtype=float) for m in (A, B, Cm, D))
         if abs(D[0, 0]) > 1e-12:
             raise LoopError("u depends directly on v (algebraic loop): Q must be strictly proper")
         if np.any(np.abs(D[1]) > 1e-12):

@@ -22,7 +22,13 @@ variant by CPU: ``GLIBC_TUNABLES=glibc.cpu.hwcaps=-FMA`` moved ``eq3_averaged``'
 2.2e-16) for :mod:`nite._libm`'s, made of exact operations: only ``eq3_averaged``'s y, u, v
 and y_mean changed (by up to 1.5e-14, in u), every other array kept its bits, and the new
 fixture passes under every setting of ``.ci/dispatch`` (now also
-``GLIBC_TUNABLES=glibc.cpu.hwcaps=-AVX2,-FMA,-AVX512F``) and under ``-FMA`` alone. Never
+``GLIBC_TUNABLES=glibc.cpu.hwcaps=-AVX2,-FMA,-AVX512F``) and under ``-FMA`` alone. It was
+regenerated a third time when the continuous loop stopped going through python-control's
+``interconnect``, which linearizes by forward differences and left some matrix entries an
+ulp off the exact products (:meth:`nite.loop.DOBLoop.realization` composes them now): only
+``eq3_q3`` and ``eq17`` changed (2 entries of eq3_q3's continuous A, 3 of its Cu and 1 of
+eq17's Cu, by one ulp; their trajectories by up to 1.5e-14, in u), every other array kept
+its bits. Never
 regenerate it to make a change pass: a change that moves a bit is a change of the results
 (and of every locked reference). The comparisons with the fixture are marked
 ``locked_env``: outside the versions requirements.lock pins (``make test-latest``,

@@ -150,3 +150,77 @@ def test_limits_at_the_bound_keep_theorem1_accurate():
     ss = theorem1(loop, 1.0, 0.5, 0.04)
     # far from the limits the averaged loop is linear: h(u) = u = -d, no NITE (to 1e-6)
     assert abs(float(ss.e_ss)) < 1e-6
+
+
+def _interconnected(loop):
+    """Fig. 1 through python-control's interconnect, the way nite built it before: the
+    reference the composed realization is held to."""
+    import control
+
+    from nite.loop import _ss, _sum
+
+    blocks = [_ss(loop.P, "P", "vp", "y"), _ss(loop.C, "C", "e", "uc"),
+              _ss(loop.W, "W", "ym", "z1"), _ss(loop.Q, "Q", "v", "z2"),
+              _sum(["v", "d"], "vp", "plant_in"), _sum(["y", "n"], "ym", "sensor"),
+              _sum(["r", "-ym"], "e", "error"), _sum(["uc", "-z1", "z2"], "u", "control")]
+    sys = control.interconnect(blocks, inplist=["v", "r", "d", "n"], outlist=["u", "y"],
+                               check_unused=False)
+    return [np.asarray(m, dtype=float) for m in (sys.A, sys.B, sys.C, sys.D)]
+
+
+def _composed(R):
+    B = np.hstack([R.Bv, R.Br, R.Bd, R.Bs])
+    D = np.zeros((2, 4))
+    D[0, 1], D[0, 3] = R.Dur[0, 0], R.Dus[0, 0]
+    return [R.A, B, np.vstack([R.Cu, R.Cy]), D]
+
+
+def _random_loop(rng):
+    def poly(n):
+        c = np.round(rng.uniform(0.5, 5.0, n + 1), 3)
+        return "+".join(f"{x:g}*s**{n - i}" for i, x in enumerate(c))
+    n = int(rng.integers(1, 4))
+    P = f"({poly(int(rng.integers(0, n)))})/({poly(n)})"
+    tau = round(float(rng.uniform(0.01, 0.2)), 3)
+    C = rng.choice(["4", "(2*s+3)/s", "(s+1)/(0.05*s+1)"])
+    return DOBLoop(plant=P, nominal=P, controller=C, filter=f"1/({tau}*s+1)**{n + 1}",
+                   limits=(-1, 1))
+
+
+@pytest.mark.parametrize("make", [paper.eq3, paper.eq3_pi, paper.eq3_q3, paper.eq17,
+                                  lambda: paper.eq16("pi")])
+def test_realization_is_python_controls_interconnect(make):
+    """The composed Fig. 1 has python-control's states, inputs and outputs, entry for entry
+    within 2 ulps (its interconnect linearizes by forward differences: some of its entries
+    are an ulp off the exact product; Eq. 3's and its PI variant's are bit for bit)."""
+    loop = make()
+    mine, ref = _composed(loop.realization()), _interconnected(loop)
+    for m, r in zip(mine, ref):
+        assert m.shape == r.shape
+        np.testing.assert_allclose(m, r, rtol=4.5e-16, atol=0)
+    if make in (paper.eq3, paper.eq3_pi):
+        assert all(np.array_equal(m, r) for m, r in zip(mine, ref))
+
+
+def test_random_loops_realize_as_python_control_does():
+    rng = np.random.default_rng(7)
+    for _ in range(25):
+        loop = _random_loop(rng)
+        for m, r in zip(_composed(loop.realization()), _interconnected(loop)):
+            assert m.shape == r.shape
+            np.testing.assert_allclose(m, r, rtol=1e-15, atol=1e-15 * np.abs(r).max())
+
+
+def test_simulation_and_lmi_import_no_python_control():
+    """The continuous simulation and the LMI test of a DOBLoop run on the exact blocks:
+    a fresh process never imports python-control (nor scipy.signal, 1.5 s of its start)."""
+    import subprocess
+    import sys
+
+    code = ("import sys; from nite import paper, simulate; from nite.stability import "
+            "assumption1; loop = paper.eq3(); simulate(loop, 1.0, 1e-3); "
+            "print(assumption1(loop).verdict, sorted(m for m in ('control', 'scipy.signal') "
+            "if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True).stdout.split()
+    assert out == ["marginal", "[]"]
