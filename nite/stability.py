@@ -11,12 +11,15 @@ small violations as success, so the returned certificate is checked again with n
 eigenvalues, independently of the solver. Plants with poles in the open right half plane
 make (7) infeasible (Remark 2).
 
-python-control and cvxpy are imported by the functions that need them, not with the module.
+cvxpy is imported by the function that needs it; python-control never is: a loop's H(s) is
+realized from its exact coefficients (:meth:`nite.expr.Rational.ss`), and a StateSpace given
+by the caller is read as its four matrices.
 """
 
 from __future__ import annotations
 
 import math
+import sys
 import warnings
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
@@ -108,25 +111,29 @@ def lmi_matrix(A, B, C, D, M, N):
     return np.vstack([top, bot])
 
 
-def _balanced(sys: control.StateSpace):
+def _matrices(H) -> tuple:
+    """(A, B, C, D) of ``H``: a python-control StateSpace or such a tuple, as floats."""
+    A, B, C, D = (H.A, H.B, H.C, H.D) if hasattr(H, "A") else H
+    return tuple(np.asarray(m, dtype=float) for m in (A, B, C, D))
+
+
+def _balanced(A, B, C, D):
     """Diagonal similarity x = T x_b that balances A (scipy's matrix_balance), for the
     solver's conditioning. Returns the balanced (A, B, C, D) and T."""
     from scipy.linalg import matrix_balance
 
-    A = np.asarray(sys.A, dtype=float)
     _, T = matrix_balance(A, permute=False, separate=False)
     Ti = np.linalg.inv(T)
-    return (Ti @ A @ T, Ti @ np.asarray(sys.B, float), np.asarray(sys.C, float) @ T,
-            np.asarray(sys.D, float), T)
+    return Ti @ A @ T, Ti @ B, C @ T, D, T
 
 
-def frequency_check(H: control.StateSpace, n: int = 4000):
+def frequency_check(H, n: int = 4000):
     """sup_w Re H(jw) over w = 0 and a log grid spanning the system's poles (KYP form of Eq. 7).
 
     Parameters
     ----------
-    H : control.StateSpace
-        H(s) of Eq. (6), SISO.
+    H : control.StateSpace or (A, B, C, D)
+        H(s) of Eq. (6), SISO (for a loop, ``loop.H`` or ``loop.H_rational.ss()``).
     n : int
         Grid points, logarithmically spaced from 1e-4 times the slowest pole to 1e4 times
         the fastest.
@@ -138,15 +145,21 @@ def frequency_check(H: control.StateSpace, n: int = 4000):
     w : float
         The frequency (rad/s) where it is attained (0 for the DC gain).
     """
-    import control
-
-    poles = np.abs(np.linalg.eigvals(np.asarray(H.A, float)))
+    A, B, C, D = _matrices(H)
+    poles = np.abs(np.linalg.eigvals(A))
     poles = poles[poles > 0]
     lo = max(poles.min() if poles.size else 1.0, 1e-12) * 1e-4
     hi = (poles.max() if poles.size else 1.0) * 1e4
     w = np.concatenate([[0.0], np.logspace(np.log10(lo), np.log10(hi), n)])
-    resp = np.asarray(control.frequency_response(H, w[1:]).complex).ravel()
-    re = np.concatenate([[float(np.real(control.dcgain(H)))], resp.real])
+    # C (jw I - A)^-1 B + D, solved point by point as python-control's StateSpace does
+    # without slycot; at w = 0 (the dc gain) a singular A is a pole: +inf
+    eye = np.eye(A.shape[0])
+    re = np.empty(w.size)
+    for i, x in enumerate(1j * w):
+        try:
+            re[i] = (C @ np.linalg.solve(x * eye - A, B) + D).real[0, 0]
+        except np.linalg.LinAlgError:
+            re[i] = np.inf
     i = int(np.argmax(re))
     return float(re[i]), float(w[i])
 
@@ -182,17 +195,19 @@ def assumption1(loop: DOBLoop | control.StateSpace, solver: str | None = None,
     NiteError
         H(s) has no states, or no SDP solver is installed.
     """
-    import control
     import cvxpy as cp
 
-    if not isinstance(loop, (DOBLoop, control.StateSpace)):
+    # a StateSpace exists only once python-control is imported: a DOBLoop never needs it
+    control = sys.modules.get("control")
+    if not isinstance(loop, DOBLoop) and not (control and isinstance(loop, control.StateSpace)):
         from .errors import NiteTypeError
         from .validate import show
 
         raise NiteTypeError(f"loop must be a nite.DOBLoop or H(s) as a control.StateSpace, got "
                             f"{show(loop)}")
-    H = loop.H if isinstance(loop, DOBLoop) else loop
-    A, B, C, D, T = _balanced(H)
+    # a loop's H as its exact H(s) realizes it (the matrices of loop.H, to the bit)
+    H = _matrices(loop.H_rational.ss() if isinstance(loop, DOBLoop) else loop)
+    A, B, C, D, T = _balanced(*H)
     n, m = A.shape[0], B.shape[1]
     if n == 0:
         raise NiteError("H(s) has no states: Assumption 1 is a condition on D alone")

@@ -84,3 +84,30 @@ def test_a_margin_near_its_threshold_is_undetermined():
     assert near.verdict == "undetermined" and not near.feasible
     assert 1.0 <= near.threshold_factor < UNDETERMINED_FACTOR
     assert near.M is None and "too close to call" in near.reason
+
+
+@pytest.mark.parametrize("make", [paper.eq3, paper.eq3_pi, paper.eq3_q3, paper.eq17])
+def test_frequency_check_is_python_controls_response(make):
+    """frequency_check reads H(jw) as python-control's frequency_response and dcgain give it,
+    and a loop's exact H(s) realizes as loop.H (so the certificate's coordinates hold)."""
+    import control
+
+    from nite.stability import frequency_check
+
+    loop = make()
+    H = loop.H
+    assert all(np.array_equal(m, np.asarray(r, float)) for m, r in
+               zip(loop.H_rational.ss(), (H.A, H.B, H.C, H.D)))
+    sup, at = frequency_check(H)
+    w = np.logspace(-3, 3, 301)
+    ref = np.asarray(control.frequency_response(H, w).complex).ravel().real
+    assert sup >= ref.max() - 1e-4 * abs(ref.max())
+    if at == 0.0:
+        assert sup == pytest.approx(float(np.real(control.dcgain(H))), rel=1e-12)
+    else:
+        assert sup == pytest.approx(float(np.real(H(1j * at))), rel=1e-12)
+
+
+def test_a_statespace_from_the_caller_is_accepted():
+    res = assumption1(paper.eq3().H)
+    assert res.verdict == "marginal"
