@@ -283,9 +283,12 @@ class Rational:
         """A state-space realization (A, B, C, D): the controllable canonical form of
         scipy's ``tf2ss``, the one python-control's ``control.ss`` makes without slycot.
 
-        The same float operations on the same coefficients, so the same bits as
-        ``control.ss(self.tf())``, without importing python-control or scipy.signal (1.5 s
-        of every fresh process, the simulator's and the LMI test's whole need of them).
+        The same float operations on the same coefficients give the bits of
+        ``control.ss(self.tf())`` (a zero function has no states there either), without
+        importing python-control or scipy.signal (1.5 s of every fresh process, and the
+        simulator's and the LMI test's whole need of them). One difference, kept: scipy
+        drops a leading numerator coefficient within 1e-14 of zero (after dividing by the
+        denominator's leading one) as "badly conditioned"; here it stays.
 
         Returns
         -------
@@ -301,9 +304,9 @@ class Rational:
         if num.size > den.size:
             raise ExpressionError(f"{self.text()} is improper: it has no state-space "
                                   "realization")
-        if den.size == 1:
+        if den.size == 1 or self.is_zero:
             return (np.zeros((0, 0)), np.zeros((0, 1)), np.zeros((1, 0)),
-                    np.array([[num[0] / den[0]]]))
+                    np.array([[num[0] / den[0] if den.size == 1 else 0.0]]))
         num, den = num / den[0], den / den[0]
         num = np.concatenate([np.zeros(den.size - num.size), num])
         n = den.size - 1

@@ -338,12 +338,12 @@ class DOBLoop:
         """
         import control
 
-        return control.ss(self.H_rational.tf())
+        return control.ss(*self.H_rational.ss())
 
     @cached_property
     def H_rational(self) -> Rational:
-        """H(s) of Eq. (6) as a :class:`Rational`, common factors cancelled exactly: the
-        function :attr:`H` realizes (``H_rational.ss()`` gives its very matrices).
+        """H(s) of Eq. (6) as a :class:`Rational`, common factors cancelled exactly:
+        :attr:`H` is its realization ``H_rational.ss()``, what the LMI test solves on.
 
         Returns
         -------

@@ -152,7 +152,8 @@ def frequency_check(H, n: int = 4000):
     hi = (poles.max() if poles.size else 1.0) * 1e4
     w = np.concatenate([[0.0], np.logspace(np.log10(lo), np.log10(hi), n)])
     # C (jw I - A)^-1 B + D, solved point by point as python-control's StateSpace does
-    # without slycot; at w = 0 (the dc gain) a singular A is a pole: +inf
+    # without slycot (for one state it divides: an ulp apart); a singular A at w = 0 is a
+    # pole: +inf (python-control's nan when a zero is there too)
     eye = np.eye(A.shape[0])
     re = np.empty(w.size)
     for i, x in enumerate(1j * w):
@@ -205,7 +206,7 @@ def assumption1(loop: DOBLoop | control.StateSpace, solver: str | None = None,
 
         raise NiteTypeError(f"loop must be a nite.DOBLoop or H(s) as a control.StateSpace, got "
                             f"{show(loop)}")
-    # a loop's H as its exact H(s) realizes it (the matrices of loop.H, to the bit)
+    # a loop's H(s) as loop.H realizes it
     H = _matrices(loop.H_rational.ss() if isinstance(loop, DOBLoop) else loop)
     A, B, C, D, T = _balanced(*H)
     n, m = A.shape[0], B.shape[1]

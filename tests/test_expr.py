@@ -132,7 +132,8 @@ def test_ss_is_python_controls_realization_bit_for_bit():
 
     rng = np.random.default_rng(3)
     cases = [parse_rational(e) for e in ("4", "2/(s*(s+3))", "1/(0.1*s+1)**2", "0*s + 5",
-                                         "(s**2+4*s)/(0.01*s**2+0.2*s+1)", "3/(2*s+1)")]
+                                         "(s**2+4*s)/(0.01*s**2+0.2*s+1)", "3/(2*s+1)",
+                                         "0/(s+1)", "0*s/(s-1)", "-2/(-3*s+1)")]
     for _ in range(200):
         n = int(rng.integers(1, 7))
         cases.append(Rational(rng.normal(size=int(rng.integers(1, n + 2))) * 10.0 ** rng.uniform(-3, 3),
@@ -142,6 +143,15 @@ def test_ss_is_python_controls_realization_bit_for_bit():
         for mine, theirs in zip(r.ss(), (ref.A, ref.B, ref.C, ref.D)):
             theirs = np.asarray(theirs, dtype=float)
             assert mine.shape == theirs.shape and np.array_equal(mine, theirs), r.text()
+
+
+def test_ss_keeps_a_tiny_leading_numerator_coefficient_scipy_drops():
+    """scipy's tf2ss trims |num_i / den_0| <= 1e-14 as badly conditioned; ss() keeps it
+    (the one documented difference from control.ss)."""
+    import control
+
+    r = parse_rational("(1e-15*s+1)/(s+1)")
+    assert r.ss()[3][0, 0] == 1e-15 and np.asarray(control.ss(r.tf()).D)[0, 0] == 0.0
 
 
 def test_ss_of_an_improper_function_is_refused():

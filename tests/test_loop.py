@@ -179,12 +179,15 @@ def _random_loop(rng):
     def poly(n):
         c = np.round(rng.uniform(0.5, 5.0, n + 1), 3)
         return "+".join(f"{x:g}*s**{n - i}" for i, x in enumerate(c))
-    n = int(rng.integers(1, 4))
-    P = f"({poly(int(rng.integers(0, n)))})/({poly(n)})"
+    n = int(rng.integers(1, 5))
+    m = int(rng.integers(0, n))
+    P = f"({poly(m)})/({poly(n)})"
+    Pn = P if rng.random() < 0.5 else f"({poly(m)})/({poly(n)})"
     tau = round(float(rng.uniform(0.01, 0.2)), 3)
-    C = rng.choice(["4", "(2*s+3)/s", "(s+1)/(0.05*s+1)"])
-    return DOBLoop(plant=P, nominal=P, controller=C, filter=f"1/({tau}*s+1)**{n + 1}",
-                   limits=(-1, 1))
+    C = rng.choice(["4", "-0.5", "(2*s+3)/s", "(s+1)/(0.05*s+1)", "1/s", "2/(s+3)",
+                    "0*s/(s-1)"])
+    Q = rng.choice([f"1/({tau}*s+1)**{n + 1}", f"({3 * tau}*s+1)/({tau}*s+1)**{n + 1}"])
+    return DOBLoop(plant=P, nominal=Pn, controller=C, filter=Q, limits=(-1, 1))
 
 
 @pytest.mark.parametrize("make", [paper.eq3, paper.eq3_pi, paper.eq3_q3, paper.eq17,
@@ -204,7 +207,7 @@ def test_realization_is_python_controls_interconnect(make):
 
 def test_random_loops_realize_as_python_control_does():
     rng = np.random.default_rng(7)
-    for _ in range(25):
+    for _ in range(40):
         loop = _random_loop(rng)
         for m, r in zip(_composed(loop.realization()), _interconnected(loop)):
             assert m.shape == r.shape
