@@ -152,15 +152,21 @@ def test_figure_of_a_check_is_inferred_from_its_name_or_source():
     assert checks._check_figure(c, figs) is None
 
 
-def test_folded_code_is_held_aside_and_put_back_whatever_the_page_says():
-    code = ['<details class="nite-code"><summary>code</summary><pre>x = 1</pre></details>',
-            '<details class="nite-code"><pre>print("<!--nite-code:0-->")</pre></details>']
-    # a notebook's output that looks like a placeholder stays as it was
-    page = f"<p>a</p>{code[0]}<p><!--nite-code:0--> <!--nite-code:7--></p>{code[1]}<p>b</p>"
-    held, put_back = report_html.hold_code(page)
-    assert "nite-code\"" not in held and held.count("<!--nite-code-") == 2
-    assert put_back(held) == page
-    assert put_back(held.replace("<p>a</p>", "<p>A</p>")) == page.replace("<p>a</p>", "<p>A</p>")
+def test_highlighted_code_waits_outside_the_page_and_comes_back_whatever_it_says():
+    import nbformat
+    from nbconvert import HTMLExporter
+
+    nb = nbformat.v4.new_notebook(cells=[nbformat.v4.new_code_cell("x = 1")],
+                                  metadata={"language_info": {"name": "python"}})
+    held = report_html._HeldCode(HTMLExporter(), nb)
+    first, second = held("x = 1"), held('print("<span>")')
+    assert first.endswith(">0</span>") and second.endswith(">1</span>")
+    assert "x" not in first and "print" not in second
+    # a notebook's output that looks like a placeholder (without the digest) stays as it was
+    page = f"<p>{first}</p><p><span class=\"nite-code\">0</span></p>{second}"
+    back = held.put_back(page)
+    assert back.count('highlight hl-python"') == 2 and '<span class="nite-code">0</span>' in back
+    assert "&lt;span&gt;" in back and held.put_back(back) == back
 
 
 def test_the_printed_copy_is_marked_drops_the_code_and_opens_every_row():

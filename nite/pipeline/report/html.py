@@ -22,7 +22,7 @@ from . import checks as _checks
 from .provenance import provenance_html
 
 __all__ = ["TocEntry", "PAPER", "MARGIN_MM", "TITLE", "FOLDED_CODE", "mathjax_js",
-           "page_resources", "hold_code", "render_html", "flatten"]
+           "page_resources", "render_html", "flatten"]
 
 #: the paper size of the PDF (the CSS ``@page`` size in the template): A4, the paper's own
 PAPER = "A4"
@@ -155,16 +155,33 @@ def _navigation(soup):
 FOLDED_CODE = re.compile(r'<details class="nite-code">.*?</details>', re.S)
 
 
-def hold_code(body: str):
-    """``body`` with each :data:`FOLDED_CODE` block replaced by a comment, and the function
-    that puts them back. The comments carry a digest of ``body``, so no text of the page
-    (a notebook may print anything) can stand for one."""
-    code: list[str] = []
-    tag = f"nite-code-{hashlib.sha256(body.encode()).hexdigest()[:16]}"
-    held = FOLDED_CODE.sub(lambda m: code.append(m[0]) or f"<!--{tag}:{len(code) - 1}-->",
-                           body)
-    return held, lambda text: re.sub(f"<!--{tag}:([0-9]+)-->", lambda m: code[int(m[1])],
-                                     text)
+class _HeldCode:
+    """nbconvert's ``highlight_code`` filter whose output waits outside the page: the
+    syntax-highlighted code is three quarters of the page's 27,800 tags, and neither
+    nbconvert's BeautifulSoup pass nor ours reads it. Each input becomes a placeholder
+    ``<span class="nite-code-TAG">N</span>`` (a span, as the template's ``clean_html``
+    keeps it), TAG a digest of the notebook rendered, so no text of it can stand for one."""
+
+    def __init__(self, exporter, nb):
+        from nbconvert.filters.highlight import Highlight2HTML
+        from nbconvert.filters.strings import clean_html
+
+        info = nb.metadata.get("language_info", {})
+        self._highlight = Highlight2HTML(parent=exporter, pygments_lexer=info.get(
+            "pygments_lexer", info.get("name")))
+        self._clean = clean_html
+        self._code: list[str] = []
+        digest = hashlib.sha256(nbformat.writes(nb).encode()).hexdigest()[:16]
+        self._span = f'<span class="nite-code-{digest}">'
+
+    def __call__(self, source, language=None, metadata=None):
+        self._code.append(self._clean(self._highlight(source, language, metadata)))
+        return f"{self._span}{len(self._code) - 1}</span>"
+
+    def put_back(self, text: str) -> str:
+        """``text`` with each placeholder replaced by its highlighted code."""
+        return re.sub(re.escape(self._span) + "([0-9]+)</span>",
+                      lambda m: self._code[int(m[1])], text)
 
 
 def _toc_html(toc: list[TocEntry]) -> str:
@@ -216,10 +233,9 @@ def render_html(executed_dir=None, results_dir=None, notebooks_dir=None, referen
     exporter = HTMLExporter(template_name="nite_report",
                             extra_template_basedirs=[str(paths.TEMPLATES)],
                             exclude_input_prompt=True, exclude_output_prompt=True)
-    body, _ = exporter.from_notebook_node(_combined(executed), resources=page_resources())
-    # the folded code holds three quarters of the page's tags and nothing below reads it:
-    # it waits outside the parse
-    body, put_back = hold_code(body)
+    nb = _combined(executed)
+    code = exporter.filters["highlight_code"] = _HeldCode(exporter, nb)
+    body, _ = exporter.from_notebook_node(nb, resources=page_resources())
     soup = BeautifulSoup(body, "html.parser")
     toc, sections = _navigation(soup)
     top = _checks.summary_html(checks, fig_rows, overlays, ids, fig_ids, fig_of, sections)
@@ -230,5 +246,5 @@ def render_html(executed_dir=None, results_dir=None, notebooks_dir=None, referen
     if not n:
         raise NiteError("report template: the summary placeholder was not rendered")
     body = re.sub(r"<!--nite-figchecks:(\w+)-->", lambda m: fig_checks_of(m[1]), body)
-    body = put_back(body)
+    body = code.put_back(body)
     return body, checks, fig_rows, toc
