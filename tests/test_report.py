@@ -153,20 +153,31 @@ def test_figure_of_a_check_is_inferred_from_its_name_or_source():
 
 
 def test_highlighted_code_waits_outside_the_page_and_comes_back_whatever_it_says():
+    """Through the report's own exporter: the folded code comes back highlighted inside its
+    <details>, and a placeholder a notebook prints (another digest, or ours out of range)
+    stays as printed."""
     import nbformat
     from nbconvert import HTMLExporter
 
-    nb = nbformat.v4.new_notebook(cells=[nbformat.v4.new_code_cell("x = 1")],
-                                  metadata={"language_info": {"name": "python"}})
-    held = report_html._HeldCode(HTMLExporter(), nb)
-    first, second = held("x = 1"), held('print("<span>")')
-    assert first.endswith(">0</span>") and second.endswith(">1</span>")
-    assert "x" not in first and "print" not in second
-    # a notebook's output that looks like a placeholder (without the digest) stays as it was
-    page = f"<p>{first}</p><p><span class=\"nite-code\">0</span></p>{second}"
-    back = held.put_back(page)
-    assert back.count('highlight hl-python"') == 2 and '<span class="nite-code">0</span>' in back
-    assert "&lt;span&gt;" in back and held.put_back(back) == back
+    from nite.pipeline import paths
+
+    cells = [nbformat.v4.new_code_cell('x = "</details>"'),
+             nbformat.v4.new_markdown_cell('<span class="nite-code-0123456789abcdef">0</span>')]
+    nb = nbformat.v4.new_notebook(cells=cells)
+    exporter = HTMLExporter(template_name="nite_report",
+                            extra_template_basedirs=[str(paths.TEMPLATES)])
+    held = exporter.filters["highlight_code"] = report_html._HeldCode(exporter, nb)
+    body, _ = exporter.from_notebook_node(nb, resources=report_html.page_resources(""))
+    assert held._span in body and "&lt;/details&gt;" not in body
+    forged = f"{held._span}1</span>"
+    page = held.put_back(body.replace("</body>", f"{forged}</body>"))
+    assert held._span not in page.replace(forged, "")
+    code = report_html.FOLDED_CODE.search(page)[0]
+    assert "highlight" in code and "&lt;/details&gt;" in code and '<span class="s2">' in code
+    assert '<span class="nite-code-0123456789abcdef">0</span>' in page and forged in page
+    # the tag is the notebook's digest: another notebook's text cannot know it
+    other = nbformat.v4.new_notebook(cells=cells[:1])
+    assert report_html._HeldCode(exporter, other)._span != held._span
 
 
 def test_the_printed_copy_is_marked_drops_the_code_and_opens_every_row():

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import hashlib
 import importlib.util
+import json
 import re
 from dataclasses import dataclass, field
 from html import escape
@@ -171,7 +172,8 @@ class _HeldCode:
             "pygments_lexer", info.get("name")))
         self._clean = clean_html
         self._code: list[str] = []
-        digest = hashlib.sha256(nbformat.writes(nb).encode()).hexdigest()[:16]
+        text = json.dumps(nb, sort_keys=True)        # not nbformat.writes: it edits nb
+        digest = hashlib.sha256(text.encode()).hexdigest()[:16]
         self._span = f'<span class="nite-code-{digest}">'
 
     def __call__(self, source, language=None, metadata=None):
@@ -180,8 +182,9 @@ class _HeldCode:
 
     def put_back(self, text: str) -> str:
         """``text`` with each placeholder replaced by its highlighted code."""
+        code = self._code
         return re.sub(re.escape(self._span) + "([0-9]+)</span>",
-                      lambda m: self._code[int(m[1])], text)
+                      lambda m: code[int(m[1])] if int(m[1]) < len(code) else m[0], text)
 
 
 def _toc_html(toc: list[TocEntry]) -> str:
