@@ -285,8 +285,8 @@ class Rational:
 
         The same float operations on the same coefficients give the bits of
         ``control.ss(self.tf())`` (a zero function has no states there either), without
-        importing python-control or scipy.signal (1.5 s of every fresh process, and the
-        simulator's and the LMI test's whole need of them). One difference, kept: scipy
+        importing python-control or scipy.signal (the slowest imports of a fresh process,
+        and the simulator's and the LMI test's whole need of them). One difference, kept: scipy
         drops a leading numerator coefficient within 1e-14 of zero (after dividing by the
         denominator's leading one) as "badly conditioned"; here it stays.
 

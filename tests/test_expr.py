@@ -136,11 +136,11 @@ def test_ss_is_python_controls_realization_bit_for_bit():
                                          "0/(s+1)", "0*s/(s-1)", "-2/(-3*s+1)")]
     for _ in range(200):
         n = int(rng.integers(1, 7))
-        cases.append(Rational(rng.normal(size=int(rng.integers(1, n + 2))) * 10.0 ** rng.uniform(-3, 3),
-                              rng.normal(size=n + 1) * 10.0 ** rng.uniform(-3, 3)))
+        num = rng.normal(size=int(rng.integers(1, n + 2))) * 10.0 ** rng.uniform(-3, 3)
+        cases.append(Rational(num, rng.normal(size=n + 1) * 10.0 ** rng.uniform(-3, 3)))
     for r in cases:
         ref = control.ss(r.tf())
-        for mine, theirs in zip(r.ss(), (ref.A, ref.B, ref.C, ref.D)):
+        for mine, theirs in zip(r.ss(), (ref.A, ref.B, ref.C, ref.D), strict=True):
             theirs = np.asarray(theirs, dtype=float)
             assert mine.shape == theirs.shape and np.array_equal(mine, theirs), r.text()
 
@@ -150,8 +150,12 @@ def test_ss_keeps_a_tiny_leading_numerator_coefficient_scipy_drops():
     (the one documented difference from control.ss)."""
     import control
 
+    from scipy.signal import BadCoefficients
+
     r = parse_rational("(1e-15*s+1)/(s+1)")
-    assert r.ss()[3][0, 0] == 1e-15 and np.asarray(control.ss(r.tf()).D)[0, 0] == 0.0
+    with pytest.warns(BadCoefficients):
+        theirs = np.asarray(control.ss(r.tf()).D)[0, 0]
+    assert r.ss()[3][0, 0] == 1e-15 and theirs == 0.0
 
 
 def test_ss_of_an_improper_function_is_refused():

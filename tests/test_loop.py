@@ -198,18 +198,18 @@ def test_realization_is_python_controls_interconnect(make):
     are an ulp off the exact product; Eq. 3's and its PI variant's are bit for bit)."""
     loop = make()
     mine, ref = _composed(loop.realization()), _interconnected(loop)
-    for m, r in zip(mine, ref):
+    for m, r in zip(mine, ref, strict=True):
         assert m.shape == r.shape
         np.testing.assert_allclose(m, r, rtol=4.5e-16, atol=0)
     if make in (paper.eq3, paper.eq3_pi):
-        assert all(np.array_equal(m, r) for m, r in zip(mine, ref))
+        assert all(np.array_equal(m, r) for m, r in zip(mine, ref, strict=True))
 
 
 def test_random_loops_realize_as_python_control_does():
     rng = np.random.default_rng(7)
     for _ in range(40):
         loop = _random_loop(rng)
-        for m, r in zip(_composed(loop.realization()), _interconnected(loop)):
+        for m, r in zip(_composed(loop.realization()), _interconnected(loop), strict=True):
             assert m.shape == r.shape
             np.testing.assert_allclose(m, r, rtol=1e-15, atol=1e-15 * np.abs(r).max())
 

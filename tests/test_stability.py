@@ -97,7 +97,7 @@ def test_frequency_check_is_python_controls_response(make):
     loop = make()
     H = loop.H
     assert all(np.array_equal(m, np.asarray(r, float)) for m, r in
-               zip(loop.H_rational.ss(), (H.A, H.B, H.C, H.D)))
+               zip(loop.H_rational.ss(), (H.A, H.B, H.C, H.D), strict=True))
     sup, at = frequency_check(H)
     w = np.logspace(-3, 3, 301)
     ref = np.asarray(control.frequency_response(H, w).complex).ravel().real
