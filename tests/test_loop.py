@@ -215,15 +215,16 @@ def test_random_loops_realize_as_python_control_does():
 
 
 def test_simulation_and_lmi_import_no_python_control():
-    """The continuous simulation and the LMI test of a DOBLoop run on the exact blocks:
-    a fresh process never imports python-control (nor scipy.signal, 1.5 s of its start)."""
+    """The continuous simulation and the LMI test of a DOBLoop run on the exact blocks: a
+    fresh process imports no python-control, and the simulation no scipy.signal either
+    (cvxpy 1.4, the oldest supported, imports it itself)."""
     import subprocess
     import sys
 
     code = ("import sys; from nite import paper, simulate; from nite.stability import "
             "assumption1; loop = paper.eq3(); simulate(loop, 1.0, 1e-3); "
-            "print(assumption1(loop).verdict, sorted(m for m in ('control', 'scipy.signal') "
-            "if m in sys.modules))")
+            "print(sorted(m for m in ('control', 'scipy.signal') if m in sys.modules)); "
+            "print(assumption1(loop).verdict, 'control' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True).stdout.split()
-    assert out == ["marginal", "[]"]
+    assert out == ["[]", "marginal", "False"]
