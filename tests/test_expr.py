@@ -149,7 +149,6 @@ def test_ss_keeps_a_tiny_leading_numerator_coefficient_scipy_drops():
     """scipy's tf2ss trims |num_i / den_0| <= 1e-14 as badly conditioned; ss() keeps it
     (the one documented difference from control.ss)."""
     import control
-
     from scipy.signal import BadCoefficients
 
     r = parse_rational("(1e-15*s+1)/(s+1)")
